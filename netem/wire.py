@@ -1,0 +1,255 @@
+"""The wire format shared by agentd and netem: key layout and msgpack envelope.
+
+Key layout (``<run>`` is the run id, agents are integers, 0 is the leader)::
+
+    mas/<run>/raw/<kind>/<src>          what agent <src> publishes (kind obs|act)
+    mas/<run>/link/<kind>/<src>/<dst>   netem's delayed copy for receiver <dst>
+    mas/<run>/tel/<src>                 undelayed telemetry for the monitor
+    mas/<run>/netem/stats/<shard>       netem's per-link counters (periodic)
+    mas/<run>/netem/admin               netem's queryable (links, reconfigure)
+    mas/<run>/alive/<agent>             liveliness token of a running agent
+
+``obs`` carries an observer state (the leader's: its own state), ``act`` an
+actuation command, which netem delays from follower i back to follower i's
+plant (link ``act/i/i``).
+
+Envelope: a msgpack map with short keys::
+
+    v    int     format version (``VERSION``)
+    run  str     run id
+    k    str     kind: obs | act | tel
+    src  int     sender id (0 = leader)
+    seq  int     per (sender, kind) sequence number, from 0
+    t    int     send time, scenario nanoseconds since the run's epoch
+    x    [float] the vector
+    aux  {str: [float]}  optional named vectors (telemetry only)
+
+Send time is *scenario* time (``s * (wall - epoch)``, see ``netem.clock``), so
+receivers and netem compare it with their own scenario clock directly.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import Mapping
+
+import msgpack
+
+from netem.errors import WireError
+
+VERSION = 1
+KINDS = ("obs", "act", "tel")
+#: Largest payload accepted by default (a 6-state vector is ~100 bytes).
+MAX_PAYLOAD = 64 * 1024
+#: Every reason a message can be rejected for; each has its own counter.
+REJECT_REASONS = (
+    "oversize",
+    "not_msgpack",
+    "not_map",
+    "missing_field",
+    "bad_version",
+    "wrong_run",
+    "bad_kind",
+    "bad_sender",
+    "bad_seq",
+    "bad_time",
+    "future_time",
+    "stale_time",
+    "bad_vector",
+    "bad_dimension",
+    "non_finite",
+)
+_FIELDS = ("v", "run", "k", "src", "seq", "t", "x")
+
+
+def raw_key(run: str, kind: str, src: int) -> str:
+    return f"mas/{run}/raw/{kind}/{src}"
+
+
+def link_key(run: str, kind: str, src: int, dst: int) -> str:
+    return f"mas/{run}/link/{kind}/{src}/{dst}"
+
+
+def tel_key(run: str, src: int) -> str:
+    return f"mas/{run}/tel/{src}"
+
+
+def stats_key(run: str, shard: str | int = 0) -> str:
+    return f"mas/{run}/netem/stats/{shard}"
+
+
+def admin_key(run: str) -> str:
+    return f"mas/{run}/netem/admin"
+
+
+def alive_key(run: str, agent: int) -> str:
+    return f"mas/{run}/alive/{agent}"
+
+
+@dataclass(frozen=True)
+class Envelope:
+    """One validated message."""
+
+    run: str
+    kind: str
+    src: int
+    seq: int
+    t_ns: int
+    x: tuple[float, ...]
+    aux: Mapping[str, tuple[float, ...]] = field(default_factory=dict)
+    version: int = VERSION
+
+    @property
+    def t(self) -> float:
+        """Send time in scenario seconds."""
+        return self.t_ns * 1e-9
+
+
+def encode(env: Envelope) -> bytes:
+    """Serialise an envelope (no validation: the sender owns its values)."""
+    d = {
+        "v": env.version,
+        "run": env.run,
+        "k": env.kind,
+        "src": int(env.src),
+        "seq": int(env.seq),
+        "t": int(env.t_ns),
+        "x": [float(v) for v in env.x],
+    }
+    if env.aux:
+        d["aux"] = {k: [float(v) for v in vs] for k, vs in env.aux.items()}
+    return msgpack.packb(d, use_bin_type=True)
+
+
+def pack(run: str, kind: str, src: int, seq: int, t_ns: int, x, aux=None) -> bytes:
+    """Fast path for senders: encode without building an :class:`Envelope`."""
+    d = {"v": VERSION, "run": run, "k": kind, "src": src, "seq": seq, "t": t_ns,
+         "x": [float(v) for v in x]}
+    if aux:
+        d["aux"] = {k: [float(v) for v in vs] for k, vs in aux.items()}
+    return msgpack.packb(d, use_bin_type=True)
+
+
+def _floats(values, reason_dim_ok=True) -> tuple[float, ...]:
+    if not isinstance(values, (list, tuple)):
+        raise WireError("bad_vector", "vector is not a list")
+    out = []
+    for v in values:
+        if isinstance(v, bool) or not isinstance(v, (int, float)):
+            raise WireError("bad_vector", "vector holds a non-number")
+        f = float(v)
+        if not math.isfinite(f):
+            raise WireError("non_finite", "vector holds NaN or infinity")
+        out.append(f)
+    return tuple(out)
+
+
+def decode(
+    payload: bytes,
+    *,
+    run: str | None = None,
+    kinds: tuple[str, ...] = KINDS,
+    senders: Mapping[int, int] | None = None,
+    dims: Mapping[tuple[str, int], int] | None = None,
+    now_ns: int | None = None,
+    max_future_ns: int = 1_000_000_000,
+    max_age_ns: int = 60_000_000_000,
+    max_bytes: int = MAX_PAYLOAD,
+) -> Envelope:
+    """Parse and validate one payload; raise :class:`WireError` naming the reason.
+
+    Parameters
+    ----------
+    payload : bytes
+        The raw message.
+    run : str, optional
+        Expected run id; other runs' messages are rejected (``wrong_run``).
+    kinds : tuple of str
+        Kinds accepted by this receiver.
+    senders : mapping, optional
+        Accepted sender ids (keys); ``None`` accepts any non-negative id.
+    dims : mapping, optional
+        ``(kind, src) -> length`` of ``x``; a mismatch is ``bad_dimension``.
+    now_ns : int, optional
+        The receiver's scenario time; when given, a send time more than
+        ``max_future_ns`` ahead (``future_time``) or ``max_age_ns`` behind
+        (``stale_time``) is rejected.
+    """
+    if len(payload) > max_bytes:
+        raise WireError("oversize", f"{len(payload)} bytes > {max_bytes}")
+    try:
+        d = msgpack.unpackb(payload, raw=False, strict_map_key=False)
+    except Exception as exc:  # msgpack raises several unrelated types
+        raise WireError("not_msgpack", type(exc).__name__) from None
+    if not isinstance(d, dict):
+        raise WireError("not_map", type(d).__name__)
+    for f in _FIELDS:
+        if f not in d:
+            raise WireError("missing_field", f)
+    if d["v"] != VERSION:
+        raise WireError("bad_version", repr(d["v"])[:20])
+    if run is not None and d["run"] != run:
+        raise WireError("wrong_run", repr(d["run"])[:40])
+    kind = d["k"]
+    if kind not in kinds:
+        raise WireError("bad_kind", repr(kind)[:20])
+    src = d["src"]
+    if isinstance(src, bool) or not isinstance(src, int) or src < 0 or (
+        senders is not None and src not in senders
+    ):
+        raise WireError("bad_sender", repr(src)[:20])
+    seq = d["seq"]
+    if isinstance(seq, bool) or not isinstance(seq, int) or seq < 0:
+        raise WireError("bad_seq", repr(seq)[:20])
+    t = d["t"]
+    if isinstance(t, bool) or not isinstance(t, int):
+        raise WireError("bad_time", repr(t)[:30])
+    if now_ns is not None:
+        if t > now_ns + max_future_ns:
+            raise WireError("future_time", f"{(t - now_ns) * 1e-9:.3f} s ahead")
+        if t < now_ns - max_age_ns:
+            raise WireError("stale_time", f"{(now_ns - t) * 1e-9:.3f} s old")
+    x = _floats(d["x"])
+    if dims is not None:
+        want = dims.get((kind, src))
+        if want is not None and len(x) != want:
+            raise WireError("bad_dimension", f"{kind}/{src}: {len(x)} != {want}")
+    aux = {}
+    if "aux" in d:
+        a = d["aux"]
+        if not isinstance(a, dict):
+            raise WireError("bad_vector", "aux is not a map")
+        for k, vs in a.items():
+            if not isinstance(k, str):
+                raise WireError("bad_vector", "aux key is not a string")
+            aux[k] = _floats(vs)
+    return Envelope(run=d["run"], kind=kind, src=src, seq=seq, t_ns=t, x=x, aux=aux)
+
+
+def peek_time(payload: bytes, max_bytes: int = MAX_PAYLOAD) -> tuple[int, int, int]:
+    """Return ``(src, seq, t_ns)`` of a payload for netem, which forwards bytes.
+
+    netem does not need the vector, only the send time; it still checks the
+    envelope's shape so malformed input is counted at the proxy too.
+    """
+    env = decode(payload, max_bytes=max_bytes)
+    return env.src, env.seq, env.t_ns
+
+
+class RejectCounter:
+    """A counter per rejection reason, plus the total of accepted messages."""
+
+    def __init__(self) -> None:
+        self.accepted = 0
+        self.rejected = {r: 0 for r in REJECT_REASONS}
+
+    def reject(self, err: WireError) -> None:
+        self.rejected[err.reason] = self.rejected.get(err.reason, 0) + 1
+
+    @property
+    def total_rejected(self) -> int:
+        return sum(self.rejected.values())
+
+    def as_dict(self) -> dict:
+        return {"accepted": self.accepted, "rejected": dict(self.rejected)}
