@@ -1,0 +1,397 @@
+"""The scenario's link table: one :class:`LinkSpec` per delayed message stream.
+
+A scenario file declares one ``[[links]]`` table per link::
+
+    [[links]]
+    kind = "obs"                 # obs: j's observer state to i; act: i's actuation to its plant
+    src = 2                      # sender (0 = the leader)
+    dst = 4                      # receiver (act links: src == dst)
+    profile = { kind = "sin", offset = 6.0, amp = 4.0, omega = 2.0 }   # see netem.profiles
+    ordering = "exact"           # exact (default) | fifo
+    jitter = { dist = "normal", scale = 0.002 }                       # optional, see below
+    loss = { model = "gilbert", p_gb = 0.01, p_bg = 0.3 }              # optional, see below
+    duplicate = 0.0              # probability that a message is delivered twice
+    seed = 12345                 # optional; default derived from the scenario seed + link name
+    queue_limit = 4096           # optional; default sized from the largest delay and the rate
+
+Jitter (scenario seconds, added to ``tau(send time)``, the total clipped at 0)::
+
+    { dist = "uniform",   scale = s }             # U(-s, s)
+    { dist = "normal",    scale = s }             # N(0, s^2)
+    { dist = "pareto",    scale = s, shape = a }  # s * Lomax(a) >= 0, heavy tail (a > 0)
+    { dist = "lognormal", scale = s, shape = g }  # s * LogNormal(0, g) > 0, heavy tail
+    optional: cap = c                             # |jitter| <= c
+
+Loss::
+
+    { model = "bernoulli", p = p }                                  # each message lost w.p. p
+    { model = "gilbert", p_gb = a, p_bg = b, loss_good = 0, loss_bad = 1 }
+        # Gilbert-Elliott: two-state Markov chain (good -> bad w.p. p_gb per
+        # message, bad -> good w.p. p_bg), loss probability loss_good / loss_bad.
+
+Everything is validated strictly: unknown keys are refused and every error is
+one line naming the field, e.g. ``links[4].profile.omega: must be a finite
+number, got 'x'``.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import math
+import pathlib
+from dataclasses import dataclass, replace
+from typing import Any, Mapping, Sequence
+
+from netem.errors import ConfigError
+from netem.profiles import Profile, parse_profile
+
+__all__ = [
+    "LinkSpec",
+    "JitterSpec",
+    "LossSpec",
+    "parse_link",
+    "parse_links",
+    "derive_seed",
+    "link_name",
+    "LINK_KINDS",
+    "ORDERINGS",
+    "DEFAULT_RATE_HZ",
+]
+
+LINK_KINDS = ("obs", "act")
+ORDERINGS = ("exact", "fifo")
+JITTER_DISTS = ("uniform", "normal", "pareto", "lognormal")
+LOSS_MODELS = ("bernoulli", "gilbert")
+#: Message rate assumed for the default queue limit when none is known (the paper's 100 Hz).
+DEFAULT_RATE_HZ = 100.0
+#: Smallest default queue limit, whatever the delay.
+MIN_QUEUE_LIMIT = 1024
+_LINK_KEYS = ("kind", "src", "dst", "profile", "ordering", "jitter", "loss", "duplicate",
+              "seed", "queue_limit")
+
+
+def link_name(kind: str, src: int, dst: int) -> str:
+    """``"obs/2/4"``: the link's name in stats, traces and the admin queryable."""
+    return f"{kind}/{src}/{dst}"
+
+
+def derive_seed(scenario_seed: int, name: str) -> int:
+    """A link's default seed: SHA-256 of the scenario seed and link name (63 bits).
+
+    Stable across processes and Python versions (unlike ``hash()``).
+    """
+    h = hashlib.sha256(f"{int(scenario_seed)}:{name}".encode()).digest()
+    return int.from_bytes(h[:8], "big") >> 1
+
+
+# --------------------------------------------------------------------------- field helpers
+
+
+def _num(table: Mapping[str, Any], key: str, where: str, default: float | None = None) -> float:
+    if key not in table:
+        if default is None:
+            raise ConfigError(f"{where}.{key}: required")
+        return default
+    v = table[key]
+    if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(float(v)):
+        raise ConfigError(f"{where}.{key}: must be a finite number, got {v!r}")
+    return float(v)
+
+
+def _prob(table: Mapping[str, Any], key: str, where: str, default: float | None = None) -> float:
+    p = _num(table, key, where, default)
+    if not 0.0 <= p <= 1.0:
+        raise ConfigError(f"{where}.{key}: must be a probability in [0, 1], got {p!r}")
+    return p
+
+
+def _int(table: Mapping[str, Any], key: str, where: str, *, minimum: int = 0) -> int:
+    if key not in table:
+        raise ConfigError(f"{where}.{key}: required")
+    v = table[key]
+    if isinstance(v, bool) or not isinstance(v, int):
+        raise ConfigError(f"{where}.{key}: must be an integer, got {v!r}")
+    if v < minimum:
+        raise ConfigError(f"{where}.{key}: must be >= {minimum}, got {v}")
+    return v
+
+
+def _keys(table: Mapping[str, Any], allowed: Sequence[str], where: str) -> None:
+    for k in table:
+        if k not in allowed:
+            raise ConfigError(f"{where}.{k}: unknown key (allowed: {', '.join(allowed)})")
+
+
+def _table(v: Any, where: str) -> Mapping[str, Any]:
+    if not isinstance(v, Mapping):
+        raise ConfigError(f"{where}: must be a table, got {v!r}"[:200])
+    return v
+
+
+# --------------------------------------------------------------------------- records
+
+
+@dataclass(frozen=True)
+class JitterSpec:
+    """Random delay added to ``tau`` (scenario seconds).  See the module docstring."""
+
+    dist: str
+    scale: float
+    shape: float | None = None
+    cap: float | None = None
+
+    def __post_init__(self) -> None:
+        if self.dist not in JITTER_DISTS:
+            raise ValueError(f"jitter dist must be one of {JITTER_DISTS}, got {self.dist!r}")
+
+    def bound(self, quantile: float = 0.9999) -> float:
+        """A practical upper bound of the jitter (the cap, or a high quantile)."""
+        if self.cap is not None:
+            return self.cap
+        if self.dist == "uniform":
+            return self.scale
+        if self.dist == "normal":
+            return 4.0 * self.scale
+        if self.dist == "pareto":  # Lomax: P(X > x) = (1 + x/s)^-a
+            return self.scale * ((1.0 - quantile) ** (-1.0 / float(self.shape)) - 1.0)
+        # lognormal: quantile of exp(g Z), Z ~ N(0,1); z_0.9999 ~ 3.719
+        return self.scale * math.exp(float(self.shape) * 3.719)
+
+    def to_table(self) -> dict:
+        d: dict[str, Any] = {"dist": self.dist, "scale": self.scale}
+        if self.shape is not None:
+            d["shape"] = self.shape
+        if self.cap is not None:
+            d["cap"] = self.cap
+        return d
+
+
+@dataclass(frozen=True)
+class LossSpec:
+    """Message loss: Bernoulli (``p``) or Gilbert-Elliott (the other four fields)."""
+
+    model: str
+    p: float = 0.0
+    p_gb: float = 0.0
+    p_bg: float = 1.0
+    loss_good: float = 0.0
+    loss_bad: float = 1.0
+
+    def __post_init__(self) -> None:
+        if self.model not in LOSS_MODELS:
+            raise ValueError(f"loss model must be one of {LOSS_MODELS}, got {self.model!r}")
+
+    @property
+    def mean_rate(self) -> float:
+        """Long-run fraction of messages lost."""
+        if self.model == "bernoulli":
+            return self.p
+        if self.p_gb + self.p_bg == 0.0:
+            return self.loss_good
+        pi_bad = self.p_gb / (self.p_gb + self.p_bg)
+        return (1 - pi_bad) * self.loss_good + pi_bad * self.loss_bad
+
+    def to_table(self) -> dict:
+        if self.model == "bernoulli":
+            return {"model": "bernoulli", "p": self.p}
+        return {"model": "gilbert", "p_gb": self.p_gb, "p_bg": self.p_bg,
+                "loss_good": self.loss_good, "loss_bad": self.loss_bad}
+
+
+@dataclass(frozen=True)
+class LinkSpec:
+    """One link: who sends to whom, with which delay profile and impairments.
+
+    Attributes
+    ----------
+    kind : str
+        ``obs`` (observer state j -> i) or ``act`` (actuation i -> i's plant).
+    src, dst : int
+        Sender and receiver ids (0 = the leader; ``act`` links have src == dst).
+    profile : Profile
+        ``tau(t)`` in scenario seconds, evaluated at the message's send time.
+    ordering : str
+        ``exact``: each message at its own target, so messages may overtake;
+        ``fifo``: never released before the previous message on the link.
+    jitter, loss : JitterSpec or LossSpec or None
+    duplicate : float
+        Probability that a message is released twice.
+    seed : int
+        Seed of this link's random stream.
+    queue_limit : int or None
+        Most messages held at once; None sizes it from the profile's largest
+        delay and the message rate (:meth:`resolved_queue_limit`).
+    """
+
+    kind: str
+    src: int
+    dst: int
+    profile: Profile
+    ordering: str = "exact"
+    jitter: JitterSpec | None = None
+    loss: LossSpec | None = None
+    duplicate: float = 0.0
+    seed: int = 0
+    queue_limit: int | None = None
+
+    @property
+    def name(self) -> str:
+        return link_name(self.kind, self.src, self.dst)
+
+    @property
+    def key(self) -> tuple[str, int, int]:
+        return (self.kind, self.src, self.dst)
+
+    def max_delay(self, horizon: float | None = None) -> float:
+        """Largest delay (profile maximum plus the jitter bound), scenario seconds."""
+        hi = self.profile.bounds(horizon)[1]
+        if self.jitter is not None:
+            hi += self.jitter.bound()
+        return hi
+
+    def resolved_queue_limit(self, rate_hz: float = DEFAULT_RATE_HZ,
+                             horizon: float | None = None, headroom: float = 2.0) -> int:
+        """The queue limit: explicit, or ``headroom * rate * max_delay`` (>= 1024).
+
+        ``rate_hz`` is the message rate on the link in messages per *scenario*
+        second; at time scale ``s >= 1`` with a wall-clock publish rate ``r``
+        that is ``r / s``, so passing the wall-clock rate is conservative.
+        """
+        if self.queue_limit is not None:
+            return self.queue_limit
+        n = headroom * rate_hz * self.max_delay(horizon) * (1.0 + self.duplicate)
+        return max(MIN_QUEUE_LIMIT, int(math.ceil(n)))
+
+    def replace(self, **changes: Any) -> "LinkSpec":
+        return replace(self, **changes)
+
+    def to_table(self) -> dict:
+        """The ``[[links]]`` table of this link (round trip with :func:`parse_link`)."""
+        d: dict[str, Any] = {
+            "kind": self.kind, "src": self.src, "dst": self.dst,
+            "profile": self.profile.to_table(), "ordering": self.ordering,
+        }
+        if self.jitter is not None:
+            d["jitter"] = self.jitter.to_table()
+        if self.loss is not None:
+            d["loss"] = self.loss.to_table()
+        if self.duplicate:
+            d["duplicate"] = self.duplicate
+        d["seed"] = self.seed
+        if self.queue_limit is not None:
+            d["queue_limit"] = self.queue_limit
+        return d
+
+
+# --------------------------------------------------------------------------- parsing
+
+
+def _parse_jitter(v: Any, where: str) -> JitterSpec:
+    t = _table(v, where)
+    dist = t.get("dist")
+    if dist is None:
+        raise ConfigError(f"{where}.dist: required (one of {', '.join(JITTER_DISTS)})")
+    if dist not in JITTER_DISTS:
+        raise ConfigError(f"{where}.dist: must be one of {', '.join(JITTER_DISTS)}, got {dist!r}")
+    heavy = dist in ("pareto", "lognormal")
+    _keys(t, ("dist", "scale", "shape", "cap") if heavy else ("dist", "scale", "cap"), where)
+    scale = _num(t, "scale", where)
+    if scale < 0.0:
+        raise ConfigError(f"{where}.scale: must be >= 0, got {scale}")
+    shape = None
+    if heavy:
+        shape = _num(t, "shape", where)
+        if shape <= 0.0:
+            raise ConfigError(f"{where}.shape: must be > 0, got {shape}")
+    cap = None
+    if "cap" in t:
+        cap = _num(t, "cap", where)
+        if cap < 0.0:
+            raise ConfigError(f"{where}.cap: must be >= 0, got {cap}")
+    return JitterSpec(dist=dist, scale=scale, shape=shape, cap=cap)
+
+
+def _parse_loss(v: Any, where: str) -> LossSpec:
+    t = _table(v, where)
+    model = t.get("model")
+    if model is None:
+        raise ConfigError(f"{where}.model: required (one of {', '.join(LOSS_MODELS)})")
+    if model not in LOSS_MODELS:
+        raise ConfigError(f"{where}.model: must be one of {', '.join(LOSS_MODELS)}, got {model!r}")
+    if model == "bernoulli":
+        _keys(t, ("model", "p"), where)
+        return LossSpec(model="bernoulli", p=_prob(t, "p", where))
+    _keys(t, ("model", "p_gb", "p_bg", "loss_good", "loss_bad"), where)
+    return LossSpec(
+        model="gilbert",
+        p_gb=_prob(t, "p_gb", where),
+        p_bg=_prob(t, "p_bg", where),
+        loss_good=_prob(t, "loss_good", where, 0.0),
+        loss_bad=_prob(t, "loss_bad", where, 1.0),
+    )
+
+
+def parse_link(table: Any, *, base_dir: pathlib.Path | None = None, seed: int = 0,
+               where: str = "links[0]") -> LinkSpec:
+    """Validate one ``[[links]]`` table into a :class:`LinkSpec`.
+
+    Parameters
+    ----------
+    table : mapping
+        The table as read from TOML (or JSON, for the admin queryable).
+    base_dir : pathlib.Path, optional
+        Directory that trace files are relative to (the scenario's directory).
+    seed : int
+        The scenario seed; the link's default seed is derived from it.
+    where : str
+        Field path used in error messages.
+    """
+    t = _table(table, where)
+    _keys(t, _LINK_KEYS, where)
+    kind = t.get("kind")
+    if kind is None:
+        raise ConfigError(f"{where}.kind: required (one of {', '.join(LINK_KINDS)})")
+    if kind not in LINK_KINDS:
+        raise ConfigError(f"{where}.kind: must be one of {', '.join(LINK_KINDS)}, got {kind!r}")
+    src = _int(t, "src", where)
+    dst = _int(t, "dst", where)
+    if kind == "act" and src != dst:
+        raise ConfigError(f"{where}.dst: an act link goes back to its own plant (src == dst), "
+                          f"got src={src}, dst={dst}")
+    if kind == "obs" and src == dst:
+        raise ConfigError(f"{where}.dst: an obs link joins two agents (src != dst), got {src}")
+    if "profile" not in t:
+        raise ConfigError(f"{where}.profile: required")
+    profile = parse_profile(t["profile"], base_dir=base_dir, where=f"{where}.profile")
+    ordering = t.get("ordering", "exact")
+    if ordering not in ORDERINGS:
+        raise ConfigError(
+            f"{where}.ordering: must be one of {', '.join(ORDERINGS)}, got {ordering!r}")
+    jitter = _parse_jitter(t["jitter"], f"{where}.jitter") if "jitter" in t else None
+    loss = _parse_loss(t["loss"], f"{where}.loss") if "loss" in t else None
+    duplicate = _prob(t, "duplicate", where, 0.0)
+    name = link_name(kind, src, dst)
+    link_seed = _int(t, "seed", where) if "seed" in t else derive_seed(seed, name)
+    queue_limit = _int(t, "queue_limit", where, minimum=1) if "queue_limit" in t else None
+    return LinkSpec(kind=kind, src=src, dst=dst, profile=profile, ordering=ordering,
+                    jitter=jitter, loss=loss, duplicate=duplicate, seed=link_seed,
+                    queue_limit=queue_limit)
+
+
+def parse_links(tables: Any, *, base_dir: pathlib.Path | None = None, seed: int = 0,
+                where: str = "links") -> tuple[LinkSpec, ...]:
+    """Validate a scenario's ``[[links]]`` array; refuse duplicate ``(kind, src, dst)``."""
+    if not isinstance(tables, (list, tuple)):
+        raise ConfigError(f"{where}: must be an array of tables ([[links]]), got {tables!r}"[:200])
+    if isinstance(seed, bool) or not isinstance(seed, int):
+        raise ConfigError(f"seed: must be an integer, got {seed!r}")
+    out: list[LinkSpec] = []
+    seen: dict[tuple[str, int, int], int] = {}
+    for i, tab in enumerate(tables):
+        w = f"{where}[{i}]"
+        spec = parse_link(tab, base_dir=base_dir, seed=seed, where=w)
+        if spec.key in seen:
+            raise ConfigError(f"{w}: duplicate link {spec.name} (also {where}[{seen[spec.key]}])")
+        seen[spec.key] = i
+        out.append(spec)
+    return tuple(out)

@@ -1,0 +1,380 @@
+"""Delay profiles ``tau(t)`` in scenario seconds: pure, parsed from tables, never ``eval``.
+
+A profile is described in a scenario file by a TOML inline table whose ``kind``
+selects the family (the paper's delays are all of the ``sin``/``cos`` kind)::
+
+    { kind = "constant", value = 0.5 }
+    { kind = "sin", offset = 6.0, amp = 4.0, omega = 2.0, phase = 0.0 }   # offset + amp sin(omega t + phase)
+    { kind = "cos", offset = 0.5, amp = 0.1, omega = 0.5 }                 # offset + amp cos(omega t + phase)
+    { kind = "sum", terms = [ { kind = "constant", value = 6.0 },
+                              { kind = "sin", amp = 1.0, omega = 0.5 } ] }
+    { kind = "trace", file = "delays/link_2_4.csv" }                      # CSV rows "t,tau"
+
+``offset`` defaults to 0 and ``phase`` to 0; ``amp`` and ``omega`` are
+required.  A ``sum`` adds its terms' raw values and clips the total.  A
+``trace`` is interpolated piecewise-linearly and held constant before its
+first and after its last row; its path is relative to the scenario's
+directory.  Every profile is clipped at 0: a delay is never negative.
+
+Every profile offers
+
+* ``tau(t)`` -- the delay at scenario time ``t`` (float seconds),
+* ``tau_array(t)`` -- the same, vectorised over a NumPy array,
+* ``bounds(horizon=None)`` -- ``(min, max)`` of ``tau`` over ``[0, horizon]``
+  (over all ``t >= 0`` when ``horizon`` is None); exact for a single term, an
+  enclosure (sum of the terms' ranges) for a ``sum``,
+* ``to_table()`` -- the table it was parsed from (round trip with
+  :func:`parse_profile`).
+"""
+
+from __future__ import annotations
+
+import math
+import pathlib
+from dataclasses import dataclass, field
+from typing import Any, Mapping
+
+import numpy as np
+
+from netem.errors import ConfigError
+
+__all__ = [
+    "Profile",
+    "Constant",
+    "Sinusoid",
+    "Sum",
+    "Trace",
+    "parse_profile",
+    "PROFILE_KINDS",
+]
+
+PROFILE_KINDS = ("constant", "sin", "cos", "sum", "trace")
+
+
+# --------------------------------------------------------------------------- validation helpers
+
+
+def _number(table: Mapping[str, Any], key: str, where: str, *, default: float | None = None,
+            required: bool = True) -> float:
+    if key not in table:
+        if default is not None or not required:
+            return default  # type: ignore[return-value]
+        raise ConfigError(f"{where}.{key}: required")
+    v = table[key]
+    if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(float(v)):
+        raise ConfigError(f"{where}.{key}: must be a finite number, got {v!r}")
+    return float(v)
+
+
+def _check_keys(table: Mapping[str, Any], allowed: tuple[str, ...], where: str) -> None:
+    for k in table:
+        if k not in allowed:
+            raise ConfigError(
+                f"{where}.{k}: unknown key (allowed: {', '.join(allowed)})")
+
+
+# --------------------------------------------------------------------------- profiles
+
+
+class Profile:
+    """Base of every delay profile (scenario seconds in, scenario seconds out)."""
+
+    kind: str = ""
+
+    def raw(self, t: float) -> float:  # pragma: no cover - overridden
+        raise NotImplementedError
+
+    def raw_array(self, t: np.ndarray) -> np.ndarray:  # pragma: no cover - overridden
+        raise NotImplementedError
+
+    def raw_bounds(self, horizon: float | None) -> tuple[float, float]:  # pragma: no cover
+        raise NotImplementedError
+
+    def tau(self, t: float) -> float:
+        """Delay (scenario seconds) of a message sent at scenario time ``t``."""
+        v = self.raw(t)
+        return v if v > 0.0 else 0.0
+
+    def tau_array(self, t: np.ndarray) -> np.ndarray:
+        """Vectorised :meth:`tau`."""
+        return np.maximum(self.raw_array(np.asarray(t, dtype=float)), 0.0)
+
+    def bounds(self, horizon: float | None = None) -> tuple[float, float]:
+        """``(min, max)`` of ``tau`` over ``[0, horizon]`` (all ``t >= 0`` if None)."""
+        if horizon is not None and not (horizon >= 0.0):
+            raise ValueError(f"horizon must be >= 0, got {horizon}")
+        lo, hi = self.raw_bounds(horizon)
+        return max(lo, 0.0), max(hi, 0.0)
+
+    def to_table(self) -> dict:  # pragma: no cover - overridden
+        raise NotImplementedError
+
+    def describe(self) -> str:
+        """A short human-readable formula, e.g. ``6 + 4 sin(2 t)``."""
+        return self.kind
+
+
+@dataclass(frozen=True)
+class Constant(Profile):
+    """``tau(t) = value``."""
+
+    value: float
+    kind: str = field(default="constant", init=False)
+
+    def raw(self, t: float) -> float:
+        return self.value
+
+    def raw_array(self, t: np.ndarray) -> np.ndarray:
+        return np.full(np.shape(t), self.value, dtype=float)
+
+    def raw_bounds(self, horizon: float | None) -> tuple[float, float]:
+        return self.value, self.value
+
+    def to_table(self) -> dict:
+        return {"kind": "constant", "value": self.value}
+
+    def describe(self) -> str:
+        return f"{self.value:g}"
+
+
+@dataclass(frozen=True)
+class Sinusoid(Profile):
+    """``offset + amp * f(omega t + phase)`` with ``f`` = sin (``kind="sin"``) or cos."""
+
+    offset: float
+    amp: float
+    omega: float
+    phase: float = 0.0
+    kind: str = "sin"
+
+    def __post_init__(self) -> None:
+        if self.kind not in ("sin", "cos"):
+            raise ValueError(f"Sinusoid kind must be sin or cos, got {self.kind!r}")
+
+    @property
+    def _phase_sin(self) -> float:
+        # cos(x) = sin(x + pi/2): one code path for both.
+        return self.phase + (math.pi / 2 if self.kind == "cos" else 0.0)
+
+    def raw(self, t: float) -> float:
+        return self.offset + self.amp * math.sin(self.omega * t + self._phase_sin)
+
+    def raw_array(self, t: np.ndarray) -> np.ndarray:
+        return self.offset + self.amp * np.sin(self.omega * t + self._phase_sin)
+
+    def raw_bounds(self, horizon: float | None) -> tuple[float, float]:
+        a = abs(self.amp)
+        w = abs(self.omega)
+        if a == 0.0 or w == 0.0:
+            v = self.raw(0.0)
+            return v, v
+        if horizon is None or w * horizon >= 2 * math.pi:
+            return self.offset - a, self.offset + a
+        # Exact on [0, horizon]: the end points and every critical point inside.
+        vals = [self.raw(0.0), self.raw(horizon)]
+        ph = self._phase_sin
+        # Critical points: omega t + ph = pi/2 + k pi.
+        lo_arg, hi_arg = sorted((ph, self.omega * horizon + ph))
+        k = math.ceil((lo_arg - math.pi / 2) / math.pi)
+        while math.pi / 2 + k * math.pi <= hi_arg:
+            vals.append(self.offset + self.amp * math.sin(math.pi / 2 + k * math.pi))
+            k += 1
+        return min(vals), max(vals)
+
+    def to_table(self) -> dict:
+        d = {"kind": self.kind, "offset": self.offset, "amp": self.amp, "omega": self.omega}
+        if self.phase != 0.0:
+            d["phase"] = self.phase
+        return d
+
+    def describe(self) -> str:
+        arg = f"{self.omega:g} t" + (f" + {self.phase:g}" if self.phase else "")
+        return f"{self.offset:g} + {self.amp:g} {self.kind}({arg})"
+
+
+@dataclass(frozen=True)
+class Sum(Profile):
+    """``sum of the terms' raw values``, clipped at 0 as a whole."""
+
+    terms: tuple[Profile, ...]
+    kind: str = field(default="sum", init=False)
+
+    def raw(self, t: float) -> float:
+        s = 0.0
+        for term in self.terms:
+            s += term.raw(t)
+        return s
+
+    def raw_array(self, t: np.ndarray) -> np.ndarray:
+        out = np.zeros(np.shape(t), dtype=float)
+        for term in self.terms:
+            out = out + term.raw_array(t)
+        return out
+
+    def raw_bounds(self, horizon: float | None) -> tuple[float, float]:
+        lo = hi = 0.0
+        for term in self.terms:
+            a, b = term.raw_bounds(horizon)
+            lo += a
+            hi += b
+        return lo, hi
+
+    def to_table(self) -> dict:
+        return {"kind": "sum", "terms": [t.to_table() for t in self.terms]}
+
+    def describe(self) -> str:
+        return " + ".join(f"({t.describe()})" for t in self.terms)
+
+
+@dataclass(frozen=True)
+class Trace(Profile):
+    """Piecewise-linear interpolation of ``(t, tau)`` rows, held constant outside.
+
+    ``file`` is the path as written in the scenario (kept for :meth:`to_table`);
+    ``path`` is where it was read from.
+    """
+
+    file: str
+    times: tuple[float, ...]
+    values: tuple[float, ...]
+    path: pathlib.Path | None = field(default=None, compare=False)
+    kind: str = field(default="trace", init=False)
+
+    def __post_init__(self) -> None:
+        if len(self.times) != len(self.values) or not self.times:
+            raise ValueError("trace needs as many times as values, at least one row")
+        object.__setattr__(self, "_t", np.asarray(self.times, dtype=float))
+        object.__setattr__(self, "_v", np.asarray(self.values, dtype=float))
+
+    def raw(self, t: float) -> float:
+        ts = self.times
+        if t <= ts[0]:
+            return self.values[0]
+        if t >= ts[-1]:
+            return self.values[-1]
+        import bisect
+
+        i = bisect.bisect_right(ts, t)  # ts[i-1] <= t < ts[i]
+        t0, t1 = ts[i - 1], ts[i]
+        v0, v1 = self.values[i - 1], self.values[i]
+        return v0 + (v1 - v0) * (t - t0) / (t1 - t0)
+
+    def raw_array(self, t: np.ndarray) -> np.ndarray:
+        return np.interp(t, self._t, self._v)  # type: ignore[attr-defined]
+
+    def raw_bounds(self, horizon: float | None) -> tuple[float, float]:
+        if horizon is None:
+            return min(self.values), max(self.values)
+        pts = [self.raw(0.0), self.raw(horizon)]
+        pts += [v for t, v in zip(self.times, self.values) if 0.0 <= t <= horizon]
+        return min(pts), max(pts)
+
+    def to_table(self) -> dict:
+        return {"kind": "trace", "file": self.file}
+
+    def describe(self) -> str:
+        return f"trace({self.file}, {len(self.times)} rows)"
+
+
+# --------------------------------------------------------------------------- parsing
+
+
+def _read_trace(path: pathlib.Path, where: str) -> tuple[tuple[float, ...], tuple[float, ...]]:
+    try:
+        text = path.read_text()
+    except OSError as exc:
+        raise ConfigError(f"{where}.file: cannot read {str(path)!r}: {exc.strerror}") from None
+    times: list[float] = []
+    values: list[float] = []
+    header_seen = False
+    for lineno, line in enumerate(text.splitlines(), start=1):
+        s = line.strip()
+        if not s or s.startswith("#"):
+            continue
+        parts = [p.strip() for p in s.split(",")]
+        if len(parts) != 2:
+            raise ConfigError(
+                f"{where}.file: {path.name} line {lineno}: expected 't,tau', got {s[:40]!r}")
+        try:
+            t, v = float(parts[0]), float(parts[1])
+        except ValueError:
+            if not times and not header_seen:
+                header_seen = True  # one header row such as "t,tau"
+                continue
+            raise ConfigError(
+                f"{where}.file: {path.name} line {lineno}: not numbers: {s[:40]!r}") from None
+        if not (math.isfinite(t) and math.isfinite(v)):
+            raise ConfigError(f"{where}.file: {path.name} line {lineno}: non-finite value")
+        if v < 0.0:
+            raise ConfigError(f"{where}.file: {path.name} line {lineno}: negative delay {v}")
+        if times and not t > times[-1]:
+            raise ConfigError(
+                f"{where}.file: {path.name} line {lineno}: times must increase strictly")
+        times.append(t)
+        values.append(v)
+    if not times:
+        raise ConfigError(f"{where}.file: {path.name} holds no 't,tau' rows")
+    return tuple(times), tuple(values)
+
+
+_KEYS = {
+    "constant": ("kind", "value"),
+    "sin": ("kind", "offset", "amp", "omega", "phase"),
+    "cos": ("kind", "offset", "amp", "omega", "phase"),
+    "sum": ("kind", "terms"),
+    "trace": ("kind", "file"),
+}
+
+
+def parse_profile(table: Any, *, base_dir: pathlib.Path | None = None,
+                  where: str = "profile") -> Profile:
+    """Build a :class:`Profile` from its table; raise :class:`ConfigError` naming the field.
+
+    Parameters
+    ----------
+    table : mapping
+        The profile table (see the module docstring for the kinds).
+    base_dir : pathlib.Path, optional
+        Directory that a trace's relative ``file`` is resolved against
+        (the scenario's directory); the working directory when None.
+    where : str
+        Field path used in error messages, e.g. ``links[4].profile``.
+    """
+    if not isinstance(table, Mapping):
+        raise ConfigError(f"{where}: must be a table with a 'kind', got {table!r}"[:200])
+    kind = table.get("kind")
+    if kind is None:
+        raise ConfigError(f"{where}.kind: required (one of {', '.join(PROFILE_KINDS)})")
+    if kind not in _KEYS:
+        raise ConfigError(
+            f"{where}.kind: must be one of {', '.join(PROFILE_KINDS)}, got {kind!r}")
+    _check_keys(table, _KEYS[kind], where)
+    if kind == "constant":
+        return Constant(_number(table, "value", where))
+    if kind in ("sin", "cos"):
+        return Sinusoid(
+            offset=_number(table, "offset", where, default=0.0),
+            amp=_number(table, "amp", where),
+            omega=_number(table, "omega", where),
+            phase=_number(table, "phase", where, default=0.0),
+            kind=kind,
+        )
+    if kind == "sum":
+        terms = table.get("terms")
+        if terms is None:
+            raise ConfigError(f"{where}.terms: required")
+        if not isinstance(terms, (list, tuple)) or not terms:
+            raise ConfigError(f"{where}.terms: must be a non-empty list of profile tables")
+        return Sum(tuple(parse_profile(t, base_dir=base_dir, where=f"{where}.terms[{i}]")
+                         for i, t in enumerate(terms)))
+    # trace
+    f = table.get("file")
+    if f is None:
+        raise ConfigError(f"{where}.file: required")
+    if not isinstance(f, str) or not f:
+        raise ConfigError(f"{where}.file: must be a path string, got {f!r}")
+    p = pathlib.Path(f)
+    if not p.is_absolute():
+        p = (base_dir if base_dir is not None else pathlib.Path.cwd()) / p
+    times, values = _read_trace(p, where)
+    return Trace(file=f, times=times, values=values, path=p)

@@ -1,0 +1,156 @@
+"""The [[links]] table: strict validation, seeds, queue sizing, round trip."""
+
+from __future__ import annotations
+
+import pathlib
+import tomllib
+
+import pytest
+
+from netem.errors import ConfigError
+from netem.links import (JitterSpec, LinkSpec, LossSpec, derive_seed, parse_link,
+                         parse_links)
+from netem.profiles import Sinusoid
+
+REPO = pathlib.Path(__file__).resolve().parents[2]
+PAPER = REPO / "deploy" / "scenarios" / "paper_a.toml"
+
+
+def _paper_links(**kw):
+    data = tomllib.loads(PAPER.read_text())
+    return parse_links(data["links"], base_dir=PAPER.parent, seed=data["seed"], **kw), data
+
+
+def test_paper_scenario_links():
+    links, data = _paper_links()
+    assert len(links) == 10
+    names = [l.name for l in links]
+    assert names[:6] == ["obs/0/1", "obs/1/2", "obs/3/2", "obs/2/3", "obs/2/4", "obs/4/1"]
+    assert names[6:] == ["act/1/1", "act/2/2", "act/3/3", "act/4/4"]
+    l24 = links[4]
+    assert l24.profile == Sinusoid(offset=6.0, amp=4.0, omega=2.0)
+    assert l24.ordering == "exact"
+    assert l24.jitter is None and l24.loss is None and l24.duplicate == 0.0
+    # The paper's largest delay is 11 s (6 + 5 sin 0.1 t, link 4 -> 1).
+    assert max(l.profile.bounds(400.0)[1] for l in links) == pytest.approx(11.0)
+    # Seeds: derived, distinct per link, reproducible.
+    assert len({l.seed for l in links}) == 10
+    assert l24.seed == derive_seed(data["seed"], "obs/2/4")
+    again, _ = _paper_links()
+    assert [l.seed for l in again] == [l.seed for l in links]
+
+
+def test_derive_seed_is_stable():
+    # A fixed value: changing the derivation would silently change every run.
+    assert derive_seed(1, "obs/2/4") == derive_seed(1, "obs/2/4")
+    assert derive_seed(1, "obs/2/4") != derive_seed(2, "obs/2/4")
+    assert 0 <= derive_seed(20240601, "obs/0/1") < 2**63
+    import hashlib
+    h = hashlib.sha256(b"7:act/1/1").digest()
+    assert derive_seed(7, "act/1/1") == int.from_bytes(h[:8], "big") >> 1
+
+
+def test_full_table_round_trip():
+    tab = {
+        "kind": "obs", "src": 2, "dst": 4,
+        "profile": {"kind": "sin", "offset": 6.0, "amp": 4.0, "omega": 2.0},
+        "ordering": "fifo",
+        "jitter": {"dist": "pareto", "scale": 0.001, "shape": 2.5, "cap": 0.05},
+        "loss": {"model": "gilbert", "p_gb": 0.01, "p_bg": 0.3, "loss_good": 0.0,
+                 "loss_bad": 0.8},
+        "duplicate": 0.01, "seed": 42, "queue_limit": 5000,
+    }
+    spec = parse_link(tab)
+    assert spec.jitter == JitterSpec("pareto", 0.001, 2.5, 0.05)
+    assert spec.loss == LossSpec("gilbert", p_gb=0.01, p_bg=0.3, loss_good=0.0, loss_bad=0.8)
+    assert spec.seed == 42 and spec.queue_limit == 5000 and spec.name == "obs/2/4"
+    assert spec.to_table() == tab
+    assert parse_link(spec.to_table()) == spec
+    # Default-filled links round trip too.
+    links, _ = _paper_links()
+    for l in links:
+        assert parse_link(l.to_table()) == l
+
+
+def test_queue_limit_default_from_largest_delay():
+    links, _ = _paper_links()
+    l41 = links[5]
+    assert l41.queue_limit is None
+    # 2 x 100 Hz x 11 s = 2200 messages held at most.
+    assert l41.resolved_queue_limit(100.0) == 2200
+    assert l41.resolved_queue_limit(1000.0) == 22000
+    act = links[6]  # 0.5 + 0.1 cos: small, so the floor applies
+    assert act.resolved_queue_limit(100.0) == 1024
+    assert act.replace(queue_limit=7).resolved_queue_limit(100.0) == 7
+
+
+def test_loss_mean_rate():
+    assert LossSpec("bernoulli", p=0.2).mean_rate == 0.2
+    g = LossSpec("gilbert", p_gb=0.1, p_bg=0.3, loss_good=0.0, loss_bad=1.0)
+    assert g.mean_rate == pytest.approx(0.25)
+
+
+BASE = {"kind": "obs", "src": 0, "dst": 1, "profile": {"kind": "constant", "value": 1.0}}
+
+
+def _with(**kw):
+    d = dict(BASE)
+    d.update(kw)
+    return d
+
+
+@pytest.mark.parametrize("tab, msg", [
+    (_with(colour="red"), r"^links\[0\]\.colour: unknown key"),
+    (_with(kind="tel"), r"^links\[0\]\.kind: must be one of obs, act, got 'tel'$"),
+    (_with(src=-1), r"^links\[0\]\.src: must be >= 0, got -1$"),
+    (_with(dst=1.5), r"^links\[0\]\.dst: must be an integer, got 1\.5$"),
+    (_with(src=True), r"^links\[0\]\.src: must be an integer"),
+    (_with(kind="act", src=1, dst=2), r"^links\[0\]\.dst: an act link"),
+    (_with(src=1, dst=1), r"^links\[0\]\.dst: an obs link"),
+    ({"kind": "obs", "src": 0, "dst": 1}, r"^links\[0\]\.profile: required$"),
+    (_with(profile={"kind": "sin", "offset": 6, "amp": 1, "omega": "x"}),
+     r"^links\[0\]\.profile\.omega: must be a finite number, got 'x'$"),
+    (_with(ordering="lifo"), r"^links\[0\]\.ordering: must be one of exact, fifo"),
+    (_with(jitter={"dist": "cauchy", "scale": 1}), r"^links\[0\]\.jitter\.dist: must be one of"),
+    (_with(jitter={"dist": "normal", "scale": -1}), r"^links\[0\]\.jitter\.scale: must be >= 0"),
+    (_with(jitter={"dist": "normal", "scale": 1, "shape": 2}),
+     r"^links\[0\]\.jitter\.shape: unknown key"),
+    (_with(jitter={"dist": "pareto", "scale": 1}), r"^links\[0\]\.jitter\.shape: required"),
+    (_with(loss={"model": "bernoulli", "p": 1.5}),
+     r"^links\[0\]\.loss\.p: must be a probability in \[0, 1\]"),
+    (_with(loss={"model": "gilbert", "p_gb": 0.1}), r"^links\[0\]\.loss\.p_bg: required"),
+    (_with(loss={"model": "bernoulli", "p": 0.1, "p_gb": 0.1}),
+     r"^links\[0\]\.loss\.p_gb: unknown key"),
+    (_with(duplicate=float("inf")), r"^links\[0\]\.duplicate: must be a finite number"),
+    (_with(seed="abc"), r"^links\[0\]\.seed: must be an integer"),
+    (_with(queue_limit=0), r"^links\[0\]\.queue_limit: must be >= 1"),
+    ("obs 0 1", r"^links\[0\]: must be a table"),
+])
+def test_bad_tables_name_the_field(tab, msg):
+    with pytest.raises(ConfigError, match=msg) as ei:
+        parse_links([tab], base_dir=None, seed=1)
+    assert "\n" not in str(ei.value)
+
+
+def test_duplicate_links_refused():
+    with pytest.raises(ConfigError, match=r"^links\[1\]: duplicate link obs/0/1 \(also links\[0\]\)"):
+        parse_links([BASE, dict(BASE)], base_dir=None, seed=1)
+
+
+def test_index_in_error_and_custom_where():
+    tabs = [BASE, _with(dst=2), _with(dst=3, profile={"kind": "constant"})]
+    with pytest.raises(ConfigError, match=r"^scn\.links\[2\]\.profile\.value: required$"):
+        parse_links(tabs, base_dir=None, seed=1, where="scn.links")
+
+
+def test_not_a_list():
+    with pytest.raises(ConfigError, match=r"^links: must be an array"):
+        parse_links({"kind": "obs"}, base_dir=None, seed=1)
+
+
+def test_trace_profile_relative_to_base_dir(tmp_path):
+    (tmp_path / "tr.csv").write_text("0,1\n10,2\n")
+    (l,) = parse_links([_with(profile={"kind": "trace", "file": "tr.csv"})],
+                       base_dir=tmp_path, seed=3)
+    assert l.profile.tau(5.0) == pytest.approx(1.5)
+    assert isinstance(l, LinkSpec)
