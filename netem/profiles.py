@@ -95,6 +95,10 @@ class Profile:
         v = self.raw(t)
         return v if v > 0.0 else 0.0
 
+    def compile(self):
+        """A fast ``float -> float`` equivalent of :meth:`tau` (the scheduler's hot path)."""
+        return self.tau
+
     def tau_array(self, t: np.ndarray) -> np.ndarray:
         """Vectorised :meth:`tau`."""
         return np.maximum(self.raw_array(np.asarray(t, dtype=float)), 0.0)
@@ -126,6 +130,10 @@ class Constant(Profile):
 
     def raw_array(self, t: np.ndarray) -> np.ndarray:
         return np.full(np.shape(t), self.value, dtype=float)
+
+    def compile(self):
+        v = self.value if self.value > 0.0 else 0.0
+        return lambda t: v
 
     def raw_bounds(self, horizon: float | None) -> tuple[float, float]:
         return self.value, self.value
@@ -161,6 +169,15 @@ class Sinusoid(Profile):
 
     def raw_array(self, t: np.ndarray) -> np.ndarray:
         return self.offset + self.amp * np.sin(self.omega * t + self._phase_sin)
+
+    def compile(self):
+        off, amp, w, ph, sin = self.offset, self.amp, self.omega, self._phase_sin, math.sin
+
+        def tau(t: float) -> float:
+            v = off + amp * sin(w * t + ph)
+            return v if v > 0.0 else 0.0
+
+        return tau
 
     def raw_bounds(self, horizon: float | None) -> tuple[float, float]:
         a = abs(self.amp)

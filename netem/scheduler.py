@@ -1,0 +1,343 @@
+"""The release scheduler: (message, send time) -> release time, per link.  Pure; clock injected.
+
+A message sent at scenario time ``t_s`` on link ``j -> i`` is released at
+``t_s + tau_ji(t_s) + jitter`` (the total delay clipped at 0).  The scheduler
+never reads a clock: every call passes the current scenario time, so the same
+object drives the real-time proxy (``now`` from the wall clock) and the
+offline simulation (``now`` from the simulation loop).
+
+API
+---
+``Scheduler(links, rate_hz=100.0, horizon=None)``
+    ``links`` an iterable of :class:`netem.links.LinkSpec`; ``rate_hz`` the
+    message rate per link, in messages per scenario second, used only to size
+    the default queue limits (:meth:`LinkSpec.resolved_queue_limit`).
+``offer(link, payload, send_t_ns, now_ns) -> list[Release]``
+    Accept one message on link ``link`` (its name, e.g. ``"obs/2/4"``).
+    ``payload`` is opaque (bytes, or any object the caller wants back).
+    Returns the releases scheduled for it: ``[]`` when it was lost or dropped
+    on overflow, one, or two when duplicated.  Raises ``KeyError`` for an
+    unknown link.
+``due(now_ns) -> list[Release]``
+    Pop every release whose time is ``<= now_ns``, in release order (ties in
+    the order they were offered).  Each :class:`Release` is a named tuple
+    ``(release_ns, link, payload)``.
+``next_release_ns() -> int | None``
+    The earliest pending release time, or None when nothing is held.
+``note_release(link, release_ns, actual_ns)``
+    Record when a release actually happened (the proxy calls it after
+    publishing) for the target-versus-achieved error statistics.
+``count_malformed(link, reason)``
+    Count a rejected input message against a link.
+``set_profile(link, profile)`` / ``replace_link(spec)``
+    Reconfigure while running: new messages use the new profile; messages
+    already held keep their release times.  ``replace_link`` also resets the
+    impairments' random streams when jitter, loss, duplication or the seed
+    changed.
+``stats() -> dict[str, dict]``
+    Per link counters ``in, out, dropped_loss, dropped_overflow, malformed,
+    duplicated, reordered, held, queue_limit`` and release-error statistics.
+
+Ordering policies
+-----------------
+``exact``
+    Each message is released at its own target time, so a message may overtake
+    one sent before it (on the paper's link 2 -> 4, ``tau = 6 + 4 sin 2t``
+    decreases faster than time advances: ``d tau / dt`` reaches -8).
+``fifo``
+    A message is never released before the previous message offered on the
+    same link: release = ``max(target, previous release)``.
+
+A message is counted as ``reordered`` when its release time is earlier than
+that of a message offered before it on the same link (it overtakes).  Under
+``fifo`` this never happens.
+
+Bounded memory: each link holds at most ``queue_limit`` messages; a message
+offered to a full link is dropped (tail drop) and counted as
+``dropped_overflow``.
+
+Cost: one ``heapq`` push and pop per message plus one ``tau`` evaluation:
+about 3 microseconds per message (offer and release) in CPython 3.11, so the
+paper's 400 s run (400k messages) takes about 1.2 s (``bench/bench_netem.py
+--scheduler-only``).
+"""
+
+from __future__ import annotations
+
+import heapq
+import math
+from heapq import heappop, heappush
+from typing import Any, Iterable, NamedTuple
+
+from netem.impair import Impairment
+from netem.links import DEFAULT_RATE_HZ, LinkSpec
+from netem.profiles import Profile
+
+__all__ = ["Scheduler", "Release", "LinkState", "ErrorStats"]
+
+
+class Release(NamedTuple):
+    """One scheduled release: scenario ns, link name, the caller's payload."""
+
+    release_ns: int
+    link: str
+    payload: Any
+
+
+_tnew = tuple.__new__  # builds a Release without the NamedTuple constructor's overhead
+
+
+class ErrorStats:
+    """Release error (actual minus target, ns): count, mean, max, and recent percentiles.
+
+    Percentiles are over the last ``window`` releases (a ring buffer), so they
+    follow the current load; count, mean, min and max are over the whole run.
+    """
+
+    __slots__ = ("count", "total", "min", "max", "_ring", "_i", "window")
+
+    def __init__(self, window: int = 8192) -> None:
+        self.window = window
+        self.count = 0
+        self.total = 0
+        self.min = 0
+        self.max = 0
+        self._ring: list[int] = []
+        self._i = 0
+
+    def add(self, err_ns: int) -> None:
+        if self.count == 0:
+            self.min = self.max = err_ns
+        elif err_ns > self.max:
+            self.max = err_ns
+        elif err_ns < self.min:
+            self.min = err_ns
+        self.count += 1
+        self.total += err_ns
+        ring = self._ring
+        if len(ring) < self.window:
+            ring.append(err_ns)
+        else:
+            ring[self._i] = err_ns
+            self._i = (self._i + 1) % self.window
+
+    def percentile(self, q: float) -> float:
+        """The ``q``-th percentile (0..100) of the recent errors, ns (nan if none)."""
+        if not self._ring:
+            return math.nan
+        s = sorted(self._ring)
+        k = min(len(s) - 1, max(0, int(math.ceil(q / 100.0 * len(s))) - 1))
+        return float(s[k])
+
+    def as_dict(self) -> dict:
+        n = self.count
+        return {
+            "count": n,
+            "mean_ns": (self.total / n) if n else math.nan,
+            "min_ns": self.min if n else math.nan,
+            "max_ns": self.max if n else math.nan,
+            "p50_ns": self.percentile(50),
+            "p99_ns": self.percentile(99),
+        }
+
+
+class LinkState:
+    """The scheduler's mutable state for one link (counters included)."""
+
+    __slots__ = ("spec", "name", "profile_tau", "imp", "fifo", "limit", "held", "last_release",
+                 "n_in", "n_out", "dropped_loss", "dropped_overflow", "malformed",
+                 "malformed_by_reason", "duplicated", "reordered", "error")
+
+    def __init__(self, spec: LinkSpec, limit: int) -> None:
+        self.spec = spec
+        self.name = spec.name
+        self.profile_tau = spec.profile.compile()
+        self.imp = Impairment(spec)
+        self.fifo = spec.ordering == "fifo"
+        self.limit = limit
+        self.held = 0
+        self.last_release = -(2**62)
+        self.n_in = 0
+        self.n_out = 0
+        self.dropped_loss = 0
+        self.dropped_overflow = 0
+        self.malformed = 0
+        self.malformed_by_reason: dict[str, int] = {}
+        self.duplicated = 0
+        self.reordered = 0
+        self.error = ErrorStats()
+
+    def as_dict(self) -> dict:
+        return {
+            "in": self.n_in,
+            "out": self.n_out,
+            "dropped_loss": self.dropped_loss,
+            "dropped_overflow": self.dropped_overflow,
+            "malformed": self.malformed,
+            "malformed_by_reason": dict(self.malformed_by_reason),
+            "duplicated": self.duplicated,
+            "reordered": self.reordered,
+            "held": self.held,
+            "queue_limit": self.limit,
+            "error": self.error.as_dict(),
+        }
+
+
+class Scheduler:
+    """Per-link release scheduling on one heap.  See the module docstring."""
+
+    def __init__(self, links: Iterable[LinkSpec], *, rate_hz: float = DEFAULT_RATE_HZ,
+                 horizon: float | None = None) -> None:
+        self.rate_hz = float(rate_hz)
+        self.horizon = horizon
+        self._links: dict[str, LinkState] = {}
+        for spec in links:
+            if spec.name in self._links:
+                raise ValueError(f"duplicate link {spec.name}")
+            self._links[spec.name] = LinkState(
+                spec, spec.resolved_queue_limit(self.rate_hz, horizon))
+        self._heap: list[tuple[int, int, LinkState, Any]] = []
+        self._n = 0  # tie-breaker: offer order
+
+    # ------------------------------------------------------------------ queries
+
+    @property
+    def links(self) -> dict[str, LinkSpec]:
+        """Current link specs by name."""
+        return {n: s.spec for n, s in self._links.items()}
+
+    def link(self, name: str) -> LinkSpec:
+        return self._links[name].spec
+
+    def state(self, name: str) -> LinkState:
+        return self._links[name]
+
+    def __len__(self) -> int:
+        """Messages held (all links)."""
+        return len(self._heap)
+
+    def next_release_ns(self) -> int | None:
+        h = self._heap
+        return h[0][0] if h else None
+
+    # ------------------------------------------------------------------ core
+
+    def offer(self, link: str, payload: Any, send_t_ns: int, now_ns: int) -> list[Release]:
+        """Schedule one message; see the module docstring."""
+        st = self._links[link]
+        st.n_in += 1
+        imp = st.imp
+        if not imp.active:  # fast path: no loss, jitter or duplication
+            if st.held >= st.limit:
+                st.dropped_overflow += 1
+                return []
+            d = st.profile_tau(send_t_ns * 1e-9)
+            rel = send_t_ns + int(d * 1e9)
+            last = st.last_release
+            if rel < last:
+                if st.fifo:
+                    rel = last
+                else:
+                    st.reordered += 1
+            else:
+                st.last_release = rel
+            st.held += 1
+            self._n += 1
+            heappush(self._heap, (rel, self._n, st, payload))
+            return [_tnew(Release, (rel, link, payload))]
+        if imp.lost():
+            st.dropped_loss += 1
+            return []
+        copies = 2 if imp.duplicated() else 1
+        out: list[Release] = []
+        tau = st.profile_tau(send_t_ns * 1e-9)
+        for c in range(copies):
+            if st.held >= st.limit:
+                st.dropped_overflow += 1
+                break
+            d = tau + imp.jitter()
+            rel = send_t_ns + (int(d * 1e9) if d > 0.0 else 0)
+            last = st.last_release
+            if rel < last:
+                if st.fifo:
+                    rel = last
+                elif c == 0:
+                    st.reordered += 1
+            else:
+                st.last_release = rel
+            if c == 1:
+                st.duplicated += 1
+            st.held += 1
+            self._n += 1
+            heappush(self._heap, (rel, self._n, st, payload))
+            out.append(_tnew(Release, (rel, link, payload)))
+        return out
+
+    def due(self, now_ns: int) -> list[Release]:
+        """Pop every release due at or before ``now_ns``."""
+        h = self._heap
+        if not h or h[0][0] > now_ns:
+            return []
+        out: list[Release] = []
+        append = out.append
+        pop = heappop
+        while h and h[0][0] <= now_ns:
+            rel, _, st, payload = pop(h)
+            st.held -= 1
+            st.n_out += 1
+            append(_tnew(Release, (rel, st.name, payload)))
+        return out
+
+    def pop_next(self) -> Release | None:
+        """Pop the earliest release whatever its time (for drivers that wait themselves)."""
+        h = self._heap
+        if not h:
+            return None
+        rel, _, st, payload = heappop(h)
+        st.held -= 1
+        st.n_out += 1
+        return _tnew(Release, (rel, st.name, payload))
+
+    def note_release(self, link: str, release_ns: int, actual_ns: int) -> None:
+        """Record the achieved release time of a message (error = actual - target)."""
+        self._links[link].error.add(actual_ns - release_ns)
+
+    def count_malformed(self, link: str, reason: str) -> None:
+        st = self._links[link]
+        st.malformed += 1
+        st.malformed_by_reason[reason] = st.malformed_by_reason.get(reason, 0) + 1
+
+    # ------------------------------------------------------------------ reconfiguration
+
+    def set_profile(self, link: str, profile: Profile) -> LinkSpec:
+        """Give ``link`` a new delay profile for messages offered from now on."""
+        st = self._links[link]
+        st.spec = st.spec.replace(profile=profile)
+        st.profile_tau = profile.compile()
+        st.limit = st.spec.resolved_queue_limit(self.rate_hz, self.horizon)
+        return st.spec
+
+    def replace_link(self, spec: LinkSpec) -> LinkSpec:
+        """Replace a link's whole spec (same name); held messages keep their times."""
+        st = self._links[spec.name]
+        old = st.spec
+        st.spec = spec
+        st.profile_tau = spec.profile.compile()
+        st.fifo = spec.ordering == "fifo"
+        st.limit = spec.resolved_queue_limit(self.rate_hz, self.horizon)
+        if (old.jitter, old.loss, old.duplicate, old.seed) != (
+                spec.jitter, spec.loss, spec.duplicate, spec.seed):
+            st.imp = Impairment(spec)
+        return spec
+
+    # ------------------------------------------------------------------ stats
+
+    def stats(self) -> dict[str, dict]:
+        return {n: s.as_dict() for n, s in self._links.items()}
+
+    def totals(self) -> dict[str, int]:
+        keys = ("n_in", "n_out", "dropped_loss", "dropped_overflow", "malformed", "duplicated",
+                "reordered", "held")
+        names = ("in", "out", "dropped_loss", "dropped_overflow", "malformed", "duplicated",
+                 "reordered", "held")
+        return {nm: sum(getattr(s, k) for s in self._links.values()) for k, nm in zip(keys, names)}

@@ -1,0 +1,297 @@
+"""The release scheduler with an injected clock: exact times, ordering, loss, overflow."""
+
+from __future__ import annotations
+
+import math
+import pathlib
+import time
+import tomllib
+
+import numpy as np
+import pytest
+
+from netem.impair import Impairment
+from netem.links import parse_link, parse_links
+from netem.profiles import Constant, Sinusoid
+from netem.scheduler import Release, Scheduler
+
+NS = 1_000_000_000
+REPO = pathlib.Path(__file__).resolve().parents[2]
+
+
+def link(profile, **kw):
+    tab = {"kind": "obs", "src": 2, "dst": 4, "profile": profile, "seed": 7,
+           "queue_limit": 1_000_000}
+    tab.update(kw)
+    return parse_link(tab)
+
+
+SIN24 = {"kind": "sin", "offset": 6.0, "amp": 4.0, "omega": 2.0}
+
+
+def run_virtual(sched, name, send_times_ns, step_ns=1_000_000):
+    """Offer messages at their send times and collect releases on a 1 ms virtual clock."""
+    out = []
+    sends = list(send_times_ns)
+    i = 0
+    now = 0
+    end = max(sends) + 20 * NS
+    while now <= end:
+        while i < len(sends) and sends[i] <= now:
+            sched.offer(name, i, sends[i], now)
+            i += 1
+        out.extend(sched.due(now))
+        now += step_ns
+    return out
+
+
+def test_exact_release_times():
+    s = Scheduler([link(SIN24)])
+    t_send = [0, 123_456_789, 2 * NS, 7 * NS + 5]
+    for k, t in enumerate(t_send):
+        (r,) = s.offer("obs/2/4", k, t, now_ns=t)
+        want = t + int((6 + 4 * math.sin(2 * t * 1e-9)) * 1e9)
+        assert r == Release(want, "obs/2/4", k)
+    assert s.next_release_ns() == min(
+        t + int((6 + 4 * math.sin(2 * t * 1e-9)) * 1e9) for t in t_send)
+    assert s.due(0) == []
+    # Everything comes out at its own target when the clock passes it.
+    got = s.due(100 * NS)
+    assert sorted(r.release_ns for r in got) == [r.release_ns for r in got]
+    assert {r.payload for r in got} == {0, 1, 2, 3}
+    assert s.next_release_ns() is None and len(s) == 0
+
+
+def test_due_respects_now_exactly():
+    s = Scheduler([link({"kind": "constant", "value": 0.5})])
+    s.offer("obs/2/4", "a", 1 * NS, 1 * NS)
+    assert s.due(1 * NS + NS // 2 - 1) == []
+    assert s.due(1 * NS + NS // 2) == [Release(1 * NS + NS // 2, "obs/2/4", "a")]
+
+
+def test_zero_delay_and_negative_profile_clip():
+    s = Scheduler([link({"kind": "sin", "offset": -1.0, "amp": 0.5, "omega": 1.0})])
+    (r,) = s.offer("obs/2/4", None, 5 * NS, 5 * NS)
+    assert r.release_ns == 5 * NS
+
+
+def test_reordering_on_fast_profile_exact():
+    """6 + 4 sin 2t falls at up to 8 s/s: messages sent later are released earlier."""
+    s = Scheduler([link(SIN24, ordering="exact")])
+    sends = [k * 10_000_000 for k in range(2000)]  # 100 Hz for 20 s
+    rel = run_virtual(s, "obs/2/4", sends)
+    assert len(rel) == 2000
+    order = [r.payload for r in rel]
+    assert order != sorted(order)
+    # Every message released at its own target (to the 1 ms virtual tick).
+    for r in rel:
+        t = sends[r.payload]
+        assert r.release_ns == t + int((6 + 4 * math.sin(2 * t * 1e-9)) * 1e9)
+    # The reorder counter equals the number of messages that overtake an earlier one.
+    targets = [t + int((6 + 4 * math.sin(2 * t * 1e-9)) * 1e9) for t in sends]
+    running, expect = -1, 0
+    for x in targets:
+        if x < running:
+            expect += 1
+        running = max(running, x)
+    st = s.stats()["obs/2/4"]
+    assert st["reordered"] == expect > 100
+    assert st["in"] == st["out"] == 2000
+
+
+def test_fifo_never_overtakes():
+    s = Scheduler([link(SIN24, ordering="fifo")])
+    sends = [k * 10_000_000 for k in range(2000)]
+    rel = run_virtual(s, "obs/2/4", sends)
+    assert [r.payload for r in rel] == list(range(2000))
+    times = [r.release_ns for r in rel]
+    assert times == sorted(times)
+    # Never early: each release is at or after its own target ...
+    for r in rel:
+        t = sends[r.payload]
+        assert r.release_ns >= t + int((6 + 4 * math.sin(2 * t * 1e-9)) * 1e9)
+    # ... and exactly max(target, previous release).
+    prev = -1
+    for r in rel:
+        t = sends[r.payload]
+        tgt = t + int((6 + 4 * math.sin(2 * t * 1e-9)) * 1e9)
+        assert r.release_ns == max(tgt, prev)
+        prev = r.release_ns
+    assert s.stats()["obs/2/4"]["reordered"] == 0
+
+
+def test_slow_profile_is_not_reordered():
+    s = Scheduler([link({"kind": "sin", "offset": 6.0, "amp": 1.0, "omega": 0.5})])
+    rel = run_virtual(s, "obs/2/4", [k * 10_000_000 for k in range(1000)])
+    assert [r.payload for r in rel] == list(range(1000))
+    assert s.stats()["obs/2/4"]["reordered"] == 0
+
+
+def test_bernoulli_loss_statistics_fixed_seed():
+    spec = link({"kind": "constant", "value": 0.1}, loss={"model": "bernoulli", "p": 0.1})
+    s = Scheduler([spec])
+    n = 20000
+    kept = sum(len(s.offer("obs/2/4", k, k * 1000, k * 1000)) for k in range(n))
+    st = s.stats()["obs/2/4"]
+    assert st["dropped_loss"] + kept == n
+    # 3 sigma of Binomial(20000, 0.1) is 127.
+    assert abs(st["dropped_loss"] - 2000) < 130
+    # Reproducible: the same seed loses the same messages.
+    s2 = Scheduler([spec])
+    a = [bool(s2.offer("obs/2/4", k, k * 1000, k * 1000)) for k in range(500)]
+    s3 = Scheduler([spec])
+    b = [bool(s3.offer("obs/2/4", k, k * 1000, k * 1000)) for k in range(500)]
+    assert a == b
+    s4 = Scheduler([spec.replace(seed=8)])
+    c = [bool(s4.offer("obs/2/4", k, k * 1000, k * 1000)) for k in range(500)]
+    assert a != c
+
+
+def test_gilbert_elliott_loss_is_bursty():
+    loss = {"model": "gilbert", "p_gb": 0.02, "p_bg": 0.2, "loss_good": 0.0, "loss_bad": 1.0}
+    spec = link({"kind": "constant", "value": 0.1}, loss=loss)
+    imp = Impairment(spec)
+    lost = np.array([imp.lost() for _ in range(100000)])
+    # Stationary loss rate p_gb / (p_gb + p_bg) = 1/11.
+    assert lost.mean() == pytest.approx(1 / 11, abs=0.01)
+    assert spec.loss.mean_rate == pytest.approx(1 / 11)
+    # Mean burst length 1 / p_bg = 5 (Bernoulli at the same rate would give 1.1).
+    edges = np.flatnonzero(np.diff(np.r_[0, lost.astype(int), 0]))
+    bursts = edges[1::2] - edges[::2]
+    assert bursts.mean() == pytest.approx(5.0, rel=0.15)
+
+
+def test_duplication_counted_and_released_twice():
+    spec = link({"kind": "constant", "value": 0.0}, duplicate=0.25)
+    s = Scheduler([spec])
+    n = 8000
+    out = []
+    for k in range(n):
+        out += s.offer("obs/2/4", k, k, k)
+    st = s.stats()["obs/2/4"]
+    assert len(out) == n + st["duplicated"]
+    assert abs(st["duplicated"] - 2000) < 150
+    assert len(s.due(10 * n)) == len(out)
+
+
+@pytest.mark.parametrize("dist, extra", [("uniform", {}), ("normal", {}),
+                                         ("pareto", {"shape": 2.5}),
+                                         ("lognormal", {"shape": 1.0})])
+def test_jitter_clipped_and_reproducible(dist, extra):
+    jit = {"dist": dist, "scale": 0.05, **extra}
+    spec = link({"kind": "constant", "value": 0.01}, jitter=jit)
+    s = Scheduler([spec])
+    d = np.array([s.offer("obs/2/4", k, 10 * NS, 10 * NS)[0].release_ns - 10 * NS
+                  for k in range(5000)]) * 1e-9
+    assert d.min() >= 0.0                     # never before the send time
+    if dist in ("uniform", "normal"):
+        assert (d == 0.0).sum() > 100        # clipped at zero, not reflected
+        assert d.max() > 0.03
+    else:
+        assert d.min() >= 0.01 - 1e-9        # non-negative jitter
+        assert d.max() > 0.2                 # heavy tail
+    s2 = Scheduler([spec])
+    d2 = np.array([s2.offer("obs/2/4", k, 10 * NS, 10 * NS)[0].release_ns - 10 * NS
+                   for k in range(5000)]) * 1e-9
+    np.testing.assert_array_equal(d, d2)
+
+
+def test_jitter_cap():
+    spec = link({"kind": "constant", "value": 1.0},
+                jitter={"dist": "pareto", "scale": 0.1, "shape": 1.2, "cap": 0.3})
+    s = Scheduler([spec])
+    d = [s.offer("obs/2/4", k, 0, 0)[0].release_ns * 1e-9 for k in range(3000)]
+    assert max(d) <= 1.3 + 1e-9
+
+
+def test_loss_stream_independent_of_jitter():
+    base = dict(loss={"model": "bernoulli", "p": 0.3})
+    a = Scheduler([link({"kind": "constant", "value": 1.0}, **base)])
+    b = Scheduler([link({"kind": "constant", "value": 1.0},
+                        jitter={"dist": "normal", "scale": 0.01}, **base)])
+    la = [bool(a.offer("obs/2/4", k, 0, 0)) for k in range(1000)]
+    lb = [bool(b.offer("obs/2/4", k, 0, 0)) for k in range(1000)]
+    assert la == lb
+
+
+def test_queue_overflow_counted():
+    spec = link({"kind": "constant", "value": 10.0}, queue_limit=100)
+    s = Scheduler([spec])
+    for k in range(250):
+        s.offer("obs/2/4", k, k * 1000, k * 1000)
+    st = s.stats()["obs/2/4"]
+    assert st["held"] == 100 and st["dropped_overflow"] == 150 and st["in"] == 250
+    out = s.due(20 * NS)
+    assert [r.payload for r in out] == list(range(100))   # tail drop: the first 100 kept
+    # Room again after releases.
+    assert s.offer("obs/2/4", "x", 21 * NS, 21 * NS)
+    assert s.stats()["obs/2/4"]["out"] == 100
+
+
+def test_default_queue_limit_uses_rate():
+    spec = link({"kind": "sin", "offset": 6.0, "amp": 5.0, "omega": 0.1}).replace(
+        queue_limit=None)
+    assert Scheduler([spec], rate_hz=1000.0).stats()["obs/2/4"]["queue_limit"] == 22000
+
+
+def test_links_are_independent_and_ordered_across_links():
+    a = link({"kind": "constant", "value": 1.0})
+    b = parse_link({"kind": "act", "src": 1, "dst": 1,
+                    "profile": {"kind": "constant", "value": 0.5}})
+    s = Scheduler([a, b])
+    s.offer("obs/2/4", "a", 0, 0)
+    s.offer("act/1/1", "b", 0, 0)
+    assert s.next_release_ns() == NS // 2
+    assert [r.payload for r in s.due(2 * NS)] == ["b", "a"]
+    with pytest.raises(KeyError):
+        s.offer("obs/9/9", "z", 0, 0)
+
+
+def test_set_profile_affects_only_new_messages():
+    s = Scheduler([link({"kind": "constant", "value": 1.0})])
+    s.offer("obs/2/4", "old", 0, 0)
+    spec = s.set_profile("obs/2/4", Constant(0.1))
+    assert spec.profile == Constant(0.1) and s.link("obs/2/4") == spec
+    s.offer("obs/2/4", "new", 0, 0)
+    assert [(r.release_ns, r.payload) for r in s.due(2 * NS)] == [(NS // 10, "new"), (NS, "old")]
+
+
+def test_error_stats():
+    s = Scheduler([link({"kind": "constant", "value": 0.0})])
+    for k, err in enumerate([100, 200, 300, 400, 5000]):
+        s.note_release("obs/2/4", k * 10, k * 10 + err)
+    e = s.stats()["obs/2/4"]["error"]
+    assert e["count"] == 5 and e["max_ns"] == 5000 and e["min_ns"] == 100
+    assert e["p50_ns"] == 300 and e["p99_ns"] == 5000
+    assert e["mean_ns"] == pytest.approx(1200)
+    s.count_malformed("obs/2/4", "not_msgpack")
+    assert s.stats()["obs/2/4"]["malformed_by_reason"] == {"not_msgpack": 1}
+
+
+def test_paper_run_in_virtual_time():
+    """The paper's 400 s at 100 Hz on its ten links (400k messages), in virtual time.
+
+    Links overtake exactly where ``|d tau / dt| = amp * omega > 1``: 2 -> 4 (8) and
+    2 <-> 3 (1.5); the others (at most 0.8) keep their order.  The speed of this
+    loop is measured by ``bench/bench_netem.py --scheduler-only``, not here.
+    """
+    data = tomllib.loads((REPO / "deploy/scenarios/paper_a.toml").read_text())
+    links = parse_links(data["links"], base_dir=None, seed=data["seed"])
+    s = Scheduler(links, rate_hz=100.0)
+    names = [l.name for l in links]
+    step = 10_000_000
+    late = 0
+    for k in range(40000):
+        now = k * step
+        for nm in names:
+            s.offer(nm, None, now, now)
+        for r in s.due(now):
+            late = max(late, now - r.release_ns)
+    s.due(10**15)
+    st = s.stats()
+    assert s.totals()["in"] == s.totals()["out"] == 400000
+    assert late < step
+    overtaking = {n for n, d in st.items() if d["reordered"] > 0}
+    assert overtaking == {"obs/2/4", "obs/2/3", "obs/3/2"}
+    assert max(d["queue_limit"] for d in st.values()) == 2200
+    assert all(d["dropped_overflow"] == 0 for d in st.values())
