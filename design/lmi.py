@@ -1,0 +1,554 @@
+"""The LMIs of Lemma ``chap_7_theorem`` (Algorithm 1) and Algorithm 2, their solution
+and their certification.
+
+Conventions
+-----------
+Variables (all ``n x n`` unless stated): ``Pbar, Qbar, Rbar, Sbar`` symmetric,
+``S12, M`` general, ``Y`` (``p x n``), the scalar ``gamma`` and, for Algorithm 2,
+the scalar ``mu``.  ``e = exp(-2 delta tau_bar)``.  ``Phi_2`` is the ``5n x 5n``
+matrix of (lmi_phi5), ``Phi_2' = [[Rbar, S12], [S12^T, Rbar]]`` (chap_7_lmi_S12),
+``Phi_3 = [[4 delta chi, gamma, mu], [gamma, 1, 0], [mu, 0, 1]]`` (lmi_add) and
+``Phi_4 = [[Pbar, M^T], [M, mu I]]`` (barP).  The gain is ``K = Y M^{-1}`` and the
+Lyapunov matrix ``P = M^{-T} Pbar M^{-1}``.
+
+Normalisation
+-------------
+``Phi_2`` is linear in the variables except for its constant ``I_n, epsilon I_n``
+blocks, so the map ``(vars, gamma) -> (a vars, gamma / a)`` (``a > 0``) is the
+congruence ``D Phi_2 D`` with ``D = diag(sqrt(a) I_4n, I_n / sqrt(a))``: it keeps
+feasibility, ``K``, and the bound ``gamma / (2 delta lambda_min(P))``.  Algorithm 1
+therefore fixes ``gamma = 1`` without loss of generality, which fixes the scale of
+the problem: with ``gamma = 1``, ``max eig(Phi_2) >= -1`` (interlacing with the
+``-gamma I`` block), so the margins below are relative to that unit block.
+In Algorithm 2 the scale is fixed by ``Phi_3`` (``gamma, mu <= 2 sqrt(delta chi)``)
+and ``gamma`` stays a variable.  (The same scaling shows that Algorithm 2 is
+Algorithm 1 plus the constraint ``gamma / (2 delta lambda_min(P)) <= chi``: it can
+only shrink the feasible set.)
+
+Strict inequalities
+-------------------
+Solved as ``Phi_2 <= -margin I``, ``Pbar, Qbar, Rbar, Sbar >= margin I``,
+``Phi_2' >= cert_margin I`` (``margin = 1e-3``, ``cert_margin = 1e-4`` by
+default).  A result is **certified** only if the solver reports ``optimal`` (not
+``optimal_inaccurate``) and, re-evaluated in numpy from the returned matrices,
+``max eig(Phi_2) <= -cert_margin``, ``min eig(Pbar, Rbar, Sbar) >= cert_margin``,
+``min eig(Qbar) >= 0``, ``min eig(Phi_2') >= 0``, ``M`` is well conditioned and
+``A + B K`` is Hurwitz (implied by the LMIs; checked as a consistency test).
+
+Best effort
+-----------
+Where the LMIs are not strictly feasible, ``best_effort=True`` minimises ``t``
+subject to ``Phi_2 <= t I`` and the other constraints, with every variable bounded
+by ``radius`` (``Pbar..Sbar <= radius I``, ``||M||_2, ||S12||_2, ||Y||_2 <= radius``).
+The gain comes back ``UNCERTIFIED`` with ``t`` unless it passes the certification
+above anyway.
+
+cvxpy is imported lazily (it costs about 1.5 s): importing this module is cheap.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+import warnings
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from design.exceptions import InfeasibleError, SolverError
+
+__all__ = [
+    "LmiParams", "SolverOptions", "LmiVariables", "Certificate", "LmiResult",
+    "phi2_matrix", "phi2p_matrix", "certify", "solve_lmi", "CERTIFIED", "UNCERTIFIED",
+]
+
+CERTIFIED = "CERTIFIED"
+UNCERTIFIED = "UNCERTIFIED"
+
+#: ``cond(M)`` above this makes ``K = Y M^-1`` and ``P`` meaningless.
+M_COND_MAX = 1e10
+
+
+@dataclass(frozen=True)
+class LmiParams:
+    """Parameters of the LMIs.
+
+    Attributes
+    ----------
+    tau_bar : float
+        Upper bound of the input delay (>= 0).
+    tau_hat : float
+        Upper bound of its derivative (>= 0); ``Qbar = 0`` when ``tau_hat >= 1``.
+    delta : float
+        Decay rate (> 0).
+    varepsilon : float
+        Descriptor scalar, ``P3 = varepsilon P2``.
+    algorithm : int
+        1 or 2.
+    chi : float, optional
+        Algorithm 2's bound on ``gamma / (2 delta lambda_min(P))`` (required for 2).
+    """
+
+    tau_bar: float
+    tau_hat: float
+    delta: float
+    varepsilon: float
+    algorithm: int = 1
+    chi: float | None = None
+
+    def __post_init__(self) -> None:
+        if not (math.isfinite(self.tau_bar) and self.tau_bar >= 0):
+            raise ValueError(f"tau_bar must be finite and >= 0, got {self.tau_bar}")
+        if not (math.isfinite(self.tau_hat) and self.tau_hat >= 0):
+            raise ValueError(f"tau_hat must be finite and >= 0, got {self.tau_hat}")
+        if not (math.isfinite(self.delta) and self.delta > 0):
+            raise ValueError(f"delta must be > 0, got {self.delta}")
+        if not (math.isfinite(self.varepsilon) and self.varepsilon > 0):
+            raise ValueError(f"varepsilon must be > 0, got {self.varepsilon}")
+        if self.algorithm not in (1, 2):
+            raise ValueError(f"algorithm must be 1 or 2, got {self.algorithm}")
+        if self.algorithm == 2 and not (self.chi is not None and self.chi > 0):
+            raise ValueError("algorithm 2 needs chi > 0")
+
+    @property
+    def q_zero(self) -> bool:
+        return self.tau_hat >= 1.0
+
+
+@dataclass(frozen=True)
+class SolverOptions:
+    """How to solve and certify.
+
+    Attributes
+    ----------
+    solver : str
+        ``"CLARABEL"`` (interior point, default) or ``"SCS"``.
+    fallback : str or None
+        Tried when the first solver errors or returns an inaccurate status.
+    margin : float
+        Margin of the strict inequalities in the solve.
+    cert_margin : float
+        Margin required by the certificate (re-evaluated in numpy).
+    best_effort : bool
+        Minimise ``t`` with ``Phi_2 <= t I`` instead of requiring ``t <= -margin``.
+    radius : float
+        Bound on every variable in best-effort mode.
+    """
+
+    solver: str = "CLARABEL"
+    fallback: str | None = "SCS"
+    margin: float = 1e-3
+    cert_margin: float = 1e-4
+    best_effort: bool = False
+    radius: float = 1e3
+
+    def __post_init__(self) -> None:
+        for s in (self.solver, self.fallback):
+            if s is not None and s not in ("CLARABEL", "SCS"):
+                raise ValueError(f"solver must be CLARABEL or SCS, got {s!r}")
+        if not (0 < self.cert_margin <= self.margin):
+            raise ValueError("need 0 < cert_margin <= margin")
+
+
+@dataclass(frozen=True)
+class LmiVariables:
+    """The numerical values of the LMI variables."""
+
+    Pbar: np.ndarray
+    Qbar: np.ndarray
+    Rbar: np.ndarray
+    Sbar: np.ndarray
+    S12: np.ndarray
+    M: np.ndarray
+    Y: np.ndarray
+    gamma: float
+    mu: float | None = None
+
+
+@dataclass(frozen=True)
+class Certificate:
+    """The numbers behind a gain's status.
+
+    Attributes
+    ----------
+    status : str
+        ``CERTIFIED`` or ``UNCERTIFIED``.
+    reasons : tuple of str
+        Why it is not certified (empty when certified).
+    solver, solver_status : str
+    gamma, mu : float
+    lambda_min_P : float
+        ``lambda_min(M^-T Pbar M^-1)``.
+    bound : float
+        ``gamma / (2 delta lambda_min(P))`` (the ISS gain of eq. chap_7_error2).
+    max_eig_phi2 : float
+    min_eig_phi2p : float
+    min_eig_pos : float
+        ``min eig`` over ``Pbar, Rbar, Sbar``.
+    min_eig_q : float
+    cond_M : float
+    closed_loop_max_re : float
+        ``max Re eig(A + B K)`` (zero delay).
+    t : float or None
+        Best-effort objective (``Phi_2 <= t I``).
+    cert_margin : float
+    """
+
+    status: str
+    reasons: tuple[str, ...]
+    solver: str
+    solver_status: str
+    gamma: float
+    mu: float | None
+    lambda_min_P: float
+    bound: float
+    max_eig_phi2: float
+    min_eig_phi2p: float
+    min_eig_pos: float
+    min_eig_q: float
+    cond_M: float
+    closed_loop_max_re: float
+    t: float | None
+    cert_margin: float
+
+    @property
+    def certified(self) -> bool:
+        return self.status == CERTIFIED
+
+    def as_dict(self) -> dict:
+        return {
+            "status": self.status, "reasons": list(self.reasons), "solver": self.solver,
+            "solver_status": self.solver_status, "gamma": self.gamma, "mu": self.mu,
+            "lambda_min_P": self.lambda_min_P, "bound": self.bound,
+            "max_eig_phi2": self.max_eig_phi2, "min_eig_phi2p": self.min_eig_phi2p,
+            "min_eig_pos": self.min_eig_pos, "min_eig_q": self.min_eig_q,
+            "cond_M": self.cond_M, "closed_loop_max_re": self.closed_loop_max_re,
+            "t": self.t, "cert_margin": self.cert_margin,
+        }
+
+
+@dataclass(frozen=True)
+class LmiResult:
+    """A solved LMI: the gain, the variables and the certificate."""
+
+    K: np.ndarray
+    variables: LmiVariables
+    certificate: Certificate
+    params: LmiParams
+    solve_time: float
+    mode: str = "feasibility"
+    warnings: tuple[str, ...] = field(default=())
+
+
+# ---------------------------------------------------------------------------
+# numpy evaluation (independent of the cvxpy model)
+
+def phi2_matrix(A: np.ndarray, B: np.ndarray, v: LmiVariables, prm: LmiParams) -> np.ndarray:
+    """``Phi_2`` of (lmi_phi5), evaluated in numpy (symmetrised)."""
+    n = A.shape[0]
+    e = math.exp(-2 * prm.delta * prm.tau_bar)
+    ve, tb, th, d = prm.varepsilon, prm.tau_bar, prm.tau_hat, prm.delta
+    P, Q, R, S, S12, M, Y = v.Pbar, v.Qbar, v.Rbar, v.Sbar, v.S12, v.M, v.Y
+    I, Z = np.eye(n), np.zeros((n, n))
+    BY = B @ Y
+    p11 = 2 * d * P + S + Q - e * R + A @ M + M.T @ A.T
+    p12 = P - M + ve * M.T @ A.T
+    p14 = BY + e * (R - S12)
+    p22 = tb ** 2 * R - ve * M.T - ve * M
+    p33 = -e * (S + R)
+    p34 = e * (R - S12.T)
+    p44 = -(1 - th) * e * Q + e * (-2 * R + S12 + S12.T) if not prm.q_zero else \
+        e * (-2 * R + S12 + S12.T)
+    Phi = np.block([
+        [p11, p12, e * S12, p14, I],
+        [p12.T, p22, Z, ve * BY, ve * I],
+        [e * S12.T, Z, p33, p34, Z],
+        [p14.T, ve * BY.T, p34.T, p44, Z],
+        [I, ve * I, Z, Z, -v.gamma * I],
+    ])
+    return 0.5 * (Phi + Phi.T)
+
+
+def phi2p_matrix(v: LmiVariables) -> np.ndarray:
+    """``Phi_2' = [[Rbar, S12], [S12^T, Rbar]]`` (chap_7_lmi_S12)."""
+    M = np.block([[v.Rbar, v.S12], [v.S12.T, v.Rbar]])
+    return 0.5 * (M + M.T)
+
+
+def _min_eig(X: np.ndarray) -> float:
+    if X.size == 0:
+        return float("inf")
+    return float(np.linalg.eigvalsh(0.5 * (X + X.T))[0])
+
+
+def certify(A: np.ndarray, B: np.ndarray, v: LmiVariables, prm: LmiParams, *,
+            solver: str, solver_status: str, t: float | None = None,
+            cert_margin: float = 1e-4) -> tuple[np.ndarray, Certificate]:
+    """Re-evaluate the LMIs in numpy and decide the status.
+
+    Returns
+    -------
+    K : ndarray
+        ``Y M^-1``.
+    Certificate
+    """
+    reasons: list[str] = []
+    if solver_status != "optimal":
+        reasons.append(f"solver status {solver_status}")
+    try:
+        cond_M = float(np.linalg.cond(v.M))
+    except np.linalg.LinAlgError:
+        cond_M = float("inf")
+    if not np.isfinite(cond_M) or cond_M > M_COND_MAX:
+        reasons.append(f"M ill-conditioned (cond {cond_M:.3g})")
+        Minv = np.linalg.pinv(v.M)
+    else:
+        Minv = np.linalg.inv(v.M)
+    K = v.Y @ Minv
+    P = Minv.T @ v.Pbar @ Minv
+    lam_P = _min_eig(P)
+    phi2 = phi2_matrix(A, B, v, prm)
+    max_phi2 = float(np.linalg.eigvalsh(phi2)[-1])
+    min_phi2p = _min_eig(phi2p_matrix(v))
+    min_pos = min(_min_eig(v.Pbar), _min_eig(v.Rbar), _min_eig(v.Sbar))
+    min_q = _min_eig(v.Qbar) if not prm.q_zero else 0.0
+    cl = float(np.max(np.linalg.eigvals(A + B @ K).real))
+    bound = v.gamma / (2 * prm.delta * lam_P) if lam_P > 0 else float("inf")
+    if max_phi2 > -cert_margin:
+        reasons.append(f"max eig(Phi_2) = {max_phi2:.3g} > -{cert_margin:g}")
+    if min_phi2p < 0:
+        reasons.append(f"min eig(Phi_2') = {min_phi2p:.3g} < 0")
+    if min_pos < cert_margin:
+        reasons.append(f"min eig(Pbar, Rbar, Sbar) = {min_pos:.3g} < {cert_margin:g}")
+    if min_q < 0:
+        reasons.append(f"min eig(Qbar) = {min_q:.3g} < 0")
+    if not lam_P > 0:
+        reasons.append(f"lambda_min(P) = {lam_P:.3g} <= 0")
+    if not cl < 0:
+        reasons.append(f"A + B K not Hurwitz at zero delay (max Re {cl:.3g})")
+    cert = Certificate(
+        status=CERTIFIED if not reasons else UNCERTIFIED, reasons=tuple(reasons),
+        solver=solver, solver_status=solver_status, gamma=float(v.gamma),
+        mu=None if v.mu is None else float(v.mu), lambda_min_P=lam_P, bound=float(bound),
+        max_eig_phi2=max_phi2, min_eig_phi2p=min_phi2p, min_eig_pos=min_pos, min_eig_q=min_q,
+        cond_M=cond_M, closed_loop_max_re=cl, t=None if t is None else float(t),
+        cert_margin=cert_margin)
+    return K, cert
+
+
+# ---------------------------------------------------------------------------
+# cvxpy model (DPP: tau_bar, tau_hat, delta, varepsilon, chi are parameters, so
+# a bisection re-solves without re-compiling)
+
+class _Model:
+    def __init__(self, A: np.ndarray, B: np.ndarray, algorithm: int, best_effort: bool,
+                 q_zero: bool, margin: float, cert_margin: float, radius: float) -> None:
+        import cvxpy as cp
+
+        self.cp = cp
+        n, p = B.shape
+        self.n, self.p = n, p
+        self.algorithm, self.best_effort, self.q_zero = algorithm, best_effort, q_zero
+        sym = lambda name: cp.Variable((n, n), symmetric=True, name=name)  # noqa: E731
+        self.P, self.R, self.S = sym("Pbar"), sym("Rbar"), sym("Sbar")
+        self.Q = None if q_zero else sym("Qbar")
+        self.S12 = cp.Variable((n, n), name="S12")
+        self.M = cp.Variable((n, n), name="M")
+        self.Y = cp.Variable((p, n), name="Y")
+        self.e = cp.Parameter(nonneg=True, name="e")          # exp(-2 delta tau_bar)
+        self.tb2 = cp.Parameter(nonneg=True, name="tb2")      # tau_bar^2
+        self.eq = cp.Parameter(nonneg=True, name="eq")        # (1 - tau_hat) e
+        self.ve = cp.Parameter(name="ve")                     # varepsilon
+        self.d2 = cp.Parameter(nonneg=True, name="d2")        # 2 delta
+        I, Z = np.eye(n), np.zeros((n, n))
+        if algorithm == 1:
+            self.gamma = None
+            g_block = -I
+        else:
+            self.gamma = cp.Variable(name="gamma")
+            self.mu = cp.Variable(name="mu")
+            self.c4 = cp.Parameter(nonneg=True, name="c4")    # 4 delta chi
+            g_block = -self.gamma * I
+        P, R, S, S12, M, Y = self.P, self.R, self.S, self.S12, self.M, self.Y
+        e, ve = self.e, self.ve
+        BY = B @ Y
+        p11 = self.d2 * P + S - e * R + A @ M + M.T @ A.T
+        p44 = e * (-2 * R + S12 + S12.T)
+        if self.Q is not None:
+            p11 = p11 + self.Q
+            p44 = p44 - self.eq * self.Q
+        p12 = P - M + ve * (M.T @ A.T)
+        p14 = BY + e * (R - S12)
+        p22 = self.tb2 * R - ve * M.T - ve * M
+        p33 = -e * (S + R)
+        p34 = e * (R - S12.T)
+        Phi = cp.bmat([
+            [p11, p12, e * S12, p14, I],
+            [p12.T, p22, Z, ve * BY, ve * I],
+            [e * S12.T, Z, p33, p34, Z],
+            [p14.T, ve * BY.T, p34.T, p44, Z],
+            [I, ve * I, Z, Z, g_block],
+        ])
+        Phi = 0.5 * (Phi + Phi.T)
+        Phip = cp.bmat([[R, S12], [S12.T, R]])
+        Phip = 0.5 * (Phip + Phip.T)
+        In5 = np.eye(5 * n)
+        cons = [Phip >> cert_margin * np.eye(2 * n), P >> margin * I, R >> margin * I,
+                S >> margin * I]
+        if self.Q is not None:
+            cons.append(self.Q >> margin * I)
+        if algorithm == 2:
+            phi3 = cp.bmat([[cp.reshape(self.c4, (1, 1)), cp.reshape(self.gamma, (1, 1)),
+                             cp.reshape(self.mu, (1, 1))],
+                            [cp.reshape(self.gamma, (1, 1)), np.ones((1, 1)), np.zeros((1, 1))],
+                            [cp.reshape(self.mu, (1, 1)), np.zeros((1, 1)), np.ones((1, 1))]])
+            phi4 = cp.bmat([[P, M.T], [M, self.mu * I]])
+            cons += [0.5 * (phi3 + phi3.T) >> 0, 0.5 * (phi4 + phi4.T) >> 0,
+                     self.gamma >= margin, self.mu >= margin]
+        if best_effort:
+            self.t = cp.Variable(name="t")
+            cons.append(Phi << self.t * In5)
+            for X in (P, R, S) + ((self.Q,) if self.Q is not None else ()):
+                cons.append(X << radius * I)
+            for X in (M, S12, Y):
+                cons.append(cp.sigma_max(X) <= radius)
+            objective = cp.Minimize(self.t)
+        else:
+            self.t = None
+            cons.append(Phi << -margin * In5)
+            objective = cp.Minimize(0)
+        self.problem = cp.Problem(objective, cons)
+
+    def set(self, prm: LmiParams) -> None:
+        e = math.exp(-2 * prm.delta * prm.tau_bar)
+        self.e.value = e
+        self.tb2.value = prm.tau_bar ** 2
+        self.eq.value = max(0.0, (1 - prm.tau_hat)) * e
+        self.ve.value = prm.varepsilon
+        self.d2.value = 2 * prm.delta
+        if self.algorithm == 2:
+            self.c4.value = 4 * prm.delta * float(prm.chi)
+
+    def values(self) -> LmiVariables:
+        n = self.n
+        f = lambda X: np.asarray(X.value, float)  # noqa: E731
+        Q = f(self.Q) if self.Q is not None else np.zeros((n, n))
+        if self.algorithm == 1:
+            gamma, mu = 1.0, None
+        else:
+            gamma, mu = float(self.gamma.value), float(self.mu.value)
+        return LmiVariables(Pbar=f(self.P), Qbar=Q, Rbar=f(self.R), Sbar=f(self.S),
+                            S12=f(self.S12), M=f(self.M), Y=f(self.Y), gamma=gamma, mu=mu)
+
+
+_MODELS: dict[tuple, _Model] = {}
+_MODELS_MAX = 64
+
+
+def _model(A, B, prm: LmiParams, opt: SolverOptions) -> _Model:
+    key = (A.shape, B.shape, A.tobytes(), B.tobytes(), prm.algorithm, opt.best_effort,
+           prm.q_zero, opt.margin, opt.cert_margin, opt.radius)
+    m = _MODELS.get(key)
+    if m is None:
+        if len(_MODELS) >= _MODELS_MAX:
+            _MODELS.pop(next(iter(_MODELS)))
+        m = _Model(A, B, prm.algorithm, opt.best_effort, prm.q_zero, opt.margin,
+                   opt.cert_margin, opt.radius)
+        _MODELS[key] = m
+    return m
+
+
+_SOLVER_KW = {
+    "CLARABEL": {},
+    "SCS": {"eps_abs": 1e-9, "eps_rel": 1e-9, "max_iters": 200000},
+}
+
+
+def _run(model: _Model, solver: str) -> tuple[str, list[str]]:
+    """Solve; return (status, warnings).  Solver exceptions become status 'solver_error'."""
+    cp = model.cp
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        try:
+            model.problem.solve(solver=solver, **_SOLVER_KW[solver])
+            status = str(model.problem.status)
+        except cp.error.SolverError as exc:
+            status = f"solver_error ({str(exc).splitlines()[0] if str(exc) else 'no detail'})"
+    return status, [str(w.message).splitlines()[0] for w in caught]
+
+
+def solve_lmi(A: np.ndarray, B: np.ndarray, prm: LmiParams,
+              opt: SolverOptions | None = None) -> LmiResult:
+    """Solve Algorithm 1 or 2 for one plant ``(A, B)`` and certify the result.
+
+    Parameters
+    ----------
+    A, B : ndarray
+        ``n x n`` and ``n x p``.
+    prm : LmiParams
+    opt : SolverOptions, optional
+
+    Returns
+    -------
+    LmiResult
+        With ``certificate.status`` ``CERTIFIED``; or, only in best-effort mode,
+        possibly ``UNCERTIFIED`` (with ``certificate.t``).
+
+    Raises
+    ------
+    InfeasibleError
+        The solver proves infeasibility, or (feasibility mode) returns no point that
+        passes the certificate; ``.status`` is the solver status.
+    SolverError
+        No usable answer from any solver (errors, unbounded).
+    """
+    opt = opt or SolverOptions()
+    A = np.atleast_2d(np.asarray(A, float))
+    B = np.atleast_2d(np.asarray(B, float))
+    if B.shape[0] != A.shape[0] or A.shape[0] != A.shape[1]:
+        raise ValueError(f"incompatible shapes A{A.shape} B{B.shape}")
+    t0 = time.perf_counter()
+    model = _model(A, B, prm, opt)
+    model.set(prm)
+    solvers = [opt.solver] + ([opt.fallback] if opt.fallback and opt.fallback != opt.solver
+                              else [])
+    tried: list[str] = []
+    notes: list[str] = []
+    accepted: tuple[str, str] | None = None
+    for s in solvers:
+        status, w = _run(model, s)
+        notes += w
+        tried.append(f"{s}: {status}")
+        if status == "optimal":
+            accepted = (s, status)
+            break
+        if status in ("infeasible", "infeasible_inaccurate"):
+            raise InfeasibleError(
+                f"LMIs infeasible at tau_bar = {prm.tau_bar:g} (algorithm {prm.algorithm}; "
+                f"{s} reports {status})", status)
+        if status == "optimal_inaccurate" and opt.best_effort and accepted is None:
+            accepted = (s, status)
+    if accepted is None:
+        if any("optimal_inaccurate" in t for t in tried):
+            raise InfeasibleError(
+                f"LMIs not certifiable at tau_bar = {prm.tau_bar:g} (algorithm "
+                f"{prm.algorithm}; {'; '.join(tried)})", "optimal_inaccurate")
+        raise SolverError(f"no usable solution at tau_bar = {prm.tau_bar:g} "
+                          f"({'; '.join(tried)})")
+    if accepted[0] != solvers[-1] or model.problem.status != accepted[1]:
+        # The last solve was a failed fallback; re-solve with the accepted solver.
+        status, w = _run(model, accepted[0])
+        if status != accepted[1]:
+            raise SolverError(f"solver {accepted[0]} not reproducible ({status})")
+    v = model.values()
+    t = float(model.t.value) if model.t is not None else None
+    K, cert = certify(A, B, v, prm, solver=accepted[0], solver_status=accepted[1], t=t,
+                      cert_margin=opt.cert_margin)
+    dt = time.perf_counter() - t0
+    if not cert.certified and not opt.best_effort:
+        raise InfeasibleError(
+            f"LMI solution at tau_bar = {prm.tau_bar:g} fails the certificate: "
+            f"{'; '.join(cert.reasons)}", accepted[1])
+    return LmiResult(K=K, variables=v, certificate=cert, params=prm, solve_time=dt,
+                     mode="best_effort" if opt.best_effort else "feasibility",
+                     warnings=tuple(notes))
