@@ -1,0 +1,95 @@
+"""The run's Zenoh router, started from Python (Zenoh's router mode; nothing downloaded).
+
+Every other process of a run is a Zenoh *client* of this router
+(``--connect tcp/127.0.0.1:7447``).  Multicast scouting is off, so the router
+only talks on the endpoints it is given; the default listens on loopback
+only.  For several hosts, give it a routable address
+(``--listen tcp/192.0.2.10:7447``) or run one router per site and point them at
+each other with ``--connect`` (see docs/deploy.md).
+"""
+
+from __future__ import annotations
+
+import signal
+import sys
+import threading
+from typing import Sequence
+
+from netem.errors import ConfigError
+
+DEFAULT_LISTEN = ("tcp/127.0.0.1:7447",)
+
+
+def parse_endpoint(ep: str) -> str:
+    """Validate a Zenoh TCP/UDP endpoint ``proto/host:port``; return it unchanged.
+
+    Raises
+    ------
+    ConfigError
+        With a one-line message naming the endpoint.
+    """
+    proto, sep, addr = ep.partition("/")
+    if not sep or proto not in ("tcp", "udp", "tls", "quic"):
+        raise ConfigError(f"endpoint {ep!r}: expected proto/host:port, e.g. tcp/127.0.0.1:7447")
+    host, sep, port = addr.rpartition(":")
+    if not sep or not host:
+        raise ConfigError(f"endpoint {ep!r}: missing host:port")
+    try:
+        p = int(port)
+    except ValueError:
+        raise ConfigError(f"endpoint {ep!r}: port {port!r} is not an integer") from None
+    if not 0 < p < 65536:
+        raise ConfigError(f"endpoint {ep!r}: port {p} out of range 1..65535")
+    return ep
+
+
+def main(
+    listen: Sequence[str] = DEFAULT_LISTEN,
+    connect: Sequence[str] = (),
+    stop: threading.Event | None = None,
+) -> int:
+    """Run a Zenoh router until SIGINT/SIGTERM (or until ``stop`` is set).
+
+    Parameters
+    ----------
+    listen : sequence of str
+        Endpoints to listen on (default loopback only).
+    connect : sequence of str
+        Other routers to connect to (one router per site, docs/deploy.md).
+    stop : threading.Event, optional
+        Set it to stop the router (tests); signals set it too.
+
+    Returns
+    -------
+    int
+        Exit code: 0 after a clean stop.
+    """
+    listen = [parse_endpoint(e) for e in listen]
+    connect = [parse_endpoint(e) for e in connect]
+    stop = stop or threading.Event()
+    if threading.current_thread() is threading.main_thread():
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            signal.signal(sig, lambda *_: stop.set())
+
+    import zenoh
+
+    from netem.bus import zenoh_config
+
+    conf = zenoh_config("router", connect=connect, listen=listen)
+    try:
+        session = zenoh.open(conf)
+    except Exception as e:  # zenoh raises ZError: the address is taken or invalid
+        raise ConfigError(f"--listen {','.join(listen)}: cannot open the router: {e}") from None
+    try:
+        print(f"router: zid {session.info.zid()} listening on {', '.join(listen)}"
+              + (f", connected to {', '.join(connect)}" if connect else ""), flush=True)
+        while not stop.wait(0.5):
+            pass
+    finally:
+        session.close()
+    print("router: stopped", flush=True)
+    return 0
+
+
+if __name__ == "__main__":  # pragma: no cover - ``agentd router`` is the entry point
+    sys.exit(main())

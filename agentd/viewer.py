@@ -1,0 +1,377 @@
+"""The run's Rerun sink and the blueprint that lays the recording out.
+
+``agentd viewer SCENARIO --mode native|web|none --recording-id ID --save FILE``
+starts the one gRPC server every process of the run logs into
+(``rr.connect_grpc("rerun+http://127.0.0.1:9876/proxy")``), records everything
+that reaches it into ``FILE`` (in every mode), sends the blueprint, and
+
+- ``web``: serves the Rerun web viewer over HTTP and prints its URL;
+- ``native``: spawns the desktop viewer when a display exists (else it says so
+  and records only);
+- ``none``: records only; open the file later with ``rerun FILE``.
+
+Everything listens on ``--host`` (default 127.0.0.1) only.  The servers are
+the ``rerun`` binary shipped with rerun-sdk (``--serve-grpc --bind HOST
+--save FILE`` and ``--serve-web --bind HOST``): the SDK's own
+``rr.serve_grpc`` binds every interface and cannot record what other
+processes send, so it is not used.
+
+Entity paths (timeline ``scenario_time``, seconds)::
+
+    agent/<i>/output/<k>  agent/<i>/state/<k>  agent/<i>/observer/<k>
+    agent/<i>/input/<k>   agent/<i>/link_age/<src>  agent/<i>/tick_lateness_ms
+    monitor/tracking_error/<i>/<k>  monitor/tracking_norm/<i>  monitor/observer_error/<i>
+    netem/link/<kind>_<src>_<dst>/target_delay | achieved_delay | <counter>
+    run/info                       (this module: a text summary of the run)
+"""
+
+from __future__ import annotations
+
+import os
+import shutil
+import signal
+import socket
+import subprocess
+import sys
+import threading
+import time
+import urllib.parse
+from dataclasses import dataclass
+from pathlib import Path
+from typing import TYPE_CHECKING, Sequence
+
+from netem.errors import ConfigError
+
+if TYPE_CHECKING:  # pragma: no cover
+    from design.scenario import Scenario
+
+MODES = ("native", "web", "none")
+APPLICATION_ID = "mas"
+TIMELINE = "scenario_time"
+
+
+# --------------------------------------------------------------------------
+# Entity paths
+
+
+def link_entity(kind: str, src: int, dst: int) -> str:
+    """``netem/link/obs_2_4``: where netem logs link ``kind`` ``src -> dst``."""
+    return f"netem/link/{kind}_{src}_{dst}"
+
+
+def agent_ids(scenario: "Scenario") -> tuple[int, ...]:
+    return (0, *scenario.ids)
+
+
+# --------------------------------------------------------------------------
+# Blueprint
+
+
+def blueprint(scenario: "Scenario"):
+    """The run's layout, built from the scenario (agents, outputs and links).
+
+    Tabs: *Consensus* (every agent's output, one plot per output component,
+    then the tracking and observer error norms), *Errors* (per follower:
+    tracking error per component, observer error), *Delays* (per link:
+    netem's target and achieved delay and the receiver's measured age),
+    *Network* (netem's counters per link, tick lateness per agent), *Agents*
+    (per follower: input and state) and *Run* (the run's parameters).
+    """
+    import rerun.blueprint as rrb
+
+    ids = agent_ids(scenario)
+    fids = scenario.ids
+    q = scenario.leader.C.shape[0]
+
+    outputs = [
+        rrb.TimeSeriesView(
+            name=f"output y[{k}]: leader (0) and followers",
+            origin="/",
+            contents=[f"agent/{i}/output/{k}" for i in ids],
+        )
+        for k in range(q)
+    ]
+    norms = rrb.Horizontal(
+        rrb.TimeSeriesView(name="tracking error |y_i - y_0|", origin="/",
+                           contents="monitor/tracking_norm/**"),
+        rrb.TimeSeriesView(name="observer error |xi_i - x_0|", origin="/",
+                           contents="monitor/observer_error/**"),
+    )
+    consensus = rrb.Vertical(rrb.Horizontal(*outputs), norms, row_shares=[3, 2],
+                             name="Consensus")
+
+    err_views = [
+        rrb.TimeSeriesView(name=f"agent {i}: tracking error y_i - y_0", origin="/",
+                           contents=f"monitor/tracking_error/{i}/**")
+        for i in fids
+    ] + [
+        rrb.TimeSeriesView(name=f"agent {i}: observer error |xi_i - x_0|", origin="/",
+                           contents=f"monitor/observer_error/{i}")
+        for i in fids
+    ]
+    errors = rrb.Grid(*err_views, grid_columns=max(1, len(fids)), name="Errors")
+
+    delay_views = []
+    counter_views = []
+    for lk in scenario.links:
+        ent = link_entity(lk.kind, lk.src, lk.dst)
+        delay_views.append(rrb.TimeSeriesView(
+            name=f"{lk.kind} {lk.src}->{lk.dst}: target vs measured delay",
+            origin="/",
+            contents=[f"{ent}/target_delay", f"{ent}/achieved_delay",
+                      f"agent/{lk.dst}/link_age/{lk.src}"],
+        ))
+        counter_views.append(rrb.TimeSeriesView(
+            name=f"{lk.kind} {lk.src}->{lk.dst}: netem counters",
+            origin="/",
+            contents=[f"+ {ent}/**", f"- {ent}/target_delay", f"- {ent}/achieved_delay"],
+        ))
+    cols = 4 if len(delay_views) > 6 else 3
+    delays = rrb.Grid(*delay_views, grid_columns=cols, name="Delays")
+    lateness = rrb.TimeSeriesView(
+        name="tick lateness (ms, wall clock)", origin="/",
+        contents=[f"agent/{i}/tick_lateness_ms" for i in ids],
+    )
+    network = rrb.Vertical(rrb.Grid(*counter_views, grid_columns=cols), lateness,
+                           row_shares=[3, 1], name="Network")
+
+    agent_views = []
+    for i in fids:
+        agent_views.append(rrb.TimeSeriesView(name=f"agent {i}: input u_i", origin="/",
+                                              contents=f"agent/{i}/input/**"))
+        agent_views.append(rrb.TimeSeriesView(name=f"agent {i}: state x_i", origin="/",
+                                              contents=f"agent/{i}/state/**"))
+    agents = rrb.Grid(*agent_views, grid_columns=2, name="Agents")
+    run = rrb.TextDocumentView(origin="run/info", name="Run")
+
+    return rrb.Blueprint(
+        rrb.Tabs(consensus, errors, delays, network, agents, run, active_tab=0),
+        rrb.BlueprintPanel(state="collapsed"),
+        rrb.SelectionPanel(state="collapsed"),
+        rrb.TimePanel(state="collapsed"),
+        auto_views=False,
+    )
+
+
+# --------------------------------------------------------------------------
+# The sink
+
+
+@dataclass(frozen=True)
+class ViewerConfig:
+    """What ``agentd viewer`` starts.
+
+    Parameters
+    ----------
+    mode : str
+        ``native``, ``web`` or ``none``.
+    recording_id : str
+        The run's recording id (every process logs into it).
+    save : Path
+        The .rrd file that records everything the gRPC server receives.
+    host : str
+        Address every server binds (default loopback only).
+    grpc_port, web_port : int
+        Ports of the gRPC server (SDKs log into it) and of the web viewer.
+    run_info : str
+        Markdown logged static at ``run/info``.
+    """
+
+    mode: str
+    recording_id: str
+    save: Path
+    host: str = "127.0.0.1"
+    grpc_port: int = 9876
+    web_port: int = 9090
+    run_info: str = ""
+
+    def __post_init__(self) -> None:
+        if self.mode not in MODES:
+            raise ConfigError(f"--mode: expected one of {', '.join(MODES)}, got {self.mode!r}")
+        if not self.recording_id:
+            raise ConfigError("--recording-id: must not be empty")
+        for name, port in (("--grpc-port", self.grpc_port), ("--web-port", self.web_port)):
+            if not 0 < int(port) < 65536:
+                raise ConfigError(f"{name}: {port} out of range 1..65535")
+        try:
+            socket.inet_pton(socket.AF_INET6 if ":" in self.host else socket.AF_INET, self.host)
+        except OSError:
+            raise ConfigError(f"--host: {self.host!r} is not an IP address") from None
+
+    @property
+    def grpc_url(self) -> str:
+        h = f"[{self.host}]" if ":" in self.host else self.host
+        return f"rerun+http://{h}:{self.grpc_port}/proxy"
+
+    @property
+    def web_url(self) -> str:
+        h = f"[{self.host}]" if ":" in self.host else self.host
+        return f"http://{h}:{self.web_port}/?url={urllib.parse.quote(self.grpc_url, safe='')}"
+
+
+def rerun_binary() -> str:
+    """The ``rerun`` executable shipped with rerun-sdk (not the Python wrapper,
+    which would leave the real binary behind when it is killed)."""
+    try:
+        import rerun_cli
+
+        exe = Path(rerun_cli.__file__).parent / "rerun"
+        if exe.exists():
+            return str(exe)
+    except ImportError:
+        pass
+    found = shutil.which("rerun")
+    if found is None:
+        raise ConfigError("rerun: the rerun binary is not installed (pip install rerun-sdk)")
+    return found
+
+
+def rerun_env(exe: str, config_dir: Path) -> dict[str, str]:
+    """The environment of the rerun servers: analytics off (nothing leaves the host).
+
+    The rerun binary reads its analytics opt-out from
+    ``$XDG_CONFIG_HOME/rerun/analytics.json``; the run gets its own, written
+    by ``rerun analytics disable``, so the user's own configuration is left
+    as it is.
+    """
+    env = dict(os.environ, XDG_CONFIG_HOME=str(config_dir))
+    if not (config_dir / "rerun" / "analytics.json").exists():
+        config_dir.mkdir(parents=True, exist_ok=True)
+        subprocess.run([exe, "analytics", "disable"], env=env, stdin=subprocess.DEVNULL,
+                       stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, timeout=30,
+                       check=False)
+    return env
+
+
+def has_display() -> bool:
+    return sys.platform == "darwin" or bool(
+        os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY"))
+
+
+def port_open(host: str, port: int, timeout: float = 0.2) -> bool:
+    try:
+        with socket.create_connection((host, port), timeout=timeout):
+            return True
+    except OSError:
+        return False
+
+
+def _wait_port(host: str, port: int, proc: subprocess.Popen, what: str, timeout: float) -> None:
+    end = time.monotonic() + timeout
+    while time.monotonic() < end:
+        if proc.poll() is not None:
+            raise ConfigError(f"{what}: exited with code {proc.returncode} before listening "
+                              f"on {host}:{port} (port taken?)")
+        if port_open(host, port):
+            return
+        time.sleep(0.05)
+    raise ConfigError(f"{what}: not listening on {host}:{port} after {timeout:.0f} s")
+
+
+def _stop(proc: subprocess.Popen | None, sig: int = signal.SIGINT, timeout: float = 5.0) -> None:
+    if proc is None or proc.poll() is not None:
+        return
+    try:
+        proc.send_signal(sig)
+        proc.wait(timeout)
+    except subprocess.TimeoutExpired:
+        proc.kill()
+        proc.wait()
+    except ProcessLookupError:
+        pass
+
+
+def main(
+    scenario_path: str | Path,
+    config: ViewerConfig,
+    stop: threading.Event | None = None,
+    log=print,
+) -> int:
+    """Run the sink until SIGINT/SIGTERM (or ``stop``), or until a server dies.
+
+    Returns 0 after a clean stop, 1 when a server process died under it.
+    """
+    from design.scenario import load_scenario
+
+    scenario = load_scenario(scenario_path)
+    bp = blueprint(scenario)
+    stop = stop or threading.Event()
+    if threading.current_thread() is threading.main_thread():
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            signal.signal(sig, lambda *_: stop.set())
+
+    save = Path(config.save)
+    save.parent.mkdir(parents=True, exist_ok=True)
+    exe = rerun_binary()
+    env = rerun_env(exe, save.parent / ".rerun-config")
+    if port_open(config.host, config.grpc_port):
+        raise ConfigError(f"--grpc-port: {config.host}:{config.grpc_port} is already in use")
+    if config.mode == "web" and port_open(config.host, config.web_port):
+        raise ConfigError(f"--web-port: {config.host}:{config.web_port} is already in use")
+
+    procs: list[tuple[str, subprocess.Popen]] = []
+    rec = None
+    code = 0
+    try:
+        server = subprocess.Popen(
+            [exe, "--serve-grpc", "--bind", config.host, "--port", str(config.grpc_port),
+             "--save", str(save)],
+            stdin=subprocess.DEVNULL, env=env,
+        )
+        procs.append(("rerun gRPC server", server))
+        _wait_port(config.host, config.grpc_port, server, "rerun gRPC server", 20.0)
+        log(f"viewer: gRPC {config.grpc_url} recording to {save}", flush=True)
+
+        import rerun as rr
+
+        rec = rr.RecordingStream(APPLICATION_ID, recording_id=config.recording_id)
+        rec.connect_grpc(config.grpc_url, default_blueprint=bp)
+        rec.send_blueprint(bp, make_active=True, make_default=True)
+        if config.run_info:
+            rec.log("run/info", rr.TextDocument(config.run_info, media_type=rr.MediaType.MARKDOWN),
+                    static=True)
+        rec.flush()
+
+        if config.mode == "web":
+            web = subprocess.Popen(
+                [exe, "--serve-web", "--bind", config.host,
+                 "--web-viewer-port", str(config.web_port), config.grpc_url],
+                stdin=subprocess.DEVNULL, env=env,
+            )
+            procs.append(("rerun web viewer", web))
+            _wait_port(config.host, config.web_port, web, "rerun web viewer", 20.0)
+            log(f"viewer: web viewer at {config.web_url}", flush=True)
+        elif config.mode == "native":
+            if has_display():
+                native = subprocess.Popen([exe, "--bind", config.host, "--connect",
+                                           config.grpc_url], stdin=subprocess.DEVNULL,
+                                          env=env)
+                procs.append(("rerun native viewer", native))
+                log("viewer: native viewer started", flush=True)
+            else:
+                log("viewer: no display (DISPLAY/WAYLAND_DISPLAY unset): recording only; "
+                    f"open it later with `rerun {save}`", flush=True)
+        log("viewer: ready", flush=True)
+
+        while not stop.wait(0.25):
+            for name, p in procs:
+                if p.poll() is not None:
+                    if name == "rerun native viewer":  # the user closed the window
+                        procs.remove((name, p))
+                        log("viewer: native viewer closed; still recording", flush=True)
+                        break
+                    log(f"viewer: {name} exited with code {p.returncode}", flush=True)
+                    code = 1
+                    stop.set()
+                    break
+    finally:
+        if rec is not None:
+            try:
+                rec.flush()
+                rec.disconnect()
+            except Exception:  # the server may already be gone
+                pass
+        for _, p in reversed(procs):
+            _stop(p)
+    log(f"viewer: stopped; recording in {save}", flush=True)
+    return code

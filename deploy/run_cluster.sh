@@ -1,0 +1,440 @@
+#!/usr/bin/env bash
+# One command to a live run: router, netem, leader, followers, monitor and the Rerun sink.
+#
+#   deploy/run_cluster.sh [SCENARIO] [--time-scale S] [--duration T]
+#                         [--viewer native|web|none] [--run-dir DIR] [options]
+#
+# Default: deploy/scenarios/paper_a.toml, time scale 1, the scenario's duration (400 s),
+# viewer native where there is a display and none (record only) where there is not.
+# Every run writes into its run directory (default runs/<time>): logs/<process>.log,
+# recording.rrd (the whole Rerun recording, every mode), summary.json (the monitor's),
+# simulation/ (the offline prediction of the same scenario) and comparison.txt.
+# Run with --help for every option.
+set -euo pipefail
+
+here="$(cd "$(dirname "${BASH_SOURCE[0]}")" && pwd)"
+# shellcheck source=deploy/lib.sh
+. "$here/lib.sh"
+
+usage() {
+  cat <<'EOF'
+usage: deploy/run_cluster.sh [SCENARIO] [options]
+
+  SCENARIO              scenario file (default deploy/scenarios/paper_a.toml)
+  --time-scale S        scenario seconds per wall second, >= 1 (default 1)
+  --duration T          scenario seconds to run (default: the scenario's runtime.duration)
+  --viewer MODE         native | web | none (default native with a display, else none);
+                        every mode records RUN_DIR/recording.rrd
+  --run-dir DIR         where logs, recording and summaries go (default runs/<time>)
+  --gains FILE          gains file (default runs/gains/<scenario>.json; computed with
+                        `design gains` when missing or stale)
+  --listen ADDR         address the router, the Rerun gRPC server and the web viewer bind
+                        (default 127.0.0.1: nothing listens beyond loopback)
+  --router-port P       Zenoh router port (default 7447)
+  --grpc-port P         Rerun gRPC port (default 9876)
+  --web-port P          Rerun web viewer port (default 9090)
+  --connect EP          use this Zenoh router (e.g. tcp/10.0.0.5:7447) instead of starting one
+  --start-delay S       wall seconds from launch to the run's epoch (default 3)
+  --no-compare          skip the offline simulation and the comparison at the end
+  --keep-viewer         after the run, keep the viewer serving until Ctrl-C
+                        (default when the viewer is native or web and stdin is a terminal)
+  --netns-plan FILE     start every process in its network namespace (deploy/netns/up.sh)
+  -h, --help            this help
+EOF
+}
+
+scenario="$MAS_ROOT/deploy/scenarios/paper_a.toml"
+time_scale=1
+duration=""
+viewer=""
+run_dir=""
+gains=""
+listen=127.0.0.1
+router_port=7447
+grpc_port=9876
+web_port=9090
+connect=""
+start_delay=3
+compare=1
+keep_viewer=""
+netns_plan=""
+
+need_arg() { [ $# -ge 2 ] && [ -n "$2" ] || mas_die "$1: missing value"; }
+while [ $# -gt 0 ]; do
+  case "$1" in
+    -h | --help) usage; exit 0 ;;
+    --time-scale) need_arg "$@"; time_scale="$2"; shift 2 ;;
+    --duration) need_arg "$@"; duration="$2"; shift 2 ;;
+    --viewer) need_arg "$@"; viewer="$2"; shift 2 ;;
+    --run-dir) need_arg "$@"; run_dir="$2"; shift 2 ;;
+    --gains) need_arg "$@"; gains="$2"; shift 2 ;;
+    --listen) need_arg "$@"; listen="$2"; shift 2 ;;
+    --router-port) need_arg "$@"; router_port="$2"; shift 2 ;;
+    --grpc-port) need_arg "$@"; grpc_port="$2"; shift 2 ;;
+    --web-port) need_arg "$@"; web_port="$2"; shift 2 ;;
+    --connect) need_arg "$@"; connect="$2"; shift 2 ;;
+    --start-delay) need_arg "$@"; start_delay="$2"; shift 2 ;;
+    --no-compare) compare=0; shift ;;
+    --keep-viewer) keep_viewer=1; shift ;;
+    --netns-plan) need_arg "$@"; netns_plan="$2"; shift 2 ;;
+    --*) mas_die "$1: unknown option (see --help)" ;;
+    *)
+      [ "$scenario" = "$MAS_ROOT/deploy/scenarios/paper_a.toml" ] || mas_die "$1: only one SCENARIO"
+      scenario="$1"; shift ;;
+  esac
+done
+
+is_number() { awk -v x="$1" 'BEGIN { exit !(x == x + 0 && x ~ /^[0-9.eE+-]+$/) }'; }
+is_port() { [[ "$1" =~ ^[0-9]+$ ]] && [ "$1" -ge 1 ] && [ "$1" -le 65535 ]; }
+is_number "$time_scale" && awk -v s="$time_scale" 'BEGIN { exit !(s >= 1) }' \
+  || mas_die "--time-scale: expected a number >= 1, got '$time_scale'"
+[ -z "$duration" ] || { is_number "$duration" && awk -v d="$duration" 'BEGIN { exit !(d > 0) }'; } \
+  || mas_die "--duration: expected a positive number of scenario seconds, got '$duration'"
+is_number "$start_delay" && awk -v d="$start_delay" 'BEGIN { exit !(d >= 0.5) }' \
+  || mas_die "--start-delay: expected a number >= 0.5, got '$start_delay'"
+for p in router_port grpc_port web_port; do
+  is_port "${!p}" || mas_die "--${p//_/-}: expected a port 1..65535, got '${!p}'"
+done
+[[ "$listen" =~ ^[0-9.]+$|^[0-9a-fA-F:]+$ ]] || mas_die "--listen: expected an IP address, got '$listen'"
+[ -f "$scenario" ] || mas_die "$scenario: no such scenario file"
+scenario="$(cd "$(dirname "$scenario")" && pwd)/$(basename "$scenario")"
+if [ -z "$viewer" ]; then
+  if [ -n "${DISPLAY:-}${WAYLAND_DISPLAY:-}" ] || [ "$(uname)" = Darwin ]; then viewer=native; else viewer=none; fi
+fi
+case "$viewer" in native | web | none) ;; *) mas_die "--viewer: expected native, web or none, got '$viewer'" ;; esac
+[ -z "$netns_plan" ] || [ -f "$netns_plan" ] || mas_die "--netns-plan: $netns_plan: no such file"
+
+ensure_venv
+bin="$MAS_VENV/bin"
+
+# -- the scenario: name, followers, duration (a bad file stops here, one line, exit 2)
+info="$("$MAS_PY" - "$scenario" <<'EOF'
+import sys
+from netem.errors import ConfigError
+try:
+    from design.scenario import load_scenario
+    s = load_scenario(sys.argv[1])
+except ConfigError as e:
+    print(f"{sys.argv[1]}: {e}", file=sys.stderr)
+    sys.exit(2)
+print(s.name, s.runtime.duration, " ".join(str(i) for i in s.ids))
+EOF
+)" || exit 2
+read -r scen_name scen_duration follower_ids <<<"$info"
+duration="${duration:-$scen_duration}"
+stem="$(basename "$scenario" .toml)"
+
+# -- run directory, ids
+stamp="$(date -u +%Y%m%dT%H%M%SZ)"
+run_dir="${run_dir:-$MAS_ROOT/runs/$stamp}"
+mkdir -p "$run_dir/logs" || mas_die "--run-dir: cannot create $run_dir"
+run_dir="$(cd "$run_dir" && pwd)"
+run_id="${MAS_RUN_ID:-r${stamp//[^0-9]/}$$}"
+recording_id="$run_id"
+
+# -- network namespaces (deploy/netns/up.sh writes the plan: role namespace address)
+declare -A NS=() ADDR=()
+if [ -n "$netns_plan" ]; then
+  while read -r role ns addr; do
+    case "$role" in '' | \#*) continue ;; esac
+    NS[$role]="$ns"; ADDR[$role]="$addr"
+  done <"$netns_plan"
+  for role in router viewer netem monitor agent0; do
+    [ -n "${NS[$role]:-}" ] || mas_die "--netns-plan: no line for '$role' in $netns_plan"
+  done
+  for i in $follower_ids; do
+    [ -n "${NS[agent$i]:-}" ] || mas_die "--netns-plan: no line for 'agent$i' in $netns_plan"
+  done
+fi
+router_addr="${ADDR[router]:-$listen}"
+viewer_addr="${ADDR[viewer]:-$listen}"
+bracket() { case "$1" in *:*) echo "[$1]" ;; *) echo "$1" ;; esac; }
+router_ep="tcp/$(bracket "$router_addr"):$router_port"
+connect_ep="${connect:-$router_ep}"
+rerun_url="rerun+http://$(bracket "$viewer_addr"):$grpc_port/proxy"
+
+if [ -z "$netns_plan" ]; then
+  [ -n "$connect" ] || ! port_in_use "$router_addr" "$router_port" \
+    || mas_die "--router-port: $router_addr:$router_port is already in use (another run? pick another port)"
+  ! port_in_use "$viewer_addr" "$grpc_port" \
+    || mas_die "--grpc-port: $viewer_addr:$grpc_port is already in use (pick another port)"
+  [ "$viewer" != web ] || ! port_in_use "$viewer_addr" "$web_port" \
+    || mas_die "--web-port: $viewer_addr:$web_port is already in use (pick another port)"
+fi
+
+# -- gains: computed when missing or stale (the gains file stores the scenario hash)
+gains="${gains:-$MAS_ROOT/runs/gains/$stem.json}"
+mkdir -p "$(dirname "$gains")"
+gains_ok() {
+  [ -f "$gains" ] && "$MAS_PY" - "$gains" "$scenario" <<'EOF' 2>"$run_dir/logs/gains-check.log"
+import sys
+from design.exceptions import GainsError
+from design.gains import load_gains
+from design.scenario import load_scenario
+try:
+    load_gains(sys.argv[1], load_scenario(sys.argv[2]))
+except GainsError as e:
+    print(e, file=sys.stderr)
+    sys.exit(1)
+EOF
+}
+if ! gains_ok; then
+  if [ -f "$gains" ]; then
+    mas_note "gains $gains are stale ($(head -c 200 "$run_dir/logs/gains-check.log")); recomputing"
+  else
+    mas_note "computing gains for $scen_name -> $gains (design gains)"
+  fi
+  "$bin/design" gains "$scenario" -o "$gains" >"$run_dir/logs/design.log" 2>&1 || {
+    tail -n 20 "$run_dir/logs/design.log" >&2
+    mas_die "design gains failed (log: $run_dir/logs/design.log)"
+  }
+fi
+cp "$gains" "$run_dir/gains.json"
+
+# -- process supervision: every child in its own process group (set -m), killed as a
+# group; with setpriv, a child also gets SIGTERM if this script dies without cleaning up.
+set -m
+PIDS=()
+ROLES=()
+DONE=()
+pdeath=()
+if command -v setpriv >/dev/null 2>&1 && setpriv --help 2>&1 | grep -q pdeathsig; then
+  pdeath=(setpriv --pdeathsig TERM --)
+fi
+
+start() { # start ROLE CMD...: CMD in the background, log in logs/ROLE.log
+  local role="$1" prefix=()
+  shift
+  if [ -n "${NS[$role]:-}" ]; then prefix=(ip netns exec "${NS[$role]}"); fi
+  "${prefix[@]}" "${pdeath[@]}" "$@" >"$run_dir/logs/$role.log" 2>&1 </dev/null &
+  PIDS+=("$!")
+  ROLES+=("$role")
+  DONE+=("")
+  echo "$role $! $*" >>"$run_dir/pids"
+}
+
+alive() { kill -0 "$1" 2>/dev/null; }
+
+stop_all() { # stop_all SIGNAL TIMEOUT IDX...: signal the groups, wait for them
+  local sig="$1" timeout="$2" idx pid n left
+  shift 2
+  for idx in "$@"; do
+    pid="${PIDS[$idx]}"
+    [ -z "${DONE[$idx]}" ] && alive "$pid" && kill "-$sig" -- "-$pid" 2>/dev/null || true
+  done
+  n=$(awk -v t="$timeout" 'BEGIN { printf "%d", t * 10 }')
+  while [ "$n" -gt 0 ]; do
+    left=0
+    for idx in "$@"; do alive "${PIDS[$idx]}" && left=1; done
+    [ "$left" = 0 ] && break
+    sleep 0.1
+    n=$((n - 1))
+  done
+}
+
+cleaned=0
+cleanup() {
+  [ "$cleaned" = 1 ] && return
+  cleaned=1
+  trap - INT TERM HUP
+  local idx rest=() viewer_idx=() router_idx=() all=()
+  for idx in "${!PIDS[@]}"; do
+    all+=("$idx")
+    case "${ROLES[$idx]}" in
+      viewer) viewer_idx+=("$idx") ;;
+      router) router_idx+=("$idx") ;;
+      *) rest+=("$idx") ;;
+    esac
+  done
+  # agents, monitor, netem first; then the sink (it finishes the recording); the router last
+  [ ${#rest[@]} -eq 0 ] || stop_all TERM 5 "${rest[@]}"
+  [ ${#viewer_idx[@]} -eq 0 ] || stop_all TERM 10 "${viewer_idx[@]}"
+  [ ${#router_idx[@]} -eq 0 ] || stop_all TERM 5 "${router_idx[@]}"
+  [ ${#all[@]} -eq 0 ] || stop_all KILL 2 "${all[@]}"
+  for idx in "${all[@]}"; do
+    kill -KILL -- "-${PIDS[$idx]}" 2>/dev/null || true  # stragglers in the group
+    wait "${PIDS[$idx]}" 2>/dev/null || true
+  done
+}
+finished=""
+on_signal() {
+  echo >&2
+  if [ -n "$finished" ]; then
+    mas_note "stopping the viewer"
+    cleanup
+    exit "$finished"
+  fi
+  mas_note "interrupted: stopping every process of the run"
+  cleanup
+  exit 130
+}
+trap cleanup EXIT
+trap on_signal INT TERM HUP
+
+fail() { # fail MESSAGE: report, show the tail of the relevant log, stop everything
+  echo "${0##*/}: $1" >&2
+  cleanup
+  exit 1
+}
+
+# -- start-up: router, sink, then everyone else at a shared epoch
+cat >"$run_dir/run.md" <<EOF
+# Run $run_id
+
+| | |
+|---|---|
+| scenario | \`$scen_name\` ($scenario) |
+| followers | $follower_ids |
+| time scale | $time_scale |
+| duration | $duration s (scenario time) |
+| router | $connect_ep |
+| recording | $run_dir/recording.rrd |
+| logs | $run_dir/logs |
+EOF
+
+if [ -z "$connect" ]; then
+  start router "$bin/agentd" router --listen "$router_ep"
+  wait_for_line "$run_dir/logs/router.log" '^router: .*listening' 20 "${PIDS[-1]}" router \
+    || fail "the Zenoh router did not start (port $router_port taken?)"
+fi
+start viewer "$bin/agentd" viewer "$scenario" --mode "$viewer" --recording-id "$recording_id" \
+  --save "$run_dir/recording.rrd" --host "$viewer_addr" --grpc-port "$grpc_port" \
+  --web-port "$web_port" --run-info "$run_dir/run.md"
+wait_for_line "$run_dir/logs/viewer.log" '^viewer: ready' 40 "${PIDS[-1]}" viewer \
+  || fail "the Rerun sink did not start"
+
+now_ns() { date +%s%N; }
+epoch_ns=$(($(now_ns) + $(awk -v d="$start_delay" 'BEGIN { printf "%d", d * 1e9 }')))
+common=(--run-id "$run_id" --epoch-ns "$epoch_ns" --time-scale "$time_scale" --connect "$connect_ep")
+rerun_args=(--rerun-url "$rerun_url" --recording-id "$recording_id")
+
+start netem "$bin/netem" run "$scenario" "${common[@]}" "${rerun_args[@]}"
+start monitor "$bin/agentd" monitor "$scenario" "${common[@]}" --summary "$run_dir/summary.json" \
+  --duration "$duration" "${rerun_args[@]}"
+for i in 0 $follower_ids; do
+  start "agent$i" "$bin/agentd" run "$scenario" --agent "$i" --gains "$gains" "${common[@]}" \
+    --duration "$duration" "${rerun_args[@]}"
+done
+{
+  echo "run_id=$run_id"
+  echo "recording_id=$recording_id"
+  echo "epoch_ns=$epoch_ns"
+  echo "time_scale=$time_scale"
+  echo "duration=$duration"
+  echo "connect=$connect_ep"
+  echo "rerun_url=$rerun_url"
+} >"$run_dir/run.env"
+
+wall_s=$(awk -v d="$duration" -v s="$time_scale" 'BEGIN { printf "%.1f", d / s }')
+echo "run $run_id: $scen_name, $duration s at time scale $time_scale (~$wall_s s of wall clock)"
+echo "  run directory  $run_dir"
+echo "  logs           $run_dir/logs/<process>.log"
+echo "  recording      $run_dir/recording.rrd   (open later: $bin/rerun $run_dir/recording.rrd)"
+case "$viewer" in
+  web) sed -n 's/^viewer: web viewer at /  web viewer     /p' "$run_dir/logs/viewer.log" ;;
+  native) grep -q 'no display' "$run_dir/logs/viewer.log" \
+    && echo "  viewer         no display found: recording only" \
+    || echo "  viewer         native Rerun viewer (live)" ;;
+esac
+echo "  live gRPC      $rerun_url   (another viewer: $bin/rerun --connect $rerun_url)"
+echo "  Zenoh router   $connect_ep   (key layout: mas/$run_id/...)"
+echo "Ctrl-C stops everything."
+
+# -- supervise: the run is over when the monitor has written its summary
+end_ns=$((epoch_ns + $(awk -v d="$duration" -v s="$time_scale" 'BEGIN { printf "%d", d / s * 1e9 }')))
+deadline_ns=$((end_ns + 60 * 1000000000))
+monitor_done_ns=""
+while :; do
+  for idx in "${!PIDS[@]}"; do
+    [ -z "${DONE[$idx]}" ] || continue
+    pid="${PIDS[$idx]}"
+    alive "$pid" && continue
+    rc=0
+    wait "$pid" || rc=$?
+    DONE[$idx]="$rc"
+    role="${ROLES[$idx]}"
+    if [ "$rc" = 0 ] && [ "$role" = monitor ]; then
+      monitor_done_ns=$(now_ns)
+    elif [ "$rc" = 0 ] && [[ "$role" == agent* ]] && [ "$(now_ns)" -ge $((end_ns - 2000000000)) ]; then
+      :  # an agent that reached the end of its --duration
+    else
+      echo "${0##*/}: $role (pid $pid) exited with code $rc; the end of its log ($run_dir/logs/$role.log):" >&2
+      tail -n 15 "$run_dir/logs/$role.log" >&2 || true
+      fail "stopping the run because $role exited"
+    fi
+  done
+  if [ -n "$monitor_done_ns" ]; then
+    pending=0
+    for idx in "${!PIDS[@]}"; do
+      [[ "${ROLES[$idx]}" == agent* ]] && [ -z "${DONE[$idx]}" ] && pending=1
+    done
+    [ "$pending" = 0 ] && break
+    [ "$(now_ns)" -lt $((monitor_done_ns + 5000000000)) ] || break
+  fi
+  [ "$(now_ns)" -lt "$deadline_ns" ] || fail "the monitor has not finished 60 s after the end of the run"
+  sleep 0.25
+done
+
+if [ -n "$keep_viewer" ] || { [ "$viewer" != none ] && [ -t 0 ]; }; then
+  keep_viewer=1
+fi
+# Everything but the sink (and the router it needs for nothing more) stops now.
+rest=()
+for idx in "${!PIDS[@]}"; do
+  case "${ROLES[$idx]}" in viewer | router) ;; *) rest+=("$idx") ;; esac
+done
+stop_all TERM 5 "${rest[@]}"
+
+[ -f "$run_dir/summary.json" ] || fail "the monitor exited without writing $run_dir/summary.json"
+
+echo
+echo "== live run: monitor summary ($run_dir/summary.json)"
+"$MAS_PY" - "$run_dir/summary.json" <<'EOF'
+import json, sys
+s = json.load(open(sys.argv[1]))
+def f(v):
+    return "   n/a" if v is None else f"{v:9.3g}"
+agents = s.get("agents", {})
+phases = None
+for i, a in sorted(agents.items(), key=lambda kv: int(kv[0])):
+    ph = a.get("phases", [])
+    if phases is None:
+        phases = ph
+        head = "agent  final |y-y0|  final |xi-x0|" + "".join(
+            f"  rms|y-y0| [{p['start']:g},{p['stop']:g})" for p in ph)
+        print(head)
+    print(f"{i:>5}  {f(a.get('final_tracking'))}    {f(a.get('final_observer'))}   " +
+          "".join(f"  {f(p.get('rms_tracking'))}            " for p in ph))
+EOF
+
+status=0
+if [ "$compare" = 1 ]; then
+  echo
+  echo "== offline prediction: agentd simulate (same scenario, gains, duration, time scale)"
+  sim_args=("$scenario" --gains "$gains" --duration "$duration" --out "$run_dir/simulation")
+  if "$bin/agentd" simulate --help 2>/dev/null | grep -q -- '--time-scale'; then
+    sim_args+=(--time-scale "$time_scale")
+  fi
+  if "$bin/agentd" simulate "${sim_args[@]}" >"$run_dir/logs/simulate.log" 2>&1; then
+    echo "== live vs offline: agentd compare"
+    "$bin/agentd" compare "$run_dir/summary.json" "$run_dir/simulation/summary.json" \
+      | tee "$run_dir/comparison.txt" || status=$?
+  else
+    tail -n 15 "$run_dir/logs/simulate.log" >&2
+    mas_note "agentd simulate failed (log: $run_dir/logs/simulate.log)"
+    status=1
+  fi
+fi
+
+echo
+echo "run $run_id finished: $run_dir"
+if [ "$keep_viewer" = 1 ] && [ "$viewer" != none ]; then
+  finished="$status"
+  echo "The viewer keeps serving the recording; Ctrl-C to stop it."
+  for idx in "${!PIDS[@]}"; do
+    if [ "${ROLES[$idx]}" = viewer ]; then
+      while alive "${PIDS[$idx]}"; do sleep 1; done
+    fi
+  done
+fi
+exit "$status"
