@@ -24,10 +24,20 @@ mas_note() {
 }
 
 _mas_install() {
-  # Offline-friendly first: with setuptools already in the venv, no build
-  # environment has to be downloaded; otherwise pip's isolated build.
-  if "$MAS_PY" -c 'import setuptools, sys; sys.exit(int(setuptools.__version__.split(".")[0]) < 64)' 2>/dev/null \
-    && "$MAS_PY" -m pip install -q --no-build-isolation -e "$MAS_ROOT[test]"; then
+  # Offline-friendly first: with setuptools >= 70.1 (or an older one and wheel)
+  # already in the venv, no build environment has to be downloaded; otherwise
+  # pip's isolated build.
+  local log="$MAS_VENV/.install.log"
+  if "$MAS_PY" -c '
+import sys, setuptools
+v = tuple(int(x) for x in setuptools.__version__.split(".")[:2])
+try:
+    import wheel
+    w = True
+except ImportError:
+    w = False
+sys.exit(0 if v >= (70, 1) or (v >= (64, 0) and w) else 1)' 2>/dev/null \
+    && "$MAS_PY" -m pip install -q --no-build-isolation -e "$MAS_ROOT[test]" >"$log" 2>&1; then
     return 0
   fi
   "$MAS_PY" -m pip install -q -e "$MAS_ROOT[test]"

@@ -1,0 +1,27 @@
+#!/usr/bin/env bash
+# A run with every process in its own network namespace (root, iproute2): the router,
+# the Rerun sink, netem, the monitor, the leader and each follower talk over veth links
+# to one bridge, agents reaching the router at its namespace address, never loopback.
+#
+#   sudo deploy/netns/run.sh [SCENARIO] [run_cluster.sh options]
+#
+# e.g. sudo deploy/netns/run.sh --time-scale 20 --viewer none --run-dir /tmp/nsrun
+# The namespaces are removed on exit, on Ctrl-C and on failure.
+set -euo pipefail
+here="$(cd "$(dirname "${BASH_SOURCE[0]}")" && pwd)"
+# shellcheck source=deploy/lib.sh
+. "$here/../lib.sh"
+
+scenario="$MAS_ROOT/deploy/scenarios/paper_a.toml"
+if [ $# -gt 0 ] && [[ "$1" != -* ]]; then scenario="$1"; shift; fi
+prefix="${MAS_NETNS_PREFIX:-mas$(($$ % 100000))}"
+plan="$(mktemp "${TMPDIR:-/tmp}/mas-netns-plan.XXXXXX")"
+cleanup() {
+  "$here/down.sh" "$prefix"
+  rm -f "$plan"
+}
+trap cleanup EXIT
+trap 'exit 130' INT TERM HUP
+"$here/up.sh" "$prefix" "$scenario" "$plan"
+# run_cluster.sh stops its processes itself; its exit code is ours.
+"$MAS_ROOT/deploy/run_cluster.sh" "$scenario" --netns-plan "$plan" "$@"
