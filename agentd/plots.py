@@ -1,0 +1,161 @@
+"""Static figures of runs (matplotlib, Agg backend): tracking errors in the paper's style.
+
+The paper's Fig. 2 and Fig. 3 plot the output consensus tracking error
+``x~_i(t) = y_i(t) - y_0(t)`` of an agent against time, one curve per output
+component (``x~_11, x~_12`` for agent 1).  These functions draw the same from
+:class:`agentd.simulate.SimResult` records (or any ``(t, error)`` series).
+"""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+from typing import Mapping, Sequence
+
+import numpy as np
+
+
+def _plt():
+    import matplotlib
+
+    matplotlib.use("Agg", force=True)
+    import matplotlib.pyplot as plt
+
+    return plt
+
+
+def _decimate(t: np.ndarray, e: np.ndarray, max_points: int = 20000):
+    """Keep every k-th sample plus the per-bucket extremes so peaks survive."""
+    m = t.size
+    if m <= max_points:
+        return t, e
+    k = int(math.ceil(m / (max_points / 2)))
+    n = (m // k) * k
+    tb = t[:n].reshape(-1, k)
+    out_t, out_e = [], []
+    eb = e[:n].reshape(-1, k, *e.shape[1:])
+    lo_idx = np.argmin(eb, axis=1)
+    hi_idx = np.argmax(eb, axis=1)
+    for j in range(tb.shape[0]):
+        idx = sorted({int(lo_idx[j].min()), int(hi_idx[j].max())})
+        for q in idx:
+            out_t.append(tb[j, q])
+            out_e.append(eb[j, q])
+    return np.asarray(out_t), np.asarray(out_e)
+
+
+def _symlog_or_linear(ax, e: np.ndarray) -> None:
+    finite = e[np.isfinite(e)]
+    if finite.size and np.max(np.abs(finite)) > 1e3:
+        ax.set_yscale("symlog", linthresh=1.0)
+
+
+def plot_tracking(result, path: str | Path, agents: Sequence[int] | None = None,
+                  title: str | None = None, shade: Sequence[tuple[float, float]] = ()) -> Path:
+    """Tracking error components of ``agents`` (default all followers), one panel each.
+
+    Parameters
+    ----------
+    result : agentd.simulate.SimResult
+    path : path
+        PNG file to write.
+    agents : sequence of int, optional
+    title : str, optional
+    shade : sequence of (start, stop)
+        Intervals to shade (e.g. where disturbances act).
+    """
+    plt = _plt()
+    ids = list(agents or result.scenario.ids)
+    fig, axes = plt.subplots(len(ids), 1, figsize=(8, 2.2 * len(ids) + 0.6), sharex=True,
+                             squeeze=False)
+    for ax, i in zip(axes[:, 0], ids):
+        t = result.agents[i].t
+        e = result.tracking[i]
+        td, ed = _decimate(t, e)
+        for k in range(e.shape[1]):
+            ax.plot(td, ed[:, k], lw=0.8, label=rf"$\tilde x_{{{i}{k + 1}}}$")
+        for a, b in shade:
+            ax.axvspan(a, b, color="0.9", zorder=0)
+        ax.axhline(0.0, color="0.5", lw=0.5)
+        ax.set_ylabel(f"agent {i}")
+        _symlog_or_linear(ax, e)
+        ax.legend(loc="upper right", fontsize=8, ncol=e.shape[1])
+        ax.grid(alpha=0.3)
+    axes[-1, 0].set_xlabel("t (s)")
+    if title:
+        fig.suptitle(title, fontsize=10)
+    fig.tight_layout()
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
+def plot_panels(panels: Sequence[Mapping], path: str | Path, ncols: int = 3,
+                title: str | None = None, sharey: bool = False) -> Path:
+    """A grid of tracking-error panels, as the paper's Fig. 2 (a)-(f) and Fig. 3 (a)-(f).
+
+    Each panel is a mapping with ``t`` (m,), ``e`` (m, q), ``title`` and
+    optionally ``note`` (a line of text in the corner), ``shade`` (intervals)
+    and ``agent`` (for the legend).
+    """
+    plt = _plt()
+    n = len(panels)
+    nrows = int(math.ceil(n / ncols))
+    fig, axes = plt.subplots(nrows, ncols, figsize=(4.2 * ncols, 2.8 * nrows), squeeze=False,
+                             sharey=sharey)
+    for ax in axes.ravel()[n:]:
+        ax.set_visible(False)
+    for ax, p in zip(axes.ravel(), panels):
+        t, e = np.asarray(p["t"]), np.asarray(p["e"])
+        i = p.get("agent", 1)
+        td, ed = _decimate(t, e)
+        for k in range(e.shape[1]):
+            ax.plot(td, ed[:, k], lw=0.8, label=rf"$\tilde x_{{{i}{k + 1}}}$")
+        for a, b in p.get("shade", ()):
+            ax.axvspan(a, b, color="0.9", zorder=0)
+        ax.axhline(0.0, color="0.5", lw=0.5)
+        _symlog_or_linear(ax, e)
+        ax.set_title(p.get("title", ""), fontsize=9)
+        if p.get("note"):
+            ax.text(0.02, 0.03, p["note"], transform=ax.transAxes, fontsize=7, va="bottom",
+                    bbox=dict(facecolor="white", alpha=0.8, lw=0))
+        ax.set_xlabel("t (s)", fontsize=8)
+        ax.tick_params(labelsize=7)
+        ax.grid(alpha=0.3)
+        ax.legend(loc="upper right", fontsize=7, ncol=e.shape[1])
+    if title:
+        fig.suptitle(title, fontsize=10)
+    fig.tight_layout()
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
+def plot_xy(series: Sequence[Mapping], path: str | Path, xlabel: str, ylabel: str,
+            title: str | None = None, logx: bool = False, logy: bool = False) -> Path:
+    """Line plot of several ``{x, y, label, marker}`` series (benchmarks, sweeps)."""
+    plt = _plt()
+    fig, ax = plt.subplots(figsize=(6, 3.6))
+    for s in series:
+        ax.plot(s["x"], s["y"], marker=s.get("marker", "o"), lw=1.0, label=s.get("label"))
+    if logx:
+        ax.set_xscale("log")
+    if logy:
+        ax.set_yscale("log")
+    ax.set_xlabel(xlabel)
+    ax.set_ylabel(ylabel)
+    if title:
+        ax.set_title(title, fontsize=10)
+    ax.grid(alpha=0.3)
+    if any(s.get("label") for s in series):
+        ax.legend(fontsize=8)
+    fig.tight_layout()
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path

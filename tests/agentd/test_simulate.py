@@ -1,0 +1,214 @@
+"""The offline simulation: timing, determinism, transports, the closed-form zero-delay case."""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+
+import numpy as np
+import pytest
+from scipy.linalg import expm
+
+from agentd.simulate import (ConvergenceCriterion, SimConfig, converged, simulate,
+                             with_input_delay, with_ordering, with_seed, without_disturbances,
+                             write_outputs)
+from agentd_testlib import PAPER_A, paper_gains_a
+from design.scenario import load_scenario
+from netem.errors import ConfigError
+from netem.links import JitterSpec, LossSpec
+from netem.profiles import Constant
+
+
+@pytest.fixture(scope="module")
+def scn_a():
+    return load_scenario(PAPER_A)
+
+
+def constant_links(scn, tau: float):
+    return scn.replace(links=tuple(lk.replace(profile=Constant(tau)) for lk in scn.links))
+
+
+def closed_loop(scn, gains):
+    """Continuous closed loop [x0, xi_1..xi_N, x_1..x_N] with zero delays."""
+    n0 = scn.leader.n
+    ids = scn.ids
+    nx = [scn.follower(i).n for i in ids]
+    N = len(ids)
+    size = n0 * (1 + N) + sum(nx)
+    A = np.zeros((size, size))
+    A[:n0, :n0] = scn.leader.A
+    eps = scn.observer.epsilon
+    oxi = {i: n0 * (1 + k) for k, i in enumerate(ids)}
+    ox, off = {}, n0 * (1 + N)
+    for i, n in zip(ids, nx):
+        ox[i] = off
+        off += n
+    I = np.eye(n0)
+    z0 = np.zeros(size)
+    z0[:n0] = scn.leader.x0
+    for i in ids:
+        r = slice(oxi[i], oxi[i] + n0)
+        A[r, r] += scn.leader.A
+        for src, w in scn.in_neighbors(i):
+            A[r, r] -= eps * w * I
+            c = slice(0, n0) if src == 0 else slice(oxi[src], oxi[src] + n0)
+            A[r, c] += eps * w * I
+        f = scn.follower(i)
+        g = gains.agent(i)
+        rx = slice(ox[i], ox[i] + f.n)
+        A[rx, rx] = f.A + f.B @ g.K1
+        A[rx, r] = f.B @ g.K2
+        z0[rx] = f.x0
+    return A, z0, oxi, ox
+
+
+def max_deviation(res, scn, gains):
+    A, z0, oxi, ox = closed_loop(scn, gains)
+    worst = 0.0
+    for i in scn.ids:
+        tr = res.agents[i]
+        f = scn.follower(i)
+        for t, y, xi in zip(tr.t[::10], tr["y"][::10], tr["xi"][::10]):
+            z = expm(A * t) @ z0
+            worst = max(worst, np.max(np.abs(y - f.C @ z[ox[i]:ox[i] + f.n])),
+                        np.max(np.abs(xi - z[oxi[i]:oxi[i] + scn.leader.n])))
+    return worst
+
+
+def test_zero_delay_matches_the_closed_form_linear_system(scn_a):
+    """With every delay 0 the only difference from the continuous closed loop is
+    sampling: each message is seen one tick after it is sent and held (zero-order)
+    until the next, an O(dt) perturbation.  So the deviation must be small and
+    halve when the rate doubles (first order in dt)."""
+    gains = paper_gains_a()
+    scn = without_disturbances(constant_links(scn_a, 0.0))
+    dev = {}
+    for hz in (250.0, 500.0, 1000.0):
+        res = simulate(scn, gains, SimConfig(duration=8.0, tick_hz=hz, publish_hz=hz))
+        dev[hz] = max_deviation(res, scn, gains)
+    assert dev[1000.0] < 1e-3
+    assert 1.6 < dev[250.0] / dev[500.0] < 2.4
+    assert 1.6 < dev[500.0] / dev[1000.0] < 2.4
+
+
+def test_messages_are_seen_at_the_first_tick_at_or_after_release(scn_a):
+    scn = constant_links(scn_a, 0.0123)
+    cfg = SimConfig(duration=2.0, tick_hz=100.0, publish_hz=50.0, record_links=True)
+    res = simulate(scn, paper_gains_a(), cfg)
+    for name, lt in res.links.items():
+        assert lt.t.size > 0, name
+        np.testing.assert_allclose(lt.target, 0.0123, atol=1e-9)
+        np.testing.assert_allclose(lt.achieved, 0.02, atol=1e-9)   # ceil(0.0123 / 0.01) ticks
+    # zero delay: seen one tick later, never in the tick it was sent
+    res0 = simulate(constant_links(scn_a, 0.0), paper_gains_a(), cfg)
+    for lt in res0.links.values():
+        np.testing.assert_allclose(lt.achieved, 0.01, atol=1e-9)
+    # the model measured the ages the scheduler produced
+    age = res.agents[1]["age_0"][:, 0]
+    np.testing.assert_allclose(age[np.isfinite(age)], 0.02, atol=1e-9)
+
+
+def impaired(scn):
+    links = tuple(lk.replace(jitter=JitterSpec("normal", 0.05), loss=LossSpec("bernoulli", p=0.1))
+                  for lk in scn.links)
+    return scn.replace(links=links)
+
+
+def traces_equal(r1, r2) -> bool:
+    for i in r1.agents:
+        a, b = r1.agents[i], r2.agents[i]
+        if not np.array_equal(a.t, b.t) or a.series.keys() != b.series.keys():
+            return False
+        for k in a.series:
+            if not np.array_equal(a.series[k], b.series[k], equal_nan=True):
+                return False
+    return True
+
+
+def test_deterministic_under_a_seed_and_different_under_another(scn_a):
+    scn = impaired(scn_a)
+    cfg = SimConfig(duration=30.0, tick_hz=50.0, publish_hz=25.0)
+    g = paper_gains_a()
+    r1, r2 = simulate(scn, g, cfg), simulate(scn, g, cfg)
+    assert traces_equal(r1, r2)
+    assert json.dumps(r1.summary["agents"], sort_keys=True) == json.dumps(r2.summary["agents"], sort_keys=True)
+    assert r1.summary["counters"]["netem"] == r2.summary["counters"]["netem"]
+    lost = sum(v["dropped_loss"] for v in r1.stats["netem"].values())
+    assert lost > 0
+    r3 = simulate(with_seed(scn, scn.seed + 1), g, cfg)
+    assert not traces_equal(r1, r3)
+    assert sum(v["dropped_loss"] for v in r3.stats["netem"].values()) != lost
+
+
+def test_wire_transport_gives_identical_trajectories(scn_a):
+    scn = impaired(scn_a)
+    g = paper_gains_a()
+    direct = simulate(scn, g, SimConfig(duration=20.0, tick_hz=50.0, publish_hz=25.0))
+    wire = simulate(scn, g, SimConfig(duration=20.0, tick_hz=50.0, publish_hz=25.0, transport="wire"))
+    assert traces_equal(direct, wire)
+    w = wire.stats["wire"]
+    assert sum(c["accepted"] for c in w.values()) > 0
+    assert all(sum(c["rejected"].values()) == 0 for c in w.values())
+
+
+def test_overtaking_link_reorders_under_exact_and_not_under_fifo(scn_a):
+    cfg = SimConfig(duration=30.0, tick_hz=50.0, publish_hz=50.0, record_links=True)
+    g = paper_gains_a()
+    exact = simulate(with_ordering(scn_a, "exact"), g, cfg)
+    fifo = simulate(with_ordering(scn_a, "fifo"), g, cfg)
+    assert exact.stats["netem"]["obs/2/4"]["reordered"] > 0      # d tau / dt reaches -8
+    assert fifo.stats["netem"]["obs/2/4"]["reordered"] == 0
+    assert exact.summary["counters"]["model"]["4"]["stale"]["obs_2"] > 0
+    lt = fifo.links["obs/2/4"]
+    assert np.all(np.diff(lt.t) >= 0)
+    assert np.all(lt.achieved >= lt.target - 1e-9)
+
+
+def test_input_delay_transform(scn_a):
+    s = with_input_delay(scn_a, 1.7)
+    for lk in s.links:
+        if lk.kind == "act":
+            assert lk.profile.offset == 1.7
+            assert lk.profile.amp == scn_a.link("act", lk.src, lk.dst).profile.amp
+        else:
+            assert lk == scn_a.link(lk.kind, lk.src, lk.dst)
+    s2 = with_input_delay(scn_a, {3: 2.0})
+    assert s2.link("act", 3, 3).profile.offset == 2.0
+    assert s2.link("act", 1, 1).profile.offset == 0.5
+    with pytest.raises(ConfigError, match="tau_u"):
+        with_input_delay(scn_a, -1.0)
+
+
+def test_bad_config_names_the_field():
+    with pytest.raises(ConfigError, match="tick_hz"):
+        SimConfig(tick_hz=0.0)
+    with pytest.raises(ConfigError, match="publish_hz"):
+        SimConfig(tick_hz=10.0, publish_hz=20.0)
+    with pytest.raises(ConfigError, match="time_scale"):
+        SimConfig(time_scale=0.5)
+    with pytest.raises(ConfigError, match="transport"):
+        SimConfig(transport="udp")
+
+
+def test_outputs_are_written(scn_a, tmp_path):
+    res = simulate(scn_a, paper_gains_a(), SimConfig(duration=12.0, tick_hz=50.0, publish_hz=25.0,
+                                                       record_links=True))
+    files = write_outputs(res, tmp_path, rrd_hz=5.0)
+    summary = json.loads((tmp_path / "paper-a.summary.json").read_text())
+    assert summary["source"] == "simulation" and summary["format"] == "mas-summary"
+    assert summary["duration"] == pytest.approx(12.0)
+    assert (tmp_path / "paper-a.rrd").stat().st_size > 10_000
+    assert (tmp_path / "paper-a.tracking.png").read_bytes()[:4] == b"\x89PNG"
+    assert set(files) == {"summary", "rrd", "plot"}
+
+
+def test_convergence_verdict(scn_a):
+    res = simulate(without_disturbances(scn_a), paper_gains_a(),
+                   SimConfig(duration=40.0, tick_hz=20.0, publish_hz=10.0))
+    strict = ConvergenceCriterion(window=20.0, threshold=1e-9)
+    loose = ConvergenceCriterion(window=20.0, threshold=100.0)
+    v = converged(res, 1, strict)
+    assert not v.converged and v.finite and v.late > 1e-9
+    # at t = 40 the errors are still large but decreasing: loose passes only if not growing
+    assert converged(res, 1, loose).converged == (converged(res, 1, loose).late <= converged(res, 1, loose).early)
