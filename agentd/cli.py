@@ -1,0 +1,118 @@
+"""``agentd``: the agents' command line (argparse only here; the work is in typed ``main`` functions).
+
+Subcommands register themselves through one small ``_add_<name>(sub)``
+function each, so that several modules' commands live side by side.
+
+Exit codes: 0 ok, 1 a gate failed (``compare --rtol``), 2 bad input
+(:class:`netem.errors.ConfigError`), 3 the design cannot proceed.
+"""
+
+from __future__ import annotations
+
+import os
+
+# Small matrices everywhere: BLAS threads only add contention (scipy's expm of a
+# 2x2 matrix is ~10x slower with OpenBLAS threads on a loaded 2-core host).
+# Effective only before numpy is first imported, which importing ``agentd`` does not do.
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+
+import argparse  # noqa: E402
+import sys  # noqa: E402
+
+from netem.errors import MasError  # noqa: E402
+
+
+def _positive(s: str) -> float:
+    try:
+        v = float(s)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a number, got {s!r}") from None
+    if not v > 0:
+        raise argparse.ArgumentTypeError(f"must be > 0, got {s!r}")
+    return v
+
+
+# --------------------------------------------------------------------------- simulate
+
+
+def _add_simulate(sub) -> None:
+    p = sub.add_parser("simulate", help="run a scenario offline in virtual time",
+                       description="Run every agent's model in virtual time with every link "
+                                   "delayed by netem's scheduler; write the summary JSON, an "
+                                   ".rrd recording and PNG plots.")
+    p.add_argument("scenario", help="scenario TOML file")
+    p.add_argument("--gains", help="gains file (default: design the gains now)")
+    p.add_argument("--duration", type=_positive, help="scenario seconds (default: the scenario's)")
+    p.add_argument("--out", help="output directory (default: ./sim-<scenario name>)")
+    p.add_argument("--seed", type=int, help="override the scenario seed (re-derives link seeds)")
+    p.add_argument("--tick-hz", type=_positive, help="agent loop rate (default: the scenario's)")
+    p.add_argument("--publish-hz", type=_positive, help="message rate (default: the scenario's)")
+    p.add_argument("--time-scale", type=_positive, help="scenario seconds per wall second (>= 1)")
+    p.add_argument("--ordering", choices=("exact", "fifo"), help="force every link's ordering")
+    p.add_argument("--transport", choices=("direct", "wire"), default="direct",
+                   help="wire: encode, decode and validate every message as the daemon does")
+    p.add_argument("--least-squares", action="store_true",
+                   help="accept least-squares regulator solutions (flagged LSQ_APPROX) "
+                        "when the regulator equations have no exact solution")
+    p.add_argument("--rrd-hz", type=_positive, default=20.0,
+                   help="samples per scenario second in the .rrd (default 20)")
+    p.add_argument("--no-rrd", action="store_true", help="do not write the .rrd")
+    p.add_argument("--no-plots", action="store_true", help="do not write the PNG plots")
+    p.set_defaults(func=_run_simulate)
+
+
+def _run_simulate(a) -> int:
+    from agentd.simulate import main
+
+    return main(a.scenario, gains_path=a.gains, duration=a.duration, out_dir=a.out, seed=a.seed,
+                tick_hz=a.tick_hz, publish_hz=a.publish_hz, time_scale=a.time_scale,
+                transport=a.transport, rrd=not a.no_rrd, rrd_hz=a.rrd_hz, plots=not a.no_plots,
+                least_squares=a.least_squares, ordering=a.ordering)
+
+
+# --------------------------------------------------------------------------- compare
+
+
+def _add_compare(sub) -> None:
+    p = sub.add_parser("compare", help="compare two run summaries per agent and phase",
+                       description="Report the difference of two mas-summary files (e.g. a live "
+                                   "run and its simulation) per agent and phase.")
+    p.add_argument("a", help="first summary JSON (e.g. the simulation)")
+    p.add_argument("b", help="second summary JSON (e.g. the live run)")
+    p.add_argument("--json", action="store_true", help="machine-readable output")
+    p.add_argument("--rtol", type=float,
+                   help="exit 1 if a relative difference of the RMS errors exceeds this")
+    p.add_argument("--atol", type=float, default=1e-6,
+                   help="absolute floor of the relative difference's denominator (default 1e-6)")
+    p.set_defaults(func=_run_compare)
+
+
+def _run_compare(a) -> int:
+    from agentd.compare import main
+
+    return main(a.a, a.b, as_json=a.json, rtol=a.rtol, atol=a.atol)
+
+
+# --------------------------------------------------------------------------- entry point
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="agentd", description=__doc__.splitlines()[0])
+    sub = parser.add_subparsers(dest="command", required=True)
+    _add_simulate(sub)
+    _add_compare(sub)
+    return parser
+
+
+def cli(argv: list[str] | None = None) -> int:
+    """Console entry point ``agentd``."""
+    args = build_parser().parse_args(argv)
+    try:
+        return int(args.func(args) or 0)
+    except MasError as exc:
+        print(f"agentd {args.command}: {exc}", file=sys.stderr)
+        return exc.exit_code
+
+
+if __name__ == "__main__":
+    sys.exit(cli())
