@@ -93,6 +93,63 @@ def _run_compare(a) -> int:
     return main(a.a, a.b, as_json=a.json, rtol=a.rtol, atol=a.atol)
 
 
+# --------------------------------------------------------------------------- router
+
+
+def _add_router(sub) -> None:
+    p = sub.add_parser("router", help="the run's Zenoh router (loopback only by default)",
+                       description="Run a Zenoh router (router mode from Python, no scouting) "
+                                   "until SIGINT/SIGTERM.")
+    p.add_argument("--listen", action="append",
+                   help="endpoint to listen on, repeatable (default tcp/127.0.0.1:7447)")
+    p.add_argument("--connect", action="append", default=[],
+                   help="another router to connect to (one router per site), repeatable")
+    p.set_defaults(func=_run_router)
+
+
+def _run_router(a) -> int:
+    from agentd.router import DEFAULT_LISTEN, main
+
+    return main(listen=a.listen or DEFAULT_LISTEN, connect=a.connect)
+
+
+# --------------------------------------------------------------------------- viewer
+
+
+def _add_viewer(sub) -> None:
+    p = sub.add_parser("viewer", help="the run's Rerun sink: gRPC server, recording, viewer",
+                       description="Start the Rerun gRPC server every process logs into, record "
+                                   "everything to --save, send the blueprint, and serve the web "
+                                   "viewer (web) or open the desktop viewer (native).")
+    p.add_argument("scenario", help="scenario TOML file (the blueprint is laid out from it)")
+    p.add_argument("--mode", choices=("native", "web", "none"), default="none")
+    p.add_argument("--recording-id", required=True, help="the run's recording id")
+    p.add_argument("--save", required=True, help=".rrd file that records everything")
+    p.add_argument("--host", default="127.0.0.1", help="address to bind (default 127.0.0.1)")
+    p.add_argument("--grpc-port", type=int, default=9876, help="gRPC port (default 9876)")
+    p.add_argument("--web-port", type=int, default=9090, help="web viewer port (default 9090)")
+    p.add_argument("--run-info", help="markdown file shown in the Run tab")
+    p.set_defaults(func=_run_viewer)
+
+
+def _run_viewer(a) -> int:
+    from pathlib import Path
+
+    from agentd.viewer import ViewerConfig, main
+
+    info = ""
+    if a.run_info:
+        try:
+            info = Path(a.run_info).read_text()
+        except OSError as e:
+            from netem.errors import ConfigError
+
+            raise ConfigError(f"--run-info: {e}") from None
+    cfg = ViewerConfig(mode=a.mode, recording_id=a.recording_id, save=Path(a.save), host=a.host,
+                       grpc_port=a.grpc_port, web_port=a.web_port, run_info=info)
+    return main(a.scenario, cfg)
+
+
 # --------------------------------------------------------------------------- entry point
 
 
@@ -101,6 +158,8 @@ def build_parser() -> argparse.ArgumentParser:
     sub = parser.add_subparsers(dest="command", required=True)
     _add_simulate(sub)
     _add_compare(sub)
+    _add_router(sub)
+    _add_viewer(sub)
     return parser
 
 
