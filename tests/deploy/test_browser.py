@@ -1,0 +1,134 @@
+"""The Rerun web viewer in a real browser (headless Chromium) on a live run.
+
+First a reference: the web viewer of a sink with nothing connected (the
+blueprint and the Run tab only).  Then ``run_cluster.sh --viewer web`` on the
+paper's scenario: the browser opens the printed URL while the run is live and
+the test waits until the plot area shows drawn series (saturated colours;
+the viewer's chrome is grey or white).  It fails when the live screenshot is
+no different from the reference.  The last screenshot, at the end of the run,
+is written to ``viewer.png`` in the test's directory and, with
+``MAS_UPDATE_FIGURES=1``, to docs/figures/viewer.png (the README's picture).
+"""
+
+from __future__ import annotations
+
+import os
+import shutil
+import signal
+import subprocess
+import time
+
+import pytest
+
+from chromium import Chromium, changed_fraction, colored_fraction, decode_png, find_chromium
+from deploy_testlib import (
+    BIN, REPO, SCENARIO, grep, kill_leftovers, pgid_members, ports, read_pids, start_cluster,
+    wait_for,
+)
+
+pytestmark = [pytest.mark.browser, pytest.mark.multiprocess, pytest.mark.slow]
+
+W, H = 1280, 800
+#: The plot area with the blueprint's collapsed side panels: below the top
+#: bar and the tab strip, above the time panel.
+PLOTS = (0, 70, W, H - 40)
+#: Drawn series cover well over 0.2 % of the plot area (a single 1-px line
+#: across one plot is ~0.1 %); the empty viewer has none.
+MIN_COLORED = 0.002
+
+
+def _chromium() -> str:
+    exe = find_chromium()
+    if exe is None:
+        pytest.fail("no chromium on PATH (Debian: apt-get install -y chromium; .ci/run installs "
+                    "it); set MAS_CHROMIUM to use another build")
+    return exe
+
+
+def _screens_until(browser: Chromium, pred, timeout: float, step: float = 2.0):
+    """Screenshots every ``step`` s until ``pred(img)``; return (png, img, ok)."""
+    end = time.monotonic() + timeout
+    png = img = None
+    while time.monotonic() < end:
+        time.sleep(step)
+        png = browser.screenshot()
+        img = decode_png(png)
+        if pred(img):
+            return png, img, True
+    return png, img, False
+
+
+def _reference(tmp_path, exe: str) -> tuple[bytes, object]:
+    _, gp, wp = ports(8)
+    rec = tmp_path / "reference" / "recording.rrd"
+    log = tmp_path / "reference.log"
+    with open(log, "w") as fh:
+        sink = subprocess.Popen(
+            [str(BIN / "agentd"), "viewer", str(SCENARIO), "--mode", "web", "--recording-id",
+             "reference", "--save", str(rec), "--grpc-port", str(gp), "--web-port", str(wp)],
+            stdout=fh, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
+            start_new_session=True)
+    try:
+        m = wait_for(lambda: grep(log, r"^viewer: web viewer at (\S+)"), 40, "the reference sink")
+        with Chromium(exe, W, H, log=tmp_path / "chromium-reference.log") as b:
+            b.open(m.group(1))
+            # the viewer has loaded when the page is no longer blank
+            png, img, ok = _screens_until(b, lambda im: im.std() > 5.0, 40)
+            assert ok, "the web viewer did not render at all"
+            time.sleep(4.0)
+            png = b.screenshot()
+            return png, decode_png(png)
+    finally:
+        sink.send_signal(signal.SIGTERM)
+        try:
+            sink.wait(20)
+        except subprocess.TimeoutExpired:
+            os.killpg(sink.pid, signal.SIGKILL)
+            sink.wait()
+
+
+def test_web_viewer_shows_the_live_run(tmp_path):
+    exe = _chromium()
+    ref_png, ref = _reference(tmp_path, exe)
+    (tmp_path / "reference.png").write_bytes(ref_png)
+    ref_colored = colored_fraction(ref, PLOTS)
+
+    run_dir = tmp_path / "run"
+    rp, gp, wp = ports(9)
+    log = tmp_path / "run_cluster.out"
+    p = start_cluster(["--time-scale", "20", "--duration", "400", "--viewer", "web",
+                       "--keep-viewer", "--no-compare", "--run-dir", str(run_dir),
+                       "--router-port", str(rp), "--grpc-port", str(gp), "--web-port", str(wp)],
+                      log)
+    try:
+        m = wait_for(lambda: p.poll() is not None or grep(log, r"^\s*web viewer\s+(http\S+)"),
+                     120, "the web viewer's URL")
+        assert p.poll() is None, log.read_text()[-3000:]
+        url = m.group(1)
+        assert url.startswith(f"http://127.0.0.1:{wp}/"), url
+        with Chromium(exe, W, H, log=tmp_path / "chromium-live.log") as b:
+            b.open(url)
+            png, img, ok = _screens_until(
+                b, lambda im: colored_fraction(im, PLOTS) > max(MIN_COLORED, 5 * ref_colored), 60)
+            (tmp_path / "live.png").write_bytes(png)
+            live_now = not grep(log, r"^run \S+ finished")
+            assert ok, (f"no live data in the web viewer: {colored_fraction(img, PLOTS):.4f} of the "
+                        f"plot area coloured (reference {ref_colored:.4f}); see {tmp_path}")
+            assert live_now, "the data appeared only after the run had finished"
+            assert changed_fraction(img, ref, PLOTS) > 0.01
+            # the whole run, for the README
+            wait_for(lambda: p.poll() is not None or grep(log, r"^run \S+ finished"), 120,
+                     "the end of the run")
+            assert p.poll() is None, log.read_text()[-3000:]
+            time.sleep(3.0)
+            final = b.screenshot()
+        (tmp_path / "viewer.png").write_bytes(final)
+        if os.environ.get("MAS_UPDATE_FIGURES") == "1":
+            (REPO / "docs" / "figures").mkdir(parents=True, exist_ok=True)
+            shutil.copyfile(tmp_path / "viewer.png", REPO / "docs" / "figures" / "viewer.png")
+        os.kill(p.pid, signal.SIGINT)  # --keep-viewer: Ctrl-C ends it
+        rc = p.wait(timeout=40)
+    finally:
+        kill_leftovers(run_dir, p)
+    assert rc == 0, log.read_text()[-3000:]
+    assert not pgid_members(set(read_pids(run_dir).values()))

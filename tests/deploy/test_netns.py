@@ -1,0 +1,77 @@
+"""The paper's run with every process in its own network namespace (root; CI is root).
+
+deploy/netns/run.sh puts the router, the Rerun sink, netem, the monitor, the
+leader and each follower in a namespace of its own, each linked by a veth pair
+to one bridge; every Zenoh session reaches the router at its namespace address
+(10.77.0.1), never loopback.  The run must converge as the single-host run
+does, and leave no namespace and no process behind.
+"""
+
+from __future__ import annotations
+
+import os
+import subprocess
+
+import pytest
+
+from deploy_testlib import REPO, grep, kill_leftovers, load_json, pgid_members, read_pids, wait_for
+from test_run_cluster import CONVERGED, _followers
+
+pytestmark = [pytest.mark.netns, pytest.mark.multiprocess, pytest.mark.slow]
+
+
+def _namespaces() -> set[str]:
+    r = subprocess.run(["ip", "netns", "list"], capture_output=True, text=True, check=True)
+    return {ln.split()[0] for ln in r.stdout.splitlines() if ln.strip()}
+
+
+def test_paper_run_across_namespaces(tmp_path):
+    if os.geteuid() != 0:
+        pytest.fail("network namespaces need root (CI runs as root)")
+    prefix = f"mt{os.getpid() % 100000}"
+    run_dir = tmp_path / "run"
+    log = tmp_path / "netns.out"
+    own_ns = os.readlink("/proc/self/ns/net")
+    with open(log, "w") as fh:
+        p = subprocess.Popen(
+            [str(REPO / "deploy" / "netns" / "run.sh"), "--time-scale", "20", "--duration", "400",
+             "--viewer", "none", "--no-compare", "--run-dir", str(run_dir)],
+            cwd=REPO, stdout=fh, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
+            start_new_session=True, env={**os.environ, "MAS_NETNS_PREFIX": prefix})
+    try:
+        wait_for(lambda: p.poll() is not None or grep(log, r"^Ctrl-C stops everything"), 180,
+                 "the run to start")
+        assert p.poll() is None, log.read_text()[-3000:]
+        pids = read_pids(run_dir)
+        roles = ["router", "viewer", "netem", "monitor", "agent0",
+                 *(f"agent{i}" for i in _followers())]
+        assert set(roles) <= set(pids), pids
+        # every process in its own namespace, none in ours
+        seen = {}
+        for role in roles:
+            seen[role] = os.readlink(f"/proc/{pids[role]}/ns/net")
+        assert own_ns not in seen.values(), seen
+        assert len(set(seen.values())) == len(roles), seen
+        # everyone talks to the router at its namespace address
+        cmdlines = (run_dir / "pids").read_text()
+        assert "--listen tcp/10.77.0.1:" in cmdlines
+        assert "127.0.0.1" not in cmdlines, cmdlines
+        rc = p.wait(timeout=300)
+    finally:
+        kill_leftovers(run_dir, p)
+        if p.poll() is None:
+            p.kill()
+    out = log.read_text()
+    assert rc == 0, out[-4000:]
+    assert not pgid_members(set(read_pids(run_dir).values()))
+    assert not {n for n in _namespaces() if n.startswith(prefix + "-")}, "namespaces left behind"
+
+    live = load_json(run_dir / "summary.json")
+    assert live["duration"] >= 395.0
+    for i in _followers():
+        a = live["agents"][i]
+        assert a["finite"] and a["final_tracking"] < CONVERGED, (i, a)
+        assert a["final_observer"] < CONVERGED, (i, a)
+        assert a["phases"][1]["max_tracking"] < 10 * CONVERGED, (i, a["phases"][1])
+    # the sink in its namespace received everyone's logs across the bridge
+    assert (run_dir / "recording.rrd").stat().st_size > 100_000

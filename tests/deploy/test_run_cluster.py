@@ -1,0 +1,170 @@
+"""deploy/run_cluster.sh as a user runs it: the paper's run end to end, and its supervision.
+
+Every test runs the real script from the repository (its own ``.venv``), which
+starts real processes (router, netem, leader, followers, monitor, Rerun sink)
+talking over real Zenoh sessions on loopback ports derived from the pid.
+"""
+
+from __future__ import annotations
+
+import os
+import re
+import signal
+import subprocess
+import time
+
+import pytest
+
+from deploy_testlib import (
+    BIN, REPO, RUN_CLUSTER, SCENARIO, grep, kill_leftovers, load_json, pgid_members, ports,
+    read_pids, start_cluster, wait_for,
+)
+
+pytestmark = [pytest.mark.multiprocess, pytest.mark.slow]
+
+#: Convergence of the live run: the paper's Fig. 3-5 show every follower's
+#: tracking error decaying to the disturbance-rejection level within 100 s
+#: (phase [100, 200) has no disturbance; [200, 400] has the sinusoidal one,
+#: which output regulation rejects).  1e-2 is two orders of magnitude below
+#: the initial errors (~1) and above the residual the discretisation leaves.
+CONVERGED = 1e-2
+
+
+def _followers() -> list[str]:
+    from design.scenario import load_scenario
+
+    return [str(i) for i in load_scenario(SCENARIO).ids]
+
+
+def _assert_all_gone(run_dir) -> None:
+    pids = read_pids(run_dir)
+    assert pids, "run_cluster.sh wrote no pids file"
+    left = pgid_members(set(pids.values()))
+    assert not left, f"processes outlived run_cluster.sh: {left}"
+
+
+def test_bad_input_one_line_exit_2(tmp_path):
+    bad = tmp_path / "bad.toml"
+    bad.write_text(SCENARIO.read_text().replace("tick_hz = 200.0", "tick_hz = -5.0"))
+    cases = [
+        (["--time-scale", "0.5"], "--time-scale"),
+        (["--viewer", "holo"], "--viewer"),
+        (["--duration", "-1"], "--duration"),
+        (["--grpc-port", "70000"], "--grpc-port"),
+        (["--bogus"], "--bogus"),
+        ([str(tmp_path / "nope.toml")], "nope.toml"),
+        ([str(bad)], "tick_hz"),
+    ]
+    for args, field in cases:
+        r = subprocess.run([str(RUN_CLUSTER), *args, "--run-dir", str(tmp_path / "r")],
+                           cwd=REPO, capture_output=True, text=True, timeout=120)
+        lines = [ln for ln in r.stderr.splitlines() if ln.strip()]
+        assert r.returncode == 2, (args, r.returncode, r.stderr)
+        assert lines and field in lines[-1], (args, r.stderr)
+        assert "Traceback" not in r.stderr, r.stderr
+
+
+def test_paper_run_converges_and_matches_simulation(tmp_path):
+    """The README's command at time scale 20 over the full 400 s of scenario (a)."""
+    run_dir = tmp_path / "run"
+    rp, gp, wp = ports(0)
+    log = tmp_path / "run_cluster.out"
+    t0 = time.monotonic()
+    p = start_cluster(["--time-scale", "20", "--duration", "400", "--viewer", "none",
+                       "--run-dir", str(run_dir), "--router-port", str(rp), "--grpc-port", str(gp),
+                       "--web-port", str(wp)], log)
+    try:
+        rc = p.wait(timeout=400)
+    finally:
+        kill_leftovers(run_dir, p)
+    out = log.read_text()
+    assert rc == 0, out[-4000:]
+    wall = time.monotonic() - t0
+    _assert_all_gone(run_dir)
+
+    # what the user is told, and what is kept
+    assert "recording" in out and str(run_dir) in out
+    for role in ["router", "viewer", "netem", "monitor", "agent0", *(f"agent{i}" for i in _followers())]:
+        assert (run_dir / "logs" / f"{role}.log").exists(), role
+    assert (run_dir / "recording.rrd").stat().st_size > 100_000
+
+    live = load_json(run_dir / "summary.json")
+    sim = load_json(run_dir / "simulation" / "summary.json")
+    assert live["source"] == "live" and sim["source"] == "simulation"
+    assert live["duration"] >= 395.0, live["duration"]
+    for i in _followers():
+        a = live["agents"][i]
+        assert a["finite"], i
+        assert a["final_tracking"] < CONVERGED, (i, a["final_tracking"])
+        assert a["final_observer"] < CONVERGED, (i, a["final_observer"])
+        # converged before the disturbance starts: phase [100, 200)
+        assert a["phases"][1]["max_tracking"] < 10 * CONVERGED, (i, a["phases"][1])
+
+    # live against offline, per agent and phase (agentd compare; tolerance below)
+    r = subprocess.run([str(BIN / "agentd"), "compare", str(run_dir / "simulation" / "summary.json"),
+                        str(run_dir / "summary.json"), "--json"],
+                       capture_output=True, text=True, timeout=60)
+    assert r.returncode == 0, r.stderr
+    assert (run_dir / "comparison.txt").read_text().strip(), "no comparison printed"
+    for i in _followers():
+        ls, ss = live["agents"][i]["phases"], sim["agents"][i]["phases"]
+        # Transient phase [0, 100): the same trajectories up to the live run's
+        # jitter (message timing, ticks at wall-clock rate under load); the RMS
+        # errors agree within 25 %.
+        assert abs(ls[0]["rms_tracking"] - ss[0]["rms_tracking"]) <= 0.25 * ss[0]["rms_tracking"], (
+            i, ls[0], ss[0])
+        # Converged phases: both below the convergence level (a relative
+        # comparison of two numbers near zero measures only noise).
+        for k in (1, 2):
+            assert ls[k]["rms_tracking"] < CONVERGED and ss[k]["rms_tracking"] < CONVERGED, (i, k)
+    print(f"full 400 s run at time scale 20: {wall:.1f} s wall including gains, simulation, compare")
+
+
+def _start_and_wait_running(tmp_path, slot: int):
+    run_dir = tmp_path / "run"
+    rp, gp, wp = ports(slot)
+    log = tmp_path / "run_cluster.out"
+    p = start_cluster(["--time-scale", "20", "--duration", "400", "--viewer", "none",
+                       "--no-compare", "--run-dir", str(run_dir), "--router-port", str(rp),
+                       "--grpc-port", str(gp), "--web-port", str(wp)], log)
+    roles = ["agent0", *(f"agent{i}" for i in _followers())]
+    try:
+        wait_for(lambda: p.poll() is not None or grep(log, r"^Ctrl-C stops everything"), 120,
+                 "the run to start")
+        assert p.poll() is None, log.read_text()[-3000:]
+        pids = read_pids(run_dir)
+        assert set(roles) <= set(pids), pids
+        # the agents are up and ticking (their own logs exist and they live)
+        time.sleep(3.0)
+        assert p.poll() is None, log.read_text()[-3000:]
+    except BaseException:
+        kill_leftovers(run_dir, p)
+        raise
+    return p, run_dir, log
+
+
+def test_a_dying_agent_stops_the_whole_run(tmp_path):
+    p, run_dir, log = _start_and_wait_running(tmp_path, 1)
+    try:
+        victim = read_pids(run_dir)["agent2"]
+        os.kill(victim, signal.SIGKILL)
+        rc = p.wait(timeout=40)
+    finally:
+        kill_leftovers(run_dir, p)
+    out = log.read_text()
+    assert rc != 0, out[-3000:]
+    assert re.search(r"agent2 .*exited", out), out[-3000:]
+    _assert_all_gone(run_dir)
+
+
+def test_ctrl_c_stops_the_whole_run(tmp_path):
+    p, run_dir, log = _start_and_wait_running(tmp_path, 2)
+    try:
+        os.kill(p.pid, signal.SIGINT)
+        rc = p.wait(timeout=40)
+    finally:
+        kill_leftovers(run_dir, p)
+    assert rc == 130, log.read_text()[-3000:]
+    _assert_all_gone(run_dir)
+    # the recording was closed properly: the sink stopped after the others
+    assert grep(run_dir / "logs" / "viewer.log", r"^viewer: stopped")
