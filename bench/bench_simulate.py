@@ -1,0 +1,168 @@
+"""Benchmark of the offline simulation: ``python bench/bench_simulate.py [--quick] [--json FILE]``.
+
+Prints
+1. the paper's 400 s run at the daemon's default rates (200 Hz ticks, 100 Hz
+   messages, time scale 1): wall seconds (target: <= 10 s), and the same run
+   with the model's ``step`` and netem's scheduler timed separately;
+2. the model's hot path: microseconds per ``step`` call of each agent, on
+   publish and non-publish ticks, in steady state (prediction cache warm);
+3. how the cost grows with the number of followers (the paper's four plants
+   repeated on a chain-with-back-edges graph, 40 s at the default rates).
+
+The gains are the paper's printed ones (cost does not depend on their values,
+and no LMI is solved).  Figures depend on the machine's load: this one has 2
+cores shared with other work, so run it twice and take the lower figures.
+"""
+
+from __future__ import annotations
+
+import os
+
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+
+import argparse  # noqa: E402
+import json  # noqa: E402
+import platform  # noqa: E402
+import sys  # noqa: E402
+import time  # noqa: E402
+import tomllib  # noqa: E402
+from pathlib import Path  # noqa: E402
+
+import numpy as np  # noqa: E402
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+from agentd.model import build_agent  # noqa: E402
+from agentd.reproduce import AgentLaw, Laws, PRINTED_K, printed_gains  # noqa: E402
+from agentd.simulate import SimConfig, simulate  # noqa: E402
+from design.regulator import solve_regulator  # noqa: E402
+from design.scenario import load_scenario, parse_scenario  # noqa: E402
+from netem.wire import Envelope  # noqa: E402
+
+PAPER_A = ROOT / "deploy" / "scenarios" / "paper_a.toml"
+
+
+def scaled_scenario(n_followers: int):
+    """The paper's scenario with ``n_followers`` followers: plants 1..4 repeated,
+    edges 0 -> 1, k-1 -> k and (every other k) k -> k-1, the paper's delay
+    profiles cycled over the links."""
+    d = tomllib.loads(PAPER_A.read_text())
+    base = {f["id"]: f for f in d["followers"]}
+    obs_profiles = [lk["profile"] for lk in d["links"] if lk["kind"] == "obs"]
+    act_profiles = {lk["src"]: lk["profile"] for lk in d["links"] if lk["kind"] == "act"}
+    followers, edges, links, kinds = [], [], [], {}
+    for k in range(1, n_followers + 1):
+        kind = (k - 1) % 4 + 1
+        kinds[k] = kind
+        f = dict(base[kind])
+        f["id"] = k
+        followers.append(f)
+        links.append({"kind": "act", "src": k, "dst": k, "profile": act_profiles[kind]})
+    pairs = [(0, 1)] + [(k - 1, k) for k in range(2, n_followers + 1)]
+    pairs += [(k, k - 1) for k in range(3, n_followers + 1, 2)]
+    for j, (s, t) in enumerate(pairs):
+        edges.append({"src": s, "dst": t, "weight": 1.0})
+        links.append({"kind": "obs", "src": s, "dst": t, "profile": obs_profiles[j % len(obs_profiles)]})
+    d["name"] = f"scaled-{n_followers}"
+    d["followers"], d["links"] = followers, links
+    d["graph"] = {"edges": edges}
+    scn = parse_scenario(d)
+    laws = {}
+    for f in scn.followers:
+        K = PRINTED_K[kinds[f.id]]
+        r = solve_regulator(f.A, f.B, f.C, scn.leader.A, scn.leader.C)
+        laws[f.id] = AgentLaw(f.id, K, r.U - K @ r.X, r.X, r.U, "printed K")
+    return scn, Laws(laws, "printed K")
+
+
+def hot_path(scn, gains, ticks: int = 4000) -> dict:
+    """Microseconds per step of each agent with messages arriving every publish tick."""
+    cfg = SimConfig()
+    dt, every = cfg.dt, cfg.publish_every
+    out = {}
+    for i in (0, *scn.ids):
+        a = build_agent(scn, i, gains if i else None, dt, every)
+        s = a.initial_state()
+        n0 = scn.leader.n
+        inbox_of = {}
+        pub, quiet = [], []
+        for k in range(ticks):
+            t = k * dt
+            box = []
+            if i and k % every == 0 and k >= 2:
+                # one fresh sample per in-link and a command, 1.3 s old (on the tick grid)
+                ts = int(round((t - 1.3) * 1e9)) if t > 1.3 else 0
+                box = [Envelope("b", "obs", src, k, ts, (0.1,) * n0) for src in a.in_links]
+                box.append(Envelope("b", "act", i, k, ts, (0.0,) * a.p))
+            c0 = time.perf_counter()
+            s, _ = a.step(t, s, box)
+            c1 = time.perf_counter()
+            if k >= ticks // 4:
+                (pub if k % every == 0 else quiet).append(c1 - c0)
+        out[str(i)] = {"publish_tick_us": 1e6 * float(np.median(pub)),
+                       "quiet_tick_us": 1e6 * float(np.median(quiet)),
+                       "in_links": len(a.in_links)}
+    return out
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--quick", action="store_true", help="100 s instead of 400 s, fewer sizes")
+    ap.add_argument("--json", help="also write the figures to this JSON file")
+    a = ap.parse_args(argv)
+    scn = load_scenario(PAPER_A)
+    gains = printed_gains(scn)
+    duration = 100.0 if a.quick else 400.0
+    res_all: dict = {"machine": {"python": platform.python_version(), "cpus": os.cpu_count(),
+                                 "load_avg_1m": os.getloadavg()[0]}}
+
+    cfg = SimConfig(duration=duration)
+    t0 = time.perf_counter()
+    r = simulate(scn, gains, cfg)
+    total = time.perf_counter() - t0
+    print(f"paper run: {duration:g} s at 200 Hz ticks / 100 Hz messages: "
+          f"{r.wall_s:.2f} s wall loop, {total:.2f} s with summary "
+          f"({r.stats['simulation']['agent_steps_per_s']:.0f} agent steps/s; target <= 10 s for 400 s)")
+    res_all["paper_run"] = {"duration": duration, "loop_s": r.wall_s, "total_s": total,
+                            "agent_steps_per_s": r.stats["simulation"]["agent_steps_per_s"]}
+
+    rm = simulate(scn, gains, SimConfig(duration=duration, measure=True))
+    sim = rm.stats["simulation"]
+    rest = sim["wall_s"] - sim["model_s"] - sim["scheduler_s"]
+    print(f"  breakdown (timed run, {sim['wall_s']:.2f} s): model step {sim['model_s']:.2f} s "
+          f"({100 * sim['model_s'] / sim['wall_s']:.0f} %), netem scheduler {sim['scheduler_s']:.2f} s "
+          f"({100 * sim['scheduler_s'] / sim['wall_s']:.0f} %), driver and timing {rest:.2f} s")
+    print("  model per agent (s): " + ", ".join(f"{k}: {v:.2f}" for k, v in sim["model_s_per_agent"].items()))
+    res_all["breakdown"] = {"wall_s": sim["wall_s"], "model_s": sim["model_s"],
+                            "scheduler_s": sim["scheduler_s"], "driver_s": rest,
+                            "model_s_per_agent": sim["model_s_per_agent"]}
+
+    hp = hot_path(scn, gains)
+    print("model hot path, median us per step (publish tick / quiet tick):")
+    for k, v in hp.items():
+        print(f"  agent {k} ({v['in_links']} in-links): {v['publish_tick_us']:.1f} / {v['quiet_tick_us']:.1f}")
+    res_all["hot_path_us"] = hp
+
+    sizes = (4, 8, 16) if a.quick else (4, 8, 16, 32, 64)
+    print("scaling (40 s at the default rates):")
+    scaling = []
+    for n in sizes:
+        s, g = scaled_scenario(n)
+        rr = simulate(s, g, SimConfig(duration=40.0))
+        per = rr.wall_s / 40.0
+        scaling.append({"followers": n, "links": len(s.links), "wall_s": rr.wall_s,
+                        "wall_per_scenario_s": per, "projected_400s": per * 400.0})
+        print(f"  {n:3d} followers, {len(s.links):3d} links: {rr.wall_s:6.2f} s wall "
+              f"({per * 1e3:.1f} ms per scenario second; 400 s would take {per * 400:.0f} s)")
+    res_all["scaling"] = scaling
+    res_all["machine"]["load_avg_1m_end"] = os.getloadavg()[0]
+    print(f"load average (1 min) at start / end: {res_all['machine']['load_avg_1m']:.2f} / "
+          f"{res_all['machine']['load_avg_1m_end']:.2f} on {os.cpu_count()} cpus")
+    if a.json:
+        Path(a.json).write_text(json.dumps(res_all, indent=1) + "\n")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
