@@ -32,6 +32,54 @@ def _positive(s: str) -> float:
     return v
 
 
+# --------------------------------------------------------------------------- run
+
+
+def _add_common_net(p) -> None:
+    p.add_argument("--run-id", required=True, help="the run's id (a key chunk)")
+    p.add_argument("--epoch-ns", type=int, required=True,
+                   help="wall-clock ns of scenario time 0, shared by every process of the run")
+    p.add_argument("--time-scale", type=float, default=1.0,
+                   help="scenario seconds per wall second, >= 1 (default 1)")
+    p.add_argument("--connect", action="append",
+                   help="Zenoh endpoint, repeatable (default tcp/127.0.0.1:7447)")
+    p.add_argument("--mode", choices=("client", "peer"), default="client",
+                   help="Zenoh mode (default client of a router)")
+    p.add_argument("--listen", action="append", default=[], help="endpoint to listen on (peer mode)")
+    p.add_argument("--duration", type=_positive, help="exit at this scenario time (seconds)")
+    p.add_argument("--rerun-url", help="Rerun gRPC url, e.g. rerun+http://127.0.0.1:9876/proxy")
+    p.add_argument("--recording-id", help="the run's Rerun recording id (default: the run id)")
+
+
+def _add_run(sub) -> None:
+    p = sub.add_parser("run", help="run one agent in real time over Zenoh",
+                       description="Run agent I (0 = the leader) of SCENARIO on the wall clock: "
+                                   "plant, observer and control law on absolute deadlines, "
+                                   "messages over Zenoh, final counters at exit.")
+    p.add_argument("scenario", help="scenario TOML file")
+    p.add_argument("--agent", type=int, required=True, help="agent id (0 = leader)")
+    p.add_argument("--gains", help="gains file (required for followers)")
+    _add_common_net(p)
+    p.add_argument("--tick-hz", type=_positive, help="loop rate, wall clock (default: the scenario's)")
+    p.add_argument("--publish-hz", type=_positive,
+                   help="obs/act/tel rate, wall clock (default: the scenario's)")
+    p.add_argument("--rerun-save", help="write the agent's Rerun data to this .rrd instead")
+    p.add_argument("--stats", help="write the final counters as JSON to this file")
+    p.set_defaults(func=_run_run)
+
+
+def _run_run(a) -> int:
+    from agentd.daemon import RunConfig, main
+
+    cfg = RunConfig(
+        scenario=a.scenario, agent=a.agent, gains=a.gains, run_id=a.run_id, epoch_ns=a.epoch_ns,
+        time_scale=a.time_scale, connect=tuple(a.connect or ("tcp/127.0.0.1:7447",)),
+        mode=a.mode, listen=tuple(a.listen), tick_hz=a.tick_hz, publish_hz=a.publish_hz,
+        duration=a.duration, rerun_url=a.rerun_url, rerun_save=a.rerun_save,
+        recording_id=a.recording_id, stats=a.stats)
+    return main(cfg)
+
+
 # --------------------------------------------------------------------------- simulate
 
 
@@ -156,6 +204,7 @@ def _run_viewer(a) -> int:
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="agentd", description=__doc__.splitlines()[0])
     sub = parser.add_subparsers(dest="command", required=True)
+    _add_run(sub)
     _add_simulate(sub)
     _add_compare(sub)
     _add_router(sub)

@@ -1,0 +1,446 @@
+"""The real-time agent daemon: one OS process per agent, on the wall clock, over a bus.
+
+``agentd run SCENARIO --agent I --gains FILE --run-id ID --epoch-ns NS
+--time-scale S --connect EP`` runs agent ``I`` (0 = the leader) of the
+scenario.  Every tick ``k`` happens at scenario time ``t_k = k dt`` (``dt =
+time_scale / tick_hz``), i.e. at the wall-clock deadline ``epoch + t_k / s``:
+the loop sleeps until that *absolute* deadline, so lateness never accumulates
+(no drift).  A tick that ends after the next deadline is an overrun; the
+following ticks then run back to back until the loop has caught up, so the
+model never skips time.
+
+At each tick the loop takes the messages received since the previous tick
+(handed over from Zenoh's threads through a lock-protected list), steps the
+model (:mod:`agentd.model`) and publishes its outbox on the keys of
+:mod:`netem.wire`: ``raw/obs/<i>`` and ``raw/act/<i>`` (netem delays them per
+link) and ``tel/<i>`` (undelayed telemetry for the monitor).  Send time is the
+tick's nominal scenario time ``t_k`` (the vectors are the state at ``t_k``).
+
+Every received message is validated by :func:`netem.wire.decode` (run id,
+kind, the sender expected on that key, dimension, finite values, send time
+not too far in the future or the past) on the receiving thread; a rejected
+message is counted under its reason and dropped, it never reaches the model.
+
+A process that starts after the epoch first fast-forwards its model from
+``t = 0`` (no messages, zero input: the plant has been running open loop
+since the epoch) and then joins the grid.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import resource
+import signal
+import sys
+import threading
+import time
+from array import array
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Callable, Sequence
+
+import numpy as np
+
+from agentd import rrlog
+from agentd.model import build_agent
+from netem import wire
+from netem.clock import ScenarioClock
+from netem.errors import ConfigError, WireError
+
+__all__ = ["RunConfig", "AgentRuntime", "load_agent", "main", "percentiles_ms"]
+
+
+@dataclass(frozen=True)
+class RunConfig:
+    """Everything ``agentd run`` needs (validated by :meth:`check`).
+
+    Attributes
+    ----------
+    scenario : str
+        Scenario file.
+    agent : int
+        Agent id (0 = leader).
+    gains : str or None
+        Gains file (required for followers).
+    run_id : str
+        Run id (part of every key and envelope).
+    epoch_ns : int
+        Wall-clock ns of scenario time 0, shared by the run.
+    time_scale : float
+        Scenario seconds per wall second (>= 1).
+    connect : tuple of str
+        Zenoh endpoints to connect to.
+    mode : str
+        Zenoh mode: ``client`` (default, through a router) or ``peer``.
+    listen : tuple of str
+        Endpoints to listen on (peer mode).
+    tick_hz, publish_hz : float or None
+        Loop and publication rates (wall clock); default the scenario's runtime.
+    duration : float or None
+        Exit at this scenario time; ``None`` runs until SIGINT/SIGTERM.
+    rerun_url, rerun_save : str or None
+        Rerun gRPC url, or an .rrd file; neither: no logging.
+    recording_id : str or None
+        The run's recording id (default: the run id).
+    stats : str or None
+        Write the final counters as JSON here.
+    """
+
+    scenario: str
+    agent: int
+    gains: str | None
+    run_id: str
+    epoch_ns: int
+    time_scale: float = 1.0
+    connect: tuple[str, ...] = ("tcp/127.0.0.1:7447",)
+    mode: str = "client"
+    listen: tuple[str, ...] = ()
+    tick_hz: float | None = None
+    publish_hz: float | None = None
+    duration: float | None = None
+    rerun_url: str | None = None
+    rerun_save: str | None = None
+    recording_id: str | None = None
+    stats: str | None = None
+
+    def check(self) -> "RunConfig":
+        if not self.run_id or "/" in self.run_id or any(c in self.run_id for c in "*?#$ "):
+            raise ConfigError(f"--run-id: must be a non-empty key chunk, got {self.run_id!r}")
+        if not (isinstance(self.time_scale, (int, float)) and self.time_scale >= 1.0
+                and math.isfinite(self.time_scale)):
+            raise ConfigError(f"--time-scale: must be a number >= 1, got {self.time_scale!r}")
+        if self.epoch_ns <= 0:
+            raise ConfigError(f"--epoch-ns: must be a positive wall-clock time in ns, got {self.epoch_ns}")
+        for name in ("tick_hz", "publish_hz"):
+            v = getattr(self, name)
+            if v is not None and not (math.isfinite(v) and v > 0):
+                raise ConfigError(f"--{name.replace('_', '-')}: must be positive, got {v!r}")
+        if self.duration is not None and not (math.isfinite(self.duration) and self.duration > 0):
+            raise ConfigError(f"--duration: must be a positive number of scenario seconds, got {self.duration!r}")
+        if self.mode not in ("client", "peer"):
+            raise ConfigError(f"--mode: must be client or peer, got {self.mode!r}")
+        if self.mode == "client" and not self.connect:
+            raise ConfigError("--connect: a client needs at least one router endpoint")
+        if self.rerun_url and self.rerun_save:
+            raise ConfigError("--rerun-url, --rerun-save: give one of them")
+        return self
+
+
+def load_agent(cfg: RunConfig):
+    """Load scenario and gains and build the model; every refusal is a ConfigError.
+
+    Returns ``(scenario, model, dt)``.
+    """
+    from design.scenario import load_scenario
+
+    scn = load_scenario(cfg.scenario)
+    tick_hz = cfg.tick_hz or scn.runtime.tick_hz
+    publish_hz = cfg.publish_hz or scn.runtime.publish_hz
+    if publish_hz > tick_hz:
+        raise ConfigError(f"--publish-hz: {publish_hz} exceeds the tick rate {tick_hz}")
+    every = max(1, int(round(tick_hz / publish_hz)))
+    dt = cfg.time_scale / tick_hz
+    if cfg.agent != 0 and cfg.agent not in scn.ids:
+        ids = ", ".join(str(i) for i in (0, *scn.ids))
+        raise ConfigError(f"--agent: {cfg.agent} is not in scenario {scn.name!r} (agents {ids})")
+    gains = None
+    if cfg.gains is not None:
+        if not Path(cfg.gains).is_file():
+            raise ConfigError(f"--gains: {cfg.gains}: no such file")
+        from design.gains import load_gains
+
+        gains = load_gains(cfg.gains, scn)
+    elif cfg.agent != 0:
+        raise ConfigError(f"--gains: follower {cfg.agent} needs a gains file")
+    model = build_agent(scn, cfg.agent, gains, dt, publish_every=every)
+    return scn, model, dt
+
+
+def percentiles_ms(values_ns) -> dict:
+    """p50/p99/max (ms) of a sequence of ns values."""
+    a = np.frombuffer(values_ns, dtype=np.int64) if isinstance(values_ns, array) else np.asarray(values_ns)
+    if a.size == 0:
+        return {"p50": None, "p99": None, "max": None, "n": 0}
+    return {"p50": float(np.percentile(a, 50)) / 1e6, "p99": float(np.percentile(a, 99)) / 1e6,
+            "max": float(a.max()) / 1e6, "n": int(a.size)}
+
+
+class AgentRuntime:
+    """The loop of one agent, written against :class:`netem.bus.Bus`.
+
+    Parameters
+    ----------
+    model : agentd.model.Leader or agentd.model.Follower
+        The agent.
+    bus : netem.bus.Bus
+        Transport (a ZenohBus in ``agentd run``, a MemoryBus in tests).
+    clock : netem.clock.ScenarioClock
+        Shared epoch and time scale.
+    run_id : str
+        The run id.
+    dt : float
+        Scenario seconds per tick.
+    logger : rrlog.BackgroundLogger, optional
+        Rerun logging (off when None).
+    sleep : callable
+        ``sleep(seconds)``; injected for tests.
+    """
+
+    def __init__(self, model, bus, clock: ScenarioClock, run_id: str, dt: float,
+                 logger: rrlog.BackgroundLogger | None = None,
+                 sleep: Callable[[float], None] = time.sleep) -> None:
+        self.model = model
+        self.bus = bus
+        self.clock = clock
+        self.run = run_id
+        self.dt = dt
+        self.dt_ns = dt * 1e9
+        self.logger = logger
+        self.sleep = sleep
+        self.id = model.id
+        self.state = model.initial_state()
+        self.k = 0
+        self._lock = threading.Lock()
+        self._inbox: list = []
+        self.counters: dict[str, wire.RejectCounter] = {}
+        self.seq = {"obs": 0, "act": 0, "tel": 0}
+        self.lateness_ns = array("q")
+        self.overruns = 0
+        self.catch_up_ticks = 0
+        self.log_submit_ns = 0
+        self.log_submits = 0
+        self.publish_errors = 0
+        self.stop_requested = threading.Event()
+        self._subs: list = []
+        self.started_wall_ns = 0
+        self.cpu0 = os.times()
+
+    # -- receiving (runs on the transport's threads) -----------------------
+
+    def link_keys(self) -> list[tuple[str, str, int]]:
+        """``(key, kind, src)`` of every in-link of this agent."""
+        keys = [(wire.link_key(self.run, "obs", s, self.id), "obs", s) for s in self.model.in_links]
+        if self.id != 0:
+            keys.append((wire.link_key(self.run, "act", self.id, self.id), "act", self.id))
+        return keys
+
+    def subscribe(self) -> None:
+        for key, kind, src in self.link_keys():
+            counter = wire.RejectCounter()
+            self.counters[f"{kind}_{src}"] = counter
+            self._subs.append(self.bus.subscribe(key, self._handler(kind, src, counter)))
+
+    def _handler(self, kind: str, src: int, counter: wire.RejectCounter):
+        kinds = (kind,)
+        senders = {src: 1}
+        dims = self.model.dims
+
+        def on_message(key: str, payload: bytes) -> None:
+            try:
+                env = wire.decode(payload, run=self.run, kinds=kinds, senders=senders, dims=dims,
+                                  now_ns=self.clock.now_ns())
+            except WireError as err:
+                with self._lock:
+                    counter.reject(err)
+                return
+            except Exception:                       # never let a message kill the thread
+                with self._lock:
+                    counter.rejected["not_msgpack"] = counter.rejected.get("not_msgpack", 0) + 1
+                return
+            with self._lock:
+                counter.accepted += 1
+                self._inbox.append(env)
+
+        return on_message
+
+    def take_inbox(self) -> list:
+        with self._lock:
+            box, self._inbox = self._inbox, []
+        return box
+
+    # -- the loop -----------------------------------------------------------
+
+    def t_ns(self, k: int) -> int:
+        return int(round(k * self.dt_ns))
+
+    def publish(self, t_ns: int, outbox) -> None:
+        run, i = self.run, self.id
+        for ob in outbox:
+            kind = ob.kind
+            key = wire.tel_key(run, i) if kind == "tel" else wire.raw_key(run, kind, i)
+            payload = wire.pack(run, kind, i, self.seq[kind], t_ns, ob.x, ob.aux)
+            self.seq[kind] += 1
+            try:
+                self.bus.publish(key, payload)
+            except Exception:
+                self.publish_errors += 1
+
+    def fast_forward(self) -> None:
+        """Bring a late-started model to the current tick (open loop, nothing published)."""
+        now = self.clock.now_ns()
+        if now <= 0:
+            return
+        k_now = int(now // self.dt_ns)
+        while self.k < k_now:
+            self.state, _ = self.model.step(self.k * self.dt, self.state, ())
+            self.k += 1
+            self.catch_up_ticks += 1
+
+    def tick(self, k: int, lateness_ns: int | None = None) -> None:
+        """Step the model at tick ``k`` with the inbox, publish, log."""
+        t = k * self.dt
+        t_ns = self.t_ns(k)
+        inbox = self.take_inbox()
+        self.state, out = self.model.step(t, self.state, inbox)
+        if out:
+            self.publish(t_ns, out)
+            if self.logger is not None:
+                c0 = time.perf_counter_ns()
+                for ob in out:
+                    if ob.kind == "tel":
+                        self.logger.submit(t, rrlog.agent_entries(
+                            self.id, ob.aux,
+                            None if lateness_ns is None else lateness_ns / 1e6))
+                self.log_submit_ns += time.perf_counter_ns() - c0
+                self.log_submits += 1
+
+    def run_loop(self, duration: float | None = None, max_ticks: int | None = None) -> None:
+        """Run ticks on absolute wall-clock deadlines until stopped or ``duration``."""
+        clock = self.clock
+        wall = clock.wall_ns
+        self.started_wall_ns = wall()
+        self.cpu0 = os.times()
+        self.fast_forward()
+        ticks = 0
+        while not self.stop_requested.is_set():
+            k = self.k
+            t_ns = self.t_ns(k)
+            if duration is not None and t_ns >= duration * 1e9 - 1:
+                break
+            if max_ticks is not None and ticks >= max_ticks:
+                break
+            deadline = clock.wall_of(t_ns)
+            now = wall()
+            if now < deadline:
+                self.sleep((deadline - now) * 1e-9)
+                if self.stop_requested.is_set():
+                    break
+                now = wall()
+            late = now - deadline
+            self.lateness_ns.append(late)
+            self.tick(k, late)
+            self.k = k + 1
+            ticks += 1
+            if wall() > clock.wall_of(self.t_ns(k + 1)):
+                self.overruns += 1
+
+    def close(self) -> None:
+        for s in self._subs:
+            try:
+                s.close()
+            except Exception:
+                pass
+        self._subs.clear()
+
+    # -- reporting ----------------------------------------------------------
+
+    def stats(self) -> dict:
+        t1 = os.times()
+        wall_s = max(1e-9, (self.clock.wall_ns() - self.started_wall_ns) * 1e-9) \
+            if self.started_wall_ns else 0.0
+        cpu_s = (t1.user - self.cpu0.user) + (t1.system - self.cpu0.system)
+        with self._lock:
+            links = {name: c.as_dict() for name, c in self.counters.items()}
+        accepted = sum(c["accepted"] for c in links.values())
+        rejected: dict[str, int] = {}
+        for c in links.values():
+            for r, n in c["rejected"].items():
+                rejected[r] = rejected.get(r, 0) + n
+        st = self.state
+        out = {
+            "agent": self.id,
+            "run": self.run,
+            "ticks": self.k,
+            "scenario_time": self.k * self.dt,
+            "catch_up_ticks": self.catch_up_ticks,
+            "overruns": self.overruns,
+            "lateness_ms": percentiles_ms(self.lateness_ns),
+            "published": dict(self.seq),
+            "publish_errors": self.publish_errors,
+            "wire": {"accepted": accepted, "rejected": rejected,
+                     "total_rejected": sum(rejected.values()), "links": links},
+            "model": {"stale": dict(st.stale), "unexpected": st.unexpected},
+            "wall_seconds": wall_s,
+            "cpu_seconds": cpu_s,
+            "cpu_fraction": cpu_s / wall_s if wall_s else None,
+            "max_rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0,
+        }
+        if self.logger is not None:
+            lg = self.logger.stats()
+            lg["loop_us_per_publish_tick"] = (self.log_submit_ns / 1e3 / self.log_submits
+                                              if self.log_submits else 0.0)
+            out["rerun"] = lg
+        return out
+
+
+def summary_line(s: dict) -> str:
+    lat = s["lateness_ms"]
+
+    def f(v):
+        return "n/a" if v is None else f"{v:.3f}"
+
+    rej = ", ".join(f"{r} {n}" for r, n in s["wire"]["rejected"].items() if n) or "none"
+    line = (f"agent {s['agent']}: {s['ticks']} ticks to t={s['scenario_time']:.3f} s, "
+            f"{s['overruns']} overruns, lateness ms p50 {f(lat['p50'])} p99 {f(lat['p99'])} "
+            f"max {f(lat['max'])}; published obs {s['published']['obs']} act "
+            f"{s['published']['act']} tel {s['published']['tel']}; accepted "
+            f"{s['wire']['accepted']}, rejected {s['wire']['total_rejected']} ({rej}); "
+            f"stale {sum(s['model']['stale'].values())}; cpu {100 * (s['cpu_fraction'] or 0):.2f} %; "
+            f"rss {s['max_rss_mb']:.0f} MB")
+    if "rerun" in s:
+        r = s["rerun"]
+        line += (f"; rerun {r['records']} records ({r['dropped']} dropped), loop "
+                 f"{r['loop_us_per_publish_tick']:.1f} us, thread {r['thread_us_per_record']:.1f} us per record")
+    return line
+
+
+def main(cfg: RunConfig, out=sys.stdout) -> int:
+    """``agentd run``: returns the exit code (2 for refused input)."""
+    cfg.check()
+    scn, model, dt = load_agent(cfg)
+    clock = ScenarioClock(cfg.epoch_ns, cfg.time_scale)
+    from netem.bus import ZenohBus
+
+    rec = None
+    logger = None
+    if cfg.rerun_url or cfg.rerun_save:
+        rec = rrlog.open_recording(cfg.recording_id or cfg.run_id, cfg.rerun_url, cfg.rerun_save)
+        logger = rrlog.BackgroundLogger(rec)
+    with ZenohBus(connect=cfg.connect, mode=cfg.mode, listen=cfg.listen) as bus:
+        rt = AgentRuntime(model, bus, clock, cfg.run_id, dt, logger)
+
+        def on_signal(signum, frame):
+            rt.stop_requested.set()
+
+        old = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
+        try:
+            bus.declare_token(wire.alive_key(cfg.run_id, cfg.agent))
+            rt.subscribe()
+            kind = "leader" if cfg.agent == 0 else "follower"
+            print(f"agent {cfg.agent}: up ({kind} of {scn.name!r}, run {cfg.run_id}, "
+                  f"tick {1 / (dt / cfg.time_scale):g} Hz, dt {dt:g} s scenario, publish every "
+                  f"{model.publish_every} ticks, in-links {list(model.in_links)})", file=out, flush=True)
+            rt.run_loop(cfg.duration)
+        finally:
+            for s, h in old.items():
+                signal.signal(s, h)
+            rt.close()
+    if logger is not None:
+        logger.close()
+    stats = rt.stats()
+    print(summary_line(stats), file=out, flush=True)
+    if cfg.stats:
+        Path(cfg.stats).write_text(json.dumps(stats, indent=1) + "\n")
+    return 0

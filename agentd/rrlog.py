@@ -1,0 +1,189 @@
+"""Rerun logging shared by the daemon, the monitor and the offline simulation.
+
+Every process of a run writes into one recording: it opens a
+:class:`rerun.RecordingStream` with application id ``"mas"`` and the run's
+recording id, then streams to a viewer or sink (``--rerun-url``, gRPC) or
+saves a file (``--rerun-save``).  Time is the ``scenario_time`` timeline
+(scenario seconds).  Entity paths (see ``docs/agentd.md``)::
+
+    agent/<i>/output/<k>   agent/<i>/state/<k>   agent/<i>/observer/<k>
+    agent/<i>/input/<k>    agent/<i>/applied_input/<k>
+    agent/<i>/link_age/<src>   agent/<i>/tick_lateness_ms
+    monitor/tracking_error/<i>/<k>   monitor/tracking_norm/<i>   monitor/observer_error/<i>
+
+Samples are batched: :class:`ScalarBatch` collects ``(path, t, value)`` and
+sends one column per entity path (``send_columns``), which costs far less
+per sample than ``log``.  :class:`BackgroundLogger` does that on its own
+thread so that a control loop only appends to a list.
+
+Importing this module does not import Rerun; :func:`open_recording` does.
+"""
+
+from __future__ import annotations
+
+import threading
+import time
+from typing import Iterable, Mapping, Sequence
+
+import numpy as np
+
+TIMELINE = "scenario_time"
+APPLICATION_ID = "mas"
+
+
+def open_recording(recording_id: str | None, url: str | None = None, save: str | None = None,
+                   application_id: str = APPLICATION_ID):
+    """A Rerun recording stream connected to ``url`` or saving to ``save``.
+
+    Returns ``None`` when neither is given (logging off).
+    """
+    if url is None and save is None:
+        return None
+    import rerun as rr
+
+    rec = rr.RecordingStream(application_id, recording_id=recording_id)
+    if url is not None:
+        rec.connect_grpc(url)
+    else:
+        rec.save(save)
+    return rec
+
+
+def vector_entries(prefix: str, values) -> list[tuple[str, float]]:
+    """``[(prefix/0, v0), (prefix/1, v1), ...]``."""
+    return [(f"{prefix}/{k}", float(v)) for k, v in enumerate(np.ravel(values))]
+
+
+class ScalarBatch:
+    """Scalar samples per entity path, sent as columns by :meth:`flush`."""
+
+    def __init__(self) -> None:
+        self._data: dict[str, tuple[list[float], list[float]]] = {}
+        self.samples = 0
+
+    def add(self, path: str, t: float, value: float) -> None:
+        ts, vs = self._data.setdefault(path, ([], []))
+        ts.append(t)
+        vs.append(value)
+        self.samples += 1
+
+    def add_entries(self, t: float, entries: Iterable[tuple[str, float]]) -> None:
+        for path, v in entries:
+            self.add(path, t, v)
+
+    def add_vector(self, prefix: str, t: float, values) -> None:
+        self.add_entries(t, vector_entries(prefix, values))
+
+    def __len__(self) -> int:
+        return self.samples
+
+    def flush(self, rec) -> int:
+        """Send everything collected to ``rec`` (a RecordingStream); returns the count."""
+        if not self._data:
+            return 0
+        import rerun as rr
+
+        n = self.samples
+        for path, (ts, vs) in self._data.items():
+            rec.send_columns(
+                path,
+                indexes=[rr.TimeColumn(TIMELINE, duration=np.asarray(ts))],
+                columns=rr.Scalars.columns(scalars=np.asarray(vs)),
+            )
+        self._data = {}
+        self.samples = 0
+        return n
+
+
+class BackgroundLogger:
+    """Sends records to Rerun from its own thread; :meth:`submit` never blocks.
+
+    Parameters
+    ----------
+    rec : rerun.RecordingStream
+        Where to send.
+    interval : float
+        Wall seconds between flushes.
+    max_pending : int
+        Records held at most; beyond that :meth:`submit` drops (and counts).
+    """
+
+    def __init__(self, rec, interval: float = 0.2, max_pending: int = 20000) -> None:
+        self.rec = rec
+        self.interval = interval
+        self.max_pending = max_pending
+        self._lock = threading.Lock()
+        self._pending: list[tuple[float, Sequence[tuple[str, float]]]] = []
+        self._stop = threading.Event()
+        self.submitted = 0
+        self.dropped = 0
+        self.sent_samples = 0
+        self.thread_seconds = 0.0        # CPU-thread time spent converting and sending
+        self.flushes = 0
+        self._thread = threading.Thread(target=self._run, name="rerun-log", daemon=True)
+        self._thread.start()
+
+    def submit(self, t: float, entries: Sequence[tuple[str, float]]) -> bool:
+        with self._lock:
+            if len(self._pending) >= self.max_pending:
+                self.dropped += 1
+                return False
+            self._pending.append((t, entries))
+            self.submitted += 1
+        return True
+
+    def _drain(self) -> None:
+        with self._lock:
+            batch, self._pending = self._pending, []
+        if not batch:
+            return
+        c0 = time.thread_time()
+        sb = ScalarBatch()
+        for t, entries in batch:
+            sb.add_entries(t, entries)
+        self.sent_samples += sb.flush(self.rec)
+        self.flushes += 1
+        self.thread_seconds += time.thread_time() - c0
+
+    def _run(self) -> None:
+        while not self._stop.wait(self.interval):
+            try:
+                self._drain()
+            except Exception:          # a logging failure must never stop the agent
+                self.dropped += 1
+
+    def close(self, timeout: float = 5.0) -> None:
+        self._stop.set()
+        self._thread.join(timeout)
+        try:
+            self._drain()
+            self.rec.flush(timeout_sec=timeout)
+        except Exception:
+            pass
+
+    def stats(self) -> dict:
+        return {
+            "records": self.submitted, "dropped": self.dropped, "samples": self.sent_samples,
+            "flushes": self.flushes, "thread_seconds": self.thread_seconds,
+            "thread_us_per_record": (1e6 * self.thread_seconds / self.submitted
+                                     if self.submitted else 0.0),
+        }
+
+
+def agent_entries(i: int, aux: Mapping[str, np.ndarray], lateness_ms: float | None = None
+                  ) -> list[tuple[str, float]]:
+    """Entity-path entries of one agent telemetry sample (``tel`` aux)."""
+    out: list[tuple[str, float]] = []
+    base = f"agent/{i}"
+    names = {"y": "output", "x": "state", "xi": "observer", "u": "input",
+             "u_applied": "applied_input"}
+    for key, name in names.items():
+        v = aux.get(key)
+        if v is not None:
+            out.extend(vector_entries(f"{base}/{name}", v))
+    for key, v in aux.items():
+        if key.startswith("age_"):
+            out.append((f"{base}/link_age/{key[4:]}", float(np.ravel(v)[0])))
+    if lateness_ms is not None:
+        out.append((f"{base}/tick_lateness_ms", float(lateness_ms)))
+    return out

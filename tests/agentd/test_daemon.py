@@ -1,0 +1,214 @@
+"""The daemon's loop (absolute deadlines, overruns, late start) and the process itself
+(real Zenoh on loopback: telemetry, liveliness, SIGTERM, refusals)."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from agentd.daemon import AgentRuntime
+from agentd.model import build_agent
+from agentd_testlib import PAPER_A, paper_gains_a
+from design.scenario import load_scenario
+from netem import wire
+from netem.bus import MemoryBus
+from netem.clock import ScenarioClock
+
+EPOCH = 5_000_000_000_000
+AGENTD = str(Path(sys.executable).with_name("agentd"))
+
+
+class FakeWall:
+    """A wall clock that only moves when slept on or when a tick 'costs' time."""
+
+    def __init__(self, ns: int) -> None:
+        self.ns = ns
+
+    def __call__(self) -> int:
+        return self.ns
+
+    def sleep(self, s: float) -> None:
+        self.ns += int(round(s * 1e9))
+
+
+class CostlyModel:
+    """Wraps a model; tick k costs ``cost[k]`` wall ns."""
+
+    def __init__(self, model, wall: FakeWall, cost: dict[int, int]) -> None:
+        self.m, self.wall, self.cost = model, wall, cost
+        self.id, self.in_links, self.dims = model.id, model.in_links, model.dims
+        self.publish_every = model.publish_every
+        self.starts: list[int] = []
+
+    def initial_state(self):
+        return self.m.initial_state()
+
+    def step(self, t, state, inbox):
+        self.starts.append(self.wall.ns)
+        self.wall.ns += self.cost.get(state.k, 0)
+        return self.m.step(t, state, inbox)
+
+
+@pytest.fixture(scope="module")
+def scn():
+    return load_scenario(PAPER_A)
+
+
+def test_absolute_deadlines_overruns_and_catch_up(scn):
+    scale, tick_hz = 4.0, 200.0
+    dt = scale / tick_hz
+    period_ns = int(1e9 / tick_hz)
+    wall = FakeWall(EPOCH - 3 * period_ns)                    # start before the epoch
+    model = CostlyModel(build_agent(scn, 0, None, dt), wall, {5: int(3.5 * period_ns),
+                                                                 12: period_ns // 3})
+    rt = AgentRuntime(model, MemoryBus(), ScenarioClock(EPOCH, scale, wall), "dl", dt,
+                      sleep=wall.sleep)
+    rt.run_loop(duration=20 * dt)
+    assert rt.k == 20 and rt.catch_up_ticks == 0
+    starts = np.array(model.starts) - EPOCH
+    deadlines = np.arange(20) * period_ns
+    late = starts - deadlines
+    # on time except after the long tick 5: ticks 6..8 run back to back at 8.5 periods
+    assert np.all(late[[0, 1, 2, 3, 4, 5, 9, 10, 11, 12, 13, 19]] == 0)
+    assert np.all(starts[6:9] == int(8.5 * period_ns))
+    assert rt.overruns == 3                    # ticks 5, 6, 7 ended after the next deadline
+    # no drift: a tick that costs a third of a period does not shift the next deadline
+    assert late[13] == 0
+    assert list(rt.lateness_ns) == list(late)
+
+
+def test_late_start_fast_forwards_open_loop(scn):
+    dt = 0.05
+    wall = FakeWall(EPOCH + 1_230_000_000)                   # 1.23 s (scale 1) after the epoch
+    model = build_agent(scn, 3, paper_gains_a(), dt)
+    rt = AgentRuntime(model, MemoryBus(), ScenarioClock(EPOCH, 1.0, wall), "ff", dt,
+                      sleep=wall.sleep)
+    rt.run_loop(max_ticks=1)
+    assert rt.catch_up_ticks == 24 and rt.k == 25
+    ref = model.initial_state()
+    for k in range(25):
+        ref, _ = model.step(k * dt, ref, [])
+    assert np.allclose(rt.state.s, ref.s)
+    assert rt.seq["obs"] == 1                  # tick 24 only: nothing for the fast-forwarded ones
+
+
+def test_publishes_on_the_wire_keys(scn):
+    dt = 0.01
+    wall = FakeWall(EPOCH)
+    bus = MemoryBus()
+    got: list[tuple[str, wire.Envelope]] = []
+    bus.subscribe("mas/pk/**", lambda k, p: got.append((k, wire.decode(p))))
+    model = build_agent(scn, 2, paper_gains_a(), dt)
+    rt = AgentRuntime(model, bus, ScenarioClock(EPOCH, 1.0, wall), "pk", dt, sleep=wall.sleep)
+    rt.run_loop(duration=0.04)                                # ticks 0..3, publish on 0 and 2
+    keys = [k for k, _ in got]
+    assert keys == ["mas/pk/raw/obs/2", "mas/pk/raw/act/2", "mas/pk/tel/2"] * 2
+    e = got[3][1]
+    assert e.kind == "obs" and e.src == 2 and e.seq == 1 and e.t_ns == 20_000_000
+    tel = got[5][1]
+    assert set(tel.aux) == {"x", "y", "xi", "u", "u_applied"}
+
+
+# ---------------------------------------------------------------- real processes
+
+
+def _port(offset: int) -> int:
+    return 20000 + (os.getpid() * 7 + offset) % 20000
+
+
+@pytest.fixture()
+def router():
+    from netem.bus import open_router
+
+    ep = f"tcp/127.0.0.1:{_port(11)}"
+    r = open_router([ep])
+    yield ep
+    r.close()
+
+
+def _agentd(*args, **kw):
+    env = dict(os.environ, OPENBLAS_NUM_THREADS="1")
+    return subprocess.Popen([AGENTD, *args], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                            text=True, env=env, **kw)
+
+
+@pytest.mark.multiprocess
+@pytest.mark.slow
+def test_leader_process_telemetry_liveliness_and_sigterm(router, tmp_path):
+    from netem.bus import ZenohBus
+
+    run = f"d{os.getpid()}"
+    stats = tmp_path / "stats.json"
+    got: list[wire.Envelope] = []
+    lock = threading.Lock()
+    with ZenohBus(connect=(router,)) as bus:
+        def on(k, p):
+            with lock:
+                got.append(wire.decode(p, run=run))
+
+        bus.subscribe(f"mas/{run}/**", on)
+        epoch = time.time_ns() + 300_000_000
+        proc = _agentd("run", str(PAPER_A), "--agent", "0", "--run-id", run, "--epoch-ns",
+                       str(epoch), "--time-scale", "5", "--connect", router, "--stats", str(stats))
+        try:
+            deadline = time.time() + 20
+            while time.time() < deadline:
+                with lock:
+                    if sum(e.kind == "tel" for e in got) >= 50:
+                        break
+                time.sleep(0.05)
+            alive = list(bus.session.liveliness().get(f"mas/{run}/alive/*", timeout=2.0))
+            keys = sorted(str(r.ok.key_expr) for r in alive if r.ok is not None)
+            assert keys == [f"mas/{run}/alive/0"]
+            proc.send_signal(signal.SIGTERM)
+            out, err = proc.communicate(timeout=15)
+        finally:
+            if proc.poll() is None:
+                proc.kill()
+    assert proc.returncode == 0, err
+    assert "agent 0: up" in out and "agent 0:" in out.splitlines()[-1]
+    s = json.loads(stats.read_text())
+    assert s["ticks"] > 50 and s["published"]["tel"] >= 50
+    with lock:
+        tel = [e for e in got if e.kind == "tel"]
+        obs = [e for e in got if e.kind == "obs"]
+    assert len(obs) >= 50
+    # the published state is the leader's exact trajectory at the send time
+    A0, x0 = load_scenario(PAPER_A).leader.A, load_scenario(PAPER_A).leader.x0
+    from scipy.linalg import expm
+
+    for e in obs[:20]:
+        assert np.allclose(e.x, expm(A0 * e.t) @ x0, atol=1e-9)
+    # send times on the tick grid (dt = 5 / 200 s), sequence numbers consecutive
+    assert all(e.t_ns % 25_000_000 == 0 for e in tel)
+    assert [e.seq for e in tel] == list(range(tel[0].seq, tel[0].seq + len(tel)))
+
+
+@pytest.mark.multiprocess
+@pytest.mark.parametrize("args, msg", [
+    (["--agent", "7"], "--agent: 7 is not in scenario 'paper-a'"),
+    (["--agent", "2"], "--gains: follower 2 needs a gains file"),
+    (["--agent", "2", "--gains", "/nonexistent.json"], "--gains: /nonexistent.json: no such file"),
+    (["--agent", "0", "--time-scale", "0.5"], "--time-scale: must be a number >= 1"),
+    (["--agent", "0", "--run-id", "a/b"], "--run-id: must be a non-empty key chunk"),
+])
+def test_refusals_exit_2_with_one_line(args, msg):
+    base = {"--run-id": "x", "--epoch-ns": str(time.time_ns())}
+    for i in range(0, len(args), 2):
+        base[args[i]] = args[i + 1]
+    argv = ["run", str(PAPER_A)] + [v for kv in base.items() for v in kv] + [
+        "--connect", "tcp/127.0.0.1:1"]
+    p = _agentd(*argv)
+    out, err = p.communicate(timeout=30)
+    assert p.returncode == 2
+    lines = err.strip().splitlines()
+    assert len(lines) == 1 and msg in lines[0], err
