@@ -182,6 +182,9 @@ class Certificate:
     bound : float
         ``gamma / (2 delta lambda_min(P))`` (the ISS gain of eq. chap_7_error2).
     max_eig_phi2 : float
+    max_eig_phi2_unit_gamma : float
+        ``max eig(Phi_2)`` after the exact rescaling to ``gamma = 1`` (equal to
+        ``max_eig_phi2`` for Algorithm 1): comparable between algorithms.
     min_eig_phi2p : float
     min_eig_pos : float
         ``min eig`` over ``Pbar, Rbar, Sbar``.
@@ -203,6 +206,7 @@ class Certificate:
     lambda_min_P: float
     bound: float
     max_eig_phi2: float
+    max_eig_phi2_unit_gamma: float
     min_eig_phi2p: float
     min_eig_pos: float
     min_eig_q: float
@@ -220,7 +224,9 @@ class Certificate:
             "status": self.status, "reasons": list(self.reasons), "solver": self.solver,
             "solver_status": self.solver_status, "gamma": self.gamma, "mu": self.mu,
             "lambda_min_P": self.lambda_min_P, "bound": self.bound,
-            "max_eig_phi2": self.max_eig_phi2, "min_eig_phi2p": self.min_eig_phi2p,
+            "max_eig_phi2": self.max_eig_phi2,
+            "max_eig_phi2_unit_gamma": self.max_eig_phi2_unit_gamma,
+            "min_eig_phi2p": self.min_eig_phi2p,
             "min_eig_pos": self.min_eig_pos, "min_eig_q": self.min_eig_q,
             "cond_M": self.cond_M, "closed_loop_max_re": self.closed_loop_max_re,
             "t": self.t, "cert_margin": self.cert_margin,
@@ -309,6 +315,15 @@ def certify(A: np.ndarray, B: np.ndarray, v: LmiVariables, prm: LmiParams, *,
     lam_P = _min_eig(P)
     phi2 = phi2_matrix(A, B, v, prm)
     max_phi2 = float(np.linalg.eigvalsh(phi2)[-1])
+    if v.gamma == 1.0:
+        max_phi2_u = max_phi2
+    elif v.gamma > 0:
+        g = float(v.gamma)
+        vu = LmiVariables(Pbar=g * v.Pbar, Qbar=g * v.Qbar, Rbar=g * v.Rbar, Sbar=g * v.Sbar,
+                          S12=g * v.S12, M=g * v.M, Y=g * v.Y, gamma=1.0, mu=None)
+        max_phi2_u = float(np.linalg.eigvalsh(phi2_matrix(A, B, vu, prm))[-1])
+    else:
+        max_phi2_u = float("nan")
     min_phi2p = _min_eig(phi2p_matrix(v))
     min_pos = min(_min_eig(v.Pbar), _min_eig(v.Rbar), _min_eig(v.Sbar))
     min_q = _min_eig(v.Qbar) if not prm.q_zero else 0.0
@@ -330,7 +345,7 @@ def certify(A: np.ndarray, B: np.ndarray, v: LmiVariables, prm: LmiParams, *,
         status=CERTIFIED if not reasons else UNCERTIFIED, reasons=tuple(reasons),
         solver=solver, solver_status=solver_status, gamma=float(v.gamma),
         mu=None if v.mu is None else float(v.mu), lambda_min_P=lam_P, bound=float(bound),
-        max_eig_phi2=max_phi2, min_eig_phi2p=min_phi2p, min_eig_pos=min_pos, min_eig_q=min_q,
+        max_eig_phi2=max_phi2, max_eig_phi2_unit_gamma=max_phi2_u, min_eig_phi2p=min_phi2p, min_eig_pos=min_pos, min_eig_q=min_q,
         cond_M=cond_M, closed_loop_max_re=cl, t=None if t is None else float(t),
         cert_margin=cert_margin)
     return K, cert
@@ -398,10 +413,10 @@ class _Model:
         if self.Q is not None:
             cons.append(self.Q >> margin * I)
         if algorithm == 2:
-            phi3 = cp.bmat([[cp.reshape(self.c4, (1, 1)), cp.reshape(self.gamma, (1, 1)),
-                             cp.reshape(self.mu, (1, 1))],
-                            [cp.reshape(self.gamma, (1, 1)), np.ones((1, 1)), np.zeros((1, 1))],
-                            [cp.reshape(self.mu, (1, 1)), np.zeros((1, 1)), np.ones((1, 1))]])
+            c4, g, mu = (cp.reshape(x, (1, 1), order="F") for x in (self.c4, self.gamma,
+                                                                     self.mu))
+            one, zero = np.ones((1, 1)), np.zeros((1, 1))
+            phi3 = cp.bmat([[c4, g, mu], [g, one, zero], [mu, zero, one]])
             phi4 = cp.bmat([[P, M.T], [M, self.mu * I]])
             cons += [0.5 * (phi3 + phi3.T) >> 0, 0.5 * (phi4 + phi4.T) >> 0,
                      self.gamma >= margin, self.mu >= margin]
@@ -460,7 +475,7 @@ def _model(A, B, prm: LmiParams, opt: SolverOptions) -> _Model:
 
 _SOLVER_KW = {
     "CLARABEL": {},
-    "SCS": {"eps_abs": 1e-9, "eps_rel": 1e-9, "max_iters": 200000},
+    "SCS": {"eps_abs": 1e-8, "eps_rel": 1e-8, "max_iters": 50000, "time_limit_secs": 5.0},
 }
 
 
