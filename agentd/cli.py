@@ -80,6 +80,32 @@ def _run_run(a) -> int:
     return main(cfg)
 
 
+# --------------------------------------------------------------------------- monitor
+
+
+def _add_monitor(sub) -> None:
+    p = sub.add_parser("monitor", help="tracking and observer errors of a live run, and its summary",
+                       description="Subscribe to every agent's telemetry and netem's stats, "
+                                   "compute y_i - y_0 and xi_i - x0, log them to Rerun and write "
+                                   "the run summary JSON at --duration or on SIGINT/SIGTERM.")
+    p.add_argument("scenario", help="scenario TOML file")
+    _add_common_net(p)
+    p.add_argument("--summary", required=True, help="where the summary JSON is written")
+    p.add_argument("--rerun-save", help="write the monitor's Rerun data to this .rrd instead")
+    p.set_defaults(func=_run_monitor)
+
+
+def _run_monitor(a) -> int:
+    from agentd.monitor import MonitorConfig, main
+
+    cfg = MonitorConfig(
+        scenario=a.scenario, run_id=a.run_id, epoch_ns=a.epoch_ns, summary=a.summary,
+        time_scale=a.time_scale, connect=tuple(a.connect or ("tcp/127.0.0.1:7447",)),
+        mode=a.mode, listen=tuple(a.listen), duration=a.duration, rerun_url=a.rerun_url,
+        rerun_save=a.rerun_save, recording_id=a.recording_id)
+    return main(cfg)
+
+
 # --------------------------------------------------------------------------- simulate
 
 
@@ -205,6 +231,7 @@ def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="agentd", description=__doc__.splitlines()[0])
     sub = parser.add_subparsers(dest="command", required=True)
     _add_run(sub)
+    _add_monitor(sub)
     _add_simulate(sub)
     _add_compare(sub)
     _add_router(sub)

@@ -1,0 +1,371 @@
+"""The monitor: every agent's telemetry in, tracking and observer errors out.
+
+``agentd monitor SCENARIO --run-id ID --epoch-ns NS --time-scale S --connect EP
+--summary FILE [--duration T]`` subscribes to ``mas/<run>/tel/*`` (undelayed
+telemetry, validated like every other message), to netem's periodic stats
+(``mas/<run>/netem/stats/*``) and to the agents' liveliness tokens.  For each
+follower sample it evaluates, with :class:`agentd.summary.SummaryBuilder`,
+
+* the output tracking error ``y_i(t) - y_0(t)`` and
+* the observer error ``xi_i(t) - x_0(t)``
+
+at the follower's sample time ``t``, with the leader's state propagated
+exactly from its latest sample (the leader is autonomous and linear, so the
+samples need not be simultaneous), and logs them to Rerun
+(``monitor/tracking_error/<i>/<k>``, ``monitor/tracking_norm/<i>``,
+``monitor/observer_error/<i>``).
+
+Measured delays against the profiles: each follower sample carries the age of
+the freshest sample per in-link (``age_<src>``, and ``age_act`` for its own
+delayed command).  The sample was sent at ``t - age``, so netem's profile says
+it was due ``tau(t - age)`` after sending; ``excess = age - tau(t - age)`` is
+the time the sample has been held since its release (>= 0 up to the release
+error; a link whose delay grows faster than time holds samples longer).  The
+summary's counters carry min / mean / max excess per link.
+
+At ``--duration`` (scenario time, plus a short wall-clock grace for the last
+messages) or on SIGINT/SIGTERM it writes the summary JSON (``mas-summary``
+v1, see :mod:`agentd.summary`) with the counters: telemetry per agent
+(accepted, sequence gaps, rejections per reason), netem's latest stats, the
+delay excess per link and the agents seen alive.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import signal
+import sys
+import threading
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Mapping
+
+import msgpack
+import numpy as np
+
+from agentd import rrlog
+from agentd.summary import SummaryBuilder
+from netem import wire
+from netem.clock import ScenarioClock
+from netem.errors import ConfigError, WireError
+
+__all__ = ["MonitorConfig", "Monitor", "main"]
+
+
+@dataclass(frozen=True)
+class MonitorConfig:
+    """What ``agentd monitor`` needs (see :class:`agentd.daemon.RunConfig` for the shared fields).
+
+    Attributes
+    ----------
+    summary : str
+        Where the summary JSON is written.
+    grace : float
+        Wall seconds to keep listening after ``duration`` for the last messages.
+    """
+
+    scenario: str
+    run_id: str
+    epoch_ns: int
+    summary: str
+    time_scale: float = 1.0
+    connect: tuple[str, ...] = ("tcp/127.0.0.1:7447",)
+    mode: str = "client"
+    listen: tuple[str, ...] = ()
+    duration: float | None = None
+    rerun_url: str | None = None
+    rerun_save: str | None = None
+    recording_id: str | None = None
+    grace: float = 0.5
+
+    def check(self) -> "MonitorConfig":
+        if not self.run_id or "/" in self.run_id or any(c in self.run_id for c in "*?#$ "):
+            raise ConfigError(f"--run-id: must be a non-empty key chunk, got {self.run_id!r}")
+        if not (self.time_scale >= 1.0 and math.isfinite(self.time_scale)):
+            raise ConfigError(f"--time-scale: must be a number >= 1, got {self.time_scale!r}")
+        if self.epoch_ns <= 0:
+            raise ConfigError(f"--epoch-ns: must be a positive wall-clock time in ns, got {self.epoch_ns}")
+        if self.duration is not None and not (math.isfinite(self.duration) and self.duration > 0):
+            raise ConfigError(f"--duration: must be a positive number of scenario seconds, got {self.duration!r}")
+        parent = Path(self.summary).resolve().parent
+        if not parent.is_dir():
+            raise ConfigError(f"--summary: directory {parent} does not exist")
+        if self.rerun_url and self.rerun_save:
+            raise ConfigError("--rerun-url, --rerun-save: give one of them")
+        return self
+
+
+class _Excess:
+    __slots__ = ("n", "total", "lo", "hi")
+
+    def __init__(self) -> None:
+        self.n, self.total, self.lo, self.hi = 0, 0.0, math.inf, -math.inf
+
+    def add(self, v: float) -> None:
+        self.n += 1
+        self.total += v
+        self.lo = min(self.lo, v)
+        self.hi = max(self.hi, v)
+
+    def as_dict(self) -> dict:
+        if not self.n:
+            return {"samples": 0, "min": None, "mean": None, "max": None}
+        return {"samples": self.n, "min": self.lo, "mean": self.total / self.n, "max": self.hi}
+
+
+class Monitor:
+    """Telemetry to errors and summary; transport-independent (feed :meth:`on_tel`).
+
+    Parameters
+    ----------
+    scenario : design.scenario.Scenario
+        The run's scenario.
+    run_id : str
+        Run id (other runs' messages are rejected).
+    clock : netem.clock.ScenarioClock
+        For the timestamp sanity checks.
+    rec : rerun.RecordingStream, optional
+        Where errors are logged (none: no logging).
+    """
+
+    def __init__(self, scenario, run_id: str, clock: ScenarioClock, rec=None) -> None:
+        self.scenario = scenario
+        self.run = run_id
+        self.clock = clock
+        self.rec = rec
+        self.sb = SummaryBuilder(scenario, source="live")
+        self.ids = (0, *scenario.ids)
+        self.dims = {("tel", 0): scenario.leader.n}
+        for f in scenario.followers:
+            self.dims[("tel", f.id)] = f.n
+        self.senders = {i: 1 for i in self.ids}
+        self._n0 = scenario.leader.n
+        self._q0 = scenario.leader.C.shape[0]
+        self._lock = threading.Lock()
+        self._pending: list[wire.Envelope] = []
+        self.tel = {i: wire.RejectCounter() for i in self.ids}
+        self.other = wire.RejectCounter()          # payloads on tel keys of unknown agents
+        self.gaps = {i: 0 for i in self.ids}
+        self.unusable = {i: 0 for i in self.ids}    # valid envelopes without y/xi of the right size
+        self._last_seq: dict[int, int] = {}
+        self.netem: dict[str, dict] = {}
+        self.netem_bad = 0
+        self.alive: dict[str, dict] = {}
+        self.excess: dict[str, _Excess] = {}
+        self._profiles = {}
+        for ln in scenario.links:
+            self._profiles[(ln.kind, ln.src, ln.dst)] = ln.profile
+        self.samples = 0
+        self._batch = rrlog.ScalarBatch()
+        self.last_error: dict[int, tuple[float, float, float]] = {}
+
+    # -- receiving (transport threads) ----------------------------------------
+
+    def on_tel(self, key: str, payload: bytes) -> None:
+        try:
+            src = int(key.rsplit("/", 1)[1])
+        except ValueError:
+            src = -1
+        counter = self.tel.get(src, self.other)
+        try:
+            env = wire.decode(payload, run=self.run, kinds=("tel",),
+                              senders={src: 1} if src in self.tel else self.senders,
+                              dims=self.dims, now_ns=self.clock.now_ns())
+        except WireError as err:
+            with self._lock:
+                counter.reject(err)
+            return
+        except Exception:
+            with self._lock:
+                counter.rejected["not_msgpack"] = counter.rejected.get("not_msgpack", 0) + 1
+            return
+        if src not in self.tel:
+            with self._lock:
+                counter.reject(WireError("bad_sender", f"tel key {key}"))
+            return
+        with self._lock:
+            counter.accepted += 1
+            self._pending.append(env)
+
+    def on_stats(self, key: str, payload: bytes) -> None:
+        try:
+            d = msgpack.unpackb(payload, raw=False, strict_map_key=False)
+            if not isinstance(d, dict):
+                raise ValueError("not a map")
+        except Exception:
+            with self._lock:
+                self.netem_bad += 1
+            return
+        with self._lock:
+            self.netem[key.rsplit("/", 1)[1]] = d
+
+    def on_alive(self, key: str, present: bool) -> None:
+        agent = key.rsplit("/", 1)[1]
+        t = self.clock.now()
+        with self._lock:
+            a = self.alive.setdefault(agent, {"joined": None, "left": None, "joins": 0})
+            if present:
+                a["joins"] += 1
+                if a["joined"] is None:
+                    a["joined"] = t
+            else:
+                a["left"] = t
+
+    # -- processing (main thread) ---------------------------------------------
+
+    def process(self) -> int:
+        """Evaluate everything received since the last call; returns the count."""
+        with self._lock:
+            batch, self._pending = self._pending, []
+        # leader samples first, so that followers of the same batch are referenced
+        batch.sort(key=lambda e: (e.src != 0, e.t_ns))
+        for env in batch:
+            i = env.src
+            last = self._last_seq.get(i)
+            if last is not None and env.seq > last + 1:
+                self.gaps[i] += env.seq - last - 1
+            if last is None or env.seq > last:
+                self._last_seq[i] = env.seq
+            t = env.t
+            aux = env.aux
+            if i == 0:
+                self.sb.add_leader(t, env.x)
+                if self.rec is not None and "y" in aux:
+                    self._batch.add_vector("monitor/leader_output", t, aux["y"])
+                continue
+            if (len(aux.get("y", ())) != self._q0 or len(aux.get("xi", ())) != self._n0):
+                self.unusable[i] += 1
+                continue
+            ages = {}
+            for k, v in aux.items():
+                if k.startswith("age_") and v:
+                    src = k[4:]
+                    age = v[0]
+                    kind, s = ("act", i) if src == "act" else ("obs", int(src) if src.isdigit() else -1)
+                    prof = self._profiles.get((kind, s, i))
+                    if prof is None:
+                        continue
+                    ages[src] = age
+                    name = f"{kind}/{s}/{i}"
+                    ex = self.excess.get(name)
+                    if ex is None:
+                        ex = self.excess[name] = _Excess()
+                    ex.add(age - prof.tau(t - age))
+            try:
+                err = self.sb.add_follower(i, t, aux["y"], aux["xi"], ages=ages)
+            except ConfigError:
+                self.unusable[i] += 1
+                continue
+            self.samples += 1
+            if err is not None:
+                tn, on = err.tracking_norm, err.observer_norm
+                self.last_error[i] = (t, tn, on)
+                if self.rec is not None:
+                    self._batch.add_vector(f"monitor/tracking_error/{i}", t, err.tracking)
+                    self._batch.add(f"monitor/tracking_norm/{i}", t, tn)
+                    self._batch.add(f"monitor/observer_error/{i}", t, on)
+        if self.rec is not None and len(self._batch):
+            try:
+                self._batch.flush(self.rec)
+            except Exception:
+                self._batch = rrlog.ScalarBatch()
+        return len(batch)
+
+    def counters(self) -> dict:
+        with self._lock:
+            tel = {str(i): {**c.as_dict(), "sequence_gaps": self.gaps[i],
+                            "unusable": self.unusable[i]} for i, c in self.tel.items()}
+            other = self.other.as_dict()
+            netem = dict(self.netem)
+            alive = {k: dict(v) for k, v in self.alive.items()}
+        return {
+            "telemetry": {"agents": tel, "unknown_keys": other},
+            "netem": {"shards": netem, "undecodable": self.netem_bad},
+            "delay_excess": {name: ex.as_dict() for name, ex in sorted(self.excess.items())},
+            "alive": alive,
+        }
+
+    def result(self) -> dict:
+        self.process()
+        for name, c in self.counters().items():
+            self.sb.set_counters(name, c)
+        return self.sb.result()
+
+
+def _status_line(mon: Monitor) -> str:
+    parts = []
+    for i, (t, tn, on) in sorted(mon.last_error.items()):
+        parts.append(f"{i}: |e_y| {tn:.3g} |e_xi| {on:.3g}")
+    return f"monitor t={mon.clock.now():.1f} s: " + ("; ".join(parts) or "no follower samples yet")
+
+
+def main(cfg: MonitorConfig, out=sys.stdout) -> int:
+    """``agentd monitor``: returns the exit code."""
+    cfg.check()
+    from design.scenario import load_scenario
+
+    scn = load_scenario(cfg.scenario)
+    clock = ScenarioClock(cfg.epoch_ns, cfg.time_scale)
+    rec = rrlog.open_recording(cfg.recording_id or cfg.run_id, cfg.rerun_url, cfg.rerun_save)
+    mon = Monitor(scn, cfg.run_id, clock, rec)
+    stop = threading.Event()
+
+    def on_signal(signum, frame):
+        stop.set()
+
+    old = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
+    from netem.bus import ZenohBus
+
+    try:
+        with ZenohBus(connect=cfg.connect, mode=cfg.mode, listen=cfg.listen) as bus:
+            bus.subscribe(f"mas/{cfg.run_id}/tel/*", mon.on_tel)
+            bus.subscribe(f"mas/{cfg.run_id}/netem/stats/*", mon.on_stats)
+            live = None
+            try:
+                import zenoh
+
+                def on_token(sample):
+                    mon.on_alive(str(sample.key_expr), sample.kind == zenoh.SampleKind.PUT)
+
+                live = bus.session.liveliness().declare_subscriber(
+                    f"mas/{cfg.run_id}/alive/*", on_token, history=True)
+            except Exception:
+                live = None
+            print(f"monitor: up (scenario {scn.name!r}, run {cfg.run_id}, agents "
+                  f"{list(mon.ids)})", file=out, flush=True)
+            end_wall = None
+            last_status = time.monotonic()
+            while not stop.is_set():
+                stop.wait(0.1)
+                mon.process()
+                if time.monotonic() - last_status > 5.0:
+                    print(_status_line(mon), file=out, flush=True)
+                    last_status = time.monotonic()
+                if cfg.duration is not None and end_wall is None and clock.now() >= cfg.duration:
+                    end_wall = time.monotonic() + cfg.grace
+                if end_wall is not None and time.monotonic() >= end_wall:
+                    break
+            if live is not None:
+                try:
+                    live.undeclare()
+                except Exception:
+                    pass
+            summary = mon.result()
+    finally:
+        for s, h in old.items():
+            signal.signal(s, h)
+    if rec is not None:
+        try:
+            rec.flush(timeout_sec=5.0)
+        except Exception:
+            pass
+    Path(cfg.summary).write_text(json.dumps(summary, indent=1, allow_nan=False) + "\n")
+    print(_status_line(mon), file=out, flush=True)
+    tel = summary["counters"]["telemetry"]["agents"]
+    acc = sum(v["accepted"] for v in tel.values())
+    rej = sum(sum(v["rejected"].values()) for v in tel.values())
+    print(f"monitor: {acc} telemetry samples, {rej} rejected, summary -> {cfg.summary}",
+          file=out, flush=True)
+    return 0
