@@ -243,6 +243,22 @@ def rerun_env(exe: str, config_dir: Path) -> dict[str, str]:
     return env
 
 
+def _guarded(cmd: list[str]) -> list[str]:
+    """``cmd`` with a parent-death signal (``setpriv --pdeathsig``, Linux): a
+    server never outlives this process, even when it is killed outright."""
+    setpriv = shutil.which("setpriv")
+    if sys.platform.startswith("linux") and setpriv:
+        return [setpriv, "--pdeathsig", "TERM", "--", *cmd]
+    return cmd
+
+
+def _spawn(cmd: list[str], env: dict[str, str]) -> subprocess.Popen:
+    # Its own process group: a signal to ours (Ctrl-C, run_cluster.sh's stop)
+    # reaches this process only, which then stops the servers in order, so the
+    # recording is closed properly.
+    return subprocess.Popen(_guarded(cmd), stdin=subprocess.DEVNULL, env=env, process_group=0)
+
+
 def has_display() -> bool:
     return sys.platform == "darwin" or bool(
         os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY"))
@@ -313,11 +329,9 @@ def main(
     rec = None
     code = 0
     try:
-        server = subprocess.Popen(
+        server = _spawn(
             [exe, "--serve-grpc", "--bind", config.host, "--port", str(config.grpc_port),
-             "--save", str(save)],
-            stdin=subprocess.DEVNULL, env=env,
-        )
+             "--save", str(save)], env)
         procs.append(("rerun gRPC server", server))
         _wait_port(config.host, config.grpc_port, server, "rerun gRPC server", 20.0)
         log(f"viewer: gRPC {config.grpc_url} recording to {save}", flush=True)
@@ -333,19 +347,16 @@ def main(
         rec.flush()
 
         if config.mode == "web":
-            web = subprocess.Popen(
+            web = _spawn(
                 [exe, "--serve-web", "--bind", config.host,
-                 "--web-viewer-port", str(config.web_port), config.grpc_url],
-                stdin=subprocess.DEVNULL, env=env,
-            )
+                 "--web-viewer-port", str(config.web_port), config.grpc_url], env)
             procs.append(("rerun web viewer", web))
             _wait_port(config.host, config.web_port, web, "rerun web viewer", 20.0)
             log(f"viewer: web viewer at {config.web_url}", flush=True)
         elif config.mode == "native":
             if has_display():
-                native = subprocess.Popen([exe, "--bind", config.host, "--connect",
-                                           config.grpc_url], stdin=subprocess.DEVNULL,
-                                          env=env)
+                native = _spawn([exe, "--bind", config.host, "--connect", config.grpc_url],
+                                env)
                 procs.append(("rerun native viewer", native))
                 log("viewer: native viewer started", flush=True)
             else:

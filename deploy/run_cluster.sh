@@ -34,6 +34,12 @@ usage: deploy/run_cluster.sh [SCENARIO] [options]
   --grpc-port P         Rerun gRPC port (default 9876)
   --web-port P          Rerun web viewer port (default 9090)
   --connect EP          use this Zenoh router (e.g. tcp/10.0.0.5:7447) instead of starting one
+  --roles LIST          start only these processes (several machines, docs/deploy.md):
+                        comma-separated from router, viewer, netem, monitor, agents, or
+                        agent ids (0 = leader); default all
+  --run-id ID           the run's id (default: generated; give the same on every machine)
+  --epoch-ns NS         the run's epoch, wall-clock ns (default: now + --start-delay)
+  --rerun-url URL       log to this Rerun gRPC server instead of starting one
   --start-delay S       wall seconds from launch to the run's epoch (default 3)
   --no-compare          skip the offline simulation and the comparison at the end
   --keep-viewer         after the run, keep the viewer serving until Ctrl-C
@@ -55,6 +61,10 @@ grpc_port=9876
 web_port=9090
 connect=""
 start_delay=3
+roles="all"
+opt_run_id=""
+opt_epoch_ns=""
+opt_rerun_url=""
 compare=1
 keep_viewer=""
 netns_plan=""
@@ -73,6 +83,10 @@ while [ $# -gt 0 ]; do
     --grpc-port) need_arg "$@"; grpc_port="$2"; shift 2 ;;
     --web-port) need_arg "$@"; web_port="$2"; shift 2 ;;
     --connect) need_arg "$@"; connect="$2"; shift 2 ;;
+    --roles) need_arg "$@"; roles="$2"; shift 2 ;;
+    --run-id) need_arg "$@"; opt_run_id="$2"; shift 2 ;;
+    --epoch-ns) need_arg "$@"; opt_epoch_ns="$2"; shift 2 ;;
+    --rerun-url) need_arg "$@"; opt_rerun_url="$2"; shift 2 ;;
     --start-delay) need_arg "$@"; start_delay="$2"; shift 2 ;;
     --no-compare) compare=0; shift ;;
     --keep-viewer) keep_viewer=1; shift ;;
@@ -103,6 +117,12 @@ if [ -z "$viewer" ]; then
 fi
 case "$viewer" in native | web | none) ;; *) mas_die "--viewer: expected native, web or none, got '$viewer'" ;; esac
 [ -z "$netns_plan" ] || [ -f "$netns_plan" ] || mas_die "--netns-plan: $netns_plan: no such file"
+[ -z "$opt_run_id" ] || [[ "$opt_run_id" =~ ^[A-Za-z0-9_-]+$ ]] \
+  || mas_die "--run-id: letters, digits, _ and - only (a Zenoh key chunk), got '$opt_run_id'"
+[ -z "$opt_epoch_ns" ] || [[ "$opt_epoch_ns" =~ ^[0-9]{16,20}$ ]] \
+  || mas_die "--epoch-ns: expected wall-clock nanoseconds (date +%s%N), got '$opt_epoch_ns'"
+[ -z "$opt_rerun_url" ] || [[ "$opt_rerun_url" =~ ^rerun\+https?://.+/proxy$ ]] \
+  || mas_die "--rerun-url: expected rerun+http://HOST:PORT/proxy, got '$opt_rerun_url'"
 
 ensure_venv
 bin="$MAS_VENV/bin"
@@ -124,12 +144,32 @@ read -r scen_name scen_duration follower_ids <<<"$info"
 duration="${duration:-$scen_duration}"
 stem="$(basename "$scenario" .toml)"
 
+# -- which processes this invocation starts
+declare -A WANT=()
+IFS=, read -r -a role_list <<<"$roles"
+for r in "${role_list[@]}"; do
+  case "$r" in
+    all) for x in router viewer netem monitor agent0; do WANT[$x]=1; done
+         for i in $follower_ids; do WANT[agent$i]=1; done ;;
+    router | viewer | netem | monitor) WANT[$r]=1 ;;
+    agents) WANT[agent0]=1; for i in $follower_ids; do WANT[agent$i]=1; done ;;
+    *)
+      [[ "$r" =~ ^[0-9]+$ ]] && { [ "$r" = 0 ] || [[ " $follower_ids " == *" $r "* ]]; } \
+        || mas_die "--roles: '$r' is not router, viewer, netem, monitor, agents or an agent id of $scen_name (0 $follower_ids)"
+      WANT[agent$r]=1 ;;
+  esac
+done
+[ -z "$connect" ] || unset 'WANT[router]'
+[ -z "$opt_rerun_url" ] || unset 'WANT[viewer]'
+wants() { [ -n "${WANT[$1]:-}" ]; }
+wants_followers() { local i; for i in $follower_ids; do wants "agent$i" && return 0; done; return 1; }
+
 # -- run directory, ids
 stamp="$(date -u +%Y%m%dT%H%M%SZ)"
 run_dir="${run_dir:-$MAS_ROOT/runs/$stamp}"
 mkdir -p "$run_dir/logs" || mas_die "--run-dir: cannot create $run_dir"
 run_dir="$(cd "$run_dir" && pwd)"
-run_id="${MAS_RUN_ID:-r${stamp//[^0-9]/}$$}"
+run_id="${opt_run_id:-${MAS_RUN_ID:-r${stamp//[^0-9]/}$$}}"
 recording_id="$run_id"
 
 # -- network namespaces (deploy/netns/up.sh writes the plan: role namespace address)
@@ -151,14 +191,14 @@ viewer_addr="${ADDR[viewer]:-$listen}"
 bracket() { case "$1" in *:*) echo "[$1]" ;; *) echo "$1" ;; esac; }
 router_ep="tcp/$(bracket "$router_addr"):$router_port"
 connect_ep="${connect:-$router_ep}"
-rerun_url="rerun+http://$(bracket "$viewer_addr"):$grpc_port/proxy"
+rerun_url="${opt_rerun_url:-rerun+http://$(bracket "$viewer_addr"):$grpc_port/proxy}"
 
 if [ -z "$netns_plan" ]; then
-  [ -n "$connect" ] || ! port_in_use "$router_addr" "$router_port" \
+  ! wants router || ! port_in_use "$router_addr" "$router_port" \
     || mas_die "--router-port: $router_addr:$router_port is already in use (another run? pick another port)"
-  ! port_in_use "$viewer_addr" "$grpc_port" \
+  ! wants viewer || ! port_in_use "$viewer_addr" "$grpc_port" \
     || mas_die "--grpc-port: $viewer_addr:$grpc_port is already in use (pick another port)"
-  [ "$viewer" != web ] || ! port_in_use "$viewer_addr" "$web_port" \
+  ! wants viewer || [ "$viewer" != web ] || ! port_in_use "$viewer_addr" "$web_port" \
     || mas_die "--web-port: $viewer_addr:$web_port is already in use (pick another port)"
 fi
 
@@ -178,7 +218,7 @@ except GainsError as e:
     sys.exit(1)
 EOF
 }
-if ! gains_ok; then
+if wants_followers && ! gains_ok; then
   if [ -f "$gains" ]; then
     mas_note "gains $gains are stale ($(head -c 200 "$run_dir/logs/gains-check.log")); recomputing"
   else
@@ -189,7 +229,7 @@ if ! gains_ok; then
     mas_die "design gains failed (log: $run_dir/logs/design.log)"
   }
 fi
-cp "$gains" "$run_dir/gains.json"
+[ ! -f "$gains" ] || cp "$gains" "$run_dir/gains.json"
 
 # -- process supervision: every child in its own process group (set -m), killed as a
 # group; with setpriv, a child also gets SIGTERM if this script dies without cleaning up.
@@ -292,29 +332,40 @@ cat >"$run_dir/run.md" <<EOF
 | logs | $run_dir/logs |
 EOF
 
-if [ -z "$connect" ]; then
+if wants router; then
   start router "$bin/agentd" router --listen "$router_ep"
   wait_for_line "$run_dir/logs/router.log" '^router: .*listening' 20 "${PIDS[-1]}" router \
     || fail "the Zenoh router did not start (port $router_port taken?)"
 fi
-start viewer "$bin/agentd" viewer "$scenario" --mode "$viewer" --recording-id "$recording_id" \
-  --save "$run_dir/recording.rrd" --host "$viewer_addr" --grpc-port "$grpc_port" \
-  --web-port "$web_port" --run-info "$run_dir/run.md"
-wait_for_line "$run_dir/logs/viewer.log" '^viewer: ready' 40 "${PIDS[-1]}" viewer \
-  || fail "the Rerun sink did not start"
+if wants viewer; then
+  start viewer "$bin/agentd" viewer "$scenario" --mode "$viewer" --recording-id "$recording_id" \
+    --save "$run_dir/recording.rrd" --host "$viewer_addr" --grpc-port "$grpc_port" \
+    --web-port "$web_port" --run-info "$run_dir/run.md"
+  wait_for_line "$run_dir/logs/viewer.log" '^viewer: ready' 40 "${PIDS[-1]}" viewer \
+    || fail "the Rerun sink did not start"
+fi
 
 now_ns() { date +%s%N; }
-epoch_ns=$(($(now_ns) + $(awk -v d="$start_delay" 'BEGIN { printf "%d", d * 1e9 }')))
+epoch_ns="${opt_epoch_ns:-$(($(now_ns) + $(awk -v d="$start_delay" 'BEGIN { printf "%d", d * 1e9 }')))}"
 common=(--run-id "$run_id" --epoch-ns "$epoch_ns" --time-scale "$time_scale" --connect "$connect_ep")
 rerun_args=(--rerun-url "$rerun_url" --recording-id "$recording_id")
 
-start netem "$bin/netem" run "$scenario" "${common[@]}" "${rerun_args[@]}"
-start monitor "$bin/agentd" monitor "$scenario" "${common[@]}" --summary "$run_dir/summary.json" \
-  --duration "$duration" "${rerun_args[@]}"
-for i in 0 $follower_ids; do
-  start "agent$i" "$bin/agentd" run "$scenario" --agent "$i" --gains "$gains" "${common[@]}" \
+mkdir -p "$run_dir/stats"
+if wants netem; then
+  start netem "$bin/netem" run "$scenario" "${common[@]}" "${rerun_args[@]}"
+fi
+if wants monitor; then
+  start monitor "$bin/agentd" monitor "$scenario" "${common[@]}" --summary "$run_dir/summary.json" \
     --duration "$duration" "${rerun_args[@]}"
+fi
+for i in 0 $follower_ids; do
+  wants "agent$i" || continue
+  gains_arg=()
+  [ "$i" = 0 ] || gains_arg=(--gains "$gains")
+  start "agent$i" "$bin/agentd" run "$scenario" --agent "$i" "${gains_arg[@]}" "${common[@]}" \
+    --duration "$duration" --stats "$run_dir/stats/agent$i.json" "${rerun_args[@]}"
 done
+[ ${#PIDS[@]} -gt 0 ] || mas_die "--roles: nothing to start"
 {
   echo "run_id=$run_id"
   echo "recording_id=$recording_id"
@@ -326,24 +377,35 @@ done
 } >"$run_dir/run.env"
 
 wall_s=$(awk -v d="$duration" -v s="$time_scale" 'BEGIN { printf "%.1f", d / s }')
+started=""
+for idx in "${!ROLES[@]}"; do started+=" ${ROLES[$idx]}"; done
 echo "run $run_id: $scen_name, $duration s at time scale $time_scale (~$wall_s s of wall clock)"
+echo "  processes     $started"
 echo "  run directory  $run_dir"
 echo "  logs           $run_dir/logs/<process>.log"
-echo "  recording      $run_dir/recording.rrd   (open later: $bin/rerun $run_dir/recording.rrd)"
-case "$viewer" in
-  web) sed -n 's/^viewer: web viewer at /  web viewer     /p' "$run_dir/logs/viewer.log" ;;
-  native) grep -q 'no display' "$run_dir/logs/viewer.log" \
-    && echo "  viewer         no display found: recording only" \
-    || echo "  viewer         native Rerun viewer (live)" ;;
-esac
+if wants viewer; then
+  echo "  recording      $run_dir/recording.rrd   (open later: $bin/rerun $run_dir/recording.rrd)"
+  case "$viewer" in
+    web) sed -n 's/^viewer: web viewer at /  web viewer     /p' "$run_dir/logs/viewer.log" ;;
+    native) if grep -q 'no display' "$run_dir/logs/viewer.log"; then
+        echo "  viewer         no display found: recording only"
+      else
+        echo "  viewer         native Rerun viewer (live)"
+      fi ;;
+  esac
+fi
 echo "  live gRPC      $rerun_url   (another viewer: $bin/rerun --connect $rerun_url)"
-echo "  Zenoh router   $connect_ep   (key layout: mas/$run_id/...)"
+echo "  Zenoh router   $connect_ep   (keys mas/$run_id/...)"
+echo "  epoch          $epoch_ns (wall-clock ns; the same --run-id and --epoch-ns join this run)"
 echo "Ctrl-C stops everything."
 
-# -- supervise: the run is over when the monitor has written its summary
+# -- supervise: the run is over when the monitor has written its summary (or, on a machine
+# without the monitor, when this machine's agents have finished, or at the end of the run)
 end_ns=$((epoch_ns + $(awk -v d="$duration" -v s="$time_scale" 'BEGIN { printf "%d", d / s * 1e9 }')))
 deadline_ns=$((end_ns + 60 * 1000000000))
-monitor_done_ns=""
+has_agents=0
+for idx in "${!PIDS[@]}"; do [[ "${ROLES[$idx]}" == agent* ]] && has_agents=1; done
+finish_ns=""
 while :; do
   for idx in "${!PIDS[@]}"; do
     [ -z "${DONE[$idx]}" ] || continue
@@ -354,7 +416,7 @@ while :; do
     DONE[$idx]="$rc"
     role="${ROLES[$idx]}"
     if [ "$rc" = 0 ] && [ "$role" = monitor ]; then
-      monitor_done_ns=$(now_ns)
+      finish_ns=$(now_ns)
     elif [ "$rc" = 0 ] && [[ "$role" == agent* ]] && [ "$(now_ns)" -ge $((end_ns - 2000000000)) ]; then
       :  # an agent that reached the end of its --duration
     else
@@ -363,72 +425,73 @@ while :; do
       fail "stopping the run because $role exited"
     fi
   done
-  if [ -n "$monitor_done_ns" ]; then
-    pending=0
-    for idx in "${!PIDS[@]}"; do
-      [[ "${ROLES[$idx]}" == agent* ]] && [ -z "${DONE[$idx]}" ] && pending=1
-    done
-    [ "$pending" = 0 ] && break
-    [ "$(now_ns)" -lt $((monitor_done_ns + 5000000000)) ] || break
+  pending=0
+  for idx in "${!PIDS[@]}"; do
+    [[ "${ROLES[$idx]}" == agent* ]] && [ -z "${DONE[$idx]}" ] && pending=1
+  done
+  if wants monitor; then
+    if [ -n "$finish_ns" ]; then
+      [ "$pending" = 1 ] && [ "$(now_ns)" -lt $((finish_ns + 5000000000)) ] || break
+    fi
+  elif [ "$has_agents" = 1 ]; then
+    [ "$pending" = 1 ] || break
+  else
+    [ "$(now_ns)" -lt $((end_ns + 5000000000)) ] || break
   fi
-  [ "$(now_ns)" -lt "$deadline_ns" ] || fail "the monitor has not finished 60 s after the end of the run"
+  [ "$(now_ns)" -lt "$deadline_ns" ] || fail "the run has not finished 60 s after its end"
   sleep 0.25
 done
 
-if [ -n "$keep_viewer" ] || { [ "$viewer" != none ] && [ -t 0 ]; }; then
+if [ -n "$keep_viewer" ] || { wants viewer && [ "$viewer" != none ] && [ -t 0 ]; }; then
   keep_viewer=1
 fi
-# Everything but the sink (and the router it needs for nothing more) stops now.
+# Everything but the sink and the router stops now.
 rest=()
 for idx in "${!PIDS[@]}"; do
   case "${ROLES[$idx]}" in viewer | router) ;; *) rest+=("$idx") ;; esac
 done
-stop_all TERM 5 "${rest[@]}"
+[ ${#rest[@]} -eq 0 ] || stop_all TERM 5 "${rest[@]}"
 
-[ -f "$run_dir/summary.json" ] || fail "the monitor exited without writing $run_dir/summary.json"
-
-echo
-echo "== live run: monitor summary ($run_dir/summary.json)"
-"$MAS_PY" - "$run_dir/summary.json" <<'EOF'
+status=0
+if wants monitor; then
+  [ -f "$run_dir/summary.json" ] || fail "the monitor exited without writing $run_dir/summary.json"
+  echo
+  echo "== live run: monitor summary ($run_dir/summary.json)"
+  "$MAS_PY" - "$run_dir/summary.json" <<'EOF'
 import json, sys
 s = json.load(open(sys.argv[1]))
 def f(v):
-    return "   n/a" if v is None else f"{v:9.3g}"
-agents = s.get("agents", {})
-phases = None
-for i, a in sorted(agents.items(), key=lambda kv: int(kv[0])):
-    ph = a.get("phases", [])
-    if phases is None:
-        phases = ph
-        head = "agent  final |y-y0|  final |xi-x0|" + "".join(
-            f"  rms|y-y0| [{p['start']:g},{p['stop']:g})" for p in ph)
-        print(head)
-    print(f"{i:>5}  {f(a.get('final_tracking'))}    {f(a.get('final_observer'))}   " +
-          "".join(f"  {f(p.get('rms_tracking'))}            " for p in ph))
+    return "      n/a" if v is None else f"{v:9.3g}"
+agents = sorted(s.get("agents", {}).items(), key=lambda kv: int(kv[0]))
+phases = s.get("phases", [])
+print("agent  final|y-y0|  final|xi-x0|" + "".join(f"  rms|y-y0|[{a:g},{b:g})" for a, b in phases))
+for i, a in agents:
+    print(f"{i:>5}  {f(a.get('final_tracking'))}    {f(a.get('final_observer'))}  "
+          + "".join(f"  {f(p.get('rms_tracking')):>{len(f'rms|y-y0|[{q[0]:g},{q[1]:g})')}}"
+                    for p, q in zip(a.get("phases", []), phases)))
+print(f"scenario time covered: {s.get('duration', 0):g} s of {s.get('planned_duration', 0):g} s")
 EOF
 
-status=0
-if [ "$compare" = 1 ]; then
-  echo
-  echo "== offline prediction: agentd simulate (same scenario, gains, duration, time scale)"
-  sim_args=("$scenario" --gains "$gains" --duration "$duration" --out "$run_dir/simulation")
-  if "$bin/agentd" simulate --help 2>/dev/null | grep -q -- '--time-scale'; then
-    sim_args+=(--time-scale "$time_scale")
-  fi
-  if "$bin/agentd" simulate "${sim_args[@]}" >"$run_dir/logs/simulate.log" 2>&1; then
-    echo "== live vs offline: agentd compare"
-    "$bin/agentd" compare "$run_dir/summary.json" "$run_dir/simulation/summary.json" \
-      | tee "$run_dir/comparison.txt" || status=$?
-  else
-    tail -n 15 "$run_dir/logs/simulate.log" >&2
-    mas_note "agentd simulate failed (log: $run_dir/logs/simulate.log)"
-    status=1
+  if [ "$compare" = 1 ]; then
+    echo
+    echo "== offline prediction: agentd simulate (same scenario, gains, duration, time scale)"
+    sim_args=("$scenario" --gains "$gains" --duration "$duration" --time-scale "$time_scale"
+      --out "$run_dir/simulation" --no-plots)
+    if "$bin/agentd" simulate "${sim_args[@]}" >"$run_dir/logs/simulate.log" 2>&1; then
+      echo "== simulation vs live run: agentd compare"
+      "$bin/agentd" compare "$run_dir/simulation/summary.json" "$run_dir/summary.json" \
+        | tee "$run_dir/comparison.txt" || status=$?
+    else
+      tail -n 15 "$run_dir/logs/simulate.log" >&2
+      mas_note "agentd simulate failed (log: $run_dir/logs/simulate.log)"
+      status=1
+    fi
   fi
 fi
 
 echo
 echo "run $run_id finished: $run_dir"
-if [ "$keep_viewer" = 1 ] && [ "$viewer" != none ]; then
+if [ "$keep_viewer" = 1 ] && wants viewer && [ "$viewer" != none ]; then
   finished="$status"
   echo "The viewer keeps serving the recording; Ctrl-C to stop it."
   for idx in "${!PIDS[@]}"; do

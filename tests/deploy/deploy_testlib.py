@@ -56,6 +56,23 @@ def pgid_members(pgids: set[int]) -> list[tuple[int, str]]:
     return found
 
 
+def mentioning(text: str) -> list[tuple[int, str]]:
+    """Live processes (pid, command) whose command line contains ``text``."""
+    found = []
+    me = os.getpid()
+    for d in Path("/proc").iterdir():
+        if not d.name.isdigit() or int(d.name) == me:
+            continue
+        try:
+            cmd = (d / "cmdline").read_bytes().replace(b"\0", b" ").decode(errors="replace")
+            state = (d / "stat").read_text().rsplit(")", 1)[1].split()[0]
+        except OSError:
+            continue
+        if text in cmd and state != "Z":
+            found.append((int(d.name), cmd[:160]))
+    return found
+
+
 def wait_for(pred, timeout: float, what: str, step: float = 0.2):
     """Poll ``pred()`` until it returns a true value; fail with ``what``."""
     end = time.monotonic() + timeout

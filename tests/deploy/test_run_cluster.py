@@ -16,8 +16,8 @@ import time
 import pytest
 
 from deploy_testlib import (
-    BIN, REPO, RUN_CLUSTER, SCENARIO, grep, kill_leftovers, load_json, pgid_members, ports,
-    read_pids, start_cluster, wait_for,
+    BIN, REPO, RUN_CLUSTER, SCENARIO, grep, kill_leftovers, load_json, mentioning, pgid_members,
+    ports, read_pids, start_cluster, wait_for,
 )
 
 pytestmark = [pytest.mark.multiprocess, pytest.mark.slow]
@@ -40,6 +40,9 @@ def _assert_all_gone(run_dir) -> None:
     pids = read_pids(run_dir)
     assert pids, "run_cluster.sh wrote no pids file"
     left = pgid_members(set(pids.values()))
+    assert not left, f"processes outlived run_cluster.sh: {left}"
+    # and nothing that belonged to the run in another group (the Rerun servers)
+    left = mentioning(str(run_dir))
     assert not left, f"processes outlived run_cluster.sh: {left}"
 
 
@@ -168,3 +171,16 @@ def test_ctrl_c_stops_the_whole_run(tmp_path):
     _assert_all_gone(run_dir)
     # the recording was closed properly: the sink stopped after the others
     assert grep(run_dir / "logs" / "viewer.log", r"^viewer: stopped")
+
+
+def test_a_killed_script_leaves_nothing(tmp_path):
+    """Even ``kill -9`` of run_cluster.sh itself: every child has a parent-death signal."""
+    p, run_dir, log = _start_and_wait_running(tmp_path, 3)
+    try:
+        os.kill(p.pid, signal.SIGKILL)
+        p.wait(timeout=10)
+        pids = set(read_pids(run_dir).values())
+        wait_for(lambda: not pgid_members(pids) and not mentioning(str(run_dir)), 20,
+                 "the run's processes to go")
+    finally:
+        kill_leftovers(run_dir, p)
