@@ -21,7 +21,8 @@ import numpy as np
 from design.exceptions import AssumptionError
 
 __all__ = [
-    "CheckResult", "controllability", "spanning_tree", "leader_eigenvalues",
+    "CheckResult", "controllability", "controllability_rank", "controllability_result",
+    "spanning_tree", "leader_eigenvalues",
     "observer_condition", "require", "EIG_ATOL", "CTRB_RTOL",
 ]
 
@@ -68,12 +69,13 @@ def require(result: CheckResult) -> CheckResult:
     return result
 
 
-def controllability(A: np.ndarray, B: np.ndarray, agent: int | str = "?") -> CheckResult:
-    """Rank test of ``[B, AB, ..., A^{n-1} B]``.
+def controllability_rank(A: np.ndarray, B: np.ndarray) -> int:
+    """Rank of ``[B, AB, ..., A^{n-1} B]``.
 
-    The matrix is built from a column-normalised Krylov sequence (each block
+    The matrix is built from a block-normalised Krylov sequence (each block
     scaled to unit norm) so that the rank decision is not distorted by growing
-    powers of ``A``; this does not change the rank.
+    powers of ``A``; this does not change the rank.  Singular values below
+    ``CTRB_RTOL * sigma_max`` count as zero.
     """
     A = np.atleast_2d(np.asarray(A, float))
     B = np.atleast_2d(np.asarray(B, float))
@@ -85,12 +87,21 @@ def controllability(A: np.ndarray, B: np.ndarray, agent: int | str = "?") -> Che
         blk = A @ blocks[-1]
     W = np.hstack(blocks)
     s = np.linalg.svd(W, compute_uv=False)
-    rank = int(np.sum(s > CTRB_RTOL * (s[0] if s.size and s[0] > 0 else 1.0)))
+    return int(np.sum(s > CTRB_RTOL * (s[0] if s.size and s[0] > 0 else 1.0)))
+
+
+def controllability_result(rank: int, n: int, agent: int | str = "?") -> CheckResult:
+    """The :class:`CheckResult` of a controllability rank."""
     ok = rank == n
     msg = (f"follower {agent}: (A, B) controllable (rank {rank} = n = {n})" if ok else
            f"follower {agent}: (A, B) is not controllable: controllability matrix rank "
            f"{rank} < n = {n}")
     return CheckResult(f"controllable[{agent}]", ok, msg, float(rank))
+
+
+def controllability(A: np.ndarray, B: np.ndarray, agent: int | str = "?") -> CheckResult:
+    """Controllability of ``(A, B)`` (see :func:`controllability_rank`)."""
+    return controllability_result(controllability_rank(A, B), np.shape(A)[0], agent)
 
 
 def spanning_tree(adjacency: np.ndarray, ids: tuple[int, ...] | None = None) -> CheckResult:

@@ -1,0 +1,296 @@
+"""Whole-scenario orchestration: checks, gains, bounds and margins.
+
+Followers with identical ``(A, B)`` (equal :attr:`Follower.plant_key`) share one
+LMI solve and one margin computation: the LMI size depends on the plant, never
+on the number of followers.
+"""
+
+from __future__ import annotations
+
+import sys
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, replace
+
+import numpy as np
+
+from design import checks as ck
+from design.exceptions import AssumptionError, InfeasibleError, RegulatorError
+from design.gains import AgentGains, Gains
+from design.margin import DelayMargin, delay_margin
+from design.regulator import RegulatorSolution, solve_regulator
+
+__all__ = ["check_scenario", "design_scenario", "plant_groups", "lmi_params",
+           "bound_scenario", "PlantBound", "DesignReport"]
+
+Progress = Callable[[str], None] | None
+
+
+def plant_groups(scenario) -> dict[str, list]:
+    """Followers grouped by ``plant_key`` (insertion order of first appearance)."""
+    groups: dict[str, list] = {}
+    for f in scenario.followers:
+        groups.setdefault(f.plant_key, []).append(f)
+    return groups
+
+
+def lmi_params(scenario, **overrides):
+    """:class:`design.lmi.LmiParams` from the scenario's ``[design]`` table."""
+    from design.lmi import LmiParams
+
+    d = scenario.design
+    kw = dict(tau_bar=d.tau_bar, tau_hat=d.tau_hat, delta=d.delta, varepsilon=d.varepsilon,
+              algorithm=d.algorithm, chi=d.chi if d.algorithm == 2 else None)
+    kw.update(overrides)
+    return LmiParams(**kw)
+
+
+def check_scenario(scenario, *, least_squares: bool | None = None) -> tuple[ck.CheckResult, ...]:
+    """Every assumption check of the scenario, in a fixed order.
+
+    Controllability (per follower), spanning tree, Assumption 5 (or 4), the
+    observer condition and (heterogeneous) the regulator equations per follower.
+    """
+    lsq = scenario.design.least_squares if least_squares is None else least_squares
+    out: list[ck.CheckResult] = []
+    ranks: dict[str, int] = {}
+    for f in scenario.followers:
+        if f.plant_key not in ranks:
+            ranks[f.plant_key] = ck.controllability_rank(f.A, f.B)
+        out.append(ck.controllability_result(ranks[f.plant_key], f.n, f.id))
+    out.append(ck.spanning_tree(scenario.adjacency(), scenario.ids))
+    homog = scenario.mode == "homogeneous"
+    out.append(ck.leader_eigenvalues(scenario.leader.A, homogeneous=homog))
+    out.append(ck.observer_condition(scenario.leader.A, scenario.L1(), scenario.observer.epsilon))
+    if not homog:
+        for f in scenario.followers:
+            try:
+                s = solve_regulator(f.A, f.B, f.C, scenario.leader.A, scenario.leader.C,
+                                    least_squares=lsq, agent=f.id)
+                if s.exact:
+                    msg = (f"follower {f.id}: regulator equations solved (residual "
+                           f"{s.residual:.2g}, rank {s.rank}/{s.unknowns}, "
+                           f"{'unique' if s.unique else 'not unique: minimum-norm solution'})")
+                    out.append(ck.CheckResult(f"regulator[{f.id}]", True, msg, s.residual))
+                else:
+                    out.append(ck.CheckResult(
+                        f"regulator[{f.id}]", False,
+                        f"follower {f.id}: regulator equations have no exact solution; "
+                        f"least-squares approximation accepted (residual {s.residual:.4g}, "
+                        "flag LSQ_APPROX)", s.residual, fatal=False))
+            except RegulatorError as exc:
+                out.append(ck.CheckResult(f"regulator[{f.id}]", False, str(exc), exc.residual))
+    return tuple(out)
+
+
+@dataclass(frozen=True)
+class DesignReport:
+    """Timing and reuse figures of one :func:`design_scenario` call."""
+
+    plant_types: int
+    followers: int
+    lmi_solves: int
+    solve_seconds: dict
+    total_seconds: float
+
+
+def _margin_dict(m: DelayMargin) -> dict:
+    return m.as_dict()
+
+
+def design_scenario(scenario, *, least_squares: bool | None = None, best_effort: bool = False,
+                    options=None, margins: bool = True, warn: Progress = None,
+                    report: list | None = None) -> Gains:
+    """Design the gains of every follower of a scenario.
+
+    Parameters
+    ----------
+    scenario : design.scenario.Scenario
+    least_squares : bool, optional
+        Accept least-squares regulator solutions (flag ``LSQ_APPROX``); default:
+        the scenario's ``design.least_squares``.
+    best_effort : bool
+        Where the LMIs are not certifiable, return the best-effort gain flagged
+        ``UNCERTIFIED`` instead of raising :class:`InfeasibleError`.
+    options : design.lmi.SolverOptions, optional
+        Default: the scenario's solver, SCS as the fallback.
+    margins : bool
+        Compute each plant type's exact constant-delay margin.
+    warn : callable, optional
+        Receives warning lines (default: print to stderr).
+    report : list, optional
+        A :class:`DesignReport` is appended to it.
+
+    Raises
+    ------
+    AssumptionError
+        A fatal assumption fails (controllability, spanning tree, observer
+        condition, regulator equations); exit 3.
+    InfeasibleError, SolverError
+        A plant type's LMIs cannot be certified (and not ``best_effort``).
+    """
+    from design.lmi import SolverOptions, solve_lmi
+
+    t_start = time.perf_counter()
+    warn = warn or (lambda m: print(f"design: warning: {m}", file=sys.stderr))
+    lsq = scenario.design.least_squares if least_squares is None else least_squares
+    d = scenario.design
+    opt = options or SolverOptions(solver=d.solver,
+                                   fallback="SCS" if d.solver != "SCS" else "CLARABEL")
+    homog = scenario.mode == "homogeneous"
+    flags: list[str] = []
+    results = check_scenario(scenario, least_squares=lsq)
+    for r in results:
+        if r.ok:
+            continue
+        if r.fatal:
+            if r.name.startswith("regulator["):
+                raise RegulatorError(r.message, r.value)
+            raise AssumptionError(r.message)
+        warn(r.message)
+        if r.name in ("assumption5", "assumption4"):
+            flags.append(r.name.upper() + "_VIOLATED")
+    prm = lmi_params(scenario)
+    groups = plant_groups(scenario)
+    sols: dict[str, tuple] = {}
+    times: dict[str, float] = {}
+    for key, fs in groups.items():
+        f0 = fs[0]
+        who = ", ".join(str(f.id) for f in fs[:8]) + (" ..." if len(fs) > 8 else "")
+        try:
+            res = solve_lmi(f0.A, f0.B, prm, replace(opt, best_effort=False))
+        except InfeasibleError as exc:
+            if not best_effort:
+                raise InfeasibleError(f"follower(s) {who}: {exc}", exc.status) from None
+            res = solve_lmi(f0.A, f0.B, prm, replace(opt, best_effort=True))
+            warn(f"follower(s) {who}: LMIs not certifiable ({exc}); best-effort gain "
+                 f"UNCERTIFIED with t = {res.certificate.t:.4g}")
+        times[key] = res.solve_time
+        m = delay_margin(f0.A, f0.B @ res.K) if margins else None
+        sols[key] = (res, m)
+    agents: list[AgentGains] = []
+    m0 = scenario.leader.n
+    for f in scenario.followers:
+        res, m = sols[f.plant_key]
+        K1 = res.K
+        if homog:
+            X, U = np.eye(f.n), np.zeros((f.p, f.n))
+            reg = {"residual": 0.0, "rank": None, "unknowns": None, "unique": True,
+                   "note": "homogeneous: X = I, U = 0"}
+            aflags: tuple[str, ...] = ()
+        else:
+            s: RegulatorSolution = solve_regulator(f.A, f.B, f.C, scenario.leader.A,
+                                                   scenario.leader.C, least_squares=lsq,
+                                                   agent=f.id)
+            X, U = s.X, s.U
+            reg = {"residual": s.residual, "rank": s.rank, "unknowns": s.unknowns,
+                   "unique": s.unique}
+            aflags = () if s.exact else ("LSQ_APPROX",)
+        assert X.shape == (f.n, m0)
+        agents.append(AgentGains(
+            id=f.id, plant_key=f.plant_key, A=f.A, B=f.B, K1=K1, K2=U - K1 @ X, X=X, U=U,
+            status=res.certificate.status, flags=aflags,
+            certificate={**res.certificate.as_dict(), "mode": res.mode,
+                         "solve_seconds": res.solve_time},
+            regulator=reg, margin=_margin_dict(m) if m is not None else {}))
+    design = {
+        "algorithm": d.algorithm, "tau_bar": d.tau_bar, "tau_hat": d.tau_hat, "delta": d.delta,
+        "varepsilon": d.varepsilon, "chi": d.chi, "solver": opt.solver,
+        "fallback": opt.fallback, "least_squares": bool(lsq), "best_effort": bool(best_effort),
+        "margin": opt.margin, "cert_margin": opt.cert_margin,
+        "normalisation": "gamma = 1 (algorithm 1); Phi_3 fixes the scale (algorithm 2)",
+        "observer_epsilon": scenario.observer.epsilon,
+    }
+    checks_doc = tuple({"name": r.name, "ok": r.ok, "fatal": r.fatal, "message": r.message}
+                       for r in results)
+    g = Gains(scenario_name=scenario.name, scenario_hash=scenario.hash, mode=scenario.mode,
+              design=design, agents=tuple(agents), flags=tuple(flags), checks=checks_doc)
+    if report is not None:
+        report.append(DesignReport(plant_types=len(groups), followers=len(agents),
+                                   lmi_solves=len(sols), solve_seconds=times,
+                                   total_seconds=time.perf_counter() - t_start))
+    return g
+
+
+@dataclass(frozen=True)
+class PlantBound:
+    """Certified ``tau_bar`` bounds and exact margins of one plant type."""
+
+    plant_key: str
+    followers: tuple[int, ...]
+    n: int
+    p: int
+    tau_bar: float                 # at the scenario's varepsilon
+    tau_bar_upper: float
+    margin_at_bound: DelayMargin | None     # exact constant-delay margin of the gain at tau_bar
+    margin_at_design: DelayMargin | None    # ... of the gain at the scenario's tau_bar
+    design_status: str
+    search_tau_bar: float | None = None     # with the varepsilon search
+    search_varepsilon: float | None = None
+    margin_at_search: DelayMargin | None = None
+    evaluations: int = 0
+    seconds: float = 0.0
+
+    def as_dict(self) -> dict:
+        md = lambda m: m.as_dict() if m is not None else None  # noqa: E731
+        return {
+            "plant_key": self.plant_key, "followers": list(self.followers), "n": self.n,
+            "p": self.p, "tau_bar": self.tau_bar, "tau_bar_upper": self.tau_bar_upper,
+            "margin_at_bound": md(self.margin_at_bound),
+            "margin_at_design": md(self.margin_at_design), "design_status": self.design_status,
+            "search_tau_bar": self.search_tau_bar, "search_varepsilon": self.search_varepsilon,
+            "margin_at_search": md(self.margin_at_search), "evaluations": self.evaluations,
+            "seconds": self.seconds,
+        }
+
+
+def bound_scenario(scenario, *, search: bool = False, tol: float = 1e-3,
+                   progress: Progress = None) -> tuple[PlantBound, ...]:
+    """Largest certified ``tau_bar`` per plant type (and, optionally, over varepsilon).
+
+    The bounds use the scenario's ``tau_hat``, ``delta``, ``varepsilon``,
+    algorithm and ``chi``; each comes with the exact constant-delay margin of the
+    gain designed at that bound and of the gain at the scenario's own ``tau_bar``.
+    """
+    from design.bounds import max_certified_tau_bar, search_varepsilon
+    from design.lmi import SolverOptions, solve_lmi
+
+    d = scenario.design
+    chi = d.chi if d.algorithm == 2 else None
+    out: list[PlantBound] = []
+    opt = SolverOptions(solver=d.solver, fallback=None)
+    for key, fs in plant_groups(scenario).items():
+        t0 = time.perf_counter()
+        f0 = fs[0]
+        label = f"[followers {','.join(str(f.id) for f in fs[:6])}{'...' if len(fs) > 6 else ''}] "
+        if progress:
+            progress(f"{label}bisection on tau_bar (varepsilon = {d.varepsilon:g})")
+        b = max_certified_tau_bar(f0.A, f0.B, tau_hat=d.tau_hat, delta=d.delta,
+                                  varepsilon=d.varepsilon, algorithm=d.algorithm, chi=chi,
+                                  tol=tol, start=max(d.tau_bar, tol), options=opt)
+        evals = b.evaluations
+        mb = delay_margin(f0.A, f0.B @ b.result.K) if b.result is not None else None
+        try:
+            rd = solve_lmi(f0.A, f0.B, lmi_params(scenario), opt)
+            md, status = delay_margin(f0.A, f0.B @ rd.K), rd.certificate.status
+        except (InfeasibleError, ArithmeticError, RuntimeError):
+            md, status = None, "NOT_CERTIFIABLE"
+        if progress:
+            progress(f"{label}certified tau_bar = {b.tau_bar:.4f} ({evals} solves)")
+        st = se = ms = None
+        if search:
+            s = search_varepsilon(f0.A, f0.B, tau_hat=d.tau_hat, delta=d.delta,
+                                  algorithm=d.algorithm, chi=chi, tol=max(tol, 2e-3),
+                                  options=opt, progress=progress, label=label)
+            best = s.best
+            if best.tau_bar < b.tau_bar:  # the scenario's own varepsilon was better
+                best = b
+            st, se = best.tau_bar, best.varepsilon
+            ms = delay_margin(f0.A, f0.B @ best.result.K) if best.result is not None else None
+            evals += sum(1 for _ in s.tried)
+        out.append(PlantBound(plant_key=key, followers=tuple(f.id for f in fs), n=f0.n, p=f0.p,
+                              tau_bar=b.tau_bar, tau_bar_upper=b.upper, margin_at_bound=mb,
+                              margin_at_design=md, design_status=status, search_tau_bar=st,
+                              search_varepsilon=se, margin_at_search=ms, evaluations=evals,
+                              seconds=time.perf_counter() - t0))
+    return tuple(out)

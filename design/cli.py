@@ -1,0 +1,273 @@
+"""``design``: check a scenario, compute certified gains, bounds and delay margins.
+
+Commands::
+
+    design check SCENARIO [--least-squares] [--json]
+    design gains SCENARIO -o FILE [--least-squares] [--best-effort] [--json]
+    design bound SCENARIO [--search-varepsilon] [--tol TOL] [--json]
+    design margin SCENARIO|GAINS [--json]
+
+Exit codes: 0 ok, 2 bad input (scenario, gains file, arguments), 3 infeasible
+design or failed assumption.  Errors are one line on stderr; warnings and
+progress go to stderr, results to stdout.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+from collections.abc import Sequence
+from pathlib import Path
+
+from netem.errors import MasError
+
+__all__ = ["cli", "main", "check_main", "gains_main", "bound_main", "margin_main"]
+
+
+def _err(msg: str) -> None:
+    print(f"design: error: {msg}", file=sys.stderr)
+
+
+def _note(msg: str) -> None:
+    print(f"design: {msg}", file=sys.stderr, flush=True)
+
+
+def _fmt(x, digits: int = 4) -> str:
+    if x is None:
+        return "-"
+    if isinstance(x, str):
+        return x
+    if isinstance(x, float) and math.isinf(x):
+        return "inf"
+    if isinstance(x, float) and math.isnan(x):
+        return "nan"
+    return f"{x:.{digits}g}" if isinstance(x, float) else str(x)
+
+
+def _table(rows: list[list[str]], header: list[str]) -> str:
+    cols = [header] + rows
+    w = [max(len(str(r[k])) for r in cols) for k in range(len(header))]
+    line = lambda r: "  ".join(str(c).ljust(w[k]) for k, c in enumerate(r)).rstrip()  # noqa: E731
+    return "\n".join([line(header), line(["-" * x for x in w])] + [line(r) for r in rows])
+
+
+def _dump(doc) -> None:
+    from design.gains import _clean
+
+    print(json.dumps(_clean(doc), indent=1, allow_nan=False))
+
+
+def _load(path: str):
+    from design.scenario import load_scenario
+
+    return load_scenario(path)
+
+
+# ---------------------------------------------------------------------------
+
+def check_main(scenario: str, *, least_squares: bool = False, as_json: bool = False) -> int:
+    """``design check``: every assumption, one line each; exit 3 if a fatal one fails."""
+    from design.api import check_scenario
+
+    scn = _load(scenario)
+    res = check_scenario(scn, least_squares=least_squares or None)
+    fatal = [r for r in res if not r.ok and r.fatal]
+    if as_json:
+        _dump({"scenario": scn.name, "hash": scn.hash, "ok": not fatal,
+               "checks": [{"name": r.name, "ok": r.ok, "fatal": r.fatal, "value": r.value,
+                           "message": r.message} for r in res]})
+    else:
+        print(f"scenario {scn.name} ({scn.mode}, {scn.N} followers, hash {scn.hash[:12]})")
+        for r in res:
+            tag = "ok  " if r.ok else ("FAIL" if r.fatal else "WARN")
+            print(f"  {tag}  {r.message}")
+        if fatal:
+            print(f"{len(fatal)} fatal check(s) failed: the design cannot proceed")
+        elif any(not r.ok for r in res):
+            print("all fatal checks pass (warnings above)")
+        else:
+            print("all checks pass")
+    return 3 if fatal else 0
+
+
+def gains_main(scenario: str, output: str, *, least_squares: bool = False,
+               best_effort: bool = False, as_json: bool = False) -> int:
+    """``design gains``: design and write the gains file."""
+    from design.api import design_scenario
+    from design.gains import gains_to_dict, save_gains
+
+    scn = _load(scenario)
+    g = design_scenario(scn, least_squares=least_squares or None, best_effort=best_effort,
+                        warn=lambda m: _note(f"warning: {m}"))
+    save_gains(g, output)
+    if as_json:
+        _dump(gains_to_dict(g))
+        return 0
+    print(f"scenario {scn.name} -> {output}  (algorithm {scn.design.algorithm}, "
+          f"tau_bar {scn.design.tau_bar:g}, tau_hat {scn.design.tau_hat:g}, "
+          f"delta {scn.design.delta:g}, varepsilon {scn.design.varepsilon:g})")
+    if g.flags:
+        print(f"flags: {', '.join(g.flags)}")
+    rows = []
+    for a in g.agents:
+        c = a.certificate
+        rows.append([str(a.id), a.plant_key[:8], a.status + ("+" + "+".join(a.flags)
+                                                              if a.flags else ""),
+                     _fmt(c.get("max_eig_phi2")), _fmt(c.get("gamma")),
+                     _fmt(c.get("lambda_min_P")), _fmt(c.get("bound")),
+                     _fmt(c.get("closed_loop_max_re")), _fmt(a.margin.get("tau")),
+                     _fmt(a.regulator.get("residual"), 2)])
+    print(_table(rows, ["agent", "plant", "status", "maxeig(Phi2)", "gamma", "lmin(P)",
+                        "bound", "maxRe(A+BK)", "margin", "reg.res"]))
+    for a in g.agents:
+        print(f"K1[{a.id}] = {_mat(a.K1)}")
+    return 0
+
+
+def _mat(M) -> str:
+    return "[" + "; ".join(" ".join(f"{x:+.4f}" for x in row) for row in M) + "]"
+
+
+def bound_main(scenario: str, *, search: bool = False, tol: float = 1e-3,
+               as_json: bool = False) -> int:
+    """``design bound``: largest certified tau_bar per plant type, beside exact margins."""
+    from design.api import bound_scenario
+
+    scn = _load(scenario)
+    d = scn.design
+    bs = bound_scenario(scn, search=search, tol=tol, progress=_note)
+    if as_json:
+        _dump({"scenario": scn.name, "hash": scn.hash,
+               "design": {"algorithm": d.algorithm, "tau_bar": d.tau_bar, "tau_hat": d.tau_hat,
+                          "delta": d.delta, "varepsilon": d.varepsilon, "chi": d.chi},
+               "plants": [b.as_dict() for b in bs]})
+        return 0
+    print(f"scenario {scn.name}: certified tau_bar (algorithm {d.algorithm}, tau_hat "
+          f"{d.tau_hat:g}, delta {d.delta:g}) and exact constant-delay margins")
+    rows = []
+    for b in bs:
+        mt = lambda m: _fmt(m.tau) if m is not None else "-"  # noqa: E731
+        row = [",".join(map(str, b.followers)), f"{b.n}x{b.p}",
+               f"{b.tau_bar:.4f} (eps {d.varepsilon:g})", mt(b.margin_at_bound),
+               f"{mt(b.margin_at_design)} [{b.design_status}]"]
+        if search:
+            row += [f"{_fmt(b.search_tau_bar)} (eps {_fmt(b.search_varepsilon, 3)})",
+                    mt(b.margin_at_search)]
+        rows.append(row)
+    hdr = ["followers", "n x p", "cert. tau_bar", "margin(K@bound)",
+           f"margin(K@tau_bar={d.tau_bar:g})"]
+    if search:
+        hdr += ["cert. tau_bar, eps search", "margin(K@search)"]
+    print(_table(rows, hdr))
+    return 0
+
+
+def margin_main(path: str, *, as_json: bool = False) -> int:
+    """``design margin``: exact constant-delay margin of each follower's closed loop.
+
+    ``path`` is a gains file (JSON, the stored ``A, B, K1`` are used) or a scenario
+    (TOML, the gains are designed first).
+    """
+    from design.gains import gains_from_dict
+    from design.margin import delay_margin
+
+    p = Path(path)
+    doc = None
+    try:
+        text = p.read_text()
+    except OSError as exc:
+        from design.exceptions import ConfigError
+        raise ConfigError(f"{p}: cannot read ({exc.strerror})") from None
+    if text.lstrip().startswith("{"):
+        try:
+            doc = json.loads(text)
+        except json.JSONDecodeError as exc:
+            from design.exceptions import GainsError
+            raise GainsError(f"{p}: not valid JSON ({exc.msg} at line {exc.lineno})") from None
+    if doc is not None:
+        g = gains_from_dict(doc, None, source=str(p))
+    else:
+        from design.api import design_scenario
+        g = design_scenario(_load(path), best_effort=True, margins=False,
+                            warn=lambda m: _note(f"warning: {m}"))
+    out, cache = [], {}
+    for a in g.agents:
+        key = (a.A.tobytes(), a.B.tobytes(), a.K1.tobytes())
+        if key not in cache:
+            cache[key] = delay_margin(a.A, a.B @ a.K1)
+        out.append((a, cache[key]))
+    if as_json:
+        _dump({"scenario": g.scenario_name, "hash": g.scenario_hash,
+               "agents": [{"id": a.id, "status": a.status, **m.as_dict()} for a, m in out]})
+        return 0
+    print(f"scenario {g.scenario_name}: exact delay margin of x' = A x + B K1 x(t - tau), "
+          "constant tau")
+    rows = [[str(a.id), a.status, m.status, _fmt(m.tau, 6), _fmt(m.omega, 6),
+             _fmt(m.zero_delay_max_re)] for a, m in out]
+    print(_table(rows, ["agent", "gain", "margin status", "tau_max", "omega", "maxRe(A+BK)"]))
+    return 0
+
+
+# ---------------------------------------------------------------------------
+
+def _parser() -> argparse.ArgumentParser:
+    ap = argparse.ArgumentParser(prog="design", description=__doc__.split("\n\n")[0])
+    sub = ap.add_subparsers(dest="cmd", required=True)
+    c = sub.add_parser("check", help="check the paper's assumptions for a scenario")
+    c.add_argument("scenario")
+    c.add_argument("--least-squares", action="store_true",
+                   help="accept least-squares regulator solutions (flag LSQ_APPROX)")
+    c.add_argument("--json", action="store_true")
+    g = sub.add_parser("gains", help="design the gains and write the gains file")
+    g.add_argument("scenario")
+    g.add_argument("-o", "--output", required=True, help="gains file to write (JSON)")
+    g.add_argument("--least-squares", action="store_true",
+                   help="accept least-squares regulator solutions (flag LSQ_APPROX)")
+    g.add_argument("--best-effort", action="store_true",
+                   help="where the LMIs cannot be certified, write the best-effort gain "
+                        "flagged UNCERTIFIED instead of failing")
+    g.add_argument("--json", action="store_true")
+    b = sub.add_parser("bound", help="largest certified tau_bar per plant type")
+    b.add_argument("scenario")
+    b.add_argument("--search-varepsilon", action="store_true",
+                   help="also maximise the bound over the descriptor scalar varepsilon")
+    b.add_argument("--tol", type=float, default=1e-3, help="bisection tolerance (default 1e-3)")
+    b.add_argument("--json", action="store_true")
+    m = sub.add_parser("margin", help="exact constant-delay margin of each closed loop")
+    m.add_argument("path", help="a gains file (JSON) or a scenario (TOML)")
+    m.add_argument("--json", action="store_true")
+    return ap
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Run the CLI; return the exit code."""
+    args = _parser().parse_args(argv)
+    try:
+        if args.cmd == "check":
+            return check_main(args.scenario, least_squares=args.least_squares,
+                              as_json=args.json)
+        if args.cmd == "gains":
+            return gains_main(args.scenario, args.output, least_squares=args.least_squares,
+                              best_effort=args.best_effort, as_json=args.json)
+        if args.cmd == "bound":
+            if not (args.tol > 0 and math.isfinite(args.tol)):
+                _err(f"--tol: must be a positive number, got {args.tol}")
+                return 2
+            return bound_main(args.scenario, search=args.search_varepsilon, tol=args.tol,
+                              as_json=args.json)
+        if args.cmd == "margin":
+            return margin_main(args.path, as_json=args.json)
+    except MasError as exc:
+        _err(str(exc).splitlines()[0] if str(exc) else type(exc).__name__)
+        return exc.exit_code
+    except KeyboardInterrupt:
+        _err("interrupted")
+        return 130
+    return 2
+
+
+def cli() -> None:
+    """Console-script entry point."""
+    sys.exit(main())
