@@ -200,7 +200,7 @@ def margin_main(path: str, *, as_json: bool = False) -> int:
         out.append((a, cache[key]))
     if as_json:
         _dump({"scenario": g.scenario_name, "hash": g.scenario_hash,
-               "agents": [{"id": a.id, "status": a.status, **m.as_dict()} for a, m in out]})
+               "agents": [{"id": a.id, "gain_status": a.status, **m.as_dict()} for a, m in out]})
         return 0
     print(f"scenario {g.scenario_name}: exact delay margin of x' = A x + B K1 x(t - tau), "
           "constant tau")
