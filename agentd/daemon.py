@@ -51,6 +51,9 @@ from netem.errors import ConfigError, WireError
 
 __all__ = ["RunConfig", "AgentRuntime", "load_agent", "main", "percentiles_ms"]
 
+#: GIL switch interval while the daemon runs (seconds; CPython's default is 0.005).
+SWITCH_INTERVAL = 0.0005
+
 
 @dataclass(frozen=True)
 class RunConfig:
@@ -212,6 +215,7 @@ class AgentRuntime:
         self.log_submit_ns = 0
         self.log_submits = 0
         self.publish_errors = 0
+        self.held_back = 0          # message-ticks held for a later tick (arrived after t_k)
         self.stop_requested = threading.Event()
         self._subs: list = []
         self.started_wall_ns = 0
@@ -249,16 +253,32 @@ class AgentRuntime:
                 with self._lock:
                     counter.rejected["not_msgpack"] = counter.rejected.get("not_msgpack", 0) + 1
                 return
+            arrived = self.clock.now_ns()
             with self._lock:
                 counter.accepted += 1
-                self._inbox.append(env)
+                self._inbox.append((arrived, env))
 
         return on_message
 
-    def take_inbox(self) -> list:
+    def take_inbox(self, t_ns: int | None = None) -> list:
+        """Messages that arrived by scenario time ``t_ns`` (all when None).
+
+        A late tick (nominal time ``t_k``, running after it) must not see what
+        arrived after ``t_k``: that would use samples before netem's release
+        time; they wait for the tick they arrived in.
+        """
         with self._lock:
-            box, self._inbox = self._inbox, []
-        return box
+            box = self._inbox
+            if t_ns is None or all(a <= t_ns for a, _ in box):
+                self._inbox = []
+                later = None
+            else:
+                later = [m for m in box if m[0] > t_ns]
+                box = [m for m in box if m[0] <= t_ns]
+                self._inbox = later
+        if later is not None:
+            self.held_back += len(later)
+        return [env for _, env in box]
 
     # -- the loop -----------------------------------------------------------
 
@@ -292,7 +312,7 @@ class AgentRuntime:
         """Step the model at tick ``k`` with the inbox, publish, log."""
         t = k * self.dt
         t_ns = self.t_ns(k)
-        inbox = self.take_inbox()
+        inbox = self.take_inbox(t_ns)
         self.state, out = self.model.step(t, self.state, inbox)
         if out:
             self.publish(t_ns, out)
@@ -369,6 +389,7 @@ class AgentRuntime:
             "lateness_ms": percentiles_ms(self.lateness_ns),
             "published": dict(self.seq),
             "publish_errors": self.publish_errors,
+            "held_back": self.held_back,
             "wire": {"accepted": accepted, "rejected": rejected,
                      "total_rejected": sum(rejected.values()), "links": links},
             "model": {"stale": dict(st.stale), "unexpected": st.unexpected},
@@ -411,6 +432,8 @@ def main(cfg: RunConfig, out=sys.stdout) -> int:
     cfg.check()
     scn, model, dt = load_agent(cfg)
     clock = ScenarioClock(cfg.epoch_ns, cfg.time_scale)
+    # Zenoh's callback threads must not hold the loop off for CPython's default 5 ms.
+    sys.setswitchinterval(SWITCH_INTERVAL)
     from netem.bus import ZenohBus
 
     rec = None
@@ -432,6 +455,11 @@ def main(cfg: RunConfig, out=sys.stdout) -> int:
             print(f"agent {cfg.agent}: up ({kind} of {scn.name!r}, run {cfg.run_id}, "
                   f"tick {1 / (dt / cfg.time_scale):g} Hz, dt {dt:g} s scenario, publish every "
                   f"{model.publish_every} ticks, in-links {list(model.in_links)})", file=out, flush=True)
+            late = clock.now()
+            if late > 0:
+                print(f"agent {cfg.agent}: started {late:.3f} s (scenario) after the epoch: "
+                      f"the model is fast-forwarded open loop from t = 0", file=sys.stderr,
+                      flush=True)
             rt.run_loop(cfg.duration)
         finally:
             for s, h in old.items():

@@ -90,3 +90,19 @@ def run_constant_delay(agents: dict, delays: dict, ticks: int, dt: float, record
         if record is not None:
             record(k, t, states)
     return states
+
+
+def paper_gains_record(scenario, hand: HandGains | None = None):
+    """The printed gains as a :class:`design.gains.Gains` (status UNCERTIFIED: not
+    re-certified here) for ``scenario`` (leader (a))."""
+    from design.gains import AgentGains, Gains
+
+    hand = hand or paper_gains_a()
+    agents = []
+    for f in scenario.followers:
+        h = hand.agent(f.id)
+        agents.append(AgentGains(id=f.id, plant_key=f.plant_key, A=f.A, B=f.B, K1=h.K1,
+                                 K2=h.K2, X=h.X, U=h.U, status="UNCERTIFIED"))
+    return Gains(scenario_name=scenario.name, scenario_hash=scenario.hash, mode=scenario.mode,
+                 design={"source": "paper, Section Simulations (printed K, X, U)"},
+                 agents=tuple(agents))

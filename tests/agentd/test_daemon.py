@@ -118,6 +118,25 @@ def test_publishes_on_the_wire_keys(scn):
     assert set(tel.aux) == {"x", "y", "xi", "u", "u_applied"}
 
 
+def test_a_late_tick_sees_only_what_arrived_by_its_nominal_time(scn):
+    dt = 0.05
+    wall = FakeWall(EPOCH + 2_000_000_000)                    # t = 2.0 s, scale 1
+    bus = MemoryBus()
+    model = build_agent(scn, 1, paper_gains_a(), dt)
+    rt = AgentRuntime(model, bus, ScenarioClock(EPOCH, 1.0, wall), "hb", dt, sleep=wall.sleep)
+    rt.subscribe()
+    key = wire.link_key("hb", "obs", 0, 1)
+    bus.publish(key, wire.pack("hb", "obs", 0, 0, 1_000_000_000, [1.0, 0.0]))   # arrives at 2.0
+    wall.ns += 30_000_000                                                        # 2.03 s
+    bus.publish(key, wire.pack("hb", "obs", 0, 1, 1_020_000_000, [2.0, 0.0]))   # arrives at 2.03
+    for k in range(40):                                       # tick 40 (t = 2.0) runs at 2.03
+        rt.state, _ = model.step(k * dt, rt.state, [])
+    rt.tick(40)
+    assert rt.state.sample_t_ns[0] == 1_000_000_000 and rt.held_back == 1
+    rt.tick(41)                                               # t = 2.05: now it is due
+    assert rt.state.sample_t_ns[0] == 1_020_000_000
+
+
 # ---------------------------------------------------------------- real processes
 
 

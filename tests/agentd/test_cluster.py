@@ -1,0 +1,199 @@
+"""The whole loop with real processes over real Zenoh on loopback.
+
+A router (``agentd router``), ``netem run`` (every link delayed by the paper's
+profiles), the leader and the paper's four followers (``agentd run``) and the
+monitor (``agentd monitor``), at time scale 20 for 200 scenario seconds (10 s
+of wall clock).
+
+What "settling" means here, from the paper's dynamics: for leader (a) the
+leader's state converges (x2 = x2(0) e^{-t}), so the disturbance of the error
+dynamics (chap_7_x_tilde_Z1), varpi = -B K2 xi_tilde(t - tau_u) - B U (x0(t)
+- x0(t - tau_u)) with no v_i before t = 200, vanishes as the observer error
+does (Lemma 1, exponentially); the LKF bound (chap_7_error1) then makes the
+tracking error decay at least like e^{-delta t}, delta = 0.1, once varpi is
+small.  With 6 s communication delays the observer needs tens of seconds,
+so the check is phase-wise: the RMS tracking error over [100, 200) must be
+at most half of that over [0, 100) for every follower, and the error at
+t = 200 below 0.35 (from about 1.2 at t = 0).  The offline simulation of the
+same scenario, gains, tick rate and time scale (same model code, virtual
+time, netem's scheduler) is the sharper reference: each follower's phase RMS
+must agree with it within 5 % + 0.01 (about 1 % is typical).
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+from agentd_testlib import PAPER_A, paper_gains_record
+from agentd.summary import validate_summary
+from design.gains import save_gains
+from design.scenario import load_scenario
+
+BIN = Path(sys.executable).parent
+SCALE = 20.0
+DURATION = 200.0
+
+
+def _start_delay() -> float:
+    """Wall seconds from launch to the epoch: 8 processes import numpy, scipy and zenoh
+    on a machine that may be shared; measure one import here and allow 8 of them on 2
+    cores with a factor 3 of margin (about 10 s on an idle 2-core machine)."""
+    t0 = time.perf_counter()
+    subprocess.run([sys.executable, "-c", "import agentd.daemon, agentd.monitor, design.gains, "
+                    "netem.bus, netem.proxy, zenoh"], check=True,
+                   env=dict(os.environ, OPENBLAS_NUM_THREADS="1"))
+    one = time.perf_counter() - t0
+    return max(5.0, 8 * one / 2 * 3.0)
+
+
+def _port() -> int:
+    return 21000 + (os.getpid() * 13) % 19000
+
+
+def _start(args, log: Path):
+    env = dict(os.environ, OPENBLAS_NUM_THREADS="1")
+    f = open(log, "w")
+    return subprocess.Popen(args, stdout=f, stderr=subprocess.STDOUT, env=env, text=True), f
+
+
+def _wait_line(path: Path, needle: str, timeout: float, proc) -> bool:
+    end = time.time() + timeout
+    while time.time() < end:
+        if needle in path.read_text():
+            return True
+        if proc.poll() is not None:
+            return False
+        time.sleep(0.05)
+    return False
+
+
+@pytest.fixture(scope="module")
+def cluster(tmp_path_factory):
+    tmp = tmp_path_factory.mktemp("cluster")
+    scn = load_scenario(PAPER_A)
+    gains = tmp / "gains.json"
+    save_gains(paper_gains_record(scn), gains)
+    ep = f"tcp/127.0.0.1:{_port()}"
+    run = f"c{os.getpid()}"
+    procs = {}
+    files = []
+    try:
+        p, f = _start([str(BIN / "agentd"), "router", "--listen", ep], tmp / "router.log")
+        procs["router"] = p
+        files.append(f)
+        assert _wait_line(tmp / "router.log", "listening", 20, p), (tmp / "router.log").read_text()
+        # 8 processes start on 2 shared cores (~1 s of imports each): leave them time
+        epoch = time.time_ns() + int(_start_delay() * 1e9)
+        net = ["--run-id", run, "--epoch-ns", str(epoch), "--time-scale", str(SCALE),
+               "--connect", ep]
+        common = [*net, "--duration", str(DURATION)]
+        # netem runs until SIGTERM (its --duration is wall seconds)
+        p, f = _start([str(BIN / "netem"), "run", str(PAPER_A), *net], tmp / "netem.log")
+        procs["netem"] = p
+        files.append(f)
+        p, f = _start([str(BIN / "agentd"), "monitor", str(PAPER_A), *common,
+                       "--summary", str(tmp / "summary.json")], tmp / "monitor.log")
+        procs["monitor"] = p
+        files.append(f)
+        for i in (0, *scn.ids):
+            p, f = _start([str(BIN / "agentd"), "run", str(PAPER_A), "--agent", str(i),
+                           "--gains", str(gains), *common, "--stats", str(tmp / f"stats{i}.json")],
+                          tmp / f"agent{i}.log")
+            procs[f"agent{i}"] = p
+            files.append(f)
+        wall_end = epoch / 1e9 + DURATION / SCALE + 30
+        for name in ("monitor", *(f"agent{i}" for i in (0, *scn.ids))):
+            p = procs[name]
+            p.wait(timeout=max(1.0, wall_end - time.time()))
+        procs["netem"].terminate()
+        procs["netem"].wait(timeout=15)
+        codes = {name: p.returncode for name, p in procs.items() if name != "router"}
+    finally:
+        for name, p in procs.items():
+            if p.poll() is None:
+                p.terminate()
+        for p in procs.values():
+            try:
+                p.wait(timeout=10)
+            except subprocess.TimeoutExpired:
+                p.kill()
+        for f in files:
+            f.close()
+    logs = {f.name: f.read_text() for f in tmp.glob("*.log")}
+    return {"dir": tmp, "codes": codes, "logs": logs, "scn": scn, "gains": gains}
+
+
+pytestmark = [pytest.mark.multiprocess, pytest.mark.slow]
+
+
+def test_every_process_exits_cleanly(cluster):
+    bad = {k: v for k, v in cluster["codes"].items() if v != 0}
+    assert not bad, {k: cluster["logs"].get(f"{k}.log", "")[-2000:] for k in bad}
+
+
+def test_agents_kept_time_and_nothing_was_rejected(cluster):
+    for i in (0, *cluster["scn"].ids):
+        s = json.loads((cluster["dir"] / f"stats{i}.json").read_text())
+        assert s["scenario_time"] == pytest.approx(DURATION, abs=0.2)
+        assert s["catch_up_ticks"] == 0, f"agent {i} started after the epoch"
+        assert s["wire"]["total_rejected"] == 0, s["wire"]
+        # Timing quality is measured by bench/bench_agentd.py, not gated here (2 shared
+        # cores, 8 processes of this test and whatever else runs); what must hold is that
+        # every tick ran and the loop never fell behind for good (absolute deadlines).
+        assert s["ticks"] == int(DURATION / (SCALE / 200.0)), s
+        assert s["lateness_ms"]["p50"] < 50.0, s["lateness_ms"]
+        if i:
+            links = s["wire"]["links"]
+            assert set(links) == ({f"obs_{j}" for j, _ in cluster["scn"].in_neighbors(i)}
+                                  | {f"act_{i}"})
+            # every in-link delivered most of what was sent after its first delay
+            for name, c in links.items():
+                assert c["accepted"] > 0.8 * (DURATION - 12.0) / (SCALE / 100.0), (name, c)
+
+
+def test_tracking_error_settles(cluster):
+    s = validate_summary(json.loads((cluster["dir"] / "summary.json").read_text()))
+    assert s["source"] == "live"
+    for i in map(str, cluster["scn"].ids):
+        a = s["agents"][i]
+        ph = a["phases"]
+        assert ph[0]["samples"] > 400 and ph[1]["samples"] > 400, a
+        assert ph[1]["rms_tracking"] <= 0.5 * ph[0]["rms_tracking"], (i, ph)
+        assert a["final_tracking"] < 0.35, (i, a["final_tracking"])
+        assert ph[1]["rms_observer"] <= 0.5 * ph[0]["rms_observer"], (i, ph)
+
+
+def test_measured_delays_match_the_profiles(cluster):
+    s = json.loads((cluster["dir"] / "summary.json").read_text())
+    ex = s["counters"]["delay_excess"]
+    assert set(ex) == {ln.name for ln in cluster["scn"].links}
+    for name, e in ex.items():
+        # a sample is never used before netem's release time (up to the release error,
+        # here a few wall ms = a few 0.01 s of scenario time)
+        assert e["min"] > -0.1, (name, e)
+        if name != "obs/2/4":          # d tau/dt up to 8: samples held long on this link
+            assert e["mean"] < 0.5, (name, e)
+
+
+def test_live_run_matches_the_offline_simulation(cluster):
+    from agentd.simulate import config_from_scenario, simulate
+
+    scn = cluster["scn"]
+    from design.gains import load_gains
+
+    g = load_gains(cluster["gains"], scn)
+    res = simulate(scn, g, config_from_scenario(scn, duration=DURATION, time_scale=SCALE))
+    sim = res.summary
+    live = json.loads((cluster["dir"] / "summary.json").read_text())
+    for i in map(str, scn.ids):
+        for p_live, p_sim in zip(live["agents"][i]["phases"][:2], sim["agents"][i]["phases"][:2]):
+            for key in ("rms_tracking", "rms_observer"):
+                a, b = p_live[key], p_sim[key]
+                assert abs(a - b) <= 0.05 * b + 0.01, (i, key, p_live["start"], a, b)
