@@ -1,0 +1,165 @@
+"""``netem``: run the delay proxy for a scenario, or stress-test it on its own.
+
+::
+
+    netem run SCENARIO --run-id ID --epoch-ns NS --time-scale S [--connect tcp/127.0.0.1:7447]
+              [--shard K/N] [--trace FILE] [--rerun-url URL | --rerun-save FILE]
+              [--recording-id ID] [--stats-period S]
+    netem stress [--links N] [--rate HZ] [--payload BYTES] [--profile SPEC] [--duration S]
+                 [--shards N] [--budget-p99-ms MS] ...
+    netem links SCENARIO            # print the parsed link table (JSON) and exit
+
+Exit codes: 0 ok, 1 stress budget broken or runtime failure, 2 bad input.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import pathlib
+import signal
+import sys
+import threading
+import time
+
+from netem.errors import ConfigError, MasError
+
+__all__ = ["cli", "run_main", "links_main"]
+
+
+def run_main(
+    scenario: str | pathlib.Path,
+    *,
+    run_id: str,
+    epoch_ns: int,
+    time_scale: float = 1.0,
+    connect: tuple[str, ...] = ("tcp/127.0.0.1:7447",),
+    shard: str = "0/1",
+    trace: str | None = None,
+    rerun_url: str | None = None,
+    rerun_save: str | None = None,
+    recording_id: str | None = None,
+    app_id: str = "mas-delay",
+    stats_period: float = 1.0,
+    duration: float | None = None,
+    out=sys.stdout,
+) -> int:
+    """Run the proxy until SIGINT/SIGTERM (or ``duration`` wall seconds); print a summary."""
+    from netem.bus import ZenohBus
+    from netem.clock import ScenarioClock
+    from netem.config import load_config, parse_shard, shard_links
+    from netem.proxy import DelayProxy, RerunSink
+
+    cfg = load_config(scenario)
+    k_n = parse_shard(shard)
+    if not run_id or "/" in run_id or "*" in run_id:
+        raise ConfigError(f"--run-id: must be a non-empty key chunk without / or *, got {run_id!r}")
+    if not time_scale >= 1.0:
+        raise ConfigError(f"--time-scale: must be >= 1, got {time_scale}")
+    if stats_period <= 0:
+        raise ConfigError(f"--stats-period: must be > 0, got {stats_period}")
+    mine = shard_links(cfg.links, k_n)
+    clock = ScenarioClock(epoch_ns=int(epoch_ns), scale=float(time_scale))
+    stop = threading.Event()
+
+    def on_signal(signum, frame):  # noqa: ARG001
+        stop.set()
+
+    old = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
+    try:
+        rerun = None
+        if rerun_url or rerun_save:
+            rerun = RerunSink(app_id, recording_id, url=rerun_url, save=rerun_save)
+        print(f"netem: scenario {cfg.name}, shard {shard}: {len(mine)} of {len(cfg.links)} links"
+              f" ({', '.join(l.name for l in mine) or 'none'}), time scale {time_scale:g}",
+              file=out, flush=True)
+        with ZenohBus(connect=connect) as bus, DelayProxy(
+            mine, run_id=run_id, clock=clock, bus=bus, all_links=cfg.links, shard=k_n,
+            rate_hz=cfg.publish_hz, horizon=cfg.duration, stats_period=stats_period,
+            trace_path=trace, rerun=rerun,
+            base_dir=cfg.source.resolve().parent if cfg.source else None,
+        ) as proxy:
+            proxy.publish_stats()  # announces the shard (stress and monitors wait for it)
+            stop.wait(duration)
+        print(proxy.summary_table(), file=out, flush=True)
+    finally:
+        for s, h in old.items():
+            signal.signal(s, h)
+    return 0
+
+
+def links_main(scenario: str | pathlib.Path, out=sys.stdout) -> int:
+    from netem.config import load_config
+
+    cfg = load_config(scenario)
+    json.dump([l.to_table() for l in cfg.links], out, indent=1)
+    out.write("\n")
+    return 0
+
+
+def _connect_list(values: list[str] | None) -> tuple[str, ...]:
+    return tuple(values) if values else ("tcp/127.0.0.1:7447",)
+
+
+def _build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="netem", description=__doc__.split("\n\n")[0])
+    p.add_argument("-v", "--verbose", action="store_true", help="log at INFO level")
+    sub = p.add_subparsers(dest="cmd", required=True)
+
+    r = sub.add_parser("run", help="run the delay proxy for a scenario")
+    r.add_argument("scenario")
+    r.add_argument("--run-id", required=True)
+    r.add_argument("--epoch-ns", type=int, default=None,
+                   help="wall-clock ns of scenario time 0 (default: now)")
+    r.add_argument("--time-scale", type=float, default=1.0)
+    r.add_argument("--connect", action="append", metavar="ENDPOINT",
+                   help="Zenoh router endpoint (repeatable; default tcp/127.0.0.1:7447)")
+    r.add_argument("--shard", default="0/1", metavar="K/N",
+                   help="serve only the links whose receiver dst %% N == K")
+    r.add_argument("--trace", metavar="FILE", help="per-release CSV trace")
+    g = r.add_mutually_exclusive_group()
+    g.add_argument("--rerun-url", metavar="URL", help="stream to a Rerun viewer (gRPC URL)")
+    g.add_argument("--rerun-save", metavar="FILE", help="write a Rerun .rrd file")
+    r.add_argument("--recording-id", default=None, help="Rerun recording id (shared by the run)")
+    r.add_argument("--app-id", default="mas-delay", help="Rerun application id")
+    r.add_argument("--stats-period", type=float, default=1.0, metavar="S")
+    r.add_argument("--duration", type=float, default=None, metavar="S",
+                   help="stop after S wall seconds (default: run until SIGINT/SIGTERM)")
+
+    l = sub.add_parser("links", help="print a scenario's parsed link table as JSON")
+    l.add_argument("scenario")
+
+    s = sub.add_parser("stress", help="the proxy alone against synthetic traffic")
+    from netem.stress import add_stress_arguments
+
+    add_stress_arguments(s)
+    return p
+
+
+def cli(argv: list[str] | None = None) -> int:
+    """Entry point of the ``netem`` console script."""
+    args = _build_parser().parse_args(argv)
+    logging.basicConfig(level=logging.INFO if args.verbose else logging.WARNING,
+                        format="%(asctime)s %(name)s %(levelname)s %(message)s")
+    try:
+        if args.cmd == "run":
+            return run_main(
+                args.scenario, run_id=args.run_id,
+                epoch_ns=args.epoch_ns if args.epoch_ns is not None else time.time_ns(),
+                time_scale=args.time_scale, connect=_connect_list(args.connect),
+                shard=args.shard, trace=args.trace, rerun_url=args.rerun_url,
+                rerun_save=args.rerun_save, recording_id=args.recording_id,
+                app_id=args.app_id, stats_period=args.stats_period, duration=args.duration)
+        if args.cmd == "links":
+            return links_main(args.scenario)
+        from netem.stress import stress_main_from_args
+
+        return stress_main_from_args(args)
+    except MasError as exc:
+        print(f"netem: {exc}", file=sys.stderr)
+        return exc.exit_code
+
+
+if __name__ == "__main__":
+    sys.exit(cli())

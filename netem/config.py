@@ -1,0 +1,115 @@
+"""What netem reads from a scenario file: its name, seed, ``[[links]]`` and ``[runtime]`` rates.
+
+netem never imports the design package; it reads the scenario TOML itself and
+looks only at the keys it needs, leaving the rest (plants, graph, design) to
+their owners.  Every problem is one :class:`~netem.errors.ConfigError` line.
+"""
+
+from __future__ import annotations
+
+import math
+import pathlib
+import tomllib
+from dataclasses import dataclass
+from typing import Any
+
+from netem.errors import ConfigError
+from netem.links import DEFAULT_RATE_HZ, LinkSpec, parse_links
+
+__all__ = ["NetemConfig", "load_config", "parse_config", "parse_shard", "shard_links"]
+
+
+@dataclass(frozen=True)
+class NetemConfig:
+    """netem's view of a scenario.
+
+    Attributes
+    ----------
+    name : str
+    seed : int
+    links : tuple of LinkSpec
+        Every link of the scenario (all shards).
+    publish_hz : float
+        Messages per second per link (``[runtime].publish_hz``, wall clock),
+        used to size the default queue limits.
+    duration : float or None
+        Scenario seconds (``[runtime].duration``), the horizon of the delay bounds.
+    source : pathlib.Path or None
+    """
+
+    name: str
+    seed: int
+    links: tuple[LinkSpec, ...]
+    publish_hz: float = DEFAULT_RATE_HZ
+    duration: float | None = None
+    source: pathlib.Path | None = None
+
+
+def _pos_number(tab: dict, key: str, where: str) -> float | None:
+    if key not in tab:
+        return None
+    v = tab[key]
+    if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(float(v)):
+        raise ConfigError(f"{where}.{key}: must be a finite number, got {v!r}")
+    if v <= 0:
+        raise ConfigError(f"{where}.{key}: must be > 0, got {v!r}")
+    return float(v)
+
+
+def parse_config(data: dict[str, Any], *, base_dir: pathlib.Path | None = None,
+                 source: pathlib.Path | None = None) -> NetemConfig:
+    """Build a :class:`NetemConfig` from a parsed scenario mapping."""
+    name = data.get("name", source.stem if source else "scenario")
+    if not isinstance(name, str) or not name:
+        raise ConfigError(f"name: must be a non-empty string, got {name!r}")
+    seed = data.get("seed", 0)
+    if isinstance(seed, bool) or not isinstance(seed, int):
+        raise ConfigError(f"seed: must be an integer, got {seed!r}")
+    if "links" not in data:
+        raise ConfigError("links: required (one [[links]] table per delayed link)")
+    links = parse_links(data["links"], base_dir=base_dir, seed=seed)
+    if not links:
+        raise ConfigError("links: at least one [[links]] table is needed")
+    rt = data.get("runtime", {})
+    if not isinstance(rt, dict):
+        raise ConfigError("runtime: must be a table")
+    publish_hz = _pos_number(rt, "publish_hz", "runtime") or DEFAULT_RATE_HZ
+    duration = _pos_number(rt, "duration", "runtime")
+    return NetemConfig(name=name, seed=seed, links=links, publish_hz=publish_hz,
+                       duration=duration, source=source)
+
+
+def load_config(path: str | pathlib.Path) -> NetemConfig:
+    """Read a scenario file; raise :class:`ConfigError` (one line) when it is unusable."""
+    p = pathlib.Path(path)
+    try:
+        text = p.read_text()
+    except OSError as exc:
+        raise ConfigError(f"{p}: cannot read scenario: {exc.strerror}") from None
+    try:
+        data = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise ConfigError(f"{p}: not valid TOML: {exc}") from None
+    return parse_config(data, base_dir=p.resolve().parent, source=p)
+
+
+def parse_shard(text: str) -> tuple[int, int]:
+    """``"K/N"`` -> ``(K, N)`` with ``0 <= K < N``."""
+    try:
+        k_s, n_s = text.split("/")
+        k, n = int(k_s), int(n_s)
+    except ValueError:
+        raise ConfigError(f"--shard: expected K/N such as 0/2, got {text!r}") from None
+    if n < 1 or not 0 <= k < n:
+        raise ConfigError(f"--shard: need 0 <= K < N, got {text!r}")
+    return k, n
+
+
+def shard_links(links: tuple[LinkSpec, ...], shard: tuple[int, int]) -> tuple[LinkSpec, ...]:
+    """The links that shard ``(K, N)`` serves: those whose receiver ``dst % N == K``.
+
+    Sharding by receiver keeps every link into one agent in one process, so
+    one agent's inputs are timed by one clock and one release thread.
+    """
+    k, n = shard
+    return tuple(l for l in links if l.dst % n == k)

@@ -1,0 +1,525 @@
+"""The Zenoh delay proxy: raw messages in, delayed copies out, one per link.
+
+For every link ``kind/src/dst`` it serves, the proxy subscribes to
+``mas/<run>/raw/<kind>/*``, validates each payload with :mod:`netem.wire`
+(shape, run id, kind, sender = the key's sender, timestamp sanity, size), and
+republishes the *unchanged bytes* on ``mas/<run>/link/<kind>/<src>/<dst>`` at
+wall-clock time ``clock.wall_of(t_s + tau(t_s))``, where ``t_s`` is the send
+time carried in the message (scenario ns).  A rejected payload is counted (per
+link and per reason) and dropped; the proxy keeps running.
+
+Timing: one release thread sleeps until about ``SPIN_NS`` (1 ms) before the
+next release, then spins on the wall clock and publishes everything that is
+due.  A message whose release is earlier than the one being waited for wakes
+the thread.  The process' GIL switch interval is lowered (``SWITCH_INTERVAL``)
+so that Zenoh's callback threads cannot hold the release thread off for the
+default 5 ms.  The release error recorded in the stats is wall-clock
+``publish time - target`` (ns).
+
+Observability:
+
+* per link stats (:meth:`Scheduler.stats`) published every ``stats_period``
+  seconds on ``mas/<run>/netem/stats/<shard>`` as a msgpack map
+  ``{shard, links_total, t, wall_ns, links: {name: {...}}, rejected: {...}}``;
+* Rerun (optional): per link ``netem/link/<kind>_<src>_<dst>/target_delay``
+  and ``.../achieved_delay`` (scenario seconds, on timeline ``scenario_time``)
+  and each counter under ``netem/link/<kind>_<src>_<dst>/<counter>``;
+* trace CSV (optional): ``link,seq,send_s,target_s,actual_s,error_ms`` per
+  release (scenario seconds; error in wall-clock ms);
+* :meth:`DelayProxy.summary_table` for the exit summary.
+
+Reconfiguration: a queryable on ``mas/<run>/netem/admin`` answers a JSON
+request (the query payload; none means ``get``)::
+
+    {"op": "get"}                                              -> {"ok": true, "shard": "0/1", "links": [table, ...]}
+    {"op": "set_profile", "link": "obs/2/4", "profile": {...}} -> {"ok": true, "link": table}
+                                                               or {"ok": false, "error": "profile.omega: ..."}
+
+The profile is validated exactly as in the scenario file; on error nothing
+changes.  With several shards, only the shard serving the link answers a
+``set_profile`` (a link that is in no shard gets its error from shard 0).
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import pathlib
+import sys
+import threading
+import time
+from typing import Any, Callable, Sequence
+
+import msgpack
+
+from netem import wire
+from netem.clock import ScenarioClock
+from netem.errors import ConfigError, WireError
+from netem.links import LinkSpec
+from netem.profiles import parse_profile
+from netem.scheduler import Scheduler
+
+__all__ = ["DelayProxy", "RerunSink", "SPIN_NS", "SWITCH_INTERVAL"]
+
+log = logging.getLogger("netem.proxy")
+
+#: The release thread sleeps until this long before a release, then spins.
+SPIN_NS = 1_000_000
+#: GIL switch interval set while a proxy runs (seconds; CPython's default is 0.005).
+SWITCH_INTERVAL = 0.0002
+#: Counters logged to Rerun, by stats key.
+RERUN_COUNTERS = ("in", "out", "dropped_loss", "dropped_overflow", "malformed", "duplicated",
+                  "reordered", "held")
+
+
+def entity_name(link: str) -> str:
+    """``obs/2/4`` -> ``obs_2_4`` (one Rerun path chunk per link)."""
+    return link.replace("/", "_")
+
+
+class RerunSink:
+    """Batches per-link delay samples and counters into a Rerun recording.
+
+    Parameters
+    ----------
+    app_id, recording_id : str
+        The recording to join (all processes of a run share them).
+    url : str, optional
+        gRPC URL of a viewer/server (``rerun+http://127.0.0.1:9876/proxy``).
+    save : path, optional
+        Write an ``.rrd`` file instead.
+    max_rate_hz : float
+        Delay samples kept per link per scenario second (decimation).
+    """
+
+    def __init__(self, app_id: str, recording_id: str | None, *, url: str | None = None,
+                 save: str | pathlib.Path | None = None, max_rate_hz: float = 100.0) -> None:
+        import rerun as rr
+
+        self._rr = rr
+        self.rec = rr.RecordingStream(app_id, recording_id=recording_id)
+        if url is not None:
+            self.rec.connect_grpc(url)
+        elif save is not None:
+            self.rec.save(str(save))
+        self.min_gap_ns = int(1e9 / max_rate_hz) if max_rate_hz > 0 else 0
+        self._last: dict[str, int] = {}
+        self._buf: dict[str, tuple[list[float], list[float], list[float]]] = {}
+        self._lock = threading.Lock()
+
+    def sample(self, link: str, t_ns: int, target_s: float, achieved_s: float) -> None:
+        last = self._last.get(link)
+        if last is not None and t_ns - last < self.min_gap_ns:
+            return
+        self._last[link] = t_ns
+        with self._lock:
+            b = self._buf.setdefault(link, ([], [], []))
+            b[0].append(t_ns * 1e-9)
+            b[1].append(target_s)
+            b[2].append(achieved_s)
+
+    def flush(self, t_s: float, stats: dict[str, dict]) -> None:
+        rr = self._rr
+        with self._lock:
+            buf, self._buf = self._buf, {}
+        for link, (ts, tg, ac) in buf.items():
+            base = f"netem/link/{entity_name(link)}"
+            idx = [rr.TimeColumn("scenario_time", duration=ts)]
+            rr.send_columns(f"{base}/target_delay", indexes=idx,
+                            columns=rr.Scalars.columns(scalars=tg), recording=self.rec)
+            rr.send_columns(f"{base}/achieved_delay", indexes=idx,
+                            columns=rr.Scalars.columns(scalars=ac), recording=self.rec)
+        rr.set_time("scenario_time", duration=t_s, recording=self.rec)
+        for link, st in stats.items():
+            base = f"netem/link/{entity_name(link)}"
+            for c in RERUN_COUNTERS:
+                rr.log(f"{base}/{c}", rr.Scalars(float(st[c])), recording=self.rec)
+            e = st["error"]
+            if e["count"]:
+                rr.log(f"{base}/release_error_p99_ms", rr.Scalars(e["p99_ns"] * 1e-6),
+                       recording=self.rec)
+
+    def close(self) -> None:
+        try:
+            self.rec.flush()
+        except Exception:  # the viewer may have gone away
+            pass
+        try:
+            self.rec.disconnect()
+        except Exception:
+            pass
+
+
+class DelayProxy:
+    """The delay proxy around a :class:`Scheduler`.  Use as a context manager.
+
+    Parameters
+    ----------
+    links : sequence of LinkSpec
+        The links this process serves (already sharded).
+    run_id : str
+    clock : ScenarioClock
+    bus : netem.bus.Bus
+        Where to subscribe and publish (a :class:`netem.bus.ZenohBus` in
+        production; a ``session`` attribute enables the admin queryable).
+    all_links : sequence of LinkSpec, optional
+        Every link of the scenario (to tell "another shard's link" from "no
+        such link" in the admin queryable); defaults to ``links``.
+    shard : (int, int)
+        ``(K, N)``; used in the stats key and replies.
+    rate_hz : float
+        Messages per second per link, for the default queue limits.
+    horizon : float, optional
+        Scenario duration, for the delay bounds.
+    stats_period : float
+        Seconds (wall) between stats publications.
+    trace_path : path, optional
+        Per-release CSV trace.
+    rerun : RerunSink, optional
+    max_future_ns, max_age_ns, max_bytes : int
+        Timestamp sanity window (scenario ns) and payload limit for validation.
+    base_dir : path, optional
+        Where trace profiles given through the admin queryable are looked up.
+    spin_ns : int
+        How long before a release the thread stops sleeping and spins.
+    """
+
+    def __init__(
+        self,
+        links: Sequence[LinkSpec],
+        *,
+        run_id: str,
+        clock: ScenarioClock,
+        bus,
+        all_links: Sequence[LinkSpec] | None = None,
+        shard: tuple[int, int] = (0, 1),
+        rate_hz: float = 100.0,
+        horizon: float | None = None,
+        stats_period: float = 1.0,
+        trace_path: str | pathlib.Path | None = None,
+        rerun: RerunSink | None = None,
+        max_future_ns: int = 1_000_000_000,
+        max_age_ns: int = 60_000_000_000,
+        max_bytes: int = wire.MAX_PAYLOAD,
+        base_dir: pathlib.Path | None = None,
+        spin_ns: int = SPIN_NS,
+    ) -> None:
+        self.run_id = run_id
+        self.clock = clock
+        self.bus = bus
+        self.links = tuple(links)
+        self.all_links = {l.name: l for l in (all_links if all_links is not None else links)}
+        self.shard = shard
+        self.shard_name = f"{shard[0]}/{shard[1]}"
+        self.sched = Scheduler(self.links, rate_hz=rate_hz, horizon=horizon)
+        self.stats_period = stats_period
+        self.rerun = rerun
+        self.max_future_ns = max_future_ns
+        self.max_age_ns = max_age_ns
+        self.max_bytes = max_bytes
+        self.base_dir = base_dir
+        self.spin_ns = spin_ns
+        self.rejects = wire.RejectCounter()
+        self.bad_keys = 0
+        # (kind, src) -> [(link name, out key)]
+        self._routes: dict[tuple[str, int], list[tuple[str, str]]] = {}
+        for l in self.links:
+            self._routes.setdefault((l.kind, l.src), []).append(
+                (l.name, wire.link_key(run_id, l.kind, l.src, l.dst)))
+        self._prefix = {k: f"mas/{run_id}/raw/{k}/" for k in ("obs", "act")}
+        self._lock = threading.Lock()
+        self._wake = threading.Event()
+        self._stop = threading.Event()
+        self._threads: list[threading.Thread] = []
+        self._subs: list[Any] = []
+        self._queryable = None
+        self._trace = open(trace_path, "w", buffering=1 << 16) if trace_path else None
+        if self._trace:
+            self._trace.write("link,seq,send_s,target_s,actual_s,error_ms\n")
+        self._old_switch = None
+        self.started_wall_ns: int | None = None
+        self._put: dict[str, Callable[[bytes], Any]] = {}
+        self._publishers: list[Any] = []
+
+    # ------------------------------------------------------------------ lifecycle
+
+    def _declare_publishers(self) -> None:
+        """Declare every out key's publisher up front (no declaration on the hot path).
+
+        On a Zenoh session the link keys use congestion control BLOCK: the
+        proxy must not add losses that the scenario did not ask for.
+        """
+        session = getattr(self.bus, "session", None)
+        keys = [k for routes in self._routes.values() for _, k in routes]
+        if session is None:
+            self._put = {k: (lambda payload, _k=k: self.bus.publish(_k, payload)) for k in keys}
+            return
+        import zenoh
+
+        for k in keys:
+            pub = session.declare_publisher(
+                k, congestion_control=zenoh.CongestionControl.BLOCK,
+                priority=zenoh.Priority.REAL_TIME, express=True)
+            self._publishers.append(pub)
+            self._put[k] = pub.put
+
+    def start(self) -> "DelayProxy":
+        self._old_switch = sys.getswitchinterval()
+        sys.setswitchinterval(SWITCH_INTERVAL)
+        self.started_wall_ns = time.time_ns()
+        self._declare_publishers()
+        for kind in sorted({l.kind for l in self.links}):
+            self._subs.append(self.bus.subscribe(f"mas/{self.run_id}/raw/{kind}/*",
+                                                 self._on_raw))
+        session = getattr(self.bus, "session", None)
+        if session is not None:
+            self._queryable = session.declare_queryable(wire.admin_key(self.run_id),
+                                                        self._on_query)
+        for target, name in ((self._release_loop, "netem-release"),
+                             (self._stats_loop, "netem-stats")):
+            th = threading.Thread(target=target, name=name, daemon=True)
+            th.start()
+            self._threads.append(th)
+        return self
+
+    def stop(self) -> None:
+        """Stop receiving, stop releasing, publish final stats, close the trace."""
+        if self._stop.is_set():
+            return
+        for s in self._subs:
+            s.close()
+        self._subs.clear()
+        if self._queryable is not None:
+            try:
+                self._queryable.undeclare()
+            except Exception:
+                pass
+            self._queryable = None
+        self._stop.set()
+        self._wake.set()
+        for th in self._threads:
+            th.join(timeout=5.0)
+        self._threads.clear()
+        for pub in self._publishers:
+            try:
+                pub.undeclare()
+            except Exception:
+                pass
+        self._publishers.clear()
+        try:
+            self.publish_stats()
+        except Exception as exc:  # the session may be closing
+            log.warning("final stats not published: %s", exc)
+        if self.rerun is not None:
+            self.rerun.close()
+        if self._trace:
+            self._trace.close()
+            self._trace = None
+        if self._old_switch is not None:
+            sys.setswitchinterval(self._old_switch)
+
+    def __enter__(self) -> "DelayProxy":
+        return self.start()
+
+    def __exit__(self, *exc) -> None:
+        self.stop()
+
+    # ------------------------------------------------------------------ input
+
+    def _on_raw(self, key: str, payload: bytes) -> None:
+        try:
+            self.handle_raw(key, payload)
+        except Exception:  # never let one message kill a Zenoh callback thread
+            log.exception("unexpected error on %s", key)
+
+    def handle_raw(self, key: str, payload: bytes) -> None:
+        """Validate and schedule one raw message (the subscriber callback)."""
+        parts = key.rsplit("/", 2)
+        kind = parts[-2] if len(parts) == 3 else ""
+        try:
+            src = int(parts[-1])
+        except ValueError:
+            self.bad_keys += 1
+            return
+        routes = self._routes.get((kind, src))
+        if routes is None:
+            return  # a sender with no link on this shard
+        now = self.clock.now_ns()
+        try:
+            env = wire.decode(payload, run=self.run_id, kinds=(kind,), senders={src: 1},
+                              now_ns=now, max_future_ns=self.max_future_ns,
+                              max_age_ns=self.max_age_ns, max_bytes=self.max_bytes)
+        except WireError as err:
+            with self._lock:
+                self.rejects.reject(err)
+                for name, _ in routes:
+                    self.sched.count_malformed(name, err.reason)
+            return
+        wake = False
+        with self._lock:
+            self.rejects.accepted += 1
+            for name, out_key in routes:
+                for r in self.sched.offer(name, (payload, out_key, env.seq, env.t_ns),
+                                          env.t_ns, now):
+                    if r.release_ns == self.sched.next_release_ns():
+                        wake = True
+        if wake:
+            self._wake.set()
+
+    # ------------------------------------------------------------------ release
+
+    def _release_loop(self) -> None:
+        clock = self.clock
+        wall = clock.wall_ns
+        spin = self.spin_ns
+        sched = self.sched
+        while not self._stop.is_set():
+            self._wake.clear()
+            with self._lock:
+                nxt = sched.next_release_ns()
+            if nxt is None:
+                self._wake.wait(0.05)
+                continue
+            target_wall = clock.wall_of(nxt)
+            dt = target_wall - wall()
+            if dt > spin:
+                self._wake.wait((dt - spin) * 1e-9)
+                continue  # re-read: an earlier message may have arrived
+            while wall() < target_wall:
+                pass
+            with self._lock:
+                due = sched.due(max(clock.now_ns(), nxt))
+            self._publish(due)
+
+    def _publish(self, due) -> None:
+        clock = self.clock
+        put = self._put
+        rerun = self.rerun
+        trace = self._trace
+        notes = []
+        for rel, name, (payload, out_key, seq, send_ns) in due:
+            try:
+                put[out_key](payload)
+            except Exception as exc:  # session closing; count as released, log once
+                log.warning("publish on %s failed: %s", out_key, exc)
+            actual_wall = clock.wall_ns()
+            target_wall = clock.wall_of(rel)
+            notes.append((name, target_wall, actual_wall))
+            if rerun is not None or trace is not None:
+                actual_t = int((actual_wall - clock.epoch_ns) * clock.scale)
+                if rerun is not None:
+                    rerun.sample(name, send_ns, (rel - send_ns) * 1e-9,
+                                 (actual_t - send_ns) * 1e-9)
+                if trace is not None:
+                    trace.write(f"{name},{seq},{send_ns * 1e-9:.9f},{rel * 1e-9:.9f},"
+                                f"{actual_t * 1e-9:.9f},{(actual_wall - target_wall) * 1e-6:.4f}\n")
+        with self._lock:
+            for name, tw, aw in notes:
+                self.sched.note_release(name, tw, aw)
+
+    # ------------------------------------------------------------------ stats
+
+    def snapshot(self) -> dict:
+        with self._lock:
+            links = self.sched.stats()
+            rejected = {k: v for k, v in self.rejects.rejected.items() if v}
+            accepted = self.rejects.accepted
+        return {
+            "shard": self.shard_name,
+            "t": self.clock.now(),
+            "wall_ns": time.time_ns(),
+            "links_total": len(self.links),
+            "accepted": accepted,
+            "rejected": rejected,
+            "bad_keys": self.bad_keys,
+            "links": links,
+        }
+
+    def publish_stats(self) -> dict:
+        snap = self.snapshot()
+        self.bus.publish(wire.stats_key(self.run_id, self.shard[0]),
+                         msgpack.packb(snap, use_bin_type=True))
+        if self.rerun is not None:
+            self.rerun.flush(snap["t"], snap["links"])
+        return snap
+
+    def _stats_loop(self) -> None:
+        while not self._stop.wait(self.stats_period):
+            try:
+                self.publish_stats()
+            except Exception:
+                log.exception("stats publication failed")
+
+    def summary_table(self) -> str:
+        """A fixed-width table of every link's counters and release error."""
+        snap = self.snapshot()
+        head = (f"{'link':<12}{'in':>9}{'out':>9}{'loss':>7}{'ovfl':>7}{'bad':>6}{'dup':>6}"
+                f"{'reord':>7}{'held':>6}{'err p50':>9}{'p99':>8}{'max':>8}  (ms)")
+        lines = [head, "-" * len(head)]
+
+        def ms(v: float) -> str:
+            return f"{v * 1e-6:.3f}" if v == v else "-"
+
+        for name, s in snap["links"].items():
+            e = s["error"]
+            lines.append(
+                f"{name:<12}{s['in']:>9}{s['out']:>9}{s['dropped_loss']:>7}"
+                f"{s['dropped_overflow']:>7}{s['malformed']:>6}{s['duplicated']:>6}"
+                f"{s['reordered']:>7}{s['held']:>6}{ms(e['p50_ns']):>9}{ms(e['p99_ns']):>8}"
+                f"{ms(e['max_ns']):>8}")
+        if snap["rejected"] or snap["bad_keys"]:
+            rej = ", ".join(f"{k}={v}" for k, v in sorted(snap["rejected"].items()))
+            lines.append(f"rejected: {rej or '-'}; bad keys: {snap['bad_keys']}")
+        return "\n".join(lines)
+
+    # ------------------------------------------------------------------ admin
+
+    def handle_admin(self, request: bytes | None) -> dict | None:
+        """Answer one admin request (see the module docstring); never raises.
+
+        Returns None when another shard answers (the link is on another shard,
+        or it is in no shard and this is not shard 0).
+        """
+        try:
+            req = json.loads(request) if request else {"op": "get"}
+        except (ValueError, UnicodeDecodeError) as exc:
+            return {"ok": False, "error": f"request: not JSON: {exc}"}
+        if not isinstance(req, dict):
+            return {"ok": False, "error": "request: must be a JSON object"}
+        op = req.get("op", "get")
+        if op == "get":
+            with self._lock:
+                tabs = [s.to_table() for s in self.sched.links.values()]
+            return {"ok": True, "shard": self.shard_name, "links": tabs}
+        if op == "set_profile":
+            name = req.get("link")
+            if not isinstance(name, str):
+                return {"ok": False, "error": "link: required, e.g. \"obs/2/4\""}
+            for k in req:
+                if k not in ("op", "link", "profile"):
+                    return {"ok": False, "error": f"{k}: unknown key (allowed: op, link, profile)"}
+            if name not in self.sched.links:
+                if name in self.all_links or self.shard[0] != 0:
+                    return None
+                return {"ok": False, "error": f"link: no link {name!r} in this scenario"}
+            if "profile" not in req:
+                return {"ok": False, "error": "profile: required"}
+            try:
+                prof = parse_profile(req["profile"], base_dir=self.base_dir, where="profile")
+            except ConfigError as exc:
+                return {"ok": False, "error": str(exc)}
+            with self._lock:
+                spec = self.sched.set_profile(name, prof)
+            log.info("link %s: profile now %s", name, prof.describe())
+            return {"ok": True, "shard": self.shard_name, "link": spec.to_table()}
+        return {"ok": False, "error": f"op: must be get or set_profile, got {op!r}"}
+
+    def _on_query(self, query) -> None:
+        try:
+            p = query.payload
+            reply = self.handle_admin(p.to_bytes() if p is not None else None)
+            if reply is None:
+                return
+            query.reply(wire.admin_key(self.run_id), json.dumps(reply).encode())
+        except Exception:
+            log.exception("admin query failed")

@@ -1,0 +1,426 @@
+"""``netem stress``: the proxy alone against synthetic traffic over real Zenoh sessions.
+
+What runs (all on loopback, on a free port):
+
+* a Zenoh router, in this process (:func:`netem.bus.open_router`);
+* ``--shards N`` proxy processes, each a real ``netem run`` on a generated
+  scenario of ``--links L`` links ``obs/k/k+1`` (k = 0..L-1) with the
+  ``--profile`` delay, sharded by receiver;
+* one publisher process sending ``--rate`` messages per second in total,
+  round-robin over the links' senders, each stamped with its send time;
+* a subscriber on every link key, in this process, which timestamps each
+  arrival first thing in the Zenoh callback.
+
+The release error of a message is *receiver time minus target*, the target
+being ``wall_of(t_s + tau(t_s))`` recomputed from the profile; it includes the
+proxy's timing, two Zenoh hops and the subscriber's callback.  Messages sent
+in the first ``--warmup`` seconds are left out of the error percentiles (not
+out of the loss count).  The run fails (exit 1) when p99 exceeds
+``--budget-p99-ms`` (default 1 ms), p50 exceeds ``--budget-p50-ms`` (if set),
+or any message is lost.
+
+``--direct`` skips the proxy: the subscriber listens to the raw keys and the
+error is receiver time minus send time, i.e. plain Zenoh pub/sub latency (the
+baseline for the proxy's added latency at zero delay).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import multiprocessing as mp
+import os
+import pathlib
+import signal
+import socket
+import subprocess
+import sys
+import tempfile
+import threading
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from netem import wire
+from netem.errors import ConfigError
+from netem.profiles import Profile, parse_profile
+
+__all__ = ["StressResult", "run_stress", "parse_profile_spec", "add_stress_arguments",
+           "stress_main_from_args", "free_port"]
+
+
+def parse_profile_spec(spec: str) -> Profile:
+    """``constant:V``, ``sin:OFFSET,AMP,OMEGA[,PHASE]``, ``cos:...`` or a JSON profile table."""
+    s = spec.strip()
+    if s.startswith("{"):
+        try:
+            table = json.loads(s)
+        except ValueError as exc:
+            raise ConfigError(f"--profile: not JSON: {exc}") from None
+        return parse_profile(table, where="--profile")
+    kind, _, rest = s.partition(":")
+    try:
+        vals = [float(v) for v in rest.split(",")] if rest else []
+    except ValueError:
+        raise ConfigError(f"--profile: numbers expected after '{kind}:', got {rest!r}") from None
+    if kind == "constant" and len(vals) == 1:
+        table = {"kind": "constant", "value": vals[0]}
+    elif kind in ("sin", "cos") and len(vals) in (3, 4):
+        table = {"kind": kind, "offset": vals[0], "amp": vals[1], "omega": vals[2]}
+        if len(vals) == 4:
+            table["phase"] = vals[3]
+    else:
+        raise ConfigError(
+            f"--profile: expected constant:V, sin:OFF,AMP,OMEGA[,PHASE], cos:... or a JSON "
+            f"table, got {spec!r}")
+    return parse_profile(table, where="--profile")
+
+
+def free_port() -> int:
+    """A TCP port on 127.0.0.1 that was free a moment ago."""
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def _read_hwm_kb(pid: int) -> int | None:
+    try:
+        for line in pathlib.Path(f"/proc/{pid}/status").read_text().splitlines():
+            if line.startswith("VmHWM:"):
+                return int(line.split()[1])
+    except OSError:
+        return None
+    return None
+
+
+def _publisher(connect: str, run_id: str, epoch_ns: int, srcs: list[int], rate: float,
+               start_wall_ns: int, duration: float, n_floats: int, q) -> None:
+    """Child process: send ``rate`` msg/s round-robin over ``srcs`` for ``duration`` s."""
+    import zenoh
+
+    from netem.bus import zenoh_config
+    from netem.clock import ScenarioClock
+
+    clock = ScenarioClock(epoch_ns=epoch_ns, scale=1.0)
+    keys = [wire.raw_key(run_id, "obs", s) for s in srcs]
+    vec = [0.5] * n_floats
+    seqs = [0] * len(srcs)
+    sent = 0
+    total = int(rate * duration)
+    period_ns = 1e9 / rate
+    sess = zenoh.open(zenoh_config("client", connect=(connect,)))
+    try:
+        pubs = [sess.declare_publisher(k, congestion_control=zenoh.CongestionControl.BLOCK,
+                                       priority=zenoh.Priority.REAL_TIME, express=True)
+                for k in keys]
+        puts = [p.put for p in pubs]
+        while time.time_ns() < start_wall_ns:
+            time.sleep(0.001)
+        pack = wire.pack
+        n = len(srcs)
+        while sent < total:
+            now = time.time_ns()
+            due = min(total, int((now - start_wall_ns) / period_ns) + 1)
+            while sent < due:
+                j = sent % n
+                puts[j](pack(run_id, "obs", srcs[j], seqs[j], clock.now_ns(), vec))
+                seqs[j] += 1
+                sent += 1
+            nxt = start_wall_ns + sent * period_ns
+            dt = (nxt - time.time_ns()) * 1e-9
+            if dt > 0:
+                time.sleep(dt)
+        time.sleep(0.2)
+        for p in pubs:
+            p.undeclare()
+    finally:
+        sess.close()
+    q.put({"sent": sent, "per_src": dict(zip(srcs, seqs))})
+
+
+@dataclass(frozen=True)
+class StressResult:
+    """What one stress run measured.  Times in ms (wall clock)."""
+
+    links: int
+    rate: float
+    shards: int
+    duration: float
+    direct: bool
+    payload_bytes: int
+    sent: int
+    received: int
+    lost: int
+    duplicates: int
+    reordered: int
+    throughput: float
+    p50_ms: float
+    p99_ms: float
+    max_ms: float
+    mean_ms: float
+    measured: int
+    rss_peak_kb: tuple[int, ...] = ()
+    proxy_stats: dict = field(default_factory=dict, compare=False)
+    load: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    missing: tuple[tuple[int, int], ...] = ()
+
+    def ok(self, budget_p99_ms: float = 1.0, budget_p50_ms: float | None = None) -> bool:
+        if self.lost or not self.measured:
+            return False
+        if not self.p99_ms <= budget_p99_ms:
+            return False
+        return budget_p50_ms is None or self.p50_ms <= budget_p50_ms
+
+    def report(self) -> str:
+        mode = "direct Zenoh pub/sub (no proxy)" if self.direct else f"{self.shards} shard(s)"
+        lines = [
+            f"stress: {self.links} links, {self.rate:g} msg/s total, {self.duration:g} s, "
+            f"{self.payload_bytes} B payload, {mode}",
+            f"  sent {self.sent}, received {self.received}, lost {self.lost}, "
+            f"duplicates {self.duplicates}, reordered (receiver) {self.reordered}",
+            f"  throughput {self.throughput:.0f} msg/s",
+            f"  release error (receiver - target) over {self.measured} msgs: "
+            f"p50 {self.p50_ms:.3f} ms, p99 {self.p99_ms:.3f} ms, max {self.max_ms:.3f} ms, "
+            f"mean {self.mean_ms:.3f} ms",
+        ]
+        if self.missing:
+            lines.append("  missing (src, seq): " + " ".join(f"{a}:{b}" for a, b in self.missing[:12]))
+        if self.rss_peak_kb:
+            lines.append("  proxy peak RSS: " + ", ".join(f"{k / 1024:.1f} MiB"
+                                                         for k in self.rss_peak_kb))
+        lines.append(f"  load average {self.load[0]:.2f} {self.load[1]:.2f} {self.load[2]:.2f}"
+                     f" on {os.cpu_count()} cores")
+        return "\n".join(lines)
+
+
+def _scenario_toml(links: int, profile: Profile, rate_per_link: float, duration: float) -> str:
+    prof = json.dumps(profile.to_table())  # JSON objects are valid TOML inline tables here
+    prof = prof.replace('": ', '" = ').replace("{", "{ ").replace("}", " }")
+    out = ['name = "stress"', "seed = 1", "",
+           "[runtime]", f"publish_hz = {max(rate_per_link, 1.0)!r}",
+           f"duration = {max(duration, 1.0)!r}", ""]
+    for k in range(links):
+        out += ["[[links]]", 'kind = "obs"', f"src = {k}", f"dst = {k + 1}",
+                f"profile = {prof}", ""]
+    return "\n".join(out)
+
+
+def run_stress(
+    *,
+    links: int = 10,
+    rate: float = 5000.0,
+    payload: int = 100,
+    profile: str | Profile = "sin:0.05,0.02,3",
+    duration: float = 10.0,
+    shards: int = 1,
+    warmup: float = 1.0,
+    direct: bool = False,
+    port: int | None = None,
+    ready_timeout: float = 30.0,
+    verbose: bool = False,
+) -> StressResult:
+    """Run one stress experiment and return its measurements (see the module docstring)."""
+    from netem.bus import open_router
+    from netem.clock import ScenarioClock
+
+    if links < 1:
+        raise ConfigError(f"--links: must be >= 1, got {links}")
+    if not rate > 0:
+        raise ConfigError(f"--rate: must be > 0, got {rate}")
+    if not duration > 0:
+        raise ConfigError(f"--duration: must be > 0, got {duration}")
+    if shards < 1:
+        raise ConfigError(f"--shards: must be >= 1, got {shards}")
+    if payload < 1 or payload > wire.MAX_PAYLOAD:
+        raise ConfigError(f"--payload: must be in 1..{wire.MAX_PAYLOAD}, got {payload}")
+    prof = parse_profile_spec(profile) if isinstance(profile, str) else profile
+    n_floats = max(1, (payload - 40) // 9)
+    payload_bytes = len(wire.pack("stress", "obs", 0, 0, 0, [0.5] * n_floats))
+    port = port or free_port()
+    endpoint = f"tcp/127.0.0.1:{port}"
+    run_id = f"stress{os.getpid()}x{port}"
+    epoch_ns = time.time_ns()
+    clock = ScenarioClock(epoch_ns=epoch_ns, scale=1.0)
+    srcs = list(range(links))
+    max_delay = prof.bounds(duration + 5.0)[1]
+
+    arrivals: list[tuple[int, bytes]] = []
+    seen_shards: dict[str, dict] = {}
+    procs: list[subprocess.Popen] = []
+    logs: list = []
+    tmp = tempfile.TemporaryDirectory(prefix="netem-stress-")
+    router = open_router(listen=(endpoint,))
+    try:
+        import zenoh
+
+        from netem.bus import zenoh_config
+
+        sess = zenoh.open(zenoh_config("client", connect=(endpoint,)))
+
+        def on_arrival(sample) -> None:
+            t = time.time_ns()
+            arrivals.append((t, sample.payload.to_bytes()))
+
+        def on_stats(sample) -> None:
+            import msgpack
+
+            try:
+                d = msgpack.unpackb(sample.payload.to_bytes(), raw=False)
+                seen_shards[str(d["shard"])] = d
+            except Exception:
+                pass
+
+        sub_key = f"mas/{run_id}/raw/obs/*" if direct else f"mas/{run_id}/link/obs/**"
+        sub = sess.declare_subscriber(sub_key, on_arrival)
+        stats_sub = sess.declare_subscriber(f"mas/{run_id}/netem/stats/*", on_stats)
+        if not direct:
+            scn = pathlib.Path(tmp.name) / "stress.toml"
+            scn.write_text(_scenario_toml(links, prof, rate / links, duration))
+            for k in range(shards):
+                log_f = open(pathlib.Path(tmp.name) / f"proxy{k}.log", "w+")
+                logs.append(log_f)
+                cmd = [sys.executable, "-m", "netem.cli", "run", str(scn), "--run-id", run_id,
+                       "--epoch-ns", str(epoch_ns), "--time-scale", "1", "--connect", endpoint,
+                       "--shard", f"{k}/{shards}", "--stats-period", "0.5"]
+                procs.append(subprocess.Popen(cmd, stdout=log_f, stderr=subprocess.STDOUT))
+            deadline = time.monotonic() + ready_timeout
+            want = {f"{k}/{shards}" for k in range(shards)}
+            while not want <= set(seen_shards):
+                for p, lf in zip(procs, logs):
+                    if p.poll() is not None:
+                        lf.seek(0)
+                        raise RuntimeError(f"netem run exited with {p.returncode}: "
+                                           f"{lf.read()[-2000:]}")
+                if time.monotonic() > deadline:
+                    raise RuntimeError(f"proxies not ready after {ready_timeout} s "
+                                       f"(seen {sorted(seen_shards)})")
+                time.sleep(0.05)
+        time.sleep(0.5)  # let the subscriptions propagate through the router
+
+        ctx = mp.get_context("spawn")
+        q = ctx.Queue()
+        start_wall = time.time_ns() + int(1.5e9)  # the child needs time to import and connect
+        pub = ctx.Process(target=_publisher, args=(endpoint, run_id, epoch_ns, srcs, rate,
+                                                   start_wall, duration, n_floats, q))
+        pub.start()
+        pub_result = q.get(timeout=duration + 60.0)
+        pub.join(timeout=10.0)
+        time.sleep(max_delay + 0.5)  # drain: the last messages are still held
+        rss = tuple(v for v in (_read_hwm_kb(p.pid) for p in procs) if v is not None)
+        sub.undeclare()
+        for p in procs:
+            p.send_signal(signal.SIGINT)
+        for p in procs:
+            try:
+                p.wait(timeout=15.0)
+            except subprocess.TimeoutExpired:
+                p.kill()
+                p.wait()
+        time.sleep(0.2)
+        stats_sub.undeclare()
+        sess.close()
+        if verbose:
+            for lf in logs:
+                lf.seek(0)
+                sys.stdout.write(lf.read())
+    finally:
+        for p in procs:
+            if p.poll() is None:
+                p.kill()
+                p.wait()
+        for lf in logs:
+            lf.close()
+        router.close()
+        tmp.cleanup()
+
+    # ------------------------------------------------------------------ analysis
+    warm_ns = int(warmup * 1e9) + (start_wall - epoch_ns)
+    errs: list[int] = []
+    seen: dict[tuple[int, int], int] = {}
+    max_seq: dict[int, int] = {}
+    reordered = 0
+    first = last = None
+    for t_recv, data in arrivals:
+        try:
+            env = wire.decode(data)
+        except Exception:
+            continue
+        key = (env.src, env.seq)
+        seen[key] = seen.get(key, 0) + 1
+        if seen[key] > 1:
+            continue
+        if env.seq < max_seq.get(env.src, -1):
+            reordered += 1
+        else:
+            max_seq[env.src] = env.seq
+        if direct:
+            target = env.t_ns
+        else:
+            d = prof.tau(env.t_ns * 1e-9)
+            target = env.t_ns + int(d * 1e9)
+        if env.t_ns >= warm_ns:
+            errs.append(t_recv - clock.wall_of(target))
+        first = t_recv if first is None else min(first, t_recv)
+        last = t_recv if last is None else max(last, t_recv)
+    received = len(seen)
+    missing = tuple((src, q) for src, n in sorted(pub_result["per_src"].items())
+                    for q in range(n) if (src, q) not in seen)
+    dups = sum(v - 1 for v in seen.values())
+    sent = pub_result["sent"]
+    e = np.asarray(errs, dtype=float) * 1e-6
+    span = ((last - first) * 1e-9) if received > 1 else math.nan
+    return StressResult(
+        links=links, rate=rate, shards=0 if direct else shards, duration=duration,
+        direct=direct, payload_bytes=payload_bytes, sent=sent, received=received,
+        lost=sent - received, duplicates=dups, reordered=reordered,
+        throughput=(received / span) if span and span > 0 else math.nan,
+        p50_ms=float(np.percentile(e, 50)) if e.size else math.nan,
+        p99_ms=float(np.percentile(e, 99)) if e.size else math.nan,
+        max_ms=float(e.max()) if e.size else math.nan,
+        mean_ms=float(e.mean()) if e.size else math.nan,
+        measured=int(e.size), rss_peak_kb=rss, proxy_stats=seen_shards,
+        load=os.getloadavg(), missing=missing[:50],
+    )
+
+
+def add_stress_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--links", type=int, default=10, help="number of links (default 10)")
+    p.add_argument("--rate", type=float, default=5000.0,
+                   help="messages per second, all links together (default 5000)")
+    p.add_argument("--payload", type=int, default=100, help="payload size in bytes (approx.)")
+    p.add_argument("--profile", default="sin:0.05,0.02,3",
+                   help="delay: constant:V | sin:OFF,AMP,OMEGA[,PHASE] | cos:... | JSON table "
+                        "(scenario seconds; default sin:0.05,0.02,3)")
+    p.add_argument("--duration", type=float, default=10.0, help="seconds of traffic")
+    p.add_argument("--shards", type=int, default=1, help="proxy processes (split by receiver)")
+    p.add_argument("--warmup", type=float, default=1.0,
+                   help="seconds left out of the error percentiles")
+    p.add_argument("--budget-p99-ms", type=float, default=1.0)
+    p.add_argument("--budget-p50-ms", type=float, default=None)
+    p.add_argument("--direct", action="store_true",
+                   help="no proxy: measure plain Zenoh pub/sub latency")
+    p.add_argument("--port", type=int, default=None, help="router port (default: a free one)")
+    p.add_argument("--json", action="store_true", help="print the result as JSON too")
+
+
+def stress_main_from_args(args: argparse.Namespace) -> int:
+    res = run_stress(links=args.links, rate=args.rate, payload=args.payload,
+                     profile=args.profile, duration=args.duration, shards=args.shards,
+                     warmup=args.warmup, direct=args.direct, port=args.port,
+                     verbose=args.verbose)
+    print(res.report())
+    for shard, d in sorted(res.proxy_stats.items()):
+        tot = {k: sum(s[k] for s in d["links"].values())
+               for k in ("in", "out", "dropped_overflow", "reordered", "malformed")}
+        print(f"  proxy {shard}: " + ", ".join(f"{k} {v}" for k, v in tot.items()))
+    if args.json:
+        d = {k: v for k, v in res.__dict__.items() if k != "proxy_stats"}
+        print(json.dumps(d))
+    ok = res.ok(args.budget_p99_ms, args.budget_p50_ms)
+    verdict = "within" if ok else "BROKEN:"
+    print(f"budget p99 <= {args.budget_p99_ms:g} ms"
+          + (f", p50 <= {args.budget_p50_ms:g} ms" if args.budget_p50_ms is not None else "")
+          + f", no loss: {verdict} {'ok' if ok else 'see above'}")
+    return 0 if ok else 1
