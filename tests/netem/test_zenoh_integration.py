@@ -1,0 +1,257 @@
+"""publisher -> netem (real process) -> subscriber over real Zenoh sessions on loopback."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import threading
+import time
+
+import msgpack
+import pytest
+
+from netem import wire
+from netem.bus import open_router, zenoh_config
+from netem.links import parse_links
+from netem.stress import free_port
+
+pytestmark = pytest.mark.multiprocess
+
+zenoh = pytest.importorskip("zenoh")
+
+SCENARIO = """
+name = "it"
+seed = 11
+[runtime]
+publish_hz = 200.0
+duration = 60.0
+
+[[links]]
+kind = "obs"
+src = 1
+dst = 2
+profile = { kind = "sin", offset = 0.12, amp = 0.08, omega = 20.0 }
+ordering = "exact"
+
+[[links]]
+kind = "obs"
+src = 1
+dst = 3
+profile = { kind = "sin", offset = 0.12, amp = 0.08, omega = 20.0 }
+ordering = "fifo"
+
+[[links]]
+kind = "act"
+src = 2
+dst = 2
+profile = { kind = "constant", value = 0.05 }
+"""
+
+
+class Net:
+    """A router, a test session, and netem processes on a free loopback port."""
+
+    def __init__(self, tmp_path):
+        self.port = free_port()
+        self.ep = f"tcp/127.0.0.1:{self.port}"
+        self.router = open_router(listen=(self.ep,))
+        self.sess = zenoh.open(zenoh_config("client", connect=(self.ep,)))
+        self.run = f"it{os.getpid()}"
+        self.epoch = time.time_ns()
+        self.scn = tmp_path / "it.toml"
+        self.scn.write_text(SCENARIO)
+        data = __import__("tomllib").loads(SCENARIO)
+        self.links = {l.name: l for l in parse_links(data["links"], base_dir=None, seed=11)}
+        self.procs = []
+        self.stats = {}
+        self.got = []
+        self.lock = threading.Lock()
+        self._subs = [
+            self.sess.declare_subscriber(f"mas/{self.run}/link/**", self._on_link),
+            self.sess.declare_subscriber(f"mas/{self.run}/netem/stats/*", self._on_stats),
+        ]
+
+    def _on_link(self, sample):
+        t = time.time_ns()
+        with self.lock:
+            self.got.append((str(sample.key_expr), t, sample.payload.to_bytes()))
+
+    def _on_stats(self, sample):
+        d = msgpack.unpackb(sample.payload.to_bytes(), raw=False)
+        with self.lock:
+            self.stats[d["shard"]] = d
+
+    def start_netem(self, shard="0/1", *extra):
+        cmd = [sys.executable, "-m", "netem.cli", "run", str(self.scn), "--run-id", self.run,
+               "--epoch-ns", str(self.epoch), "--time-scale", "1", "--connect", self.ep,
+               "--shard", shard, "--stats-period", "0.2", *extra]
+        p = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        self.procs.append(p)
+        deadline = time.monotonic() + 30
+        while shard not in self.stats:
+            assert p.poll() is None, p.communicate()
+            assert time.monotonic() < deadline, "netem did not announce itself"
+            time.sleep(0.05)
+        return p
+
+    def stop_netem(self, p):
+        p.send_signal(signal.SIGINT)
+        out, err = p.communicate(timeout=20)
+        return p.returncode, out, err
+
+    def now_ns(self):
+        return time.time_ns() - self.epoch
+
+    def close(self):
+        for p in self.procs:
+            if p.poll() is None:
+                p.kill()
+                p.communicate()
+        for s in self._subs:
+            s.undeclare()
+        self.sess.close()
+        self.router.close()
+
+
+@pytest.fixture
+def net(tmp_path):
+    n = Net(tmp_path)
+    try:
+        yield n
+    finally:
+        n.close()
+
+
+def publish_series(net, n=200, period=0.005, garbage=True):
+    pub_obs = net.sess.declare_publisher(wire.raw_key(net.run, "obs", 1))
+    pub_act = net.sess.declare_publisher(wire.raw_key(net.run, "act", 2))
+    time.sleep(0.3)
+    for k in range(n):
+        pub_obs.put(wire.pack(net.run, "obs", 1, k, net.now_ns(), [0.1 * k, 1.0]))
+        if k % 10 == 0:
+            pub_act.put(wire.pack(net.run, "act", 2, k // 10, net.now_ns(), [0.5]))
+        if garbage and k % 4 == 0:
+            pub_obs.put(msgpack.packb([1, 2, 3]))                                 # not a map
+            pub_obs.put(wire.pack(net.run, "obs", 1, k, net.now_ns() + 10**11, [1.0]))  # future
+            pub_obs.put(msgpack.packb({"v": 1, "run": net.run, "k": "obs", "src": 1}))  # no t
+        time.sleep(period)
+    pub_obs.undeclare()
+    pub_act.undeclare()
+
+
+def check_delays(net, name, expect_n, tol_late_ms=60.0):
+    spec = net.links[name]
+    key = wire.link_key(net.run, spec.kind, spec.src, spec.dst)
+    with net.lock:
+        rows = [(t, p) for k, t, p in net.got if k == key]
+    assert len(rows) == expect_n
+    errs = []
+    order = []
+    for t_recv, p in rows:
+        env = wire.decode(p)
+        order.append(env.seq)
+        target = net.epoch + env.t_ns + int(spec.profile.tau(env.t_ns * 1e-9) * 1e9)
+        errs.append((t_recv - target) * 1e-6)
+    errs.sort()
+    assert errs[0] >= -0.05, f"{name}: released {errs[0]:.3f} ms early"
+    assert errs[len(errs) // 2] < 10.0, f"{name}: median lateness {errs[len(errs)//2]:.2f} ms"
+    assert errs[-1] < tol_late_ms, f"{name}: worst lateness {errs[-1]:.2f} ms"
+    return order
+
+
+def test_end_to_end_delays_ordering_and_bad_input(net):
+    p = net.start_netem()
+    publish_series(net)
+    time.sleep(0.6)
+    order_exact = check_delays(net, "obs/1/2", 200)
+    order_fifo = check_delays(net, "obs/1/3", 200, tol_late_ms=200.0)  # fifo waits by design
+    check_delays(net, "act/2/2", 20)
+    # 0.12 + 0.08 sin 20 t falls at up to 1.6 s/s: exact overtakes, fifo keeps order.
+    assert order_exact != sorted(order_exact)
+    assert order_fifo == sorted(order_fifo)
+    time.sleep(0.3)
+    st = net.stats["0/1"]
+    assert st["rejected"]["not_map"] == 50
+    assert st["rejected"]["future_time"] == 50
+    assert st["rejected"]["missing_field"] == 50
+    l12 = st["links"]["obs/1/2"]
+    assert l12["in"] == 200 and l12["out"] == 200 and l12["malformed"] == 150
+    assert l12["reordered"] > 0 and st["links"]["obs/1/3"]["reordered"] == 0
+    rc, out, err = net.stop_netem(p)
+    assert rc == 0, err
+    assert "obs/1/2" in out and "reord" in out
+
+
+def test_admin_queryable_over_zenoh(net):
+    p = net.start_netem()
+    key = wire.admin_key(net.run)
+
+    def ask(req):
+        replies = list(net.sess.get(key, payload=json.dumps(req).encode() if req else None,
+                                    timeout=5.0))
+        return [json.loads(r.ok.payload.to_bytes()) for r in replies if r.ok is not None]
+
+    (r,) = ask(None)
+    assert r["ok"] and [l["kind"] + str(l["dst"]) for l in r["links"]] == ["obs2", "obs3", "act2"]
+    (r,) = ask({"op": "set_profile", "link": "obs/1/2",
+                "profile": {"kind": "sin", "offset": 0.1, "amp": 0.1, "omega": "fast"}})
+    assert r == {"ok": False, "error": "profile.omega: must be a finite number, got 'fast'"}
+    (r,) = ask({"op": "set_profile", "link": "obs/1/2",
+                "profile": {"kind": "constant", "value": 0.02}})
+    assert r["ok"] and r["link"]["profile"] == {"kind": "constant", "value": 0.02}
+    # New messages follow the new profile, measured on the receiver's side.
+    net.links["obs/1/2"] = net.links["obs/1/2"].replace(profile=__import__(
+        "netem.profiles", fromlist=["Constant"]).Constant(0.02))
+    publish_series(net, n=50, garbage=False)
+    time.sleep(0.5)
+    check_delays(net, "obs/1/2", 50)
+    rc, _, err = net.stop_netem(p)
+    assert rc == 0, err
+
+
+def test_two_shards_split_by_receiver(net):
+    p0 = net.start_netem("0/2")
+    p1 = net.start_netem("1/2")
+    publish_series(net, n=100, garbage=False)
+    time.sleep(0.6)
+    # dst 2 (obs/1/2, act/2/2) on shard 0, dst 3 (obs/1/3) on shard 1; each delivered once.
+    check_delays(net, "obs/1/2", 100)
+    check_delays(net, "obs/1/3", 100, tol_late_ms=200.0)
+    check_delays(net, "act/2/2", 10)
+    time.sleep(0.3)
+    assert set(net.stats["0/2"]["links"]) == {"obs/1/2", "act/2/2"}
+    assert set(net.stats["1/2"]["links"]) == {"obs/1/3"}
+    for p in (p0, p1):
+        assert net.stop_netem(p)[0] == 0
+
+
+def test_bad_scenario_exits_2_with_one_line(tmp_path):
+    bad = tmp_path / "bad.toml"
+    bad.write_text(SCENARIO.replace("omega = 20.0", "omega = \"x\"", 1))
+    r = subprocess.run([sys.executable, "-m", "netem.cli", "run", str(bad), "--run-id", "x",
+                        "--epoch-ns", "0", "--connect", "tcp/127.0.0.1:1"],
+                       capture_output=True, text=True, timeout=30)
+    assert r.returncode == 2
+    assert r.stderr.strip() == "netem: links[0].profile.omega: must be a finite number, got 'x'"
+    r = subprocess.run([sys.executable, "-m", "netem.cli", "run", str(tmp_path / "nope.toml"),
+                        "--run-id", "x"], capture_output=True, text=True, timeout=30)
+    assert r.returncode == 2 and len(r.stderr.strip().splitlines()) == 1
+
+
+def test_stress_command_reports_and_enforces_budget():
+    base = [sys.executable, "-m", "netem.cli", "stress", "--links", "4", "--rate", "400",
+            "--duration", "2", "--warmup", "0.5", "--profile", "constant:0.02"]
+    r = subprocess.run(base + ["--budget-p99-ms", "200"], capture_output=True, text=True,
+                       timeout=120)
+    assert r.returncode == 0, r.stdout + r.stderr
+    assert "sent 800, received 800, lost 0" in r.stdout
+    assert "release error (receiver - target)" in r.stdout
+    r = subprocess.run(base + ["--budget-p99-ms", "0.000001"], capture_output=True, text=True,
+                       timeout=120)
+    assert r.returncode == 1 and "BROKEN" in r.stdout
+    r = subprocess.run(base + ["--profile", "sin:1,2"], capture_output=True, text=True,
+                       timeout=60)
+    assert r.returncode == 2 and r.stderr.startswith("netem: --profile: expected")
