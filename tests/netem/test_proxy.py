@@ -157,3 +157,30 @@ def test_time_scale_shrinks_wall_delay():
         time.sleep(0.2)
     assert len(got) == 1
     assert 0.049 <= (got[0] - t_wall) * 1e-9 < 0.09
+
+
+def test_rerun_recording(tmp_path):
+    """Target and achieved delay per link, and counters, land in a Rerun .rrd file."""
+    import pathlib
+    import subprocess
+    import sys
+
+    from netem.proxy import RerunSink
+
+    rrd = tmp_path / "netem.rrd"
+    bus = MemoryBus()
+    clock = ScenarioClock(epoch_ns=time.time_ns(), scale=1.0)
+    sink = RerunSink("mas-delay", "rec-test", save=rrd)
+    with DelayProxy(mk_links()[1:2], run_id=RUN, clock=clock, bus=bus, rerun=sink,
+                    stats_period=0.1):
+        for k in range(5):
+            bus.publish(wire.raw_key(RUN, "obs", 1),
+                        wire.pack(RUN, "obs", 1, k, clock.now_ns(), [0.0]))
+            time.sleep(0.02)
+        time.sleep(0.2)
+    exe = pathlib.Path(sys.executable).with_name("rerun")
+    out = subprocess.run([str(exe), "rrd", "print", str(rrd)], capture_output=True, text=True,
+                         timeout=60).stdout
+    for path in ("target_delay", "achieved_delay", "in", "out", "reordered", "dropped_overflow"):
+        assert f"/netem/link/obs_1_3/{path} " in out
+    assert '"rec-test"' in out
