@@ -40,7 +40,8 @@ usage: deploy/run_cluster.sh [SCENARIO] [options]
   --run-id ID           the run's id (default: generated; give the same on every machine)
   --epoch-ns NS         the run's epoch, wall-clock ns (default: now + --start-delay)
   --rerun-url URL       log to this Rerun gRPC server instead of starting one
-  --start-delay S       wall seconds from launch to the run's epoch (default 3)
+  --start-delay S       wall seconds from launch to the run's epoch (default: from the time
+                        the sink took to start, times the processes per CPU core)
   --no-compare          skip the offline simulation and the comparison at the end
   --keep-viewer         after the run, keep the viewer serving until Ctrl-C
                         (default when the viewer is native or web and stdin is a terminal)
@@ -60,7 +61,7 @@ router_port=7447
 grpc_port=9876
 web_port=9090
 connect=""
-start_delay=3
+start_delay=auto
 roles="all"
 opt_run_id=""
 opt_epoch_ns=""
@@ -104,7 +105,7 @@ is_number "$time_scale" && awk -v s="$time_scale" 'BEGIN { exit !(s >= 1) }' \
   || mas_die "--time-scale: expected a number >= 1, got '$time_scale'"
 [ -z "$duration" ] || { is_number "$duration" && awk -v d="$duration" 'BEGIN { exit !(d > 0) }'; } \
   || mas_die "--duration: expected a positive number of scenario seconds, got '$duration'"
-is_number "$start_delay" && awk -v d="$start_delay" 'BEGIN { exit !(d >= 0.5) }' \
+[ "$start_delay" = auto ] || { is_number "$start_delay" && awk -v d="$start_delay" 'BEGIN { exit !(d >= 0.5) }'; } \
   || mas_die "--start-delay: expected a number >= 0.5, got '$start_delay'"
 for p in router_port grpc_port web_port; do
   is_port "${!p}" || mas_die "--${p//_/-}: expected a port 1..65535, got '${!p}'"
@@ -337,6 +338,7 @@ if wants router; then
   wait_for_line "$run_dir/logs/router.log" '^router: .*listening' 20 "${PIDS[-1]}" router \
     || fail "the Zenoh router did not start (port $router_port taken?)"
 fi
+viewer_start_ns=$(date +%s%N)
 if wants viewer; then
   start viewer "$bin/agentd" viewer "$scenario" --mode "$viewer" --recording-id "$recording_id" \
     --save "$run_dir/recording.rrd" --host "$viewer_addr" --grpc-port "$grpc_port" \
@@ -344,15 +346,29 @@ if wants viewer; then
   wait_for_line "$run_dir/logs/viewer.log" '^viewer: ready' 40 "${PIDS[-1]}" viewer \
     || fail "the Rerun sink did not start"
 fi
+viewer_start_s=$(awk -v a="$viewer_start_ns" -v b="$(date +%s%N)" 'BEGIN { printf "%.2f", (b - a) / 1e9 }')
 
 now_ns() { date +%s%N; }
-epoch_ns="${opt_epoch_ns:-$(($(now_ns) + $(awk -v d="$start_delay" 'BEGIN { printf "%d", d * 1e9 }')))}"
+if [ "$start_delay" = auto ]; then
+  n_later=0
+  for r in netem monitor agent0 $(for i in $follower_ids; do echo "agent$i"; done); do
+    wants "$r" && n_later=$((n_later + 1))
+  done
+  cores=$(getconf _NPROCESSORS_ONLN 2>/dev/null || echo 1)
+  # The sink's start-up (imports of numpy, scipy, rerun; the loaded host's
+  # speed) measures what each of the others needs; they start together on
+  # $cores cores.  Without a sink here, 2 s each.
+  wants viewer || viewer_start_s=2
+  start_delay=$(awk -v n="$n_later" -v c="$cores" -v v="$viewer_start_s" \
+    'BEGIN { d = 2 + 1.5 * v * n / c; if (d < 4) d = 4; if (d > 120) d = 120; printf "%.1f", d }')
+fi
+epoch_ns="${opt_epoch_ns:-$(($(now_ns) + $(awk -v d="$start_delay" 'BEGIN { printf "%.0f", d * 1e9 }')))}"
 common=(--run-id "$run_id" --epoch-ns "$epoch_ns" --time-scale "$time_scale" --connect "$connect_ep")
 rerun_args=(--rerun-url "$rerun_url" --recording-id "$recording_id")
 
 mkdir -p "$run_dir/stats"
 if wants netem; then
-  start netem "$bin/netem" run "$scenario" "${common[@]}" "${rerun_args[@]}"
+  start netem "$bin/netem" run "$scenario" "${common[@]}" "${rerun_args[@]}" --app-id mas
 fi
 if wants monitor; then
   start monitor "$bin/agentd" monitor "$scenario" "${common[@]}" --summary "$run_dir/summary.json" \
@@ -396,12 +412,12 @@ if wants viewer; then
 fi
 echo "  live gRPC      $rerun_url   (another viewer: $bin/rerun --connect $rerun_url)"
 echo "  Zenoh router   $connect_ep   (keys mas/$run_id/...)"
-echo "  epoch          $epoch_ns (wall-clock ns; the same --run-id and --epoch-ns join this run)"
+echo "  epoch          $epoch_ns (in $start_delay s; the same --run-id and --epoch-ns join this run)"
 echo "Ctrl-C stops everything."
 
 # -- supervise: the run is over when the monitor has written its summary (or, on a machine
 # without the monitor, when this machine's agents have finished, or at the end of the run)
-end_ns=$((epoch_ns + $(awk -v d="$duration" -v s="$time_scale" 'BEGIN { printf "%d", d / s * 1e9 }')))
+end_ns=$((epoch_ns + $(awk -v d="$duration" -v s="$time_scale" 'BEGIN { printf "%.0f", d / s * 1e9 }')))
 deadline_ns=$((end_ns + 60 * 1000000000))
 has_agents=0
 for idx in "${!PIDS[@]}"; do [[ "${ROLES[$idx]}" == agent* ]] && has_agents=1; done
@@ -452,6 +468,12 @@ for idx in "${!PIDS[@]}"; do
 done
 [ ${#rest[@]} -eq 0 ] || stop_all TERM 5 "${rest[@]}"
 
+late=$(grep -h -o '^[a-z]* [0-9]*: started [0-9.]* s (scenario) after the epoch' "$run_dir"/logs/*.log 2>/dev/null || true)
+if [ -n "$late" ]; then
+  mas_note "some processes started after the epoch (a loaded host; raise --start-delay):"
+  echo "$late" | sed 's/^/    /' >&2
+fi
+
 status=0
 if wants monitor; then
   [ -f "$run_dir/summary.json" ] || fail "the monitor exited without writing $run_dir/summary.json"
@@ -479,7 +501,7 @@ EOF
       --out "$run_dir/simulation" --no-plots)
     if "$bin/agentd" simulate "${sim_args[@]}" >"$run_dir/logs/simulate.log" 2>&1; then
       echo "== simulation vs live run: agentd compare"
-      "$bin/agentd" compare "$run_dir/simulation/summary.json" "$run_dir/summary.json" \
+      "$bin/agentd" compare "$run_dir/simulation/$scen_name.summary.json" "$run_dir/summary.json" \
         | tee "$run_dir/comparison.txt" || status=$?
     else
       tail -n 15 "$run_dir/logs/simulate.log" >&2

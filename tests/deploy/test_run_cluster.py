@@ -92,7 +92,7 @@ def test_paper_run_converges_and_matches_simulation(tmp_path):
     assert (run_dir / "recording.rrd").stat().st_size > 100_000
 
     live = load_json(run_dir / "summary.json")
-    sim = load_json(run_dir / "simulation" / "summary.json")
+    sim = load_json(run_dir / "simulation" / "paper-a.summary.json")
     assert live["source"] == "live" and sim["source"] == "simulation"
     assert live["duration"] >= 395.0, live["duration"]
     for i in _followers():
@@ -104,7 +104,7 @@ def test_paper_run_converges_and_matches_simulation(tmp_path):
         assert a["phases"][1]["max_tracking"] < 10 * CONVERGED, (i, a["phases"][1])
 
     # live against offline, per agent and phase (agentd compare; tolerance below)
-    r = subprocess.run([str(BIN / "agentd"), "compare", str(run_dir / "simulation" / "summary.json"),
+    r = subprocess.run([str(BIN / "agentd"), "compare", str(run_dir / "simulation" / "paper-a.summary.json"),
                         str(run_dir / "summary.json"), "--json"],
                        capture_output=True, text=True, timeout=60)
     assert r.returncode == 0, r.stderr
