@@ -40,7 +40,7 @@ def run_main(
     rerun_url: str | None = None,
     rerun_save: str | None = None,
     recording_id: str | None = None,
-    app_id: str = "mas-delay",
+    app_id: str = "mas",
     stats_period: float = 1.0,
     duration: float | None = None,
     out=sys.stdout,
@@ -122,7 +122,7 @@ def _build_parser() -> argparse.ArgumentParser:
     g.add_argument("--rerun-url", metavar="URL", help="stream to a Rerun viewer (gRPC URL)")
     g.add_argument("--rerun-save", metavar="FILE", help="write a Rerun .rrd file")
     r.add_argument("--recording-id", default=None, help="Rerun recording id (shared by the run)")
-    r.add_argument("--app-id", default="mas-delay", help="Rerun application id")
+    r.add_argument("--app-id", default="mas", help="Rerun application id (default mas, as agentd)")
     r.add_argument("--stats-period", type=float, default=1.0, metavar="S")
     r.add_argument("--duration", type=float, default=None, metavar="S",
                    help="stop after S wall seconds (default: run until SIGINT/SIGTERM)")

@@ -170,7 +170,7 @@ def test_rerun_recording(tmp_path):
     rrd = tmp_path / "netem.rrd"
     bus = MemoryBus()
     clock = ScenarioClock(epoch_ns=time.time_ns(), scale=1.0)
-    sink = RerunSink("mas-delay", "rec-test", save=rrd)
+    sink = RerunSink("mas", "rec-test", save=rrd)
     with DelayProxy(mk_links()[1:2], run_id=RUN, clock=clock, bus=bus, rerun=sink,
                     stats_period=0.1):
         for k in range(5):

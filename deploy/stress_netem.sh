@@ -1,0 +1,21 @@
+#!/usr/bin/env bash
+# Stress-test the delay proxy on its own: its own Zenoh router on a free loopback
+# port, `netem run` shard process(es), a synthetic publisher and a subscriber that
+# measures each message's release error (receiver time minus target).
+#
+#   deploy/stress_netem.sh                      # 10 links, 5000 msg/s, 10 s, 1 shard
+#   deploy/stress_netem.sh --rate 20000 --shards 2
+#   deploy/stress_netem.sh --profile sin:6,4,2 --duration 30 --budget-p99-ms 2
+#   deploy/stress_netem.sh --direct             # plain Zenoh pub/sub, the baseline
+#
+# Any `netem stress` option may be given (see `netem stress --help`); they override
+# the defaults below.  Exit status: 0 within budget, 1 budget broken (p99 above
+# --budget-p99-ms, default 1 ms, or any loss), 2 bad option.
+set -euo pipefail
+here="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
+cd "$here"
+# shellcheck source=deploy/lib.sh
+. deploy/lib.sh
+ensure_venv
+defaults=(--links 10 --rate 5000 --duration 10 --payload 100 --profile sin:0.05,0.02,3)
+exec "$MAS_VENV/bin/netem" stress "${defaults[@]}" "$@"
