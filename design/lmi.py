@@ -133,6 +133,11 @@ class SolverOptions:
         Minimise ``t`` with ``Phi_2 <= t I`` instead of requiring ``t <= -margin``.
     radius : float
         Bound on every variable in best-effort mode.
+    backend : str
+        ``"direct"`` (default): the conic problem is written for Clarabel/SCS
+        directly (:mod:`design.sdp`); ``"cvxpy"``: the same LMIs modelled in cvxpy
+        (the reference; slower to import and compile).  Both give the same
+        problem to the same solver.
     """
 
     solver: str = "CLARABEL"
@@ -141,8 +146,11 @@ class SolverOptions:
     cert_margin: float = 1e-4
     best_effort: bool = False
     radius: float = 1e3
+    backend: str = "direct"
 
     def __post_init__(self) -> None:
+        if self.backend not in ("direct", "cvxpy"):
+            raise ValueError(f"backend must be direct or cvxpy, got {self.backend!r}")
         for s in (self.solver, self.fallback):
             if s is not None and s not in ("CLARABEL", "SCS"):
                 raise ValueError(f"solver must be CLARABEL or SCS, got {s!r}")
@@ -456,6 +464,90 @@ class _Model:
                             S12=f(self.S12), M=f(self.M), Y=f(self.Y), gamma=gamma, mu=mu)
 
 
+class _Direct:
+    """The same LMIs written straight into conic form (see :mod:`design.sdp`)."""
+
+    def __init__(self, A: np.ndarray, B: np.ndarray, prm: LmiParams, opt: SolverOptions) -> None:
+        n, p = B.shape
+        self.A, self.B, self.prm, self.opt = A, B, prm, opt
+        self.n, self.p = n, p
+        iu = np.triu_indices(n)
+        self.iu = iu
+        ns = len(iu[0])
+        layout = [("Pbar", ns)] + ([] if prm.q_zero else [("Qbar", ns)]) + [
+            ("Rbar", ns), ("Sbar", ns), ("S12", n * n), ("M", n * n), ("Y", p * n)]
+        if prm.algorithm == 2:
+            layout += [("gamma", 1), ("mu", 1)]
+        if opt.best_effort:
+            layout += [("t", 1)]
+        self.slices, k = {}, 0
+        for name, size in layout:
+            self.slices[name] = slice(k, k + size)
+            k += size
+        self.nvar = k
+
+    def _sym(self, x: np.ndarray, name: str) -> np.ndarray:
+        n = self.n
+        X = np.zeros((n, n))
+        X[self.iu] = x[self.slices[name]]
+        return X + np.triu(X, 1).T
+
+    def unpack(self, x: np.ndarray) -> tuple[LmiVariables, float | None]:
+        n, p, sl = self.n, self.p, self.slices
+        Q = self._sym(x, "Qbar") if "Qbar" in sl else np.zeros((n, n))
+        gamma = float(x[sl["gamma"]][0]) if "gamma" in sl else 1.0
+        mu = float(x[sl["mu"]][0]) if "mu" in sl else None
+        v = LmiVariables(Pbar=self._sym(x, "Pbar"), Qbar=Q, Rbar=self._sym(x, "Rbar"),
+                         Sbar=self._sym(x, "Sbar"), S12=x[sl["S12"]].reshape(n, n),
+                         M=x[sl["M"]].reshape(n, n), Y=x[sl["Y"]].reshape(p, n),
+                         gamma=gamma, mu=mu)
+        t = float(x[sl["t"]][0]) if "t" in sl else None
+        return v, t
+
+    def lmis(self, x: np.ndarray) -> list[np.ndarray]:
+        n, p, prm, opt = self.n, self.p, self.prm, self.opt
+        v, t = self.unpack(x)
+        I = np.eye(n)
+        eta, eta_c, rho = opt.margin, opt.cert_margin, opt.radius
+        phi = phi2_matrix(self.A, self.B, v, prm)
+        out = [(t * np.eye(5 * n) - phi) if t is not None else (-phi - eta * np.eye(5 * n)),
+               phi2p_matrix(v) - eta_c * np.eye(2 * n),
+               v.Pbar - eta * I, v.Rbar - eta * I, v.Sbar - eta * I]
+        if not prm.q_zero:
+            out.append(v.Qbar - eta * I)
+        if prm.algorithm == 2:
+            g, mu = v.gamma, v.mu
+            out.append(np.array([[4 * prm.delta * float(prm.chi), g, mu], [g, 1, 0],
+                                 [mu, 0, 1.0]]))
+            out.append(np.block([[v.Pbar, v.M.T], [v.M, mu * I]]))
+        if t is not None:
+            for X in (v.Pbar, v.Rbar, v.Sbar) + (() if prm.q_zero else (v.Qbar,)):
+                out.append(rho * I - X)
+            for X in (v.M, v.S12, v.Y):
+                r, c = X.shape
+                out.append(np.block([[rho * np.eye(r), X], [X.T, rho * np.eye(c)]]))
+        return out
+
+    def scalars(self, x: np.ndarray) -> np.ndarray:
+        if self.prm.algorithm != 2:
+            return np.zeros(0)
+        v, _ = self.unpack(x)
+        return np.array([v.gamma - self.opt.margin, v.mu - self.opt.margin])
+
+    def solve(self, solver: str) -> tuple[str, LmiVariables | None, float | None]:
+        from design.sdp import probe, solve_affine
+
+        c = np.zeros(self.nvar)
+        if "t" in self.slices:
+            c[self.slices["t"]] = 1.0
+        prob = probe(self.nvar, self.lmis, self.scalars if self.prm.algorithm == 2 else None, c)
+        status, x = solve_affine(prob, solver)
+        if x is None:
+            return status, None, None
+        v, t = self.unpack(x)
+        return status, v, t
+
+
 _MODELS: dict[tuple, _Model] = {}
 _MODELS_MAX = 64
 
@@ -523,40 +615,48 @@ def solve_lmi(A: np.ndarray, B: np.ndarray, prm: LmiParams,
     if B.shape[0] != A.shape[0] or A.shape[0] != A.shape[1]:
         raise ValueError(f"incompatible shapes A{A.shape} B{B.shape}")
     t0 = time.perf_counter()
-    model = _model(A, B, prm, opt)
-    model.set(prm)
+    if opt.backend == "direct":
+        model = _Direct(A, B, prm, opt)
+        run = lambda s: model.solve(s) + ([],)  # noqa: E731
+    else:
+        model = _model(A, B, prm, opt)
+        model.set(prm)
+
+        def run(s):
+            status, w = _run(model, s)
+            if not status.startswith("optimal"):
+                return status, None, None, w
+            t = float(model.t.value) if model.t is not None else None
+            return status, model.values(), t, w
     solvers = [opt.solver] + ([opt.fallback] if opt.fallback and opt.fallback != opt.solver
                               else [])
     tried: list[str] = []
     notes: list[str] = []
     accepted: tuple[str, str] | None = None
+    v = t = None
     for s in solvers:
-        status, w = _run(model, s)
+        status, vs, ts, w = run(s)
         notes += w
         tried.append(f"{s}: {status}")
         if status == "optimal":
-            accepted = (s, status)
+            accepted, v, t = (s, status), vs, ts
             break
         if status in ("infeasible", "infeasible_inaccurate"):
             raise InfeasibleError(
                 f"LMIs infeasible at tau_bar = {prm.tau_bar:g} (algorithm {prm.algorithm}; "
                 f"{s} reports {status})", status)
         if status == "optimal_inaccurate" and opt.best_effort and accepted is None:
-            accepted = (s, status)
-    if accepted is None:
+            # Best effort is uncertified anyway; an optimum on the boundary of the cone
+            # is typically reported inaccurate.  Do not spend the fallback's time on it.
+            accepted, v, t = (s, status), vs, ts
+            break
+    if accepted is None or v is None:
         if any("optimal_inaccurate" in t for t in tried):
             raise InfeasibleError(
                 f"LMIs not certifiable at tau_bar = {prm.tau_bar:g} (algorithm "
                 f"{prm.algorithm}; {'; '.join(tried)})", "optimal_inaccurate")
         raise SolverError(f"no usable solution at tau_bar = {prm.tau_bar:g} "
                           f"({'; '.join(tried)})")
-    if accepted[0] != solvers[-1] or model.problem.status != accepted[1]:
-        # The last solve was a failed fallback; re-solve with the accepted solver.
-        status, w = _run(model, accepted[0])
-        if status != accepted[1]:
-            raise SolverError(f"solver {accepted[0]} not reproducible ({status})")
-    v = model.values()
-    t = float(model.t.value) if model.t is not None else None
     K, cert = certify(A, B, v, prm, solver=accepted[0], solver_status=accepted[1], t=t,
                       cert_margin=opt.cert_margin)
     dt = time.perf_counter() - t0

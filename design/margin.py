@@ -25,8 +25,6 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
-import scipy.linalg
-from scipy.optimize import brentq
 
 __all__ = ["DelayMargin", "Crossing", "delay_margin", "STABLE_ALL_DELAYS", "FINITE",
            "UNSTABLE_AT_ZERO"]
@@ -85,6 +83,39 @@ def _json_float(x: float):
     return x
 
 
+def _bisect(g, a: float, b: float, fa: float, iters: int = 200) -> float:
+    """Root of ``g`` in ``[a, b]`` (``g(a) g(b) < 0``) by the Illinois method."""
+    fb = g(b)
+    for _ in range(iters):
+        c = (a * fb - b * fa) / (fb - fa)
+        fc = g(c)
+        if fc == 0 or abs(b - a) <= 4 * np.finfo(float).eps * max(1.0, abs(c)):
+            return c
+        if fc * fb < 0:
+            a, fa = b, fb
+        else:
+            fa *= 0.5
+        b, fb = c, fc
+    return b
+
+
+def _pencil_eigs(L: np.ndarray, R: np.ndarray) -> np.ndarray:
+    """Finite eigenvalues ``z`` of ``L v = z R v`` with numpy only.
+
+    With a shift ``s`` that is not an eigenvalue, ``(L - s R)^{-1} R v = w v`` with
+    ``w = 1 / (z - s)``; ``w = 0`` are the infinite eigenvalues.  (This keeps
+    scipy.linalg out of the import path of the command line.)
+    """
+    m = L.shape[0]
+    for s in (0.4137 + 0.2791j, -0.3311 + 0.5923j, 1.9 - 0.7j):
+        T = L - s * R
+        if np.linalg.cond(T) < 1e10:
+            w = np.linalg.eigvals(np.linalg.solve(T, R.astype(complex)))
+            big = np.abs(w) > 1e-10 * max(1.0, float(np.max(np.abs(w))) if m else 1.0)
+            return s + 1.0 / w[big]
+    raise np.linalg.LinAlgError("no regular shift found for the crossing pencil")
+
+
 def _re_eig_near(A: np.ndarray, A1: np.ndarray, theta: float, target: complex) -> complex:
     ev = np.linalg.eigvals(A + A1 * np.exp(-1j * theta))
     return ev[np.argmin(np.abs(ev - target))]
@@ -115,7 +146,7 @@ def _refine(A: np.ndarray, A1: np.ndarray, theta0: float, lam0: complex,
                 break
             if fa * fb < 0:
                 g = lambda x: _re_eig_near(A, A1, x, lam0).real  # noqa: E731
-                th = brentq(g, a, b, xtol=1e-15, rtol=4 * np.finfo(float).eps, maxiter=200)
+                th = _bisect(g, a, b, fa)
                 break
         if th is None:
             return None  # a tangency without a sign change: keep the unrefined value
@@ -152,10 +183,7 @@ def delay_margin(A: np.ndarray, A1: np.ndarray, *, ztol: float = 1e-6) -> DelayM
     m = n * n
     L = np.block([[np.zeros((m, m)), np.eye(m)], [-C0, -C1]])
     R = np.block([[np.eye(m), np.zeros((m, m))], [np.zeros((m, m)), C2]])
-    with np.errstate(divide="ignore", invalid="ignore"):
-        alpha, beta = scipy.linalg.eig(L, R, right=False, homogeneous_eigvals=True)
-        finite = np.abs(beta) > 1e-12 * np.maximum(np.abs(alpha), 1e-300)
-        z = alpha[finite] / beta[finite]
+    z = _pencil_eigs(L, R)
     z = z[np.isfinite(z)]
     cand = z[np.abs(np.abs(z) - 1.0) <= ztol]
     crossings: list[Crossing] = []

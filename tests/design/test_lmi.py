@@ -127,3 +127,25 @@ def test_params_validated():
         LmiParams(-1, 0.8, 0.1, 0.3)
     with pytest.raises(ValueError):
         LmiParams(1, 0.8, 0.1, 0.3, algorithm=2)
+
+
+@pytest.mark.parametrize("prm,opt", [
+    (PAPER, {}),
+    (LmiParams(0.9, 0.8, 0.1, 0.3, algorithm=2, chi=2.5e5), {}),
+    (LmiParams(2.4, 0.8, 0.1, 0.3), {"best_effort": True, "radius": 1e4}),
+])
+def test_direct_backend_matches_cvxpy_model(prm, opt):
+    # Two independent constructions of the same conic problem (numpy probing of
+    # phi2_matrix vs the cvxpy expression tree) give the same point.
+    A, B = plant_1()
+    rd = solve_lmi(A, B, prm, SolverOptions(backend="direct", **opt))
+    rc = solve_lmi(A, B, prm, SolverOptions(backend="cvxpy", **opt))
+    assert rd.certificate.status == rc.certificate.status
+    np.testing.assert_allclose(rd.K, rc.K, rtol=2e-2, atol=1e-4)
+    assert rd.certificate.max_eig_phi2 == pytest.approx(rc.certificate.max_eig_phi2, abs=2e-3)
+
+
+def test_scs_backend_solves():
+    A, B = plant_1()
+    r = solve_lmi(A, B, PAPER, SolverOptions(solver="SCS", fallback=None))
+    assert r.certificate.solver == "SCS" and r.certificate.certified
