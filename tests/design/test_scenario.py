@@ -187,7 +187,7 @@ def test_unreadable_and_invalid_files(tmp_path):
 
 def test_cli_exit_code_2_one_line(tmp_path):
     """A bad scenario on the command line: one line on stderr naming the field, exit 2."""
-    text = (SCN / "paper_a.toml").read_text().replace("epsilon = 0.3", "epsilon = -0.3")
+    text = (SCN / "paper_a.toml").read_text().replace("\nepsilon = 0.3", "\nepsilon = -0.3")
     p = tmp_path / "bad.toml"
     p.write_text(text)
     r = subprocess.run([sys.executable, "-m", "design.cli", "check", str(p)],
