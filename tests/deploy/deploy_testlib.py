@@ -118,3 +118,60 @@ def kill_leftovers(run_dir: Path, proc: subprocess.Popen | None = None) -> None:
 
 def load_json(path: Path) -> dict:
     return json.loads(path.read_text())
+
+
+#: Relative agreement of the live run's RMS errors with the simulation's in the
+#: phases without disturbance ([0, 100) and [100, 200) of scenario (a)).  Both
+#: run the same agent model on the same ticks (dt = time scale / tick rate);
+#: the live run differs only by real message timing: publish and release
+#: instants jittered by the host's scheduling (p99 tick lateness of tens to
+#: hundreds of ms wall, i.e. up to seconds of scenario time at time scale 20,
+#: on a loaded 2-core host), and a sample arriving a tick earlier or later.
+#: Measured differences are 1-8 % (docs/deploy.md); 25 % leaves room for a
+#: loaded CI host while a broken path (late start, lost links, wrong delays:
+#: differences of 80 % and more) fails.
+PHASE_RTOL = 0.25
+#: The observers converge: the final observer error is below this (it starts at
+#: |x0| = 1.8; the simulation ends near 0.005).
+OBSERVER_FINAL = 0.05
+#: In the disturbance phase [200, 400] the follower's own loop is pushed hardest
+#: (10 and 20 rad/s disturbances, sampled at dt = 0.1 s at time scale 20), and
+#: it is the phase most sensitive to the actuation delay, which a live run at
+#: time scale s lengthens by s times the wall-clock latency of the path
+#: agent -> router -> netem -> router -> agent (measured mean age 1.1-1.2 s
+#: live against 0.6 s offline on a loaded host, beyond the certified bound
+#: 0.9 s; docs/deploy.md).  The live tracking error there is larger (2-15x);
+#: the check is that it stays bounded (no divergence, which grows without
+#: limit), and that the observers, which the plant loop does not feed, agree.
+DISTURBED_FACTOR = 30.0
+DISTURBED_OBSERVER_RTOL = 0.5
+
+
+def check_against_simulation(live: dict, sim: dict) -> list[str]:
+    """Every way the live summary fails to match the simulation's (empty: it matches)."""
+    bad = []
+    if live.get("duration", 0) < 0.98 * sim.get("duration", 0):
+        bad.append(f"live run covers {live.get('duration')} s, simulation {sim.get('duration')} s")
+    for i, s_ag in sim["agents"].items():
+        l_ag = live["agents"].get(i)
+        if l_ag is None or not l_ag["finite"]:
+            bad.append(f"agent {i}: missing or not finite in the live run")
+            continue
+        if not (l_ag["final_observer"] or 1e9) < OBSERVER_FINAL:
+            bad.append(f"agent {i}: final observer error {l_ag['final_observer']}")
+        lp, sp = l_ag["phases"], s_ag["phases"]
+        for k in (0, 1):
+            for key in ("rms_tracking", "rms_observer"):
+                a, b = lp[k][key], sp[k][key]
+                if a is None or abs(a - b) > PHASE_RTOL * b:
+                    bad.append(f"agent {i} phase {k} {key}: live {a} vs simulation {b}")
+        if not lp[1]["rms_tracking"] < 0.4 * lp[0]["rms_tracking"]:
+            bad.append(f"agent {i}: tracking error not decaying before the disturbance "
+                       f"({lp[0]['rms_tracking']} -> {lp[1]['rms_tracking']})")
+        a, b = lp[2]["rms_tracking"], sp[2]["rms_tracking"]
+        if a is None or a > DISTURBED_FACTOR * b:
+            bad.append(f"agent {i} disturbance phase rms_tracking: live {a} vs simulation {b}")
+        a, b = lp[2]["rms_observer"], sp[2]["rms_observer"]
+        if a is None or abs(a - b) > DISTURBED_OBSERVER_RTOL * b:
+            bad.append(f"agent {i} disturbance phase rms_observer: live {a} vs simulation {b}")
+    return bad

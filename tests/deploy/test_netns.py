@@ -14,8 +14,11 @@ import subprocess
 
 import pytest
 
-from deploy_testlib import REPO, grep, kill_leftovers, load_json, pgid_members, read_pids, wait_for
-from test_run_cluster import CONVERGED, _followers
+from deploy_testlib import (
+    REPO, check_against_simulation, grep, kill_leftovers, load_json, pgid_members, read_pids,
+    wait_for,
+)
+from test_run_cluster import _followers
 
 pytestmark = [pytest.mark.netns, pytest.mark.multiprocess, pytest.mark.slow]
 
@@ -35,7 +38,7 @@ def test_paper_run_across_namespaces(tmp_path):
     with open(log, "w") as fh:
         p = subprocess.Popen(
             [str(REPO / "deploy" / "netns" / "run.sh"), "--time-scale", "20", "--duration", "400",
-             "--viewer", "none", "--no-compare", "--run-dir", str(run_dir)],
+             "--viewer", "none", "--run-dir", str(run_dir)],
             cwd=REPO, stdout=fh, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
             start_new_session=True, env={**os.environ, "MAS_NETNS_PREFIX": prefix})
     try:
@@ -67,11 +70,8 @@ def test_paper_run_across_namespaces(tmp_path):
     assert not {n for n in _namespaces() if n.startswith(prefix + "-")}, "namespaces left behind"
 
     live = load_json(run_dir / "summary.json")
-    assert live["duration"] >= 395.0
-    for i in _followers():
-        a = live["agents"][i]
-        assert a["finite"] and a["final_tracking"] < CONVERGED, (i, a)
-        assert a["final_observer"] < CONVERGED, (i, a)
-        assert a["phases"][1]["max_tracking"] < 10 * CONVERGED, (i, a["phases"][1])
+    sim = load_json(run_dir / "simulation" / "paper-a.summary.json")
+    bad = check_against_simulation(live, sim)
+    assert not bad, "\n".join(bad)
     # the sink in its namespace received everyone's logs across the bridge
     assert (run_dir / "recording.rrd").stat().st_size > 100_000

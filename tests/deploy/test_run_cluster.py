@@ -16,19 +16,11 @@ import time
 import pytest
 
 from deploy_testlib import (
-    BIN, REPO, RUN_CLUSTER, SCENARIO, grep, kill_leftovers, load_json, mentioning, pgid_members,
+    REPO, RUN_CLUSTER, SCENARIO, check_against_simulation, grep, kill_leftovers, load_json, mentioning, pgid_members,
     ports, read_pids, start_cluster, wait_for,
 )
 
 pytestmark = [pytest.mark.multiprocess, pytest.mark.slow]
-
-#: Convergence of the live run: the paper's Fig. 3-5 show every follower's
-#: tracking error decaying to the disturbance-rejection level within 100 s
-#: (phase [100, 200) has no disturbance; [200, 400] has the sinusoidal one,
-#: which output regulation rejects).  1e-2 is two orders of magnitude below
-#: the initial errors (~1) and above the residual the discretisation leaves.
-CONVERGED = 1e-2
-
 
 def _followers() -> list[str]:
     from design.scenario import load_scenario
@@ -95,31 +87,11 @@ def test_paper_run_converges_and_matches_simulation(tmp_path):
     sim = load_json(run_dir / "simulation" / "paper-a.summary.json")
     assert live["source"] == "live" and sim["source"] == "simulation"
     assert live["duration"] >= 395.0, live["duration"]
-    for i in _followers():
-        a = live["agents"][i]
-        assert a["finite"], i
-        assert a["final_tracking"] < CONVERGED, (i, a["final_tracking"])
-        assert a["final_observer"] < CONVERGED, (i, a["final_observer"])
-        # converged before the disturbance starts: phase [100, 200)
-        assert a["phases"][1]["max_tracking"] < 10 * CONVERGED, (i, a["phases"][1])
-
-    # live against offline, per agent and phase (agentd compare; tolerance below)
-    r = subprocess.run([str(BIN / "agentd"), "compare", str(run_dir / "simulation" / "paper-a.summary.json"),
-                        str(run_dir / "summary.json"), "--json"],
-                       capture_output=True, text=True, timeout=60)
-    assert r.returncode == 0, r.stderr
-    assert (run_dir / "comparison.txt").read_text().strip(), "no comparison printed"
-    for i in _followers():
-        ls, ss = live["agents"][i]["phases"], sim["agents"][i]["phases"]
-        # Transient phase [0, 100): the same trajectories up to the live run's
-        # jitter (message timing, ticks at wall-clock rate under load); the RMS
-        # errors agree within 25 %.
-        assert abs(ls[0]["rms_tracking"] - ss[0]["rms_tracking"]) <= 0.25 * ss[0]["rms_tracking"], (
-            i, ls[0], ss[0])
-        # Converged phases: both below the convergence level (a relative
-        # comparison of two numbers near zero measures only noise).
-        for k in (1, 2):
-            assert ls[k]["rms_tracking"] < CONVERGED and ss[k]["rms_tracking"] < CONVERGED, (i, k)
+    assert set(live["agents"]) == set(_followers())
+    bad = check_against_simulation(live, sim)
+    assert not bad, "\n".join(bad)
+    # the comparison the user was shown (agentd compare)
+    assert "worst relative difference" in (run_dir / "comparison.txt").read_text()
     print(f"full 400 s run at time scale 20: {wall:.1f} s wall including gains, simulation, compare")
 
 
