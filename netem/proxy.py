@@ -1,7 +1,8 @@
 """The Zenoh delay proxy: raw messages in, delayed copies out, one per link.
 
 For every link ``kind/src/dst`` it serves, the proxy subscribes to
-``mas/<run>/raw/<kind>/*``, validates each payload with :mod:`netem.wire`
+``mas/<run>/raw/<kind>/*`` (a shard of several: to ``mas/<run>/raw/<kind>/<src>``
+of its own links' senders only), validates each payload with :mod:`netem.wire`
 (shape, run id, kind, sender = the key's sender, timestamp sanity, size), and
 republishes the *unchanged bytes* on ``mas/<run>/link/<kind>/<src>/<dst>`` at
 wall-clock time ``clock.wall_of(t_s + tau(t_s))``, where ``t_s`` is the send
@@ -268,9 +269,15 @@ class DelayProxy:
         sys.setswitchinterval(SWITCH_INTERVAL)
         self.started_wall_ns = time.time_ns()
         self._declare_publishers()
-        for kind in sorted({l.kind for l in self.links}):
-            self._subs.append(self.bus.subscribe(f"mas/{self.run_id}/raw/{kind}/*",
-                                                 self._on_raw))
+        if self.shard[1] == 1:
+            # One process sees every raw key (and counts malformed keys).
+            kinds = sorted({l.kind for l in self.links})
+            exprs = [f"mas/{self.run_id}/raw/{kind}/*" for kind in kinds]
+        else:
+            # A shard listens only to the senders of its own links.
+            exprs = [wire.raw_key(self.run_id, kind, src) for kind, src in sorted(self._routes)]
+        for expr in exprs:
+            self._subs.append(self.bus.subscribe(expr, self._on_raw))
         session = getattr(self.bus, "session", None)
         if session is not None:
             self._queryable = session.declare_queryable(wire.admin_key(self.run_id),
