@@ -65,6 +65,8 @@ def _add_run(sub) -> None:
                    help="obs/act/tel rate, wall clock (default: the scenario's)")
     p.add_argument("--rerun-save", help="write the agent's Rerun data to this .rrd instead")
     p.add_argument("--stats", help="write the final counters as JSON to this file")
+    p.add_argument("--rt-priority", type=int, default=0,
+                   help="run the loop under SCHED_FIFO at this priority (1..99; default 0: off)")
     p.set_defaults(func=_run_run)
 
 
@@ -76,7 +78,7 @@ def _run_run(a) -> int:
         time_scale=a.time_scale, connect=tuple(a.connect or ("tcp/127.0.0.1:7447",)),
         mode=a.mode, listen=tuple(a.listen), tick_hz=a.tick_hz, publish_hz=a.publish_hz,
         duration=a.duration, rerun_url=a.rerun_url, rerun_save=a.rerun_save,
-        recording_id=a.recording_id, stats=a.stats)
+        recording_id=a.recording_id, stats=a.stats, rt_priority=a.rt_priority)
     return main(cfg)
 
 

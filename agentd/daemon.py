@@ -28,6 +28,8 @@ since the epoch) and then joins the grid.
 
 from __future__ import annotations
 
+import functools
+import gc
 import json
 import math
 import os
@@ -89,6 +91,11 @@ class RunConfig:
         The run's recording id (default: the run id).
     stats : str or None
         Write the final counters as JSON here.
+    rt_priority : int
+        If > 0, run the loop thread under ``SCHED_FIFO`` at this priority (Linux,
+        needs CAP_SYS_NICE; refused permission is reported and the loop runs at
+        normal priority).  The loop sleeps most of the time (a few % of a core),
+        so it cannot starve the host.
     """
 
     scenario: str
@@ -107,6 +114,7 @@ class RunConfig:
     rerun_save: str | None = None
     recording_id: str | None = None
     stats: str | None = None
+    rt_priority: int = 0
 
     def check(self) -> "RunConfig":
         if not self.run_id or "/" in self.run_id or any(c in self.run_id for c in "*?#$ "):
@@ -128,7 +136,18 @@ class RunConfig:
             raise ConfigError("--connect: a client needs at least one router endpoint")
         if self.rerun_url and self.rerun_save:
             raise ConfigError("--rerun-url, --rerun-save: give one of them")
+        if not 0 <= self.rt_priority <= 99:
+            raise ConfigError(f"--rt-priority: must be 0 (off) .. 99, got {self.rt_priority}")
         return self
+
+
+def set_realtime(priority: int) -> str | None:
+    """SCHED_FIFO for the calling thread; returns an error text instead of raising."""
+    try:
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
+    except (AttributeError, OSError) as e:
+        return str(e)
+    return None
 
 
 def load_agent(cfg: RunConfig):
@@ -320,8 +339,8 @@ class AgentRuntime:
                 c0 = time.perf_counter_ns()
                 for ob in out:
                     if ob.kind == "tel":
-                        self.logger.submit(t, rrlog.agent_entries(
-                            self.id, ob.aux,
+                        self.logger.submit(t, functools.partial(
+                            rrlog.agent_entries, self.id, ob.aux,
                             None if lateness_ns is None else lateness_ns / 1e6))
                 self.log_submit_ns += time.perf_counter_ns() - c0
                 self.log_submits += 1
@@ -436,6 +455,14 @@ def main(cfg: RunConfig, out=sys.stdout) -> int:
     sys.setswitchinterval(SWITCH_INTERVAL)
     from netem.bus import ZenohBus
 
+    if cfg.rt_priority:
+        # Before the session opens: Zenoh's threads inherit the policy, so a thread
+        # holding the GIL is not preempted by the host's load while the loop waits for
+        # it (priority inversion).  The Rerun thread lowers itself back (rrlog).
+        err = set_realtime(cfg.rt_priority)
+        if err:
+            print(f"agent {cfg.agent}: --rt-priority {cfg.rt_priority}: not applied ({err}); "
+                  "running at normal priority", file=sys.stderr, flush=True)
     rec = None
     logger = None
     if cfg.rerun_url or cfg.rerun_save:
@@ -455,6 +482,8 @@ def main(cfg: RunConfig, out=sys.stdout) -> int:
             print(f"agent {cfg.agent}: up ({kind} of {scn.name!r}, run {cfg.run_id}, "
                   f"tick {1 / (dt / cfg.time_scale):g} Hz, dt {dt:g} s scenario, publish every "
                   f"{model.publish_every} ticks, in-links {list(model.in_links)})", file=out, flush=True)
+            gc.collect()
+            gc.freeze()          # the set-up's objects are never scanned again
             late = clock.now()
             if late > 0:
                 print(f"agent {cfg.agent}: started {late:.3f} s (scenario) after the epoch: "

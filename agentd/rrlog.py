@@ -21,6 +21,7 @@ Importing this module does not import Rerun; :func:`open_recording` does.
 
 from __future__ import annotations
 
+import os
 import threading
 import time
 from typing import Iterable, Mapping, Sequence
@@ -108,7 +109,7 @@ class BackgroundLogger:
         Records held at most; beyond that :meth:`submit` drops (and counts).
     """
 
-    def __init__(self, rec, interval: float = 0.2, max_pending: int = 20000) -> None:
+    def __init__(self, rec, interval: float = 1.0, max_pending: int = 100000) -> None:
         self.rec = rec
         self.interval = interval
         self.max_pending = max_pending
@@ -123,7 +124,10 @@ class BackgroundLogger:
         self._thread = threading.Thread(target=self._run, name="rerun-log", daemon=True)
         self._thread.start()
 
-    def submit(self, t: float, entries: Sequence[tuple[str, float]]) -> bool:
+    def submit(self, t: float, entries) -> bool:
+        """Queue one record: ``entries`` is a sequence of ``(path, value)`` or a
+        callable returning one (called on the logging thread, so the caller pays
+        only for the append)."""
         with self._lock:
             if len(self._pending) >= self.max_pending:
                 self.dropped += 1
@@ -140,12 +144,17 @@ class BackgroundLogger:
         c0 = time.thread_time()
         sb = ScalarBatch()
         for t, entries in batch:
-            sb.add_entries(t, entries)
+            sb.add_entries(t, entries() if callable(entries) else entries)
         self.sent_samples += sb.flush(self.rec)
         self.flushes += 1
         self.thread_seconds += time.thread_time() - c0
 
     def _run(self) -> None:
+        try:      # never compete with a real-time control loop that started this thread
+            if os.sched_getscheduler(0) != os.SCHED_OTHER:
+                os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
+        except (AttributeError, OSError):
+            pass
         while not self._stop.wait(self.interval):
             try:
                 self._drain()

@@ -1,0 +1,194 @@
+"""Figures of the agent daemon (prints them; not a test).
+
+1. The model's cost per tick (pure, in this process), per agent of the paper
+   scenario, with the message pattern of a run (one sample per in-link and one
+   command every second tick).
+2. The real daemons at the defaults (200 Hz ticks, 100 Hz publication, time
+   scale 1): a Zenoh router, ``netem run`` and the leader plus the paper's four
+   followers as separate processes on loopback for ``--seconds`` of wall clock.
+   Per agent: tick lateness p50 / p99 / max, overruns, CPU (the child's
+   ``os.times`` over its loop, and /proc/<pid>/stat from outside), peak RSS.
+3. The same with Rerun logging on (each agent saving its own .rrd): the cost
+   of logging in the loop (per publish tick) and on the logging thread (per
+   record), and what it does to lateness, CPU and RSS.
+
+Usage::
+
+    .venv/bin/python bench/bench_agentd.py [--seconds 20] [--no-rerun] [--json FILE]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT / "tests" / "agentd"))
+BIN = Path(sys.executable).parent
+SCENARIO = ROOT / "deploy" / "scenarios" / "paper_a.toml"
+
+
+def model_cost(ticks: int = 20000) -> dict:
+    from agentd.model import Inbound, build_agent
+    from agentd_testlib import paper_gains_a
+    from design.scenario import load_scenario
+
+    scn = load_scenario(SCENARIO)
+    g = paper_gains_a()
+    dt = 1.0 / scn.runtime.tick_hz
+    out = {}
+    for i in (0, *scn.ids):
+        a = build_agent(scn, i, g, dt)
+        inboxes = []
+        for k in range(ticks):
+            t = k * dt
+            box = []
+            if k % 2 == 0 and k > 1300:
+                box = [Inbound("obs", s, round((t - 6.0) * 1e9), (0.1, 0.2)) for s in a.in_links]
+                if i:
+                    box.append(Inbound("act", i, round((t - 0.5) * 1e9), (0.0,) * a.p))
+            inboxes.append(box)
+        st = a.initial_state()
+        t0 = time.perf_counter()
+        for k in range(ticks):
+            st, _ = a.step(k * dt, st, inboxes[k])
+        out[i] = (time.perf_counter() - t0) / ticks * 1e6
+    return out
+
+
+def _proc_cpu(pid: int) -> float:
+    f = open(f"/proc/{pid}/stat").read().rsplit(")", 1)[1].split()
+    return (int(f[11]) + int(f[12])) / os.sysconf("SC_CLK_TCK")
+
+
+def _proc_rss_mb(pid: int) -> float:
+    for line in open(f"/proc/{pid}/status"):
+        if line.startswith("VmRSS:"):
+            return int(line.split()[1]) / 1024
+    return float("nan")
+
+
+def cluster(seconds: float, rerun: bool, port: int, tmp: Path, rt: int = 0) -> dict:
+    from design.gains import save_gains
+    from design.scenario import load_scenario
+    from agentd_testlib import paper_gains_record
+    from netem.bus import open_router
+
+    scn = load_scenario(SCENARIO)
+    gains = tmp / "gains.json"
+    save_gains(paper_gains_record(scn), gains)
+    ep = f"tcp/127.0.0.1:{port}"
+    run = f"b{os.getpid()}{int(rerun)}"
+    router = open_router([ep])
+    procs: dict[str, subprocess.Popen] = {}
+    try:
+        epoch = time.time_ns() + 15_000_000_000
+        net = ["--run-id", run, "--epoch-ns", str(epoch), "--time-scale", "1", "--connect", ep]
+        env = dict(os.environ, OPENBLAS_NUM_THREADS="1")
+        procs["netem"] = subprocess.Popen([str(BIN / "netem"), "run", str(SCENARIO), *net],
+                                          stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+                                          env=env)
+        for i in (0, *scn.ids):
+            extra = ["--rerun-save", str(tmp / f"agent{i}.rrd"), "--recording-id", run] if rerun else []
+            if rt:
+                extra += ["--rt-priority", str(rt)]
+            procs[i] = subprocess.Popen(
+                [str(BIN / "agentd"), "run", str(SCENARIO), "--agent", str(i), "--gains",
+                 str(gains), *net, "--duration", str(seconds), "--stats",
+                 str(tmp / f"stats{i}.json"), *extra],
+                stdout=subprocess.PIPE, stderr=subprocess.STDOUT, env=env, text=True)
+        # CPU from outside over the middle of the run (after start-up, before exit)
+        time.sleep(max(0.0, (epoch - time.time_ns()) / 1e9) + 1.0)
+        c0 = {i: _proc_cpu(p.pid) for i, p in procs.items() if i != "netem"}
+        w0 = time.monotonic()
+        time.sleep(max(1.0, seconds - 3.0))
+        c1 = {i: _proc_cpu(p.pid) for i, p in procs.items() if i != "netem"}
+        rss = {i: _proc_rss_mb(p.pid) for i, p in procs.items() if i != "netem"}
+        w1 = time.monotonic()
+        for i, p in procs.items():
+            if i != "netem":
+                p.wait(timeout=seconds + 60)
+    finally:
+        for p in procs.values():
+            if p.poll() is None:
+                p.terminate()
+        for p in procs.values():
+            try:
+                p.wait(timeout=10)
+            except subprocess.TimeoutExpired:
+                p.kill()
+        router.close()
+    res = {}
+    for i in (0, *scn.ids):
+        s = json.loads((tmp / f"stats{i}.json").read_text())
+        res[i] = {
+            "lateness_ms": s["lateness_ms"], "overruns": s["overruns"], "ticks": s["ticks"],
+            "catch_up_ticks": s["catch_up_ticks"],
+            "cpu_self": s["cpu_fraction"], "cpu_proc": (c1[i] - c0[i]) / (w1 - w0),
+            "rss_mb": rss[i], "max_rss_mb": s["max_rss_mb"], "rerun": s.get("rerun"),
+        }
+    return res
+
+
+def _fmt(res: dict, title: str) -> str:
+    lines = [title,
+             "agent  late p50   p99    max (ms)  overruns/ticks  cpu self  cpu /proc  rss MB (peak)"
+             + ("  log loop us/tick  log thread us/rec" if any(r["rerun"] for r in res.values()) else "")]
+    for i, r in res.items():
+        lat = r["lateness_ms"]
+        line = (f"{i:>5}  {lat['p50']:8.3f} {lat['p99']:6.3f} {lat['max']:7.3f}  "
+                f"{r['overruns']:>6}/{r['ticks']:<7}  {100 * r['cpu_self']:7.2f} %  "
+                f"{100 * r['cpu_proc']:7.2f} %  {r['rss_mb']:6.1f} ({r['max_rss_mb']:.1f})")
+        if r["rerun"]:
+            line += (f"  {r['rerun']['loop_us_per_publish_tick']:16.1f}"
+                     f"  {r['rerun']['thread_us_per_record']:17.1f}")
+        if r["catch_up_ticks"]:
+            line += f"  (started late: {r['catch_up_ticks']} ticks fast-forwarded)"
+        lines.append(line)
+    return "\n".join(lines)
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--seconds", type=float, default=20.0, help="wall seconds per cluster run")
+    ap.add_argument("--no-rerun", action="store_true", help="skip the run with Rerun logging")
+    ap.add_argument("--json", help="also write the figures as JSON here")
+    ap.add_argument("--rt-priority", type=int, default=0,
+                    help="pass --rt-priority to the agents (SCHED_FIFO; needs CAP_SYS_NICE)")
+    a = ap.parse_args()
+    load = os.getloadavg()
+    print(f"host: {os.cpu_count()} cores, load average {load[0]:.2f} {load[1]:.2f} {load[2]:.2f}")
+    mc = model_cost()
+    print("model step (us per tick, in-process): "
+          + ", ".join(f"agent {i} {v:.1f}" for i, v in mc.items()))
+    out = {"model_us_per_tick": mc, "load_before": load}
+    port = 30000 + os.getpid() % 20000
+    with tempfile.TemporaryDirectory() as d:
+        res = cluster(a.seconds, False, port, Path(d), a.rt_priority)
+    rt = f", --rt-priority {a.rt_priority}" if a.rt_priority else ""
+    print(_fmt(res, f"\ndaemons at the defaults (200 Hz, 100 Hz publication, time scale 1{rt}), "
+                    f"{a.seconds:g} s, no Rerun:"))
+    out["no_rerun"] = res
+    if not a.no_rerun:
+        with tempfile.TemporaryDirectory() as d:
+            res = cluster(a.seconds, True, port + 1, Path(d), a.rt_priority)
+        print(_fmt(res, "\nthe same with Rerun logging (each agent saving an .rrd):"))
+        out["rerun"] = res
+    load = os.getloadavg()
+    print(f"\nload average after: {load[0]:.2f} {load[1]:.2f} {load[2]:.2f}")
+    out["load_after"] = load
+    if a.json:
+        Path(a.json).write_text(json.dumps(out, indent=1, default=str) + "\n")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
