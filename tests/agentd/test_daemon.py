@@ -209,7 +209,10 @@ def test_leader_process_telemetry_liveliness_and_sigterm(router, tmp_path):
         assert np.allclose(e.x, expm(A0 * e.t) @ x0, atol=1e-9)
     # send times on the tick grid (dt = 5 / 200 s), sequence numbers consecutive
     assert all(e.t_ns % 25_000_000 == 0 for e in tel)
-    assert [e.seq for e in tel] == list(range(tel[0].seq, tel[0].seq + len(tel)))
+    seqs = [e.seq for e in tel]
+    assert seqs == sorted(set(seqs))                       # in order, no duplicates
+    # Zenoh publishers drop rather than block (CongestionControl.DROP): allow a few
+    assert len(seqs) >= 0.98 * (seqs[-1] - seqs[0] + 1)
 
 
 @pytest.mark.multiprocess
