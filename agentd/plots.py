@@ -37,7 +37,7 @@ def _decimate(t: np.ndarray, e: np.ndarray, max_points: int = 20000):
     lo_idx = np.argmin(eb, axis=1)
     hi_idx = np.argmax(eb, axis=1)
     for j in range(tb.shape[0]):
-        idx = sorted({int(lo_idx[j].min()), int(hi_idx[j].max())})
+        idx = sorted(set(np.ravel(lo_idx[j]).tolist()) | set(np.ravel(hi_idx[j]).tolist()))
         for q in idx:
             out_t.append(tb[j, q])
             out_e.append(eb[j, q])

@@ -472,9 +472,10 @@ class ConvergenceCriterion:
 
     With ``E(a, b)`` the largest tracking-error norm ``||y_i - y_0||`` over
     ``[a, b]`` and ``T`` the run's end: the follower converged iff every sample
-    is finite and ``E(T - window/2, T) <= threshold`` and the error is not
-    growing, ``E(T - window/2, T) <= E(T - window, T - window/2)`` (or already
-    below ``floor``).
+    is finite and ``E(T - window/2, T) <= threshold`` (times ``E(0, window/2)``
+    when ``relative``) and the error is not growing,
+    ``E(T - window/2, T) <= E(T - window, T - window/2)`` (or already below
+    ``floor``).
 
     Attributes
     ----------
@@ -484,11 +485,14 @@ class ConvergenceCriterion:
         Largest admissible error at the end.
     floor : float
         Below this the growth test is waived (numerical zero).
+    relative : bool
+        Threshold relative to the largest error of the first ``window/2``.
     """
 
     window: float = 100.0
     threshold: float = 0.05
     floor: float = 1e-6
+    relative: bool = False
 
 
 @dataclass(frozen=True)
@@ -514,7 +518,11 @@ def converged(result: SimResult, i: int, crit: ConvergenceCriterion = Convergenc
     early_sel = (t >= T - crit.window) & ~late_sel
     late = float(np.max(e[late_sel])) if np.any(late_sel) else math.inf
     early = float(np.max(e[early_sel])) if np.any(early_sel) else math.inf
-    ok = late <= crit.threshold and (late <= early or late <= crit.floor)
+    thr = crit.threshold
+    if crit.relative:
+        first = t <= float(t[0]) + half
+        thr = thr * float(np.max(e[first]))
+    ok = late <= thr and (late <= early or late <= crit.floor)
     return Verdict(ok, late, early, True)
 
 

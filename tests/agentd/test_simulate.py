@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 from scipy.linalg import expm
 
-from agentd.simulate import (ConvergenceCriterion, SimConfig, converged, simulate,
+from agentd.simulate import (ConvergenceCriterion, SimConfig, converged, input_delay_margins, simulate,
                              with_input_delay, with_ordering, with_seed, without_disturbances,
                              write_outputs)
 from agentd_testlib import PAPER_A, paper_gains_a
@@ -212,3 +212,91 @@ def test_convergence_verdict(scn_a):
     assert not v.converged and v.finite and v.late > 1e-9
     # at t = 40 the errors are still large but decreasing: loose passes only if not growing
     assert converged(res, 1, loose).converged == (converged(res, 1, loose).late <= converged(res, 1, loose).early)
+
+
+# ---------------------------------------------------------------------------
+# With the design's own gains (slow: LMI solves and long horizons)
+
+
+@pytest.fixture(scope="module")
+def gains_a(scn_a):
+    from design.gains import design_scenario
+
+    return design_scenario(scn_a, warn=lambda m: None)
+
+
+CONVERGES = ConvergenceCriterion(window=100.0, threshold=0.5, relative=True)
+
+
+@pytest.mark.slow
+def test_algorithm1_gains_converge_in_case_a(scn_a, gains_a):
+    assert gains_a.design["algorithm"] == 1 and gains_a.design["tau_bar"] == 0.9
+    res = simulate(without_disturbances(scn_a), gains_a,
+                   SimConfig(duration=300.0, tick_hz=20.0, publish_hz=10.0))
+    for i in scn_a.ids:
+        v = converged(res, i, CONVERGES)
+        assert v.converged, (i, v)
+        assert v.late < 0.1, (i, v)
+        e0 = res.tracking_norm(i)[res.agents[i].t < 50].max()
+        assert v.late < 0.1 * e0
+
+
+@pytest.mark.slow
+def test_case_b_errors_decay_before_200():
+    """Leader (b) is asymptotically stable: even with the least-squares (X, U) of
+    agents 1 and 4 every tracking error vanishes before the disturbances start."""
+    from design.gains import design_scenario
+    from agentd_testlib import ROOT
+
+    scn = load_scenario(ROOT / "deploy" / "scenarios" / "paper_b.toml").with_design(least_squares=True)
+    g = design_scenario(scn, warn=lambda m: None)
+    assert "LSQ_APPROX" in g.agent(1).flags and "LSQ_APPROX" in g.agent(4).flags
+    assert "LSQ_APPROX" not in g.agent(2).flags
+    res = simulate(scn, g, SimConfig(duration=200.0, tick_hz=20.0, publish_hz=10.0))
+    for i in scn.ids:
+        t, e = res.agents[i].t, res.tracking_norm(i)
+        assert e[t < 20].max() > 0.1
+        assert e[(t >= 150) & (t < 200)].max() < 1e-6 * e[t < 20].max(), i
+
+
+@pytest.mark.slow
+def test_bisection_matches_the_exact_constant_delay_margin(scn_a, gains_a):
+    """With constant input delays the simulated margin must agree with design.margin's
+    exact one, up to the sampling (one tick of transport plus a held command)."""
+    from design.margin import delay_margin
+
+    scn = without_disturbances(scn_a)
+    scn = scn.replace(links=tuple(lk.replace(profile=Constant(0.5)) if lk.kind == "act" else lk
+                                  for lk in scn.links))
+    cfg = SimConfig(duration=250.0, tick_hz=40.0, publish_hz=20.0)
+    m = input_delay_margins(scn, gains_a, cfg, lo=1.9, hi=2.7, tol=0.03, crit=CONVERGES,
+                            agents=(1, 3))
+    for i in (1, 3):
+        f = scn.follower(i)
+        exact = delay_margin(f.A, f.B @ gains_a.agent(i).K1).tau
+        print(f"agent {i}: exact {exact:.4f}, simulated {m.lo[i]:.4f}..{m.hi[i]:.4f}")
+        assert exact - 0.06 <= m.lo[i] <= exact + 0.03, (i, m.lo[i], exact)
+        assert m.hi[i] >= exact - 0.03, (i, m.hi[i], exact)
+
+
+@pytest.mark.slow
+def test_cli_simulate_writes_outputs_and_refuses_bad_input(scn_a, gains_a, tmp_path):
+    import subprocess
+    import sys
+
+    from design.gains import save_gains
+    from agentd_testlib import PAPER_A
+
+    gfile = save_gains(gains_a, tmp_path / "gains.json")
+    cmd = [sys.executable, "-m", "agentd.cli", "simulate", str(PAPER_A), "--gains", str(gfile),
+           "--duration", "15", "--tick-hz", "20", "--publish-hz", "10", "--out", str(tmp_path / "o")]
+    p = subprocess.run(cmd, capture_output=True, text=True, timeout=120)
+    assert p.returncode == 0, p.stderr
+    assert (tmp_path / "o" / "paper-a.summary.json").exists()
+    assert (tmp_path / "o" / "paper-a.rrd").exists()
+    assert "agent 1" in p.stdout
+    bad = subprocess.run(cmd[:4] + ["--gains", str(tmp_path / "missing.json")], capture_output=True,
+                         text=True, timeout=120)
+    assert bad.returncode == 2 and "missing.json" in bad.stderr
+    bad = subprocess.run(cmd + ["--time-scale", "0.5"], capture_output=True, text=True, timeout=120)
+    assert bad.returncode == 2 and "time_scale" in bad.stderr
