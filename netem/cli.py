@@ -17,6 +17,7 @@ from __future__ import annotations
 import argparse
 import json
 import logging
+import os
 import pathlib
 import signal
 import sys
@@ -43,6 +44,8 @@ def run_main(
     app_id: str = "mas",
     stats_period: float = 1.0,
     duration: float | None = None,
+    rt_priority: int = 0,
+    spin_us: float = 1000.0,
     out=sys.stdout,
 ) -> int:
     """Run the proxy until SIGINT/SIGTERM (or ``duration`` wall seconds); print a summary."""
@@ -57,6 +60,10 @@ def run_main(
         raise ConfigError(f"--run-id: must be a non-empty key chunk without / or *, got {run_id!r}")
     if not time_scale >= 1.0:
         raise ConfigError(f"--time-scale: must be >= 1, got {time_scale}")
+    if not 0 <= rt_priority <= 99:
+        raise ConfigError(f"--rt-priority: must be 0 (off) .. 99, got {rt_priority}")
+    if not 0 <= spin_us <= 100_000:
+        raise ConfigError(f"--spin-us: must be in 0..100000, got {spin_us}")
     if stats_period <= 0:
         raise ConfigError(f"--stats-period: must be > 0, got {stats_period}")
     mine = shard_links(cfg.links, k_n)
@@ -71,13 +78,22 @@ def run_main(
         rerun = None
         if rerun_url or rerun_save:
             rerun = RerunSink(app_id, recording_id, url=rerun_url, save=rerun_save)
+        if rt_priority:
+            # After Rerun's threads exist, before Zenoh's: the session's threads and the
+            # release thread inherit SCHED_FIFO, so a thread holding the GIL is not
+            # preempted by the host's load while the release thread waits for it.
+            try:
+                os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(rt_priority))
+            except (AttributeError, OSError) as exc:
+                print(f"netem: --rt-priority {rt_priority}: not applied ({exc}); normal "
+                      "priority", file=sys.stderr, flush=True)
         print(f"netem: scenario {cfg.name}, shard {shard}: {len(mine)} of {len(cfg.links)} links"
               f" ({', '.join(l.name for l in mine) or 'none'}), time scale {time_scale:g}",
               file=out, flush=True)
         with ZenohBus(connect=connect) as bus, DelayProxy(
             mine, run_id=run_id, clock=clock, bus=bus, all_links=cfg.links, shard=k_n,
             rate_hz=cfg.publish_hz, horizon=cfg.duration, stats_period=stats_period,
-            trace_path=trace, rerun=rerun,
+            trace_path=trace, rerun=rerun, spin_ns=int(spin_us * 1000),
             base_dir=cfg.source.resolve().parent if cfg.source else None,
         ) as proxy:
             proxy.publish_stats()  # announces the shard (stress and monitors wait for it)
@@ -124,6 +140,11 @@ def _build_parser() -> argparse.ArgumentParser:
     r.add_argument("--recording-id", default=None, help="Rerun recording id (shared by the run)")
     r.add_argument("--app-id", default="mas", help="Rerun application id (default mas, as agentd)")
     r.add_argument("--stats-period", type=float, default=1.0, metavar="S")
+    r.add_argument("--rt-priority", type=int, default=0, metavar="P",
+                   help="SCHED_FIFO priority P for the proxy's threads (needs CAP_SYS_NICE; "
+                        "0 = off, the default)")
+    r.add_argument("--spin-us", type=float, default=1000.0, metavar="US",
+                   help="the release thread spins this long before each release (default 1000)")
     r.add_argument("--duration", type=float, default=None, metavar="S",
                    help="stop after S wall seconds (default: run until SIGINT/SIGTERM)")
 
@@ -150,7 +171,8 @@ def cli(argv: list[str] | None = None) -> int:
                 time_scale=args.time_scale, connect=_connect_list(args.connect),
                 shard=args.shard, trace=args.trace, rerun_url=args.rerun_url,
                 rerun_save=args.rerun_save, recording_id=args.recording_id,
-                app_id=args.app_id, stats_period=args.stats_period, duration=args.duration)
+                app_id=args.app_id, stats_period=args.stats_period, duration=args.duration,
+                rt_priority=args.rt_priority, spin_us=args.spin_us)
         if args.cmd == "links":
             return links_main(args.scenario)
         from netem.stress import stress_main_from_args

@@ -45,6 +45,7 @@ from __future__ import annotations
 
 import json
 import logging
+import os
 import pathlib
 import sys
 import threading
@@ -396,7 +397,10 @@ class DelayProxy:
                 pass
             with self._lock:
                 due = sched.due(max(clock.now_ns(), nxt))
-            self._publish(due)
+            try:
+                self._publish(due)
+            except Exception:  # keep releasing whatever one batch did
+                log.exception("release of %d messages failed", len(due))
 
     def _publish(self, due) -> None:
         clock = self.clock
@@ -451,6 +455,11 @@ class DelayProxy:
         return snap
 
     def _stats_loop(self) -> None:
+        try:  # bookkeeping never competes with a real-time release thread
+            if os.sched_getscheduler(0) != os.SCHED_OTHER:
+                os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
+        except (AttributeError, OSError):
+            pass
         while not self._stop.wait(self.stats_period):
             try:
                 self.publish_stats()

@@ -95,9 +95,23 @@ def _read_hwm_kb(pid: int) -> int | None:
     return None
 
 
+def _set_fifo(priority: int) -> int | None:
+    """SCHED_FIFO for the calling thread; returns the previous policy (None if refused)."""
+    try:
+        old = os.sched_getscheduler(0)
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
+        return old
+    except (AttributeError, OSError) as exc:
+        print(f"netem stress: SCHED_FIFO {priority} not applied ({exc})", file=sys.stderr)
+        return None
+
+
 def _publisher(connect: str, run_id: str, epoch_ns: int, srcs: list[int], rate: float,
-               start_wall_ns: int, duration: float, n_floats: int, q) -> None:
+               start_wall_ns: int, duration: float, n_floats: int, q,
+               rt_priority: int = 0) -> None:
     """Child process: send ``rate`` msg/s round-robin over ``srcs`` for ``duration`` s."""
+    if rt_priority:
+        _set_fifo(rt_priority)
     import zenoh
 
     from netem.bus import zenoh_config
@@ -219,6 +233,8 @@ def run_stress(
     direct: bool = False,
     port: int | None = None,
     ready_timeout: float = 30.0,
+    rt_priority: int = 0,
+    spin_us: float | None = None,
     verbose: bool = False,
 ) -> StressResult:
     """Run one stress experiment and return its measurements (see the module docstring)."""
@@ -251,6 +267,11 @@ def run_stress(
     procs: list[subprocess.Popen] = []
     logs: list = []
     tmp = tempfile.TemporaryDirectory(prefix="netem-stress-")
+    old_policy = None
+    if rt_priority:
+        # The router and the receiver (this process) and the publisher run under
+        # SCHED_FIFO too, as the agents would with agentd --rt-priority.
+        old_policy = _set_fifo(rt_priority)
     router = open_router(listen=(endpoint,))
     try:
         import zenoh
@@ -284,6 +305,10 @@ def run_stress(
                 cmd = [sys.executable, "-m", "netem.cli", "run", str(scn), "--run-id", run_id,
                        "--epoch-ns", str(epoch_ns), "--time-scale", "1", "--connect", endpoint,
                        "--shard", f"{k}/{shards}", "--stats-period", "0.5"]
+                if rt_priority:
+                    cmd += ["--rt-priority", str(rt_priority)]
+                if spin_us is not None:
+                    cmd += ["--spin-us", str(spin_us)]
                 procs.append(subprocess.Popen(cmd, stdout=log_f, stderr=subprocess.STDOUT))
             deadline = time.monotonic() + ready_timeout
             want = {f"{k}/{shards}" for k in range(shards)}
@@ -303,7 +328,8 @@ def run_stress(
         q = ctx.Queue()
         start_wall = time.time_ns() + int(1.5e9)  # the child needs time to import and connect
         pub = ctx.Process(target=_publisher, args=(endpoint, run_id, epoch_ns, srcs, rate,
-                                                   start_wall, duration, n_floats, q))
+                                                   start_wall, duration, n_floats, q,
+                                                   rt_priority))
         pub.start()
         pub_result = q.get(timeout=duration + 60.0)
         pub.join(timeout=10.0)
@@ -334,6 +360,11 @@ def run_stress(
             lf.close()
         router.close()
         tmp.cleanup()
+        if old_policy is not None:
+            try:
+                os.sched_setscheduler(0, old_policy, os.sched_param(0))
+            except OSError:
+                pass
 
     # ------------------------------------------------------------------ analysis
     warm_ns = int(warmup * 1e9) + (start_wall - epoch_ns)
@@ -402,6 +433,10 @@ def add_stress_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--direct", action="store_true",
                    help="no proxy: measure plain Zenoh pub/sub latency")
     p.add_argument("--port", type=int, default=None, help="router port (default: a free one)")
+    p.add_argument("--rt-priority", type=int, default=0, metavar="P",
+                   help="SCHED_FIFO priority P for the proxies, router, publisher, receiver")
+    p.add_argument("--spin-us", type=float, default=None, metavar="US",
+                   help="the proxies' --spin-us (default: netem run's)")
     p.add_argument("--json", action="store_true", help="print the result as JSON too")
 
 
@@ -409,6 +444,7 @@ def stress_main_from_args(args: argparse.Namespace) -> int:
     res = run_stress(links=args.links, rate=args.rate, payload=args.payload,
                      profile=args.profile, duration=args.duration, shards=args.shards,
                      warmup=args.warmup, direct=args.direct, port=args.port,
+                     rt_priority=args.rt_priority, spin_us=args.spin_us,
                      verbose=args.verbose)
     print(res.report())
     for shard, d in sorted(res.proxy_stats.items()):
