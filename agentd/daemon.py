@@ -309,7 +309,10 @@ class AgentRuntime:
         for ob in outbox:
             kind = ob.kind
             key = wire.tel_key(run, i) if kind == "tel" else wire.raw_key(run, kind, i)
-            payload = wire.pack(run, kind, i, self.seq[kind], t_ns, ob.x, ob.aux)
+            # lists of Python floats: wire.pack converts element by element, which is
+            # several times slower on numpy arrays
+            aux = {k: v.tolist() for k, v in ob.aux.items()} if ob.aux else None
+            payload = wire.pack(run, kind, i, self.seq[kind], t_ns, ob.x.tolist(), aux)
             self.seq[kind] += 1
             try:
                 self.bus.publish(key, payload)

@@ -76,7 +76,8 @@ def _proc_rss_mb(pid: int) -> float:
     return float("nan")
 
 
-def cluster(seconds: float, rerun: bool, port: int, tmp: Path, rt: int = 0) -> dict:
+def cluster(seconds: float, rerun: bool, port: int, tmp: Path, rt: int = 0,
+            start_delay: float = 20.0) -> dict:
     from design.gains import save_gains
     from design.scenario import load_scenario
     from agentd_testlib import paper_gains_record
@@ -90,7 +91,7 @@ def cluster(seconds: float, rerun: bool, port: int, tmp: Path, rt: int = 0) -> d
     router = open_router([ep])
     procs: dict[str, subprocess.Popen] = {}
     try:
-        epoch = time.time_ns() + 15_000_000_000
+        epoch = time.time_ns() + int(start_delay * 1e9)
         net = ["--run-id", run, "--epoch-ns", str(epoch), "--time-scale", "1", "--connect", ep]
         env = dict(os.environ, OPENBLAS_NUM_THREADS="1")
         procs["netem"] = subprocess.Popen([str(BIN / "netem"), "run", str(SCENARIO), *net],
@@ -161,6 +162,8 @@ def main() -> int:
     ap.add_argument("--seconds", type=float, default=20.0, help="wall seconds per cluster run")
     ap.add_argument("--no-rerun", action="store_true", help="skip the run with Rerun logging")
     ap.add_argument("--json", help="also write the figures as JSON here")
+    ap.add_argument("--start-delay", type=float, default=20.0,
+                    help="wall seconds from launch to the epoch (imports of 6 processes)")
     ap.add_argument("--rt-priority", type=int, default=0,
                     help="pass --rt-priority to the agents (SCHED_FIFO; needs CAP_SYS_NICE)")
     a = ap.parse_args()
@@ -172,14 +175,14 @@ def main() -> int:
     out = {"model_us_per_tick": mc, "load_before": load}
     port = 30000 + os.getpid() % 20000
     with tempfile.TemporaryDirectory() as d:
-        res = cluster(a.seconds, False, port, Path(d), a.rt_priority)
+        res = cluster(a.seconds, False, port, Path(d), a.rt_priority, a.start_delay)
     rt = f", --rt-priority {a.rt_priority}" if a.rt_priority else ""
     print(_fmt(res, f"\ndaemons at the defaults (200 Hz, 100 Hz publication, time scale 1{rt}), "
                     f"{a.seconds:g} s, no Rerun:"))
     out["no_rerun"] = res
     if not a.no_rerun:
         with tempfile.TemporaryDirectory() as d:
-            res = cluster(a.seconds, True, port + 1, Path(d), a.rt_priority)
+            res = cluster(a.seconds, True, port + 1, Path(d), a.rt_priority, a.start_delay)
         print(_fmt(res, "\nthe same with Rerun logging (each agent saving an .rrd):"))
         out["rerun"] = res
     load = os.getloadavg()
