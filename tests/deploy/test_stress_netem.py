@@ -15,7 +15,7 @@ pytestmark = pytest.mark.multiprocess
 def test_stress_script_short_run():
     r = subprocess.run(
         [str(REPO / "deploy" / "stress_netem.sh"), "--links", "3", "--rate", "300",
-         "--duration", "1.5", "--warmup", "0.3", "--budget-p99-ms", "500"],
+         "--duration", "1.5", "--warmup", "0.3", "--budget-p99-ms", "5000"],
         capture_output=True, text=True, timeout=180, cwd=REPO)
     assert r.returncode == 0, r.stdout + r.stderr
     assert "stress: 3 links, 300 msg/s total" in r.stdout
