@@ -242,6 +242,7 @@ class DelayProxy:
         self.started_wall_ns: int | None = None
         self._put: dict[str, Callable[[bytes], Any]] = {}
         self._publishers: list[Any] = []
+        self._overflow_logged: dict[str, int] = {}
 
     # ------------------------------------------------------------------ lifecycle
 
@@ -448,6 +449,12 @@ class DelayProxy:
 
     def publish_stats(self) -> dict:
         snap = self.snapshot()
+        for name, st in snap["links"].items():
+            n = st["dropped_overflow"]
+            if n > self._overflow_logged.get(name, 0):
+                log.warning("link %s: %d messages dropped on overflow so far (queue limit %d)",
+                            name, n, st["queue_limit"])
+                self._overflow_logged[name] = n
         self.bus.publish(wire.stats_key(self.run_id, self.shard[0]),
                          msgpack.packb(snap, use_bin_type=True))
         if self.rerun is not None:

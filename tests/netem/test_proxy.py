@@ -184,3 +184,19 @@ def test_rerun_recording(tmp_path):
     for path in ("target_delay", "achieved_delay", "in", "out", "reordered", "dropped_overflow"):
         assert f"/netem/link/obs_1_3/{path} " in out
     assert '"rec-test"' in out
+
+
+def test_overflow_is_counted_and_logged(caplog):
+    bus = MemoryBus()
+    clock = ScenarioClock(epoch_ns=time.time_ns(), scale=1.0)
+    links = parse_links([{"kind": "obs", "src": 1, "dst": 2, "queue_limit": 3,
+                          "profile": {"kind": "constant", "value": 5.0}}], base_dir=None, seed=1)
+    with caplog.at_level("WARNING", logger="netem.proxy"):
+        with DelayProxy(links, run_id=RUN, clock=clock, bus=bus) as proxy:
+            for k in range(10):
+                bus.publish(wire.raw_key(RUN, "obs", 1),
+                            wire.pack(RUN, "obs", 1, k, clock.now_ns(), [0.0]))
+            snap = proxy.publish_stats()
+    st = snap["links"]["obs/1/2"]
+    assert st["held"] == 3 and st["dropped_overflow"] == 7
+    assert any("obs/1/2: 7 messages dropped on overflow" in r.message for r in caplog.records)
