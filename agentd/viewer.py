@@ -19,7 +19,8 @@ processes send, so it is not used.
 Entity paths (timeline ``scenario_time``, seconds)::
 
     agent/<i>/output/<k>  agent/<i>/state/<k>  agent/<i>/observer/<k>
-    agent/<i>/input/<k>   agent/<i>/link_age/<src>  agent/<i>/tick_lateness_ms
+    agent/<i>/input/<k>   agent/<i>/applied_input/<k>   agent/<i>/tick_lateness_ms
+    agent/<i>/link_age/<src>   (src "act": the follower's own delayed actuation)
     monitor/tracking_error/<i>/<k>  monitor/tracking_norm/<i>  monitor/observer_error/<i>
     netem/link/<kind>_<src>_<dst>/target_delay | achieved_delay | <counter>
     run/info                       (this module: a text summary of the run)
@@ -119,7 +120,7 @@ def blueprint(scenario: "Scenario"):
             name=f"{lk.kind} {lk.src}->{lk.dst}: target vs measured delay",
             origin="/",
             contents=[f"{ent}/target_delay", f"{ent}/achieved_delay",
-                      f"agent/{lk.dst}/link_age/{lk.src}"],
+                      f"agent/{lk.dst}/link_age/{'act' if lk.kind == 'act' else lk.src}"],
         ))
         counter_views.append(rrb.TimeSeriesView(
             name=f"{lk.kind} {lk.src}->{lk.dst}: netem counters",
@@ -137,8 +138,9 @@ def blueprint(scenario: "Scenario"):
 
     agent_views = []
     for i in fids:
-        agent_views.append(rrb.TimeSeriesView(name=f"agent {i}: input u_i", origin="/",
-                                              contents=f"agent/{i}/input/**"))
+        agent_views.append(rrb.TimeSeriesView(
+            name=f"agent {i}: input u_i (computed) and applied (delayed)", origin="/",
+            contents=[f"agent/{i}/input/**", f"agent/{i}/applied_input/**"]))
         agent_views.append(rrb.TimeSeriesView(name=f"agent {i}: state x_i", origin="/",
                                               contents=f"agent/{i}/state/**"))
     agents = rrb.Grid(*agent_views, grid_columns=2, name="Agents")

@@ -129,7 +129,7 @@ class Chromium:
     def screenshot(self) -> bytes:
         """The page as PNG bytes."""
         data = self.send("Page.captureScreenshot", {"format": "png"}, session=self.session,
-                         timeout=60.0)["data"]
+                         timeout=120.0)["data"]
         return base64.b64decode(data)
 
     def close(self) -> None:
