@@ -2,6 +2,7 @@
 """Benchmark of the design toolchain; prints its figures (copy them into docs/design.md).
 
     .venv/bin/python bench/bench_design.py [--repeat 3] [--skip-bound]
+    .venv/bin/python bench/bench_design.py --alg2-study
 
 Measures:
 1. import times (design CLI path, clarabel, cvxpy) in fresh interpreters;
@@ -101,6 +102,34 @@ def big_scenario_toml(n_followers: int = 1000, types: int = 10) -> str:
     return "\n".join(lines)
 
 
+def alg2_study() -> int:
+    """The paper's Algorithm 2 claim, reproduced honestly: at each tau_bar, the gain
+    from Algorithm 1 and Algorithm 2 (chi = 1e5, 2.5e5), certified if possible and
+    otherwise best effort (flagged UNCERTIFIED with t), beside the exact
+    constant-delay margin that gain actually has."""
+    from design.exceptions import InfeasibleError, SolverError
+    from design.lmi import LmiParams, SolverOptions, solve_lmi
+    from design.margin import delay_margin
+
+    print("Algorithm 1 vs 2 per plant: status, max eig(Phi_2) at gamma = 1, exact margin")
+    print(f"   {'plant':<18s} {'tau_bar':>7s} {'alg':>4s} {'chi':>8s} {'status':<12s} "
+          f"{'maxeig@g=1':>10s} {'bound':>9s} {'margin':>8s}  K (first row)")
+    for name, (A, B) in _plants().items():
+        for tb in (0.9, 1.5, 2.4, 5.5, 5.6):
+            for alg, chi in ((1, None), (2, 1e5), (2, 2.5e5)):
+                prm = LmiParams(tb, 0.8, 0.1, 0.3, alg, chi)
+                try:
+                    r = solve_lmi(A, B, prm)
+                except (InfeasibleError, SolverError):
+                    r = solve_lmi(A, B, prm, SolverOptions(best_effort=True, radius=1e4))
+                c = r.certificate
+                m = delay_margin(A, B @ r.K)
+                k = " ".join(f"{x:+.4f}" for x in r.K[0])
+                print(f"   {name:<18s} {tb:7.2f} {alg:4d} {chi or 0:8.0e} {c.status:<12s} "
+                      f"{c.max_eig_phi2_unit_gamma:10.3g} {c.bound:9.3g} {m.tau:8.3f}  [{k}]")
+    return 0
+
+
 def main(repeat: int = 3, skip_bound: bool = False) -> int:
     print(f"design benchmark  ({os.cpu_count()} cores; load average "
           f"{' '.join(f'{x:.2f}' for x in os.getloadavg())} at start)")
@@ -168,5 +197,7 @@ if __name__ == "__main__":
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--repeat", type=int, default=3)
     ap.add_argument("--skip-bound", action="store_true")
+    ap.add_argument("--alg2-study", action="store_true",
+                    help="print the Algorithm 1 vs 2 table (certified / best effort / margin)")
     a = ap.parse_args()
-    sys.exit(main(a.repeat, a.skip_bound))
+    sys.exit(alg2_study() if a.alg2_study else main(a.repeat, a.skip_bound))

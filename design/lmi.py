@@ -39,11 +39,25 @@ Best effort
 -----------
 Where the LMIs are not strictly feasible, ``best_effort=True`` minimises ``t``
 subject to ``Phi_2 <= t I`` and the other constraints, with every variable bounded
-by ``radius`` (``Pbar..Sbar <= radius I``, ``||M||_2, ||S12||_2, ||Y||_2 <= radius``).
+by ``radius`` (``Pbar..Sbar <= radius I``, ``||M||_2, ||S12||_2, ||Y||_2 <= radius``;
+default ``1e4``: certified solutions at ``gamma = 1`` have ``||Pbar||`` of order
+``1e3``-``1e4`` for the paper's plants, and ``1e5`` makes Clarabel slow and
+inaccurate).
 The gain comes back ``UNCERTIFIED`` with ``t`` unless it passes the certification
 above anyway.
 
-cvxpy is imported lazily (it costs about 1.5 s): importing this module is cheap.
+Backends
+--------
+The default backend writes the conic problem for Clarabel (or SCS) directly
+(:mod:`design.sdp`, by probing :func:`phi2_matrix` and the other numpy LMI
+functions); ``backend="cvxpy"`` builds the same LMIs as a cvxpy model (DPP,
+re-solved without recompiling).  Both hand the same problem to the same solver
+and the tests check that they return the same point.  cvxpy is imported only for
+that backend (its import alone takes 1.5-4 s).  Solver statuses map to
+``optimal``, ``optimal_inaccurate``, ``infeasible(_inaccurate)``, ``unbounded``,
+``solver_error``: infeasible -> :class:`InfeasibleError`; anything but optimal ->
+the fallback solver; nothing usable -> :class:`InfeasibleError` (inaccurate) or
+:class:`SolverError`.  Never ``None``.
 """
 
 from __future__ import annotations
@@ -145,7 +159,7 @@ class SolverOptions:
     margin: float = 1e-3
     cert_margin: float = 1e-4
     best_effort: bool = False
-    radius: float = 1e3
+    radius: float = 1e4
     backend: str = "direct"
 
     def __post_init__(self) -> None:
