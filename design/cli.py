@@ -4,7 +4,8 @@ Commands::
 
     design check SCENARIO [--least-squares] [--json]
     design gains SCENARIO -o FILE [--least-squares] [--best-effort] [--json]
-    design bound SCENARIO [--search-varepsilon] [--tol TOL] [--json]
+    design bound SCENARIO [--search-varepsilon] [--tol TOL] [--varepsilon E] [--tau-hat T]
+                          [--delta D] [--algorithm 1|2] [--chi C] [--json]
     design margin SCENARIO|GAINS [--json]
 
 Exit codes: 0 ok, 2 bad input (scenario, gains file, arguments), 3 infeasible
@@ -131,11 +132,24 @@ def _mat(M) -> str:
 
 
 def bound_main(scenario: str, *, search: bool = False, tol: float = 1e-3,
-               as_json: bool = False) -> int:
-    """``design bound``: largest certified tau_bar per plant type, beside exact margins."""
+               as_json: bool = False, overrides: dict | None = None) -> int:
+    """``design bound``: largest certified tau_bar per plant type, beside exact margins.
+
+    ``overrides`` replaces ``[design]`` parameters (tau_hat, delta, varepsilon,
+    algorithm, chi) for this computation only; nothing is written.
+    """
     from design.api import bound_scenario
+    from design.exceptions import ConfigError
 
     scn = _load(scenario)
+    ov = {k: v for k, v in (overrides or {}).items() if v is not None}
+    for k, v in ov.items():
+        if k != "algorithm" and not (math.isfinite(v) and (v > 0 or (k == "tau_hat" and v >= 0))):
+            raise ConfigError(f"--{k.replace('_', '-')}: must be a positive number, got {v}")
+    if ov:
+        scn = scn.with_design(**ov)
+    if scn.design.algorithm == 2 and scn.design.chi is None:
+        raise ConfigError("--chi: required with --algorithm 2")
     d = scn.design
     bs = bound_scenario(scn, search=search, tol=tol, progress=_note)
     if as_json:
@@ -234,6 +248,11 @@ def _parser() -> argparse.ArgumentParser:
     b.add_argument("--search-varepsilon", action="store_true",
                    help="also maximise the bound over the descriptor scalar varepsilon")
     b.add_argument("--tol", type=float, default=1e-3, help="bisection tolerance (default 1e-3)")
+    b.add_argument("--tau-hat", type=float, help="override design.tau_hat")
+    b.add_argument("--delta", type=float, help="override design.delta")
+    b.add_argument("--varepsilon", type=float, help="override design.varepsilon")
+    b.add_argument("--algorithm", type=int, choices=(1, 2), help="override design.algorithm")
+    b.add_argument("--chi", type=float, help="override design.chi (algorithm 2)")
     b.add_argument("--json", action="store_true")
     m = sub.add_parser("margin", help="exact constant-delay margin of each closed loop")
     m.add_argument("path", help="a gains file (JSON) or a scenario (TOML)")
@@ -256,7 +275,10 @@ def main(argv: Sequence[str] | None = None) -> int:
                 _err(f"--tol: must be a positive number, got {args.tol}")
                 return 2
             return bound_main(args.scenario, search=args.search_varepsilon, tol=args.tol,
-                              as_json=args.json)
+                              as_json=args.json,
+                              overrides={"tau_hat": args.tau_hat, "delta": args.delta,
+                                         "varepsilon": args.varepsilon,
+                                         "algorithm": args.algorithm, "chi": args.chi})
         if args.cmd == "margin":
             return margin_main(args.path, as_json=args.json)
     except MasError as exc:

@@ -101,3 +101,18 @@ def test_observer_condition(scenarios):
     # An unstable leader cannot be tracked by this observer with a weak coupling.
     bad = ck.observer_condition(np.array([[0.5, 0], [0, -1.0]]), s.L1(), 0.01)
     assert not bad.ok and bad.fatal and "fails" in bad.message
+
+
+def test_loader_refuses_graph_without_spanning_tree(tmp_path):
+    from design.exceptions import ScenarioError
+    from design.scenario import load_scenario
+
+    from design_paper import SCEN
+
+    text = (SCEN / "paper_a.toml").read_text()
+    edge = "  { src = 0, dst = 1, weight = 1.0 },\n"
+    assert edge in text
+    p = tmp_path / "no_tree.toml"
+    p.write_text(text.replace(edge, ""))
+    with pytest.raises(ScenarioError, match="spanning tree"):
+        load_scenario(p)

@@ -134,3 +134,18 @@ def test_bound_with_search_reports_progress(design_bin, env):
     assert 0.9 <= p["tau_bar"] <= p["search_tau_bar"]
     assert p["margin_at_bound"]["tau"] >= p["tau_bar"]
     assert p["margin_at_search"]["tau"] >= p["search_tau_bar"]
+
+
+@pytest.mark.multiprocess
+def test_margin_of_scenario_and_bound_overrides(design_bin, env):
+    rc, so, se = run(design_bin, env, "margin", SCEN / "homogeneous.toml", "--json")
+    assert rc == 0, se
+    taus = {a["tau"] for a in json.loads(so)["agents"]}
+    assert len(taus) == 1 and taus.pop() > 0.9          # one plant type, one gain
+    rc, so, se = run(design_bin, env, "bound", SCEN / "homogeneous.toml", "--varepsilon", "1.0",
+                     "--tol", "0.02", "--json")
+    assert rc == 0, se
+    (p,) = json.loads(so)["plants"]
+    assert json.loads(so)["design"]["varepsilon"] == 1.0 and p["tau_bar"] > 1.2
+    rc, so, se = run(design_bin, env, "bound", SCEN / "homogeneous.toml", "--delta", "-1")
+    assert rc == 2 and "--delta" in _one_error_line(se)
