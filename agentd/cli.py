@@ -37,8 +37,11 @@ def _positive(s: str) -> float:
 
 def _add_common_net(p) -> None:
     p.add_argument("--run-id", required=True, help="the run's id (a key chunk)")
-    p.add_argument("--epoch-ns", type=int, required=True,
+    p.add_argument("--epoch-ns", type=int,
                    help="wall-clock ns of scenario time 0, shared by every process of the run")
+    p.add_argument("--epoch-file",
+                   help="instead of --epoch-ns: once ready, wait for this file and read the "
+                        "epoch (integer wall ns) from it (a start barrier for launchers)")
     p.add_argument("--time-scale", type=float, default=1.0,
                    help="scenario seconds per wall second, >= 1 (default 1)")
     p.add_argument("--connect", action="append",
@@ -75,6 +78,7 @@ def _run_run(a) -> int:
 
     cfg = RunConfig(
         scenario=a.scenario, agent=a.agent, gains=a.gains, run_id=a.run_id, epoch_ns=a.epoch_ns,
+        epoch_file=a.epoch_file,
         time_scale=a.time_scale, connect=tuple(a.connect or ("tcp/127.0.0.1:7447",)),
         mode=a.mode, listen=tuple(a.listen), tick_hz=a.tick_hz, publish_hz=a.publish_hz,
         duration=a.duration, rerun_url=a.rerun_url, rerun_save=a.rerun_save,
@@ -101,7 +105,8 @@ def _run_monitor(a) -> int:
     from agentd.monitor import MonitorConfig, main
 
     cfg = MonitorConfig(
-        scenario=a.scenario, run_id=a.run_id, epoch_ns=a.epoch_ns, summary=a.summary,
+        scenario=a.scenario, run_id=a.run_id, epoch_ns=a.epoch_ns, epoch_file=a.epoch_file,
+        summary=a.summary,
         time_scale=a.time_scale, connect=tuple(a.connect or ("tcp/127.0.0.1:7447",)),
         mode=a.mode, listen=tuple(a.listen), duration=a.duration, rerun_url=a.rerun_url,
         rerun_save=a.rerun_save, recording_id=a.recording_id)

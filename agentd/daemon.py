@@ -71,8 +71,12 @@ class RunConfig:
         Gains file (required for followers).
     run_id : str
         Run id (part of every key and envelope).
-    epoch_ns : int
+    epoch_ns : int or None
         Wall-clock ns of scenario time 0, shared by the run.
+    epoch_file : str or None
+        Instead of ``epoch_ns``: wait (after the imports, the session and the
+        gains are ready) until this file exists and read the epoch from it, a
+        start barrier for launchers (write it atomically: temp file + rename).
     time_scale : float
         Scenario seconds per wall second (>= 1).
     connect : tuple of str
@@ -102,7 +106,7 @@ class RunConfig:
     agent: int
     gains: str | None
     run_id: str
-    epoch_ns: int
+    epoch_ns: int | None
     time_scale: float = 1.0
     connect: tuple[str, ...] = ("tcp/127.0.0.1:7447",)
     mode: str = "client"
@@ -115,6 +119,7 @@ class RunConfig:
     recording_id: str | None = None
     stats: str | None = None
     rt_priority: int = 0
+    epoch_file: str | None = None
 
     def check(self) -> "RunConfig":
         if not self.run_id or "/" in self.run_id or any(c in self.run_id for c in "*?#$ "):
@@ -122,8 +127,7 @@ class RunConfig:
         if not (isinstance(self.time_scale, (int, float)) and self.time_scale >= 1.0
                 and math.isfinite(self.time_scale)):
             raise ConfigError(f"--time-scale: must be a number >= 1, got {self.time_scale!r}")
-        if self.epoch_ns <= 0:
-            raise ConfigError(f"--epoch-ns: must be a positive wall-clock time in ns, got {self.epoch_ns}")
+        check_epoch(self.epoch_ns, self.epoch_file)
         for name in ("tick_hz", "publish_hz"):
             v = getattr(self, name)
             if v is not None and not (math.isfinite(v) and v > 0):
@@ -139,6 +143,37 @@ class RunConfig:
         if not 0 <= self.rt_priority <= 99:
             raise ConfigError(f"--rt-priority: must be 0 (off) .. 99, got {self.rt_priority}")
         return self
+
+
+def check_epoch(epoch_ns: int | None, epoch_file: str | None) -> None:
+    """Exactly one of ``--epoch-ns`` and ``--epoch-file``; the first positive."""
+    if (epoch_ns is None) == (epoch_file is None):
+        raise ConfigError("--epoch-ns, --epoch-file: give exactly one of them")
+    if epoch_ns is not None and epoch_ns <= 0:
+        raise ConfigError(f"--epoch-ns: must be a positive wall-clock time in ns, got {epoch_ns}")
+    if epoch_file is not None and not Path(epoch_file).resolve().parent.is_dir():
+        raise ConfigError(f"--epoch-file: directory of {epoch_file} does not exist")
+
+
+def wait_for_epoch(path: str, stop: threading.Event, poll: float = 0.02) -> int | None:
+    """Wait until ``path`` holds an epoch (integer wall ns); None if ``stop`` is set first."""
+    p = Path(path)
+    while not stop.is_set():
+        try:
+            text = p.read_text().strip()
+        except OSError:
+            text = ""
+        if text:
+            try:
+                v = int(text)
+            except ValueError:
+                raise ConfigError(f"--epoch-file: {path}: expected an integer (wall ns), "
+                                  f"got {text[:40]!r}") from None
+            if v <= 0:
+                raise ConfigError(f"--epoch-file: {path}: epoch must be positive, got {v}")
+            return v
+        stop.wait(poll)
+    return None
 
 
 def set_realtime(priority: int) -> str | None:
@@ -248,6 +283,18 @@ class AgentRuntime:
         if self.id != 0:
             keys.append((wire.link_key(self.run, "act", self.id, self.id), "act", self.id))
         return keys
+
+    def out_keys(self) -> list[str]:
+        kinds = ("obs",) if self.id == 0 else ("obs", "act")
+        return [wire.raw_key(self.run, k, self.id) for k in kinds] + [wire.tel_key(self.run, self.id)]
+
+    def declare_publishers(self) -> None:
+        """Declare the publishers before the first tick (Zenoh drops the first puts of
+        a publisher declared on the spot while its routes are being set up)."""
+        declare = getattr(self.bus, "declare_publisher", None)
+        if declare is not None:
+            for key in self.out_keys():
+                declare(key)
 
     def subscribe(self) -> None:
         for key, kind, src in self.link_keys():
@@ -453,7 +500,6 @@ def main(cfg: RunConfig, out=sys.stdout) -> int:
     """``agentd run``: returns the exit code (2 for refused input)."""
     cfg.check()
     scn, model, dt = load_agent(cfg)
-    clock = ScenarioClock(cfg.epoch_ns, cfg.time_scale)
     # Zenoh's callback threads must not hold the loop off for CPython's default 5 ms.
     sys.setswitchinterval(SWITCH_INTERVAL)
     from netem.bus import ZenohBus
@@ -466,39 +512,57 @@ def main(cfg: RunConfig, out=sys.stdout) -> int:
         if err:
             print(f"agent {cfg.agent}: --rt-priority {cfg.rt_priority}: not applied ({err}); "
                   "running at normal priority", file=sys.stderr, flush=True)
+    stop = threading.Event()
+
+    def on_signal(signum, frame):
+        stop.set()
+
+    old = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
     rec = None
     logger = None
-    if cfg.rerun_url or cfg.rerun_save:
-        rec = rrlog.open_recording(cfg.recording_id or cfg.run_id, cfg.rerun_url, cfg.rerun_save)
-        logger = rrlog.BackgroundLogger(rec)
-    with ZenohBus(connect=cfg.connect, mode=cfg.mode, listen=cfg.listen) as bus:
-        rt = AgentRuntime(model, bus, clock, cfg.run_id, dt, logger)
-
-        def on_signal(signum, frame):
-            rt.stop_requested.set()
-
-        old = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
-        try:
-            bus.declare_token(wire.alive_key(cfg.run_id, cfg.agent))
-            rt.subscribe()
-            kind = "leader" if cfg.agent == 0 else "follower"
-            print(f"agent {cfg.agent}: up ({kind} of {scn.name!r}, run {cfg.run_id}, "
-                  f"tick {1 / (dt / cfg.time_scale):g} Hz, dt {dt:g} s scenario, publish every "
-                  f"{model.publish_every} ticks, in-links {list(model.in_links)})", file=out, flush=True)
-            gc.collect()
-            gc.freeze()          # the set-up's objects are never scanned again
-            late = clock.now()
-            if late > 0:
-                print(f"agent {cfg.agent}: started {late:.3f} s (scenario) after the epoch: "
-                      f"the model is fast-forwarded open loop from t = 0", file=sys.stderr,
-                      flush=True)
-            rt.run_loop(cfg.duration)
-        finally:
-            for s, h in old.items():
-                signal.signal(s, h)
-            rt.close()
-    if logger is not None:
-        logger.close()
+    rt = None
+    try:
+        if cfg.rerun_url or cfg.rerun_save:
+            rec = rrlog.open_recording(cfg.recording_id or cfg.run_id, cfg.rerun_url,
+                                       cfg.rerun_save)
+            logger = rrlog.BackgroundLogger(rec)
+        with ZenohBus(connect=cfg.connect, mode=cfg.mode, listen=cfg.listen) as bus:
+            epoch = cfg.epoch_ns
+            if epoch is None:
+                print(f"agent {cfg.agent}: ready, waiting for the epoch in {cfg.epoch_file}",
+                      file=out, flush=True)
+                epoch = wait_for_epoch(cfg.epoch_file, stop)
+                if epoch is None:
+                    print(f"agent {cfg.agent}: stopped before the epoch was given", file=out,
+                          flush=True)
+                    return 0
+            clock = ScenarioClock(epoch, cfg.time_scale)
+            rt = AgentRuntime(model, bus, clock, cfg.run_id, dt, logger)
+            rt.stop_requested = stop
+            try:
+                bus.declare_token(wire.alive_key(cfg.run_id, cfg.agent))
+                rt.declare_publishers()
+                rt.subscribe()
+                kind = "leader" if cfg.agent == 0 else "follower"
+                print(f"agent {cfg.agent}: up ({kind} of {scn.name!r}, run {cfg.run_id}, "
+                      f"tick {1 / (dt / cfg.time_scale):g} Hz, dt {dt:g} s scenario, publish "
+                      f"every {model.publish_every} ticks, in-links {list(model.in_links)})",
+                      file=out, flush=True)
+                gc.collect()
+                gc.freeze()          # the set-up's objects are never scanned again
+                late = clock.now()
+                if late > 0:
+                    print(f"agent {cfg.agent}: started {late:.3f} s (scenario) after the epoch: "
+                          f"the model is fast-forwarded open loop from t = 0", file=sys.stderr,
+                          flush=True)
+                rt.run_loop(cfg.duration)
+            finally:
+                rt.close()
+    finally:
+        for s, h in old.items():
+            signal.signal(s, h)
+        if logger is not None:
+            logger.close()
     stats = rt.stats()
     print(summary_line(stats), file=out, flush=True)
     if cfg.stats:

@@ -68,7 +68,7 @@ class MonitorConfig:
 
     scenario: str
     run_id: str
-    epoch_ns: int
+    epoch_ns: int | None
     summary: str
     time_scale: float = 1.0
     connect: tuple[str, ...] = ("tcp/127.0.0.1:7447",)
@@ -79,14 +79,16 @@ class MonitorConfig:
     rerun_save: str | None = None
     recording_id: str | None = None
     grace: float = 0.5
+    epoch_file: str | None = None
 
     def check(self) -> "MonitorConfig":
         if not self.run_id or "/" in self.run_id or any(c in self.run_id for c in "*?#$ "):
             raise ConfigError(f"--run-id: must be a non-empty key chunk, got {self.run_id!r}")
         if not (self.time_scale >= 1.0 and math.isfinite(self.time_scale)):
             raise ConfigError(f"--time-scale: must be a number >= 1, got {self.time_scale!r}")
-        if self.epoch_ns <= 0:
-            raise ConfigError(f"--epoch-ns: must be a positive wall-clock time in ns, got {self.epoch_ns}")
+        from agentd.daemon import check_epoch
+
+        check_epoch(self.epoch_ns, self.epoch_file)
         if self.duration is not None and not (math.isfinite(self.duration) and self.duration > 0):
             raise ConfigError(f"--duration: must be a positive number of scenario seconds, got {self.duration!r}")
         parent = Path(self.summary).resolve().parent
@@ -307,9 +309,7 @@ def main(cfg: MonitorConfig, out=sys.stdout) -> int:
     from design.scenario import load_scenario
 
     scn = load_scenario(cfg.scenario)
-    clock = ScenarioClock(cfg.epoch_ns, cfg.time_scale)
     rec = rrlog.open_recording(cfg.recording_id or cfg.run_id, cfg.rerun_url, cfg.rerun_save)
-    mon = Monitor(scn, cfg.run_id, clock, rec)
     stop = threading.Event()
 
     def on_signal(signum, frame):
@@ -320,6 +320,18 @@ def main(cfg: MonitorConfig, out=sys.stdout) -> int:
 
     try:
         with ZenohBus(connect=cfg.connect, mode=cfg.mode, listen=cfg.listen) as bus:
+            epoch = cfg.epoch_ns
+            if epoch is None:
+                from agentd.daemon import wait_for_epoch
+
+                print(f"monitor: ready, waiting for the epoch in {cfg.epoch_file}", file=out,
+                      flush=True)
+                epoch = wait_for_epoch(cfg.epoch_file, stop)
+                if epoch is None:
+                    print("monitor: stopped before the epoch was given", file=out, flush=True)
+                    return 0
+            clock = ScenarioClock(epoch, cfg.time_scale)
+            mon = Monitor(scn, cfg.run_id, clock, rec)
             bus.subscribe(f"mas/{cfg.run_id}/tel/*", mon.on_tel)
             bus.subscribe(f"mas/{cfg.run_id}/netem/stats/*", mon.on_stats)
             live = None

@@ -146,7 +146,8 @@ class ZenohBus:
         self._subs: list[_ZenohSub] = []
         self._tokens: list[object] = []
 
-    def publish(self, key: str, payload: bytes) -> None:
+    def declare_publisher(self, key: str):
+        """Declare (once) the publisher of ``key``; ``publish`` declares on first use."""
         pub = self._pubs.get(key)
         if pub is None:
             z = self._zenoh
@@ -155,6 +156,12 @@ class ZenohBus:
                 priority=z.Priority.REAL_TIME, express=True,
             )
             self._pubs[key] = pub
+        return pub
+
+    def publish(self, key: str, payload: bytes) -> None:
+        pub = self._pubs.get(key)
+        if pub is None:
+            pub = self.declare_publisher(key)
         pub.put(payload)
 
     def subscribe(self, key_expr: str, callback: Callback) -> _ZenohSub:

@@ -1,9 +1,9 @@
 """The whole loop with real processes over real Zenoh on loopback.
 
 A router (``agentd router``), ``netem run`` (every link delayed by the paper's
-profiles), the leader and the paper's four followers (``agentd run``) and the
-monitor (``agentd monitor``), at time scale 20 for 200 scenario seconds (10 s
-of wall clock).
+profiles), the leader and the paper's four followers (``agentd run``, gains from
+``design gains``: Algorithm 1, certified) and the monitor (``agentd monitor``),
+at time scale 20 for 200 scenario seconds (10 s of wall clock).
 
 What "settling" means here, from the paper's dynamics: for leader (a) the
 leader's state converges (x2 = x2(0) e^{-t}), so the disturbance of the error
@@ -31,9 +31,9 @@ from pathlib import Path
 
 import pytest
 
-from agentd_testlib import PAPER_A, paper_gains_record
+from agentd_testlib import PAPER_A
 from agentd.summary import validate_summary
-from design.gains import save_gains
+from design.gains import load_gains
 from design.scenario import load_scenario
 
 BIN = Path(sys.executable).parent
@@ -42,15 +42,13 @@ DURATION = 200.0
 
 
 def _start_delay() -> float:
-    """Wall seconds from launch to the epoch: 8 processes import numpy, scipy and zenoh
-    on a machine that may be shared; measure one import here and allow 8 of them on 2
-    cores with a factor 3 of margin (about 10 s on an idle 2-core machine)."""
+    """Wall seconds from launching netem to the epoch: one process importing numpy,
+    scipy and zenoh and opening its session while the others wait; measured here, times 3
+    (at least 2 s)."""
     t0 = time.perf_counter()
-    subprocess.run([sys.executable, "-c", "import agentd.daemon, agentd.monitor, design.gains, "
-                    "netem.bus, netem.proxy, zenoh"], check=True,
+    subprocess.run([sys.executable, "-c", "import netem.proxy, netem.cli, zenoh"], check=True,
                    env=dict(os.environ, OPENBLAS_NUM_THREADS="1"))
-    one = time.perf_counter() - t0
-    return max(5.0, 8 * one / 2 * 3.0)
+    return max(2.0, 3.0 * (time.perf_counter() - t0))
 
 
 def _port() -> int:
@@ -79,7 +77,9 @@ def cluster(tmp_path_factory):
     tmp = tmp_path_factory.mktemp("cluster")
     scn = load_scenario(PAPER_A)
     gains = tmp / "gains.json"
-    save_gains(paper_gains_record(scn), gains)
+    d = subprocess.run([str(BIN / "design"), "gains", str(PAPER_A), "-o", str(gains)],
+                       capture_output=True, text=True, timeout=300)
+    assert d.returncode == 0, d.stdout + d.stderr
     ep = f"tcp/127.0.0.1:{_port()}"
     run = f"c{os.getpid()}"
     procs = {}
@@ -89,15 +89,12 @@ def cluster(tmp_path_factory):
         procs["router"] = p
         files.append(f)
         assert _wait_line(tmp / "router.log", "listening", 20, p), (tmp / "router.log").read_text()
-        # 8 processes start on 2 shared cores (~1 s of imports each): leave them time
-        epoch = time.time_ns() + int(_start_delay() * 1e9)
-        net = ["--run-id", run, "--epoch-ns", str(epoch), "--time-scale", str(SCALE),
-               "--connect", ep]
-        common = [*net, "--duration", str(DURATION)]
-        # netem runs until SIGTERM (its --duration is wall seconds)
-        p, f = _start([str(BIN / "netem"), "run", str(PAPER_A), *net], tmp / "netem.log")
-        procs["netem"] = p
-        files.append(f)
+        # Start barrier: monitor and agents import, load, connect and subscribe, then wait
+        # for the epoch file; netem starts last (alone, so quickly) with the epoch that the
+        # file then announces.  Nobody starts late however loaded the host is.
+        epoch_file = tmp / "epoch"
+        net = ["--run-id", run, "--time-scale", str(SCALE), "--connect", ep]
+        common = [*net, "--epoch-file", str(epoch_file), "--duration", str(DURATION)]
         p, f = _start([str(BIN / "agentd"), "monitor", str(PAPER_A), *common,
                        "--summary", str(tmp / "summary.json")], tmp / "monitor.log")
         procs["monitor"] = p
@@ -108,6 +105,20 @@ def cluster(tmp_path_factory):
                           tmp / f"agent{i}.log")
             procs[f"agent{i}"] = p
             files.append(f)
+        for name in ("monitor", *(f"agent{i}" for i in (0, *scn.ids))):
+            assert _wait_line(tmp / f"{name}.log", "waiting for the epoch", 120, procs[name]), \
+                (tmp / f"{name}.log").read_text()
+        epoch = time.time_ns() + int(_start_delay() * 1e9)
+        # netem runs until SIGTERM (its --duration is wall seconds)
+        p, f = _start([str(BIN / "netem"), "run", str(PAPER_A), *net, "--epoch-ns", str(epoch)],
+                      tmp / "netem.log")
+        procs["netem"] = p
+        files.append(f)
+        tmp_epoch = tmp / "epoch.tmp"
+        tmp_epoch.write_text(f"{epoch}\n")
+        os.replace(tmp_epoch, epoch_file)
+        assert _wait_line(tmp / "netem.log", "netem: scenario", 60, p), (tmp / "netem.log").read_text()
+        assert time.time_ns() < epoch, "netem was not up before the epoch"
         wall_end = epoch / 1e9 + DURATION / SCALE + 30
         for name in ("monitor", *(f"agent{i}" for i in (0, *scn.ids))):
             p = procs[name]
@@ -186,8 +197,6 @@ def test_live_run_matches_the_offline_simulation(cluster):
     from agentd.simulate import config_from_scenario, simulate
 
     scn = cluster["scn"]
-    from design.gains import load_gains
-
     g = load_gains(cluster["gains"], scn)
     res = simulate(scn, g, config_from_scenario(scn, duration=DURATION, time_scale=SCALE))
     sim = res.summary
