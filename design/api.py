@@ -15,7 +15,7 @@ from dataclasses import dataclass, replace
 import numpy as np
 
 from design import checks as ck
-from design.exceptions import AssumptionError, InfeasibleError, RegulatorError
+from design.exceptions import AssumptionError, InfeasibleError, RegulatorError, SolverError
 from design.gains import AgentGains, Gains
 from design.margin import DelayMargin, delay_margin
 from design.regulator import RegulatorSolution, solve_regulator
@@ -159,8 +159,10 @@ def design_scenario(scenario, *, least_squares: bool | None = None, best_effort:
         who = ", ".join(str(f.id) for f in fs[:8]) + (" ..." if len(fs) > 8 else "")
         try:
             res = solve_lmi(f0.A, f0.B, prm, replace(opt, best_effort=False))
-        except InfeasibleError as exc:
+        except (InfeasibleError, SolverError) as exc:
             if not best_effort:
+                if isinstance(exc, SolverError):
+                    raise SolverError(f"follower(s) {who}: {exc}") from None
                 raise InfeasibleError(f"follower(s) {who}: {exc}", exc.status) from None
             res = solve_lmi(f0.A, f0.B, prm, replace(opt, best_effort=True))
             warn(f"follower(s) {who}: LMIs not certifiable ({exc}); best-effort gain "
