@@ -167,7 +167,10 @@ wants_followers() { local i; for i in $follower_ids; do wants "agent$i" && retur
 
 # -- run directory, ids
 stamp="$(date -u +%Y%m%dT%H%M%SZ)"
-run_dir="${run_dir:-$MAS_ROOT/runs/$stamp}"
+if [ -z "$run_dir" ]; then
+  run_dir="$MAS_ROOT/runs/$stamp"
+  [ ! -e "$run_dir" ] || run_dir="$run_dir-$$"
+fi
 mkdir -p "$run_dir/logs" || mas_die "--run-dir: cannot create $run_dir"
 run_dir="$(cd "$run_dir" && pwd)"
 run_id="${opt_run_id:-${MAS_RUN_ID:-r${stamp//[^0-9]/}$$}}"
@@ -225,15 +228,19 @@ if wants_followers && ! gains_ok; then
   else
     mas_note "computing gains for $scen_name -> $gains (design gains)"
   fi
-  "$bin/design" gains "$scenario" -o "$gains" >"$run_dir/logs/design.log" 2>&1 || {
+  # written aside and moved into place: a concurrent run never reads half a file
+  "$bin/design" gains "$scenario" -o "$gains.$$.tmp" >"$run_dir/logs/design.log" 2>&1 || {
+    rm -f "$gains.$$.tmp"
     tail -n 20 "$run_dir/logs/design.log" >&2
     mas_die "design gains failed (log: $run_dir/logs/design.log)"
   }
+  mv -f "$gains.$$.tmp" "$gains"
 fi
 [ ! -f "$gains" ] || cp "$gains" "$run_dir/gains.json"
 
 # -- process supervision: every child in its own process group (set -m), killed as a
 # group; with setpriv, a child also gets SIGTERM if this script dies without cleaning up.
+: >"$run_dir/pids"
 set -m
 PIDS=()
 ROLES=()

@@ -156,3 +156,39 @@ def test_a_killed_script_leaves_nothing(tmp_path):
                  "the run's processes to go")
     finally:
         kill_leftovers(run_dir, p)
+
+
+def test_stale_gains_are_recomputed(tmp_path):
+    """A gains file of another scenario content is replaced (the file stores the scenario hash)."""
+    import json
+
+    from design.scenario import load_scenario
+
+    changed = tmp_path / "paper_a_eps.toml"
+    changed.write_text(SCENARIO.read_text().replace("epsilon = 0.3 ", "epsilon = 0.31 "))
+    assert load_scenario(changed).hash != load_scenario(SCENARIO).hash
+    gains = tmp_path / "gains.json"
+    subprocess.run([str(REPO / ".venv" / "bin" / "design"), "gains", str(SCENARIO), "-o",
+                    str(gains)], check=True, capture_output=True, timeout=300)
+    old = json.loads(gains.read_text())["scenario"]["hash"]
+    run_dir = tmp_path / "run"
+    rp, gp, wp = ports(4)
+    r = subprocess.run(
+        [str(RUN_CLUSTER), str(changed), "--gains", str(gains), "--roles", "router,viewer,1",
+         "--time-scale", "20", "--duration", "10", "--viewer", "none", "--run-dir", str(run_dir),
+         "--router-port", str(rp), "--grpc-port", str(gp), "--web-port", str(wp)],
+        cwd=REPO, capture_output=True, text=True, timeout=300)
+    assert r.returncode == 0, r.stdout[-2000:] + r.stderr[-2000:]
+    assert "stale" in r.stderr, r.stderr
+    new = json.loads(gains.read_text())["scenario"]["hash"]
+    assert new == load_scenario(changed).hash != old
+    # the run used the fresh file, and a second run reuses it without recomputing
+    assert json.loads((run_dir / "gains.json").read_text())["scenario"]["hash"] == new
+    r = subprocess.run(
+        [str(RUN_CLUSTER), str(changed), "--gains", str(gains), "--roles", "router,viewer,1",
+         "--time-scale", "20", "--duration", "10", "--viewer", "none", "--run-dir",
+         str(tmp_path / "run2"), "--router-port", str(rp), "--grpc-port", str(gp),
+         "--web-port", str(wp)],
+        cwd=REPO, capture_output=True, text=True, timeout=300)
+    assert r.returncode == 0, r.stderr[-2000:]
+    assert "gains" not in r.stderr, r.stderr
