@@ -46,6 +46,7 @@ def run_main(
     duration: float | None = None,
     rt_priority: int = 0,
     spin_us: float = 1000.0,
+    receive: str = "callback",
     out=sys.stdout,
 ) -> int:
     """Run the proxy until SIGINT/SIGTERM (or ``duration`` wall seconds); print a summary."""
@@ -90,10 +91,18 @@ def run_main(
         print(f"netem: scenario {cfg.name}, shard {shard}: {len(mine)} of {len(cfg.links)} links"
               f" ({', '.join(l.name for l in mine) or 'none'}), time scale {time_scale:g}",
               file=out, flush=True)
-        with ZenohBus(connect=connect) as bus, DelayProxy(
+        try:
+            bus = ZenohBus(connect=connect)
+        except Exception as exc:  # zenoh.ZError: no router there
+            first = str(exc).split("!")[0].split(" at /")[0]
+            print(f"netem: cannot open a Zenoh session to {', '.join(connect)}: {first}",
+                  file=sys.stderr, flush=True)
+            return 1
+        with bus, DelayProxy(
             mine, run_id=run_id, clock=clock, bus=bus, all_links=cfg.links, shard=k_n,
             rate_hz=cfg.publish_hz, horizon=cfg.duration, stats_period=stats_period,
             trace_path=trace, rerun=rerun, spin_ns=int(spin_us * 1000),
+            receive=receive,
             base_dir=cfg.source.resolve().parent if cfg.source else None,
         ) as proxy:
             proxy.publish_stats()  # announces the shard (stress and monitors wait for it)
@@ -145,6 +154,9 @@ def _build_parser() -> argparse.ArgumentParser:
                         "0 = off, the default)")
     r.add_argument("--spin-us", type=float, default=1000.0, metavar="US",
                    help="the release thread spins this long before each release (default 1000)")
+    r.add_argument("--receive", choices=("channel", "callback"), default="callback",
+                   help="Zenoh receive path: callbacks (default) or a FIFO channel drained by "
+                        "a thread")
     r.add_argument("--duration", type=float, default=None, metavar="S",
                    help="stop after S wall seconds (default: run until SIGINT/SIGTERM)")
 
@@ -172,7 +184,8 @@ def cli(argv: list[str] | None = None) -> int:
                 shard=args.shard, trace=args.trace, rerun_url=args.rerun_url,
                 rerun_save=args.rerun_save, recording_id=args.recording_id,
                 app_id=args.app_id, stats_period=args.stats_period, duration=args.duration,
-                rt_priority=args.rt_priority, spin_us=args.spin_us)
+                rt_priority=args.rt_priority, spin_us=args.spin_us,
+                receive=args.receive)
         if args.cmd == "links":
             return links_main(args.scenario)
         from netem.stress import stress_main_from_args

@@ -79,6 +79,21 @@ def entity_name(link: str) -> str:
     return link.replace("/", "_")
 
 
+#: Samples a subscription's channel holds before Zenoh drops (receive="channel").
+RX_CAPACITY = 1 << 16
+
+
+class _ChannelSub:
+    def __init__(self, sub) -> None:
+        self._sub = sub
+
+    def close(self) -> None:
+        try:
+            self._sub.undeclare()
+        except Exception:
+            pass
+
+
 class RerunSink:
     """Batches per-link delay samples and counters into a Rerun recording.
 
@@ -184,6 +199,10 @@ class DelayProxy:
         Where trace profiles given through the admin queryable are looked up.
     spin_ns : int
         How long before a release the thread stops sleeping and spins.
+    receive : str
+        ``callback`` (default): the bus' subscriber callbacks; ``channel`` (on
+        a Zenoh session): samples queue in Zenoh's FIFO channel and one thread
+        per subscription drains it, so Zenoh's threads never wait for the GIL.
     """
 
     def __init__(
@@ -205,6 +224,7 @@ class DelayProxy:
         max_bytes: int = wire.MAX_PAYLOAD,
         base_dir: pathlib.Path | None = None,
         spin_ns: int = SPIN_NS,
+        receive: str = "callback",
     ) -> None:
         self.run_id = run_id
         self.clock = clock
@@ -243,6 +263,8 @@ class DelayProxy:
         self._put: dict[str, Callable[[bytes], Any]] = {}
         self._publishers: list[Any] = []
         self._overflow_logged: dict[str, int] = {}
+        self._rx_threads: list[threading.Thread] = []
+        self.receive = receive
 
     # ------------------------------------------------------------------ lifecycle
 
@@ -278,8 +300,20 @@ class DelayProxy:
         else:
             # A shard listens only to the senders of its own links.
             exprs = [wire.raw_key(self.run_id, kind, src) for kind, src in sorted(self._routes)]
-        for expr in exprs:
-            self._subs.append(self.bus.subscribe(expr, self._on_raw))
+        session = getattr(self.bus, "session", None)
+        if session is not None and self.receive == "channel":
+            import zenoh
+
+            for expr in exprs:
+                sub = session.declare_subscriber(expr, zenoh.handlers.FifoChannel(RX_CAPACITY))
+                self._subs.append(_ChannelSub(sub))
+                th = threading.Thread(target=self._rx_loop, args=(sub.handler,),
+                                      name=f"netem-rx {expr}", daemon=True)
+                th.start()
+                self._rx_threads.append(th)
+        else:
+            for expr in exprs:
+                self._subs.append(self.bus.subscribe(expr, self._on_raw))
         session = getattr(self.bus, "session", None)
         if session is not None:
             self._queryable = session.declare_queryable(wire.admin_key(self.run_id),
@@ -298,6 +332,9 @@ class DelayProxy:
         for s in self._subs:
             s.close()
         self._subs.clear()
+        for th in self._rx_threads:
+            th.join(timeout=5.0)
+        self._rx_threads.clear()
         if self._queryable is not None:
             try:
                 self._queryable.undeclare()
@@ -334,6 +371,19 @@ class DelayProxy:
         self.stop()
 
     # ------------------------------------------------------------------ input
+
+    def _rx_loop(self, handler) -> None:
+        """Drain one subscription's channel (ends when the subscriber is undeclared)."""
+        handle = self.handle_raw
+        while True:
+            try:
+                sample = handler.recv()
+            except Exception:  # ZError: channel closed
+                return
+            try:
+                handle(str(sample.key_expr), sample.payload.to_bytes())
+            except Exception:
+                log.exception("unexpected error on %s", sample.key_expr)
 
     def _on_raw(self, key: str, payload: bytes) -> None:
         try:

@@ -106,6 +106,15 @@ def _set_fifo(priority: int) -> int | None:
         return None
 
 
+def _read_cpu_s(pid: int) -> float | None:
+    """User + system CPU seconds of a process so far."""
+    try:
+        fields = pathlib.Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+    except OSError:
+        return None
+    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+
+
 def _publisher(connect: str, run_id: str, epoch_ns: int, srcs: list[int], rate: float,
                start_wall_ns: int, duration: float, n_floats: int, q,
                rt_priority: int = 0) -> None:
@@ -179,6 +188,8 @@ class StressResult:
     proxy_stats: dict = field(default_factory=dict, compare=False)
     load: tuple[float, float, float] = (0.0, 0.0, 0.0)
     missing: tuple[tuple[int, int], ...] = ()
+    #: CPU time the proxies spent per forwarded message (all shards), microseconds.
+    cpu_us_per_msg: float = math.nan
 
     def ok(self, budget_p99_ms: float = 1.0, budget_p50_ms: float | None = None) -> bool:
         if self.lost or not self.measured:
@@ -201,6 +212,9 @@ class StressResult:
         ]
         if self.missing:
             lines.append("  missing (src, seq): " + " ".join(f"{a}:{b}" for a, b in self.missing[:12]))
+        if self.cpu_us_per_msg == self.cpu_us_per_msg:
+            lines.append(f"  proxy CPU per message: {self.cpu_us_per_msg:.1f} us "
+                         f"(one core saturates near {1e6 / self.cpu_us_per_msg:.0f} msg/s)")
         if self.rss_peak_kb:
             lines.append("  proxy peak RSS: " + ", ".join(f"{k / 1024:.1f} MiB"
                                                          for k in self.rss_peak_kb))
@@ -235,6 +249,7 @@ def run_stress(
     ready_timeout: float = 30.0,
     rt_priority: int = 0,
     spin_us: float | None = None,
+    receive: str | None = None,
     verbose: bool = False,
 ) -> StressResult:
     """Run one stress experiment and return its measurements (see the module docstring)."""
@@ -309,6 +324,8 @@ def run_stress(
                     cmd += ["--rt-priority", str(rt_priority)]
                 if spin_us is not None:
                     cmd += ["--spin-us", str(spin_us)]
+                if receive is not None:
+                    cmd += ["--receive", receive]
                 procs.append(subprocess.Popen(cmd, stdout=log_f, stderr=subprocess.STDOUT))
             deadline = time.monotonic() + ready_timeout
             want = {f"{k}/{shards}" for k in range(shards)}
@@ -323,6 +340,7 @@ def run_stress(
                                        f"(seen {sorted(seen_shards)})")
                 time.sleep(0.05)
         time.sleep(0.5)  # let the subscriptions propagate through the router
+        cpu0 = [_read_cpu_s(p.pid) for p in procs]
 
         ctx = mp.get_context("spawn")
         q = ctx.Queue()
@@ -335,6 +353,8 @@ def run_stress(
         pub.join(timeout=10.0)
         time.sleep(max_delay + 0.5)  # drain: the last messages are still held
         rss = tuple(v for v in (_read_hwm_kb(p.pid) for p in procs) if v is not None)
+        cpu1 = [_read_cpu_s(p.pid) for p in procs]
+        cpu_s = sum(b - a for a, b in zip(cpu0, cpu1) if a is not None and b is not None)
         sub.undeclare()
         for p in procs:
             p.send_signal(signal.SIGINT)
@@ -413,6 +433,7 @@ def run_stress(
         mean_ms=float(e.mean()) if e.size else math.nan,
         measured=int(e.size), rss_peak_kb=rss, proxy_stats=seen_shards,
         load=os.getloadavg(), missing=missing[:50],
+        cpu_us_per_msg=(cpu_s / received * 1e6) if (procs and received) else math.nan,
     )
 
 
@@ -437,6 +458,8 @@ def add_stress_arguments(p: argparse.ArgumentParser) -> None:
                    help="SCHED_FIFO priority P for the proxies, router, publisher, receiver")
     p.add_argument("--spin-us", type=float, default=None, metavar="US",
                    help="the proxies' --spin-us (default: netem run's)")
+    p.add_argument("--receive", choices=("channel", "callback"), default=None,
+                   help="the proxies' --receive (default: netem run's)")
     p.add_argument("--json", action="store_true", help="print the result as JSON too")
 
 
@@ -445,6 +468,7 @@ def stress_main_from_args(args: argparse.Namespace) -> int:
                      profile=args.profile, duration=args.duration, shards=args.shards,
                      warmup=args.warmup, direct=args.direct, port=args.port,
                      rt_priority=args.rt_priority, spin_us=args.spin_us,
+                     receive=args.receive,
                      verbose=args.verbose)
     print(res.report())
     for shard, d in sorted(res.proxy_stats.items()):

@@ -11,6 +11,7 @@ import threading
 import time
 
 import msgpack
+import numpy as np
 import pytest
 
 from netem import wire
@@ -33,14 +34,14 @@ duration = 60.0
 kind = "obs"
 src = 1
 dst = 2
-profile = { kind = "sin", offset = 0.12, amp = 0.08, omega = 20.0 }
+profile = { kind = "sin", offset = 0.3, amp = 0.2, omega = 8.0 }
 ordering = "exact"
 
 [[links]]
 kind = "obs"
 src = 1
 dst = 3
-profile = { kind = "sin", offset = 0.12, amp = 0.08, omega = 20.0 }
+profile = { kind = "sin", offset = 0.3, amp = 0.2, omega = 8.0 }
 ordering = "fifo"
 
 [[links]]
@@ -143,11 +144,12 @@ def publish_series(net, n=200, period=0.005, garbage=True):
 
 
 def check_delays(net, name, expect_n, fifo=False):
-    """Every message delivered once, never early, and on time to a few ms.
+    """Every message delivered once, never early, and following the profile.
 
-    The bounds are loose enough for a loaded 2-core host (timing precision is
-    measured by bench/bench_netem.py); they still tell the profile apart from a
-    wrong one, whose errors would be tens of ms (the amplitude is 80 ms).
+    Timing precision is measured by bench/bench_netem.py; here the bounds hold
+    on a loaded 2-core host and still tell the profile apart from a wrong one:
+    the median lateness must be small against the 200 ms amplitude, and the
+    measured delays must follow the expected ones with slope ~1.
     """
     spec = net.links[name]
     key = wire.link_key(net.run, spec.kind, spec.src, spec.dst)
@@ -160,31 +162,36 @@ def check_delays(net, name, expect_n, fifo=False):
         env = wire.decode(p)
         order.append(env.seq)
         target = net.epoch + env.t_ns + int(spec.profile.tau(env.t_ns * 1e-9) * 1e9)
-        recs.append((env.seq, t_recv, target))
+        recs.append((env.seq, t_recv, target, net.epoch + env.t_ns))
     assert len(set(order)) == expect_n
     if fifo:  # never before the previous message: target = max(own, previous release)
         recs.sort()
         prev = 0
-        for i, (q, t_recv, target) in enumerate(recs):
+        for i, (q, t_recv, target, sent) in enumerate(recs):
             prev = max(prev, target)
-            recs[i] = (q, t_recv, prev)
-    errs = sorted((t_recv - target) * 1e-6 for _, t_recv, target in recs)
-    p50, p90 = errs[len(errs) // 2], errs[int(0.9 * len(errs))]
+            recs[i] = (q, t_recv, prev, sent)
+    errs = sorted((t_recv - target) * 1e-6 for _, t_recv, target, _ in recs)
     assert errs[0] >= -0.05, f"{name}: released {errs[0]:.3f} ms early"
-    assert p50 < 10.0, f"{name}: median lateness {p50:.2f} ms"
-    assert p90 < 40.0, f"{name}: 90th percentile lateness {p90:.2f} ms"
-    assert errs[-1] < 1000.0, f"{name}: worst lateness {errs[-1]:.2f} ms"
+    p50 = errs[len(errs) // 2]
+    assert p50 < 25.0, f"{name}: median lateness {p50:.2f} ms"
+    want = np.array([(target - sent) * 1e-9 for _, _, target, sent in recs])
+    got = np.array([(t_recv - sent) * 1e-9 for _, t_recv, _, sent in recs])
+    if want.std() > 0.01:
+        slope = np.polyfit(want, got, 1)[0]
+        assert 0.85 < slope < 1.15, f"{name}: measured delay / profile slope {slope:.3f}"
+        assert np.corrcoef(want, got)[0, 1] > 0.9
     return order
 
 
-def test_end_to_end_delays_ordering_and_bad_input(net):
-    p = net.start_netem()
+@pytest.mark.parametrize("receive", ["callback", "channel"])
+def test_end_to_end_delays_ordering_and_bad_input(net, receive):
+    p = net.start_netem("0/1", "--receive", receive)
     publish_series(net)
-    time.sleep(0.6)
+    time.sleep(1.0)
     order_exact = check_delays(net, "obs/1/2", 200)
     order_fifo = check_delays(net, "obs/1/3", 200, fifo=True)
     check_delays(net, "act/2/2", 20)
-    # 0.12 + 0.08 sin 20 t falls at up to 1.6 s/s: exact overtakes, fifo keeps order.
+    # 0.3 + 0.2 sin 8 t falls at up to 1.6 s/s: exact overtakes, fifo keeps order.
     assert order_exact != sorted(order_exact)
     assert order_fifo == sorted(order_fifo)
     time.sleep(0.3)
@@ -231,7 +238,7 @@ def test_two_shards_split_by_receiver(net):
     p0 = net.start_netem("0/2")
     p1 = net.start_netem("1/2")
     publish_series(net, n=100, garbage=False)
-    time.sleep(0.6)
+    time.sleep(1.0)
     # dst 2 (obs/1/2, act/2/2) on shard 0, dst 3 (obs/1/3) on shard 1; each delivered once.
     check_delays(net, "obs/1/2", 100)
     check_delays(net, "obs/1/3", 100, fifo=True)
@@ -245,7 +252,7 @@ def test_two_shards_split_by_receiver(net):
 
 def test_bad_scenario_exits_2_with_one_line(tmp_path):
     bad = tmp_path / "bad.toml"
-    bad.write_text(SCENARIO.replace("omega = 20.0", "omega = \"x\"", 1))
+    bad.write_text(SCENARIO.replace("omega = 8.0", "omega = \"x\"", 1))
     r = subprocess.run([sys.executable, "-m", "netem.cli", "run", str(bad), "--run-id", "x",
                         "--epoch-ns", "0", "--connect", "tcp/127.0.0.1:1"],
                        capture_output=True, text=True, timeout=30)
@@ -270,3 +277,14 @@ def test_stress_command_reports_and_enforces_budget():
     r = subprocess.run(base + ["--profile", "sin:1,2"], capture_output=True, text=True,
                        timeout=60)
     assert r.returncode == 2 and r.stderr.startswith("netem: --profile: expected")
+
+
+def test_no_router_is_one_line_exit_1(tmp_path):
+    ok = tmp_path / "ok.toml"
+    ok.write_text(SCENARIO)
+    r = subprocess.run([sys.executable, "-m", "netem.cli", "run", str(ok), "--run-id", "x",
+                        "--connect", f"tcp/127.0.0.1:{free_port()}"],
+                       capture_output=True, text=True, timeout=60)
+    assert r.returncode == 1
+    assert r.stderr.strip().startswith("netem: cannot open a Zenoh session to tcp/127.0.0.1:")
+    assert len(r.stderr.strip().splitlines()) == 1
