@@ -45,7 +45,7 @@ def run_main(
     stats_period: float = 1.0,
     duration: float | None = None,
     rt_priority: int = 0,
-    spin_us: float = 1000.0,
+    spin_us: float | None = None,
     receive: str = "callback",
     out=sys.stdout,
 ) -> int:
@@ -63,7 +63,7 @@ def run_main(
         raise ConfigError(f"--time-scale: must be >= 1, got {time_scale}")
     if not 0 <= rt_priority <= 99:
         raise ConfigError(f"--rt-priority: must be 0 (off) .. 99, got {rt_priority}")
-    if not 0 <= spin_us <= 100_000:
+    if spin_us is not None and not 0 <= spin_us <= 100_000:
         raise ConfigError(f"--spin-us: must be in 0..100000, got {spin_us}")
     if stats_period <= 0:
         raise ConfigError(f"--stats-period: must be > 0, got {stats_period}")
@@ -101,7 +101,8 @@ def run_main(
         with bus, DelayProxy(
             mine, run_id=run_id, clock=clock, bus=bus, all_links=cfg.links, shard=k_n,
             rate_hz=cfg.publish_hz, horizon=cfg.duration, stats_period=stats_period,
-            trace_path=trace, rerun=rerun, spin_ns=int(spin_us * 1000),
+            trace_path=trace, rerun=rerun,
+            spin_ns=None if spin_us is None else int(spin_us * 1000),
             receive=receive,
             base_dir=cfg.source.resolve().parent if cfg.source else None,
         ) as proxy:
@@ -152,8 +153,8 @@ def _build_parser() -> argparse.ArgumentParser:
     r.add_argument("--rt-priority", type=int, default=0, metavar="P",
                    help="SCHED_FIFO priority P for the proxy's threads (needs CAP_SYS_NICE; "
                         "0 = off, the default)")
-    r.add_argument("--spin-us", type=float, default=1000.0, metavar="US",
-                   help="the release thread spins this long before each release (default 1000)")
+    r.add_argument("--spin-us", type=float, default=None, metavar="US",
+                   help="spin this long before each release (default: adaptive, 50..1000)")
     r.add_argument("--receive", choices=("channel", "callback"), default="callback",
                    help="Zenoh receive path: callbacks (default) or a FIFO channel drained by "
                         "a thread")

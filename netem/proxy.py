@@ -9,9 +9,11 @@ wall-clock time ``clock.wall_of(t_s + tau(t_s))``, where ``t_s`` is the send
 time carried in the message (scenario ns).  A rejected payload is counted (per
 link and per reason) and dropped; the proxy keeps running.
 
-Timing: one release thread sleeps until about ``SPIN_NS`` (1 ms) before the
-next release, then spins on the wall clock and publishes everything that is
-due.  A message whose release is earlier than the one being waited for wakes
+Timing: one release thread sleeps until a spin window before the next
+release, then spins on the wall clock and publishes everything that is due.
+The window adapts to the host: twice the worst of the last 64 oversleeps,
+between 50 us and 1 ms (``--spin-us`` fixes it); the thread's timer slack is
+set to 1 us.  A message whose release is earlier than the one being waited for wakes
 the thread.  The process' GIL switch interval is lowered (``SWITCH_INTERVAL``)
 so that Zenoh's callback threads cannot hold the release thread off for the
 default 5 ms.  The release error recorded in the stats is wall-clock
@@ -65,8 +67,12 @@ __all__ = ["DelayProxy", "RerunSink", "SPIN_NS", "SWITCH_INTERVAL"]
 
 log = logging.getLogger("netem.proxy")
 
-#: The release thread sleeps until this long before a release, then spins.
-SPIN_NS = 1_000_000
+#: The release thread sleeps until a spin window before a release, then spins on the
+#: wall clock.  By default the window adapts: twice the worst of the last 64
+#: oversleeps, between these bounds (an idle host: ~0.1 ms; a loaded one: 1 ms).
+MIN_SPIN_NS = 50_000
+MAX_SPIN_NS = 1_000_000
+SPIN_NS = None
 #: GIL switch interval set while a proxy runs (seconds; CPython's default is 0.005).
 SWITCH_INTERVAL = 0.0002
 #: Counters logged to Rerun, by stats key.
@@ -81,6 +87,17 @@ def entity_name(link: str) -> str:
 
 #: Samples a subscription's channel holds before Zenoh drops (receive="channel").
 RX_CAPACITY = 1 << 16
+
+
+def _set_timer_slack(ns: int) -> None:
+    """prctl(PR_SET_TIMERSLACK) for the calling thread (Linux; ignored elsewhere)."""
+    try:
+        import ctypes
+
+        libc = ctypes.CDLL(None, use_errno=True)
+        libc.prctl(29, ctypes.c_ulong(ns), 0, 0, 0)  # 29 = PR_SET_TIMERSLACK
+    except (OSError, AttributeError):
+        pass
 
 
 class _ChannelSub:
@@ -197,8 +214,9 @@ class DelayProxy:
         Timestamp sanity window (scenario ns) and payload limit for validation.
     base_dir : path, optional
         Where trace profiles given through the admin queryable are looked up.
-    spin_ns : int
-        How long before a release the thread stops sleeping and spins.
+    spin_ns : int, optional
+        How long before a release the thread stops sleeping and spins; None
+        (default) adapts it to the host (see ``MIN_SPIN_NS``, ``MAX_SPIN_NS``).
     receive : str
         ``callback`` (default): the bus' subscriber callbacks; ``channel`` (on
         a Zenoh session): samples queue in Zenoh's FIFO channel and one thread
@@ -223,7 +241,7 @@ class DelayProxy:
         max_age_ns: int = 60_000_000_000,
         max_bytes: int = wire.MAX_PAYLOAD,
         base_dir: pathlib.Path | None = None,
-        spin_ns: int = SPIN_NS,
+        spin_ns: int | None = SPIN_NS,
         receive: str = "callback",
     ) -> None:
         self.run_id = run_id
@@ -241,6 +259,7 @@ class DelayProxy:
         self.max_bytes = max_bytes
         self.base_dir = base_dir
         self.spin_ns = spin_ns
+        self.spin_now_ns = spin_ns if spin_ns is not None else MAX_SPIN_NS
         self.rejects = wire.RejectCounter()
         self.bad_keys = 0
         # (kind, src) -> [(link name, out key)]
@@ -428,10 +447,14 @@ class DelayProxy:
     # ------------------------------------------------------------------ release
 
     def _release_loop(self) -> None:
+        _set_timer_slack(1000)  # this thread's sleeps wake within ~1 us of the timer, not 50
         clock = self.clock
         wall = clock.wall_ns
-        spin = self.spin_ns
         sched = self.sched
+        fixed = self.spin_ns is not None
+        spin = self.spin_ns if fixed else MAX_SPIN_NS
+        late = [0] * 64  # recent oversleeps (ns), for the adaptive spin window
+        k = 0
         while not self._stop.is_set():
             self._wake.clear()
             with self._lock:
@@ -440,9 +463,17 @@ class DelayProxy:
                 self._wake.wait(0.05)
                 continue
             target_wall = clock.wall_of(nxt)
-            dt = target_wall - wall()
+            now = wall()
+            dt = target_wall - now
             if dt > spin:
-                self._wake.wait((dt - spin) * 1e-9)
+                until = target_wall - spin
+                woken = self._wake.wait((until - now) * 1e-9)
+                if not woken and not fixed:
+                    # Spin for twice the worst recent oversleep: the sleep's own lateness.
+                    late[k] = max(0, wall() - until)
+                    k = (k + 1) & 63
+                    spin = min(MAX_SPIN_NS, max(MIN_SPIN_NS, 2 * max(late)))
+                    self.spin_now_ns = spin
                 continue  # re-read: an earlier message may have arrived
             while wall() < target_wall:
                 pass
@@ -494,6 +525,7 @@ class DelayProxy:
             "accepted": accepted,
             "rejected": rejected,
             "bad_keys": self.bad_keys,
+            "spin_us": self.spin_now_ns / 1000.0,
             "links": links,
         }
 
