@@ -417,6 +417,9 @@ class AgentRuntime:
                 if self.stop_requested.is_set():
                     break
                 now = wall()
+            if ticks == 0:               # CPU and wall figures count from the first tick
+                self.started_wall_ns = now
+                self.cpu0 = os.times()
             late = now - deadline
             self.lateness_ns.append(late)
             self.tick(k, late)
