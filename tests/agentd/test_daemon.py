@@ -255,6 +255,34 @@ def test_sigterm_while_waiting_for_the_epoch(router, tmp_path):
     assert proc.returncode == 0 and "stopped before the epoch" in out, err
 
 
+def _gains_file(tmp_path, name, mutate):
+    from dataclasses import replace
+
+    from agentd_testlib import paper_gains_record
+    from design.gains import save_gains
+
+    scn = load_scenario(PAPER_A)
+    g = mutate(paper_gains_record(scn), replace)
+    path = tmp_path / name
+    save_gains(g, path)
+    return str(path)
+
+
+@pytest.mark.multiprocess
+@pytest.mark.parametrize("name, mutate, msg", [
+    ("other.json", lambda g, r: r(g, scenario_hash="0" * 64), "hash"),
+    ("dims.json", lambda g, r: r(g, agents=tuple(r(a, K1=a.K1[:, :2]) if a.id == 2 else a
+                                                  for a in g.agents)), "K1"),
+])
+def test_gains_refusals_exit_2(tmp_path, name, mutate, msg):
+    path = _gains_file(tmp_path, name, mutate)
+    p = _agentd("run", str(PAPER_A), "--agent", "2", "--gains", path, "--run-id", "x",
+                "--epoch-ns", str(time.time_ns()), "--connect", "tcp/127.0.0.1:1")
+    out, err = p.communicate(timeout=30)
+    lines = err.strip().splitlines()
+    assert p.returncode == 2 and len(lines) == 1 and msg in lines[0], err
+
+
 @pytest.mark.multiprocess
 @pytest.mark.parametrize("args, msg", [
     (["--agent", "7"], "--agent: 7 is not in scenario 'paper-a'"),
