@@ -26,12 +26,38 @@ __all__ = ["check_scenario", "design_scenario", "plant_groups", "lmi_params",
 Progress = Callable[[str], None] | None
 
 
-def plant_groups(scenario) -> dict[str, list]:
+def plant_groups(scenario, keys: dict | None = None) -> dict[str, list]:
     """Followers grouped by ``plant_key`` (insertion order of first appearance)."""
+    keys = keys or _plant_keys(scenario)
     groups: dict[str, list] = {}
     for f in scenario.followers:
-        groups.setdefault(f.plant_key, []).append(f)
+        groups.setdefault(keys[f.id], []).append(f)
     return groups
+
+
+def _plant_keys(scenario) -> dict[int, str]:
+    """``plant_key`` of every follower, computed once (it hashes the matrices)."""
+    return {f.id: f.plant_key for f in scenario.followers}
+
+
+def _regulators(scenario, lsq: bool) -> dict[int, RegulatorSolution | RegulatorError]:
+    """Regulator solution (or the refusal) per follower, solved once per distinct
+    ``(A, B, C)``."""
+    cache: dict[tuple, RegulatorSolution | RegulatorError] = {}
+    out: dict[int, RegulatorSolution | RegulatorError] = {}
+    A0, C0 = scenario.leader.A, scenario.leader.C
+    for f in scenario.followers:
+        key = (f.A.shape, f.B.shape, f.A.tobytes(), f.B.tobytes(), f.C.tobytes())
+        if key not in cache:
+            try:
+                cache[key] = solve_regulator(f.A, f.B, f.C, A0, C0, least_squares=lsq)
+            except RegulatorError as exc:
+                cache[key] = exc
+        r = cache[key]
+        if isinstance(r, RegulatorError):
+            r = RegulatorError(f"follower {f.id}: {r}", r.residual)
+        out[f.id] = r
+    return out
 
 
 def lmi_params(scenario, **overrides):
@@ -45,41 +71,45 @@ def lmi_params(scenario, **overrides):
     return LmiParams(**kw)
 
 
-def check_scenario(scenario, *, least_squares: bool | None = None) -> tuple[ck.CheckResult, ...]:
+def check_scenario(scenario, *, least_squares: bool | None = None,
+                   _keys: dict | None = None,
+                   _regs: dict | None = None) -> tuple[ck.CheckResult, ...]:
     """Every assumption check of the scenario, in a fixed order.
 
     Controllability (per follower), spanning tree, Assumption 5 (or 4), the
     observer condition and (heterogeneous) the regulator equations per follower.
+    Work is shared between followers with identical matrices.
     """
     lsq = scenario.design.least_squares if least_squares is None else least_squares
+    keys = _keys or _plant_keys(scenario)
     out: list[ck.CheckResult] = []
     ranks: dict[str, int] = {}
     for f in scenario.followers:
-        if f.plant_key not in ranks:
-            ranks[f.plant_key] = ck.controllability_rank(f.A, f.B)
-        out.append(ck.controllability_result(ranks[f.plant_key], f.n, f.id))
+        k = keys[f.id]
+        if k not in ranks:
+            ranks[k] = ck.controllability_rank(f.A, f.B)
+        out.append(ck.controllability_result(ranks[k], f.n, f.id))
     out.append(ck.spanning_tree(scenario.adjacency(), scenario.ids))
     homog = scenario.mode == "homogeneous"
     out.append(ck.leader_eigenvalues(scenario.leader.A, homogeneous=homog))
     out.append(ck.observer_condition(scenario.leader.A, scenario.L1(), scenario.observer.epsilon))
     if not homog:
+        regs = _regs if _regs is not None else _regulators(scenario, lsq)
         for f in scenario.followers:
-            try:
-                s = solve_regulator(f.A, f.B, f.C, scenario.leader.A, scenario.leader.C,
-                                    least_squares=lsq, agent=f.id)
-                if s.exact:
-                    msg = (f"follower {f.id}: regulator equations solved (residual "
-                           f"{s.residual:.2g}, rank {s.rank}/{s.unknowns}, "
-                           f"{'unique' if s.unique else 'not unique: minimum-norm solution'})")
-                    out.append(ck.CheckResult(f"regulator[{f.id}]", True, msg, s.residual))
-                else:
-                    out.append(ck.CheckResult(
-                        f"regulator[{f.id}]", False,
-                        f"follower {f.id}: regulator equations have no exact solution; "
-                        f"least-squares approximation accepted (residual {s.residual:.4g}, "
-                        "flag LSQ_APPROX)", s.residual, fatal=False))
-            except RegulatorError as exc:
-                out.append(ck.CheckResult(f"regulator[{f.id}]", False, str(exc), exc.residual))
+            s = regs[f.id]
+            if isinstance(s, RegulatorError):
+                out.append(ck.CheckResult(f"regulator[{f.id}]", False, str(s), s.residual))
+            elif s.exact:
+                msg = (f"follower {f.id}: regulator equations solved (residual "
+                       f"{s.residual:.2g}, rank {s.rank}/{s.unknowns}, "
+                       f"{'unique' if s.unique else 'not unique: minimum-norm solution'})")
+                out.append(ck.CheckResult(f"regulator[{f.id}]", True, msg, s.residual))
+            else:
+                out.append(ck.CheckResult(
+                    f"regulator[{f.id}]", False,
+                    f"follower {f.id}: regulator equations have no exact solution; "
+                    f"least-squares approximation accepted (residual {s.residual:.4g}, "
+                    "flag LSQ_APPROX)", s.residual, fatal=False))
     return tuple(out)
 
 
@@ -139,7 +169,9 @@ def design_scenario(scenario, *, least_squares: bool | None = None, best_effort:
                                    fallback="SCS" if d.solver != "SCS" else "CLARABEL")
     homog = scenario.mode == "homogeneous"
     flags: list[str] = []
-    results = check_scenario(scenario, least_squares=lsq)
+    keys = _plant_keys(scenario)
+    regs = _regulators(scenario, lsq) if not homog else {}
+    results = check_scenario(scenario, least_squares=lsq, _keys=keys, _regs=regs)
     for r in results:
         if r.ok:
             continue
@@ -151,7 +183,7 @@ def design_scenario(scenario, *, least_squares: bool | None = None, best_effort:
         if r.name in ("assumption5", "assumption4"):
             flags.append(r.name.upper() + "_VIOLATED")
     prm = lmi_params(scenario)
-    groups = plant_groups(scenario)
+    groups = plant_groups(scenario, keys)
     sols: dict[str, tuple] = {}
     times: dict[str, float] = {}
     for key, fs in groups.items():
@@ -173,7 +205,7 @@ def design_scenario(scenario, *, least_squares: bool | None = None, best_effort:
     agents: list[AgentGains] = []
     m0 = scenario.leader.n
     for f in scenario.followers:
-        res, m = sols[f.plant_key]
+        res, m = sols[keys[f.id]]
         K1 = res.K
         if homog:
             X, U = np.eye(f.n), np.zeros((f.p, f.n))
@@ -181,16 +213,15 @@ def design_scenario(scenario, *, least_squares: bool | None = None, best_effort:
                    "note": "homogeneous: X = I, U = 0"}
             aflags: tuple[str, ...] = ()
         else:
-            s: RegulatorSolution = solve_regulator(f.A, f.B, f.C, scenario.leader.A,
-                                                   scenario.leader.C, least_squares=lsq,
-                                                   agent=f.id)
+            s = regs[f.id]
+            assert isinstance(s, RegulatorSolution)  # refusals were raised by the checks
             X, U = s.X, s.U
             reg = {"residual": s.residual, "rank": s.rank, "unknowns": s.unknowns,
                    "unique": s.unique}
             aflags = () if s.exact else ("LSQ_APPROX",)
         assert X.shape == (f.n, m0)
         agents.append(AgentGains(
-            id=f.id, plant_key=f.plant_key, A=f.A, B=f.B, K1=K1, K2=U - K1 @ X, X=X, U=U,
+            id=f.id, plant_key=keys[f.id], A=f.A, B=f.B, K1=K1, K2=U - K1 @ X, X=X, U=U,
             status=res.certificate.status, flags=aflags,
             certificate={**res.certificate.as_dict(), "mode": res.mode,
                          "solve_seconds": res.solve_time},

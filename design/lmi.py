@@ -271,36 +271,58 @@ class LmiResult:
 # ---------------------------------------------------------------------------
 # numpy evaluation (independent of the cvxpy model)
 
+def _T(X: np.ndarray) -> np.ndarray:
+    return np.swapaxes(X, -1, -2)
+
+
+def _blk(rows: list[list[np.ndarray]]) -> np.ndarray:
+    """``np.block`` for 2-D blocks that may carry common leading (batch) axes."""
+    lead = np.broadcast_shapes(*(b.shape[:-2] for r in rows for b in r))
+    rows = [[np.broadcast_to(b, lead + b.shape[-2:]) for b in r] for r in rows]
+    return np.concatenate([np.concatenate(r, axis=-1) for r in rows], axis=-2)
+
+
+def _scal(x, n: int) -> np.ndarray:
+    """A scalar (or a batch of scalars) times ``I_n``."""
+    x = np.asarray(x, float)
+    return x[..., None, None] * np.eye(n)
+
+
 def phi2_matrix(A: np.ndarray, B: np.ndarray, v: LmiVariables, prm: LmiParams) -> np.ndarray:
-    """``Phi_2`` of (lmi_phi5), evaluated in numpy (symmetrised)."""
+    """``Phi_2`` of (lmi_phi5), evaluated in numpy (symmetrised).
+
+    The variables may carry leading batch axes (used to probe the affine map).
+    """
     n = A.shape[0]
     e = math.exp(-2 * prm.delta * prm.tau_bar)
     ve, tb, th, d = prm.varepsilon, prm.tau_bar, prm.tau_hat, prm.delta
     P, Q, R, S, S12, M, Y = v.Pbar, v.Qbar, v.Rbar, v.Sbar, v.S12, v.M, v.Y
     I, Z = np.eye(n), np.zeros((n, n))
     BY = B @ Y
-    p11 = 2 * d * P + S + Q - e * R + A @ M + M.T @ A.T
-    p12 = P - M + ve * M.T @ A.T
+    MtAt = _T(M) @ A.T
+    p11 = 2 * d * P + S + Q - e * R + A @ M + _T(A @ M)
+    p12 = P - M + ve * MtAt
     p14 = BY + e * (R - S12)
-    p22 = tb ** 2 * R - ve * M.T - ve * M
+    p22 = tb ** 2 * R - ve * _T(M) - ve * M
     p33 = -e * (S + R)
-    p34 = e * (R - S12.T)
-    p44 = -(1 - th) * e * Q + e * (-2 * R + S12 + S12.T) if not prm.q_zero else \
-        e * (-2 * R + S12 + S12.T)
-    Phi = np.block([
+    p34 = e * (R - _T(S12))
+    p44 = e * (-2 * R + S12 + _T(S12))
+    if not prm.q_zero:
+        p44 = p44 - (1 - th) * e * Q
+    Phi = _blk([
         [p11, p12, e * S12, p14, I],
-        [p12.T, p22, Z, ve * BY, ve * I],
-        [e * S12.T, Z, p33, p34, Z],
-        [p14.T, ve * BY.T, p34.T, p44, Z],
-        [I, ve * I, Z, Z, -v.gamma * I],
+        [_T(p12), p22, Z, ve * BY, ve * I],
+        [e * _T(S12), Z, p33, p34, Z],
+        [_T(p14), ve * _T(BY), _T(p34), p44, Z],
+        [I, ve * I, Z, Z, -_scal(v.gamma, n)],
     ])
-    return 0.5 * (Phi + Phi.T)
+    return 0.5 * (Phi + _T(Phi))
 
 
 def phi2p_matrix(v: LmiVariables) -> np.ndarray:
     """``Phi_2' = [[Rbar, S12], [S12^T, Rbar]]`` (chap_7_lmi_S12)."""
-    M = np.block([[v.Rbar, v.S12], [v.S12.T, v.Rbar]])
-    return 0.5 * (M + M.T)
+    M = _blk([[v.Rbar, v.S12], [_T(v.S12), v.Rbar]])
+    return 0.5 * (M + _T(M))
 
 
 def _min_eig(X: np.ndarray) -> float:
@@ -502,51 +524,63 @@ class _Direct:
 
     def _sym(self, x: np.ndarray, name: str) -> np.ndarray:
         n = self.n
-        X = np.zeros((n, n))
-        X[self.iu] = x[self.slices[name]]
-        return X + np.triu(X, 1).T
+        X = np.zeros(x.shape[:-1] + (n, n))
+        X[..., self.iu[0], self.iu[1]] = x[..., self.slices[name]]
+        return X + _T(np.triu(X, 1))
 
-    def unpack(self, x: np.ndarray) -> tuple[LmiVariables, float | None]:
+    def _vars(self, x: np.ndarray):
+        """Variables from ``x`` of shape ``(..., nvar)`` (batched)."""
         n, p, sl = self.n, self.p, self.slices
-        Q = self._sym(x, "Qbar") if "Qbar" in sl else np.zeros((n, n))
-        gamma = float(x[sl["gamma"]][0]) if "gamma" in sl else 1.0
-        mu = float(x[sl["mu"]][0]) if "mu" in sl else None
+        lead = x.shape[:-1]
+        Q = self._sym(x, "Qbar") if "Qbar" in sl else np.zeros(lead + (n, n))
+        gamma = x[..., sl["gamma"]][..., 0] if "gamma" in sl else np.ones(lead)
+        mu = x[..., sl["mu"]][..., 0] if "mu" in sl else None
+        t = x[..., sl["t"]][..., 0] if "t" in sl else None
         v = LmiVariables(Pbar=self._sym(x, "Pbar"), Qbar=Q, Rbar=self._sym(x, "Rbar"),
-                         Sbar=self._sym(x, "Sbar"), S12=x[sl["S12"]].reshape(n, n),
-                         M=x[sl["M"]].reshape(n, n), Y=x[sl["Y"]].reshape(p, n),
-                         gamma=gamma, mu=mu)
-        t = float(x[sl["t"]][0]) if "t" in sl else None
+                         Sbar=self._sym(x, "Sbar"),
+                         S12=x[..., sl["S12"]].reshape(lead + (n, n)),
+                         M=x[..., sl["M"]].reshape(lead + (n, n)),
+                         Y=x[..., sl["Y"]].reshape(lead + (p, n)), gamma=gamma, mu=mu)
         return v, t
 
+    def unpack(self, x: np.ndarray) -> tuple[LmiVariables, float | None]:
+        v, t = self._vars(np.asarray(x, float))
+        v = LmiVariables(Pbar=v.Pbar, Qbar=v.Qbar, Rbar=v.Rbar, Sbar=v.Sbar, S12=v.S12, M=v.M,
+                         Y=v.Y, gamma=float(v.gamma),
+                         mu=None if v.mu is None else float(v.mu))
+        return v, (None if t is None else float(t))
+
     def lmis(self, x: np.ndarray) -> list[np.ndarray]:
+        """Every LMI (``>= 0``) at ``x`` of shape ``(..., nvar)`` (batched)."""
         n, p, prm, opt = self.n, self.p, self.prm, self.opt
-        v, t = self.unpack(x)
+        v, t = self._vars(x)
         I = np.eye(n)
         eta, eta_c, rho = opt.margin, opt.cert_margin, opt.radius
         phi = phi2_matrix(self.A, self.B, v, prm)
-        out = [(t * np.eye(5 * n) - phi) if t is not None else (-phi - eta * np.eye(5 * n)),
+        out = [(_scal(t, 5 * n) - phi) if t is not None else (-phi - eta * np.eye(5 * n)),
                phi2p_matrix(v) - eta_c * np.eye(2 * n),
                v.Pbar - eta * I, v.Rbar - eta * I, v.Sbar - eta * I]
         if not prm.q_zero:
             out.append(v.Qbar - eta * I)
         if prm.algorithm == 2:
-            g, mu = v.gamma, v.mu
-            out.append(np.array([[4 * prm.delta * float(prm.chi), g, mu], [g, 1, 0],
-                                 [mu, 0, 1.0]]))
-            out.append(np.block([[v.Pbar, v.M.T], [v.M, mu * I]]))
+            g, mu = v.gamma[..., None, None], v.mu[..., None, None]
+            one, zero = np.ones_like(g), np.zeros_like(g)
+            c4 = 4 * prm.delta * float(prm.chi) * one
+            out.append(_blk([[c4, g, mu], [g, one, zero], [mu, zero, one]]))
+            out.append(_blk([[v.Pbar, _T(v.M)], [v.M, _scal(v.mu, n)]]))
         if t is not None:
             for X in (v.Pbar, v.Rbar, v.Sbar) + (() if prm.q_zero else (v.Qbar,)):
                 out.append(rho * I - X)
             for X in (v.M, v.S12, v.Y):
-                r, c = X.shape
-                out.append(np.block([[rho * np.eye(r), X], [X.T, rho * np.eye(c)]]))
+                r, c = X.shape[-2:]
+                out.append(_blk([[rho * np.eye(r), X], [_T(X), rho * np.eye(c)]]))
         return out
 
     def scalars(self, x: np.ndarray) -> np.ndarray:
         if self.prm.algorithm != 2:
-            return np.zeros(0)
-        v, _ = self.unpack(x)
-        return np.array([v.gamma - self.opt.margin, v.mu - self.opt.margin])
+            return np.zeros(x.shape[:-1] + (0,))
+        v, _ = self._vars(x)
+        return np.stack([v.gamma - self.opt.margin, v.mu - self.opt.margin], axis=-1)
 
     def solve(self, solver: str) -> tuple[str, LmiVariables | None, float | None]:
         from design.sdp import probe, solve_affine
@@ -554,7 +588,8 @@ class _Direct:
         c = np.zeros(self.nvar)
         if "t" in self.slices:
             c[self.slices["t"]] = 1.0
-        prob = probe(self.nvar, self.lmis, self.scalars if self.prm.algorithm == 2 else None, c)
+        prob = probe(self.nvar, self.lmis, self.scalars if self.prm.algorithm == 2 else None, c,
+                     batched=True)
         status, x = solve_affine(prob, solver)
         if x is None:
             return status, None, None

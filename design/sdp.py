@@ -65,7 +65,7 @@ class AffineProblem:
 
 def probe(nvar: int, f: Callable[[np.ndarray], Sequence[np.ndarray]],
           g: Callable[[np.ndarray], np.ndarray] | None = None,
-          c: np.ndarray | None = None) -> AffineProblem:
+          c: np.ndarray | None = None, batched: bool = False) -> AffineProblem:
     """Build an :class:`AffineProblem` from evaluation functions.
 
     Parameters
@@ -78,7 +78,21 @@ def probe(nvar: int, f: Callable[[np.ndarray], Sequence[np.ndarray]],
         ``x -> h(x)`` vector of affine scalars required ``>= 0``.
     c : ndarray, optional
         Objective (default 0: a feasibility problem).
+    batched : bool
+        ``f`` and ``g`` accept ``x`` of shape ``(k, nvar)`` and return results with
+        a leading axis ``k``: all ``nvar + 1`` probes are then one call.
     """
+    if batched:
+        X = np.vstack([np.zeros((1, nvar)), np.eye(nvar)])
+        F = [np.asarray(M, float) for M in f(X)]
+        psd = tuple((M[0], M[1:] - M[0]) for M in F)
+        if g is not None:
+            H = np.asarray(g(X), float)
+            h0, hc = H[0], (H[1:] - H[0]).T
+        else:
+            h0, hc = np.zeros(0), np.zeros((0, nvar))
+        return AffineProblem(c=np.zeros(nvar) if c is None else np.asarray(c, float),
+                             psd=psd, lin0=h0, lin=hc)
     x0 = np.zeros(nvar)
     base = [np.asarray(M, float) for M in f(x0)]
     coef = [np.empty((nvar,) + M.shape) for M in base]
