@@ -32,16 +32,23 @@ DESIGN = ROOT / ".venv" / "bin" / "design"
 sys.path.insert(0, str(ROOT))
 
 
-def _wall(cmd: list[str], repeat: int) -> tuple[float, float, int]:
-    ts, rc = [], 0
+def _wall(cmd: list[str], repeat: int) -> tuple[float, float, int, float]:
+    """Best and median wall time, exit code, and the best CPU time (user + sys) of
+    the child: on a loaded machine the CPU time is the fairer figure."""
+    import resource
+
+    ts, cpus, rc = [], [], 0
     for _ in range(repeat):
+        r0 = resource.getrusage(resource.RUSAGE_CHILDREN)
         t0 = time.perf_counter()
         p = subprocess.run(cmd, capture_output=True, text=True, cwd=ROOT)
         ts.append(time.perf_counter() - t0)
+        r1 = resource.getrusage(resource.RUSAGE_CHILDREN)
+        cpus.append((r1.ru_utime - r0.ru_utime) + (r1.ru_stime - r0.ru_stime))
         rc = p.returncode
         if rc != 0:
             print(p.stderr, file=sys.stderr)
-    return min(ts), statistics.median(ts), rc
+    return min(ts), statistics.median(ts), rc, min(cpus)
 
 
 def _import_time(mod: str, repeat: int) -> float:
@@ -157,15 +164,17 @@ def main(repeat: int = 3, skip_bound: bool = False) -> int:
     print("\n3. design gains deploy/scenarios/paper_a.toml (subprocess, imports included)")
     with tempfile.TemporaryDirectory() as td:
         out = Path(td) / "g.json"
-        best, med, rc = _wall([str(DESIGN), "gains", "deploy/scenarios/paper_a.toml", "-o",
-                               str(out)], repeat)
-        print(f"   wall: best {best:.2f} s, median {med:.2f} s (target < 3 s), exit {rc}")
+        best, med, rc, cpu = _wall([str(DESIGN), "gains", "deploy/scenarios/paper_a.toml", "-o",
+                                    str(out)], repeat)
+        print(f"   wall: best {best:.2f} s, median {med:.2f} s (target < 3 s); CPU {cpu:.2f} s; "
+              f"exit {rc}")
 
         if not skip_bound:
             print("\n4. design bound deploy/scenarios/paper_a.toml (subprocess)")
-            best, med, rc = _wall([str(DESIGN), "bound", "deploy/scenarios/paper_a.toml"],
-                                  1 if repeat < 2 else 2)
-            print(f"   wall: best {best:.2f} s, median {med:.2f} s (target < 20 s), exit {rc}")
+            best, med, rc, cpu = _wall([str(DESIGN), "bound", "deploy/scenarios/paper_a.toml"],
+                                       1 if repeat < 2 else 2)
+            print(f"   wall: best {best:.2f} s, median {med:.2f} s (target < 20 s); "
+                  f"CPU {cpu:.2f} s; exit {rc}")
 
         print("\n5. 1,000 followers of 10 plant types")
         toml = Path(td) / "big.toml"
@@ -185,8 +194,9 @@ def main(repeat: int = 3, skip_bound: bool = False) -> int:
               f"{r.followers} followers, {r.plant_types} plant types, {r.lmi_solves} LMI solves "
               f"(sum of solve times {sum(r.solve_seconds.values()):.2f} s), "
               f"all certified: {g.all_certified}")
-        best, med, rc = _wall([str(DESIGN), "gains", str(toml), "-o", str(out)], 1)
-        print(f"   design gains (subprocess): wall {best:.2f} s (target < 15 s), exit {rc}, "
+        best, med, rc, cpu = _wall([str(DESIGN), "gains", str(toml), "-o", str(out)], 1)
+        print(f"   design gains (subprocess): wall {best:.2f} s (target < 15 s), CPU {cpu:.2f} s, "
+              f"exit {rc}, "
               f"file {out.stat().st_size / 1e6:.1f} MB" if out.exists() else
               f"   design gains failed (exit {rc})")
     print(f"\nload average at end: {' '.join(f'{x:.2f}' for x in os.getloadavg())}")
