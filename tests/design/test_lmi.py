@@ -82,7 +82,7 @@ def test_infeasible_raises_with_status():
     A, B = plant_1()
     with pytest.raises(InfeasibleError) as ei:
         solve_lmi(A, B, dataclasses.replace(PAPER, tau_bar=3.0))
-    assert ei.value.status.startswith("infeasible") or ei.value.status
+    assert ei.value.status in ("infeasible", "infeasible_inaccurate", "optimal_inaccurate")
     assert "tau_bar = 3" in str(ei.value)
 
 
