@@ -215,6 +215,9 @@ def scenario(case: str):
     return load_scenario(SCENARIOS / f"paper_{case}.toml")
 
 
+from agentd.summary import DIVERGED  # noqa: E402
+
+
 def agent_stats(res, i: int, spans=((0, 200), (150, 200), (350, 400))) -> dict:
     t = res.agents[i].t
     e = res.tracking[i]
@@ -228,7 +231,7 @@ def agent_stats(res, i: int, spans=((0, 200), (150, 200), (350, 400))) -> dict:
             out[f"max_abs_x{i}1_{a:g}_{b:g}"] = float(np.max(np.abs(e[sel, 0])))
     out["final"] = float(n[-1])
     out["final_vector"] = [float(v) for v in e[-1]]
-    out["finite"] = bool(np.all(np.isfinite(n)))
+    out["finite"] = bool(np.all(n < DIVERGED))  # the summary's divergence threshold
     return out
 
 
@@ -347,19 +350,20 @@ def fig3(ctx: Ctx) -> None:
     ctx.data["fig3"] = rows
 
 
-def sim_margin(scn, gains, cfg, hi: float) -> tuple[dict, int]:
-    """Bisection of tau_u per follower ("converges"; "not growing" where even 0 does not converge)."""
+def sim_margin(scn, gains, cfg, hi: float, lo: float = 0.0,
+               tol: float | None = None) -> tuple[dict, int]:
+    """Bisection of tau_u per follower ("converges"; "not growing" where even ``lo`` does not converge)."""
     from agentd.simulate import ConvergenceCriterion, input_delay_margins, without_disturbances
 
     scn = without_disturbances(scn)
-    tol = 0.05 if hi <= 8 else 0.1
-    m = input_delay_margins(scn, gains, cfg, lo=0.0, hi=hi, tol=tol,
+    tol = tol or (0.05 if hi <= 8 else 0.1)
+    m = input_delay_margins(scn, gains, cfg, lo=lo, hi=hi, tol=tol,
                             crit=ConvergenceCriterion(**CONVERGES))
     runs = m.runs
     out = {str(i): {"criterion": "converges", "lo": m.lo[i], "hi": m.hi[i]} for i in m.lo}
     slow = [i for i in m.lo if math.isnan(m.lo[i])]
     if slow:  # not even tau_u = 0 converges within the horizon: fall back to "does not grow"
-        m2 = input_delay_margins(scn, gains, cfg, lo=0.0, hi=hi, tol=tol,
+        m2 = input_delay_margins(scn, gains, cfg, lo=lo, hi=hi, tol=tol,
                                  crit=ConvergenceCriterion(**NOT_GROWING), agents=slow)
         runs += m2.runs
         for i in slow:
@@ -407,9 +411,12 @@ def sensitivity(ctx: Ctx) -> None:
     ctx.data["rate"] = rows
 
     bis = {}
-    for hz in ((10.0, 25.0, 50.0) if not ctx.quick else (10.0,)):
+    for hz in ((10.0, 50.0) if not ctx.quick else (10.0,)):
         cfg = SimConfig(duration=ctx.bisect.duration, tick_hz=2.0 * hz, publish_hz=hz)
-        bis[f"{hz:g}"], _ = sim_margin(d.scenario, d.gains, cfg, 4.0)
+        if cfg == ctx.bisect and d.margins_sim:
+            bis[f"{hz:g}"] = d.margins_sim  # computed by the margins step with these rates
+        else:  # a narrower bracket around the exact margins (about 2.3 s) saves runs
+            bis[f"{hz:g}"], _ = sim_margin(d.scenario, d.gains, cfg, 2.8, lo=1.8, tol=0.03)
         ctx.log(f"  tau_u margin at {hz:g} Hz: " + ", ".join(f"{i}: {_margin_cell(v)}" for i, v in bis[f"{hz:g}"].items()))
     ctx.data["rate_margin"] = bis
 
@@ -424,8 +431,11 @@ def sensitivity(ctx: Ctx) -> None:
             "reordered_2_4": res.stats["netem"]["obs/2/4"]["reordered"],
             "stale_at_4": res.summary["counters"]["model"]["4"]["stale"],
         }
-        orders[pol]["tau_u_margin"], _ = sim_margin(with_ordering(d.scenario, pol), d.gains,
-                                                    ctx.bisect, 4.0)
+        if pol == "exact" and d.margins_sim:
+            orders[pol]["tau_u_margin"] = d.margins_sim  # the scenario's links are all exact
+        else:
+            orders[pol]["tau_u_margin"], _ = sim_margin(with_ordering(d.scenario, pol), d.gains,
+                                                        ctx.bisect, 4.0)
         ctx.log(f"  {pol}: age of 2's samples at 4 {orders[pol]['age_2_at_4']}, tau_u margin "
                 + ", ".join(f"{i}: {_margin_cell(v)}" for i, v in orders[pol]["tau_u_margin"].items()))
     ctx.data["ordering"] = orders
@@ -541,7 +551,8 @@ def table_bounds(ctx: Ctx) -> str:
 
 def table_timing(ctx: Ctx) -> str:
     t = ctx.timings
-    return (f"Regenerated in {t.get('total', float('nan')):.0f} s wall on a {os.cpu_count()}-core machine "
+    return (f"Regenerated in {t.get('total', float('nan')):.0f} s wall ({t.get('cpu', float('nan')):.0f} s of CPU) "
+            f"on a {os.cpu_count()}-core machine "
             f"(load average {t.get('load_start', float('nan')):.1f} at the start, "
             f"{t.get('load_end', float('nan')):.1f} at the end; shared with other work), "
             f"{'quick mode, ' if ctx.quick else ''}"
@@ -577,6 +588,7 @@ def main(argv: list[str] | None = None) -> int:
              ("bounds", certified_bounds), ("margins", margins), ("sensitivity", sensitivity)]
     chosen = set(a.only or [s for s, _ in steps])
     t_all = time.perf_counter()
+    cpu_all = time.process_time()
     ctx.timings["load_start"] = os.getloadavg()[0]
     for name, fn in steps:
         if name in chosen:
@@ -584,6 +596,7 @@ def main(argv: list[str] | None = None) -> int:
             fn(ctx)
             ctx.timings[f"step_{name}"] = time.perf_counter() - t0
     ctx.timings["total"] = time.perf_counter() - t_all
+    ctx.timings["cpu"] = time.process_time() - cpu_all
     ctx.timings["load_end"] = os.getloadavg()[0]
     data = {"designs": {k: d.row() for k, d in ctx.designs.items()}, **ctx.data,
             "timings": ctx.timings, "quick": ctx.quick}

@@ -110,6 +110,8 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--quick", action="store_true", help="100 s instead of 400 s, fewer sizes")
     ap.add_argument("--json", help="also write the figures to this JSON file")
+    ap.add_argument("--doc", help="replace the bench block of this markdown file (and write "
+                                  "figures/bench_scaling.png beside it)")
     a = ap.parse_args(argv)
     scn = load_scenario(PAPER_A)
     gains = printed_gains(scn)
@@ -118,13 +120,13 @@ def main(argv=None) -> int:
                                  "load_avg_1m": os.getloadavg()[0]}}
 
     cfg = SimConfig(duration=duration)
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     r = simulate(scn, gains, cfg)
-    total = time.perf_counter() - t0
+    total, cpu = time.perf_counter() - t0, time.process_time() - c0
     print(f"paper run: {duration:g} s at 200 Hz ticks / 100 Hz messages: "
-          f"{r.wall_s:.2f} s wall loop, {total:.2f} s with summary "
+          f"{r.wall_s:.2f} s wall loop, {total:.2f} s with summary ({cpu:.2f} s CPU) "
           f"({r.stats['simulation']['agent_steps_per_s']:.0f} agent steps/s; target <= 10 s for 400 s)")
-    res_all["paper_run"] = {"duration": duration, "loop_s": r.wall_s, "total_s": total,
+    res_all["paper_run"] = {"duration": duration, "loop_s": r.wall_s, "total_s": total, "cpu_s": cpu,
                             "agent_steps_per_s": r.stats["simulation"]["agent_steps_per_s"]}
 
     rm = simulate(scn, gains, SimConfig(duration=duration, measure=True))
@@ -149,19 +151,69 @@ def main(argv=None) -> int:
     scaling = []
     for n in sizes:
         s, g = scaled_scenario(n)
+        c0 = time.process_time()
         rr = simulate(s, g, SimConfig(duration=40.0))
+        cpu = time.process_time() - c0
         per = rr.wall_s / 40.0
-        scaling.append({"followers": n, "links": len(s.links), "wall_s": rr.wall_s,
-                        "wall_per_scenario_s": per, "projected_400s": per * 400.0})
-        print(f"  {n:3d} followers, {len(s.links):3d} links: {rr.wall_s:6.2f} s wall "
-              f"({per * 1e3:.1f} ms per scenario second; 400 s would take {per * 400:.0f} s)")
+        scaling.append({"followers": n, "links": len(s.links), "wall_s": rr.wall_s, "cpu_s": cpu,
+                        "wall_per_scenario_s": per, "projected_400s": per * 400.0,
+                        "cpu_us_per_agent_tick": 1e6 * cpu / (rr.stats["simulation"]["ticks"] * (n + 1))})
+        print(f"  {n:3d} followers, {len(s.links):3d} links: {rr.wall_s:6.2f} s wall, {cpu:6.2f} s CPU "
+              f"({per * 1e3:.1f} ms wall per scenario second; 400 s would take {per * 400:.0f} s; "
+              f"{scaling[-1]['cpu_us_per_agent_tick']:.1f} us CPU per agent tick)")
     res_all["scaling"] = scaling
     res_all["machine"]["load_avg_1m_end"] = os.getloadavg()[0]
     print(f"load average (1 min) at start / end: {res_all['machine']['load_avg_1m']:.2f} / "
           f"{res_all['machine']['load_avg_1m_end']:.2f} on {os.cpu_count()} cpus")
     if a.json:
         Path(a.json).write_text(json.dumps(res_all, indent=1) + "\n")
+    if a.doc:
+        write_doc(Path(a.doc), res_all, a.quick)
     return 0
+
+
+def write_doc(path: Path, r: dict, quick: bool) -> None:
+    from agentd.plots import plot_xy
+    from agentd.reproduce import update_doc
+
+    fig = path.parent / "figures" / "bench_scaling.png"
+    sc = r["scaling"]
+    plot_xy([{"x": [s["followers"] for s in sc], "y": [s["wall_per_scenario_s"] * 1e3 for s in sc],
+              "label": "wall ms per scenario second"}], fig, "followers", "wall ms / scenario s",
+            title="Simulation cost against the number of followers (200 Hz ticks, 100 Hz messages)",
+            logx=True, logy=True)
+    p, b, m = r["paper_run"], r["breakdown"], r["machine"]
+    lines = [
+        "Command: `python bench/bench_simulate.py" + (" --quick" if quick else "") + " --doc docs/simulation.md`"
+        f" (Python {m['python']}, {m['cpus']} cores shared with other work: load average "
+        f"{m['load_avg_1m']:.1f} at the start, {m['load_avg_1m_end']:.1f} at the end, so these are "
+        "figures under load).",
+        "",
+        f"- The paper's {p['duration']:g} s run at the daemon's default rates (200 Hz ticks, 100 Hz "
+        f"messages, time scale 1): **{p['loop_s']:.1f} s** wall for the loop, {p['total_s']:.1f} s with "
+        f"the summary ({p['cpu_s']:.1f} s CPU; {p['agent_steps_per_s']:.0f} agent steps per second; "
+        "target 10 s).",
+        f"- Where the time goes (a second run with the parts timed): the model's `step` "
+        f"{b['model_s']:.1f} s ({100 * b['model_s'] / b['wall_s']:.0f} %), netem's scheduler "
+        f"{b['scheduler_s']:.1f} s ({100 * b['scheduler_s'] / b['wall_s']:.0f} %), the driver "
+        f"{b['driver_s']:.1f} s.",
+        "- The model's hot path, median microseconds per `step` (publish tick / quiet tick): "
+        + "; ".join(f"agent {k} ({v['in_links']} in-links) {v['publish_tick_us']:.1f} / "
+                    f"{v['quiet_tick_us']:.1f}" for k, v in r["hot_path_us"].items()) + ".",
+        "",
+        "| followers | links | wall for 40 s (s) | CPU for 40 s (s) | wall ms per scenario second "
+        "| 400 s would take (s) | CPU us per agent tick |",
+        "|---|---|---|---|---|---|---|",
+    ]
+    for s in sc:
+        lines.append(f"| {s['followers']} | {s['links']} | {s['wall_s']:.2f} | {s['cpu_s']:.2f} | "
+                     f"{s['wall_per_scenario_s'] * 1e3:.1f} | {s['projected_400s']:.0f} | "
+                     f"{s['cpu_us_per_agent_tick']:.1f} |")
+    lines += ["", "In principle the cost is linear in the number of agents and links (each agent "
+              "steps once per tick, each message costs one heap push and pop); the last column "
+              "(CPU per agent and tick) shows how far the measurement departs from that on this "
+              "shared machine.", "", "![scaling](figures/bench_scaling.png)"]
+    update_doc(path, {"bench": "\n".join(lines)})
 
 
 if __name__ == "__main__":
