@@ -453,6 +453,7 @@ class DelayProxy:
         sched = self.sched
         fixed = self.spin_ns is not None
         spin = self.spin_ns if fixed else MAX_SPIN_NS
+        yield_gil = time.sleep
         late = [0] * 64  # recent oversleeps (ns), for the adaptive spin window
         k = 0
         while not self._stop.is_set():
@@ -476,7 +477,7 @@ class DelayProxy:
                     self.spin_now_ns = spin
                 continue  # re-read: an earlier message may have arrived
             while wall() < target_wall:
-                pass
+                yield_gil(0)  # spin, but let Zenoh's callbacks take the GIL meanwhile
             with self._lock:
                 due = sched.due(max(clock.now_ns(), nxt))
             try:
