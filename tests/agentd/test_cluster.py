@@ -24,6 +24,7 @@ from __future__ import annotations
 
 import json
 import os
+import shutil
 import subprocess
 import sys
 import time
@@ -39,16 +40,20 @@ from design.scenario import load_scenario
 BIN = Path(sys.executable).parent
 SCALE = 20.0
 DURATION = 200.0
+# At time scale 20 a wall-clock millisecond is 20 ms of scenario time: agents and netem run
+# under SCHED_FIFO (where permitted; otherwise they say so and run normally) so that a
+# loaded host does not turn into delay errors.
+RT = ["--rt-priority", "10"]
 
 
 def _start_delay() -> float:
     """Wall seconds from launching netem to the epoch: one process importing numpy,
-    scipy and zenoh and opening its session while the others wait; measured here, times 3
-    (at least 2 s)."""
+    scipy and zenoh, opening its session and subscribing while the others wait; the
+    import is measured here, times 5 (at least 4 s)."""
     t0 = time.perf_counter()
     subprocess.run([sys.executable, "-c", "import netem.proxy, netem.cli, zenoh"], check=True,
                    env=dict(os.environ, OPENBLAS_NUM_THREADS="1"))
-    return max(2.0, 3.0 * (time.perf_counter() - t0))
+    return max(4.0, 5.0 * (time.perf_counter() - t0))
 
 
 def _port() -> int:
@@ -85,7 +90,8 @@ def cluster(tmp_path_factory):
     procs = {}
     files = []
     try:
-        p, f = _start([str(BIN / "agentd"), "router", "--listen", ep], tmp / "router.log")
+        chrt = ["chrt", "-f", RT[1]] if shutil.which("chrt") and os.geteuid() == 0 else []
+        p, f = _start([*chrt, str(BIN / "agentd"), "router", "--listen", ep], tmp / "router.log")
         procs["router"] = p
         files.append(f)
         assert _wait_line(tmp / "router.log", "listening", 20, p), (tmp / "router.log").read_text()
@@ -101,7 +107,8 @@ def cluster(tmp_path_factory):
         files.append(f)
         for i in (0, *scn.ids):
             p, f = _start([str(BIN / "agentd"), "run", str(PAPER_A), "--agent", str(i),
-                           "--gains", str(gains), *common, "--stats", str(tmp / f"stats{i}.json")],
+                           "--gains", str(gains), *common, "--stats", str(tmp / f"stats{i}.json"),
+                           *RT],
                           tmp / f"agent{i}.log")
             procs[f"agent{i}"] = p
             files.append(f)
@@ -110,8 +117,8 @@ def cluster(tmp_path_factory):
                 (tmp / f"{name}.log").read_text()
         epoch = time.time_ns() + int(_start_delay() * 1e9)
         # netem runs until SIGTERM (its --duration is wall seconds)
-        p, f = _start([str(BIN / "netem"), "run", str(PAPER_A), *net, "--epoch-ns", str(epoch)],
-                      tmp / "netem.log")
+        p, f = _start([str(BIN / "netem"), "run", str(PAPER_A), *net, "--epoch-ns", str(epoch),
+                       *RT], tmp / "netem.log")
         procs["netem"] = p
         files.append(f)
         tmp_epoch = tmp / "epoch.tmp"
@@ -167,6 +174,17 @@ def test_agents_kept_time_and_nothing_was_rejected(cluster):
             # every in-link delivered most of what was sent after its first delay
             for name, c in links.items():
                 assert c["accepted"] > 0.8 * (DURATION - 12.0) / (SCALE / 100.0), (name, c)
+
+
+def test_netem_forwarded_everything_from_the_start(cluster):
+    s = json.loads((cluster["dir"] / "summary.json").read_text())
+    (snap,) = s["counters"]["netem"]["shards"].values()
+    t = min(snap["t"], DURATION)
+    period = SCALE / 100.0                           # publication period, scenario s
+    for name, ln in snap["links"].items():
+        # netem subscribed before the epoch: nothing published was missed, none rejected
+        assert ln["in"] >= 0.99 * t / period - 2, (name, t, ln["in"])
+        assert ln["malformed"] == 0 and ln["dropped_overflow"] == 0, (name, ln)
 
 
 def test_tracking_error_settles(cluster):
