@@ -176,6 +176,18 @@ def wait_for_epoch(path: str, stop: threading.Event, poll: float = 0.02) -> int 
     return None
 
 
+def open_bus(connect: Sequence[str], mode: str = "client", listen: Sequence[str] = ()):
+    """A :class:`netem.bus.ZenohBus`; an unreachable router is one line (ConfigError)."""
+    from netem.bus import ZenohBus
+
+    try:
+        return ZenohBus(connect=connect, mode=mode, listen=listen)
+    except Exception as e:                 # zenoh.ZError: nothing listens there, bad endpoint
+        msg = str(e).split(" at /", 1)[0].strip()
+        raise ConfigError(f"--connect: cannot open a Zenoh {mode} session with "
+                          f"{', '.join(connect) or 'no endpoint'} ({msg})") from None
+
+
 def set_realtime(priority: int) -> str | None:
     """SCHED_FIFO for the calling thread; returns an error text instead of raising."""
     try:
@@ -505,7 +517,6 @@ def main(cfg: RunConfig, out=sys.stdout) -> int:
     scn, model, dt = load_agent(cfg)
     # Zenoh's callback threads must not hold the loop off for CPython's default 5 ms.
     sys.setswitchinterval(SWITCH_INTERVAL)
-    from netem.bus import ZenohBus
 
     if cfg.rt_priority:
         # Before the session opens: Zenoh's threads inherit the policy, so a thread
@@ -529,7 +540,7 @@ def main(cfg: RunConfig, out=sys.stdout) -> int:
             rec = rrlog.open_recording(cfg.recording_id or cfg.run_id, cfg.rerun_url,
                                        cfg.rerun_save)
             logger = rrlog.BackgroundLogger(rec)
-        with ZenohBus(connect=cfg.connect, mode=cfg.mode, listen=cfg.listen) as bus:
+        with open_bus(cfg.connect, cfg.mode, cfg.listen) as bus:
             epoch = cfg.epoch_ns
             if epoch is None:
                 print(f"agent {cfg.agent}: ready, waiting for the epoch in {cfg.epoch_file}",

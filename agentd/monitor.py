@@ -316,10 +316,10 @@ def main(cfg: MonitorConfig, out=sys.stdout) -> int:
         stop.set()
 
     old = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
-    from netem.bus import ZenohBus
+    from agentd.daemon import open_bus
 
     try:
-        with ZenohBus(connect=cfg.connect, mode=cfg.mode, listen=cfg.listen) as bus:
+        with open_bus(cfg.connect, cfg.mode, cfg.listen) as bus:
             epoch = cfg.epoch_ns
             if epoch is None:
                 from agentd.daemon import wait_for_epoch

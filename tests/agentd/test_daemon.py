@@ -292,6 +292,7 @@ def test_gains_refusals_exit_2(tmp_path, name, mutate, msg):
     (["--agent", "0", "--run-id", "a/b"], "--run-id: must be a non-empty key chunk"),
     (["--agent", "0", "--epoch-file", "/tmp/x"], "--epoch-ns, --epoch-file: give exactly one"),
     (["--agent", "0", "--rt-priority", "120"], "--rt-priority: must be 0 (off) .. 99"),
+    (["--agent", "0"], "--connect: cannot open a Zenoh client session with tcp/127.0.0.1:1"),
 ])
 def test_refusals_exit_2_with_one_line(args, msg):
     base = {"--run-id": "x", "--epoch-ns": str(time.time_ns())}
