@@ -61,7 +61,7 @@ from netem.clock import ScenarioClock
 from netem.errors import ConfigError, WireError
 from netem.links import LinkSpec
 from netem.profiles import parse_profile
-from netem.scheduler import Scheduler
+from netem.scheduler import Scheduler, finish_stats
 
 __all__ = ["DelayProxy", "RerunSink", "SPIN_NS", "SWITCH_INTERVAL"]
 
@@ -514,10 +514,11 @@ class DelayProxy:
     # ------------------------------------------------------------------ stats
 
     def snapshot(self) -> dict:
-        with self._lock:
-            links = self.sched.stats()
+        with self._lock:  # copies only: the percentiles' sorting happens outside the lock
+            raw = self.sched.stats_snapshot()
             rejected = {k: v for k, v in self.rejects.rejected.items() if v}
             accepted = self.rejects.accepted
+        links = finish_stats(raw)
         return {
             "shard": self.shard_name,
             "t": self.clock.now(),

@@ -73,7 +73,7 @@ from netem.impair import Impairment
 from netem.links import DEFAULT_RATE_HZ, LinkSpec
 from netem.profiles import Profile
 
-__all__ = ["Scheduler", "Release", "LinkState", "ErrorStats"]
+__all__ = ["Scheduler", "Release", "LinkState", "ErrorStats", "finish_stats"]
 
 
 class Release(NamedTuple):
@@ -129,6 +129,14 @@ class ErrorStats:
         k = min(len(s) - 1, max(0, int(math.ceil(q / 100.0 * len(s))) - 1))
         return float(s[k])
 
+    def copy(self) -> "ErrorStats":
+        """A snapshot (the ring is copied, which is cheap; sorting it is not)."""
+        c = ErrorStats(self.window)
+        c.count, c.total, c.min, c.max = self.count, self.total, self.min, self.max
+        c._ring = list(self._ring)
+        c._i = self._i
+        return c
+
     def as_dict(self) -> dict:
         n = self.count
         return {
@@ -181,6 +189,17 @@ class LinkState:
             "queue_limit": self.limit,
             "error": self.error.as_dict(),
         }
+
+    def snapshot(self) -> tuple[dict, "ErrorStats"]:
+        """Counters now and a copy of the error stats (whose percentiles cost a sort)."""
+        counters = {
+            "in": self.n_in, "out": self.n_out, "dropped_loss": self.dropped_loss,
+            "dropped_overflow": self.dropped_overflow, "malformed": self.malformed,
+            "malformed_by_reason": dict(self.malformed_by_reason),
+            "duplicated": self.duplicated, "reordered": self.reordered, "held": self.held,
+            "queue_limit": self.limit,
+        }
+        return counters, self.error.copy()
 
 
 class Scheduler:
@@ -335,9 +354,23 @@ class Scheduler:
     def stats(self) -> dict[str, dict]:
         return {n: s.as_dict() for n, s in self._links.items()}
 
+    def stats_snapshot(self) -> dict[str, tuple[dict, ErrorStats]]:
+        """Cheap copies for :func:`finish_stats`: take them under a lock, finish outside it."""
+        return {n: s.snapshot() for n, s in self._links.items()}
+
     def totals(self) -> dict[str, int]:
         keys = ("n_in", "n_out", "dropped_loss", "dropped_overflow", "malformed", "duplicated",
                 "reordered", "held")
         names = ("in", "out", "dropped_loss", "dropped_overflow", "malformed", "duplicated",
                  "reordered", "held")
         return {nm: sum(getattr(s, k) for s in self._links.values()) for k, nm in zip(keys, names)}
+
+
+def finish_stats(snap: dict[str, tuple[dict, ErrorStats]]) -> dict[str, dict]:
+    """Turn :meth:`Scheduler.stats_snapshot` into the same dicts as :meth:`Scheduler.stats`."""
+    out = {}
+    for name, (counters, err) in snap.items():
+        d = dict(counters)
+        d["error"] = err.as_dict()
+        out[name] = d
+    return out

@@ -295,3 +295,17 @@ def test_paper_run_in_virtual_time():
     assert overtaking == {"obs/2/4", "obs/2/3", "obs/3/2"}
     assert max(d["queue_limit"] for d in st.values()) == 2200
     assert all(d["dropped_overflow"] == 0 for d in st.values())
+
+
+def test_stats_snapshot_matches_stats():
+    from netem.scheduler import finish_stats
+
+    s = Scheduler([link({"kind": "constant", "value": 0.0})])
+    for k in range(100):
+        s.offer("obs/2/4", k, k, k)
+        s.note_release("obs/2/4", k, k + 1000 * (k % 7))
+    s.count_malformed("obs/2/4", "bad_time")
+    snap = s.stats_snapshot()
+    assert finish_stats(snap) == s.stats()
+    s.note_release("obs/2/4", 0, 99_999)          # later changes do not leak into the copy
+    assert finish_stats(snap)["obs/2/4"]["error"]["max_ns"] == 6000
