@@ -11,9 +11,11 @@ Figures:
 2. end-to-end release error (receiver time minus target) at 5,000 msg/s over
    real Zenoh, one proxy process (targets p50 <= 0.3 ms, p99 <= 1 ms);
 3. the throughput ceiling of one proxy process, and of two shards: the highest
-   rate of the ladder at which p99 <= 1 ms with no loss;
+   rate of the ladder at which p99 <= 1 ms with no loss, and the highest rate
+   the proxy keeps up with (no loss, >= 97% throughput, p50 < 20 ms); the
+   proxy's CPU time per message is printed with each run;
 4. added latency at zero delay: the proxy with ``constant:0`` against a direct
-   Zenoh pub/sub in the same run (both pass through the same router);
+   Zenoh pub/sub (both through the same router), alternating runs, medians;
 5. peak memory (VmHWM) of a proxy holding 11 s of traffic at the ceiling rate.
 
 Every Zenoh figure comes from :func:`netem.stress.run_stress`, i.e. the same
@@ -62,26 +64,43 @@ def bench_scheduler(repeat: int = 3) -> None:
 
 
 def line(tag: str, r) -> None:
+    cpu = (f", proxy CPU {r.cpu_us_per_msg:.0f} us/msg" if r.cpu_us_per_msg == r.cpu_us_per_msg
+           else "")
     print(f"[{tag}] rate {r.rate:g} msg/s, {r.links} links, shards {r.shards}: "
           f"received {r.received}/{r.sent} (lost {r.lost}), throughput {r.throughput:.0f} msg/s, "
-          f"error p50 {r.p50_ms:.3f} ms, p99 {r.p99_ms:.3f} ms, max {r.max_ms:.3f} ms"
+          f"error p50 {r.p50_ms:.3f} ms, p99 {r.p99_ms:.3f} ms, max {r.max_ms:.3f} ms{cpu}"
           + (f", peak RSS {max(r.rss_peak_kb) / 1024:.1f} MiB" if r.rss_peak_kb else "")
           + f"; load {r.load[0]:.2f}", flush=True)
 
 
-def ceiling(shards: int, ladder: list[float], duration: float, links: int) -> float:
-    best = 0.0
+def keeps_up(r) -> bool:
+    """The proxy forwards everything at the offered rate without a growing backlog."""
+    return r.lost == 0 and r.throughput >= 0.97 * r.rate and r.p50_ms < 20.0
+
+
+def ceiling(shards: int, ladder: list[float], duration: float, links: int) -> tuple[float, float]:
+    """Highest rate with p99 <= 1 ms, and highest rate the proxy keeps up with."""
+    best_p99 = best_cap = 0.0
     for rate in ladder:
         r = run_stress(links=links, rate=rate, duration=duration, shards=shards,
                        profile="sin:0.05,0.02,3")
         line(f"ceiling/{shards}", r)
         if r.ok(1.0):
-            best = rate
+            best_p99 = rate
+        if keeps_up(r):
+            best_cap = rate
         else:
             break
-    print(f"[ceiling/{shards}] highest rate with p99 <= 1 ms and no loss: "
-          f"{best:g} msg/s ({shards} proxy process{'es' if shards > 1 else ''})", flush=True)
-    return best
+    n = f"{shards} proxy process{'es' if shards > 1 else ''}"
+    print(f"[ceiling/{shards}] {n}: highest rate with p99 <= 1 ms and no loss: {best_p99:g} "
+          f"msg/s; highest rate kept up with (no loss, >= 97% throughput, p50 < 20 ms): "
+          f"{best_cap:g} msg/s", flush=True)
+    return best_p99, best_cap
+
+
+def median(xs: list[float]) -> float:
+    xs = sorted(xs)
+    return xs[len(xs) // 2]
 
 
 def main() -> int:
@@ -90,8 +109,10 @@ def main() -> int:
     ap.add_argument("--skip-ceiling", action="store_true")
     ap.add_argument("--duration", type=float, default=10.0, help="seconds per stress run")
     ap.add_argument("--links", type=int, default=10)
-    ap.add_argument("--ladder", default="2000,5000,8000,12000,16000,20000,25000,30000",
-                    help="rates tried for the ceiling (msg/s)")
+    ap.add_argument("--pairs", type=int, default=3,
+                    help="alternating direct / netem runs for the zero-delay ratio")
+    ap.add_argument("--ladder", default="2000,5000,8000,11000,14000,17000,20000",
+                    help="rates tried for the ceilings (msg/s)")
     args = ap.parse_args()
     print(f"# bench_netem on {os.cpu_count()} cores, load average at start "
           f"{' '.join(f'{v:.2f}' for v in os.getloadavg())}", flush=True)
@@ -104,26 +125,31 @@ def main() -> int:
     print(f"[5k] targets p50 <= 0.3 ms: {'met' if r.p50_ms <= 0.3 else 'MISSED'}, "
           f"p99 <= 1 ms: {'met' if r.p99_ms <= 1.0 else 'MISSED'}", flush=True)
 
-    d = run_stress(links=args.links, rate=1000.0, duration=args.duration, direct=True)
-    line("zero/direct", d)
-    z = run_stress(links=args.links, rate=1000.0, duration=args.duration, profile="constant:0")
-    line("zero/netem", z)
-    print(f"[zero] latency at zero delay, netem / direct Zenoh: p50 {z.p50_ms / d.p50_ms:.2f}x "
-          f"({z.p50_ms:.3f} / {d.p50_ms:.3f} ms), p99 {z.p99_ms / d.p99_ms:.2f}x "
-          f"({z.p99_ms:.3f} / {d.p99_ms:.3f} ms)", flush=True)
+    dp50, dp99, zp50, zp99 = [], [], [], []
+    for _ in range(args.pairs):  # alternate, so both see the same (changing) load
+        d = run_stress(links=args.links, rate=1000.0, duration=args.duration, direct=True)
+        line("zero/direct", d)
+        z = run_stress(links=args.links, rate=1000.0, duration=args.duration,
+                       profile="constant:0")
+        line("zero/netem", z)
+        dp50.append(d.p50_ms), dp99.append(d.p99_ms), zp50.append(z.p50_ms), zp99.append(z.p99_ms)
+    print(f"[zero] latency at zero delay (median of {args.pairs} alternating runs), netem / "
+          f"direct Zenoh pub/sub: p50 {median(zp50) / median(dp50):.2f}x "
+          f"({median(zp50):.3f} / {median(dp50):.3f} ms), p99 {median(zp99) / median(dp99):.2f}x "
+          f"({median(zp99):.3f} / {median(dp99):.3f} ms)", flush=True)
 
-    ceil1 = ceil2 = 0.0
+    cap1 = 0.0
     if not args.skip_ceiling:
         ladder = [float(v) for v in args.ladder.split(",")]
-        ceil1 = ceiling(1, ladder, args.duration, args.links)
-        ceil2 = ceiling(2, ladder, args.duration, args.links)
-    rate = ceil1 or 5000.0
+        _, cap1 = ceiling(1, ladder, args.duration, args.links)
+        ceiling(2, ladder, args.duration, args.links)
+    rate = cap1 or 5000.0
     m = run_stress(links=args.links, rate=rate, duration=max(args.duration, 15.0),
                    profile="constant:11")
     line("memory", m)
     held = rate * 11.0
-    print(f"[memory] 11 s delays at {rate:g} msg/s (about {held:.0f} messages held): peak RSS "
-          f"{max(m.rss_peak_kb) / 1024:.1f} MiB", flush=True)
+    print(f"[memory] 11 s delays at {rate:g} msg/s (about {held:.0f} messages held at the peak): "
+          f"peak RSS {max(m.rss_peak_kb) / 1024:.1f} MiB", flush=True)
     return 0
 
 
