@@ -83,31 +83,29 @@ def blueprint(scenario: "Scenario"):
     ids = agent_ids(scenario)
     fids = scenario.ids
     q = scenario.leader.C.shape[0]
+    # From scenario time 0 to the time cursor: the whole run so far, not what a
+    # process logged while waiting for the epoch (negative times).
+    since_start = rrb.VisibleTimeRange(TIMELINE, start=rrb.TimeRangeBoundary.absolute(seconds=0.0),
+                                       end=rrb.TimeRangeBoundary.cursor_relative(seconds=0.0))
 
-    outputs = [
-        rrb.TimeSeriesView(
-            name=f"output y[{k}]: leader (0) and followers",
-            origin="/",
-            contents=[f"agent/{i}/output/{k}" for i in ids],
-        )
-        for k in range(q)
-    ]
+    def plot(name: str, contents) -> "rrb.TimeSeriesView":
+        return rrb.TimeSeriesView(name=name, origin="/", contents=contents,
+                                  time_ranges=since_start)
+
+    outputs = [plot(f"output y[{k}]: leader (0) and followers",
+                    [f"agent/{i}/output/{k}" for i in ids]) for k in range(q)]
     norms = rrb.Horizontal(
-        rrb.TimeSeriesView(name="tracking error |y_i - y_0|", origin="/",
-                           contents="monitor/tracking_norm/**"),
-        rrb.TimeSeriesView(name="observer error |xi_i - x_0|", origin="/",
-                           contents="monitor/observer_error/**"),
+        plot("tracking error |y_i - y_0|", "monitor/tracking_norm/**"),
+        plot("observer error |xi_i - x_0|", "monitor/observer_error/**"),
     )
     consensus = rrb.Vertical(rrb.Horizontal(*outputs), norms, row_shares=[3, 2],
                              name="Consensus")
 
     err_views = [
-        rrb.TimeSeriesView(name=f"agent {i}: tracking error y_i - y_0", origin="/",
-                           contents=f"monitor/tracking_error/{i}/**")
+        plot(f"agent {i}: tracking error y_i - y_0", f"monitor/tracking_error/{i}/**")
         for i in fids
     ] + [
-        rrb.TimeSeriesView(name=f"agent {i}: observer error |xi_i - x_0|", origin="/",
-                           contents=f"monitor/observer_error/{i}")
+        plot(f"agent {i}: observer error |xi_i - x_0|", f"monitor/observer_error/{i}")
         for i in fids
     ]
     errors = rrb.Grid(*err_views, grid_columns=max(1, len(fids)), name="Errors")
@@ -116,33 +114,25 @@ def blueprint(scenario: "Scenario"):
     counter_views = []
     for lk in scenario.links:
         ent = link_entity(lk.kind, lk.src, lk.dst)
-        delay_views.append(rrb.TimeSeriesView(
-            name=f"{lk.kind} {lk.src}->{lk.dst}: target vs measured delay",
-            origin="/",
-            contents=[f"{ent}/target_delay", f"{ent}/achieved_delay",
-                      f"agent/{lk.dst}/link_age/{'act' if lk.kind == 'act' else lk.src}"],
-        ))
-        counter_views.append(rrb.TimeSeriesView(
-            name=f"{lk.kind} {lk.src}->{lk.dst}: netem counters",
-            origin="/",
-            contents=[f"+ {ent}/**", f"- {ent}/target_delay", f"- {ent}/achieved_delay"],
-        ))
+        delay_views.append(plot(
+            f"{lk.kind} {lk.src}->{lk.dst}: target vs measured delay",
+            [f"{ent}/target_delay", f"{ent}/achieved_delay",
+             f"agent/{lk.dst}/link_age/{'act' if lk.kind == 'act' else lk.src}"]))
+        counter_views.append(plot(
+            f"{lk.kind} {lk.src}->{lk.dst}: netem counters",
+            [f"+ {ent}/**", f"- {ent}/target_delay", f"- {ent}/achieved_delay"]))
     cols = 4 if len(delay_views) > 6 else 3
     delays = rrb.Grid(*delay_views, grid_columns=cols, name="Delays")
-    lateness = rrb.TimeSeriesView(
-        name="tick lateness (ms, wall clock)", origin="/",
-        contents=[f"agent/{i}/tick_lateness_ms" for i in ids],
-    )
+    lateness = plot("tick lateness (ms, wall clock)",
+                    [f"agent/{i}/tick_lateness_ms" for i in ids])
     network = rrb.Vertical(rrb.Grid(*counter_views, grid_columns=cols), lateness,
                            row_shares=[3, 1], name="Network")
 
     agent_views = []
     for i in fids:
-        agent_views.append(rrb.TimeSeriesView(
-            name=f"agent {i}: input u_i (computed) and applied (delayed)", origin="/",
-            contents=[f"agent/{i}/input/**", f"agent/{i}/applied_input/**"]))
-        agent_views.append(rrb.TimeSeriesView(name=f"agent {i}: state x_i", origin="/",
-                                              contents=f"agent/{i}/state/**"))
+        agent_views.append(plot(f"agent {i}: input u_i (computed) and applied (delayed)",
+                                [f"agent/{i}/input/**", f"agent/{i}/applied_input/**"]))
+        agent_views.append(plot(f"agent {i}: state x_i", f"agent/{i}/state/**"))
     agents = rrb.Grid(*agent_views, grid_columns=2, name="Agents")
     run = rrb.TextDocumentView(origin="run/info", name="Run")
 
@@ -150,7 +140,7 @@ def blueprint(scenario: "Scenario"):
         rrb.Tabs(consensus, errors, delays, network, agents, run, active_tab=0),
         rrb.BlueprintPanel(state="collapsed"),
         rrb.SelectionPanel(state="collapsed"),
-        rrb.TimePanel(state="collapsed"),
+        rrb.TimePanel(state="collapsed", timeline=TIMELINE),
         auto_views=False,
     )
 

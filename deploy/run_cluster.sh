@@ -364,12 +364,12 @@ if [ "$start_delay" = auto ]; then
   cores=$(getconf _NPROCESSORS_ONLN 2>/dev/null || echo 1)
   # The sink's start-up (imports of numpy and rerun; the loaded host's speed)
   # measures what each of the others needs (they import more: scipy, zenoh);
-  # they start together on $cores cores.  Twice the estimate, because a
-  # process that starts late runs its model open loop until it catches up.
+  # they start together on $cores cores.  A margin on top, because a process
+  # that starts late runs its model open loop until it catches up.
   # Without a sink here, 2 s each.
   wants viewer || viewer_start_s=2
   start_delay=$(awk -v n="$n_later" -v c="$cores" -v v="$viewer_start_s" \
-    'BEGIN { d = 4 + 3 * v * n / c; if (d < 6) d = 6; if (d > 180) d = 180; printf "%.1f", d }')
+    'BEGIN { d = 4 + 2 * v * n / c; if (d < 6) d = 6; if (d > 120) d = 120; printf "%.1f", d }')
 fi
 epoch_ns="${opt_epoch_ns:-$(($(now_ns) + $(awk -v d="$start_delay" 'BEGIN { printf "%.0f", d * 1e9 }')))}"
 common=(--run-id "$run_id" --epoch-ns "$epoch_ns" --time-scale "$time_scale" --connect "$connect_ep")

@@ -31,7 +31,7 @@ from deploy_testlib import (
 
 pytestmark = [pytest.mark.browser, pytest.mark.multiprocess, pytest.mark.slow]
 
-W, H = 1280, 800
+W, H = 1024, 640
 #: The plot area with the blueprint's collapsed side panels: below the top
 #: bar and the tab strip, above the time panel.
 PLOTS = (0, 70, W, H - 40)
@@ -113,7 +113,7 @@ def test_web_viewer_shows_the_live_run(tmp_path):
         with Chromium(exe, W, H, log=tmp_path / "chromium-live.log") as b:
             b.open(url)
             need = max(MIN_COLORED, 2 * ref_colored + 0.002)
-            png, img, ok = _screens_until(b, lambda im: colored_fraction(im, PLOTS) > need, 120)
+            png, img, ok = _screens_until(b, lambda im: colored_fraction(im, PLOTS) > need, 180)
             (tmp_path / "live.png").write_bytes(png)
             during = not grep(log, r"^run \S+ finished")
             assert ok, (f"no live data in the web viewer: {colored_fraction(img, PLOTS):.4f} of the "

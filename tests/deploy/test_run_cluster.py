@@ -99,8 +99,10 @@ def _start_and_wait_running(tmp_path, slot: int):
     run_dir = tmp_path / "run"
     rp, gp, wp = ports(slot)
     log = tmp_path / "run_cluster.out"
+    # a late start does not matter here: a short start delay saves time
     p = start_cluster(["--time-scale", "20", "--duration", "400", "--viewer", "none",
-                       "--no-compare", "--run-dir", str(run_dir), "--router-port", str(rp),
+                       "--no-compare", "--start-delay", "4", "--run-dir", str(run_dir),
+                       "--router-port", str(rp),
                        "--grpc-port", str(gp), "--web-port", str(wp)], log)
     roles = ["agent0", *(f"agent{i}" for i in _followers())]
     try:
