@@ -441,8 +441,9 @@ def _finish(scenario, cfg, traces, sched, rejects, link_rec, states, agents, wal
     model = {}
     for a, s in zip(agents, states):
         if a.id:
+            pred = getattr(a, "_predict", None)  # the model's prediction cache, if it has one
             model[str(a.id)] = {"stale": dict(s.stale), "unexpected": s.unexpected,
-                                "off_grid_predictions": a._predict.off_grid}
+                                "off_grid_predictions": getattr(pred, "off_grid", None)}
     sb.set_counters("model", model)
     ticks = cfg.ticks
     sim = {"ticks": ticks, "agents": len(agents), "dt": cfg.dt, "publish_every": cfg.publish_every,
