@@ -53,6 +53,8 @@ from netem.errors import ConfigError, WireError
 
 __all__ = ["RunConfig", "AgentRuntime", "load_agent", "main", "percentiles_ms"]
 
+#: Telemetry carries the running counters (``ctr_*``) every this many publications.
+COUNTER_EVERY = 100
 #: GIL switch interval while the daemon runs (seconds; CPython's default is 0.005).
 SWITCH_INTERVAL = 0.0005
 
@@ -282,6 +284,7 @@ class AgentRuntime:
         self.log_submits = 0
         self.publish_errors = 0
         self.held_back = 0          # message-ticks held for a later tick (arrived after t_k)
+        self._publications = 0
         self.stop_requested = threading.Event()
         self._subs: list = []
         self.started_wall_ns = 0
@@ -389,6 +392,22 @@ class AgentRuntime:
             self.k += 1
             self.catch_up_ticks += 1
 
+    def counter_aux(self, lateness_ns: int | None) -> dict:
+        """Running counters carried in telemetry (``ctr_*``, 1-vectors) for the monitor."""
+        with self._lock:
+            acc = sum(c.accepted for c in self.counters.values())
+            rej = sum(c.total_rejected for c in self.counters.values())
+        st = self.state
+        return {
+            "ctr_ticks": np.array([float(self.k)]),
+            "ctr_overruns": np.array([float(self.overruns)]),
+            "ctr_accepted": np.array([float(acc)]),
+            "ctr_rejected": np.array([float(rej)]),
+            "ctr_stale": np.array([float(sum(st.stale.values()))]),
+            "ctr_held_back": np.array([float(self.held_back)]),
+            "ctr_lateness_ms": np.array([0.0 if lateness_ns is None else lateness_ns / 1e6]),
+        }
+
     def tick(self, k: int, lateness_ns: int | None = None) -> None:
         """Step the model at tick ``k`` with the inbox, publish, log."""
         t = k * self.dt
@@ -396,6 +415,10 @@ class AgentRuntime:
         inbox = self.take_inbox(t_ns)
         self.state, out = self.model.step(t, self.state, inbox)
         if out:
+            self._publications += 1
+            if self._publications % COUNTER_EVERY == 1 or COUNTER_EVERY == 1:
+                out = [ob._replace(aux={**ob.aux, **self.counter_aux(lateness_ns)})
+                       if ob.kind == "tel" else ob for ob in out]
             self.publish(t_ns, out)
             if self.logger is not None:
                 c0 = time.perf_counter_ns()

@@ -151,6 +151,7 @@ class Monitor:
         self.other = wire.RejectCounter()          # payloads on tel keys of unknown agents
         self.gaps = {i: 0 for i in self.ids}
         self.unusable = {i: 0 for i in self.ids}    # valid envelopes without y/xi of the right size
+        self.agent_counters: dict[int, dict] = {}   # latest ctr_* an agent reported
         self._last_seq: dict[int, int] = {}
         self.netem: dict[str, dict] = {}
         self.netem_bad = 0
@@ -233,6 +234,9 @@ class Monitor:
             t = env.t
             aux = env.aux
             if i == 0:
+                ctr = {k[4:]: v[0] for k, v in aux.items() if k.startswith("ctr_") and v}
+                if ctr:
+                    self.agent_counters[0] = {"t": t, **ctr}
                 self.sb.add_leader(t, env.x)
                 if self.rec is not None and "y" in aux:
                     self._batch.add_vector("monitor/leader_output", t, aux["y"])
@@ -240,6 +244,9 @@ class Monitor:
             if (len(aux.get("y", ())) != self._q0 or len(aux.get("xi", ())) != self._n0):
                 self.unusable[i] += 1
                 continue
+            ctr = {k[4:]: v[0] for k, v in aux.items() if k.startswith("ctr_") and v}
+            if ctr:
+                self.agent_counters[i] = {"t": t, **ctr}
             ages = {}
             for k, v in aux.items():
                 if k.startswith("age_") and v:
@@ -287,6 +294,7 @@ class Monitor:
             "netem": {"shards": netem, "undecodable": self.netem_bad},
             "delay_excess": {name: ex.as_dict() for name, ex in sorted(self.excess.items())},
             "alive": alive,
+            "agents": {str(i): dict(c) for i, c in sorted(self.agent_counters.items())},
         }
 
     def result(self) -> dict:

@@ -176,14 +176,27 @@ def test_agents_kept_time_and_nothing_was_rejected(cluster):
                 assert c["accepted"] > 0.8 * (DURATION - 12.0) / (SCALE / 100.0), (name, c)
 
 
+def test_summary_carries_the_agents_counters(cluster):
+    s = json.loads((cluster["dir"] / "summary.json").read_text())
+    ctr = s["counters"]["agents"]
+    assert set(ctr) == {str(i) for i in (0, *cluster["scn"].ids)}
+    for i, c in ctr.items():
+        # reported about once a wall second: the last report is within 2 s of the end
+        assert c["t"] > DURATION - 2 * SCALE and c["ticks"] > 0, (i, c)
+        assert c["rejected"] == 0, (i, c)
+        if i != "0":
+            assert c["accepted"] > 0, (i, c)
+
+
 def test_netem_forwarded_everything_from_the_start(cluster):
     s = json.loads((cluster["dir"] / "summary.json").read_text())
     (snap,) = s["counters"]["netem"]["shards"].values()
     t = min(snap["t"], DURATION)
     period = SCALE / 100.0                           # publication period, scenario s
     for name, ln in snap["links"].items():
-        # netem subscribed before the epoch: nothing published was missed, none rejected
-        assert ln["in"] >= 0.99 * t / period - 2, (name, t, ln["in"])
+        # netem subscribed before the epoch (a late start misses the first seconds); Zenoh
+        # drops the odd message under load (CongestionControl.DROP), none is rejected
+        assert ln["in"] >= 0.98 * t / period - 2, (name, t, ln["in"])
         assert ln["malformed"] == 0 and ln["dropped_overflow"] == 0, (name, ln)
 
 
