@@ -180,7 +180,7 @@ def test_summary_carries_the_agents_counters(cluster):
     s = json.loads((cluster["dir"] / "summary.json").read_text())
     ctr = s["counters"]["agents"]
     assert set(ctr) == {str(i) for i in (0, *cluster["scn"].ids)}
-    # every agent's liveliness token: up before the epoch, once, gone at the end
+    # every agent's liveliness token: up before the epoch, and only once
     alive = s["counters"]["alive"]
     assert set(alive) == set(ctr)
     assert all(a["joins"] == 1 and a["joined"] <= 0.0 for a in alive.values()), alive
