@@ -94,6 +94,18 @@ def test_plant_step_with_disturbance_matches_closed_form(dt):
     assert np.allclose(st.x, _di_closed(ticks * dt, 0.3, -0.2, 0.7, d), rtol=0, atol=1e-11)
 
 
+def test_disturbance_exosystem_does_not_drift():
+    # 200 s at 200 Hz with the paper's fastest term (20 rad/s): the rotated exosystem
+    # state stays on sin/cos of the true phase
+    d = _dist(0.0, 1e9, 1.0, 20.0, 0.4)
+    dt = 0.005
+    f = _di_follower(dt, d)
+    st = _run_plant(f, 0.0, 40000)
+    assert np.allclose(st.z, [math.sin(20.0 * 200.0 + 0.4), math.cos(20.0 * 200.0 + 0.4)],
+                       atol=1e-10)
+    assert np.allclose(st.x, _di_closed(200.0, 0.3, -0.2, 0.0, d), rtol=1e-10, atol=1e-9)
+
+
 def test_plant_step_is_independent_of_tick_rate(scn):
     # The paper's 6-state vehicle with its disturbance switched on at 200 s;
     # start the plant at 199 s by shifting the disturbance (same maths).
