@@ -323,9 +323,10 @@ class AgentRuntime:
         dims = self.model.dims
 
         def on_message(key: str, payload: bytes) -> None:
+            arrived = self.clock.now_ns()
             try:
                 env = wire.decode(payload, run=self.run, kinds=kinds, senders=senders, dims=dims,
-                                  now_ns=self.clock.now_ns())
+                                  now_ns=arrived)
             except WireError as err:
                 with self._lock:
                     counter.reject(err)
@@ -334,7 +335,6 @@ class AgentRuntime:
                 with self._lock:
                     counter.rejected["not_msgpack"] = counter.rejected.get("not_msgpack", 0) + 1
                 return
-            arrived = self.clock.now_ns()
             with self._lock:
                 counter.accepted += 1
                 self._inbox.append((arrived, env))
