@@ -44,11 +44,11 @@ def bench_scheduler(repeat: int = 3) -> None:
     data = tomllib.loads((REPO / "deploy/scenarios/paper_a.toml").read_text())
     links = parse_links(data["links"], base_dir=None, seed=data["seed"])
     names = [l.name for l in links]
-    best = float("inf")
+    best = best_cpu = float("inf")
     for _ in range(repeat):
         s = Scheduler(links, rate_hz=100.0)
         offer, due = s.offer, s.due
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         for k in range(40000):
             now = k * 10_000_000
             for nm in names:
@@ -56,11 +56,35 @@ def bench_scheduler(repeat: int = 3) -> None:
             due(now)
         due(10**15)
         best = min(best, time.perf_counter() - t0)
+        best_cpu = min(best_cpu, time.process_time() - c0)
     st = s.stats()
     print(f"[scheduler] paper run, 400k messages (offer + release) in virtual time: "
-          f"{best:.3f} s best of {repeat}, {best / 400000 * 1e6:.2f} us/msg; "
+          f"{best:.3f} s wall, {best_cpu:.3f} s CPU (best of {repeat}), "
+          f"{best_cpu / 400000 * 1e6:.2f} us/msg CPU; "
           f"reordered on obs/2/4: {st['obs/2/4']['reordered']}, obs/2/3: "
           f"{st['obs/2/3']['reordered']}, obs/3/2: {st['obs/3/2']['reordered']}")
+
+
+def bench_fifo_2_4() -> None:
+    """What fifo does to the paper's link 2 -> 4 (6 + 4 sin 2t) at 100 Hz over 400 s."""
+    import numpy as np
+
+    from netem.links import parse_link
+
+    for ordering in ("exact", "fifo"):
+        spec = parse_link({"kind": "obs", "src": 2, "dst": 4, "ordering": ordering,
+                           "profile": {"kind": "sin", "offset": 6.0, "amp": 4.0, "omega": 2.0}})
+        s = Scheduler([spec], rate_hz=100.0)
+        extra = np.empty(40000)
+        for k in range(40000):
+            t = k * 10_000_000
+            (r,) = s.offer("obs/2/4", None, t, t)
+            s.due(t)
+            extra[k] = (r.release_ns - t) * 1e-9 - spec.profile.tau(t * 1e-9)
+        st = s.stats()["obs/2/4"]
+        print(f"[2->4 {ordering}] delay beyond tau(t_s): mean {extra.mean():.3f} s, "
+              f"max {extra.max():.3f} s, messages held back > 1 ms: "
+              f"{100 * np.mean(extra > 1e-3):.1f} %, reordered {st['reordered']}", flush=True)
 
 
 def line(tag: str, r) -> None:
@@ -117,6 +141,7 @@ def main() -> int:
     print(f"# bench_netem on {os.cpu_count()} cores, load average at start "
           f"{' '.join(f'{v:.2f}' for v in os.getloadavg())}", flush=True)
     bench_scheduler()
+    bench_fifo_2_4()
     if args.scheduler_only:
         return 0
     r = run_stress(links=args.links, rate=5000.0, duration=args.duration,

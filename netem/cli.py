@@ -154,7 +154,7 @@ def _build_parser() -> argparse.ArgumentParser:
                    help="SCHED_FIFO priority P for the proxy's threads (needs CAP_SYS_NICE; "
                         "0 = off, the default)")
     r.add_argument("--spin-us", type=float, default=None, metavar="US",
-                   help="spin this long before each release (default: adaptive, 50..1000)")
+                   help="spin this long before each release (default: adaptive, 50..250)")
     r.add_argument("--receive", choices=("channel", "callback"), default="callback",
                    help="Zenoh receive path: callbacks (default) or a FIFO channel drained by "
                         "a thread")

@@ -352,6 +352,11 @@ def run_stress(
         pub_result = q.get(timeout=duration + 60.0)
         pub.join(timeout=10.0)
         time.sleep(max_delay + 0.5)  # drain: the last messages are still held
+        for _ in range(120):  # ... and, behind a backlog, still coming: wait for quiet
+            n = len(arrivals)
+            time.sleep(0.5)
+            if len(arrivals) == n:
+                break
         rss = tuple(v for v in (_read_hwm_kb(p.pid) for p in procs) if v is not None)
         cpu1 = [_read_cpu_s(p.pid) for p in procs]
         cpu_s = sum(b - a for a, b in zip(cpu0, cpu1) if a is not None and b is not None)
