@@ -80,7 +80,7 @@ def bench_fifo_2_4() -> None:
             t = k * 10_000_000
             (r,) = s.offer("obs/2/4", None, t, t)
             s.due(t)
-            extra[k] = (r.release_ns - t) * 1e-9 - spec.profile.tau(t * 1e-9)
+            extra[k] = (r.release_ns - t - int(spec.profile.tau(t * 1e-9) * 1e9)) * 1e-9
         st = s.stats()["obs/2/4"]
         print(f"[2->4 {ordering}] delay beyond tau(t_s): mean {extra.mean():.3f} s, "
               f"max {extra.max():.3f} s, messages held back > 1 ms: "
