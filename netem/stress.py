@@ -223,9 +223,30 @@ class StressResult:
         return "\n".join(lines)
 
 
+def _toml_value(v) -> str:
+    """A TOML inline value for the generated scenario (tables, arrays, strings, numbers)."""
+    if isinstance(v, dict):
+        return "{ " + ", ".join(f"{json.dumps(k)} = {_toml_value(x)}" for k, x in v.items()) + " }"
+    if isinstance(v, (list, tuple)):
+        return "[" + ", ".join(_toml_value(x) for x in v) + "]"
+    if isinstance(v, str):
+        return json.dumps(v)  # a JSON string is a TOML basic string
+    return repr(float(v)) if isinstance(v, float) else str(v)
+
+
+def _absolute_traces(profile: Profile) -> dict:
+    """The profile's table with trace files made absolute (the scenario lives elsewhere)."""
+    from netem.profiles import Sum, Trace
+
+    if isinstance(profile, Trace) and profile.path is not None:
+        return {"kind": "trace", "file": str(profile.path.resolve())}
+    if isinstance(profile, Sum):
+        return {"kind": "sum", "terms": [_absolute_traces(t) for t in profile.terms]}
+    return profile.to_table()
+
+
 def _scenario_toml(links: int, profile: Profile, rate_per_link: float, duration: float) -> str:
-    prof = json.dumps(profile.to_table())  # JSON objects are valid TOML inline tables here
-    prof = prof.replace('": ', '" = ').replace("{", "{ ").replace("}", " }")
+    prof = _toml_value(_absolute_traces(profile))
     out = ['name = "stress"', "seed = 1", "",
            "[runtime]", f"publish_hz = {max(rate_per_link, 1.0)!r}",
            f"duration = {max(duration, 1.0)!r}", ""]

@@ -200,3 +200,36 @@ def test_overflow_is_counted_and_logged(caplog):
     st = snap["links"]["obs/1/2"]
     assert st["held"] == 3 and st["dropped_overflow"] == 7
     assert any("obs/1/2: 7 messages dropped on overflow" in r.message for r in caplog.records)
+
+
+def test_stress_scenario_generation(tmp_path):
+    """The scenario `netem stress` writes for its proxies parses back to the same links."""
+    import tomllib
+
+    from netem.config import parse_config
+    from netem.stress import _scenario_toml, parse_profile_spec
+
+    (tmp_path / "tr.csv").write_text("0,0.1\n5,0.3\n")
+    spec = json.dumps({"kind": "sum", "terms": [{"kind": "sin", "amp": 0.01, "omega": 3.0},
+                                                {"kind": "trace", "file": str(tmp_path / "tr.csv")}]})
+    for prof in (parse_profile_spec("sin:0.05,0.02,3"), parse_profile_spec("constant:11"),
+                 parse_profile_spec("cos:1,0.5,2,0.25"), parse_profile_spec(spec)):
+        cfg = parse_config(tomllib.loads(_scenario_toml(3, prof, 500.0, 10.0)))
+        assert [l.name for l in cfg.links] == ["obs/0/1", "obs/1/2", "obs/2/3"]
+        for t in (0.0, 1.3, 4.0):
+            assert cfg.links[1].profile.tau(t) == pytest.approx(prof.tau(t))
+        assert cfg.publish_hz == 500.0
+
+
+@pytest.mark.parametrize("spec, msg", [
+    ("sin:1,2", "--profile: expected"),
+    ("constant:x", "--profile: numbers expected"),
+    ("{bad json", "--profile: not JSON"),
+    ('{"kind": "sin", "amp": 1}', "--profile.omega: required"),
+])
+def test_stress_profile_spec_errors(spec, msg):
+    from netem.errors import ConfigError
+    from netem.stress import parse_profile_spec
+
+    with pytest.raises(ConfigError, match="^" + msg.replace(".", r"\.")):
+        parse_profile_spec(spec)
