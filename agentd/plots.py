@@ -117,10 +117,10 @@ def plot_panels(panels: Sequence[Mapping], path: str | Path, ncols: int = 3,
             ax.axvspan(a, b, color="0.9", zorder=0)
         ax.axhline(0.0, color="0.5", lw=0.5)
         _symlog_or_linear(ax, e)
-        title = p.get("title", "")
+        head = p.get("title", "")
         if p.get("note"):
-            title += "\n" + p["note"]
-        ax.set_title(title, fontsize=8)
+            head += "\n" + p["note"]
+        ax.set_title(head, fontsize=8)
         ax.set_xlabel("t (s)", fontsize=8)
         ax.tick_params(labelsize=7)
         ax.grid(alpha=0.3)

@@ -600,11 +600,14 @@ def main(argv: list[str] | None = None) -> int:
     ctx.timings["load_end"] = os.getloadavg()[0]
     data = {"designs": {k: d.row() for k, d in ctx.designs.items()}, **ctx.data,
             "timings": ctx.timings, "quick": ctx.quick}
-    (ctx.figures / "reproduction.json").write_text(json.dumps(_jsonable(data), indent=1) + "\n")
-    update_doc(docs / "reproduction.md", {
-        "designs": table_designs(ctx), "fig2abc": table_fig2abc(ctx), "rate": table_rate(ctx),
-        "ordering": table_ordering(ctx), "bounds": table_bounds(ctx), "timing": table_timing(ctx),
-    })
+    if chosen == {s for s, _ in steps}:
+        (ctx.figures / "reproduction.json").write_text(json.dumps(_jsonable(data), indent=1) + "\n")
+        update_doc(docs / "reproduction.md", {
+            "designs": table_designs(ctx), "fig2abc": table_fig2abc(ctx), "rate": table_rate(ctx),
+            "ordering": table_ordering(ctx), "bounds": table_bounds(ctx), "timing": table_timing(ctx),
+        })
+    else:  # a partial run refreshes its figures only; the document keeps the full run's tables
+        (ctx.figures / "reproduction.partial.json").write_text(json.dumps(_jsonable(data), indent=1) + "\n")
     ctx.log(f"done in {ctx.timings['total']:.0f} s; figures and data in {ctx.figures}")
     return 0
 
