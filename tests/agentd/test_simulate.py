@@ -206,12 +206,17 @@ def test_outputs_are_written(scn_a, tmp_path):
 def test_convergence_verdict(scn_a):
     res = simulate(without_disturbances(scn_a), paper_gains_a(),
                    SimConfig(duration=40.0, tick_hz=20.0, publish_hz=10.0))
-    strict = ConvergenceCriterion(window=20.0, threshold=1e-9)
-    loose = ConvergenceCriterion(window=20.0, threshold=100.0)
-    v = converged(res, 1, strict)
-    assert not v.converged and v.finite and v.late > 1e-9
-    # at t = 40 the errors are still large but decreasing: loose passes only if not growing
-    assert converged(res, 1, loose).converged == (converged(res, 1, loose).late <= converged(res, 1, loose).early)
+    t, e = res.agents[1].t, res.tracking_norm(1)
+    late, early, first = e[t >= 30].max(), e[(t >= 20) & (t < 30)].max(), e[t <= 10].max()
+    v = converged(res, 1, ConvergenceCriterion(window=20.0, threshold=1e-9))
+    assert (v.late, v.early, v.finite) == (late, early, True)
+    assert not v.converged
+    loose = converged(res, 1, ConvergenceCriterion(window=20.0, threshold=100.0))
+    assert loose.converged == (late <= early)
+    rel = ConvergenceCriterion(window=20.0, threshold=0.999 * late / first, relative=True)
+    assert not converged(res, 1, rel).converged
+    rel = ConvergenceCriterion(window=20.0, threshold=1.001 * late / first, relative=True)
+    assert converged(res, 1, rel).converged == (late <= early)
 
 
 # ---------------------------------------------------------------------------
@@ -300,3 +305,12 @@ def test_cli_simulate_writes_outputs_and_refuses_bad_input(scn_a, gains_a, tmp_p
     assert bad.returncode == 2 and "missing.json" in bad.stderr
     bad = subprocess.run(cmd + ["--time-scale", "0.5"], capture_output=True, text=True, timeout=120)
     assert bad.returncode == 2 and "time_scale" in bad.stderr
+
+
+def test_an_unstable_loop_is_not_converged(scn_a):
+    """Printed gains (exact constant-delay margin about 2.3 s) with tau_u = 3.5: the error grows."""
+    scn = with_input_delay(without_disturbances(scn_a), 3.5)
+    res = simulate(scn, paper_gains_a(), SimConfig(duration=200.0, tick_hz=20.0, publish_hz=10.0))
+    for i in scn.ids:
+        v = converged(res, i, ConvergenceCriterion(window=100.0, threshold=math.inf))
+        assert not v.converged and v.late > v.early, (i, v)
