@@ -64,6 +64,67 @@ def model_cost(ticks: int = 20000) -> dict:
     return out
 
 
+def agent_work(seconds: float = 10.0) -> dict:
+    """CPU of one agent's own work per second of run, transport excluded: the
+    ticks, packing what it publishes, decoding and validating what it receives
+    (two in-links and its command at 100 Hz), the inbox hand-over.  In-process,
+    single thread, a fake clock; the bus is a no-op."""
+    from agentd.daemon import AgentRuntime
+    from agentd.model import build_agent
+    from agentd_testlib import paper_gains_a
+    from design.scenario import load_scenario
+    from netem import wire
+    from netem.clock import ScenarioClock
+
+    class Wall:
+        ns = 10 ** 18
+
+        def __call__(self):
+            return self.ns
+
+    class NullBus:
+        def publish(self, key, payload):
+            pass
+
+        def subscribe(self, key, cb):
+            handlers[key] = cb
+            return self
+
+        def close(self):
+            pass
+
+    scn = load_scenario(SCENARIO)
+    dt = 1.0 / scn.runtime.tick_hz
+    out = {}
+    for i in (0, *scn.ids):
+        handlers: dict = {}
+        w = Wall()
+        clock = ScenarioClock(w.ns - 10 ** 9, 1.0, w)
+        model = build_agent(scn, i, paper_gains_a(), dt)
+        rt = AgentRuntime(model, NullBus(), clock, "w", dt)
+        rt.subscribe()
+        ticks = int(seconds / dt)
+        msgs = []
+        for k in range(0, ticks, 2):
+            t = k * int(dt * 1e9)
+            batch = []
+            for key, cb in handlers.items():
+                kind, src = key.split("/")[3], int(key.split("/")[4])
+                age = 6_000_000_000 if kind == "obs" else 500_000_000
+                n = model.dims[(kind, src)]
+                batch.append((cb, key, wire.pack("w", kind, src, k, max(0, t - age), [0.1] * n)))
+            msgs.append(batch)
+        c0 = time.process_time()
+        for k in range(ticks):
+            w.ns = clock.epoch_ns + k * int(dt * 1e9) + 1000
+            if k % 2 == 0:
+                for cb, key, payload in msgs[k // 2]:
+                    cb(key, payload)
+            rt.tick(k, 1000)
+        out[i] = (time.process_time() - c0) / seconds
+    return out
+
+
 def _steal() -> tuple[int, int]:
     """(steal, total) jiffies of the host from /proc/stat."""
     f = [int(v) for v in open("/proc/stat").readline().split()[1:]]
@@ -180,6 +241,10 @@ def main() -> int:
     print("model step (us per tick, in-process): "
           + ", ".join(f"agent {i} {v:.1f}" for i, v in mc.items()))
     out = {"model_us_per_tick": mc, "load_before": load}
+    aw = agent_work()
+    print("agent's own work, transport excluded (fraction of a core): "
+          + ", ".join(f"agent {i} {100 * v:.2f} %" for i, v in aw.items()))
+    out["agent_work_fraction"] = aw
     port = 30000 + os.getpid() % 20000
     with tempfile.TemporaryDirectory() as d:
         res = cluster(a.seconds, False, port, Path(d), a.rt_priority, a.start_delay)
