@@ -45,6 +45,7 @@ def run_main(
     stats_period: float = 1.0,
     duration: float | None = None,
     rt_priority: int = 0,
+    nice: int = 0,
     spin_us: float | None = None,
     receive: str = "callback",
     out=sys.stdout,
@@ -61,6 +62,8 @@ def run_main(
         raise ConfigError(f"--run-id: must be a non-empty key chunk without / or *, got {run_id!r}")
     if not time_scale >= 1.0:
         raise ConfigError(f"--time-scale: must be >= 1, got {time_scale}")
+    if not -20 <= nice <= 19:
+        raise ConfigError(f"--nice: must be in -20..19, got {nice}")
     if not 0 <= rt_priority <= 99:
         raise ConfigError(f"--rt-priority: must be 0 (off) .. 99, got {rt_priority}")
     if spin_us is not None and not 0 <= spin_us <= 100_000:
@@ -79,6 +82,13 @@ def run_main(
         rerun = None
         if rerun_url or rerun_save:
             rerun = RerunSink(app_id, recording_id, url=rerun_url, save=rerun_save)
+        if nice:
+            # Linux nice values are per thread: set before Zenoh's threads and the
+            # release thread exist, so that they inherit it.
+            try:
+                os.setpriority(os.PRIO_PROCESS, 0, nice)
+            except OSError as exc:
+                print(f"netem: --nice {nice}: not applied ({exc})", file=sys.stderr, flush=True)
         if rt_priority:
             # After Rerun's threads exist, before Zenoh's: the session's threads and the
             # release thread inherit SCHED_FIFO, so a thread holding the GIL is not
@@ -153,6 +163,8 @@ def _build_parser() -> argparse.ArgumentParser:
     r.add_argument("--rt-priority", type=int, default=0, metavar="P",
                    help="SCHED_FIFO priority P for the proxy's threads (needs CAP_SYS_NICE; "
                         "0 = off, the default)")
+    r.add_argument("--nice", type=int, default=0, metavar="N",
+                   help="nice value of the proxy's threads (negative needs CAP_SYS_NICE)")
     r.add_argument("--spin-us", type=float, default=None, metavar="US",
                    help="spin this long before each release (default: adaptive, 50..250)")
     r.add_argument("--receive", choices=("channel", "callback"), default="callback",
@@ -185,7 +197,7 @@ def cli(argv: list[str] | None = None) -> int:
                 shard=args.shard, trace=args.trace, rerun_url=args.rerun_url,
                 rerun_save=args.rerun_save, recording_id=args.recording_id,
                 app_id=args.app_id, stats_period=args.stats_period, duration=args.duration,
-                rt_priority=args.rt_priority, spin_us=args.spin_us,
+                rt_priority=args.rt_priority, nice=args.nice, spin_us=args.spin_us,
                 receive=args.receive)
         if args.cmd == "links":
             return links_main(args.scenario)

@@ -117,10 +117,15 @@ def _read_cpu_s(pid: int) -> float | None:
 
 def _publisher(connect: str, run_id: str, epoch_ns: int, srcs: list[int], rate: float,
                start_wall_ns: int, duration: float, n_floats: int, q,
-               rt_priority: int = 0) -> None:
+               rt_priority: int = 0, nice: int = 0) -> None:
     """Child process: send ``rate`` msg/s round-robin over ``srcs`` for ``duration`` s."""
     if rt_priority:
         _set_fifo(rt_priority)
+    if nice:
+        try:
+            os.setpriority(os.PRIO_PROCESS, 0, nice)
+        except OSError:
+            pass
     import zenoh
 
     from netem.bus import zenoh_config
@@ -269,6 +274,7 @@ def run_stress(
     port: int | None = None,
     ready_timeout: float = 30.0,
     rt_priority: int = 0,
+    nice: int = 0,
     spin_us: float | None = None,
     receive: str | None = None,
     verbose: bool = False,
@@ -304,6 +310,13 @@ def run_stress(
     logs: list = []
     tmp = tempfile.TemporaryDirectory(prefix="netem-stress-")
     old_policy = None
+    old_nice = os.getpriority(os.PRIO_PROCESS, 0)
+    if nice:
+        # The router's and the receiver's threads (this process) inherit it.
+        try:
+            os.setpriority(os.PRIO_PROCESS, 0, nice)
+        except OSError as exc:
+            print(f"netem stress: --nice {nice} not applied ({exc})", file=sys.stderr)
     if rt_priority:
         # The router and the receiver (this process) and the publisher run under
         # SCHED_FIFO too, as the agents would with agentd --rt-priority.
@@ -343,6 +356,8 @@ def run_stress(
                        "--shard", f"{k}/{shards}", "--stats-period", "0.5"]
                 if rt_priority:
                     cmd += ["--rt-priority", str(rt_priority)]
+                if nice:
+                    cmd += ["--nice", str(nice)]
                 if spin_us is not None:
                     cmd += ["--spin-us", str(spin_us)]
                 if receive is not None:
@@ -368,7 +383,7 @@ def run_stress(
         start_wall = time.time_ns() + int(1.5e9)  # the child needs time to import and connect
         pub = ctx.Process(target=_publisher, args=(endpoint, run_id, epoch_ns, srcs, rate,
                                                    start_wall, duration, n_floats, q,
-                                                   rt_priority))
+                                                   rt_priority, nice))
         pub.start()
         pub_result = q.get(timeout=duration + 60.0)
         pub.join(timeout=10.0)
@@ -406,6 +421,11 @@ def run_stress(
             lf.close()
         router.close()
         tmp.cleanup()
+        if nice:
+            try:
+                os.setpriority(os.PRIO_PROCESS, 0, old_nice)
+            except OSError:
+                pass
         if old_policy is not None:
             try:
                 os.sched_setscheduler(0, old_policy, os.sched_param(0))
@@ -482,6 +502,8 @@ def add_stress_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--port", type=int, default=None, help="router port (default: a free one)")
     p.add_argument("--rt-priority", type=int, default=0, metavar="P",
                    help="SCHED_FIFO priority P for the proxies, router, publisher, receiver")
+    p.add_argument("--nice", type=int, default=0, metavar="N",
+                   help="nice value for the proxies, router, publisher, receiver")
     p.add_argument("--spin-us", type=float, default=None, metavar="US",
                    help="the proxies' --spin-us (default: netem run's)")
     p.add_argument("--receive", choices=("channel", "callback"), default=None,
@@ -494,7 +516,7 @@ def stress_main_from_args(args: argparse.Namespace) -> int:
                      profile=args.profile, duration=args.duration, shards=args.shards,
                      warmup=args.warmup, direct=args.direct, port=args.port,
                      rt_priority=args.rt_priority, spin_us=args.spin_us,
-                     receive=args.receive,
+                     receive=args.receive, nice=args.nice,
                      verbose=args.verbose)
     print(res.report())
     for shard, d in sorted(res.proxy_stats.items()):
