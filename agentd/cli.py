@@ -210,6 +210,8 @@ def _add_viewer(sub) -> None:
     p.add_argument("--grpc-port", type=int, default=9876, help="gRPC port (default 9876)")
     p.add_argument("--web-port", type=int, default=9090, help="web viewer port (default 9090)")
     p.add_argument("--run-info", help="markdown file shown in the Run tab")
+    p.add_argument("--duration", type=float,
+                   help="scenario seconds the plots span (default: the scenario's)")
     p.set_defaults(func=_run_viewer)
 
 
@@ -227,7 +229,8 @@ def _run_viewer(a) -> int:
 
             raise ConfigError(f"--run-info: {e}") from None
     cfg = ViewerConfig(mode=a.mode, recording_id=a.recording_id, save=Path(a.save), host=a.host,
-                       grpc_port=a.grpc_port, web_port=a.web_port, run_info=info)
+                       grpc_port=a.grpc_port, web_port=a.web_port, run_info=info,
+                       duration=a.duration)
     return main(a.scenario, cfg)
 
 

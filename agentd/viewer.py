@@ -68,7 +68,7 @@ def agent_ids(scenario: "Scenario") -> tuple[int, ...]:
 # Blueprint
 
 
-def blueprint(scenario: "Scenario"):
+def blueprint(scenario: "Scenario", duration: float | None = None):
     """The run's layout, built from the scenario (agents, outputs and links).
 
     Tabs: *Consensus* (every agent's output, one plot per output component,
@@ -77,6 +77,10 @@ def blueprint(scenario: "Scenario"):
     netem's target and achieved delay and the receiver's measured age),
     *Network* (netem's counters per link, tick lateness per agent), *Agents*
     (per follower: input and state) and *Run* (the run's parameters).
+
+    Every plot's time axis spans the run, ``[0, duration]`` scenario seconds
+    (default the scenario's ``runtime.duration``): a live run fills it from
+    the left, and nothing logged before the epoch (negative times) is shown.
     """
     import rerun.blueprint as rrb
 
@@ -85,12 +89,16 @@ def blueprint(scenario: "Scenario"):
     q = scenario.leader.C.shape[0]
     # From scenario time 0 to the time cursor: the whole run so far, not what a
     # process logged while waiting for the epoch (negative times).
+    T = float(duration if duration is not None else scenario.runtime.duration)
     since_start = rrb.VisibleTimeRange(TIMELINE, start=rrb.TimeRangeBoundary.absolute(seconds=0.0),
                                        end=rrb.TimeRangeBoundary.cursor_relative(seconds=0.0))
+    whole_run = rrb.TimeAxis(view_range=rrb.TimeRange(
+        start=rrb.TimeRangeBoundary.absolute(seconds=0.0),
+        end=rrb.TimeRangeBoundary.absolute(seconds=T)))
 
     def plot(name: str, contents) -> "rrb.TimeSeriesView":
         return rrb.TimeSeriesView(name=name, origin="/", contents=contents,
-                                  time_ranges=since_start)
+                                  time_ranges=since_start, axis_x=whole_run)
 
     outputs = [plot(f"output y[{k}]: leader (0) and followers",
                     [f"agent/{i}/output/{k}" for i in ids]) for k in range(q)]
@@ -140,7 +148,7 @@ def blueprint(scenario: "Scenario"):
         rrb.Tabs(consensus, errors, delays, network, agents, run, active_tab=0),
         rrb.BlueprintPanel(state="collapsed"),
         rrb.SelectionPanel(state="collapsed"),
-        rrb.TimePanel(state="collapsed", timeline=TIMELINE),
+        rrb.TimePanel(state="collapsed", timeline=TIMELINE, play_state="following"),
         auto_views=False,
     )
 
@@ -176,10 +184,13 @@ class ViewerConfig:
     grpc_port: int = 9876
     web_port: int = 9090
     run_info: str = ""
+    duration: float | None = None
 
     def __post_init__(self) -> None:
         if self.mode not in MODES:
             raise ConfigError(f"--mode: expected one of {', '.join(MODES)}, got {self.mode!r}")
+        if self.duration is not None and not self.duration > 0:
+            raise ConfigError(f"--duration: must be > 0, got {self.duration}")
         if not self.recording_id:
             raise ConfigError("--recording-id: must not be empty")
         for name, port in (("--grpc-port", self.grpc_port), ("--web-port", self.web_port)):
@@ -302,7 +313,7 @@ def main(
     from design.scenario import load_scenario
 
     scenario = load_scenario(scenario_path)
-    bp = blueprint(scenario)
+    bp = blueprint(scenario, config.duration)
     stop = stop or threading.Event()
     if threading.current_thread() is threading.main_thread():
         for sig in (signal.SIGINT, signal.SIGTERM):

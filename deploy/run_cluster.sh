@@ -349,7 +349,7 @@ viewer_start_ns=$(date +%s%N)
 if wants viewer; then
   start viewer "$bin/agentd" viewer "$scenario" --mode "$viewer" --recording-id "$recording_id" \
     --save "$run_dir/recording.rrd" --host "$viewer_addr" --grpc-port "$grpc_port" \
-    --web-port "$web_port" --run-info "$run_dir/run.md"
+    --web-port "$web_port" --run-info "$run_dir/run.md" --duration "$duration"
   wait_for_line "$run_dir/logs/viewer.log" '^viewer: ready' 40 "${PIDS[-1]}" viewer \
     || fail "the Rerun sink did not start"
 fi

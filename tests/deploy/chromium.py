@@ -28,6 +28,9 @@ FLAGS = (
     "--disable-background-networking", "--disable-component-update", "--disable-sync",
     "--no-first-run", "--no-default-browser-check", "--disable-default-apps",
     "--disable-extensions", "--mute-audio", "--hide-scrollbars",
+    # a headless page counts as hidden: keep its timers and frames running
+    "--disable-background-timer-throttling", "--disable-renderer-backgrounding",
+    "--disable-backgrounding-occluded-windows",
 )
 
 

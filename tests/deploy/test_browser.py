@@ -24,6 +24,7 @@ import time
 import pytest
 
 from chromium import Chromium, changed_fraction, colored_fraction, decode_png, find_chromium
+from test_run_cluster import _followers
 from deploy_testlib import (
     BIN, REPO, SCENARIO, grep, kill_leftovers, pgid_members, ports, read_pids, start_cluster,
     wait_for,
@@ -110,6 +111,12 @@ def test_web_viewer_shows_the_live_run(tmp_path):
         assert p.poll() is None, log.read_text()[-3000:]
         url = m.group(1)
         assert url.startswith(f"http://127.0.0.1:{wp}/"), url
+        # The browser (WebAssembly compile, software rendering) opens once the
+        # agents are up, so as not to slow their start on a small host.
+        logs = [run_dir / "logs" / f"agent{i}.log" for i in (0, *_followers())]
+        wait_for(lambda: p.poll() is not None or all(grep(f, r": up \(") for f in logs), 180,
+                 "the agents to start")
+        assert p.poll() is None, log.read_text()[-3000:]
         with Chromium(exe, W, H, log=tmp_path / "chromium-live.log") as b:
             b.open(url)
             need = max(MIN_COLORED, 2 * ref_colored + 0.002)
@@ -126,9 +133,11 @@ def test_web_viewer_shows_the_live_run(tmp_path):
             wait_for(lambda: p.poll() is not None or grep(log, r"^run \S+ finished"), 120,
                      "the end of the run")
             assert p.poll() is None, log.read_text()[-3000:]
-            # the viewer has caught up when two screenshots 3 s apart agree
+            # the viewer has caught up when two screenshots 3 s apart agree (a
+            # software-rendered viewer ingests slowly: for the README's figure,
+            # MAS_UPDATE_FIGURES=1, it is given up to 10 minutes)
             prev = None
-            for _ in range(20):
+            for _ in range(200 if os.environ.get("MAS_UPDATE_FIGURES") == "1" else 20):
                 time.sleep(3.0)
                 final = b.screenshot()
                 im = decode_png(final)
