@@ -144,7 +144,7 @@ def _proc_rss_mb(pid: int) -> float:
 
 
 def cluster(seconds: float, rerun: bool, port: int, tmp: Path, rt: int = 0,
-            start_delay: float = 20.0) -> dict:
+            start_delay: float = 5.0) -> dict:
     from design.gains import save_gains
     from design.scenario import load_scenario
     from agentd_testlib import paper_gains_record
@@ -158,21 +158,31 @@ def cluster(seconds: float, rerun: bool, port: int, tmp: Path, rt: int = 0,
     router = open_router([ep])
     procs: dict[str, subprocess.Popen] = {}
     try:
-        epoch = time.time_ns() + int(start_delay * 1e9)
-        net = ["--run-id", run, "--epoch-ns", str(epoch), "--time-scale", "1", "--connect", ep]
+        # start barrier: agents import, load and connect, then wait for the epoch file;
+        # netem starts last with the epoch the file then announces
+        epoch_file = tmp / "epoch"
+        net = ["--run-id", run, "--time-scale", "1", "--connect", ep]
         env = dict(os.environ, OPENBLAS_NUM_THREADS="1")
-        procs["netem"] = subprocess.Popen([str(BIN / "netem"), "run", str(SCENARIO), *net],
-                                          stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
-                                          env=env)
         for i in (0, *scn.ids):
             extra = ["--rerun-save", str(tmp / f"agent{i}.rrd"), "--recording-id", run] if rerun else []
             if rt:
                 extra += ["--rt-priority", str(rt)]
             procs[i] = subprocess.Popen(
                 [str(BIN / "agentd"), "run", str(SCENARIO), "--agent", str(i), "--gains",
-                 str(gains), *net, "--duration", str(seconds), "--stats",
-                 str(tmp / f"stats{i}.json"), *extra],
+                 str(gains), *net, "--epoch-file", str(epoch_file), "--duration", str(seconds),
+                 "--stats", str(tmp / f"stats{i}.json"), *extra],
                 stdout=subprocess.PIPE, stderr=subprocess.STDOUT, env=env, text=True)
+        for i in (0, *scn.ids):
+            line = procs[i].stdout.readline()
+            if "waiting for the epoch" not in line:
+                raise RuntimeError(f"agent {i} did not start: {line}{procs[i].stdout.read()}")
+        epoch = time.time_ns() + int(start_delay * 1e9)
+        procs["netem"] = subprocess.Popen(
+            [str(BIN / "netem"), "run", str(SCENARIO), *net, "--epoch-ns", str(epoch),
+             *(["--rt-priority", str(rt)] if rt else [])],
+            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, env=env)
+        (tmp / "epoch.tmp").write_text(f"{epoch}\n")
+        os.replace(tmp / "epoch.tmp", epoch_file)
         # CPU from outside over the middle of the run (after start-up, before exit)
         time.sleep(max(0.0, (epoch - time.time_ns()) / 1e9) + 1.0)
         c0 = {i: _proc_cpu(p.pid) for i, p in procs.items() if i != "netem"}
@@ -229,8 +239,8 @@ def main() -> int:
     ap.add_argument("--seconds", type=float, default=20.0, help="wall seconds per cluster run")
     ap.add_argument("--no-rerun", action="store_true", help="skip the run with Rerun logging")
     ap.add_argument("--json", help="also write the figures as JSON here")
-    ap.add_argument("--start-delay", type=float, default=20.0,
-                    help="wall seconds from launch to the epoch (imports of 6 processes)")
+    ap.add_argument("--start-delay", type=float, default=5.0,
+                    help="wall seconds from launching netem (last, the agents are ready) to the epoch")
     ap.add_argument("--rt-priority", type=int, default=0,
                     help="pass --rt-priority to the agents (SCHED_FIFO; needs CAP_SYS_NICE)")
     a = ap.parse_args()
