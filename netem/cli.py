@@ -59,7 +59,8 @@ def run_main(
     cfg = load_config(scenario)
     k_n = parse_shard(shard)
     if not run_id or "/" in run_id or "*" in run_id:
-        raise ConfigError(f"--run-id: must be a non-empty key chunk without / or *, got {run_id!r}")
+        raise ConfigError(
+            f"--run-id: must be a non-empty key chunk without / or *, got {run_id!r}")
     if not time_scale >= 1.0:
         raise ConfigError(f"--time-scale: must be >= 1, got {time_scale}")
     if not -20 <= nice <= 19:
@@ -70,6 +71,11 @@ def run_main(
         raise ConfigError(f"--spin-us: must be in 0..100000, got {spin_us}")
     if stats_period <= 0:
         raise ConfigError(f"--stats-period: must be > 0, got {stats_period}")
+    if trace is not None:
+        parent = pathlib.Path(trace).resolve().parent
+        if not parent.is_dir() or not os.access(parent, os.W_OK):
+            raise ConfigError(
+                f"--trace: cannot write {trace!r}: no writable directory {str(parent)!r}")
     mine = shard_links(cfg.links, k_n)
     clock = ScenarioClock(epoch_ns=int(epoch_ns), scale=float(time_scale))
     stop = threading.Event()
@@ -81,7 +87,12 @@ def run_main(
     try:
         rerun = None
         if rerun_url or rerun_save:
-            rerun = RerunSink(app_id, recording_id, url=rerun_url, save=rerun_save)
+            try:
+                rerun = RerunSink(app_id, recording_id, url=rerun_url, save=rerun_save)
+            except Exception as exc:  # a malformed URL or an unwritable file
+                opt = "--rerun-url" if rerun_url else "--rerun-save"
+                raise ConfigError(f"{opt}: {str(exc).splitlines()[0] if str(exc) else exc!r}"
+                                  ) from None
         if nice:
             # Linux nice values are per thread: set before Zenoh's threads and the
             # release thread exist, so that they inherit it.
@@ -107,6 +118,8 @@ def run_main(
             first = str(exc).split("!")[0].split(" at /")[0]
             print(f"netem: cannot open a Zenoh session to {', '.join(connect)}: {first}",
                   file=sys.stderr, flush=True)
+            if rerun is not None:
+                rerun.close()
             return 1
         with bus, DelayProxy(
             mine, run_id=run_id, clock=clock, bus=bus, all_links=cfg.links, shard=k_n,

@@ -277,7 +277,11 @@ class DelayProxy:
         self._threads: list[threading.Thread] = []
         self._subs: list[Any] = []
         self._queryable = None
-        self._trace = open(trace_path, "w", buffering=1 << 16) if trace_path else None
+        try:
+            self._trace = open(trace_path, "w", buffering=1 << 16) if trace_path else None
+        except OSError as exc:
+            raise ConfigError(f"--trace: cannot write {str(trace_path)!r}: {exc.strerror}"
+                              ) from None
         if self._trace:
             self._trace.write("link,seq,send_s,target_s,actual_s,error_ms\n")
         self._old_switch = None
@@ -509,7 +513,8 @@ class DelayProxy:
                                  (actual_t - send_ns) * 1e-9)
                 if trace is not None:
                     trace.write(f"{name},{seq},{send_ns * 1e-9:.9f},{rel * 1e-9:.9f},"
-                                f"{actual_t * 1e-9:.9f},{(actual_wall - target_wall) * 1e-6:.4f}\n")
+                                f"{actual_t * 1e-9:.9f},"
+                                f"{(actual_wall - target_wall) * 1e-6:.4f}\n")
         with self._lock:
             for name, tw, aw in notes:
                 self.sched.note_release(name, tw, aw)

@@ -216,7 +216,8 @@ class StressResult:
             f"mean {self.mean_ms:.3f} ms",
         ]
         if self.missing:
-            lines.append("  missing (src, seq): " + " ".join(f"{a}:{b}" for a, b in self.missing[:12]))
+            lines.append("  missing (src, seq): "
+                         + " ".join(f"{a}:{b}" for a, b in self.missing[:12]))
         if self.cpu_us_per_msg == self.cpu_us_per_msg:
             lines.append(f"  proxy CPU per message: {self.cpu_us_per_msg:.1f} us "
                          f"(one core saturates near {1e6 / self.cpu_us_per_msg:.0f} msg/s)")

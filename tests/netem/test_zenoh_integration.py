@@ -288,3 +288,20 @@ def test_no_router_is_one_line_exit_1(tmp_path):
     assert r.returncode == 1
     assert r.stderr.strip().startswith("netem: cannot open a Zenoh session to tcp/127.0.0.1:")
     assert len(r.stderr.strip().splitlines()) == 1
+
+
+@pytest.mark.parametrize("args, msg", [
+    (["--trace", "/nonexistent/dir/t.csv"], "netem: --trace: cannot write"),
+    (["--rerun-url", "notaurl"], "netem: --rerun-url: "),
+    (["--shard", "2/2"], "netem: --shard: need 0 <= K < N, got '2/2'"),
+    (["--time-scale", "0.5"], "netem: --time-scale: must be >= 1, got 0.5"),
+    (["--run-id", "a/b"], "netem: --run-id: must be a non-empty key chunk"),
+])
+def test_bad_options_exit_2(tmp_path, args, msg):
+    ok = tmp_path / "ok.toml"
+    ok.write_text(SCENARIO)
+    cmd = [sys.executable, "-m", "netem.cli", "run", str(ok), "--run-id", "x",
+           "--connect", f"tcp/127.0.0.1:{free_port()}", *args]
+    r = subprocess.run(cmd, capture_output=True, text=True, timeout=60)
+    assert r.returncode == 2, r.stderr
+    assert r.stderr.strip().startswith(msg) and len(r.stderr.strip().splitlines()) == 1
