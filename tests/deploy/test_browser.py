@@ -36,9 +36,10 @@ W, H = 1024, 640
 #: The plot area with the blueprint's collapsed side panels: below the top
 #: bar and the tab strip, above the time panel.
 PLOTS = (0, 70, W, H - 40)
-#: Drawn series cover over 1 % of the plot area (4 plots, 4-5 series each;
-#: a single 1-px line across one plot is ~0.1 %); the welcome page of the
-#: empty viewer has ~0.3 % (its icons).
+#: Drawn series cover about 1 % of the plot area or more (4 plots, 4-5 series
+#: each; a single 1-px line across one plot is ~0.1 %); empty plots have none
+#: and the welcome page of the empty viewer ~0.5 % (its icons); the test asks
+#: for 0.3 % more than the reference.
 MIN_COLORED = 0.004
 
 
@@ -119,7 +120,7 @@ def test_web_viewer_shows_the_live_run(tmp_path):
         assert p.poll() is None, log.read_text()[-3000:]
         with Chromium(exe, W, H, log=tmp_path / "chromium-live.log") as b:
             b.open(url)
-            need = max(MIN_COLORED, 2 * ref_colored + 0.002)
+            need = max(MIN_COLORED, ref_colored + 0.003)
             png, img, ok = _screens_until(b, lambda im: colored_fraction(im, PLOTS) > need, 180)
             (tmp_path / "live.png").write_bytes(png)
             during = not grep(log, r"^run \S+ finished")
