@@ -185,9 +185,9 @@ def test_leader_process_telemetry_liveliness_and_sigterm(router, tmp_path):
                     if sum(e.kind == "tel" for e in got) >= 50:
                         break
                 time.sleep(0.05)
-            alive = list(bus.session.liveliness().get(f"mas/{run}/alive/*", timeout=2.0))
+            alive = list(bus.session.liveliness().get(f"mas/{run}/alive/*", timeout=5.0))
             keys = sorted(str(r.ok.key_expr) for r in alive if r.ok is not None)
-            assert keys == [f"mas/{run}/alive/0"]
+            assert keys == [f"mas/{run}/alive/0"], keys
             proc.send_signal(signal.SIGTERM)
             out, err = proc.communicate(timeout=15)
         finally:
@@ -196,11 +196,11 @@ def test_leader_process_telemetry_liveliness_and_sigterm(router, tmp_path):
     assert proc.returncode == 0, err
     assert "agent 0: up" in out and "agent 0:" in out.splitlines()[-1]
     s = json.loads(stats.read_text())
-    assert s["ticks"] > 50 and s["published"]["tel"] >= 50
+    assert s["ticks"] > 50 and s["published"]["tel"] >= 50, s
     with lock:
         tel = [e for e in got if e.kind == "tel"]
         obs = [e for e in got if e.kind == "obs"]
-    assert len(obs) >= 50
+    assert len(obs) >= 50, (len(obs), len(tel))
     # the published state is the leader's exact trajectory at the send time
     A0, x0 = load_scenario(PAPER_A).leader.A, load_scenario(PAPER_A).leader.x0
     from scipy.linalg import expm
@@ -212,7 +212,7 @@ def test_leader_process_telemetry_liveliness_and_sigterm(router, tmp_path):
     seqs = [e.seq for e in tel]
     assert seqs == sorted(set(seqs))                       # in order, no duplicates
     # Zenoh publishers drop rather than block (CongestionControl.DROP): allow a few
-    assert len(seqs) >= 0.95 * (seqs[-1] - seqs[0] + 1)
+    assert len(seqs) >= 0.95 * (seqs[-1] - seqs[0] + 1), seqs
 
 
 @pytest.mark.multiprocess

@@ -176,6 +176,8 @@ def test_monitor_process_writes_summary_on_sigterm(tmp_path):
             assert line.startswith("monitor: up"), line + proc.stderr.read()
             scn = load_scenario(PAPER_A)
             with ZenohBus(connect=(ep,)) as bus:
+                for i in (0, 2):            # routes first: a fresh publisher drops its first puts
+                    bus.declare_publisher(wire.tel_key(run, i))
                 time.sleep(0.5)
                 for k in range(20):
                     t = (time.time_ns() - epoch) * 1e-9
