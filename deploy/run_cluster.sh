@@ -356,40 +356,81 @@ fi
 viewer_start_s=$(awk -v a="$viewer_start_ns" -v b="$(date +%s%N)" 'BEGIN { printf "%.2f", (b - a) / 1e9 }')
 
 now_ns() { date +%s%N; }
-if [ "$start_delay" = auto ]; then
-  n_later=0
-  for r in netem monitor agent0 $(for i in $follower_ids; do echo "agent$i"; done); do
-    wants "$r" && n_later=$((n_later + 1))
-  done
-  cores=$(getconf _NPROCESSORS_ONLN 2>/dev/null || echo 1)
-  # The sink's start-up (imports of numpy and rerun; the loaded host's speed)
-  # measures what each of the others needs (they import more: scipy, zenoh);
-  # they start together on $cores cores.  A margin on top, because a process
-  # that starts late runs its model open loop until it catches up.
-  # Without a sink here, 2 s each.
-  wants viewer || viewer_start_s=2
-  start_delay=$(awk -v n="$n_later" -v c="$cores" -v v="$viewer_start_s" \
-    'BEGIN { d = 4 + 2 * v * n / c; if (d < 6) d = 6; if (d > 120) d = 120; printf "%.1f", d }')
-fi
-epoch_ns="${opt_epoch_ns:-$(($(now_ns) + $(awk -v d="$start_delay" 'BEGIN { printf "%.0f", d * 1e9 }')))}"
-common=(--run-id "$run_id" --epoch-ns "$epoch_ns" --time-scale "$time_scale" --connect "$connect_ep")
+ns_after() { echo $(($(now_ns) + $(awk -v d="$1" 'BEGIN { printf "%.0f", d * 1e9 }'))); }
+base=(--time-scale "$time_scale" --connect "$connect_ep")
 rerun_args=(--rerun-url "$rerun_url" --recording-id "$recording_id")
-
 mkdir -p "$run_dir/stats"
-if wants netem; then
-  start netem "$bin/netem" run "$scenario" "${common[@]}" "${rerun_args[@]}" --app-id mas
-fi
-if wants monitor; then
-  start monitor "$bin/agentd" monitor "$scenario" "${common[@]}" --summary "$run_dir/summary.json" \
-    --duration "$duration" "${rerun_args[@]}"
-fi
-for i in 0 $follower_ids; do
-  wants "agent$i" || continue
-  gains_arg=()
+
+start_monitor() { # start_monitor EPOCH-ARGS...
+  start monitor "$bin/agentd" monitor "$scenario" --run-id "$run_id" "$@" "${base[@]}" \
+    --summary "$run_dir/summary.json" --duration "$duration" "${rerun_args[@]}"
+}
+start_agent() { # start_agent I EPOCH-ARGS...
+  local i="$1" gains_arg=()
+  shift
   [ "$i" = 0 ] || gains_arg=(--gains "$gains")
-  start "agent$i" "$bin/agentd" run "$scenario" --agent "$i" "${gains_arg[@]}" "${common[@]}" \
-    --duration "$duration" --stats "$run_dir/stats/agent$i.json" "${rerun_args[@]}"
+  start "agent$i" "$bin/agentd" run "$scenario" --agent "$i" "${gains_arg[@]}" --run-id "$run_id" \
+    "$@" "${base[@]}" --duration "$duration" --stats "$run_dir/stats/agent$i.json" "${rerun_args[@]}"
+}
+start_netem() { # start_netem EPOCH_NS
+  start netem "$bin/netem" run "$scenario" --run-id "$run_id" --epoch-ns "$1" "${base[@]}" \
+    "${rerun_args[@]}" --app-id mas
+}
+
+barrier_roles=()
+for r in monitor agent0 $(for i in $follower_ids; do echo "agent$i"; done); do
+  wants "$r" && barrier_roles+=("$r")
 done
+if [ "$start_delay" = auto ] && [ -z "$opt_epoch_ns" ] && [ ${#barrier_roles[@]} -gt 0 ]; then
+  # A start barrier: the monitor and the agents start with --epoch-file, get
+  # ready (imports, model, Zenoh session, subscriptions) and wait; once all
+  # are, netem starts with an epoch a little ahead, and the epoch is written
+  # to the file.  Nobody starts late however loaded the host is.
+  epoch_file="$run_dir/epoch"
+  rm -f "$epoch_file"
+  for r in "${barrier_roles[@]}"; do
+    if [ "$r" = monitor ]; then start_monitor --epoch-file "$epoch_file"
+    else start_agent "${r#agent}" --epoch-file "$epoch_file"; fi
+  done
+  for idx in "${!ROLES[@]}"; do
+    r="${ROLES[$idx]}"
+    case "$r" in monitor | agent*) ;; *) continue ;; esac
+    wait_for_line "$run_dir/logs/$r.log" 'ready, waiting for the epoch' 300 "${PIDS[$idx]}" "$r" \
+      || fail "$r did not get ready"
+  done
+  # netem needs about what the sink needed to start; 2 s more for its session
+  netem_s=$(awk -v v="$viewer_start_s" 'BEGIN { d = 2 + 1.5 * v; if (d < 3) d = 3; printf "%.1f", d }')
+  wants viewer || netem_s=5
+  epoch_ns=$(ns_after "$netem_s")
+  if wants netem; then
+    start_netem "$epoch_ns"
+    wait_for_line "$run_dir/logs/netem.log" '^netem: scenario' 60 "${PIDS[-1]}" netem \
+      || fail "netem did not start"
+  fi
+  echo "$epoch_ns" >"$epoch_file.tmp" && mv -f "$epoch_file.tmp" "$epoch_file"
+  epoch_note="$netem_s s after every process was ready"
+else
+  if [ "$start_delay" = auto ]; then
+    # No barrier (an epoch given, or only netem here): the sink's start-up
+    # measures each process's; they start together on $cores cores.
+    n_later=0
+    for r in netem monitor agent0 $(for i in $follower_ids; do echo "agent$i"; done); do
+      wants "$r" && n_later=$((n_later + 1))
+    done
+    cores=$(getconf _NPROCESSORS_ONLN 2>/dev/null || echo 1)
+    wants viewer || viewer_start_s=2
+    start_delay=$(awk -v n="$n_later" -v c="$cores" -v v="$viewer_start_s" \
+      'BEGIN { d = 4 + 2 * v * n / c; if (d < 6) d = 6; if (d > 120) d = 120; printf "%.1f", d }')
+  fi
+  epoch_ns="${opt_epoch_ns:-$(ns_after "$start_delay")}"
+  epoch_note="in $start_delay s"
+  [ -z "$opt_epoch_ns" ] || epoch_note="given"
+  ! wants netem || start_netem "$epoch_ns"
+  ! wants monitor || start_monitor --epoch-ns "$epoch_ns"
+  for i in 0 $follower_ids; do
+    ! wants "agent$i" || start_agent "$i" --epoch-ns "$epoch_ns"
+  done
+fi
 [ ${#PIDS[@]} -gt 0 ] || mas_die "--roles: nothing to start"
 {
   echo "run_id=$run_id"
@@ -421,7 +462,7 @@ if wants viewer; then
 fi
 echo "  live gRPC      $rerun_url   (another viewer: $bin/rerun --connect $rerun_url)"
 echo "  Zenoh router   $connect_ep   (keys mas/$run_id/...)"
-echo "  epoch          $epoch_ns (in $start_delay s; the same --run-id and --epoch-ns join this run)"
+echo "  epoch          $epoch_ns ($epoch_note; the same --run-id and --epoch-ns join this run)"
 echo "Ctrl-C stops everything."
 
 # -- supervise: the run is over when the monitor has written its summary (or, on a machine
