@@ -40,8 +40,8 @@ usage: deploy/run_cluster.sh [SCENARIO] [options]
   --run-id ID           the run's id (default: generated; give the same on every machine)
   --epoch-ns NS         the run's epoch, wall-clock ns (default: now + --start-delay)
   --rerun-url URL       log to this Rerun gRPC server instead of starting one
-  --start-delay S       wall seconds from launch to the run's epoch (default: from the time
-                        the sink took to start, times the processes per CPU core)
+  --start-delay S       fix the epoch S wall seconds after launch (default: a start barrier,
+                        the epoch set once every process is ready)
   --no-compare          skip the offline simulation and the comparison at the end
   --keep-viewer         after the run, keep the viewer serving until Ctrl-C
                         (default when the viewer is native or web and stdin is a terminal)
