@@ -190,6 +190,18 @@ def colored_fraction(img: np.ndarray, box: tuple[int, int, int, int]) -> float:
     return float(np.mean(chroma > 60))
 
 
+def new_colored_fraction(img: np.ndarray, ref: np.ndarray, box: tuple[int, int, int, int]) -> float:
+    """Fraction of pixels in ``box`` strongly coloured in ``img`` but not in ``ref``
+    (what was drawn beyond the reference's own coloured chrome and icons)."""
+    x0, y0, x1, y1 = box
+
+    def mask(a: np.ndarray) -> np.ndarray:
+        a = a[y0:y1, x0:x1].astype(np.int16)
+        return (a.max(axis=2) - a.min(axis=2)) > 40
+
+    return float(np.mean(mask(img) & ~mask(ref)))
+
+
 def changed_fraction(a: np.ndarray, b: np.ndarray, box: tuple[int, int, int, int]) -> float:
     """Fraction of pixels in ``box`` that differ by more than 40 (sum over channels)."""
     x0, y0, x1, y1 = box

@@ -23,7 +23,9 @@ import time
 
 import pytest
 
-from chromium import Chromium, changed_fraction, colored_fraction, decode_png, find_chromium
+from chromium import (
+    Chromium, changed_fraction, colored_fraction, decode_png, find_chromium, new_colored_fraction,
+)
 from test_run_cluster import _followers
 from deploy_testlib import (
     BIN, REPO, SCENARIO, grep, kill_leftovers, pgid_members, ports, read_pids, start_cluster,
@@ -36,10 +38,10 @@ W, H = 1024, 640
 #: The plot area with the blueprint's collapsed side panels: below the top
 #: bar and the tab strip, above the time panel.
 PLOTS = (0, 70, W, H - 40)
-#: Drawn series cover about 1 % of the plot area or more (4 plots, 4-5 series
-#: each; a single 1-px line across one plot is ~0.1 %); empty plots have none
-#: and the welcome page of the empty viewer ~0.5 % (its icons); the test asks
-#: for 0.3 % more than the reference.
+#: Drawn series colour about 1 % of the plot area or more (4 plots, 4-5 series
+#: each; a single 1-px line across one plot is ~0.1 %); empty plots none.  The
+#: test counts the coloured pixels that are not coloured in the reference (the
+#: welcome page's icons, ~0.5 %) and asks for 0.4 %.
 MIN_COLORED = 0.004
 
 
@@ -120,15 +122,16 @@ def test_web_viewer_shows_the_live_run(tmp_path):
         assert p.poll() is None, log.read_text()[-3000:]
         with Chromium(exe, W, H, log=tmp_path / "chromium-live.log") as b:
             b.open(url)
-            need = max(MIN_COLORED, ref_colored + 0.003)
-            png, img, ok = _screens_until(b, lambda im: colored_fraction(im, PLOTS) > need, 180)
+            png, img, ok = _screens_until(
+                b, lambda im: new_colored_fraction(im, ref, PLOTS) > MIN_COLORED, 180)
             (tmp_path / "live.png").write_bytes(png)
             during = not grep(log, r"^run \S+ finished")
-            assert ok, (f"no live data in the web viewer: {colored_fraction(img, PLOTS):.4f} of the "
-                        f"plot area coloured (reference {ref_colored:.4f}); see {tmp_path}")
+            assert ok, (f"no live data in the web viewer: {new_colored_fraction(img, ref, PLOTS):.4f}"
+                        f" of the plot area newly coloured (reference {ref_colored:.4f} coloured);"
+                        f" see {tmp_path}")
             assert changed_fraction(img, ref, PLOTS) > 0.01
             print(f"live data in the web viewer {'during' if during else 'after'} the run: "
-                  f"{colored_fraction(img, PLOTS):.4f} of the plot area (reference "
+                  f"{new_colored_fraction(img, ref, PLOTS):.4f} of the plot area (reference "
                   f"{ref_colored:.4f})")
             # the whole run, for the README
             wait_for(lambda: p.poll() is not None or grep(log, r"^run \S+ finished"), 120,
