@@ -300,7 +300,7 @@ def test_cli_simulate_writes_outputs_and_refuses_bad_input(scn_a, gains_a, tmp_p
     assert (tmp_path / "o" / "paper-a.summary.json").exists()
     assert (tmp_path / "o" / "paper-a.rrd").exists()
     assert "agent 1" in p.stdout
-    bad = subprocess.run(cmd[:4] + ["--gains", str(tmp_path / "missing.json")], capture_output=True,
+    bad = subprocess.run(cmd[:5] + ["--gains", str(tmp_path / "missing.json")], capture_output=True,
                          text=True, timeout=120)
     assert bad.returncode == 2 and "missing.json" in bad.stderr
     bad = subprocess.run(cmd + ["--time-scale", "0.5"], capture_output=True, text=True, timeout=120)

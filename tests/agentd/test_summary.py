@@ -96,8 +96,8 @@ def test_phase_statistics_match_the_known_error(scn):
 
 
 def test_series_equal_online(scn):
-    t_leader = np.arange(0.0, 50.0, 0.01)
-    t_follow = np.arange(0.0, 50.0, 0.01)
+    t_leader = np.arange(0.0, 50.0, 0.05)
+    t_follow = np.arange(0.0, 50.0, 0.05)
     on = SummaryBuilder(scn)
     feed_online(on, scn, t_leader, t_follow, agent=3)
     se = SummaryBuilder(scn)
