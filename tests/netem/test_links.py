@@ -154,3 +154,15 @@ def test_trace_profile_relative_to_base_dir(tmp_path):
                        base_dir=tmp_path, seed=3)
     assert l.profile.tau(5.0) == pytest.approx(1.5)
     assert isinstance(l, LinkSpec)
+
+
+def test_importing_netem_pulls_in_neither_zenoh_nor_rerun():
+    import subprocess
+    import sys
+
+    code = ("import sys, netem.links, netem.profiles, netem.scheduler, netem.config, "
+            "netem.impair, netem.proxy, netem.cli, netem.stress; "
+            "print('zenoh' in sys.modules, 'rerun' in sys.modules, 'design' in sys.modules)")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                         timeout=60).stdout.split()
+    assert out == ["False", "False", "False"]
