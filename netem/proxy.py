@@ -11,8 +11,8 @@ link and per reason) and dropped; the proxy keeps running.
 
 Timing: one release thread sleeps until a spin window before the next
 release, then spins on the wall clock and publishes everything that is due.
-The window adapts to the host: twice the worst of the last 64 oversleeps,
-between 50 and 250 us (``--spin-us`` fixes it); the thread's timer slack is
+The window adapts to the host: twice the 80th percentile of the last 64
+oversleeps, between 50 and 250 us (``--spin-us`` fixes it); the thread's timer slack is
 set to 1 us.  A message whose release is earlier than the one being waited for wakes
 the thread.  The process' GIL switch interval is lowered (``SWITCH_INTERVAL``)
 so that Zenoh's callback threads cannot hold the release thread off for the
@@ -68,8 +68,8 @@ __all__ = ["DelayProxy", "RerunSink", "SPIN_NS", "SWITCH_INTERVAL"]
 log = logging.getLogger("netem.proxy")
 
 #: The release thread sleeps until a spin window before a release, then spins on the
-#: wall clock.  By default the window adapts: twice the worst of the last 64
-#: oversleeps, between these bounds.  With a 1 us timer slack an idle host
+#: wall clock.  By default the window adapts: twice the 80th percentile of the
+#: last 64 oversleeps, between these bounds.  With a 1 us timer slack an idle host
 #: oversleeps by tens of microseconds; a loaded host oversleeps by milliseconds
 #: whatever the window, and a 1 ms window there made the thread spin without a
 #: pause above 1,000 releases/s (a whole core, taken from Zenoh's own threads).
@@ -477,10 +477,12 @@ class DelayProxy:
                 until = target_wall - spin
                 woken = self._wake.wait((until - now) * 1e-9)
                 if not woken and not fixed:
-                    # Spin for twice the worst recent oversleep: the sleep's own lateness.
+                    # Spin for twice the 80th percentile of recent oversleeps.  On a
+                    # loaded host they are bimodal (tens of us, or ms when preempted);
+                    # no window rescues the preempted ones, so they are not chased.
                     late[k] = max(0, wall() - until)
                     k = (k + 1) & 63
-                    spin = min(MAX_SPIN_NS, max(MIN_SPIN_NS, 2 * max(late)))
+                    spin = min(MAX_SPIN_NS, max(MIN_SPIN_NS, 2 * sorted(late)[51]))
                     self.spin_now_ns = spin
                 continue  # re-read: an earlier message may have arrived
             while wall() < target_wall:
