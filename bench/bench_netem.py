@@ -87,6 +87,27 @@ def bench_fifo_2_4() -> None:
               f"{100 * np.mean(extra > 1e-3):.1f} %, reordered {st['reordered']}", flush=True)
 
 
+def bench_oversleep(n: int = 2000, wait_s: float = 0.0007) -> None:
+    """How late an Event wait ends on this host, with the release thread's 1 us timer slack."""
+    import threading
+
+    import numpy as np
+
+    from netem.proxy import _set_timer_slack
+
+    _set_timer_slack(1000)
+    ev = threading.Event()
+    late = np.empty(n)
+    for i in range(n):
+        t0 = time.perf_counter_ns()
+        ev.wait(wait_s)
+        late[i] = (time.perf_counter_ns() - t0) * 1e-3 - wait_s * 1e6
+    q = np.percentile(late, [50, 75, 90, 99, 100])
+    print(f"[oversleep] Event.wait({wait_s * 1e3:g} ms) x {n}, late by: p50 {q[0]:.0f} us, "
+          f"p75 {q[1]:.0f} us, p90 {q[2]:.0f} us, p99 {q[3]:.0f} us, max {q[4]:.0f} us",
+          flush=True)
+
+
 def line(tag: str, r) -> None:
     cpu = (f", proxy CPU {r.cpu_us_per_msg:.0f} us/msg" if r.cpu_us_per_msg == r.cpu_us_per_msg
            else "")
@@ -142,6 +163,7 @@ def main() -> int:
           f"{' '.join(f'{v:.2f}' for v in os.getloadavg())}", flush=True)
     bench_scheduler()
     bench_fifo_2_4()
+    bench_oversleep()
     if args.scheduler_only:
         return 0
     r = run_stress(links=args.links, rate=5000.0, duration=args.duration,
