@@ -166,3 +166,16 @@ def test_importing_netem_pulls_in_neither_zenoh_nor_rerun():
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
                          timeout=60).stdout.split()
     assert out == ["False", "False", "False"]
+
+
+def test_netem_links_command_prints_the_table():
+    import json
+    import subprocess
+    import sys
+
+    r = subprocess.run([sys.executable, "-m", "netem.cli", "links", str(PAPER)],
+                       capture_output=True, text=True, timeout=60)
+    assert r.returncode == 0, r.stderr
+    tabs = json.loads(r.stdout)
+    links, _ = _paper_links()
+    assert tabs == [l.to_table() for l in links]
