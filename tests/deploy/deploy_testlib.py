@@ -131,6 +131,11 @@ def load_json(path: Path) -> dict:
 #: loaded CI host while a broken path (late start, lost links, wrong delays:
 #: differences of 80 % and more) fails.
 PHASE_RTOL = 0.25
+#: Phase [100, 200): the residual of the transient, whose decay rate depends on
+#: the effective delays; each ms of median tick lateness adds 20 ms of scenario
+#: time to them at time scale 20.  Measured 2-8 % on a moderately loaded host,
+#: 30-40 % with a median lateness of 4-7 ms (other work starving the agents).
+PHASE1_RTOL = 0.6
 #: The observers converge: the final observer error is below this (it starts at
 #: |x0| = 1.8; the simulation ends near 0.005).
 OBSERVER_FINAL = 0.05
@@ -162,10 +167,10 @@ def check_against_simulation(live: dict, sim: dict) -> list[str]:
         if not (l_ag["final_observer"] or 1e9) < OBSERVER_FINAL:
             bad.append(f"agent {i}: final observer error {l_ag['final_observer']}")
         lp, sp = l_ag["phases"], s_ag["phases"]
-        for k in (0, 1):
+        for k, rtol in ((0, PHASE_RTOL), (1, PHASE1_RTOL)):
             for key in ("rms_tracking", "rms_observer"):
                 a, b = lp[k][key], sp[k][key]
-                if a is None or abs(a - b) > PHASE_RTOL * b:
+                if a is None or abs(a - b) > rtol * b:
                     bad.append(f"agent {i} phase {k} {key}: live {a} vs simulation {b}")
         if not lp[1]["rms_tracking"] < 0.4 * lp[0]["rms_tracking"]:
             bad.append(f"agent {i}: tracking error not decaying before the disturbance "
