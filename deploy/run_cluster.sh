@@ -524,6 +524,14 @@ if [ -n "$late" ]; then
   echo "$late" | sed 's/^/    /' >&2
 fi
 
+# Did the host keep up?  Median tick lateness (wall ms) times the time scale
+# is scenario time added to every delay.
+worst=$(grep -h -o 'lateness ms p50 [0-9.]*' "$run_dir"/logs/agent*.log 2>/dev/null \
+  | awk '{ if ($4 > m) m = $4 } END { printf "%.1f", m + 0 }')
+if awk -v l="$worst" -v s="$time_scale" 'BEGIN { exit !(l * s > 50) }'; then
+  mas_note "the host did not keep up: median tick lateness up to $worst ms wall, i.e. $(awk -v l="$worst" -v s="$time_scale" 'BEGIN { printf "%.2f", l * s / 1000 }') s of scenario time added to delays at time scale $time_scale; results will differ from the prediction (lower --time-scale)"
+fi
+
 status=0
 if wants monitor; then
   [ -f "$run_dir/summary.json" ] || fail "the monitor exited without writing $run_dir/summary.json"
