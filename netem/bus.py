@@ -108,7 +108,7 @@ def zenoh_config(
     return conf
 
 
-class _ZenohSub:
+class ZenohSubscription:
     def __init__(self, sub) -> None:
         self._sub = sub
 
@@ -143,7 +143,7 @@ class ZenohBus:
         self._zenoh = zenoh
         self.session = zenoh.open(zenoh_config(mode, connect, listen))
         self._pubs: dict[str, object] = {}
-        self._subs: list[_ZenohSub] = []
+        self._subs: list[ZenohSubscription] = []
         self._tokens: list[object] = []
 
     def declare_publisher(self, key: str):
@@ -164,11 +164,11 @@ class ZenohBus:
             pub = self.declare_publisher(key)
         pub.put(payload)
 
-    def subscribe(self, key_expr: str, callback: Callback) -> _ZenohSub:
+    def subscribe(self, key_expr: str, callback: Callback) -> ZenohSubscription:
         def handler(sample) -> None:
             callback(str(sample.key_expr), sample.payload.to_bytes())
 
-        sub = _ZenohSub(self.session.declare_subscriber(key_expr, handler))
+        sub = ZenohSubscription(self.session.declare_subscriber(key_expr, handler))
         self._subs.append(sub)
         return sub
 

@@ -57,6 +57,7 @@ from typing import Any, Callable, Sequence
 import msgpack
 
 from netem import wire
+from netem.bus import ZenohSubscription
 from netem.clock import ScenarioClock
 from netem.errors import ConfigError, WireError
 from netem.links import LinkSpec
@@ -101,17 +102,6 @@ def _set_timer_slack(ns: int) -> None:
         libc.prctl(29, ctypes.c_ulong(ns), 0, 0, 0)  # 29 = PR_SET_TIMERSLACK
     except (OSError, AttributeError):
         pass
-
-
-class _ChannelSub:
-    def __init__(self, sub) -> None:
-        self._sub = sub
-
-    def close(self) -> None:
-        try:
-            self._sub.undeclare()
-        except Exception:
-            pass
 
 
 class RerunSink:
@@ -332,7 +322,7 @@ class DelayProxy:
 
             for expr in exprs:
                 sub = session.declare_subscriber(expr, zenoh.handlers.FifoChannel(RX_CAPACITY))
-                self._subs.append(_ChannelSub(sub))
+                self._subs.append(ZenohSubscription(sub))
                 th = threading.Thread(target=self._rx_loop, args=(sub.handler,),
                                       name=f"netem-rx {expr}", daemon=True)
                 th.start()
