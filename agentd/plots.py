@@ -71,17 +71,26 @@ def plot_tracking(result, path: str | Path, agents: Sequence[int] | None = None,
     for ax, i in zip(axes[:, 0], ids):
         t = result.agents[i].t
         e = result.tracking[i]
-        td, ed = _decimate(t, e)
-        for k in range(e.shape[1]):
-            ax.plot(td, ed[:, k], lw=0.8, label=rf"$\tilde x_{{{i}{k + 1}}}$")
-        for a, b in shade:
-            ax.axvspan(a, b, color="0.9", zorder=0)
-        ax.axhline(0.0, color="0.5", lw=0.5)
+        _draw_error(ax, t, e, i, shade, legend_size=8)
         ax.set_ylabel(f"agent {i}")
-        _symlog_or_linear(ax, e)
-        ax.legend(loc="upper right", fontsize=8, ncol=e.shape[1])
-        ax.grid(alpha=0.3)
     axes[-1, 0].set_xlabel("t (s)")
+    return _save(plt, fig, path, title)
+
+
+def _draw_error(ax, t, e, agent, shade, legend_size) -> None:
+    """One panel of tracking-error components, in the style of the paper's figures."""
+    td, ed = _decimate(t, e)
+    for k in range(e.shape[1]):
+        ax.plot(td, ed[:, k], lw=0.8, label=rf"$\tilde x_{{{agent}{k + 1}}}$")
+    for a, b in shade:
+        ax.axvspan(a, b, color="0.9", zorder=0)
+    ax.axhline(0.0, color="0.5", lw=0.5)
+    _symlog_or_linear(ax, e)
+    ax.grid(alpha=0.3)
+    ax.legend(loc="upper right", fontsize=legend_size, ncol=e.shape[1])
+
+
+def _save(plt, fig, path, title) -> Path:
     if title:
         fig.suptitle(title, fontsize=10)
     fig.tight_layout()
@@ -109,30 +118,14 @@ def plot_panels(panels: Sequence[Mapping], path: str | Path, ncols: int = 3,
         ax.set_visible(False)
     for ax, p in zip(axes.ravel(), panels):
         t, e = np.asarray(p["t"]), np.asarray(p["e"])
-        i = p.get("agent", 1)
-        td, ed = _decimate(t, e)
-        for k in range(e.shape[1]):
-            ax.plot(td, ed[:, k], lw=0.8, label=rf"$\tilde x_{{{i}{k + 1}}}$")
-        for a, b in p.get("shade", ()):
-            ax.axvspan(a, b, color="0.9", zorder=0)
-        ax.axhline(0.0, color="0.5", lw=0.5)
-        _symlog_or_linear(ax, e)
+        _draw_error(ax, t, e, p.get("agent", 1), p.get("shade", ()), legend_size=7)
         head = p.get("title", "")
         if p.get("note"):
             head += "\n" + p["note"]
         ax.set_title(head, fontsize=8)
         ax.set_xlabel("t (s)", fontsize=8)
         ax.tick_params(labelsize=7)
-        ax.grid(alpha=0.3)
-        ax.legend(loc="upper right", fontsize=7, ncol=e.shape[1])
-    if title:
-        fig.suptitle(title, fontsize=10)
-    fig.tight_layout()
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return path
+    return _save(plt, fig, path, title)
 
 
 def plot_xy(series: Sequence[Mapping], path: str | Path, xlabel: str, ylabel: str,
@@ -153,9 +146,4 @@ def plot_xy(series: Sequence[Mapping], path: str | Path, xlabel: str, ylabel: st
     ax.grid(alpha=0.3)
     if any(s.get("label") for s in series):
         ax.legend(fontsize=8)
-    fig.tight_layout()
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return path
+    return _save(plt, fig, path, None)
