@@ -32,6 +32,11 @@ Loss::
 Everything is validated strictly: unknown keys are refused and every error is
 one line naming the field, e.g. ``links[4].profile.omega: must be a finite
 number, got 'x'``.
+
+A running link is changed with :func:`update_link` (the proxy's ``set_link``
+admin op): any keys but ``kind``, ``src`` and ``dst``, each validated by the
+same code as in the file (:func:`parse_link_field`, which ``netem stress``
+uses for its ``--jitter``, ``--loss``, ``--duplicate`` and ``--ordering``).
 """
 
 from __future__ import annotations
@@ -50,7 +55,10 @@ __all__ = [
     "JitterSpec",
     "LossSpec",
     "parse_link",
+    "parse_link_field",
     "parse_links",
+    "update_link",
+    "UPDATABLE_KEYS",
     "derive_seed",
     "link_name",
     "LINK_KINDS",
@@ -87,33 +95,45 @@ def derive_seed(scenario_seed: int, name: str) -> int:
 # --------------------------------------------------------------------------- field helpers
 
 
+def _check_num(v: Any, field: str) -> float:
+    if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(float(v)):
+        raise ConfigError(f"{field}: must be a finite number, got {v!r}")
+    return float(v)
+
+
+def _check_prob(v: Any, field: str) -> float:
+    p = _check_num(v, field)
+    if not 0.0 <= p <= 1.0:
+        raise ConfigError(f"{field}: must be a probability in [0, 1], got {p!r}")
+    return p
+
+
+def _check_int(v: Any, field: str, *, minimum: int = 0) -> int:
+    if isinstance(v, bool) or not isinstance(v, int):
+        raise ConfigError(f"{field}: must be an integer, got {v!r}")
+    if v < minimum:
+        raise ConfigError(f"{field}: must be >= {minimum}, got {v}")
+    return v
+
+
 def _num(table: Mapping[str, Any], key: str, where: str, default: float | None = None) -> float:
     if key not in table:
         if default is None:
             raise ConfigError(f"{where}.{key}: required")
         return default
-    v = table[key]
-    if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(float(v)):
-        raise ConfigError(f"{where}.{key}: must be a finite number, got {v!r}")
-    return float(v)
+    return _check_num(table[key], f"{where}.{key}")
 
 
 def _prob(table: Mapping[str, Any], key: str, where: str, default: float | None = None) -> float:
-    p = _num(table, key, where, default)
-    if not 0.0 <= p <= 1.0:
-        raise ConfigError(f"{where}.{key}: must be a probability in [0, 1], got {p!r}")
-    return p
+    if key not in table:
+        return _num(table, key, where, default)
+    return _check_prob(table[key], f"{where}.{key}")
 
 
 def _int(table: Mapping[str, Any], key: str, where: str, *, minimum: int = 0) -> int:
     if key not in table:
         raise ConfigError(f"{where}.{key}: required")
-    v = table[key]
-    if isinstance(v, bool) or not isinstance(v, int):
-        raise ConfigError(f"{where}.{key}: must be an integer, got {v!r}")
-    if v < minimum:
-        raise ConfigError(f"{where}.{key}: must be >= {minimum}, got {v}")
-    return v
+    return _check_int(table[key], f"{where}.{key}", minimum=minimum)
 
 
 def _keys(table: Mapping[str, Any], allowed: Sequence[str], where: str) -> None:
@@ -331,6 +351,113 @@ def _parse_loss(v: Any, where: str) -> LossSpec:
     )
 
 
+def _check_ordering(v: Any, field: str) -> str:
+    if v not in ORDERINGS:
+        raise ConfigError(f"{field}: must be one of {', '.join(ORDERINGS)}, got {v!r}")
+    return v
+
+
+#: The link table's keys other than kind/src/dst, each with its validator
+#: ``(value, field path, base_dir) -> value``, shared by :func:`parse_link`,
+#: :func:`parse_link_field` and :func:`update_link`.
+_FIELD_PARSERS: dict[str, Any] = {
+    "profile": lambda v, f, b: parse_profile(v, base_dir=b, where=f),
+    "ordering": lambda v, f, b: _check_ordering(v, f),
+    "jitter": lambda v, f, b: _parse_jitter(v, f),
+    "loss": lambda v, f, b: _parse_loss(v, f),
+    "duplicate": lambda v, f, b: _check_prob(v, f),
+    "seed": lambda v, f, b: _check_int(v, f),
+    "queue_limit": lambda v, f, b: _check_int(v, f, minimum=1),
+}
+#: Keys of :data:`_FIELD_PARSERS` that may be reset to their absent-key default
+#: with ``null`` in :func:`update_link` (``profile`` is required; a link's
+#: default ``seed`` depends on the scenario seed, which a running link no longer knows).
+_NULLABLE = {"ordering": "exact", "jitter": None, "loss": None, "duplicate": 0.0,
+             "queue_limit": None}
+#: Keys that may be updated on a running link (every key but the link's name).
+UPDATABLE_KEYS = tuple(k for k in _LINK_KEYS if k in _FIELD_PARSERS)
+
+
+def parse_link_field(key: str, value: Any, *, base_dir: pathlib.Path | None = None,
+                     where: str | None = None) -> Any:
+    """Validate one value of a link table, exactly as :func:`parse_link` does.
+
+    Parameters
+    ----------
+    key : str
+        One of :data:`UPDATABLE_KEYS` (``profile``, ``ordering``, ``jitter``,
+        ``loss``, ``duplicate``, ``seed``, ``queue_limit``).
+    value : object
+        The value as read from TOML or JSON.
+    base_dir : pathlib.Path, optional
+        Directory that trace files are relative to.
+    where : str, optional
+        Field path used in error messages (default: ``key``), e.g. ``"--loss"``.
+
+    Returns
+    -------
+    object
+        The :class:`LinkSpec` attribute value: a :class:`Profile`, ``str``,
+        :class:`JitterSpec`, :class:`LossSpec`, ``float`` or ``int``.
+
+    Raises
+    ------
+    ConfigError
+        One line naming the field.
+    """
+    if key not in _FIELD_PARSERS:
+        raise ConfigError(f"{where or key}: unknown key (allowed: {', '.join(UPDATABLE_KEYS)})")
+    return _FIELD_PARSERS[key](value, where or key, base_dir)
+
+
+def update_link(spec: LinkSpec, table: Any, *, base_dir: pathlib.Path | None = None,
+                where: str = "table") -> LinkSpec:
+    """``spec`` with the keys of ``table`` replaced, each validated as in :func:`parse_link`.
+
+    Keys not in ``table`` keep their current value; ``null`` (None) resets
+    ``ordering``, ``jitter``, ``loss``, ``duplicate`` or ``queue_limit`` to the
+    value an absent key has in the scenario file.  ``kind``, ``src`` and
+    ``dst`` name the link and cannot be changed.
+
+    Parameters
+    ----------
+    spec : LinkSpec
+        The link now.
+    table : mapping
+        Some of :data:`UPDATABLE_KEYS` (JSON from the admin queryable).
+    base_dir : pathlib.Path, optional
+        Directory that trace files are relative to.
+    where : str
+        Field path used in error messages (``table.loss.p: ...``).
+
+    Returns
+    -------
+    LinkSpec
+        The new spec; ``spec`` itself is unchanged (and nothing is returned on error).
+
+    Raises
+    ------
+    ConfigError
+        One line naming the first bad key.
+    """
+    t = _table(table, where)
+    changes: dict[str, Any] = {}
+    for k, v in t.items():
+        field = f"{where}.{k}"
+        if k in ("kind", "src", "dst"):
+            raise ConfigError(f"{field}: cannot be changed (kind, src and dst name the link)")
+        if k not in _FIELD_PARSERS:
+            raise ConfigError(f"{field}: unknown key (allowed: {', '.join(UPDATABLE_KEYS)})")
+        if v is None:
+            if k not in _NULLABLE:
+                raise ConfigError(f"{field}: cannot be null (only "
+                                  f"{', '.join(_NULLABLE)} can be reset to their default)")
+            changes[k] = _NULLABLE[k]
+        else:
+            changes[k] = _FIELD_PARSERS[k](v, field, base_dir)
+    return spec.replace(**changes) if changes else spec
+
+
 def parse_link(table: Any, *, base_dir: pathlib.Path | None = None, seed: int = 0,
                where: str = "links[0]") -> LinkSpec:
     """Validate one ``[[links]]`` table into a :class:`LinkSpec`.
@@ -362,20 +489,11 @@ def parse_link(table: Any, *, base_dir: pathlib.Path | None = None, seed: int = 
         raise ConfigError(f"{where}.dst: an obs link joins two agents (src != dst), got {src}")
     if "profile" not in t:
         raise ConfigError(f"{where}.profile: required")
-    profile = parse_profile(t["profile"], base_dir=base_dir, where=f"{where}.profile")
-    ordering = t.get("ordering", "exact")
-    if ordering not in ORDERINGS:
-        raise ConfigError(
-            f"{where}.ordering: must be one of {', '.join(ORDERINGS)}, got {ordering!r}")
-    jitter = _parse_jitter(t["jitter"], f"{where}.jitter") if "jitter" in t else None
-    loss = _parse_loss(t["loss"], f"{where}.loss") if "loss" in t else None
-    duplicate = _prob(t, "duplicate", where, 0.0)
-    name = link_name(kind, src, dst)
-    link_seed = _int(t, "seed", where) if "seed" in t else derive_seed(seed, name)
-    queue_limit = _int(t, "queue_limit", where, minimum=1) if "queue_limit" in t else None
-    return LinkSpec(kind=kind, src=src, dst=dst, profile=profile, ordering=ordering,
-                    jitter=jitter, loss=loss, duplicate=duplicate, seed=link_seed,
-                    queue_limit=queue_limit)
+    fields: dict[str, Any] = {"seed": derive_seed(seed, link_name(kind, src, dst))}
+    for k in UPDATABLE_KEYS:  # the scenario file's key order, so the first bad key is named
+        if k in t:
+            fields[k] = _FIELD_PARSERS[k](t[k], f"{where}.{k}", base_dir)
+    return LinkSpec(kind=kind, src=src, dst=dst, **fields)
 
 
 def parse_links(tables: Any, *, base_dir: pathlib.Path | None = None, seed: int = 0,

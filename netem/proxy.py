@@ -35,12 +35,25 @@ Reconfiguration: a queryable on ``mas/<run>/netem/admin`` answers a JSON
 request (the query payload; none means ``get``)::
 
     {"op": "get"}                                              -> {"ok": true, "shard": "0/1", "links": [table, ...]}
-    {"op": "set_profile", "link": "obs/2/4", "profile": {...}} -> {"ok": true, "link": table}
+    {"op": "set_profile", "link": "obs/2/4", "profile": {...}} -> {"ok": true, "shard": "0/1", "link": table}
+    {"op": "set_link", "link": "obs/2/4", "table": {...}}      -> {"ok": true, "shard": "0/1", "link": table}
                                                                or {"ok": false, "error": "profile.omega: ..."}
 
-The profile is validated exactly as in the scenario file; on error nothing
-changes.  With several shards, only the shard serving the link answers a
-``set_profile`` (a link that is in no shard gets its error from shard 0).
+``set_profile`` replaces the delay profile, validated exactly as in the
+scenario file.  ``set_link`` replaces any of the link table's keys but
+``kind``, ``src`` and ``dst`` (``profile``, ``ordering``, ``jitter``, ``loss``,
+``duplicate``, ``seed``, ``queue_limit``), each validated exactly as in the
+scenario file (:func:`netem.links.update_link`; errors name the key as
+``table.<key>``, e.g. ``table.loss.p: must be a probability in [0, 1], got
+1.5``).  Keys not given keep their value; ``null`` resets ``ordering``,
+``jitter``, ``loss``, ``duplicate`` or ``queue_limit`` to the file's default
+for an absent key, e.g. ``{"loss": null}`` stops losses.  The new spec
+applies to messages offered from then on (:meth:`Scheduler.replace_link`):
+counters are kept, held messages keep their release times, and the link's
+random streams restart from ``seed`` only when the table gives one.  The
+reply carries the link's whole new table.  On any error nothing changes.
+With several shards, only the shard serving the link answers a ``set_profile``
+or ``set_link`` (a link that is in no shard gets its error from shard 0).
 """
 
 from __future__ import annotations
@@ -60,7 +73,7 @@ from netem import wire
 from netem.bus import ZenohSubscription
 from netem.clock import ScenarioClock
 from netem.errors import ConfigError, WireError
-from netem.links import LinkSpec
+from netem.links import LinkSpec, update_link
 from netem.profiles import parse_profile
 from netem.scheduler import Scheduler, finish_stats
 
@@ -584,8 +597,16 @@ class DelayProxy:
     def handle_admin(self, request: bytes | None) -> dict | None:
         """Answer one admin request (see the module docstring); never raises.
 
-        Returns None when another shard answers (the link is on another shard,
-        or it is in no shard and this is not shard 0).
+        Parameters
+        ----------
+        request : bytes or None
+            The JSON request (the query's payload); None or empty means ``get``.
+
+        Returns
+        -------
+        dict or None
+            The JSON reply; None when another shard answers (the link is on
+            another shard, or it is in no shard and this is not shard 0).
         """
         try:
             req = json.loads(request) if request else {"op": "get"}
@@ -598,19 +619,22 @@ class DelayProxy:
             with self._lock:
                 tabs = [s.to_table() for s in self.sched.links.values()]
             return {"ok": True, "shard": self.shard_name, "links": tabs}
+        if op not in ("set_profile", "set_link"):
+            return {"ok": False, "error": f"op: must be get, set_profile or set_link, got {op!r}"}
+        arg = "profile" if op == "set_profile" else "table"
+        name = req.get("link")
+        if not isinstance(name, str):
+            return {"ok": False, "error": "link: required, e.g. \"obs/2/4\""}
+        for k in req:
+            if k not in ("op", "link", arg):
+                return {"ok": False, "error": f"{k}: unknown key (allowed: op, link, {arg})"}
+        if name not in self.sched.links:
+            if name in self.all_links or self.shard[0] != 0:
+                return None
+            return {"ok": False, "error": f"link: no link {name!r} in this scenario"}
+        if arg not in req:
+            return {"ok": False, "error": f"{arg}: required"}
         if op == "set_profile":
-            name = req.get("link")
-            if not isinstance(name, str):
-                return {"ok": False, "error": "link: required, e.g. \"obs/2/4\""}
-            for k in req:
-                if k not in ("op", "link", "profile"):
-                    return {"ok": False, "error": f"{k}: unknown key (allowed: op, link, profile)"}
-            if name not in self.sched.links:
-                if name in self.all_links or self.shard[0] != 0:
-                    return None
-                return {"ok": False, "error": f"link: no link {name!r} in this scenario"}
-            if "profile" not in req:
-                return {"ok": False, "error": "profile: required"}
             try:
                 prof = parse_profile(req["profile"], base_dir=self.base_dir, where="profile")
             except ConfigError as exc:
@@ -619,7 +643,21 @@ class DelayProxy:
                 spec = self.sched.set_profile(name, prof)
             log.info("link %s: profile now %s", name, prof.describe())
             return {"ok": True, "shard": self.shard_name, "link": spec.to_table()}
-        return {"ok": False, "error": f"op: must be get or set_profile, got {op!r}"}
+        # set_link: validate outside the lock (a trace profile reads a file), then
+        # swap in only if no other admin request changed the link meanwhile.
+        with self._lock:
+            old = self.sched.link(name)
+        try:
+            spec = update_link(old, req["table"], base_dir=self.base_dir, where="table")
+        except ConfigError as exc:
+            return {"ok": False, "error": str(exc)}
+        with self._lock:
+            if self.sched.link(name) is not old:
+                return {"ok": False, "error": f"link: {name} was changed by another request "
+                                              "meanwhile; nothing done, send it again"}
+            self.sched.replace_link(spec, reseed="seed" in req["table"])
+        log.info("link %s: now %s", name, json.dumps(spec.to_table()))
+        return {"ok": True, "shard": self.shard_name, "link": spec.to_table()}
 
     def _on_query(self, query) -> None:
         try:

@@ -29,11 +29,12 @@ API
     publishing) for the target-versus-achieved error statistics.
 ``count_malformed(link, reason)``
     Count a rejected input message against a link.
-``set_profile(link, profile)`` / ``replace_link(spec)``
-    Reconfigure while running: new messages use the new profile; messages
-    already held keep their release times.  ``replace_link`` also resets the
-    impairments' random streams when jitter, loss, duplication or the seed
-    changed.
+``set_profile(link, profile)`` / ``replace_link(spec, reseed=False)``
+    Reconfigure while running: new messages use the new profile (or the whole
+    new spec: ordering, jitter, loss, duplication, queue limit); messages
+    already held keep their release times and counters are kept.
+    ``replace_link`` restarts the link's random streams from the new seed when
+    the seed changes or ``reseed`` is true, and otherwise continues them.
 ``stats() -> dict[str, dict]``
     Per link counters ``in, out, dropped_loss, dropped_overflow, malformed,
     duplicated, reordered, held, queue_limit`` and release-error statistics.
@@ -336,17 +337,50 @@ class Scheduler:
         st.limit = st.spec.resolved_queue_limit(self.rate_hz, self.horizon)
         return st.spec
 
-    def replace_link(self, spec: LinkSpec) -> LinkSpec:
-        """Replace a link's whole spec (same name); held messages keep their times."""
+    def replace_link(self, spec: LinkSpec, *, reseed: bool = False) -> LinkSpec:
+        """Replace a link's whole spec (same name) for messages offered from now on.
+
+        Parameters
+        ----------
+        spec : LinkSpec
+            The new spec; its name must be that of a link of this scheduler.
+        reseed : bool
+            Restart the link's random streams from ``spec.seed`` even when the
+            seed is unchanged.  They restart anyway when the seed changes;
+            otherwise they go on where they were (see below).
+
+        Returns
+        -------
+        LinkSpec
+            ``spec``.
+
+        Notes
+        -----
+        Counters and release-error statistics are kept.  Messages already held
+        keep their release times and stay queued, whatever the new ordering or
+        queue limit: a smaller limit only refuses new messages until enough
+        have been released.  Switching ``exact`` -> ``fifo`` makes new messages
+        wait behind the latest release scheduled so far; ``fifo`` -> ``exact``
+        lets new messages overtake held ones (counted as ``reordered``).
+
+        Without a reseed the loss, duplication and jitter generators are kept,
+        so the draws continue the same streams: the uniforms already drawn for
+        loss and duplication are used as they are, and so are the jitter
+        samples when the jitter distribution is unchanged; with a new jitter
+        distribution the samples drawn in advance for the old one are dropped
+        and the next ones come from the same generator.  The Gilbert-Elliott
+        state is kept too (a reseed starts it in the good state).
+        """
         st = self._links[spec.name]
         old = st.spec
         st.spec = spec
         st.profile_tau = spec.profile.compile()
         st.fifo = spec.ordering == "fifo"
         st.limit = spec.resolved_queue_limit(self.rate_hz, self.horizon)
-        if (old.jitter, old.loss, old.duplicate, old.seed) != (
-                spec.jitter, spec.loss, spec.duplicate, spec.seed):
+        if reseed or spec.seed != old.seed:
             st.imp = Impairment(spec)
+        elif (old.jitter, old.loss, old.duplicate) != (spec.jitter, spec.loss, spec.duplicate):
+            st.imp = _continue_streams(st.imp, spec)
         return spec
 
     # ------------------------------------------------------------------ stats
@@ -364,6 +398,19 @@ class Scheduler:
         names = ("in", "out", "dropped_loss", "dropped_overflow", "malformed", "duplicated",
                  "reordered", "held")
         return {nm: sum(getattr(s, k) for s in self._links.values()) for k, nm in zip(keys, names)}
+
+
+def _continue_streams(old: Impairment, spec: LinkSpec) -> Impairment:
+    """An :class:`Impairment` for ``spec`` that goes on drawing from ``old``'s generators."""
+    new = Impairment(spec)
+    new._loss_rng, new._u_loss = old._loss_rng, old._u_loss
+    new._dup_rng, new._u_dup = old._dup_rng, old._u_dup
+    # new._jit draws through new._jit_rng, i.e. from now on the old generator.
+    new._jit_rng = old._jit_rng
+    if spec.jitter is not None and spec.jitter == old.jitter_spec:
+        new._jit = old._jit  # same distribution: the samples drawn ahead stay valid
+    new.bad = old.bad
+    return new
 
 
 def finish_stats(snap: dict[str, tuple[dict, ErrorStats]]) -> dict[str, dict]:

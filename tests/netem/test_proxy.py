@@ -14,6 +14,7 @@ from netem.bus import MemoryBus
 from netem.clock import ScenarioClock
 from netem.links import parse_links
 from netem.proxy import DelayProxy
+from netem.scheduler import Scheduler
 
 RUN = "t1"
 
@@ -115,7 +116,7 @@ def test_admin_get_and_set_profile():
          "profile.omega: must be a finite number, got 'x'"),
         ({"op": "set_profile", "link": "obs/1/2"}, "profile: required"),
         ({"op": "set_profile", "link": "obs/9/9", "profile": new}, "no link 'obs/9/9'"),
-        ({"op": "explode"}, "op: must be get or set_profile"),
+        ({"op": "explode"}, "op: must be get, set_profile or set_link, got 'explode'"),
         ({"op": "set_profile", "link": "obs/1/2", "profile": new, "x": 1}, "x: unknown key"),
     ]:
         r = proxy.handle_admin(json.dumps(req).encode())
@@ -236,3 +237,226 @@ def test_stress_profile_spec_errors(spec, msg):
 
     with pytest.raises(ConfigError, match="^" + msg.replace(".", r"\.")):
         parse_profile_spec(spec)
+
+
+# --------------------------------------------------------------------------- set_link
+
+
+class ManualNet:
+    """A proxy on the in-process bus with an injected wall clock, driven step by step.
+
+    Nothing runs in the background: raw messages reach the proxy through the
+    bus' subscription, and :meth:`advance` releases what is due at each 1 ms
+    step (through the proxy's own publish path), so every time is exact.
+    """
+
+    def __init__(self, links, **kw):
+        self.wall = 1_700_000_000 * 10**9
+        self.clock = ScenarioClock(epoch_ns=self.wall, scale=1.0, wall_ns=lambda: self.wall)
+        self.bus = MemoryBus()
+        self.proxy = DelayProxy(links, run_id=RUN, clock=self.clock, bus=self.bus, **kw)
+        self.proxy._declare_publishers()
+        self.bus.subscribe(f"mas/{RUN}/raw/*/*", self.proxy.handle_raw)
+        self.got = []  # (link key, wall ns, envelope)
+        self.bus.subscribe(f"mas/{RUN}/link/**",
+                           lambda k, p: self.got.append((k, self.wall, wire.decode(p))))
+        self.seq = {}
+
+    def admin(self, req):
+        return self.proxy.handle_admin(json.dumps(req).encode())
+
+    def advance(self, dt_ns, step_ns=1_000_000):
+        end = self.wall + dt_ns
+        while self.wall < end:
+            self.wall = min(end, self.wall + step_ns)
+            self.proxy._publish(self.proxy.sched.due(self.clock.now_ns()))
+
+    def send(self, n, src=1, period_ns=1_000_000):
+        """``n`` messages from ``src``; returns their send times (scenario ns) by seq."""
+        sent = {}
+        for _ in range(n):
+            q = self.seq.get(src, 0)
+            self.seq[src] = q + 1
+            sent[q] = self.clock.now_ns()
+            self.bus.publish(wire.raw_key(RUN, "obs", src),
+                             wire.pack(RUN, "obs", src, q, sent[q], [0.0]))
+            self.advance(period_ns)
+        return sent
+
+    def take(self, link="obs/1/2"):
+        kind, src, dst = link.split("/")
+        key = wire.link_key(RUN, kind, int(src), int(dst))
+        mine = [(t, env) for k, t, env in self.got if k == key]
+        self.got = [g for g in self.got if g[0] != key]
+        return mine
+
+
+def two_links():
+    return parse_links([
+        {"kind": "obs", "src": 1, "dst": 2, "seed": 3,
+         "profile": {"kind": "constant", "value": 0.05}},
+        {"kind": "obs", "src": 1, "dst": 3, "profile": {"kind": "constant", "value": 0.01}},
+    ], base_dir=None, seed=5)
+
+
+def test_set_link_every_key_takes_effect():
+    net = ManualNet(two_links())
+    name = "obs/1/2"
+
+    def set_link(table):
+        r = net.admin({"op": "set_link", "link": name, "table": table})
+        assert r["ok"], r
+        assert r["shard"] == "0/1" and r["link"] == net.proxy.sched.link(name).to_table()
+        return r["link"]
+
+    # loss: every message lost; the other link of the same sender is untouched.
+    tab = set_link({"loss": {"model": "bernoulli", "p": 1.0}})
+    assert tab["loss"] == {"model": "bernoulli", "p": 1.0}
+    assert tab["profile"] == {"kind": "constant", "value": 0.05} and tab["seed"] == 3
+    net.send(20)
+    net.advance(200_000_000)
+    assert net.take() == [] and len(net.take("obs/1/3")) == 20
+    # duplicate (and loss back to none with null): every message twice.
+    tab = set_link({"loss": None, "duplicate": 1.0})
+    assert "loss" not in tab and tab["duplicate"] == 1.0
+    net.send(10)
+    net.advance(200_000_000)
+    assert sorted(env.seq for _, env in net.take()) == sorted(list(range(20, 30)) * 2)
+    # profile and jitter: delays 0.2 s +- 10 ms, not all the same.
+    set_link({"duplicate": None, "profile": {"kind": "constant", "value": 0.2},
+              "jitter": {"dist": "uniform", "scale": 0.01}})
+    sent = net.send(50)
+    net.advance(500_000_000)
+    d = [(t - net.clock.wall_of(sent[env.seq])) * 1e-9 for t, env in net.take()]
+    assert len(d) == 50 and all(0.19 - 1e-3 <= x <= 0.21 + 1e-3 for x in d)
+    assert max(d) - min(d) > 0.005
+    # ordering: 0.3 + 0.3 sin 20 t falls at up to 6 s/s, so over one period (0.31 s)
+    # messages overtake under exact and keep their order under fifo.
+    set_link({"jitter": None, "profile": {"kind": "sin", "offset": 0.3, "amp": 0.3,
+                                          "omega": 20.0}})
+    net.send(400)
+    net.advance(10**9)
+    exact = [env.seq for _, env in net.take()]
+    assert len(exact) == 400 and exact != sorted(exact)
+    reordered = net.proxy.sched.state(name).reordered
+    assert reordered > 0
+    tab = set_link({"ordering": "fifo"})
+    assert tab["ordering"] == "fifo"
+    net.send(400)
+    net.advance(10**9)
+    fifo = [env.seq for _, env in net.take()]
+    assert len(fifo) == 400 and fifo == sorted(fifo)
+    assert net.proxy.sched.state(name).reordered == reordered
+    # queue_limit: at most 3 held.
+    set_link({"ordering": None, "queue_limit": 3, "profile": {"kind": "constant", "value": 1.0}})
+    net.send(10)
+    assert net.proxy.sched.state(name).held == 3
+    net.advance(2 * 10**9)
+    assert len(net.take()) == 3
+    # seed: the loss stream restarts from it, exactly as a fresh link with that seed.
+    tab = set_link({"queue_limit": None, "seed": 99, "loss": {"model": "bernoulli", "p": 0.5},
+                    "profile": {"kind": "constant", "value": 0.0}})
+    assert tab["seed"] == 99 and "queue_limit" not in tab
+    net.send(200)
+    net.advance(10_000_000)
+    first = net.seq[1] - 200
+    kept = sorted(env.seq - first for _, env in net.take())
+    fresh = Scheduler([net.proxy.sched.link(name)])
+    want = [q for q in range(200) if fresh.offer(name, q, 0, 0)]
+    assert kept == want and 60 < len(want) < 140
+    # The same seed given again restarts the stream; no seed keeps it going.
+    set_link({"seed": 99})
+    net.send(200)
+    net.advance(10_000_000)
+    assert sorted(env.seq - first - 200 for _, env in net.take()) == want
+    set_link({"duplicate": 0.0})
+    net.send(200)
+    net.advance(10_000_000)
+    nxt = [q - 200 for q in range(200, 400) if fresh.offer(name, q, 0, 0)]
+    assert sorted(env.seq - first - 400 for _, env in net.take()) == nxt != want
+    # Counters were kept across all of it.
+    st = net.proxy.snapshot()["links"][name]
+    assert st["in"] == net.seq[1] == 1490
+    assert st["duplicated"] == 10 and st["dropped_overflow"] == 7
+    assert st["dropped_loss"] == 20 + 2 * (200 - len(want)) + (200 - len(nxt))
+    # get reports the new table.
+    assert net.admin({"op": "get"})["links"][0] == net.proxy.sched.link(name).to_table()
+
+
+ALLOWED = "profile, ordering, jitter, loss, duplicate, seed, queue_limit"
+
+
+@pytest.mark.parametrize("req, error", [
+    ({"table": {"colour": "red"}},
+     f"table.colour: unknown key (allowed: {ALLOWED})"),
+    ({"table": {"loss": {"model": "bernoulli", "p": 1.5}}},
+     "table.loss.p: must be a probability in [0, 1], got 1.5"),
+    ({"table": {"loss": {"model": "gilbert", "p_gb": 0.1}}}, "table.loss.p_bg: required"),
+    ({"table": {"jitter": {"dist": "pareto", "scale": 0.1}}}, "table.jitter.shape: required"),
+    ({"table": {"jitter": {"dist": "normal", "scale": 0.1, "shape": 2}}},
+     "table.jitter.shape: unknown key (allowed: dist, scale, cap)"),
+    ({"table": {"ordering": "lifo"}}, "table.ordering: must be one of exact, fifo, got 'lifo'"),
+    ({"table": {"duplicate": "often"}}, "table.duplicate: must be a finite number, got 'often'"),
+    ({"table": {"seed": -1}}, "table.seed: must be >= 0, got -1"),
+    ({"table": {"queue_limit": 0}}, "table.queue_limit: must be >= 1, got 0"),
+    ({"table": {"profile": {"kind": "sin", "offset": 1, "amp": 1, "omega": "x"}}},
+     "table.profile.omega: must be a finite number, got 'x'"),
+    ({"table": {"profile": None}},
+     "table.profile: cannot be null (only ordering, jitter, loss, duplicate, queue_limit "
+     "can be reset to their default)"),
+    ({"table": {"seed": None}}, "table.seed: cannot be null"),
+    ({"table": {"kind": "act"}},
+     "table.kind: cannot be changed (kind, src and dst name the link)"),
+    ({"table": {"dst": 3}}, "table.dst: cannot be changed"),
+    # A good key before a bad one: nothing of it is applied either.
+    ({"table": {"duplicate": 0.5, "loss": {"model": "bernoulli", "p": 0.9}, "queue_limit": 0}},
+     "table.queue_limit: must be >= 1, got 0"),
+    ({"table": "loss=0.1"}, "table: must be a table, got 'loss=0.1'"),
+    ({}, "table: required"),
+    ({"table": {}, "profile": {}}, "profile: unknown key (allowed: op, link, table)"),
+    ({"link": None, "table": {}}, 'link: required, e.g. "obs/2/4"'),
+    ({"link": "obs/9/9", "table": {}}, "link: no link 'obs/9/9' in this scenario"),
+])
+def test_set_link_errors_change_nothing(req, error):
+    net = ManualNet(two_links(), all_links=two_links())
+    name = "obs/1/2"
+    net.admin({"op": "set_link", "link": name,
+               "table": {"loss": {"model": "bernoulli", "p": 0.5}, "duplicate": 0.2}})
+    net.send(50)
+    st = net.proxy.sched.state(name)
+    before = (st.spec, st.imp, st.fifo, st.limit, st.profile_tau, net.proxy.snapshot()["links"])
+    full = {"op": "set_link", "link": name, **req}
+    if full["link"] is None:
+        del full["link"]
+    r = net.admin(full)
+    assert r == {"ok": False, "error": error} or (
+        r["ok"] is False and r["error"].startswith(error) and set(r) == {"ok", "error"})
+    assert "\n" not in r["error"]
+    after = (st.spec, st.imp, st.fifo, st.limit, st.profile_tau, net.proxy.snapshot()["links"])
+    assert after[:5] == before[:5] and after[0] is before[0] and after[1] is before[1]
+    assert after[5] == before[5]
+    # The random streams did not move either: the next messages are lost as before.
+    ref = ManualNet(two_links())
+    ref.admin({"op": "set_link", "link": name,
+               "table": {"loss": {"model": "bernoulli", "p": 0.5}, "duplicate": 0.2}})
+    ref.send(50)
+    a, b = net.send(100), ref.send(100)
+    assert a.keys() == b.keys()
+    net.advance(10**9)
+    ref.advance(10**9)
+    assert ([env.seq for _, env in net.take()] == [env.seq for _, env in ref.take()])
+
+
+def test_set_link_other_shard_is_silent_and_set_profile_still_works():
+    links = two_links()
+    net = ManualNet(links[:1], all_links=links, shard=(0, 2))
+    assert net.admin({"op": "set_link", "link": "obs/1/3", "table": {"duplicate": 0.1}}) is None
+    other = ManualNet(links[1:], all_links=links, shard=(1, 2))
+    assert other.admin({"op": "set_link", "link": "obs/9/9", "table": {}}) is None
+    r = net.admin({"op": "set_profile", "link": "obs/1/2",
+                   "profile": {"kind": "constant", "value": 0.02}})
+    assert r["ok"] and r["link"]["profile"] == {"kind": "constant", "value": 0.02}
+    sent = net.send(5)
+    net.advance(100_000_000)
+    got = net.take()
+    assert [t - net.clock.wall_of(sent[env.seq]) for t, env in got] == [20_000_000] * 5

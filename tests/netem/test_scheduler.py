@@ -309,3 +309,136 @@ def test_stats_snapshot_matches_stats():
     assert finish_stats(snap) == s.stats()
     s.note_release("obs/2/4", 0, 99_999)          # later changes do not leak into the copy
     assert finish_stats(snap)["obs/2/4"]["error"]["max_ns"] == 6000
+
+
+# --------------------------------------------------------------------------- replace_link
+
+C1 = {"kind": "constant", "value": 1.0}
+
+
+def lost_pattern(s, n, start=0):
+    return [not s.offer("obs/2/4", k, 0, 0) for k in range(start, start + n)]
+
+
+def test_replace_link_continues_the_streams_and_keeps_counters():
+    loss = {"model": "bernoulli", "p": 0.3}
+    ref = Scheduler([link(C1, loss=loss)])
+    want = lost_pattern(ref, 1000)
+    s = Scheduler([link(C1, loss=loss)])
+    got = lost_pattern(s, 500)
+    spec = s.link("obs/2/4").replace(duplicate=0.5, jitter=parse_link(
+        {"kind": "obs", "src": 2, "dst": 4, "profile": C1,
+         "jitter": {"dist": "uniform", "scale": 0.01}}).jitter)
+    assert s.replace_link(spec) is spec and s.link("obs/2/4") == spec
+    got += lost_pattern(s, 500, 500)
+    assert got == want                       # the loss stream went on where it was
+    st = s.stats()["obs/2/4"]
+    assert st["in"] == 1000 and st["dropped_loss"] == sum(want)
+    assert 150 < st["duplicated"] < 300      # about half of the ~350 kept after the change
+
+
+def test_replace_link_reseeds_only_when_asked_or_the_seed_changes():
+    loss = {"model": "bernoulli", "p": 0.3}
+    fresh = lost_pattern(Scheduler([link(C1, loss=loss)]), 300)
+    fresh8 = lost_pattern(Scheduler([link(C1, loss=loss, seed=8)]), 300)
+    s = Scheduler([link(C1, loss=loss)])
+    lost_pattern(s, 300)
+    s.replace_link(s.link("obs/2/4"), reseed=True)          # same seed, restarted
+    assert lost_pattern(s, 300) == fresh
+    s.replace_link(s.link("obs/2/4").replace(seed=8))       # new seed: its stream
+    assert lost_pattern(s, 300) == fresh8
+    assert fresh != fresh8
+    assert s.stats()["obs/2/4"]["in"] == 900
+
+
+def test_replace_link_jitter_stream():
+    jit = {"dist": "normal", "scale": 0.05}
+
+    def delays(s, n):
+        return [s.offer("obs/2/4", None, 0, 0)[0].release_ns for _ in range(n)]
+
+    ref = delays(Scheduler([link(C1, jitter=jit)]), 2000)
+    s = Scheduler([link(C1, jitter=jit)])
+    got = delays(s, 1000)
+    # Loss switched on, jitter unchanged: the jitter samples are the same ones.
+    s.replace_link(s.link("obs/2/4").replace(loss=parse_link(
+        {"kind": "obs", "src": 2, "dst": 4, "profile": C1,
+         "loss": {"model": "bernoulli", "p": 0.0}}).loss))
+    got += delays(s, 1000)
+    assert got == ref
+    # A new distribution: its samples, from the same generator (not restarted).
+    uni = parse_link({"kind": "obs", "src": 2, "dst": 4, "profile": C1,
+                      "jitter": {"dist": "uniform", "scale": 0.001}}).jitter
+    s.replace_link(s.link("obs/2/4").replace(jitter=uni))
+    after = delays(s, 500)
+    assert all(abs(d - NS) <= NS // 1000 for d in after)
+    restarted = delays(Scheduler([link(C1, jitter={"dist": "uniform", "scale": 0.001})]), 500)
+    assert after != restarted
+
+
+def test_replace_link_keeps_the_gilbert_state():
+    stick = {"model": "gilbert", "p_gb": 1.0, "p_bg": 0.0, "loss_good": 0.0, "loss_bad": 1.0}
+    calm = dict(stick, p_gb=0.0)      # never goes bad; in the bad state, never recovers
+    s = Scheduler([link(C1, loss=stick)])
+    assert lost_pattern(s, 3) == [False, True, True]        # good, then bad for good
+    calm_spec = parse_link({"kind": "obs", "src": 2, "dst": 4, "profile": C1, "loss": calm})
+    s.replace_link(s.link("obs/2/4").replace(loss=calm_spec.loss))
+    assert lost_pattern(s, 5) == [True] * 5                 # still in the bad state
+    s.replace_link(s.link("obs/2/4"), reseed=True)
+    assert lost_pattern(s, 5) == [False] * 5                # restarted in the good state
+
+
+def test_switching_ordering_never_releases_early_nor_loses_held_messages():
+    """exact -> fifo -> exact on 2 -> 4, where messages overtake, with messages held."""
+    s = Scheduler([link(SIN24)])
+    name = "obs/2/4"
+    step = 10_000_000
+    scheduled: dict[int, int] = {}    # payload -> release time given at offer
+    target: dict[int, int] = {}       # payload -> send + tau(send)
+    phase_of: dict[int, str] = {}
+    out: list[Release] = []
+    now = k = 0
+    for ordering in ("exact", "fifo", "exact"):
+        if s.link(name).ordering != ordering:
+            held = s.stats()[name]["held"]
+            assert held > 0                                    # a switch with messages queued
+            s.replace_link(s.link(name).replace(ordering=ordering))
+        for _ in range(300):                                   # 3 s at 100 Hz
+            (r,) = s.offer(name, k, now, now)
+            scheduled[k] = r.release_ns
+            target[k] = now + int((6 + 4 * math.sin(2 * now * 1e-9)) * 1e9)
+            phase_of[k] = ordering
+            rel = s.due(now)
+            assert all(x.release_ns <= now for x in rel)
+            out += rel
+            k += 1
+            now += step
+    out += s.due(10**15)
+    st = s.stats()[name]
+    assert st["in"] == st["out"] == k and st["held"] == 0
+    assert sorted(r.payload for r in out) == list(range(k))          # none lost, none twice
+    for r in out:
+        assert r.release_ns == scheduled[r.payload]                 # times kept at the switch
+        assert r.release_ns >= target[r.payload]                    # never before its time
+    # fifo messages come out after everything offered before them, held exact ones included.
+    latest = 0
+    for q in range(k):
+        if phase_of[q] == "fifo":
+            assert scheduled[q] >= latest
+        latest = max(latest, scheduled[q])
+    # And exact is back in the last phase: its messages overtake again.
+    last = [q for q in range(k) if q >= 600]
+    assert any(scheduled[b] < scheduled[a] for a, b in zip(last, last[1:]))
+    assert st["reordered"] > 0
+
+
+def test_replace_link_smaller_queue_limit_keeps_held_messages():
+    s = Scheduler([link(C1)])
+    for k in range(10):
+        s.offer("obs/2/4", k, 0, 0)
+    s.replace_link(s.link("obs/2/4").replace(queue_limit=3))
+    assert [s.offer("obs/2/4", "x", 0, 0) for _ in range(4)] == [[]] * 4
+    st = s.stats()["obs/2/4"]
+    assert st["held"] == 10 and st["dropped_overflow"] == 4 and st["queue_limit"] == 3
+    assert [r.payload for r in s.due(2 * NS)] == list(range(10))
+    assert s.offer("obs/2/4", "y", 3 * NS, 3 * NS)
