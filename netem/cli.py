@@ -6,6 +6,7 @@
               [--shard K/N] [--trace FILE] [--rerun-url URL | --rerun-save FILE]
               [--recording-id ID] [--stats-period S]
     netem stress [--links N] [--rate HZ] [--payload BYTES] [--profile SPEC] [--duration S]
+                 [--jitter JSON] [--loss JSON] [--duplicate P] [--ordering exact|fifo]
                  [--shards N] [--budget-p99-ms MS] ...
     netem links SCENARIO            # print the parsed link table (JSON) and exit
 

@@ -234,6 +234,52 @@ def test_admin_queryable_over_zenoh(net):
     assert rc == 0, err
 
 
+def ask(net, req):
+    """The replies to one admin request (JSON) over the test's Zenoh session."""
+    replies = list(net.sess.get(wire.admin_key(net.run), payload=json.dumps(req).encode(),
+                                timeout=5.0))
+    return [json.loads(r.ok.payload.to_bytes()) for r in replies if r.ok is not None]
+
+
+def wait_stats(net, pred, timeout=5.0):
+    deadline = time.monotonic() + timeout
+    while True:
+        with net.lock:
+            st = net.stats.get("0/1")
+        if st is not None and pred(st["links"]):
+            return st["links"]
+        assert time.monotonic() < deadline, f"stats never matched: {st and st['links']}"
+        time.sleep(0.05)
+
+
+def test_set_link_over_zenoh_changes_loss(net):
+    p = net.start_netem()
+    bad = {"loss": {"model": "bernoulli", "p": 1.5}}
+    (r,) = ask(net, {"op": "set_link", "link": "obs/1/2", "table": bad})
+    assert r == {"ok": False, "error": "table.loss.p: must be a probability in [0, 1], got 1.5"}
+    (r,) = ask(net, {"op": "set_link", "link": "obs/1/2",
+                     "table": {"loss": {"model": "bernoulli", "p": 1.0}}})
+    assert r["ok"] and r["link"]["loss"] == {"model": "bernoulli", "p": 1.0}
+    assert r["link"]["profile"] == net.links["obs/1/2"].profile.to_table()   # kept
+    publish_series(net, n=50, garbage=False)
+    links = wait_stats(net, lambda l: l["obs/1/3"]["out"] == 50)
+    assert links["obs/1/2"]["in"] == 50 and links["obs/1/2"]["dropped_loss"] == 50
+    assert links["obs/1/2"]["out"] == 0 and links["obs/1/3"]["dropped_loss"] == 0
+    # Loss off again (null: the file's default): delivered, on the same profile.
+    (r,) = ask(net, {"op": "set_link", "link": "obs/1/2", "table": {"loss": None}})
+    assert r["ok"] and "loss" not in r["link"]
+    publish_series(net, n=50, garbage=False)
+    time.sleep(0.6)
+    check_delays(net, "obs/1/2", 50)                 # the 50 lost ones never came
+    with net.lock:
+        n13 = sum(k == wire.link_key(net.run, "obs", 1, 3) for k, _, _ in net.got)
+    assert n13 == 100                                # (both series number from 0)
+    links = wait_stats(net, lambda l: l["obs/1/2"]["out"] == 50)
+    assert links["obs/1/2"]["in"] == 100 and links["obs/1/2"]["dropped_loss"] == 50
+    rc, _, err = net.stop_netem(p)
+    assert rc == 0, err
+
+
 def test_two_shards_split_by_receiver(net):
     p0 = net.start_netem("0/2")
     p1 = net.start_netem("1/2")
@@ -277,6 +323,29 @@ def test_stress_command_reports_and_enforces_budget():
     r = subprocess.run(base + ["--profile", "sin:1,2"], capture_output=True, text=True,
                        timeout=60)
     assert r.returncode == 2 and r.stderr.startswith("netem: --profile: expected")
+
+
+def test_stress_with_loss_and_duplication_passes_and_reports_them():
+    loss = '{"model": "bernoulli", "p": 0.2}'
+    r = subprocess.run([sys.executable, "-m", "netem.cli", "stress", "--links", "2", "--rate",
+                        "400", "--duration", "2", "--warmup", "0.5", "--profile",
+                        "constant:0.02", "--loss", loss, "--duplicate", "0.05",
+                        "--budget-p99-ms", "5000", "--json"],
+                       capture_output=True, text=True, timeout=120)
+    assert r.returncode == 0, r.stdout + r.stderr
+    res = json.loads(next(l for l in r.stdout.splitlines() if l.startswith("{")))
+    assert res["sent"] == 800 and res["proxy_in"] == 800
+    assert 100 < res["dropped_loss"] < 220                  # 20 % of 800, give or take
+    assert res["lost"] == 0 and res["received"] == 800 - res["dropped_loss"]
+    assert 10 < res["proxy_duplicated"] == res["duplicates"] < 70 and res["missing_copies"] == 0
+    assert res["loss_configured"] == 0.2 and res["error_source"] == "receiver"
+    out = r.stdout
+    assert "impairments on every link: loss model=bernoulli p=0.2, duplicate 0.05" in out
+    assert f"lost 0 (unexpected; {res['dropped_loss']} dropped by the configured loss)" in out
+    assert (f"loss: configured 20.00 % (long-run mean), proxy dropped {res['dropped_loss']} "
+            f"of 800 ({res['dropped_loss'] / 8:.2f} %)") in out
+    assert "duplication: configured 5.00 %" in out and "(0 missing)" in out
+    assert "against the jitter-free target" in out and "no unexpected loss: within ok" in out
 
 
 def test_no_router_is_one_line_exit_1(tmp_path):
