@@ -115,7 +115,7 @@ def line(tag: str, r) -> None:
           f"received {r.received}/{r.sent} (lost {r.lost}), throughput {r.throughput:.0f} msg/s, "
           f"error p50 {r.p50_ms:.3f} ms, p99 {r.p99_ms:.3f} ms, max {r.max_ms:.3f} ms{cpu}"
           + (f", peak RSS {max(r.rss_peak_kb) / 1024:.1f} MiB" if r.rss_peak_kb else "")
-          + f"; load {r.load[0]:.2f}", flush=True)
+          + f"; load {r.load[0]:.2f}, steal {100 * r.steal:.1f} %", flush=True)
 
 
 def keeps_up(r) -> bool:
@@ -166,11 +166,20 @@ def main() -> int:
     bench_oversleep()
     if args.scheduler_only:
         return 0
-    r = run_stress(links=args.links, rate=5000.0, duration=args.duration,
-                   profile="sin:0.05,0.02,3")
-    line("5k", r)
-    print(f"[5k] targets p50 <= 0.3 ms: {'met' if r.p50_ms <= 0.3 else 'MISSED'}, "
-          f"p99 <= 1 ms: {'met' if r.p99_ms <= 1.0 else 'MISSED'}", flush=True)
+    p50s, p99s, d50s, d99s = [], [], [], []
+    for _ in range(args.pairs):  # alternate with the bare transport at the same rate
+        r = run_stress(links=args.links, rate=5000.0, duration=args.duration,
+                       profile="sin:0.05,0.02,3")
+        line("5k", r)
+        d = run_stress(links=args.links, rate=5000.0, duration=args.duration, direct=True)
+        line("5k/direct", d)
+        p50s.append(r.p50_ms), p99s.append(r.p99_ms), d50s.append(d.p50_ms), d99s.append(d.p99_ms)
+    p50, p99 = median(p50s), median(p99s)
+    print(f"[5k] median of {args.pairs}: netem p50 {p50:.3f} ms, p99 {p99:.3f} ms; the bare "
+          f"transport (publisher -> router -> subscriber, no proxy) at the same rate: p50 "
+          f"{median(d50s):.3f} ms, p99 {median(d99s):.3f} ms", flush=True)
+    print(f"[5k] targets p50 <= 0.3 ms: {'met' if p50 <= 0.3 else 'MISSED'}, "
+          f"p99 <= 1 ms: {'met' if p99 <= 1.0 else 'MISSED'}", flush=True)
 
     dp50, dp99, zp50, zp99 = [], [], [], []
     for _ in range(args.pairs):  # alternate, so both see the same (changing) load

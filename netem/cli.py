@@ -180,7 +180,7 @@ def _build_parser() -> argparse.ArgumentParser:
     r.add_argument("--nice", type=int, default=0, metavar="N",
                    help="nice value of the proxy's threads (negative needs CAP_SYS_NICE)")
     r.add_argument("--spin-us", type=float, default=None, metavar="US",
-                   help="spin this long before each release (default: adaptive, 50..250)")
+                   help="spin this long before each release (default: adaptive, 50..100)")
     r.add_argument("--receive", choices=("channel", "callback"), default="callback",
                    help="Zenoh receive path: callbacks (default) or a FIFO channel drained by "
                         "a thread")

@@ -12,7 +12,7 @@ link and per reason) and dropped; the proxy keeps running.
 Timing: one release thread sleeps until a spin window before the next
 release, then spins on the wall clock and publishes everything that is due.
 The window adapts to the host: twice the 80th percentile of the last 64
-oversleeps, between 50 and 250 us (``--spin-us`` fixes it); the thread's timer slack is
+oversleeps, between 50 and 100 us (``--spin-us`` fixes it); the thread's timer slack is
 set to 1 us.  A message whose release is earlier than the one being waited for wakes
 the thread.  The process' GIL switch interval is lowered (``SWITCH_INTERVAL``)
 so that Zenoh's callback threads cannot hold the release thread off for the
@@ -88,7 +88,7 @@ log = logging.getLogger("netem.proxy")
 #: whatever the window, and a 1 ms window there made the thread spin without a
 #: pause above 1,000 releases/s (a whole core, taken from Zenoh's own threads).
 MIN_SPIN_NS = 50_000
-MAX_SPIN_NS = 250_000
+MAX_SPIN_NS = 100_000
 SPIN_NS = None
 #: GIL switch interval set while a proxy runs (seconds; CPython's default is 0.005).
 SWITCH_INTERVAL = 0.0002

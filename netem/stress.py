@@ -230,6 +230,27 @@ def _set_fifo(priority: int) -> int | None:
         return None
 
 
+def host_steal() -> tuple[int, int] | None:
+    """``(steal, total)`` jiffies of the whole host so far, from /proc/stat (None elsewhere).
+
+    On a virtual machine the hypervisor's steal is time a vCPU was runnable
+    but not running: every millisecond of it lands on some message's latency.
+    """
+    try:
+        with open("/proc/stat") as f:
+            v = [int(x) for x in f.readline().split()[1:9]]
+    except (OSError, ValueError):
+        return None
+    return v[7], sum(v)
+
+
+def steal_fraction(a: tuple[int, int] | None, b: tuple[int, int] | None) -> float:
+    """Fraction of the host's CPU time stolen between two :func:`host_steal` readings."""
+    if a is None or b is None or b[1] <= a[1]:
+        return math.nan
+    return (b[0] - a[0]) / (b[1] - a[1])
+
+
 def _read_cpu_s(pid: int) -> float | None:
     """User + system CPU seconds of a process so far."""
     try:
@@ -339,6 +360,8 @@ class StressResult:
     dropped_loss: int = 0
     proxy_duplicated: int = 0
     error_source: str = "receiver"
+    #: Fraction of the host's CPU stolen by the hypervisor while traffic ran (NaN: unknown).
+    steal: float = math.nan
 
     @property
     def missing_copies(self) -> int:
@@ -405,8 +428,10 @@ class StressResult:
         if self.rss_peak_kb:
             lines.append("  proxy peak RSS: " + ", ".join(f"{k / 1024:.1f} MiB"
                                                          for k in self.rss_peak_kb))
+        steal = (f"; CPU stolen by the hypervisor while traffic ran: {100 * self.steal:.1f} %"
+                 if self.steal == self.steal else "")
         lines.append(f"  load average {self.load[0]:.2f} {self.load[1]:.2f} {self.load[2]:.2f}"
-                     f" on {os.cpu_count()} cores")
+                     f" on {os.cpu_count()} cores{steal}")
         return "\n".join(lines)
 
 
@@ -432,6 +457,7 @@ def analyse(
     rss_peak_kb: tuple[int, ...] = (),
     cpu_s: float | None = None,
     load: tuple[float, float, float] = (0.0, 0.0, 0.0),
+    steal: float = math.nan,
 ) -> StressResult:
     """Turn a stress run's raw observations into a :class:`StressResult`.
 
@@ -532,7 +558,7 @@ def analyse(
         impairments=impairments.to_table(),
         loss_configured=impairments.loss.mean_rate if impairments.loss is not None else 0.0,
         proxy_in=tot["in"], dropped_loss=tot["dropped_loss"],
-        proxy_duplicated=tot["duplicated"], error_source=error_source,
+        proxy_duplicated=tot["duplicated"], error_source=error_source, steal=steal,
     )
 
 
@@ -711,7 +737,9 @@ def run_stress(
                                                    start_wall, duration, n_floats, q,
                                                    rt_priority, nice))
         pub.start()
+        st0 = host_steal()
         pub_result = q.get(timeout=duration + 60.0)
+        st1 = host_steal()
         pub.join(timeout=10.0)
         time.sleep(max_delay + 0.5)  # drain: the last messages are still held
         for _ in range(120):  # ... and, behind a backlog, still coming: wait for quiet
@@ -763,7 +791,7 @@ def run_stress(
         arrivals, pub_result, seen_shards, profile=prof, impairments=imp, epoch_ns=epoch_ns,
         warm_ns=warm_ns, direct=direct, links=links, rate=rate, shards=shards,
         duration=duration, payload_bytes=payload_bytes, rss_peak_kb=rss,
-        cpu_s=cpu_s if procs else None, load=os.getloadavg())
+        cpu_s=cpu_s if procs else None, load=os.getloadavg(), steal=steal_fraction(st0, st1))
 
 
 def add_stress_arguments(p: argparse.ArgumentParser) -> None:
