@@ -368,6 +368,14 @@ class StressResult:
         """Copies the proxies made that the receiver did not get (negative: extra copies)."""
         return self.proxy_duplicated - self.duplicates
 
+    def proxy_release_error(self) -> tuple[float, float] | None:
+        """The proxies' own release error (publish - target), worst link's (p50, p99) in ms."""
+        errs = [st["error"] for d in self.proxy_stats.values()
+                for st in d.get("links", {}).values() if st["error"]["count"]]
+        if not errs:
+            return None
+        return (max(e["p50_ns"] for e in errs) * 1e-6, max(e["p99_ns"] for e in errs) * 1e-6)
+
     def ok(self, budget_p99_ms: float = 1.0, budget_p50_ms: float | None = None) -> bool:
         """Within budget: no unexpected loss, every copy delivered, p99 (and p50) in budget."""
         if self.lost or self.missing_copies or not self.measured:
@@ -418,6 +426,12 @@ class StressResult:
                       "jitter-free target")
             lines.append(f"  release error (receiver - target) over {self.measured} msgs, "
                          f"against the {target}: {stats}")
+            own = self.proxy_release_error()
+            if own is not None:
+                lines.append(
+                    f"  of which the proxy's own timing (publish - target, from its stats; "
+                    f"worst link, last 8192 releases): p50 {own[0]:.3f} ms, "
+                    f"p99 {own[1]:.3f} ms")
         if self.missing and self.lost:
             lines.append("  not received (src:seq"
                          + (", including those lost on purpose" if "loss" in imp else "")

@@ -172,3 +172,20 @@ def test_direct_refuses_impairments():
     with pytest.raises(ConfigError, match=r"^--loss: impairs the proxy's links; not with "
                                           r"--direct$"):
         run_stress(direct=True, loss={"model": "bernoulli", "p": 0.1})
+
+
+def test_report_shows_the_proxys_own_share_of_the_error_and_the_steal():
+    def err(p50_ms, p99_ms):
+        return {"count": 50, "mean_ns": p50_ms * MS, "min_ns": 0, "max_ns": 2 * p99_ms * MS,
+                "p50_ns": p50_ms * MS, "p99_ns": p99_ms * MS}
+
+    a = stats(100, error=err(0.05, 0.2), link="obs/0/1")
+    b = stats(100, error=err(0.08, 0.1), link="obs/1/2")
+    r = run(observe(100), 100, {"0/1": {"links": {**a["links"], **b["links"]}}}, steal=0.125)
+    assert r.proxy_release_error() == (pytest.approx(0.08), pytest.approx(0.2))
+    rep = r.report()
+    assert "of which the proxy's own timing" in rep and "p50 0.080 ms, p99 0.200 ms" in rep
+    assert "CPU stolen by the hypervisor while traffic ran: 12.5 %" in rep
+    # No error samples in the proxies' stats, no steal reading: neither line.
+    rep = run(observe(100), 100, {"0/1": stats(100)}).report()
+    assert "own timing" not in rep and "stolen" not in rep
