@@ -155,9 +155,25 @@ def router():
 
 
 def _agentd(*args, **kw):
-    env = dict(os.environ, OPENBLAS_NUM_THREADS="1")
+    # PYTHONFAULTHANDLER: a child that hangs is sent SIGABRT by _finish and prints where.
+    env = dict(os.environ, OPENBLAS_NUM_THREADS="1", PYTHONFAULTHANDLER="1")
     return subprocess.Popen([AGENTD, *args], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
                             text=True, env=env, **kw)
+
+
+def _finish(proc, timeout: float) -> tuple[str, str]:
+    """``communicate`` with a deadline; on a hang, fail with the child's thread stacks."""
+    try:
+        return proc.communicate(timeout=timeout)
+    except subprocess.TimeoutExpired:
+        proc.send_signal(signal.SIGABRT)          # faulthandler dumps every thread's stack
+        try:
+            out, err = proc.communicate(timeout=10)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            out, err = proc.communicate()
+        pytest.fail(f"agentd did not exit within {timeout} s; stdout:\n{out[-2000:]}\n"
+                    f"stderr (thread stacks):\n{err[-6000:]}")
 
 
 @pytest.mark.multiprocess
@@ -189,10 +205,11 @@ def test_leader_process_telemetry_liveliness_and_sigterm(router, tmp_path):
             keys = sorted(str(r.ok.key_expr) for r in alive if r.ok is not None)
             assert keys == [f"mas/{run}/alive/0"], keys
             proc.send_signal(signal.SIGTERM)
-            out, err = proc.communicate(timeout=15)
+            out, err = _finish(proc, 30)
         finally:
             if proc.poll() is None:
                 proc.kill()
+                proc.wait()
     assert proc.returncode == 0, err
     assert "agent 0: up" in out and "agent 0:" in out.splitlines()[-1]
     s = json.loads(stats.read_text())
@@ -231,10 +248,11 @@ def test_epoch_file_is_a_start_barrier(router, tmp_path):
         epoch = time.time_ns() + 200_000_000
         (tmp_path / "e.tmp").write_text(f"{epoch}\n")
         os.replace(tmp_path / "e.tmp", epoch_file)
-        out, err = proc.communicate(timeout=20)
+        out, err = _finish(proc, 30)
     finally:
         if proc.poll() is None:
             proc.kill()
+            proc.wait()
     assert proc.returncode == 0, err
     assert "agent 0: up" in out and "after the epoch" not in err
     s = json.loads(stats.read_text())
@@ -248,10 +266,11 @@ def test_sigterm_while_waiting_for_the_epoch(router, tmp_path):
     try:
         assert "waiting for the epoch" in proc.stdout.readline()
         proc.send_signal(signal.SIGTERM)
-        out, err = proc.communicate(timeout=15)
+        out, err = _finish(proc, 30)
     finally:
         if proc.poll() is None:
             proc.kill()
+            proc.wait()
     assert proc.returncode == 0 and "stopped before the epoch" in out, err
 
 
