@@ -10,7 +10,8 @@
 #
 # Any `netem stress` option may be given (see `netem stress --help`); they override
 # the defaults below.  Exit status: 0 within budget, 1 budget broken (p99 above
-# --budget-p99-ms, default 1 ms, or any loss), 2 bad option.
+# --budget-p99-ms, default 1 ms, or any unexpected loss, i.e. beyond what --loss
+# configured), 2 bad option.
 set -euo pipefail
 here="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
 cd "$here"

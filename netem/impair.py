@@ -92,6 +92,23 @@ class Impairment:
         #: True when the link has any impairment (the scheduler skips this object otherwise).
         self.active = bool(js is not None or self.loss_spec is not None or self.p_dup > 0)
 
+    def continued(self, spec: LinkSpec) -> "Impairment":
+        """The impairments of ``spec``, drawing on from this object's random streams.
+
+        What a running link gets when its table changes without a new seed: the
+        loss, jitter and duplication streams and the Gilbert-Elliott state carry on
+        where they were, so a change does not replay draws already used.
+        """
+        new = Impairment(spec)
+        new._loss_rng, new._u_loss = self._loss_rng, self._u_loss
+        new._dup_rng, new._u_dup = self._dup_rng, self._u_dup
+        # new._jit draws through new._jit_rng, i.e. from now on this generator.
+        new._jit_rng = self._jit_rng
+        if spec.jitter is not None and spec.jitter == self.jitter_spec:
+            new._jit = self._jit  # same distribution: the samples drawn ahead stay valid
+        new.bad = self.bad
+        return new
+
     def lost(self) -> bool:
         """Whether the next message is lost (advances the loss stream)."""
         ls = self.loss_spec

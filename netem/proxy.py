@@ -23,7 +23,8 @@ Observability:
 
 * per link stats (:meth:`Scheduler.stats`) published every ``stats_period``
   seconds on ``mas/<run>/netem/stats/<shard>`` as a msgpack map
-  ``{shard, links_total, t, wall_ns, links: {name: {...}}, rejected: {...}}``;
+  ``{shard, links_total, t, wall_ns, final, links: {name: {...}}, rejected: {...}}``
+  (``final`` is true only in the map published at stop);
 * Rerun (optional): per link ``netem/link/<kind>_<src>_<dst>/target_delay``
   and ``.../achieved_delay`` (scenario seconds, on timeline ``scenario_time``)
   and each counter under ``netem/link/<kind>_<src>_<dst>/<counter>``;
@@ -382,7 +383,7 @@ class DelayProxy:
                 pass
         self._publishers.clear()
         try:
-            self.publish_stats()
+            self.publish_stats(final=True)
         except Exception as exc:  # the session may be closing
             log.warning("final stats not published: %s", exc)
         if self.rerun is not None:
@@ -544,8 +545,10 @@ class DelayProxy:
             "links": links,
         }
 
-    def publish_stats(self) -> dict:
+    def publish_stats(self, final: bool = False) -> dict:
+        """Publish a :meth:`snapshot` on the stats key; ``final`` marks the one sent at stop."""
         snap = self.snapshot()
+        snap["final"] = final
         for name, st in snap["links"].items():
             n = st["dropped_overflow"]
             if n > self._overflow_logged.get(name, 0):

@@ -402,15 +402,7 @@ class Scheduler:
 
 def _continue_streams(old: Impairment, spec: LinkSpec) -> Impairment:
     """An :class:`Impairment` for ``spec`` that goes on drawing from ``old``'s generators."""
-    new = Impairment(spec)
-    new._loss_rng, new._u_loss = old._loss_rng, old._u_loss
-    new._dup_rng, new._u_dup = old._dup_rng, old._u_dup
-    # new._jit draws through new._jit_rng, i.e. from now on the old generator.
-    new._jit_rng = old._jit_rng
-    if spec.jitter is not None and spec.jitter == old.jitter_spec:
-        new._jit = old._jit  # same distribution: the samples drawn ahead stay valid
-    new.bad = old.bad
-    return new
+    return old.continued(spec)
 
 
 def finish_stats(snap: dict[str, tuple[dict, ErrorStats]]) -> dict[str, dict]:

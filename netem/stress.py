@@ -364,6 +364,11 @@ class StressResult:
     steal: float = math.nan
 
     @property
+    def stats_final(self) -> bool:
+        """Whether every proxy's accounting comes from the stats it sent as it stopped."""
+        return all(d.get("final") for d in self.proxy_stats.values())
+
+    @property
     def missing_copies(self) -> int:
         """Copies the proxies made that the receiver did not get (negative: extra copies)."""
         return self.proxy_duplicated - self.duplicates
@@ -436,6 +441,9 @@ class StressResult:
             lines.append("  not received (src:seq"
                          + (", including those lost on purpose" if "loss" in imp else "")
                          + "): " + " ".join(f"{a}:{b}" for a, b in self.missing[:12]))
+        if self.proxy_stats and not self.stats_final:
+            lines.append("  proxy stats: a proxy's final stats did not arrive; its loss and "
+                         "duplication counts are from its last periodic stats")
         if self.cpu_us_per_msg == self.cpu_us_per_msg:
             lines.append(f"  proxy CPU per message: {self.cpu_us_per_msg:.1f} us "
                          f"(one core saturates near {1e6 / self.cpu_us_per_msg:.0f} msg/s)")
@@ -773,7 +781,11 @@ def run_stress(
             except subprocess.TimeoutExpired:
                 p.kill()
                 p.wait()
-        time.sleep(0.2)
+        # Each proxy publishes its final stats as it stops; the loss accounting uses them.
+        deadline = time.monotonic() + 3.0
+        while (not all(d.get("final") for d in seen_shards.values())
+               and time.monotonic() < deadline):
+            time.sleep(0.05)
         stats_sub.undeclare()
         sess.close()
         if verbose:

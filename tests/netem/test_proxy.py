@@ -92,6 +92,9 @@ def test_delays_fanout_and_malformed_input():
     assert st["links"]["obs/1/2"]["malformed_by_reason"]["not_msgpack"] == 30
     assert st["links"]["act/2/2"]["malformed"] == 0
     assert stats and stats[-1]["links"]["obs/1/2"]["out"] == 30
+    # Periodic stats are not final; the one published at stop is, and only that one.
+    assert stats[-1]["final"] is True and not any(d["final"] for d in stats[:-1])
+    assert len(stats) >= 2
     assert "obs/1/2" in summary and "rejected:" in summary
 
 

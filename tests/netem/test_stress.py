@@ -34,10 +34,11 @@ def observe(n, *, late_ns=300_000, profile=Constant(0.02), lost=(), copies=(), s
     return arrivals
 
 
-def stats(n_in, dropped=0, dup=0, error=None, link="obs/0/1"):
+def stats(n_in, dropped=0, dup=0, error=None, link="obs/0/1", final=True):
     err = error or {"count": 0, "mean_ns": math.nan, "min_ns": math.nan, "max_ns": math.nan,
                     "p50_ns": math.nan, "p99_ns": math.nan}
-    return {"links": {link: {"in": n_in, "out": n_in - dropped + dup, "dropped_loss": dropped,
+    return {"final": final,
+            "links": {link: {"in": n_in, "out": n_in - dropped + dup, "dropped_loss": dropped,
                              "duplicated": dup, "dropped_overflow": 0, "error": err}}}
 
 
@@ -189,3 +190,11 @@ def test_report_shows_the_proxys_own_share_of_the_error_and_the_steal():
     # No error samples in the proxies' stats, no steal reading: neither line.
     rep = run(observe(100), 100, {"0/1": stats(100)}).report()
     assert "own timing" not in rep and "stolen" not in rep
+
+
+def test_report_says_when_a_proxys_final_stats_are_missing():
+    r = run(observe(100), 100, {"0/1": stats(100)})
+    assert r.stats_final and "final stats did not arrive" not in r.report()
+    r = run(observe(100), 100, {"0/1": stats(100, final=False)})
+    assert not r.stats_final
+    assert "a proxy's final stats did not arrive" in r.report()
