@@ -50,6 +50,7 @@ from agentd.model import build_agent
 from netem import wire
 from netem.clock import ScenarioClock
 from netem.errors import ConfigError, WireError
+from netem.host import host_steal, steal_fraction
 
 __all__ = ["RunConfig", "AgentRuntime", "load_agent", "main", "percentiles_ms"]
 
@@ -289,6 +290,7 @@ class AgentRuntime:
         self._subs: list = []
         self.started_wall_ns = 0
         self.cpu0 = os.times()
+        self.steal0 = host_steal()
 
     # -- receiving (runs on the transport's threads) -----------------------
 
@@ -455,6 +457,7 @@ class AgentRuntime:
             if ticks == 0:               # CPU and wall figures count from the first tick
                 self.started_wall_ns = now
                 self.cpu0 = os.times()
+                self.steal0 = host_steal()
             late = now - deadline
             self.lateness_ns.append(late)
             self.tick(k, late)
@@ -503,6 +506,8 @@ class AgentRuntime:
             "wall_seconds": wall_s,
             "cpu_seconds": cpu_s,
             "cpu_fraction": cpu_s / wall_s if wall_s else None,
+            # CPU the hypervisor stole from the whole host while the loop ran (None: unknown)
+            "host_steal_fraction": _finite(steal_fraction(self.steal0, host_steal())),
             "max_rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0,
         }
         if self.logger is not None:
@@ -511,6 +516,10 @@ class AgentRuntime:
                                               if self.log_submits else 0.0)
             out["rerun"] = lg
         return out
+
+
+def _finite(v: float) -> float | None:
+    return v if v == v else None
 
 
 def summary_line(s: dict) -> str:
@@ -527,6 +536,8 @@ def summary_line(s: dict) -> str:
             f"{s['wire']['accepted']}, rejected {s['wire']['total_rejected']} ({rej}); "
             f"stale {sum(s['model']['stale'].values())}; cpu {100 * (s['cpu_fraction'] or 0):.2f} %; "
             f"rss {s['max_rss_mb']:.0f} MB")
+    if s.get("host_steal_fraction") is not None:
+        line += f"; host steal {100 * s['host_steal_fraction']:.1f} %"
     if "rerun" in s:
         r = s["rerun"]
         line += (f"; rerun {r['records']} records ({r['dropped']} dropped), loop "

@@ -35,6 +35,8 @@ sys.path.insert(0, str(ROOT / "tests" / "agentd"))
 BIN = Path(sys.executable).parent
 SCENARIO = ROOT / "deploy" / "scenarios" / "paper_a.toml"
 
+from netem.host import host_steal, steal_fraction  # noqa: E402
+
 
 def model_cost(ticks: int = 20000) -> dict:
     from agentd.model import Inbound, build_agent
@@ -125,12 +127,6 @@ def agent_work(seconds: float = 10.0) -> dict:
     return out
 
 
-def _steal() -> tuple[int, int]:
-    """(steal, total) jiffies of the host from /proc/stat."""
-    f = [int(v) for v in open("/proc/stat").readline().split()[1:]]
-    return f[7], sum(f[:8])
-
-
 def _proc_cpu(pid: int) -> float:
     f = open(f"/proc/{pid}/stat").read().rsplit(")", 1)[1].split()
     return (int(f[11]) + int(f[12])) / os.sysconf("SC_CLK_TCK")
@@ -212,6 +208,7 @@ def cluster(seconds: float, rerun: bool, port: int, tmp: Path, rt: int = 0,
             "catch_up_ticks": s["catch_up_ticks"],
             "cpu_self": s["cpu_fraction"] or 0.0, "cpu_proc": (c1[i] - c0[i]) / (w1 - w0),
             "rss_mb": rss[i], "max_rss_mb": s["max_rss_mb"], "rerun": s.get("rerun"),
+            "steal": s.get("host_steal_fraction"),
         }
     return res
 
@@ -219,12 +216,15 @@ def cluster(seconds: float, rerun: bool, port: int, tmp: Path, rt: int = 0,
 def _fmt(res: dict, title: str) -> str:
     lines = [title,
              "agent  late p50   p99    max (ms)  overruns/ticks  cpu self  cpu /proc  rss MB (peak)"
+             "  steal"
              + ("  log loop us/tick  log thread us/rec" if any(r["rerun"] for r in res.values()) else "")]
     for i, r in res.items():
         lat = {k: (float("nan") if v is None else v) for k, v in r["lateness_ms"].items()}
+        steal = "  n/a" if r["steal"] is None else f"{100 * r['steal']:4.1f} %"
         line = (f"{i:>5}  {lat['p50']:8.3f} {lat['p99']:6.3f} {lat['max']:7.3f}  "
                 f"{r['overruns']:>6}/{r['ticks']:<7}  {100 * r['cpu_self']:7.2f} %  "
-                f"{100 * r['cpu_proc']:7.2f} %  {r['rss_mb']:6.1f} ({r['max_rss_mb']:.1f})")
+                f"{100 * r['cpu_proc']:7.2f} %  {r['rss_mb']:6.1f} ({r['max_rss_mb']:.1f})"
+                f"  {steal}")
         if r["rerun"]:
             line += (f"  {r['rerun']['loop_us_per_publish_tick']:16.1f}"
                      f"  {r['rerun']['thread_us_per_record']:17.1f}")
@@ -245,7 +245,7 @@ def main() -> int:
                     help="pass --rt-priority to the agents (SCHED_FIFO; needs CAP_SYS_NICE)")
     a = ap.parse_args()
     load = os.getloadavg()
-    st0 = _steal()
+    st0 = host_steal()
     print(f"host: {os.cpu_count()} cores, load average {load[0]:.2f} {load[1]:.2f} {load[2]:.2f}")
     mc = model_cost()
     print("model step (us per tick, in-process): "
@@ -268,8 +268,7 @@ def main() -> int:
         print(_fmt(res, "\nthe same with Rerun logging (each agent saving an .rrd):"))
         out["rerun"] = res
     load = os.getloadavg()
-    st1 = _steal()
-    steal = (st1[0] - st0[0]) / max(1, st1[1] - st0[1])
+    steal = steal_fraction(st0, host_steal())
     print(f"\nload average after: {load[0]:.2f} {load[1]:.2f} {load[2]:.2f}; "
           f"CPU stolen by the hypervisor during the runs: {100 * steal:.1f} %")
     out["steal_fraction"] = steal

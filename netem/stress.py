@@ -62,6 +62,7 @@ import numpy as np
 
 from netem import wire
 from netem.errors import ConfigError
+from netem.host import host_steal, steal_fraction
 from netem.links import JitterSpec, LossSpec, parse_link_field
 from netem.profiles import Profile, parse_profile
 
@@ -228,27 +229,6 @@ def _set_fifo(priority: int) -> int | None:
     except (AttributeError, OSError) as exc:
         print(f"netem stress: SCHED_FIFO {priority} not applied ({exc})", file=sys.stderr)
         return None
-
-
-def host_steal() -> tuple[int, int] | None:
-    """``(steal, total)`` jiffies of the whole host so far, from /proc/stat (None elsewhere).
-
-    On a virtual machine the hypervisor's steal is time a vCPU was runnable
-    but not running: every millisecond of it lands on some message's latency.
-    """
-    try:
-        with open("/proc/stat") as f:
-            v = [int(x) for x in f.readline().split()[1:9]]
-    except (OSError, ValueError):
-        return None
-    return v[7], sum(v)
-
-
-def steal_fraction(a: tuple[int, int] | None, b: tuple[int, int] | None) -> float:
-    """Fraction of the host's CPU time stolen between two :func:`host_steal` readings."""
-    if a is None or b is None or b[1] <= a[1]:
-        return math.nan
-    return (b[0] - a[0]) / (b[1] - a[1])
 
 
 def _read_cpu_s(pid: int) -> float | None:

@@ -214,6 +214,8 @@ def test_leader_process_telemetry_liveliness_and_sigterm(router, tmp_path):
     assert "agent 0: up" in out and "agent 0:" in out.splitlines()[-1]
     s = json.loads(stats.read_text())
     assert s["ticks"] > 50 and s["published"]["tel"] >= 50, s
+    assert 0.0 <= s["host_steal_fraction"] <= 1.0, s          # Linux: /proc/stat is there
+    assert f"host steal {100 * s['host_steal_fraction']:.1f} %" in out.splitlines()[-1]
     with lock:
         tel = [e for e in got if e.kind == "tel"]
         obs = [e for e in got if e.kind == "obs"]
