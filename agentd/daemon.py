@@ -51,6 +51,7 @@ from netem import wire
 from netem.clock import ScenarioClock
 from netem.errors import ConfigError, WireError
 from netem.host import host_steal, steal_fraction
+from netem.stop import StopRequest
 
 __all__ = ["RunConfig", "AgentRuntime", "load_agent", "main", "percentiles_ms"]
 
@@ -158,7 +159,7 @@ def check_epoch(epoch_ns: int | None, epoch_file: str | None) -> None:
         raise ConfigError(f"--epoch-file: directory of {epoch_file} does not exist")
 
 
-def wait_for_epoch(path: str, stop: threading.Event, poll: float = 0.02) -> int | None:
+def wait_for_epoch(path: str, stop, poll: float = 0.02) -> int | None:
     """Wait until ``path`` holds an epoch (integer wall ns); None if ``stop`` is set first."""
     p = Path(path)
     while not stop.is_set():
@@ -560,12 +561,8 @@ def main(cfg: RunConfig, out=sys.stdout) -> int:
         if err:
             print(f"agent {cfg.agent}: --rt-priority {cfg.rt_priority}: not applied ({err}); "
                   "running at normal priority", file=sys.stderr, flush=True)
-    stop = threading.Event()
-
-    def on_signal(signum, frame):
-        stop.set()
-
-    old = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
+    stop = StopRequest()       # not threading.Event: see netem.stop
+    old = {s: signal.signal(s, stop.handler) for s in (signal.SIGINT, signal.SIGTERM)}
     rec = None
     logger = None
     rt = None

@@ -50,6 +50,7 @@ from agentd.summary import SummaryBuilder
 from netem import wire
 from netem.clock import ScenarioClock
 from netem.errors import ConfigError, WireError
+from netem.stop import StopRequest
 
 __all__ = ["MonitorConfig", "Monitor", "main"]
 
@@ -318,12 +319,8 @@ def main(cfg: MonitorConfig, out=sys.stdout) -> int:
 
     scn = load_scenario(cfg.scenario)
     rec = rrlog.open_recording(cfg.recording_id or cfg.run_id, cfg.rerun_url, cfg.rerun_save)
-    stop = threading.Event()
-
-    def on_signal(signum, frame):
-        stop.set()
-
-    old = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
+    stop = StopRequest()       # not threading.Event: see netem.stop
+    old = {s: signal.signal(s, stop.handler) for s in (signal.SIGINT, signal.SIGTERM)}
     from agentd.daemon import open_bus
 
     try:

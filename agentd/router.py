@@ -16,6 +16,7 @@ import threading
 from typing import Sequence
 
 from netem.errors import ConfigError
+from netem.stop import StopRequest
 
 DEFAULT_LISTEN = ("tcp/127.0.0.1:7447",)
 
@@ -66,10 +67,12 @@ def main(
     """
     listen = [parse_endpoint(e) for e in listen]
     connect = [parse_endpoint(e) for e in connect]
-    stop = stop or threading.Event()
+    # Signals set a StopRequest, never an Event (Event.set deadlocks in a handler
+    # that interrupts Event.wait: see netem.stop); ``stop`` is polled beside it.
+    own = StopRequest()
     if threading.current_thread() is threading.main_thread():
         for sig in (signal.SIGINT, signal.SIGTERM):
-            signal.signal(sig, lambda *_: stop.set())
+            signal.signal(sig, own.handler)
 
     import zenoh
 
@@ -83,7 +86,7 @@ def main(
     try:
         print(f"router: zid {session.info.zid()} listening on {', '.join(listen)}"
               + (f", connected to {', '.join(connect)}" if connect else ""), flush=True)
-        while not stop.wait(0.5):
+        while not (own.wait(0.5) or (stop is not None and stop.is_set())):
             pass
     finally:
         session.close()

@@ -42,6 +42,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Sequence
 
 from netem.errors import ConfigError
+from netem.stop import StopRequest
 
 if TYPE_CHECKING:  # pragma: no cover
     from design.scenario import Scenario
@@ -314,10 +315,12 @@ def main(
 
     scenario = load_scenario(scenario_path)
     bp = blueprint(scenario, config.duration)
-    stop = stop or threading.Event()
+    # Signals set a StopRequest, never an Event (Event.set deadlocks in a handler
+    # that interrupts Event.wait: see netem.stop); ``stop`` is polled beside it.
+    own = StopRequest()
     if threading.current_thread() is threading.main_thread():
         for sig in (signal.SIGINT, signal.SIGTERM):
-            signal.signal(sig, lambda *_: stop.set())
+            signal.signal(sig, own.handler)
 
     save = Path(config.save)
     save.parent.mkdir(parents=True, exist_ok=True)
@@ -367,7 +370,7 @@ def main(
                     f"open it later with `rerun {save}`", flush=True)
         log("viewer: ready", flush=True)
 
-        while not stop.wait(0.25):
+        while not (own.wait(0.25) or (stop is not None and stop.is_set())):
             for name, p in procs:
                 if p.poll() is not None:
                     if name == "rerun native viewer":  # the user closed the window
@@ -376,7 +379,7 @@ def main(
                         break
                     log(f"viewer: {name} exited with code {p.returncode}", flush=True)
                     code = 1
-                    stop.set()
+                    own.set()
                     break
     finally:
         if rec is not None:

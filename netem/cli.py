@@ -22,10 +22,10 @@ import os
 import pathlib
 import signal
 import sys
-import threading
 import time
 
 from netem.errors import ConfigError, MasError
+from netem.stop import StopRequest
 
 __all__ = ["cli", "run_main", "links_main"]
 
@@ -79,12 +79,8 @@ def run_main(
                 f"--trace: cannot write {trace!r}: no writable directory {str(parent)!r}")
     mine = shard_links(cfg.links, k_n)
     clock = ScenarioClock(epoch_ns=int(epoch_ns), scale=float(time_scale))
-    stop = threading.Event()
-
-    def on_signal(signum, frame):  # noqa: ARG001
-        stop.set()
-
-    old = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
+    stop = StopRequest()       # not threading.Event: see netem.stop
+    old = {s: signal.signal(s, stop.handler) for s in (signal.SIGINT, signal.SIGTERM)}
     try:
         rerun = None
         if rerun_url or rerun_save:

@@ -1,0 +1,70 @@
+"""netem.stop: a stop flag that signal handlers can set while the main thread waits on it."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+import threading
+import time
+
+import pytest
+
+from netem.stop import StopRequest
+
+# 5,000 signals at up to 20 kHz while the main thread spends its time inside wait(0): with
+# threading.Event in place of StopRequest this fails every time (Event.set in the
+# handler blocks on the lock that the interrupted Event.wait holds; the next signals
+# stack handlers on top until RecursionError); with StopRequest it runs to the end.
+POUND = r"""
+import os, signal, sys, threading, time
+from netem.stop import StopRequest
+stop = StopRequest()
+n_sig = [0]
+def handler(signum, frame):
+    stop.handler(signum, frame)
+    stop._flag = False          # re-arm, so that every signal goes through set()
+    n_sig[0] += 1
+signal.signal(signal.SIGUSR1, handler)
+sys.setswitchinterval(0.0001)   # the pounding thread must get the GIL from the waiting loop
+pid = os.getpid()
+def pound():
+    for _ in range(5000):
+        os.kill(pid, signal.SIGUSR1)
+        time.sleep(0.00005)
+t = threading.Thread(target=pound, daemon=True)
+t.start()
+while t.is_alive():
+    stop.wait(0)
+print("done", n_sig[0])
+"""
+
+
+def test_wait_returns_on_timeout_and_on_set():
+    stop = StopRequest(slice_s=0.01)
+    t0 = time.monotonic()
+    assert stop.wait(0.05) is False and time.monotonic() - t0 >= 0.05
+    assert not stop.is_set()
+    threading.Timer(0.05, stop.set).start()
+    t0 = time.monotonic()
+    assert stop.wait(5.0) is True and time.monotonic() - t0 < 1.0
+    assert stop.is_set() and stop.wait(0) is True
+
+
+def test_handler_records_the_signal():
+    stop = StopRequest()
+    stop.handler(15, None)
+    assert stop.is_set() and stop.signum == 15
+
+
+def test_slice_must_be_positive():
+    with pytest.raises(ValueError, match="slice_s: must be > 0"):
+        StopRequest(slice_s=0)
+
+
+@pytest.mark.multiprocess
+def test_set_from_a_signal_handler_while_the_main_thread_waits_never_deadlocks():
+    r = subprocess.run([sys.executable, "-c", POUND], capture_output=True, text=True,
+                       timeout=60)
+    assert r.returncode == 0, r.stderr[-2000:]
+    assert r.stdout.startswith("done"), r.stdout + r.stderr[-2000:]
+    assert int(r.stdout.split()[1]) > 1000           # the handler really ran, often
