@@ -46,6 +46,8 @@ usage: deploy/run_cluster.sh [SCENARIO] [options]
   --keep-viewer         after the run, keep the viewer serving until Ctrl-C
                         (default when the viewer is native or web and stdin is a terminal)
   --netns-plan FILE     start every process in its network namespace (deploy/netns/up.sh)
+  --rt-priority P       run netem and the agents under SCHED_FIFO at priority P (1..99;
+                        needs root or CAP_SYS_NICE; default 0: normal priority)
   -h, --help            this help
 EOF
 }
@@ -69,6 +71,7 @@ opt_rerun_url=""
 compare=1
 keep_viewer=""
 netns_plan=""
+rt_priority=0
 
 need_arg() { [ $# -ge 2 ] && [ -n "$2" ] || mas_die "$1: missing value"; }
 while [ $# -gt 0 ]; do
@@ -92,6 +95,7 @@ while [ $# -gt 0 ]; do
     --no-compare) compare=0; shift ;;
     --keep-viewer) keep_viewer=1; shift ;;
     --netns-plan) need_arg "$@"; netns_plan="$2"; shift 2 ;;
+    --rt-priority) need_arg "$@"; rt_priority="$2"; shift 2 ;;
     --*) mas_die "$1: unknown option (see --help)" ;;
     *)
       [ "$scenario" = "$MAS_ROOT/deploy/scenarios/paper_a.toml" ] || mas_die "$1: only one SCENARIO"
@@ -107,6 +111,10 @@ is_number "$time_scale" && awk -v s="$time_scale" 'BEGIN { exit !(s >= 1) }' \
   || mas_die "--duration: expected a positive number of scenario seconds, got '$duration'"
 [ "$start_delay" = auto ] || { is_number "$start_delay" && awk -v d="$start_delay" 'BEGIN { exit !(d >= 0.5) }'; } \
   || mas_die "--start-delay: expected a number >= 0.5, got '$start_delay'"
+[[ "$rt_priority" =~ ^[0-9]+$ ]] && [ "$rt_priority" -le 99 ] \
+  || mas_die "--rt-priority: expected 0 (off) .. 99, got '$rt_priority'"
+rt_args=()
+[ "$rt_priority" = 0 ] || rt_args=(--rt-priority "$rt_priority")
 for p in router_port grpc_port web_port; do
   is_port "${!p}" || mas_die "--${p//_/-}: expected a port 1..65535, got '${!p}'"
 done
@@ -370,11 +378,12 @@ start_agent() { # start_agent I EPOCH-ARGS...
   shift
   [ "$i" = 0 ] || gains_arg=(--gains "$gains")
   start "agent$i" "$bin/agentd" run "$scenario" --agent "$i" "${gains_arg[@]}" --run-id "$run_id" \
-    "$@" "${base[@]}" --duration "$duration" --stats "$run_dir/stats/agent$i.json" "${rerun_args[@]}"
+    "$@" "${base[@]}" --duration "$duration" --stats "$run_dir/stats/agent$i.json" "${rerun_args[@]}" \
+    ${rt_args[@]+"${rt_args[@]}"}
 }
 start_netem() { # start_netem EPOCH_NS
   start netem "$bin/netem" run "$scenario" --run-id "$run_id" --epoch-ns "$1" "${base[@]}" \
-    "${rerun_args[@]}" --app-id mas
+    "${rerun_args[@]}" --app-id mas ${rt_args[@]+"${rt_args[@]}"}
 }
 
 barrier_roles=()

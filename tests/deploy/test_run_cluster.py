@@ -47,6 +47,8 @@ def test_bad_input_one_line_exit_2(tmp_path):
         (["--duration", "-1"], "--duration"),
         (["--grpc-port", "70000"], "--grpc-port"),
         (["--bogus"], "--bogus"),
+        (["--rt-priority", "120"], "--rt-priority"),
+        (["--rt-priority", "high"], "--rt-priority"),
         ([str(tmp_path / "nope.toml")], "nope.toml"),
         ([str(bad)], "tick_hz"),
     ]
@@ -95,7 +97,7 @@ def test_paper_run_converges_and_matches_simulation(tmp_path):
     print(f"full 400 s run at time scale 20: {wall:.1f} s wall including gains, simulation, compare")
 
 
-def _start_and_wait_running(tmp_path, slot: int):
+def _start_and_wait_running(tmp_path, slot: int, extra: tuple[str, ...] = ()):
     run_dir = tmp_path / "run"
     rp, gp, wp = ports(slot)
     log = tmp_path / "run_cluster.out"
@@ -103,7 +105,7 @@ def _start_and_wait_running(tmp_path, slot: int):
     p = start_cluster(["--time-scale", "20", "--duration", "400", "--viewer", "none",
                        "--no-compare", "--start-delay", "4", "--run-dir", str(run_dir),
                        "--router-port", str(rp),
-                       "--grpc-port", str(gp), "--web-port", str(wp)], log)
+                       "--grpc-port", str(gp), "--web-port", str(wp), *extra], log)
     roles = ["agent0", *(f"agent{i}" for i in _followers())]
     try:
         wait_for(lambda: p.poll() is not None or grep(log, r"^Ctrl-C stops everything"), 120,
@@ -135,8 +137,15 @@ def test_a_dying_agent_stops_the_whole_run(tmp_path):
 
 
 def test_ctrl_c_stops_the_whole_run(tmp_path):
-    p, run_dir, log = _start_and_wait_running(tmp_path, 2)
+    # with --rt-priority: netem and the agents really run under SCHED_FIFO (root here)
+    p, run_dir, log = _start_and_wait_running(tmp_path, 2, ("--rt-priority", "10"))
     try:
+        pids = read_pids(run_dir)
+        for role in ("netem", "agent0", *(f"agent{i}" for i in _followers())):
+            assert os.sched_getscheduler(pids[role]) == os.SCHED_FIFO, role
+            assert os.sched_getparam(pids[role]).sched_priority == 10, role
+        for role in ("router", "monitor"):
+            assert os.sched_getscheduler(pids[role]) == os.SCHED_OTHER, role
         os.kill(p.pid, signal.SIGINT)
         rc = p.wait(timeout=40)
     finally:
