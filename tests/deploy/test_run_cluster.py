@@ -142,7 +142,9 @@ def test_ctrl_c_stops_the_whole_run(tmp_path):
     try:
         pids = read_pids(run_dir)
         for role in ("netem", "agent0", *(f"agent{i}" for i in _followers())):
-            assert os.sched_getscheduler(pids[role]) == os.SCHED_FIFO, role
+            # each process sets it once its imports are done (netem's take seconds under load)
+            wait_for(lambda r=role: os.sched_getscheduler(pids[r]) == os.SCHED_FIFO, 60,
+                     f"{role} to run under SCHED_FIFO")
             assert os.sched_getparam(pids[role]).sched_priority == 10, role
         for role in ("router", "monitor"):
             assert os.sched_getscheduler(pids[role]) == os.SCHED_OTHER, role
