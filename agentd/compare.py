@@ -17,6 +17,7 @@ from typing import Any
 
 from agentd.summary import validate_summary
 from netem.errors import ConfigError
+from netem.files import read_document
 
 #: Metrics compared per phase; the gated ones are the RMS errors.
 PHASE_METRICS = ("rms_tracking", "max_tracking", "rms_observer", "max_observer")
@@ -27,14 +28,7 @@ FINAL_METRICS = ("final_tracking", "final_observer")
 def load_summary(path: str | Path) -> dict:
     """Read and validate a summary file; :class:`ConfigError` (exit 2) names the problem."""
     p = Path(path)
-    try:
-        text = p.read_text()
-    except OSError as exc:
-        raise ConfigError(f"{p}: cannot read ({exc.strerror or exc})") from None
-    try:
-        d = json.loads(text)
-    except json.JSONDecodeError as exc:
-        raise ConfigError(f"{p}: not JSON ({exc.msg} at line {exc.lineno})") from None
+    d = read_document(p, "json", "summary")
     try:
         return validate_summary(d)
     except ConfigError as exc:

@@ -30,6 +30,7 @@ from typing import Any
 import numpy as np
 
 from design.exceptions import GainsError
+from netem.files import read_document
 
 __all__ = ["AgentGains", "Gains", "load_gains", "save_gains", "gains_to_dict",
            "gains_from_dict", "design_scenario", "FORMAT", "VERSION", "STATUSES"]
@@ -293,14 +294,7 @@ def load_gains(path: str | Path, scenario=None) -> Gains:
         One line naming the field (exit code 2).
     """
     path = Path(path)
-    try:
-        text = path.read_text()
-    except OSError as exc:
-        raise GainsError(f"{path}: cannot read gains file ({exc.strerror})") from None
-    try:
-        doc = json.loads(text)
-    except json.JSONDecodeError as exc:
-        raise GainsError(f"{path}: not valid JSON ({exc.msg} at line {exc.lineno})") from None
+    doc = read_document(path, "json", "gains file", GainsError)
     return gains_from_dict(doc, scenario, source=str(path))
 
 

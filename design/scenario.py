@@ -23,7 +23,6 @@ import dataclasses
 import hashlib
 import json
 import math
-import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Mapping
@@ -32,6 +31,7 @@ import numpy as np
 
 from design.exceptions import ScenarioError
 from netem.errors import ConfigError
+from netem.files import read_document
 
 FORMAT = "mas-scenario"
 VERSION = 1
@@ -364,14 +364,7 @@ def load_scenario(path: str | Path) -> Scenario:
         With a one-line message naming the field (exit code 2).
     """
     path = Path(path)
-    try:
-        text = path.read_text()
-    except OSError as exc:
-        raise ScenarioError(f"{path}: cannot read scenario ({exc.strerror})") from None
-    try:
-        data = tomllib.loads(text)
-    except tomllib.TOMLDecodeError as exc:
-        raise ScenarioError(f"{path}: not valid TOML ({exc})") from None
+    data = read_document(path, "toml", "scenario", ScenarioError)
     return parse_scenario(data, base_dir=path.parent, source=path)
 
 

@@ -9,11 +9,11 @@ from __future__ import annotations
 
 import math
 import pathlib
-import tomllib
 from dataclasses import dataclass
 from typing import Any
 
 from netem.errors import ConfigError
+from netem.files import read_document
 from netem.links import DEFAULT_RATE_HZ, LinkSpec, parse_links
 
 __all__ = ["NetemConfig", "load_config", "parse_config", "parse_shard", "shard_links"]
@@ -82,14 +82,7 @@ def parse_config(data: dict[str, Any], *, base_dir: pathlib.Path | None = None,
 def load_config(path: str | pathlib.Path) -> NetemConfig:
     """Read a scenario file; raise :class:`ConfigError` (one line) when it is unusable."""
     p = pathlib.Path(path)
-    try:
-        text = p.read_text()
-    except OSError as exc:
-        raise ConfigError(f"{p}: cannot read scenario: {exc.strerror}") from None
-    try:
-        data = tomllib.loads(text)
-    except tomllib.TOMLDecodeError as exc:
-        raise ConfigError(f"{p}: not valid TOML: {exc}") from None
+    data = read_document(p, "toml", "scenario")
     return parse_config(data, base_dir=p.resolve().parent, source=p)
 
 

@@ -84,7 +84,7 @@ def test_mismatched_agents_and_phases_are_listed():
 def test_bad_input_names_the_file_and_field(tmp_path):
     p = tmp_path / "x.json"
     p.write_text("{not json")
-    with pytest.raises(ConfigError, match="x.json: not JSON"):
+    with pytest.raises(ConfigError, match="x.json: not valid JSON"):
         load_summary(p)
     p.write_text(json.dumps({"format": "mas-summary", "version": 9}))
     with pytest.raises(ConfigError, match="version"):
