@@ -143,7 +143,7 @@ def cluster(seconds: float, rerun: bool, port: int, tmp: Path, rt: int = 0,
             start_delay: float = 5.0) -> dict:
     from design.gains import save_gains
     from design.scenario import load_scenario
-    from agentd_testlib import paper_gains_record
+    from agentd_testlib import paper_gains_record, stop_all
     from netem.bus import open_router
 
     scn = load_scenario(SCENARIO)
@@ -191,14 +191,7 @@ def cluster(seconds: float, rerun: bool, port: int, tmp: Path, rt: int = 0,
             if i != "netem":
                 p.wait(timeout=seconds + 60)
     finally:
-        for p in procs.values():
-            if p.poll() is None:
-                p.terminate()
-        for p in procs.values():
-            try:
-                p.wait(timeout=10)
-            except subprocess.TimeoutExpired:
-                p.kill()
+        stop_all(procs.values())
         router.close()
     res = {}
     for i in (0, *scn.ids):

@@ -106,3 +106,18 @@ def paper_gains_record(scenario, hand: HandGains | None = None):
     return Gains(scenario_name=scenario.name, scenario_hash=scenario.hash, mode=scenario.mode,
                  design={"source": "paper, Section Simulations (printed K, X, U)"},
                  agents=tuple(agents))
+
+
+def stop_all(procs, grace: float = 10.0) -> None:
+    """SIGTERM every process still running, wait ``grace`` seconds each, then SIGKILL."""
+    import subprocess
+
+    for p in procs:
+        if p.poll() is None:
+            p.terminate()
+    for p in procs:
+        try:
+            p.wait(timeout=grace)
+        except subprocess.TimeoutExpired:
+            p.kill()
+            p.wait()

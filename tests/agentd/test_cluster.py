@@ -32,7 +32,7 @@ from pathlib import Path
 
 import pytest
 
-from agentd_testlib import PAPER_A
+from agentd_testlib import PAPER_A, stop_all
 from agentd.summary import validate_summary
 from design.gains import load_gains
 from design.scenario import load_scenario
@@ -134,14 +134,7 @@ def cluster(tmp_path_factory):
         procs["netem"].wait(timeout=15)
         codes = {name: p.returncode for name, p in procs.items() if name != "router"}
     finally:
-        for name, p in procs.items():
-            if p.poll() is None:
-                p.terminate()
-        for p in procs.values():
-            try:
-                p.wait(timeout=10)
-            except subprocess.TimeoutExpired:
-                p.kill()
+        stop_all(procs.values())
         for f in files:
             f.close()
     logs = {f.name: f.read_text() for f in tmp.glob("*.log")}
