@@ -73,16 +73,21 @@ def _add_run(sub) -> None:
     p.set_defaults(func=_run_run)
 
 
+def _common_net_config(a) -> dict:
+    """The config fields of the options ``_add_common_net`` adds (run, monitor)."""
+    return dict(scenario=a.scenario, run_id=a.run_id, epoch_ns=a.epoch_ns,
+                epoch_file=a.epoch_file, time_scale=a.time_scale,
+                connect=tuple(a.connect or ("tcp/127.0.0.1:7447",)), mode=a.mode,
+                listen=tuple(a.listen), duration=a.duration, rerun_url=a.rerun_url,
+                rerun_save=a.rerun_save, recording_id=a.recording_id)
+
+
 def _run_run(a) -> int:
     from agentd.daemon import RunConfig, main
 
     cfg = RunConfig(
-        scenario=a.scenario, agent=a.agent, gains=a.gains, run_id=a.run_id, epoch_ns=a.epoch_ns,
-        epoch_file=a.epoch_file,
-        time_scale=a.time_scale, connect=tuple(a.connect or ("tcp/127.0.0.1:7447",)),
-        mode=a.mode, listen=tuple(a.listen), tick_hz=a.tick_hz, publish_hz=a.publish_hz,
-        duration=a.duration, rerun_url=a.rerun_url, rerun_save=a.rerun_save,
-        recording_id=a.recording_id, stats=a.stats, rt_priority=a.rt_priority)
+        **_common_net_config(a), agent=a.agent, gains=a.gains, tick_hz=a.tick_hz,
+        publish_hz=a.publish_hz, stats=a.stats, rt_priority=a.rt_priority)
     return main(cfg)
 
 
@@ -105,11 +110,7 @@ def _run_monitor(a) -> int:
     from agentd.monitor import MonitorConfig, main
 
     cfg = MonitorConfig(
-        scenario=a.scenario, run_id=a.run_id, epoch_ns=a.epoch_ns, epoch_file=a.epoch_file,
-        summary=a.summary,
-        time_scale=a.time_scale, connect=tuple(a.connect or ("tcp/127.0.0.1:7447",)),
-        mode=a.mode, listen=tuple(a.listen), duration=a.duration, rerun_url=a.rerun_url,
-        rerun_save=a.rerun_save, recording_id=a.recording_id)
+        **_common_net_config(a), summary=a.summary)
     return main(cfg)
 
 
