@@ -291,7 +291,7 @@ class AgentRuntime:
         self._subs: list = []
         self.started_wall_ns = 0
         self.cpu0 = os.times()
-        self.steal0 = host_steal()
+        self.steal0: tuple[int, int] | None = None      # read at the first tick
 
     # -- receiving (runs on the transport's threads) -----------------------
 

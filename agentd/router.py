@@ -69,7 +69,7 @@ def main(
     connect = [parse_endpoint(e) for e in connect]
     # Signals set a StopRequest, never an Event (Event.set deadlocks in a handler
     # that interrupts Event.wait: see netem.stop); ``stop`` is polled beside it.
-    own = StopRequest()
+    own = StopRequest(slice_s=0.1)
     if threading.current_thread() is threading.main_thread():
         for sig in (signal.SIGINT, signal.SIGTERM):
             signal.signal(sig, own.handler)

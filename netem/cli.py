@@ -79,7 +79,8 @@ def run_main(
                 f"--trace: cannot write {trace!r}: no writable directory {str(parent)!r}")
     mine = shard_links(cfg.links, k_n)
     clock = ScenarioClock(epoch_ns=int(epoch_ns), scale=float(time_scale))
-    stop = StopRequest()       # not threading.Event: see netem.stop
+    # not threading.Event (see netem.stop); a 0.1 s slice: the main thread only waits
+    stop = StopRequest(slice_s=0.1)
     old = {s: signal.signal(s, stop.handler) for s in (signal.SIGINT, signal.SIGTERM)}
     try:
         rerun = None
