@@ -28,8 +28,10 @@ from typing import Iterable, Mapping, Sequence
 
 import numpy as np
 
-TIMELINE = "scenario_time"
-APPLICATION_ID = "mas"
+from mascore import rerun_api
+
+TIMELINE = rerun_api.TIMELINE
+APPLICATION_ID = rerun_api.APPLICATION_ID
 
 
 def open_recording(recording_id: str | None, url: str | None = None, save: str | None = None,
@@ -40,14 +42,7 @@ def open_recording(recording_id: str | None, url: str | None = None, save: str |
     """
     if url is None and save is None:
         return None
-    import rerun as rr
-
-    rec = rr.RecordingStream(application_id, recording_id=recording_id)
-    if url is not None:
-        rec.connect_grpc(url)
-    else:
-        rec.save(save)
-    return rec
+    return rerun_api.recording(recording_id, url=url, save=save, application_id=application_id)
 
 
 def vector_entries(prefix: str, values) -> list[tuple[str, float]]:
@@ -82,15 +77,9 @@ class ScalarBatch:
         """Send everything collected to ``rec`` (a RecordingStream); returns the count."""
         if not self._data:
             return 0
-        import rerun as rr
-
         n = self.samples
         for path, (ts, vs) in self._data.items():
-            rec.send_columns(
-                path,
-                indexes=[rr.TimeColumn(TIMELINE, duration=np.asarray(ts))],
-                columns=rr.Scalars.columns(scalars=np.asarray(vs)),
-            )
+            rerun_api.send_scalars(rec, path, ts, vs)
         self._data = {}
         self.samples = 0
         return n

@@ -622,18 +622,16 @@ def write_rrd(result: SimResult, path, *, rrd_hz: float | None = 20.0,
     ``rrd_hz`` thins the series to that many samples per scenario second
     (``None``: every published sample).
     """
-    import rerun as rr
+    from mascore import rerun_api
 
     rid = recording_id or f"sim-{result.scenario.name}-{result.scenario.seed}"
-    rec = rr.RecordingStream("mas", recording_id=rid)
-    rec.save(str(path))
+    rec = rerun_api.recording(rid, save=str(path))
 
     def send(entity: str, t: np.ndarray, v: np.ndarray) -> None:
         ok = np.isfinite(v)
         if not np.any(ok):
             return
-        rr.send_columns(entity, indexes=[rr.TimeColumn("scenario_time", duration=t[ok])],
-                        columns=rr.Scalars.columns(scalars=v[ok]), recording=rec)
+        rerun_api.send_scalars(rec, entity, t[ok], v[ok])
 
     names = {"y": "output", "x": "state", "xi": "observer", "u_applied": "input"}
     for i, tr in result.agents.items():

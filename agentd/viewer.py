@@ -41,6 +41,8 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Sequence
 
+from mascore import rerun_api
+from mascore.envcheck import warn_if_untested
 from netem.errors import ConfigError
 from netem.stop import StopRequest
 
@@ -149,7 +151,7 @@ def blueprint(scenario: "Scenario", duration: float | None = None):
         rrb.Tabs(consensus, errors, delays, network, agents, run, active_tab=0),
         rrb.BlueprintPanel(state="collapsed"),
         rrb.SelectionPanel(state="collapsed"),
-        rrb.TimePanel(state="collapsed", timeline=TIMELINE, play_state="following"),
+        rerun_api.time_panel(state="collapsed", timeline=TIMELINE, follow=True),
         auto_views=False,
     )
 
@@ -314,6 +316,7 @@ def main(
     from design.scenario import load_scenario
 
     scenario = load_scenario(scenario_path)
+    warn_if_untested({"rerun-sdk"})
     bp = blueprint(scenario, config.duration)
     # Signals set a StopRequest, never an Event (Event.set deadlocks in a handler
     # that interrupts Event.wait: see netem.stop); ``stop`` is polled beside it.
@@ -342,14 +345,11 @@ def main(
         _wait_port(config.host, config.grpc_port, server, "rerun gRPC server", 20.0)
         log(f"viewer: gRPC {config.grpc_url} recording to {save}", flush=True)
 
-        import rerun as rr
-
-        rec = rr.RecordingStream(APPLICATION_ID, recording_id=config.recording_id)
-        rec.connect_grpc(config.grpc_url, default_blueprint=bp)
+        rec = rerun_api.recording(config.recording_id, url=config.grpc_url,
+                                  application_id=APPLICATION_ID, default_blueprint=bp)
         rec.send_blueprint(bp, make_active=True, make_default=True)
         if config.run_info:
-            rec.log("run/info", rr.TextDocument(config.run_info, media_type=rr.MediaType.MARKDOWN),
-                    static=True)
+            rerun_api.log_markdown(rec, "run/info", config.run_info)
         rec.flush()
 
         if config.mode == "web":

@@ -3,9 +3,11 @@
 # deploy/netns/*.sh: the project's virtual environment and a few helpers.
 #
 #   . deploy/lib.sh
-#   ensure_venv          # .venv created with python3 -m venv when missing; the package
-#                        # installed editable (with the test extra) when pyproject.toml is
-#                        # newer than the stamp .venv/.installed
+#   ensure_venv          # .venv created with python3 -m venv when missing; the locked
+#                        # set (deploy/requirements.lock) and the package (editable)
+#                        # installed when the lock or pyproject.toml is newer than the
+#                        # stamp .venv/.installed; then a one-line warning per package
+#                        # whose installed version differs from the lock
 #   "$MAS_PY" -m ...     # the venv's python
 #
 # PYTHON selects the interpreter that creates the venv (default python3, >= 3.11).
@@ -23,28 +25,25 @@ mas_note() {
   echo "${0##*/}: $*" >&2
 }
 
+MAS_LOCK="$MAS_ROOT/deploy/requirements.lock"
+
 _mas_install() {
-  # Offline-friendly first: with setuptools >= 70.1 (or an older one and wheel)
-  # already in the venv, no build environment has to be downloaded; otherwise
-  # pip's isolated build.
-  local log="$MAS_VENV/.install.log"
-  if "$MAS_PY" -c '
-import sys, setuptools
-v = tuple(int(x) for x in setuptools.__version__.split(".")[:2])
-try:
-    import wheel
-    w = True
-except ImportError:
-    w = False
-sys.exit(0 if v >= (70, 1) or (v >= (64, 0) and w) else 1)' 2>/dev/null \
-    && "$MAS_PY" -m pip install -q --no-build-isolation -e "$MAS_ROOT[test]" >"$log" 2>&1; then
-    return 0
-  fi
-  "$MAS_PY" -m pip install -q -e "$MAS_ROOT[test]"
+  # Exactly the tested set: every pinned file's sha256 checked (deploy/requirements.lock,
+  # made by deploy/lock.sh), then the project itself, editable, with no dependency
+  # resolution and the build backend the lock just installed.
+  "$MAS_PY" -m pip install -q --require-hashes --no-deps -r "$MAS_LOCK" \
+    && "$MAS_PY" -m pip install -q --no-deps --no-build-isolation -e "$MAS_ROOT"
+}
+
+_mas_stale() {
+  # The installed set is older than the lock or than pyproject.toml.
+  local stamp="$1"
+  [ ! -f "$stamp" ] || [ "$MAS_LOCK" -nt "$stamp" ] || [ "$MAS_ROOT/pyproject.toml" -nt "$stamp" ]
 }
 
 ensure_venv() {
   local py="${PYTHON:-python3}" stamp="$MAS_VENV/.installed"
+  [ -f "$MAS_LOCK" ] || mas_die "$MAS_LOCK is missing (deploy/lock.sh makes it)"
   if [ ! -x "$MAS_PY" ]; then
     command -v "$py" >/dev/null 2>&1 || mas_die "no $py on PATH (Python >= 3.11 is needed; set PYTHON=...)"
     "$py" -c 'import sys; sys.exit(sys.version_info < (3, 11))' \
@@ -52,27 +51,21 @@ ensure_venv() {
     mas_note "creating $MAS_VENV"
     "$py" -m venv "$MAS_VENV" || mas_die "python3 -m venv failed (Debian: apt-get install python3-venv)"
   fi
-  if [ -f "$stamp" ] && [ ! "$MAS_ROOT/pyproject.toml" -nt "$stamp" ]; then
-    return 0
-  fi
-  (
-    # One installer at a time (tests and scripts may start together).
-    if command -v flock >/dev/null 2>&1; then
-      exec 9>"$MAS_VENV/.install.lock"
-      flock 9
-    fi
-    if [ -f "$stamp" ] && [ ! "$MAS_ROOT/pyproject.toml" -nt "$stamp" ]; then
-      exit 0
-    fi
-    mas_note "installing the package into $MAS_VENV (first use or pyproject.toml changed)"
-    if _mas_install; then
+  if _mas_stale "$stamp"; then
+    (
+      # One installer at a time (tests and scripts may start together).
+      if command -v flock >/dev/null 2>&1; then
+        exec 9>"$MAS_VENV/.install.lock"
+        flock 9
+      fi
+      _mas_stale "$stamp" || exit 0
+      mas_note "installing the locked dependencies and the package into $MAS_VENV"
+      _mas_install || mas_die "installing from deploy/requirements.lock failed (see above)"
       touch "$stamp"
-    elif "$MAS_PY" -c 'import design, netem, agentd, zenoh, rerun' 2>/dev/null; then
-      mas_note "pip install failed; the installed package is used as it is"
-    else
-      mas_die "pip install -e .[test] failed (see above)"
-    fi
-  ) || exit $?
+    ) || exit $?
+  fi
+  # A venv changed by hand (pip install -U ...) is named, one line per package.
+  "$MAS_PY" -m mascore.envcheck "$MAS_LOCK" || true
 }
 
 # wait_for_line FILE REGEX TIMEOUT_S PID WHAT: wait until FILE has a line matching

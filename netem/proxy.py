@@ -70,6 +70,7 @@ from typing import Any, Callable, Sequence
 
 import msgpack
 
+from mascore import rerun_api
 from netem import wire
 from netem.bus import ZenohSubscription
 from netem.clock import ScenarioClock
@@ -135,14 +136,9 @@ class RerunSink:
 
     def __init__(self, app_id: str, recording_id: str | None, *, url: str | None = None,
                  save: str | pathlib.Path | None = None, max_rate_hz: float = 100.0) -> None:
-        import rerun as rr
-
-        self._rr = rr
-        self.rec = rr.RecordingStream(app_id, recording_id=recording_id)
-        if url is not None:
-            self.rec.connect_grpc(url)
-        elif save is not None:
-            self.rec.save(str(save))
+        self.rec = rerun_api.recording(recording_id, url=url,
+                                       save=None if save is None else str(save),
+                                       application_id=app_id)
         self.min_gap_ns = int(1e9 / max_rate_hz) if max_rate_hz > 0 else 0
         self._last: dict[str, int] = {}
         self._buf: dict[str, tuple[list[float], list[float], list[float]]] = {}
@@ -160,25 +156,21 @@ class RerunSink:
             b[2].append(achieved_s)
 
     def flush(self, t_s: float, stats: dict[str, dict]) -> None:
-        rr = self._rr
         with self._lock:
             buf, self._buf = self._buf, {}
         for link, (ts, tg, ac) in buf.items():
             base = f"netem/link/{entity_name(link)}"
-            idx = [rr.TimeColumn("scenario_time", duration=ts)]
-            rr.send_columns(f"{base}/target_delay", indexes=idx,
-                            columns=rr.Scalars.columns(scalars=tg), recording=self.rec)
-            rr.send_columns(f"{base}/achieved_delay", indexes=idx,
-                            columns=rr.Scalars.columns(scalars=ac), recording=self.rec)
-        rr.set_time("scenario_time", duration=t_s, recording=self.rec)
+            rerun_api.send_scalars(self.rec, f"{base}/target_delay", ts, tg)
+            rerun_api.send_scalars(self.rec, f"{base}/achieved_delay", ts, ac)
+        values: dict[str, float] = {}
         for link, st in stats.items():
             base = f"netem/link/{entity_name(link)}"
             for c in RERUN_COUNTERS:
-                rr.log(f"{base}/{c}", rr.Scalars(float(st[c])), recording=self.rec)
+                values[f"{base}/{c}"] = float(st[c])
             e = st["error"]
             if e["count"]:
-                rr.log(f"{base}/release_error_p99_ms", rr.Scalars(e["p99_ns"] * 1e-6),
-                       recording=self.rec)
+                values[f"{base}/release_error_p99_ms"] = e["p99_ns"] * 1e-6
+        rerun_api.log_scalars(self.rec, t_s, values)
 
     def close(self) -> None:
         try:

@@ -7,13 +7,14 @@ import os
 import re
 import signal
 import subprocess
+import sys
 import time
 from pathlib import Path
 
 REPO = Path(__file__).resolve().parents[2]
 RUN_CLUSTER = REPO / "deploy" / "run_cluster.sh"
 SCENARIO = REPO / "deploy" / "scenarios" / "paper_a.toml"
-BIN = REPO / ".venv" / "bin"
+BIN = Path(sys.executable).parent  # the venv under test (.venv, or the drift check's)
 
 
 def ports(slot: int) -> tuple[int, int, int]:

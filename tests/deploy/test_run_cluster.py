@@ -16,7 +16,7 @@ import time
 import pytest
 
 from deploy_testlib import (
-    REPO, RUN_CLUSTER, SCENARIO, check_against_simulation, grep, kill_leftovers, load_json, mentioning, pgid_members,
+    BIN, REPO, RUN_CLUSTER, SCENARIO, check_against_simulation, grep, kill_leftovers, load_json, mentioning, pgid_members,
     ports, read_pids, start_cluster, wait_for,
 )
 
@@ -181,7 +181,7 @@ def test_stale_gains_are_recomputed(tmp_path):
     changed.write_text(SCENARIO.read_text().replace("epsilon = 0.3 ", "epsilon = 0.31 "))
     assert load_scenario(changed).hash != load_scenario(SCENARIO).hash
     gains = tmp_path / "gains.json"
-    subprocess.run([str(REPO / ".venv" / "bin" / "design"), "gains", str(SCENARIO), "-o",
+    subprocess.run([str(BIN / "design"), "gains", str(SCENARIO), "-o",
                     str(gains)], check=True, capture_output=True, timeout=300)
     old = json.loads(gains.read_text())["scenario"]["hash"]
     run_dir = tmp_path / "run"

@@ -101,12 +101,11 @@ def test_viewer_records_what_other_processes_send(tmp_path):
         assert _listening(gp) == [f"127.0.0.1:{gp}"]
         assert not _listening(wp), "web viewer served in mode none"
         client = (
-            "import rerun as rr\n"
-            "rec = rr.RecordingStream('mas', recording_id='rid-test')\n"
-            f"rec.connect_grpc('rerun+http://127.0.0.1:{gp}/proxy')\n"
+            "from mascore import rerun_api\n"
+            "rec = rerun_api.recording('rid-test', "
+            f"url='rerun+http://127.0.0.1:{gp}/proxy')\n"
             "for k in range(50):\n"
-            "    rec.set_time('scenario_time', duration=0.1 * k)\n"
-            "    rec.log('agent/3/output/0', rr.Scalars(float(k)))\n"
+            "    rerun_api.log_scalars(rec, 0.1 * k, {'agent/3/output/0': float(k)})\n"
             "rec.flush()\n"
         )
         subprocess.run([str(BIN / "python"), "-c", client], check=True, timeout=60)

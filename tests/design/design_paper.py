@@ -3,13 +3,14 @@
 from __future__ import annotations
 
 import os
+import sys
 from pathlib import Path
 
 import numpy as np
 
 ROOT = Path(__file__).resolve().parents[2]
 SCEN = ROOT / "deploy" / "scenarios"
-DESIGN_BIN = ROOT / ".venv" / "bin" / "design"
+DESIGN_BIN = Path(sys.executable).parent / "design"
 
 
 def plant_1():
