@@ -4,7 +4,7 @@ Subcommands register themselves through one small ``_add_<name>(sub)``
 function each, so that several modules' commands live side by side.
 
 Exit codes: 0 ok, 1 a gate failed (``compare --rtol``), 2 bad input
-(:class:`netem.errors.ConfigError`), 3 the design cannot proceed.
+(:class:`mascore.errors.ConfigError`), 3 the design cannot proceed.
 """
 
 from __future__ import annotations
@@ -19,7 +19,7 @@ os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 import argparse  # noqa: E402
 import sys  # noqa: E402
 
-from netem.errors import MasError  # noqa: E402
+from mascore.errors import MasError  # noqa: E402
 
 
 def _positive(s: str) -> float:
@@ -226,7 +226,7 @@ def _run_viewer(a) -> int:
         try:
             info = Path(a.run_info).read_text()
         except OSError as e:
-            from netem.errors import ConfigError
+            from mascore.errors import ConfigError
 
             raise ConfigError(f"--run-info: {e}") from None
     cfg = ViewerConfig(mode=a.mode, recording_id=a.recording_id, save=Path(a.save), host=a.host,

@@ -16,8 +16,8 @@ from pathlib import Path
 from typing import Any
 
 from agentd.summary import validate_summary
-from netem.errors import ConfigError
-from netem.files import read_document
+from mascore.errors import ConfigError
+from mascore.files import read_document
 
 #: Metrics compared per phase; the gated ones are the RMS errors.
 PHASE_METRICS = ("rms_tracking", "max_tracking", "rms_observer", "max_observer")

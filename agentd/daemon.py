@@ -12,11 +12,11 @@ model never skips time.
 At each tick the loop takes the messages received since the previous tick
 (handed over from Zenoh's threads through a lock-protected list), steps the
 model (:mod:`agentd.model`) and publishes its outbox on the keys of
-:mod:`netem.wire`: ``raw/obs/<i>`` and ``raw/act/<i>`` (netem delays them per
+:mod:`mascore.wire`: ``raw/obs/<i>`` and ``raw/act/<i>`` (netem delays them per
 link) and ``tel/<i>`` (undelayed telemetry for the monitor).  Send time is the
 tick's nominal scenario time ``t_k`` (the vectors are the state at ``t_k``).
 
-Every received message is validated by :func:`netem.wire.decode` (run id,
+Every received message is validated by :func:`mascore.wire.decode` (run id,
 kind, the sender expected on that key, dimension, finite values, send time
 not too far in the future or the past) on the receiving thread; a rejected
 message is counted under its reason and dropped, it never reaches the model.
@@ -39,19 +39,20 @@ import sys
 import threading
 import time
 from array import array
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
-from typing import Callable, Sequence
+from typing import Callable
 
 import numpy as np
 
 from agentd import rrlog
 from agentd.model import build_agent
-from netem import wire
-from netem.clock import ScenarioClock
-from netem.errors import ConfigError, WireError
-from netem.host import host_steal, steal_fraction
-from netem.stop import StopRequest
+from mascore import wire
+from mascore.bus import open_bus
+from mascore.clock import ScenarioClock, check_epoch, wait_for_epoch
+from mascore.errors import ConfigError, WireError
+from mascore.host import host_steal, steal_fraction
+from mascore.stop import StopRequest
 
 __all__ = ["RunConfig", "AgentRuntime", "load_agent", "main", "percentiles_ms"]
 
@@ -149,49 +150,6 @@ class RunConfig:
         return self
 
 
-def check_epoch(epoch_ns: int | None, epoch_file: str | None) -> None:
-    """Exactly one of ``--epoch-ns`` and ``--epoch-file``; the first positive."""
-    if (epoch_ns is None) == (epoch_file is None):
-        raise ConfigError("--epoch-ns, --epoch-file: give exactly one of them")
-    if epoch_ns is not None and epoch_ns <= 0:
-        raise ConfigError(f"--epoch-ns: must be a positive wall-clock time in ns, got {epoch_ns}")
-    if epoch_file is not None and not Path(epoch_file).resolve().parent.is_dir():
-        raise ConfigError(f"--epoch-file: directory of {epoch_file} does not exist")
-
-
-def wait_for_epoch(path: str, stop, poll: float = 0.02) -> int | None:
-    """Wait until ``path`` holds an epoch (integer wall ns); None if ``stop`` is set first."""
-    p = Path(path)
-    while not stop.is_set():
-        try:
-            text = p.read_text().strip()
-        except OSError:
-            text = ""
-        if text:
-            try:
-                v = int(text)
-            except ValueError:
-                raise ConfigError(f"--epoch-file: {path}: expected an integer (wall ns), "
-                                  f"got {text[:40]!r}") from None
-            if v <= 0:
-                raise ConfigError(f"--epoch-file: {path}: epoch must be positive, got {v}")
-            return v
-        stop.wait(poll)
-    return None
-
-
-def open_bus(connect: Sequence[str], mode: str = "client", listen: Sequence[str] = ()):
-    """A :class:`netem.bus.ZenohBus`; an unreachable router is one line (ConfigError)."""
-    from netem.bus import ZenohBus
-
-    try:
-        return ZenohBus(connect=connect, mode=mode, listen=listen)
-    except Exception as e:                 # zenoh.ZError: nothing listens there, bad endpoint
-        msg = str(e).split(" at /", 1)[0].strip()
-        raise ConfigError(f"--connect: cannot open a Zenoh {mode} session with "
-                          f"{', '.join(connect) or 'no endpoint'} ({msg})") from None
-
-
 def set_realtime(priority: int) -> str | None:
     """SCHED_FIFO for the calling thread; returns an error text instead of raising."""
     try:
@@ -241,15 +199,15 @@ def percentiles_ms(values_ns) -> dict:
 
 
 class AgentRuntime:
-    """The loop of one agent, written against :class:`netem.bus.Bus`.
+    """The loop of one agent, written against :class:`mascore.bus.Bus`.
 
     Parameters
     ----------
     model : agentd.model.Leader or agentd.model.Follower
         The agent.
-    bus : netem.bus.Bus
+    bus : mascore.bus.Bus
         Transport (a ZenohBus in ``agentd run``, a MemoryBus in tests).
-    clock : netem.clock.ScenarioClock
+    clock : mascore.clock.ScenarioClock
         Shared epoch and time scale.
     run_id : str
         The run id.
@@ -561,7 +519,7 @@ def main(cfg: RunConfig, out=sys.stdout) -> int:
         if err:
             print(f"agent {cfg.agent}: --rt-priority {cfg.rt_priority}: not applied ({err}); "
                   "running at normal priority", file=sys.stderr, flush=True)
-    stop = StopRequest()       # not threading.Event: see netem.stop
+    stop = StopRequest()       # not threading.Event: see mascore.stop
     old = {s: signal.signal(s, stop.handler) for s in (signal.SIGINT, signal.SIGTERM)}
     rec = None
     logger = None

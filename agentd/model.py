@@ -52,14 +52,14 @@ are fresh arrays, safe to keep.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Iterable, Mapping, NamedTuple, Protocol, Sequence
 
 import numpy as np
 from scipy.linalg import expm
 
 from design.exceptions import GainsError
-from netem.errors import ConfigError
+from mascore.errors import ConfigError
 
 __all__ = [
     "Inbound", "Outbound", "AgentState", "Leader", "Follower", "build_agent",
@@ -73,10 +73,10 @@ __all__ = [
 
 @dataclass(frozen=True)
 class Inbound:
-    """A received sample (what the model reads of a :class:`netem.wire.Envelope`).
+    """A received sample (what the model reads of a :class:`mascore.wire.Envelope`).
 
     Any object with these attributes is accepted by :meth:`Follower.step`,
-    including :class:`netem.wire.Envelope` itself.
+    including :class:`mascore.wire.Envelope` itself.
 
     Attributes
     ----------
@@ -506,7 +506,7 @@ class Follower:
         ``a_ij`` per in-link.
     dims : dict
         ``{("obs", j): n0 for j in in_links} | {("act", id): p}``: the lengths
-        of the messages it accepts (for :func:`netem.wire.decode`).
+        of the messages it accepts (for :func:`mascore.wire.decode`).
     publish_every : int
         Ticks between publications of obs, act and tel.
     """
@@ -797,7 +797,7 @@ def build_agent(scenario, agent_id: int, gains: _GainsLike | None, dt: float,
 
     Raises
     ------
-    netem.errors.ConfigError
+    mascore.errors.ConfigError
         ``agent_id`` not in the scenario, or bad ``dt``.
     design.exceptions.GainsError
         Missing gains or gains of the wrong dimensions (one line naming the matrix).

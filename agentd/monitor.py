@@ -40,17 +40,15 @@ import threading
 import time
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Mapping
 
 import msgpack
-import numpy as np
 
 from agentd import rrlog
 from agentd.summary import SummaryBuilder
-from netem import wire
-from netem.clock import ScenarioClock
-from netem.errors import ConfigError, WireError
-from netem.stop import StopRequest
+from mascore import wire
+from mascore.clock import ScenarioClock
+from mascore.errors import ConfigError, WireError
+from mascore.stop import StopRequest
 
 __all__ = ["MonitorConfig", "Monitor", "main"]
 
@@ -87,7 +85,7 @@ class MonitorConfig:
             raise ConfigError(f"--run-id: must be a non-empty key chunk, got {self.run_id!r}")
         if not (self.time_scale >= 1.0 and math.isfinite(self.time_scale)):
             raise ConfigError(f"--time-scale: must be a number >= 1, got {self.time_scale!r}")
-        from agentd.daemon import check_epoch
+        from mascore.clock import check_epoch
 
         check_epoch(self.epoch_ns, self.epoch_file)
         if self.duration is not None and not (math.isfinite(self.duration) and self.duration > 0):
@@ -127,7 +125,7 @@ class Monitor:
         The run's scenario.
     run_id : str
         Run id (other runs' messages are rejected).
-    clock : netem.clock.ScenarioClock
+    clock : mascore.clock.ScenarioClock
         For the timestamp sanity checks.
     rec : rerun.RecordingStream, optional
         Where errors are logged (none: no logging).
@@ -319,15 +317,15 @@ def main(cfg: MonitorConfig, out=sys.stdout) -> int:
 
     scn = load_scenario(cfg.scenario)
     rec = rrlog.open_recording(cfg.recording_id or cfg.run_id, cfg.rerun_url, cfg.rerun_save)
-    stop = StopRequest()       # not threading.Event: see netem.stop
+    stop = StopRequest()       # not threading.Event: see mascore.stop
     old = {s: signal.signal(s, stop.handler) for s in (signal.SIGINT, signal.SIGTERM)}
-    from agentd.daemon import open_bus
+    from mascore.bus import open_bus
 
     try:
         with open_bus(cfg.connect, cfg.mode, cfg.listen) as bus:
             epoch = cfg.epoch_ns
             if epoch is None:
-                from agentd.daemon import wait_for_epoch
+                from mascore.clock import wait_for_epoch
 
                 print(f"monitor: ready, waiting for the epoch in {cfg.epoch_file}", file=out,
                       flush=True)

@@ -154,7 +154,7 @@ def describe_gains(scenario, gains) -> dict:
 def make_design(scenario, key: str, label: str, *, algorithm: int, tau_bar: float,
                 chi: float | None = None, log=print) -> Design:
     """Design gains with ``design_scenario`` in best-effort mode (status reported per agent)."""
-    from design.gains import design_scenario
+    from design.api import design_scenario
 
     scn = scenario.with_design(algorithm=algorithm, tau_bar=float(tau_bar), chi=chi)
     t0 = time.perf_counter()
@@ -334,7 +334,7 @@ def fig3(ctx: Ctx) -> None:
     panels, rows = [], {}
     for k, chi in enumerate(chis):
         key = f"alg2_{chi:g}_2.4"
-        d = ctx.designs.get(f"alg2_1e5_2.4") if chi == 1e5 else None
+        d = ctx.designs.get("alg2_1e5_2.4") if chi == 1e5 else None
         if d is None:
             d = make_design(base, key, f"Algorithm 2, chi {chi:g}, tau_bar 2.4", algorithm=2,
                             tau_bar=2.4, chi=chi, log=ctx.log)

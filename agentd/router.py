@@ -15,8 +15,8 @@ import sys
 import threading
 from typing import Sequence
 
-from netem.errors import ConfigError
-from netem.stop import StopRequest
+from mascore.errors import ConfigError
+from mascore.stop import StopRequest
 
 DEFAULT_LISTEN = ("tcp/127.0.0.1:7447",)
 
@@ -68,7 +68,7 @@ def main(
     listen = [parse_endpoint(e) for e in listen]
     connect = [parse_endpoint(e) for e in connect]
     # Signals set a StopRequest, never an Event (Event.set deadlocks in a handler
-    # that interrupts Event.wait: see netem.stop); ``stop`` is polled beside it.
+    # that interrupts Event.wait: see mascore.stop); ``stop`` is polled beside it.
     own = StopRequest(slice_s=0.1)
     if threading.current_thread() is threading.main_thread():
         for sig in (signal.SIGINT, signal.SIGTERM):
@@ -76,7 +76,7 @@ def main(
 
     import zenoh
 
-    from netem.bus import zenoh_config
+    from mascore.bus import zenoh_config
 
     conf = zenoh_config("router", connect=connect, listen=listen)
     try:

@@ -19,9 +19,9 @@ is therefore seen at the first tick at or after its release time, and never at
 the tick it was sent (a zero-delay message is seen one tick later, as by a
 daemon that reads its inbox before it computes).
 
-Transports: ``"direct"`` hands the :class:`netem.wire.Envelope` objects over;
-``"wire"`` encodes every message with :func:`netem.wire.pack` and decodes and
-validates it at the receiver with :func:`netem.wire.decode`, exactly like the
+Transports: ``"direct"`` hands the :class:`mascore.wire.Envelope` objects over;
+``"wire"`` encodes every message with :func:`mascore.wire.pack` and decodes and
+validates it at the receiver with :func:`mascore.wire.decode`, exactly like the
 daemon (rejections counted).  Both give identical trajectories (msgpack keeps
 float64 exactly); ``direct`` is faster.
 """
@@ -38,12 +38,12 @@ import numpy as np
 
 from agentd.model import build_agent
 from agentd.summary import SummaryBuilder, tracking_errors
-from netem.errors import ConfigError
+from mascore.errors import ConfigError
 from netem.links import derive_seed
 from netem.profiles import Sinusoid, Constant
 from netem.scheduler import Scheduler
-from netem.wire import Envelope, RejectCounter, decode, pack
-from netem.errors import WireError
+from mascore.wire import RejectCounter, decode, pack
+from mascore.errors import WireError
 
 __all__ = [
     "SimConfig", "AgentTrace", "SimResult", "simulate", "config_from_scenario",
@@ -259,7 +259,7 @@ def with_seed(scenario, seed: int):
 
 class _Msg:
     """A delivered message on the direct transport: the fields of
-    :class:`netem.wire.Envelope` that the model reads (``x`` is the sender's
+    :class:`mascore.wire.Envelope` that the model reads (``x`` is the sender's
     fresh outbound array, never mutated afterwards)."""
 
     __slots__ = ("kind", "src", "seq", "t_ns", "x")
@@ -698,7 +698,7 @@ def write_outputs(result: SimResult, out_dir, *, rrd: bool = True, plots: bool =
 
 
 def _design_gains(scenario):
-    from design.gains import design_scenario
+    from design.api import design_scenario
 
     return design_scenario(scenario)
 

@@ -44,7 +44,7 @@ from typing import Mapping
 import numpy as np
 from scipy.linalg import expm
 
-from netem.errors import ConfigError
+from mascore.errors import ConfigError
 
 FORMAT = "mas-summary"
 VERSION = 1

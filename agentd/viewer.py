@@ -39,12 +39,12 @@ import time
 import urllib.parse
 from dataclasses import dataclass
 from pathlib import Path
-from typing import TYPE_CHECKING, Sequence
+from typing import TYPE_CHECKING
 
 from mascore import rerun_api
 from mascore.envcheck import warn_if_untested
-from netem.errors import ConfigError
-from netem.stop import StopRequest
+from mascore.errors import ConfigError
+from mascore.stop import StopRequest
 
 if TYPE_CHECKING:  # pragma: no cover
     from design.scenario import Scenario
@@ -319,7 +319,7 @@ def main(
     warn_if_untested({"rerun-sdk"})
     bp = blueprint(scenario, config.duration)
     # Signals set a StopRequest, never an Event (Event.set deadlocks in a handler
-    # that interrupts Event.wait: see netem.stop); ``stop`` is polled beside it.
+    # that interrupts Event.wait: see mascore.stop); ``stop`` is polled beside it.
     own = StopRequest(slice_s=0.1)
     if threading.current_thread() is threading.main_thread():
         for sig in (signal.SIGINT, signal.SIGTERM):

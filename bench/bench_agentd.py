@@ -35,7 +35,7 @@ sys.path.insert(0, str(ROOT / "tests" / "agentd"))
 BIN = Path(sys.executable).parent
 SCENARIO = ROOT / "deploy" / "scenarios" / "paper_a.toml"
 
-from netem.host import host_steal, steal_fraction  # noqa: E402
+from mascore.host import host_steal, steal_fraction  # noqa: E402
 
 
 def model_cost(ticks: int = 20000) -> dict:
@@ -75,8 +75,8 @@ def agent_work(seconds: float = 10.0) -> dict:
     from agentd.model import build_agent
     from agentd_testlib import paper_gains_a
     from design.scenario import load_scenario
-    from netem import wire
-    from netem.clock import ScenarioClock
+    from mascore import wire
+    from mascore.clock import ScenarioClock
 
     class Wall:
         ns = 10 ** 18
@@ -144,7 +144,7 @@ def cluster(seconds: float, rerun: bool, port: int, tmp: Path, rt: int = 0,
     from design.gains import save_gains
     from design.scenario import load_scenario
     from agentd_testlib import paper_gains_record, stop_all
-    from netem.bus import open_router
+    from mascore.bus import open_router
 
     scn = load_scenario(SCENARIO)
     gains = tmp / "gains.json"

@@ -5,7 +5,7 @@ leader with an ``--epoch-file`` that never appears, wait for its "waiting for
 the epoch" line, send SIGTERM, and time its exit.  A process that has not exited
 after 20 s is sent SIGABRT (``PYTHONFAULTHANDLER`` prints every thread's stack)
 and the run stops there, printing those stacks: that is how a signal handler
-blocking on ``Event.set`` inside ``Event.wait`` was found (see netem.stop).
+blocking on ``Event.set`` inside ``Event.wait`` was found (see mascore.stop).
 
     .venv/bin/python bench/bench_shutdown.py [--cycles 60]
 """
@@ -24,7 +24,7 @@ import time
 ROOT = pathlib.Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from netem.bus import open_router  # noqa: E402
+from mascore.bus import open_router  # noqa: E402
 from netem.stress import free_port  # noqa: E402
 
 AGENTD = pathlib.Path(sys.executable).parent / "agentd"

@@ -38,7 +38,7 @@ from agentd.reproduce import AgentLaw, Laws, PRINTED_K, printed_gains  # noqa: E
 from agentd.simulate import SimConfig, simulate  # noqa: E402
 from design.regulator import solve_regulator  # noqa: E402
 from design.scenario import load_scenario, parse_scenario  # noqa: E402
-from netem.wire import Envelope  # noqa: E402
+from mascore.wire import Envelope  # noqa: E402
 
 PAPER_A = ROOT / "deploy" / "scenarios" / "paper_a.toml"
 

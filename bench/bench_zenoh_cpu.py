@@ -1,11 +1,11 @@
 """CPU cost of Python-Zenoh messaging alone: the floor under an agent's CPU figure.
 
 Three processes on loopback, as in a run: a Zenoh router
-(``netem.bus.open_router``); a feeder publishing 100-byte messages at ``R``
+(``mascore.bus.open_router``); a feeder publishing 100-byte messages at ``R``
 msg/s; and an agent-shaped process with no control code: a 200 Hz loop on
 absolute deadlines that publishes three 100-byte messages every second tick
 (obs, act and tel at 100 Hz, as a follower at the defaults) and receives the
-feeder's messages through a :class:`netem.bus.ZenohBus` callback, as agentd
+feeder's messages through a :class:`mascore.bus.ZenohBus` callback, as agentd
 does.  For each ``R`` it prints the agent-shaped process' CPU (``os.times``)
 as a percentage of one core, and how it splits over threads (Zenoh's ``rx-*``
 receive workers, the Python callback thread, the loop).  The slope over ``R``
@@ -32,7 +32,7 @@ PAYLOAD = bytes(100)
 
 
 def _router(ep: str, stop) -> None:
-    from netem.bus import open_router
+    from mascore.bus import open_router
 
     r = open_router((ep,))
     stop.wait()
@@ -40,7 +40,7 @@ def _router(ep: str, stop) -> None:
 
 
 def _feeder(ep: str, rate: float, seconds: float, go) -> None:
-    from netem.bus import ZenohBus
+    from mascore.bus import ZenohBus
 
     with ZenohBus((ep,)) as bus:
         bus.declare_publisher("bench/in/x")
@@ -74,7 +74,7 @@ def _threads() -> dict[str, float]:
 
 
 def _agent(ep: str, seconds: float, go, q) -> None:
-    from netem.bus import ZenohBus
+    from mascore.bus import ZenohBus
 
     got = [0]
     with ZenohBus((ep,)) as bus:

@@ -139,7 +139,7 @@ bin="$MAS_VENV/bin"
 # -- the scenario: name, followers, duration (a bad file stops here, one line, exit 2)
 info="$("$MAS_PY" - "$scenario" <<'EOF'
 import sys
-from netem.errors import ConfigError
+from mascore.errors import ConfigError
 try:
     from design.scenario import load_scenario
     s = load_scenario(sys.argv[1])

@@ -22,7 +22,7 @@ import sys
 from collections.abc import Sequence
 from pathlib import Path
 
-from netem.errors import MasError
+from mascore.errors import MasError
 
 __all__ = ["cli", "main", "check_main", "gains_main", "bound_main", "margin_main"]
 

@@ -1,8 +1,8 @@
-"""Errors of the design toolchain (one family with ``netem.errors``)."""
+"""Errors of the design toolchain (one family with ``mascore.errors``)."""
 
 from __future__ import annotations
 
-from netem.errors import ConfigError, MasError, WireError
+from mascore.errors import ConfigError, MasError, WireError
 
 __all__ = [
     "MasError", "ConfigError", "WireError", "ScenarioError", "AssumptionError",

@@ -30,10 +30,10 @@ from typing import Any
 import numpy as np
 
 from design.exceptions import GainsError
-from netem.files import read_document
+from mascore.files import read_document
 
 __all__ = ["AgentGains", "Gains", "load_gains", "save_gains", "gains_to_dict",
-           "gains_from_dict", "design_scenario", "FORMAT", "VERSION", "STATUSES"]
+           "gains_from_dict", "FORMAT", "VERSION", "STATUSES"]
 
 FORMAT = "mas-gains"
 VERSION = 1
@@ -297,9 +297,3 @@ def load_gains(path: str | Path, scenario=None) -> Gains:
     doc = read_document(path, "json", "gains file", GainsError)
     return gains_from_dict(doc, scenario, source=str(path))
 
-
-def design_scenario(scenario, **kwargs) -> Gains:
-    """Design every follower's gains (see :func:`design.api.design_scenario`)."""
-    from design.api import design_scenario as _design
-
-    return _design(scenario, **kwargs)

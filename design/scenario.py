@@ -30,8 +30,8 @@ from typing import Any, Mapping
 import numpy as np
 
 from design.exceptions import ScenarioError
-from netem.errors import ConfigError
-from netem.files import read_document
+from mascore.errors import ConfigError
+from mascore.files import read_document
 
 FORMAT = "mas-scenario"
 VERSION = 1

@@ -24,8 +24,8 @@ import signal
 import sys
 import time
 
-from netem.errors import ConfigError, MasError
-from netem.stop import StopRequest
+from mascore.errors import ConfigError, MasError
+from mascore.stop import StopRequest
 
 __all__ = ["cli", "run_main", "links_main"]
 
@@ -52,8 +52,8 @@ def run_main(
     out=sys.stdout,
 ) -> int:
     """Run the proxy until SIGINT/SIGTERM (or ``duration`` wall seconds); print a summary."""
-    from netem.bus import ZenohBus
-    from netem.clock import ScenarioClock
+    from mascore.bus import ZenohBus
+    from mascore.clock import ScenarioClock
     from netem.config import load_config, parse_shard, shard_links
     from netem.proxy import DelayProxy, RerunSink
 
@@ -79,7 +79,7 @@ def run_main(
                 f"--trace: cannot write {trace!r}: no writable directory {str(parent)!r}")
     mine = shard_links(cfg.links, k_n)
     clock = ScenarioClock(epoch_ns=int(epoch_ns), scale=float(time_scale))
-    # not threading.Event (see netem.stop); a 0.1 s slice: the main thread only waits
+    # not threading.Event (see mascore.stop); a 0.1 s slice: the main thread only waits
     stop = StopRequest(slice_s=0.1)
     old = {s: signal.signal(s, stop.handler) for s in (signal.SIGINT, signal.SIGTERM)}
     try:

@@ -2,7 +2,7 @@
 
 netem never imports the design package; it reads the scenario TOML itself and
 looks only at the keys it needs, leaving the rest (plants, graph, design) to
-their owners.  Every problem is one :class:`~netem.errors.ConfigError` line.
+their owners.  Every problem is one :class:`~mascore.errors.ConfigError` line.
 """
 
 from __future__ import annotations
@@ -12,8 +12,8 @@ import pathlib
 from dataclasses import dataclass
 from typing import Any
 
-from netem.errors import ConfigError
-from netem.files import read_document
+from mascore.errors import ConfigError
+from mascore.files import read_document
 from netem.links import DEFAULT_RATE_HZ, LinkSpec, parse_links
 
 __all__ = ["NetemConfig", "load_config", "parse_config", "parse_shard", "shard_links"]

@@ -47,7 +47,7 @@ import pathlib
 from dataclasses import dataclass, replace
 from typing import Any, Mapping, Sequence
 
-from netem.errors import ConfigError
+from mascore.errors import ConfigError
 from netem.profiles import Profile, parse_profile
 
 __all__ = [

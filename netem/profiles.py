@@ -36,7 +36,7 @@ from typing import Any, Mapping
 
 import numpy as np
 
-from netem.errors import ConfigError
+from mascore.errors import ConfigError
 
 __all__ = [
     "Profile",

@@ -2,7 +2,7 @@
 
 For every link ``kind/src/dst`` it serves, the proxy subscribes to
 ``mas/<run>/raw/<kind>/*`` (a shard of several: to ``mas/<run>/raw/<kind>/<src>``
-of its own links' senders only), validates each payload with :mod:`netem.wire`
+of its own links' senders only), validates each payload with :mod:`mascore.wire`
 (shape, run id, kind, sender = the key's sender, timestamp sanity, size), and
 republishes the *unchanged bytes* on ``mas/<run>/link/<kind>/<src>/<dst>`` at
 wall-clock time ``clock.wall_of(t_s + tau(t_s))``, where ``t_s`` is the send
@@ -71,10 +71,10 @@ from typing import Any, Callable, Sequence
 import msgpack
 
 from mascore import rerun_api
-from netem import wire
-from netem.bus import ZenohSubscription
-from netem.clock import ScenarioClock
-from netem.errors import ConfigError, WireError
+from mascore import wire
+from mascore.bus import ZenohSubscription
+from mascore.clock import ScenarioClock
+from mascore.errors import ConfigError, WireError
 from netem.links import LinkSpec, update_link
 from netem.profiles import parse_profile
 from netem.scheduler import Scheduler, finish_stats
@@ -192,8 +192,8 @@ class DelayProxy:
         The links this process serves (already sharded).
     run_id : str
     clock : ScenarioClock
-    bus : netem.bus.Bus
-        Where to subscribe and publish (a :class:`netem.bus.ZenohBus` in
+    bus : mascore.bus.Bus
+        Where to subscribe and publish (a :class:`mascore.bus.ZenohBus` in
         production; a ``session`` attribute enables the admin queryable).
     all_links : sequence of LinkSpec, optional
         Every link of the scenario (to tell "another shard's link" from "no

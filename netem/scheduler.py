@@ -65,7 +65,6 @@ paper's 400 s run (400k messages) takes about 1.2 s (``bench/bench_netem.py
 
 from __future__ import annotations
 
-import heapq
 import math
 from heapq import heappop, heappush
 from typing import Any, Iterable, NamedTuple

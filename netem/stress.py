@@ -2,7 +2,7 @@
 
 What runs (all on loopback, on a free port):
 
-* a Zenoh router, in this process (:func:`netem.bus.open_router`);
+* a Zenoh router, in this process (:func:`mascore.bus.open_router`);
 * ``--shards N`` proxy processes, each a real ``netem run`` on a generated
   scenario of ``--links L`` links ``obs/k/k+1`` (k = 0..L-1) with the
   ``--profile`` delay, sharded by receiver;
@@ -54,15 +54,14 @@ import socket
 import subprocess
 import sys
 import tempfile
-import threading
 import time
 from dataclasses import dataclass, field
 
 import numpy as np
 
-from netem import wire
-from netem.errors import ConfigError
-from netem.host import host_steal, steal_fraction
+from mascore import wire
+from mascore.errors import ConfigError
+from mascore.host import host_steal, steal_fraction
 from netem.links import JitterSpec, LossSpec, parse_link_field
 from netem.profiles import Profile, parse_profile
 
@@ -253,8 +252,8 @@ def _publisher(connect: str, run_id: str, epoch_ns: int, srcs: list[int], rate: 
             pass
     import zenoh
 
-    from netem.bus import zenoh_config
-    from netem.clock import ScenarioClock
+    from mascore.bus import zenoh_config
+    from mascore.clock import ScenarioClock
 
     clock = ScenarioClock(epoch_ns=epoch_ns, scale=1.0)
     keys = [wire.raw_key(run_id, "obs", s) for s in srcs]
@@ -630,7 +629,7 @@ def run_stress(
     mappings / specs / numbers); the other arguments are the command line's
     options of the same names.
     """
-    from netem.bus import open_router
+    from mascore.bus import open_router
 
     if links < 1:
         raise ConfigError(f"--links: must be >= 1, got {links}")
@@ -679,7 +678,7 @@ def run_stress(
     try:
         import zenoh
 
-        from netem.bus import zenoh_config
+        from mascore.bus import zenoh_config
 
         sess = zenoh.open(zenoh_config("client", connect=(endpoint,)))
 

@@ -7,7 +7,7 @@ from pathlib import Path
 
 import numpy as np
 
-from netem.wire import Envelope
+from mascore.wire import Envelope
 
 ROOT = Path(__file__).resolve().parents[2]
 PAPER_A = ROOT / "deploy" / "scenarios" / "paper_a.toml"

@@ -12,7 +12,7 @@ from agentd.compare import compare, load_summary, main, worst_relative
 from agentd.summary import SummaryBuilder
 from agentd_testlib import PAPER_A
 from design.scenario import load_scenario
-from netem.errors import ConfigError
+from mascore.errors import ConfigError
 
 
 def summary(scale: float, source: str = "simulation", diverge: bool = False) -> dict:

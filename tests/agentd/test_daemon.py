@@ -19,9 +19,9 @@ from agentd.daemon import AgentRuntime
 from agentd.model import build_agent
 from agentd_testlib import PAPER_A, paper_gains_a
 from design.scenario import load_scenario
-from netem import wire
-from netem.bus import MemoryBus
-from netem.clock import ScenarioClock
+from mascore import wire
+from mascore.bus import MemoryBus
+from mascore.clock import ScenarioClock
 
 EPOCH = 5_000_000_000_000
 AGENTD = str(Path(sys.executable).with_name("agentd"))
@@ -146,7 +146,7 @@ def _port(offset: int) -> int:
 
 @pytest.fixture()
 def router():
-    from netem.bus import open_router
+    from mascore.bus import open_router
 
     ep = f"tcp/127.0.0.1:{_port(11)}"
     r = open_router([ep])
@@ -179,7 +179,7 @@ def _finish(proc, timeout: float) -> tuple[str, str]:
 @pytest.mark.multiprocess
 @pytest.mark.slow
 def test_leader_process_telemetry_liveliness_and_sigterm(router, tmp_path):
-    from netem.bus import ZenohBus
+    from mascore.bus import ZenohBus
 
     run = f"d{os.getpid()}"
     stats = tmp_path / "stats.json"

@@ -10,13 +10,13 @@ import pytest
 from scipy.integrate import solve_ivp
 from scipy.linalg import expm
 
-from agentd.model import (Follower, Inbound, Leader, build_agent, observer_maps,
+from agentd.model import (Follower, Inbound, build_agent, observer_maps,
                           plant_maps)
 from agentd_testlib import (HOMOGENEOUS, K_14, PAPER_A, env, homogeneous_gains,
                             paper_gains_a, run_constant_delay)
 from design.exceptions import GainsError
 from design.scenario import load_scenario
-from netem.errors import ConfigError
+from mascore.errors import ConfigError
 
 A0_A = np.array([[0.0, 1.0], [0.0, -1.0]])
 DI_A = np.array([[0.0, 1.0], [0.0, 0.0]])   # double integrator

@@ -20,8 +20,8 @@ from agentd.monitor import Monitor
 from agentd_testlib import PAPER_A, paper_gains_a
 from agentd.summary import validate_summary
 from design.scenario import load_scenario
-from netem import wire
-from netem.clock import ScenarioClock
+from mascore import wire
+from mascore.clock import ScenarioClock
 
 RUN = "mon"
 EPOCH = 7_000_000_000_000
@@ -158,7 +158,7 @@ def _port(offset):
 @pytest.mark.multiprocess
 @pytest.mark.slow
 def test_monitor_process_writes_summary_on_sigterm(tmp_path):
-    from netem.bus import ZenohBus, open_router
+    from mascore.bus import ZenohBus, open_router
 
     ep = f"tcp/127.0.0.1:{_port(23)}"
     run = f"m{os.getpid()}"

@@ -16,9 +16,9 @@ from agentd.model import build_agent
 from agentd.monitor import Monitor
 from agentd_testlib import PAPER_A, paper_gains_a
 from design.scenario import load_scenario
-from netem import wire
-from netem.bus import MemoryBus
-from netem.clock import ScenarioClock
+from mascore import wire
+from mascore.bus import MemoryBus
+from mascore.clock import ScenarioClock
 
 EPOCH = 9_000_000_000_000
 RERUN = str(Path(sys.executable).with_name("rerun"))

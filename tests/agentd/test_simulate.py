@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import dataclasses
 import json
 import math
 
@@ -15,7 +14,7 @@ from agentd.simulate import (ConvergenceCriterion, SimConfig, converged, input_d
                              write_outputs)
 from agentd_testlib import PAPER_A, paper_gains_a
 from design.scenario import load_scenario
-from netem.errors import ConfigError
+from mascore.errors import ConfigError
 from netem.links import JitterSpec, LossSpec
 from netem.profiles import Constant
 
@@ -225,7 +224,7 @@ def test_convergence_verdict(scn_a):
 
 @pytest.fixture(scope="module")
 def gains_a(scn_a):
-    from design.gains import design_scenario
+    from design.api import design_scenario
 
     return design_scenario(scn_a, warn=lambda m: None)
 
@@ -250,7 +249,7 @@ def test_algorithm1_gains_converge_in_case_a(scn_a, gains_a):
 def test_case_b_errors_decay_before_200():
     """Leader (b) is asymptotically stable: even with the least-squares (X, U) of
     agents 1 and 4 every tracking error vanishes before the disturbances start."""
-    from design.gains import design_scenario
+    from design.api import design_scenario
     from agentd_testlib import ROOT
 
     scn = load_scenario(ROOT / "deploy" / "scenarios" / "paper_b.toml").with_design(least_squares=True)

@@ -12,7 +12,7 @@ from scipy.linalg import expm
 
 from agentd.summary import FORMAT, SummaryBuilder, tracking_errors, validate_summary
 from design.scenario import load_scenario
-from netem.errors import ConfigError
+from mascore.errors import ConfigError
 
 ROOT = Path(__file__).resolve().parents[2]
 

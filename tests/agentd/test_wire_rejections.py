@@ -13,9 +13,9 @@ from agentd.daemon import AgentRuntime
 from agentd.model import build_agent
 from agentd_testlib import PAPER_A, paper_gains_a
 from design.scenario import load_scenario
-from netem import wire
-from netem.bus import MemoryBus
-from netem.clock import ScenarioClock
+from mascore import wire
+from mascore.bus import MemoryBus
+from mascore.clock import ScenarioClock
 
 RUN = "rj"
 EPOCH = 1_000_000_000_000

@@ -44,7 +44,7 @@ def test_blueprint_covers_every_scenario():
 
 def test_viewer_config_refuses_bad_input():
     from agentd.viewer import ViewerConfig
-    from netem.errors import ConfigError
+    from mascore.errors import ConfigError
 
     for kw, field in [({"mode": "holo"}, "--mode"), ({"recording_id": ""}, "--recording-id"),
                       ({"grpc_port": 0}, "--grpc-port"), ({"host": "localhost"}, "--host")]:
@@ -62,7 +62,7 @@ def test_router_relays_and_listens_on_loopback_only(tmp_path):
     try:
         wait_for(lambda: grep(log, r"^router: .*listening"), 30, "the router")
         assert _listening(rp) == [f"127.0.0.1:{rp}"]
-        from netem.bus import ZenohBus
+        from mascore.bus import ZenohBus
 
         got = []
         ep = [f"tcp/127.0.0.1:{rp}"]

@@ -7,7 +7,7 @@ import tomllib
 
 import pytest
 
-from netem.errors import ConfigError
+from mascore.errors import ConfigError
 from netem.links import (JitterSpec, LinkSpec, LossSpec, derive_seed, parse_link,
                          parse_links)
 from netem.profiles import Sinusoid

@@ -7,7 +7,7 @@ import math
 import numpy as np
 import pytest
 
-from netem.errors import ConfigError
+from mascore.errors import ConfigError
 from netem.profiles import Constant, Sinusoid, Sum, Trace, parse_profile
 
 

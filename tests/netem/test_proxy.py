@@ -9,9 +9,9 @@ import time
 import msgpack
 import pytest
 
-from netem import wire
-from netem.bus import MemoryBus
-from netem.clock import ScenarioClock
+from mascore import wire
+from mascore.bus import MemoryBus
+from mascore.clock import ScenarioClock
 from netem.links import parse_links
 from netem.proxy import DelayProxy
 from netem.scheduler import Scheduler
@@ -235,7 +235,7 @@ def test_stress_scenario_generation(tmp_path):
     ('{"kind": "sin", "amp": 1}', "--profile.omega: required"),
 ])
 def test_stress_profile_spec_errors(spec, msg):
-    from netem.errors import ConfigError
+    from mascore.errors import ConfigError
     from netem.stress import parse_profile_spec
 
     with pytest.raises(ConfigError, match="^" + msg.replace(".", r"\.")):

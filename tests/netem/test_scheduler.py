@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import math
 import pathlib
-import time
 import tomllib
 
 import numpy as np
@@ -12,7 +11,7 @@ import pytest
 
 from netem.impair import Impairment
 from netem.links import parse_link, parse_links
-from netem.profiles import Constant, Sinusoid
+from netem.profiles import Constant
 from netem.scheduler import Release, Scheduler
 
 NS = 1_000_000_000

@@ -7,9 +7,9 @@ import tomllib
 
 import pytest
 
-from netem import wire
+from mascore import wire
 from netem.config import parse_config
-from netem.errors import ConfigError
+from mascore.errors import ConfigError
 from netem.links import JitterSpec, LossSpec
 from netem.profiles import Constant, Sinusoid
 from netem.stress import Impairments, _scenario_toml, analyse, parse_impairments

@@ -14,8 +14,8 @@ import msgpack
 import numpy as np
 import pytest
 
-from netem import wire
-from netem.bus import open_router, zenoh_config
+from mascore import wire
+from mascore.bus import open_router, zenoh_config
 from netem.links import parse_links
 from netem.stress import free_port
 

@@ -24,7 +24,7 @@ Envelope: a msgpack map with short keys::
     x    [float] the vector
     aux  {str: [float]}  optional named vectors (telemetry only)
 
-Send time is *scenario* time (``s * (wall - epoch)``, see ``netem.clock``), so
+Send time is *scenario* time (``s * (wall - epoch)``, see ``mascore.clock``), so
 receivers and netem compare it with their own scenario clock directly.
 """
 
@@ -36,7 +36,7 @@ from typing import Mapping
 
 import msgpack
 
-from netem.errors import WireError
+from mascore.errors import WireError
 
 VERSION = 1
 KINDS = ("obs", "act", "tel")

@@ -1,4 +1,4 @@
-"""netem.stop: a stop flag that signal handlers can set while the main thread waits on it."""
+"""mascore.stop: a stop flag that signal handlers can set while the main thread waits on it."""
 
 from __future__ import annotations
 
@@ -9,7 +9,7 @@ import time
 
 import pytest
 
-from netem.stop import StopRequest
+from mascore.stop import StopRequest
 
 # 5,000 signals at up to 20 kHz while the main thread spends its time inside wait(0): with
 # threading.Event in place of StopRequest this fails every time (Event.set in the
@@ -17,7 +17,7 @@ from netem.stop import StopRequest
 # stack handlers on top until RecursionError); with StopRequest it runs to the end.
 POUND = r"""
 import os, signal, sys, threading, time
-from netem.stop import StopRequest
+from mascore.stop import StopRequest
 stop = StopRequest()
 n_sig = [0]
 def handler(signum, frame):

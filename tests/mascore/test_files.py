@@ -1,11 +1,11 @@
-"""netem.files.read_document: one line per bad file, in the caller's error type."""
+"""mascore.files.read_document: one line per bad file, in the caller's error type."""
 
 from __future__ import annotations
 
 import pytest
 
-from netem.errors import ConfigError
-from netem.files import read_document
+from mascore.errors import ConfigError
+from mascore.files import read_document
 
 
 class OwnError(ConfigError):

@@ -12,6 +12,8 @@ import json
 import threading
 from typing import Callable, Protocol, Sequence
 
+from mascore.errors import ConfigError
+
 Callback = Callable[[str, bytes], None]
 
 
@@ -211,3 +213,13 @@ def open_router(listen: Sequence[str] = ("tcp/127.0.0.1:7447",)):
     import zenoh
 
     return zenoh.open(zenoh_config("router", connect=(), listen=listen))
+
+
+def open_bus(connect: Sequence[str], mode: str = "client", listen: Sequence[str] = ()):
+    """A :class:`mascore.bus.ZenohBus`; an unreachable router is one line (ConfigError)."""
+    try:
+        return ZenohBus(connect=connect, mode=mode, listen=listen)
+    except Exception as e:                 # zenoh.ZError: nothing listens there, bad endpoint
+        msg = str(e).split(" at /", 1)[0].strip()
+        raise ConfigError(f"--connect: cannot open a Zenoh {mode} session with "
+                          f"{', '.join(connect) or 'no endpoint'} ({msg})") from None

@@ -1,8 +1,8 @@
 """The project's exception hierarchy.
 
-It lives here, at the bottom of the import graph (``design`` and ``agentd``
-both import ``netem``'s pure parts, ``netem`` imports neither), so that every
-package raises from one family.  Every error subclasses a builtin, as
+It lives in ``mascore``, the bottom of the import graph (``design``, ``netem``
+and ``agentd`` all import it, it imports none of them), so that every package
+raises from one family.  Every error subclasses a builtin, as
 python-control's ``exception.py`` does, so callers that only know the builtin
 still catch it.
 

@@ -8,7 +8,7 @@ import time
 
 import pytest
 
-from netem.bus import MemoryBus, ZenohBus, key_matches, open_router
+from mascore.bus import MemoryBus, ZenohBus, key_matches, open_router
 
 
 @pytest.mark.parametrize("expr,key,ok", [

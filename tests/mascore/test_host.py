@@ -1,4 +1,4 @@
-"""netem.host: the hypervisor's steal from /proc/stat."""
+"""mascore.host: the hypervisor's steal from /proc/stat."""
 
 from __future__ import annotations
 
@@ -6,7 +6,7 @@ import math
 
 import pytest
 
-from netem.host import host_steal, steal_fraction
+from mascore.host import host_steal, steal_fraction
 
 
 def test_reads_the_steal_column_of_the_cpu_line(tmp_path):

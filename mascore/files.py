@@ -2,7 +2,7 @@
 
 Scenario files (TOML), gains and summaries (JSON) are read by several
 commands; each bad file must give one line naming the file and what is wrong,
-raised as the caller's :class:`netem.errors.ConfigError` subclass (exit 2).
+raised as the caller's :class:`mascore.errors.ConfigError` subclass (exit 2).
 """
 
 from __future__ import annotations
@@ -12,7 +12,7 @@ import pathlib
 import tomllib
 from typing import Any
 
-from netem.errors import ConfigError
+from mascore.errors import ConfigError
 
 __all__ = ["read_document"]
 
