@@ -773,8 +773,10 @@ def _agent_gains(gains, i: int):
 
 def default_publish_every(scenario) -> int:
     """``round(tick_hz / publish_hz)`` from the scenario's runtime section (>= 1)."""
+    from netem.wiring import publish_every
+
     rt = scenario.runtime
-    return max(1, int(round(rt.tick_hz / rt.publish_hz)))
+    return publish_every(rt.tick_hz, rt.publish_hz)
 
 
 def build_agent(scenario, agent_id: int, gains: _GainsLike | None, dt: float,

@@ -33,6 +33,7 @@ delay excess per link and the agents seen alive.
 from __future__ import annotations
 
 import json
+import logging
 import math
 import signal
 import sys
@@ -46,11 +47,14 @@ import msgpack
 from agentd import rrlog
 from agentd.summary import SummaryBuilder
 from mascore import wire
+from mascore.bus import Bus, Subscription, open_bus
 from mascore.clock import ScenarioClock
 from mascore.errors import ConfigError, WireError
 from mascore.stop import StopRequest
 
 __all__ = ["MonitorConfig", "Monitor", "main"]
+
+log = logging.getLogger("agentd.monitor")
 
 
 @dataclass(frozen=True)
@@ -81,8 +85,7 @@ class MonitorConfig:
     epoch_file: str | None = None
 
     def check(self) -> "MonitorConfig":
-        if not self.run_id or "/" in self.run_id or any(c in self.run_id for c in "*?#$ "):
-            raise ConfigError(f"--run-id: must be a non-empty key chunk, got {self.run_id!r}")
+        wire.check_run_id(self.run_id)
         if not (self.time_scale >= 1.0 and math.isfinite(self.time_scale)):
             raise ConfigError(f"--time-scale: must be a number >= 1, got {self.time_scale!r}")
         from mascore.clock import check_epoch
@@ -154,6 +157,7 @@ class Monitor:
         self._last_seq: dict[int, int] = {}
         self.netem: dict[str, dict] = {}
         self.netem_bad = 0
+        self.handler_errors = 0      # exceptions of on_tel other than bad input
         self.alive: dict[str, dict] = {}
         self.excess: dict[str, _Excess] = {}
         self._profiles = {}
@@ -165,7 +169,37 @@ class Monitor:
 
     # -- receiving (transport threads) ----------------------------------------
 
+    def attach(self, bus: Bus) -> list[Subscription]:
+        """Subscribe to the run's telemetry, netem's stats and the agents' liveliness."""
+        run = self.run
+        return [bus.subscribe(wire.tel_expr(run), self.on_tel),
+                bus.subscribe(wire.stats_expr(run), self.on_stats),
+                bus.subscribe_liveliness(wire.alive_expr(run), self.on_alive)]
+
     def on_tel(self, key: str, payload: bytes) -> None:
+        """Validate one telemetry message (the subscription's callback).
+
+        Bad input (what :func:`mascore.wire.decode` refuses, or a key of no
+        agent) is counted under its reason and dropped.  Any other exception is
+        a programming error of the monitor: counted as ``handler_errors`` (in
+        the summary's counters) and logged with its traceback the first time;
+        it is not re-raised into the transport's thread, where it would be
+        printed, and the message dropped, once per message.
+        """
+        try:
+            self._on_tel(key, payload)
+        except Exception:
+            self._handler_failed(key)
+
+    def _handler_failed(self, key: str) -> None:
+        with self._lock:
+            self.handler_errors += 1
+            first = self.handler_errors == 1
+        if first:
+            log.exception("monitor: handling a message on %s failed (further failures only "
+                          "counted, as handler_errors)", key)
+
+    def _on_tel(self, key: str, payload: bytes) -> None:
         try:
             src = int(key.rsplit("/", 1)[1])
         except ValueError:
@@ -179,10 +213,6 @@ class Monitor:
             with self._lock:
                 counter.reject(err)
             return
-        except Exception:
-            with self._lock:
-                counter.rejected["not_msgpack"] = counter.rejected.get("not_msgpack", 0) + 1
-            return
         if src not in self.tel:
             with self._lock:
                 counter.reject(WireError("bad_sender", f"tel key {key}"))
@@ -192,11 +222,12 @@ class Monitor:
             self._pending.append(env)
 
     def on_stats(self, key: str, payload: bytes) -> None:
+        """Keep one netem stats map; an undecodable one is counted (``undecodable``)."""
         try:
             d = msgpack.unpackb(payload, raw=False, strict_map_key=False)
-            if not isinstance(d, dict):
-                raise ValueError("not a map")
-        except Exception:
+        except wire.UNPACK_ERRORS:
+            d = None
+        if not isinstance(d, dict):
             with self._lock:
                 self.netem_bad += 1
             return
@@ -289,7 +320,8 @@ class Monitor:
             netem = dict(self.netem)
             alive = {k: dict(v) for k, v in self.alive.items()}
         return {
-            "telemetry": {"agents": tel, "unknown_keys": other},
+            "telemetry": {"agents": tel, "unknown_keys": other,
+                          "handler_errors": self.handler_errors},
             "netem": {"shards": netem, "undecodable": self.netem_bad},
             "delay_excess": {name: ex.as_dict() for name, ex in sorted(self.excess.items())},
             "alive": alive,
@@ -319,8 +351,6 @@ def main(cfg: MonitorConfig, out=sys.stdout) -> int:
     rec = rrlog.open_recording(cfg.recording_id or cfg.run_id, cfg.rerun_url, cfg.rerun_save)
     stop = StopRequest()       # not threading.Event: see mascore.stop
     old = {s: signal.signal(s, stop.handler) for s in (signal.SIGINT, signal.SIGTERM)}
-    from mascore.bus import open_bus
-
     try:
         with open_bus(cfg.connect, cfg.mode, cfg.listen) as bus:
             epoch = cfg.epoch_ns
@@ -335,19 +365,7 @@ def main(cfg: MonitorConfig, out=sys.stdout) -> int:
                     return 0
             clock = ScenarioClock(epoch, cfg.time_scale)
             mon = Monitor(scn, cfg.run_id, clock, rec)
-            bus.subscribe(f"mas/{cfg.run_id}/tel/*", mon.on_tel)
-            bus.subscribe(f"mas/{cfg.run_id}/netem/stats/*", mon.on_stats)
-            live = None
-            try:
-                import zenoh
-
-                def on_token(sample):
-                    mon.on_alive(str(sample.key_expr), sample.kind == zenoh.SampleKind.PUT)
-
-                live = bus.session.liveliness().declare_subscriber(
-                    f"mas/{cfg.run_id}/alive/*", on_token, history=True)
-            except Exception:
-                live = None
+            subs = mon.attach(bus)
             print(f"monitor: up (scenario {scn.name!r}, run {cfg.run_id}, agents "
                   f"{list(mon.ids)})", file=out, flush=True)
             end_wall = None
@@ -362,11 +380,8 @@ def main(cfg: MonitorConfig, out=sys.stdout) -> int:
                     end_wall = time.monotonic() + cfg.grace
                 if end_wall is not None and time.monotonic() >= end_wall:
                     break
-            if live is not None:
-                try:
-                    live.undeclare()
-                except Exception:
-                    pass
+            for sub in subs:
+                sub.close()
             summary = mon.result()
     finally:
         for s, h in old.items():

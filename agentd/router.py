@@ -15,6 +15,7 @@ import sys
 import threading
 from typing import Sequence
 
+from mascore.bus import open_router
 from mascore.errors import ConfigError
 from mascore.stop import StopRequest
 
@@ -74,22 +75,14 @@ def main(
         for sig in (signal.SIGINT, signal.SIGTERM):
             signal.signal(sig, own.handler)
 
-    import zenoh
-
-    from mascore.bus import zenoh_config
-
-    conf = zenoh_config("router", connect=connect, listen=listen)
+    router = open_router(listen, connect)   # ConfigError: the address is taken or invalid
     try:
-        session = zenoh.open(conf)
-    except Exception as e:  # zenoh raises ZError: the address is taken or invalid
-        raise ConfigError(f"--listen {','.join(listen)}: cannot open the router: {e}") from None
-    try:
-        print(f"router: zid {session.info.zid()} listening on {', '.join(listen)}"
+        print(f"router: zid {router.zid} listening on {', '.join(listen)}"
               + (f", connected to {', '.join(connect)}" if connect else ""), flush=True)
         while not (own.wait(0.5) or (stop is not None and stop.is_set())):
             pass
     finally:
-        session.close()
+        router.close()
     print("router: stopped", flush=True)
     return 0
 

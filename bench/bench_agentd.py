@@ -73,7 +73,7 @@ def agent_work(seconds: float = 10.0) -> dict:
     single thread, a fake clock; the bus is a no-op."""
     from agentd.daemon import AgentRuntime
     from agentd.model import build_agent
-    from agentd_testlib import paper_gains_a
+    from agentd_testlib import agent_wiring, paper_gains_a
     from design.scenario import load_scenario
     from mascore import wire
     from mascore.clock import ScenarioClock
@@ -103,7 +103,7 @@ def agent_work(seconds: float = 10.0) -> dict:
         w = Wall()
         clock = ScenarioClock(w.ns - 10 ** 9, 1.0, w)
         model = build_agent(scn, i, paper_gains_a(), dt)
-        rt = AgentRuntime(model, NullBus(), clock, "w", dt)
+        rt = AgentRuntime(model, NullBus(), clock, agent_wiring(scn, "w", dt))
         rt.subscribe()
         ticks = int(seconds / dt)
         msgs = []

@@ -1,34 +1,110 @@
 """The transport seam: one small bus interface, two implementations.
 
-:class:`MemoryBus` delivers synchronously inside one process (tests, offline
-simulation); :class:`ZenohBus` is a real Zenoh session.  Logic written against
-:class:`Bus` is tested without a network, and the network is tested without
-mocks (cf. httpx's ``BaseTransport`` / ``MockTransport``).
+:class:`Bus` is everything agents, netem and the monitor ask of a network:
+publications (:meth:`~Bus.publish`, or a :meth:`~Bus.declare_publisher` declared
+up front), subscriptions, liveliness tokens and their subscriptions, and
+queryables with the matching client call :meth:`~Bus.query`.
+
+:class:`MemoryBus` delivers synchronously inside one process: ``publish``,
+``query`` and a token's declaration call every matching callback before they
+return, so a whole cluster (agents, proxy, monitor) can run in one process in
+tests without a network.  :class:`ZenohBus` is a real Zenoh session; it is the
+only code of the project that imports ``zenoh`` (``tests/test_layers.py``
+enforces it), so logic written against :class:`Bus` is tested without a
+network, and the network is tested without mocks (cf. httpx's
+``BaseTransport`` / ``MockTransport``).
+
+Threads (ZenohBus): subscriber and liveliness callbacks run on Zenoh's own
+threads.  They must return quickly and never block: no :meth:`Bus.query`, no
+sleeping, no lock held for long by another thread.  What may block runs on a
+Python thread of the bus instead: queryable handlers always (the proxy's admin
+handler reads trace files and takes the scheduler lock), and subscriptions
+declared with ``channel=N`` (samples queue in a Zenoh FIFO channel of ``N``
+samples that one Python thread drains).  An exception escaping a callback is
+logged (once per subscription) and counted in :attr:`ZenohBus.callback_errors`;
+it never reaches Zenoh's threads.
 """
 
 from __future__ import annotations
 
 import json
+import logging
 import threading
 from typing import Callable, Protocol, Sequence
 
 from mascore.errors import ConfigError
 
+__all__ = [
+    "Bus", "Publisher", "Subscription", "Callback", "LivenessCallback", "QueryHandler",
+    "MemoryBus", "ZenohBus", "Router", "key_matches", "open_bus", "open_router",
+    "zenoh_config",
+]
+
+log = logging.getLogger("mascore.bus")
+
+#: ``callback(key, payload)`` of a subscription.
 Callback = Callable[[str, bytes], None]
+#: ``callback(key, alive)`` of a liveliness subscription: True when a token appears.
+LivenessCallback = Callable[[str, bool], None]
+#: ``handler(payload) -> reply`` of a queryable (empty payload for a query without
+#: one; None: no reply from this queryable).
+QueryHandler = Callable[[bytes], "bytes | None"]
 
 
 class Subscription(Protocol):
+    """Anything declared on a bus: ``close`` undeclares it (idempotent)."""
+
+    def close(self) -> None: ...
+
+
+class Publisher(Protocol):
+    """A declared publisher of one key."""
+
+    def put(self, payload: bytes) -> None: ...
+
     def close(self) -> None: ...
 
 
 class Bus(Protocol):
     """What agents, netem and the monitor need from a network."""
 
-    def publish(self, key: str, payload: bytes) -> None: ...
+    def publish(self, key: str, payload: bytes) -> None:
+        """Publish once on ``key`` (declares the key's publisher on first use)."""
 
-    def subscribe(self, key_expr: str, callback: Callback) -> Subscription: ...
+    def declare_publisher(self, key: str, *, block: bool = False) -> Publisher:
+        """Declare the publisher of ``key`` now (before the first ``put``).
 
-    def close(self) -> None: ...
+        ``block``: under congestion, wait instead of dropping (netem's link
+        keys: the proxy must not add losses the scenario did not ask for).
+        """
+
+    def subscribe(self, key_expr: str, callback: Callback, *,
+                  channel: int | None = None) -> Subscription:
+        """Call ``callback(key, payload)`` for each publication matching ``key_expr``.
+
+        ``channel``: queue up to that many samples and deliver them on a
+        thread of the bus (not the transport's); None delivers on the
+        transport's threads.
+        """
+
+    def declare_token(self, key: str) -> Subscription:
+        """A liveliness token: ``key`` is alive until it is closed or the bus closes."""
+
+    def subscribe_liveliness(self, key_expr: str, callback: LivenessCallback, *,
+                             history: bool = True) -> Subscription:
+        """Call ``callback(key, alive)`` when a token matching ``key_expr`` appears or goes.
+
+        ``history``: report the tokens already alive at the declaration too.
+        """
+
+    def declare_queryable(self, key: str, handler: QueryHandler) -> Subscription:
+        """Answer queries on ``key`` with ``handler(payload)`` (None: no reply)."""
+
+    def query(self, key_expr: str, payload: bytes = b"", timeout: float = 5.0) -> list[bytes]:
+        """Every reply to one query (each queryable's own; empty after ``timeout`` s)."""
+
+    def close(self) -> None:
+        """Undeclare everything and close."""
 
 
 def key_matches(expr: str, key: str) -> bool:
@@ -49,21 +125,47 @@ def key_matches(expr: str, key: str) -> bool:
     return rec(0, 0)
 
 
-class _MemSub:
-    def __init__(self, bus: "MemoryBus", expr: str, cb: Callback) -> None:
-        self.bus, self.expr, self.cb = bus, expr, cb
+# --------------------------------------------------------------------------- memory
+
+
+class _MemDecl:
+    """One declaration on a :class:`MemoryBus` (subscription, token, queryable...)."""
+
+    def __init__(self, bus: "MemoryBus", table: list, expr: str, fn, on_close=None) -> None:
+        self.bus, self.table, self.expr, self.fn, self._on_close = bus, table, expr, fn, on_close
 
     def close(self) -> None:
         with self.bus._lock:
-            if self in self.bus._subs:
-                self.bus._subs.remove(self)
+            if self not in self.table:
+                return
+            self.table.remove(self)
+        if self._on_close is not None:
+            self._on_close()
+
+
+class _MemPublisher:
+    def __init__(self, bus: "MemoryBus", key: str) -> None:
+        self.bus, self.key = bus, key
+
+    def put(self, payload: bytes) -> None:
+        self.bus.publish(self.key, payload)
+
+    def close(self) -> None:
+        pass
 
 
 class MemoryBus:
-    """In-process bus: ``publish`` calls every matching callback before it returns."""
+    """In-process bus: every operation calls the matching callbacks before it returns.
+
+    ``channel`` is accepted and ignored (delivery is always synchronous, on the
+    publisher's thread).  ``published`` counts the publications.
+    """
 
     def __init__(self) -> None:
-        self._subs: list[_MemSub] = []
+        self._subs: list[_MemDecl] = []
+        self._tokens: list[_MemDecl] = []
+        self._live: list[_MemDecl] = []
+        self._queryables: list[_MemDecl] = []
         self._lock = threading.Lock()
         self.published = 0
 
@@ -72,23 +174,73 @@ class MemoryBus:
         with self._lock:
             subs = [s for s in self._subs if key_matches(s.expr, key)]
         for s in subs:
-            s.cb(key, bytes(payload))
+            s.fn(key, bytes(payload))
 
-    def subscribe(self, key_expr: str, callback: Callback) -> _MemSub:
-        sub = _MemSub(self, key_expr, callback)
+    def declare_publisher(self, key: str, *, block: bool = False) -> _MemPublisher:
+        return _MemPublisher(self, key)
+
+    def subscribe(self, key_expr: str, callback: Callback, *,
+                  channel: int | None = None) -> _MemDecl:
+        sub = _MemDecl(self, self._subs, key_expr, callback)
         with self._lock:
             self._subs.append(sub)
         return sub
 
+    def _liveliness(self, key: str, alive: bool) -> None:
+        with self._lock:
+            subs = [s for s in self._live if key_matches(s.expr, key)]
+        for s in subs:
+            s.fn(key, alive)
+
+    def declare_token(self, key: str) -> _MemDecl:
+        tok = _MemDecl(self, self._tokens, key, None,
+                       on_close=lambda: self._liveliness(key, False))
+        with self._lock:
+            self._tokens.append(tok)
+        self._liveliness(key, True)
+        return tok
+
+    def subscribe_liveliness(self, key_expr: str, callback: LivenessCallback, *,
+                             history: bool = True) -> _MemDecl:
+        sub = _MemDecl(self, self._live, key_expr, callback)
+        with self._lock:
+            self._live.append(sub)
+            alive = [t.expr for t in self._tokens if key_matches(key_expr, t.expr)]
+        if history:
+            for key in alive:
+                callback(key, True)
+        return sub
+
+    def declare_queryable(self, key: str, handler: QueryHandler) -> _MemDecl:
+        q = _MemDecl(self, self._queryables, key, handler)
+        with self._lock:
+            self._queryables.append(q)
+        return q
+
+    def query(self, key_expr: str, payload: bytes = b"", timeout: float = 5.0) -> list[bytes]:
+        with self._lock:
+            qs = [q for q in self._queryables if key_matches(key_expr, q.expr)]
+        replies = [q.fn(bytes(payload)) for q in qs]
+        return [bytes(r) for r in replies if r is not None]
+
     def close(self) -> None:
         with self._lock:
+            tokens = list(self._tokens)
+        for t in tokens:
+            t.close()
+        with self._lock:
             self._subs.clear()
+            self._live.clear()
+            self._queryables.clear()
 
     def __enter__(self) -> "MemoryBus":
         return self
 
     def __exit__(self, *exc) -> None:
         self.close()
+
+
+# --------------------------------------------------------------------------- zenoh
 
 
 def zenoh_config(
@@ -110,15 +262,57 @@ def zenoh_config(
     return conf
 
 
-class ZenohSubscription:
-    def __init__(self, sub) -> None:
-        self._sub = sub
+def _undeclare(obj) -> None:
+    try:
+        obj.undeclare()
+    except Exception:  # already undeclared, or the session is closing
+        pass
+
+
+class _Guard:
+    """Runs user callbacks: an exception is logged once and counted, never propagated."""
+
+    def __init__(self, bus: "ZenohBus", what: str) -> None:
+        self.bus, self.what, self.logged = bus, what, False
+
+    def failed(self) -> None:
+        with self.bus._lock:
+            self.bus.callback_errors += 1
+        if not self.logged:
+            self.logged = True
+            log.exception("callback of %s failed (further failures only counted)", self.what)
+
+
+class ZenohDecl:
+    """A Zenoh declaration (subscriber, token, queryable); ``close`` undeclares it.
+
+    With a draining thread (channel subscriptions, queryables), ``close`` also
+    waits for the thread: the channel closes with the undeclaration.
+    """
+
+    def __init__(self, decl, thread: threading.Thread | None = None) -> None:
+        self._decl = decl
+        self._thread = thread
 
     def close(self) -> None:
-        try:
-            self._sub.undeclare()
-        except Exception:
-            pass
+        if self._decl is None:
+            return
+        decl, self._decl = self._decl, None
+        _undeclare(decl)
+        th = self._thread
+        if th is not None and th is not threading.current_thread():
+            th.join(timeout=5.0)
+
+
+class ZenohPublisher:
+    """A declared Zenoh publisher; ``put`` is the Zenoh publisher's own ``put``."""
+
+    def __init__(self, pub) -> None:
+        self._pub = pub
+        self.put = pub.put
+
+    def close(self) -> None:
+        _undeclare(self._pub)
 
 
 class ZenohBus:
@@ -132,6 +326,11 @@ class ZenohBus:
         ``client`` (default; talks through a router) or ``peer``.
     listen : sequence of str
         Endpoints to listen on (peers and routers only).
+
+    Attributes
+    ----------
+    callback_errors : int
+        Exceptions that escaped a callback or handler (logged once each).
     """
 
     def __init__(
@@ -142,63 +341,138 @@ class ZenohBus:
     ) -> None:
         import zenoh
 
-        self._zenoh = zenoh
-        self.session = zenoh.open(zenoh_config(mode, connect, listen))
-        self._pubs: dict[str, object] = {}
-        self._subs: list[ZenohSubscription] = []
-        self._tokens: list[object] = []
+        self._z = zenoh
+        self._session = zenoh.open(zenoh_config(mode, connect, listen))
+        self._lock = threading.Lock()
+        self._pubs: dict[tuple[str, bool], ZenohPublisher] = {}
+        self._decls: list[ZenohDecl] = []
+        self.callback_errors = 0
 
-    def declare_publisher(self, key: str):
-        """Declare (once) the publisher of ``key``; ``publish`` declares on first use."""
-        pub = self._pubs.get(key)
+    # -- publications -----------------------------------------------------
+
+    def declare_publisher(self, key: str, *, block: bool = False) -> ZenohPublisher:
+        """Declare (once per key and congestion mode) the publisher of ``key``."""
+        with self._lock:
+            pub = self._pubs.get((key, block))
         if pub is None:
-            z = self._zenoh
-            pub = self.session.declare_publisher(
-                key, congestion_control=z.CongestionControl.DROP,
-                priority=z.Priority.REAL_TIME, express=True,
-            )
-            self._pubs[key] = pub
+            z = self._z
+            cc = z.CongestionControl.BLOCK if block else z.CongestionControl.DROP
+            pub = ZenohPublisher(self._session.declare_publisher(
+                key, congestion_control=cc, priority=z.Priority.REAL_TIME, express=True))
+            with self._lock:
+                self._pubs[(key, block)] = pub
         return pub
 
     def publish(self, key: str, payload: bytes) -> None:
-        pub = self._pubs.get(key)
+        pub = self._pubs.get((key, False)) or self._pubs.get((key, True))
         if pub is None:
             pub = self.declare_publisher(key)
         pub.put(payload)
 
-    def subscribe(self, key_expr: str, callback: Callback) -> ZenohSubscription:
-        def handler(sample) -> None:
-            callback(str(sample.key_expr), sample.payload.to_bytes())
+    # -- subscriptions ----------------------------------------------------
 
-        sub = ZenohSubscription(self.session.declare_subscriber(key_expr, handler))
-        self._subs.append(sub)
-        return sub
+    def _keep(self, decl: ZenohDecl) -> ZenohDecl:
+        with self._lock:
+            self._decls.append(decl)
+        return decl
 
-    def declare_token(self, key: str):
-        """A liveliness token: others see ``key`` alive while this bus is open."""
-        tok = self.session.liveliness().declare_token(key)
-        self._tokens.append(tok)
-        return tok
+    def subscribe(self, key_expr: str, callback: Callback, *,
+                  channel: int | None = None) -> ZenohDecl:
+        guard = _Guard(self, f"subscription {key_expr}")
+        if channel is None:
+            def on_sample(sample) -> None:
+                try:
+                    callback(str(sample.key_expr), sample.payload.to_bytes())
+                except Exception:
+                    guard.failed()
+
+            return self._keep(ZenohDecl(self._session.declare_subscriber(key_expr, on_sample)))
+        sub = self._session.declare_subscriber(key_expr, self._z.handlers.FifoChannel(channel))
+
+        def drain() -> None:
+            recv = sub.handler.recv
+            while True:
+                try:
+                    sample = recv()
+                except Exception:  # ZError: the channel closed with the undeclaration
+                    return
+                try:
+                    callback(str(sample.key_expr), sample.payload.to_bytes())
+                except Exception:
+                    guard.failed()
+
+        th = threading.Thread(target=drain, name=f"bus-rx {key_expr}", daemon=True)
+        th.start()
+        return self._keep(ZenohDecl(sub, th))
+
+    def declare_token(self, key: str) -> ZenohDecl:
+        return self._keep(ZenohDecl(self._session.liveliness().declare_token(key)))
+
+    def subscribe_liveliness(self, key_expr: str, callback: LivenessCallback, *,
+                             history: bool = True) -> ZenohDecl:
+        guard = _Guard(self, f"liveliness {key_expr}")
+        put = self._z.SampleKind.PUT
+
+        def on_token(sample) -> None:
+            try:
+                callback(str(sample.key_expr), sample.kind == put)
+            except Exception:
+                guard.failed()
+
+        return self._keep(ZenohDecl(self._session.liveliness().declare_subscriber(
+            key_expr, on_token, history=history)))
+
+    # -- queries ----------------------------------------------------------
+
+    def declare_queryable(self, key: str, handler: QueryHandler) -> ZenohDecl:
+        """Answer queries on ``key``; ``handler`` runs on a thread of this bus."""
+        guard = _Guard(self, f"queryable {key}")
+        qbl = self._session.declare_queryable(key, self._z.handlers.FifoChannel(64))
+
+        def serve() -> None:
+            recv = qbl.handler.recv
+            while True:
+                try:
+                    query = recv()
+                except Exception:  # ZError: closed with the undeclaration
+                    return
+                try:
+                    p = query.payload
+                    reply = handler(p.to_bytes() if p is not None else b"")
+                    if reply is not None:
+                        query.reply(key, bytes(reply))
+                except Exception:
+                    guard.failed()
+                finally:
+                    query.drop()    # the query ends now, not when Python collects it
+
+        th = threading.Thread(target=serve, name=f"bus-query {key}", daemon=True)
+        th.start()
+        return self._keep(ZenohDecl(qbl, th))
+
+    def query(self, key_expr: str, payload: bytes = b"", timeout: float = 5.0) -> list[bytes]:
+        """Every queryable's reply (no consolidation: several shards answer on one key).
+
+        Blocks up to ``timeout`` seconds: never call it from a callback.
+        """
+        z = self._z
+        replies = self._session.get(key_expr, payload=payload or None, timeout=timeout,
+                                    consolidation=z.ConsolidationMode.NONE)
+        return [r.ok.payload.to_bytes() for r in replies if r.ok is not None]
+
+    # -- lifecycle --------------------------------------------------------
 
     def close(self) -> None:
-        for s in self._subs:
-            s.close()
-        for p in self._pubs.values():
-            try:
-                p.undeclare()
-            except Exception:
-                pass
-        for t in self._tokens:
-            try:
-                t.undeclare()
-            except Exception:
-                pass
-        self._subs.clear()
-        self._pubs.clear()
-        self._tokens.clear()
+        with self._lock:
+            decls, self._decls = self._decls, []
+            pubs, self._pubs = list(self._pubs.values()), {}
+        for d in decls:
+            d.close()
+        for p in pubs:
+            p.close()
         try:
-            self.session.close()
-        except Exception:
+            self._session.close()
+        except Exception:  # already closed
             pass
 
     def __enter__(self) -> "ZenohBus":
@@ -208,18 +482,53 @@ class ZenohBus:
         self.close()
 
 
-def open_router(listen: Sequence[str] = ("tcp/127.0.0.1:7447",)):
-    """Open a Zenoh session in router mode (what ``deploy`` starts; nothing downloaded)."""
+class Router:
+    """A Zenoh session in router mode (:func:`open_router`).  Use as a context manager."""
+
+    def __init__(self, session) -> None:
+        self._session = session
+        self.zid = str(session.info.zid())
+
+    def close(self) -> None:
+        try:
+            self._session.close()
+        except Exception:  # already closed
+            pass
+
+    def __enter__(self) -> "Router":
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+
+def _first_line(exc: BaseException) -> str:
+    return str(exc).split(" at /", 1)[0].strip().splitlines()[0] if str(exc) else repr(exc)
+
+
+def open_router(listen: Sequence[str] = ("tcp/127.0.0.1:7447",),
+                connect: Sequence[str] = ()) -> Router:
+    """Open a Zenoh router (what ``deploy`` starts; nothing downloaded).
+
+    Raises
+    ------
+    ConfigError
+        One line naming the endpoints, when the address is taken or invalid.
+    """
     import zenoh
 
-    return zenoh.open(zenoh_config("router", connect=(), listen=listen))
+    try:
+        session = zenoh.open(zenoh_config("router", connect=connect, listen=listen))
+    except Exception as e:  # zenoh.ZError: the address is taken or invalid
+        raise ConfigError(f"--listen {','.join(listen)}: cannot open the router: "
+                          f"{_first_line(e)}") from None
+    return Router(session)
 
 
-def open_bus(connect: Sequence[str], mode: str = "client", listen: Sequence[str] = ()):
-    """A :class:`mascore.bus.ZenohBus`; an unreachable router is one line (ConfigError)."""
+def open_bus(connect: Sequence[str], mode: str = "client", listen: Sequence[str] = ()) -> ZenohBus:
+    """A :class:`ZenohBus`; an unreachable router is one line (ConfigError)."""
     try:
         return ZenohBus(connect=connect, mode=mode, listen=listen)
     except Exception as e:                 # zenoh.ZError: nothing listens there, bad endpoint
-        msg = str(e).split(" at /", 1)[0].strip()
         raise ConfigError(f"--connect: cannot open a Zenoh {mode} session with "
-                          f"{', '.join(connect) or 'no endpoint'} ({msg})") from None
+                          f"{', '.join(connect) or 'no endpoint'} ({_first_line(e)})") from None

@@ -9,6 +9,10 @@ Key layout (``<run>`` is the run id, agents are integers, 0 is the leader)::
     mas/<run>/netem/admin               netem's queryable (links, reconfigure)
     mas/<run>/alive/<agent>             liveliness token of a running agent
 
+Every key, and every key expression subscribed to (``raw_expr``, ``link_expr``,
+``tel_expr``, ``stats_expr``, ``alive_expr``, ``run_expr``), is built by a
+function of this module; no other module spells a key.
+
 ``obs`` carries an observer state (the leader's: its own state), ``act`` an
 actuation command, which netem delays from follower i back to follower i's
 plant (link ``act/i/i``).
@@ -36,7 +40,7 @@ from typing import Mapping
 
 import msgpack
 
-from mascore.errors import WireError
+from mascore.errors import ConfigError, WireError
 
 VERSION = 1
 KINDS = ("obs", "act", "tel")
@@ -61,6 +65,11 @@ REJECT_REASONS = (
     "non_finite",
 )
 _FIELDS = ("v", "run", "k", "src", "seq", "t", "x")
+#: What ``msgpack.unpackb`` raises on bad input: its own errors (truncated data,
+#: extra bytes, nesting too deep: ``UnpackException`` or ``ValueError``
+#: subclasses), ``UnicodeDecodeError`` (a ``ValueError``) for a bad str, and
+#: ``TypeError`` for an unhashable map key.
+UNPACK_ERRORS = (msgpack.UnpackException, ValueError, TypeError)
 
 
 def raw_key(run: str, kind: str, src: int) -> str:
@@ -87,6 +96,52 @@ def alive_key(run: str, agent: int) -> str:
     return f"mas/{run}/alive/{agent}"
 
 
+def check_run_id(run_id: str, option: str = "--run-id") -> str:
+    """Return ``run_id`` if it is one key chunk (non-empty, no ``/``, wildcard or space).
+
+    Raises
+    ------
+    ConfigError
+        One line naming ``option``.
+    """
+    if not isinstance(run_id, str) or not run_id or any(c in run_id for c in "/*?#$ "):
+        raise ConfigError(f"{option}: must be a non-empty key chunk, got {run_id!r}")
+    return run_id
+
+
+# Key expressions (subscriptions): what a receiver listens to.
+
+
+def raw_expr(run: str, kind: str = "*") -> str:
+    """Every sender's raw messages of ``kind`` (``*``: obs and act)."""
+    return f"mas/{run}/raw/{kind}/*"
+
+
+def link_expr(run: str, kind: str | None = None) -> str:
+    """Every delayed copy netem publishes (of ``kind`` only, when given)."""
+    return f"mas/{run}/link/**" if kind is None else f"mas/{run}/link/{kind}/**"
+
+
+def tel_expr(run: str) -> str:
+    """Every agent's telemetry."""
+    return f"mas/{run}/tel/*"
+
+
+def stats_expr(run: str) -> str:
+    """Every netem shard's stats."""
+    return f"mas/{run}/netem/stats/*"
+
+
+def alive_expr(run: str) -> str:
+    """Every agent's liveliness token."""
+    return f"mas/{run}/alive/*"
+
+
+def run_expr(run: str) -> str:
+    """Everything of the run."""
+    return f"mas/{run}/**"
+
+
 @dataclass(frozen=True)
 class Envelope:
     """One validated message."""
@@ -104,22 +159,6 @@ class Envelope:
     def t(self) -> float:
         """Send time in scenario seconds."""
         return self.t_ns * 1e-9
-
-
-def encode(env: Envelope) -> bytes:
-    """Serialise an envelope (no validation: the sender owns its values)."""
-    d = {
-        "v": env.version,
-        "run": env.run,
-        "k": env.kind,
-        "src": int(env.src),
-        "seq": int(env.seq),
-        "t": int(env.t_ns),
-        "x": [float(v) for v in env.x],
-    }
-    if env.aux:
-        d["aux"] = {k: [float(v) for v in vs] for k, vs in env.aux.items()}
-    return msgpack.packb(d, use_bin_type=True)
 
 
 def pack(run: str, kind: str, src: int, seq: int, t_ns: int, x, aux=None) -> bytes:
@@ -180,7 +219,7 @@ def decode(
         raise WireError("oversize", f"{len(payload)} bytes > {max_bytes}")
     try:
         d = msgpack.unpackb(payload, raw=False, strict_map_key=False)
-    except Exception as exc:  # msgpack raises several unrelated types
+    except UNPACK_ERRORS as exc:
         raise WireError("not_msgpack", type(exc).__name__) from None
     if not isinstance(d, dict):
         raise WireError("not_map", type(d).__name__)
@@ -225,16 +264,6 @@ def decode(
                 raise WireError("bad_vector", "aux key is not a string")
             aux[k] = _floats(vs)
     return Envelope(run=d["run"], kind=kind, src=src, seq=seq, t_ns=t, x=x, aux=aux)
-
-
-def peek_time(payload: bytes, max_bytes: int = MAX_PAYLOAD) -> tuple[int, int, int]:
-    """Return ``(src, seq, t_ns)`` of a payload for netem, which forwards bytes.
-
-    netem does not need the vector, only the send time; it still checks the
-    envelope's shape so malformed input is counted at the proxy too.
-    """
-    env = decode(payload, max_bytes=max_bytes)
-    return env.src, env.seq, env.t_ns
 
 
 class RejectCounter:

@@ -23,112 +23,169 @@ import pathlib
 import signal
 import sys
 import time
+from dataclasses import dataclass
 
 from mascore.errors import ConfigError, MasError
 from mascore.stop import StopRequest
 
-__all__ = ["cli", "run_main", "links_main"]
+__all__ = ["cli", "NetemRunConfig", "run_main", "links_main"]
+
+DEFAULT_CONNECT = ("tcp/127.0.0.1:7447",)
 
 
-def run_main(
-    scenario: str | pathlib.Path,
-    *,
-    run_id: str,
-    epoch_ns: int,
-    time_scale: float = 1.0,
-    connect: tuple[str, ...] = ("tcp/127.0.0.1:7447",),
-    shard: str = "0/1",
-    trace: str | None = None,
-    rerun_url: str | None = None,
-    rerun_save: str | None = None,
-    recording_id: str | None = None,
-    app_id: str = "mas",
-    stats_period: float = 1.0,
-    duration: float | None = None,
-    rt_priority: int = 0,
-    nice: int = 0,
-    spin_us: float | None = None,
-    receive: str = "callback",
-    out=sys.stdout,
-) -> int:
-    """Run the proxy until SIGINT/SIGTERM (or ``duration`` wall seconds); print a summary."""
-    from mascore.bus import ZenohBus
+@dataclass(frozen=True)
+class NetemRunConfig:
+    """Everything ``netem run`` needs (validated on construction).
+
+    Attributes
+    ----------
+    scenario : str or path
+        The scenario file (its links and ``[runtime]``).
+    run_id : str
+        The run id.
+    epoch_ns : int
+        Wall-clock ns of scenario time 0.
+    time_scale : float
+        Scenario seconds per wall second (>= 1).
+    connect : tuple of str
+        Zenoh router endpoints.
+    shard : str
+        ``K/N``: serve the links whose receiver ``dst % N == K``.
+    trace : str, optional
+        Per-release CSV trace.
+    rerun_url, rerun_save, recording_id, app_id : str, optional
+        Rerun logging (a viewer's URL or an .rrd file; neither: none).
+    stats_period : float
+        Wall seconds between stats publications.
+    duration : float, optional
+        Stop after this many wall seconds (None: at SIGINT/SIGTERM).
+    rt_priority, nice : int
+        Scheduling of the proxy's threads (0: unchanged).
+    spin_us : float, optional
+        Fixed spin window before each release (None: adaptive).
+    receive : str
+        ``callback`` or ``channel`` (:class:`netem.proxy.ProxyConfig`).
+
+    Raises
+    ------
+    ConfigError
+        One line naming the option.
+    """
+
+    scenario: str | pathlib.Path
+    run_id: str
+    epoch_ns: int
+    time_scale: float = 1.0
+    connect: tuple[str, ...] = DEFAULT_CONNECT
+    shard: str = "0/1"
+    trace: str | None = None
+    rerun_url: str | None = None
+    rerun_save: str | None = None
+    recording_id: str | None = None
+    app_id: str = "mas"
+    stats_period: float = 1.0
+    duration: float | None = None
+    rt_priority: int = 0
+    nice: int = 0
+    spin_us: float | None = None
+    receive: str = "callback"
+
+    def __post_init__(self) -> None:
+        from mascore.wire import check_run_id
+
+        check_run_id(self.run_id)
+        if not self.time_scale >= 1.0:
+            raise ConfigError(f"--time-scale: must be >= 1, got {self.time_scale}")
+        if not -20 <= self.nice <= 19:
+            raise ConfigError(f"--nice: must be in -20..19, got {self.nice}")
+        if not 0 <= self.rt_priority <= 99:
+            raise ConfigError(f"--rt-priority: must be 0 (off) .. 99, got {self.rt_priority}")
+        if self.spin_us is not None and not 0 <= self.spin_us <= 100_000:
+            raise ConfigError(f"--spin-us: must be in 0..100000, got {self.spin_us}")
+        if not self.stats_period > 0:
+            raise ConfigError(f"--stats-period: must be > 0, got {self.stats_period}")
+        if self.rerun_url and self.rerun_save:
+            raise ConfigError("--rerun-url, --rerun-save: give one of them")
+        if self.trace is not None:
+            parent = pathlib.Path(self.trace).resolve().parent
+            if not parent.is_dir() or not os.access(parent, os.W_OK):
+                raise ConfigError(
+                    f"--trace: cannot write {self.trace!r}: no writable directory {str(parent)!r}")
+
+    @classmethod
+    def from_args(cls, args: argparse.Namespace) -> "NetemRunConfig":
+        """The parsed ``netem run`` command line (the CLI boundary)."""
+        return cls(
+            scenario=args.scenario, run_id=args.run_id,
+            epoch_ns=args.epoch_ns if args.epoch_ns is not None else time.time_ns(),
+            time_scale=args.time_scale, connect=_connect_list(args.connect),
+            shard=args.shard, trace=args.trace, rerun_url=args.rerun_url,
+            rerun_save=args.rerun_save, recording_id=args.recording_id, app_id=args.app_id,
+            stats_period=args.stats_period, duration=args.duration,
+            rt_priority=args.rt_priority, nice=args.nice, spin_us=args.spin_us,
+            receive=args.receive)
+
+
+def run_main(cfg: NetemRunConfig, out=sys.stdout) -> int:
+    """Run the proxy until SIGINT/SIGTERM (or ``cfg.duration`` wall seconds); print a summary."""
+    from mascore.bus import open_bus
     from mascore.clock import ScenarioClock
     from netem.config import load_config, parse_shard, shard_links
-    from netem.proxy import DelayProxy, RerunSink
+    from netem.proxy import DelayProxy, ProxyConfig, RerunSink
 
-    cfg = load_config(scenario)
-    k_n = parse_shard(shard)
-    if not run_id or "/" in run_id or "*" in run_id:
-        raise ConfigError(
-            f"--run-id: must be a non-empty key chunk without / or *, got {run_id!r}")
-    if not time_scale >= 1.0:
-        raise ConfigError(f"--time-scale: must be >= 1, got {time_scale}")
-    if not -20 <= nice <= 19:
-        raise ConfigError(f"--nice: must be in -20..19, got {nice}")
-    if not 0 <= rt_priority <= 99:
-        raise ConfigError(f"--rt-priority: must be 0 (off) .. 99, got {rt_priority}")
-    if spin_us is not None and not 0 <= spin_us <= 100_000:
-        raise ConfigError(f"--spin-us: must be in 0..100000, got {spin_us}")
-    if stats_period <= 0:
-        raise ConfigError(f"--stats-period: must be > 0, got {stats_period}")
-    if trace is not None:
-        parent = pathlib.Path(trace).resolve().parent
-        if not parent.is_dir() or not os.access(parent, os.W_OK):
-            raise ConfigError(
-                f"--trace: cannot write {trace!r}: no writable directory {str(parent)!r}")
-    mine = shard_links(cfg.links, k_n)
-    clock = ScenarioClock(epoch_ns=int(epoch_ns), scale=float(time_scale))
+    scn = load_config(cfg.scenario)
+    k_n = parse_shard(cfg.shard)
+    proxy_cfg = ProxyConfig(
+        run_id=cfg.run_id, shard=k_n, rate_hz=scn.publish_hz, horizon=scn.duration,
+        stats_period=cfg.stats_period, trace_path=cfg.trace,
+        spin_ns=None if cfg.spin_us is None else int(cfg.spin_us * 1000),
+        receive=cfg.receive, base_dir=scn.source.resolve().parent if scn.source else None)
+    mine = shard_links(scn.links, k_n)
+    clock = ScenarioClock(epoch_ns=int(cfg.epoch_ns), scale=float(cfg.time_scale))
     # not threading.Event (see mascore.stop); a 0.1 s slice: the main thread only waits
     stop = StopRequest(slice_s=0.1)
     old = {s: signal.signal(s, stop.handler) for s in (signal.SIGINT, signal.SIGTERM)}
     try:
         rerun = None
-        if rerun_url or rerun_save:
+        if cfg.rerun_url or cfg.rerun_save:
             try:
-                rerun = RerunSink(app_id, recording_id, url=rerun_url, save=rerun_save)
+                rerun = RerunSink(cfg.app_id, cfg.recording_id, url=cfg.rerun_url,
+                                  save=cfg.rerun_save)
             except Exception as exc:  # a malformed URL or an unwritable file
-                opt = "--rerun-url" if rerun_url else "--rerun-save"
+                opt = "--rerun-url" if cfg.rerun_url else "--rerun-save"
                 raise ConfigError(f"{opt}: {str(exc).splitlines()[0] if str(exc) else exc!r}"
                                   ) from None
-        if nice:
+        if cfg.nice:
             # Linux nice values are per thread: set before Zenoh's threads and the
             # release thread exist, so that they inherit it.
             try:
-                os.setpriority(os.PRIO_PROCESS, 0, nice)
+                os.setpriority(os.PRIO_PROCESS, 0, cfg.nice)
             except OSError as exc:
-                print(f"netem: --nice {nice}: not applied ({exc})", file=sys.stderr, flush=True)
-        if rt_priority:
+                print(f"netem: --nice {cfg.nice}: not applied ({exc})", file=sys.stderr,
+                      flush=True)
+        if cfg.rt_priority:
             # After Rerun's threads exist, before Zenoh's: the session's threads and the
             # release thread inherit SCHED_FIFO, so a thread holding the GIL is not
             # preempted by the host's load while the release thread waits for it.
             try:
-                os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(rt_priority))
+                os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(cfg.rt_priority))
             except (AttributeError, OSError) as exc:
-                print(f"netem: --rt-priority {rt_priority}: not applied ({exc}); normal "
+                print(f"netem: --rt-priority {cfg.rt_priority}: not applied ({exc}); normal "
                       "priority", file=sys.stderr, flush=True)
-        print(f"netem: scenario {cfg.name}, shard {shard}: {len(mine)} of {len(cfg.links)} links"
-              f" ({', '.join(l.name for l in mine) or 'none'}), time scale {time_scale:g}",
-              file=out, flush=True)
+        print(f"netem: scenario {scn.name}, shard {cfg.shard}: {len(mine)} of {len(scn.links)} "
+              f"links ({', '.join(l.name for l in mine) or 'none'}), time scale "
+              f"{cfg.time_scale:g}", file=out, flush=True)
         try:
-            bus = ZenohBus(connect=connect)
-        except Exception as exc:  # zenoh.ZError: no router there
-            first = str(exc).split("!")[0].split(" at /")[0]
-            print(f"netem: cannot open a Zenoh session to {', '.join(connect)}: {first}",
-                  file=sys.stderr, flush=True)
+            bus = open_bus(cfg.connect)
+        except ConfigError as exc:  # no router there
+            print(f"netem: {exc}", file=sys.stderr, flush=True)
             if rerun is not None:
                 rerun.close()
             return 1
-        with bus, DelayProxy(
-            mine, run_id=run_id, clock=clock, bus=bus, all_links=cfg.links, shard=k_n,
-            rate_hz=cfg.publish_hz, horizon=cfg.duration, stats_period=stats_period,
-            trace_path=trace, rerun=rerun,
-            spin_ns=None if spin_us is None else int(spin_us * 1000),
-            receive=receive,
-            base_dir=cfg.source.resolve().parent if cfg.source else None,
-        ) as proxy:
+        with bus, DelayProxy(mine, proxy_cfg, clock=clock, bus=bus, all_links=scn.links,
+                             rerun=rerun) as proxy:
             proxy.publish_stats()  # announces the shard (stress and monitors wait for it)
-            stop.wait(duration)
+            stop.wait(cfg.duration)
         print(proxy.summary_table(), file=out, flush=True)
     finally:
         for s, h in old.items():
@@ -146,7 +203,7 @@ def links_main(scenario: str | pathlib.Path, out=sys.stdout) -> int:
 
 
 def _connect_list(values: list[str] | None) -> tuple[str, ...]:
-    return tuple(values) if values else ("tcp/127.0.0.1:7447",)
+    return tuple(values) if values else DEFAULT_CONNECT
 
 
 def _build_parser() -> argparse.ArgumentParser:
@@ -201,15 +258,7 @@ def cli(argv: list[str] | None = None) -> int:
                         format="%(asctime)s %(name)s %(levelname)s %(message)s")
     try:
         if args.cmd == "run":
-            return run_main(
-                args.scenario, run_id=args.run_id,
-                epoch_ns=args.epoch_ns if args.epoch_ns is not None else time.time_ns(),
-                time_scale=args.time_scale, connect=_connect_list(args.connect),
-                shard=args.shard, trace=args.trace, rerun_url=args.rerun_url,
-                rerun_save=args.rerun_save, recording_id=args.recording_id,
-                app_id=args.app_id, stats_period=args.stats_period, duration=args.duration,
-                rt_priority=args.rt_priority, nice=args.nice, spin_us=args.spin_us,
-                receive=args.receive)
+            return run_main(NetemRunConfig.from_args(args))
         if args.cmd == "links":
             return links_main(args.scenario)
         from netem.stress import stress_main_from_args

@@ -66,20 +66,22 @@ import pathlib
 import sys
 import threading
 import time
+from dataclasses import dataclass
 from typing import Any, Callable, Sequence
 
 import msgpack
 
 from mascore import rerun_api
 from mascore import wire
-from mascore.bus import ZenohSubscription
+from mascore.bus import Bus, Publisher, Subscription
 from mascore.clock import ScenarioClock
 from mascore.errors import ConfigError, WireError
 from netem.links import LinkSpec, update_link
 from netem.profiles import parse_profile
 from netem.scheduler import Scheduler, finish_stats
+from netem.wiring import build_wiring
 
-__all__ = ["DelayProxy", "RerunSink", "SPIN_NS", "SWITCH_INTERVAL"]
+__all__ = ["DelayProxy", "ProxyConfig", "RerunSink", "SPIN_NS", "SWITCH_INTERVAL"]
 
 log = logging.getLogger("netem.proxy")
 
@@ -106,6 +108,8 @@ def entity_name(link: str) -> str:
 
 #: Samples a subscription's channel holds before Zenoh drops (receive="channel").
 RX_CAPACITY = 1 << 16
+#: How raw messages reach the proxy (:attr:`ProxyConfig.receive`).
+RECEIVE_MODES = ("callback", "channel")
 
 
 def _set_timer_slack(ns: int) -> None:
@@ -183,23 +187,17 @@ class RerunSink:
             pass
 
 
-class DelayProxy:
-    """The delay proxy around a :class:`Scheduler`.  Use as a context manager.
+@dataclass(frozen=True)
+class ProxyConfig:
+    """The settings of one :class:`DelayProxy` (validated on construction).
 
-    Parameters
+    Attributes
     ----------
-    links : sequence of LinkSpec
-        The links this process serves (already sharded).
     run_id : str
-    clock : ScenarioClock
-    bus : mascore.bus.Bus
-        Where to subscribe and publish (a :class:`mascore.bus.ZenohBus` in
-        production; a ``session`` attribute enables the admin queryable).
-    all_links : sequence of LinkSpec, optional
-        Every link of the scenario (to tell "another shard's link" from "no
-        such link" in the admin queryable); defaults to ``links``.
+        The run id (one key chunk).
     shard : (int, int)
-        ``(K, N)``; used in the stats key and replies.
+        ``(K, N)``: this process serves shard K of N; used in the stats key and
+        the admin replies.
     rate_hz : float
         Messages per second per link, for the default queue limits.
     horizon : float, optional
@@ -208,7 +206,6 @@ class DelayProxy:
         Seconds (wall) between stats publications.
     trace_path : path, optional
         Per-release CSV trace.
-    rerun : RerunSink, optional
     max_future_ns, max_age_ns, max_bytes : int
         Timestamp sanity window (scenario ns) and payload limit for validation.
     base_dir : path, optional
@@ -217,62 +214,112 @@ class DelayProxy:
         How long before a release the thread stops sleeping and spins; None
         (default) adapts it to the host (see ``MIN_SPIN_NS``, ``MAX_SPIN_NS``).
     receive : str
-        ``callback`` (default): the bus' subscriber callbacks; ``channel`` (on
-        a Zenoh session): samples queue in Zenoh's FIFO channel and one thread
-        per subscription drains it, so Zenoh's threads never wait for the GIL.
+        ``callback`` (default): raw messages are handled in the bus'
+        subscriber callbacks; ``channel``: they queue in the bus' channel and
+        one thread per subscription handles them, so the transport's threads
+        never wait for the GIL (:meth:`mascore.bus.Bus.subscribe`).
+
+    Raises
+    ------
+    ConfigError
+        One line naming the field.
+    """
+
+    run_id: str
+    shard: tuple[int, int] = (0, 1)
+    rate_hz: float = 100.0
+    horizon: float | None = None
+    stats_period: float = 1.0
+    trace_path: str | pathlib.Path | None = None
+    max_future_ns: int = 1_000_000_000
+    max_age_ns: int = 60_000_000_000
+    max_bytes: int = wire.MAX_PAYLOAD
+    base_dir: pathlib.Path | None = None
+    spin_ns: int | None = SPIN_NS
+    receive: str = "callback"
+
+    def __post_init__(self) -> None:
+        wire.check_run_id(self.run_id, "run_id")
+        k_n = self.shard
+        if not (isinstance(k_n, tuple) and len(k_n) == 2
+                and all(isinstance(v, int) and not isinstance(v, bool) for v in k_n)
+                and 0 <= k_n[0] < k_n[1]):
+            raise ConfigError(f"shard: must be (K, N) with 0 <= K < N, got {k_n!r}")
+        for name in ("rate_hz", "stats_period"):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, (int, float)) or not v > 0 \
+                    or v == float("inf"):
+                raise ConfigError(f"{name}: must be a positive number, got {v!r}")
+        if self.horizon is not None and not (isinstance(self.horizon, (int, float))
+                                             and self.horizon > 0):
+            raise ConfigError(f"horizon: must be a positive number or None, got {self.horizon!r}")
+        for name in ("max_future_ns", "max_age_ns", "max_bytes"):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, int) or v <= 0:
+                raise ConfigError(f"{name}: must be a positive integer, got {v!r}")
+        if self.spin_ns is not None and (isinstance(self.spin_ns, bool) or not isinstance(
+                self.spin_ns, int) or not 0 <= self.spin_ns <= 100_000_000):
+            raise ConfigError(f"spin_ns: must be None or an integer in 0..100000000, "
+                              f"got {self.spin_ns!r}")
+        if self.receive not in RECEIVE_MODES:
+            raise ConfigError(f"receive: must be one of {', '.join(RECEIVE_MODES)}, "
+                              f"got {self.receive!r}")
+
+
+class DelayProxy:
+    """The delay proxy around a :class:`Scheduler`.  Use as a context manager.
+
+    Parameters
+    ----------
+    links : sequence of LinkSpec
+        The links this process serves (already sharded).
+    config : ProxyConfig
+        Run id, shard, limits, trace, timing and receive mode.
+    clock : ScenarioClock
+    bus : mascore.bus.Bus
+        Where to subscribe, publish and serve the admin queryable.
+    all_links : sequence of LinkSpec, optional
+        Every link of the scenario (to tell "another shard's link" from "no
+        such link" in the admin queryable); defaults to ``links``.
+    rerun : RerunSink, optional
     """
 
     def __init__(
         self,
         links: Sequence[LinkSpec],
+        config: ProxyConfig,
         *,
-        run_id: str,
         clock: ScenarioClock,
-        bus,
+        bus: Bus,
         all_links: Sequence[LinkSpec] | None = None,
-        shard: tuple[int, int] = (0, 1),
-        rate_hz: float = 100.0,
-        horizon: float | None = None,
-        stats_period: float = 1.0,
-        trace_path: str | pathlib.Path | None = None,
         rerun: RerunSink | None = None,
-        max_future_ns: int = 1_000_000_000,
-        max_age_ns: int = 60_000_000_000,
-        max_bytes: int = wire.MAX_PAYLOAD,
-        base_dir: pathlib.Path | None = None,
-        spin_ns: int | None = SPIN_NS,
-        receive: str = "callback",
     ) -> None:
-        self.run_id = run_id
+        self.config = config
+        self.run_id = run_id = config.run_id
         self.clock = clock
         self.bus = bus
         self.links = tuple(links)
         self.all_links = {l.name: l for l in (all_links if all_links is not None else links)}
-        self.shard = shard
-        self.shard_name = f"{shard[0]}/{shard[1]}"
-        self.sched = Scheduler(self.links, rate_hz=rate_hz, horizon=horizon)
-        self.stats_period = stats_period
+        self.shard = config.shard
+        self.shard_name = f"{config.shard[0]}/{config.shard[1]}"
+        self.sched = Scheduler(self.links, rate_hz=config.rate_hz, horizon=config.horizon)
         self.rerun = rerun
-        self.max_future_ns = max_future_ns
-        self.max_age_ns = max_age_ns
-        self.max_bytes = max_bytes
-        self.base_dir = base_dir
-        self.spin_ns = spin_ns
-        self.spin_now_ns = spin_ns if spin_ns is not None else MAX_SPIN_NS
+        self.spin_ns = config.spin_ns
+        self.spin_now_ns = config.spin_ns if config.spin_ns is not None else MAX_SPIN_NS
         self.rejects = wire.RejectCounter()
         self.bad_keys = 0
+        self.handler_errors = 0
+        self.wiring = build_wiring(run_id, self.links)
         # (kind, src) -> [(link name, out key)]
-        self._routes: dict[tuple[str, int], list[tuple[str, str]]] = {}
-        for l in self.links:
-            self._routes.setdefault((l.kind, l.src), []).append(
-                (l.name, wire.link_key(run_id, l.kind, l.src, l.dst)))
-        self._prefix = {k: f"mas/{run_id}/raw/{k}/" for k in ("obs", "act")}
+        self._routes: dict[tuple[str, int], list[tuple[str, str]]] = {
+            ks: [(r.link, r.link_key) for r in rs] for ks, rs in self.wiring.fanout.items()}
         self._lock = threading.Lock()
         self._wake = threading.Event()
         self._stop = threading.Event()
         self._threads: list[threading.Thread] = []
-        self._subs: list[Any] = []
-        self._queryable = None
+        self._subs: list[Subscription] = []
+        self._queryable: Subscription | None = None
+        trace_path = config.trace_path
         try:
             self._trace = open(trace_path, "w", buffering=1 << 16) if trace_path else None
         except OSError as exc:
@@ -283,63 +330,34 @@ class DelayProxy:
         self._old_switch = None
         self.started_wall_ns: int | None = None
         self._put: dict[str, Callable[[bytes], Any]] = {}
-        self._publishers: list[Any] = []
+        self._publishers: list[Publisher] = []
         self._overflow_logged: dict[str, int] = {}
-        self._rx_threads: list[threading.Thread] = []
-        self.receive = receive
 
     # ------------------------------------------------------------------ lifecycle
 
     def _declare_publishers(self) -> None:
         """Declare every out key's publisher up front (no declaration on the hot path).
 
-        On a Zenoh session the link keys use congestion control BLOCK: the
-        proxy must not add losses that the scenario did not ask for.
+        The link keys block under congestion (``block=True``): the proxy must
+        not add losses that the scenario did not ask for.
         """
-        session = getattr(self.bus, "session", None)
-        keys = [k for routes in self._routes.values() for _, k in routes]
-        if session is None:
-            self._put = {k: (lambda payload, _k=k: self.bus.publish(_k, payload)) for k in keys}
-            return
-        import zenoh
-
-        for k in keys:
-            pub = session.declare_publisher(
-                k, congestion_control=zenoh.CongestionControl.BLOCK,
-                priority=zenoh.Priority.REAL_TIME, express=True)
+        for r in self.wiring.routes:
+            pub = self.bus.declare_publisher(r.link_key, block=True)
             self._publishers.append(pub)
-            self._put[k] = pub.put
+            self._put[r.link_key] = pub.put
 
     def start(self) -> "DelayProxy":
         self._old_switch = sys.getswitchinterval()
         sys.setswitchinterval(SWITCH_INTERVAL)
         self.started_wall_ns = time.time_ns()
         self._declare_publishers()
-        if self.shard[1] == 1:
-            # One process sees every raw key (and counts malformed keys).
-            kinds = sorted({l.kind for l in self.links})
-            exprs = [f"mas/{self.run_id}/raw/{kind}/*" for kind in kinds]
-        else:
-            # A shard listens only to the senders of its own links.
-            exprs = [wire.raw_key(self.run_id, kind, src) for kind, src in sorted(self._routes)]
-        session = getattr(self.bus, "session", None)
-        if session is not None and self.receive == "channel":
-            import zenoh
-
-            for expr in exprs:
-                sub = session.declare_subscriber(expr, zenoh.handlers.FifoChannel(RX_CAPACITY))
-                self._subs.append(ZenohSubscription(sub))
-                th = threading.Thread(target=self._rx_loop, args=(sub.handler,),
-                                      name=f"netem-rx {expr}", daemon=True)
-                th.start()
-                self._rx_threads.append(th)
-        else:
-            for expr in exprs:
-                self._subs.append(self.bus.subscribe(expr, self._on_raw))
-        session = getattr(self.bus, "session", None)
-        if session is not None:
-            self._queryable = session.declare_queryable(wire.admin_key(self.run_id),
-                                                        self._on_query)
+        # One process sees every raw key (and counts malformed keys); a shard listens
+        # only to the senders of its own links.
+        channel = RX_CAPACITY if self.config.receive == "channel" else None
+        for expr in self.wiring.raw_subscriptions(every_sender=self.shard[1] == 1):
+            self._subs.append(self.bus.subscribe(expr, self._on_raw, channel=channel))
+        self._queryable = self.bus.declare_queryable(wire.admin_key(self.run_id),
+                                                     self._on_query)
         for target, name in ((self._release_loop, "netem-release"),
                              (self._stats_loop, "netem-stats")):
             th = threading.Thread(target=target, name=name, daemon=True)
@@ -354,14 +372,8 @@ class DelayProxy:
         for s in self._subs:
             s.close()
         self._subs.clear()
-        for th in self._rx_threads:
-            th.join(timeout=5.0)
-        self._rx_threads.clear()
         if self._queryable is not None:
-            try:
-                self._queryable.undeclare()
-            except Exception:
-                pass
+            self._queryable.close()
             self._queryable = None
         self._stop.set()
         self._wake.set()
@@ -369,10 +381,7 @@ class DelayProxy:
             th.join(timeout=5.0)
         self._threads.clear()
         for pub in self._publishers:
-            try:
-                pub.undeclare()
-            except Exception:
-                pass
+            pub.close()
         self._publishers.clear()
         try:
             self.publish_stats(final=True)
@@ -394,24 +403,23 @@ class DelayProxy:
 
     # ------------------------------------------------------------------ input
 
-    def _rx_loop(self, handler) -> None:
-        """Drain one subscription's channel (ends when the subscriber is undeclared)."""
-        handle = self.handle_raw
-        while True:
-            try:
-                sample = handler.recv()
-            except Exception:  # ZError: channel closed
-                return
-            try:
-                handle(str(sample.key_expr), sample.payload.to_bytes())
-            except Exception:
-                log.exception("unexpected error on %s", sample.key_expr)
-
     def _on_raw(self, key: str, payload: bytes) -> None:
+        """The subscription's callback: :meth:`handle_raw`, which counts bad input itself.
+
+        Anything else it raises is a programming error, not bad input: it is
+        counted as ``handler_errors`` (in the stats) and logged with its
+        traceback the first time; it never propagates into the transport's
+        thread, which would lose the next messages too.
+        """
         try:
             self.handle_raw(key, payload)
-        except Exception:  # never let one message kill a Zenoh callback thread
-            log.exception("unexpected error on %s", key)
+        except Exception:
+            with self._lock:
+                self.handler_errors += 1
+                first = self.handler_errors == 1
+            if first:
+                log.exception("handling a message on %s failed (further failures only "
+                              "counted, as handler_errors)", key)
 
     def handle_raw(self, key: str, payload: bytes) -> None:
         """Validate and schedule one raw message (the subscriber callback)."""
@@ -427,9 +435,10 @@ class DelayProxy:
             return  # a sender with no link on this shard
         now = self.clock.now_ns()
         try:
+            cfg = self.config
             env = wire.decode(payload, run=self.run_id, kinds=(kind,), senders={src: 1},
-                              now_ns=now, max_future_ns=self.max_future_ns,
-                              max_age_ns=self.max_age_ns, max_bytes=self.max_bytes)
+                              now_ns=now, max_future_ns=cfg.max_future_ns,
+                              max_age_ns=cfg.max_age_ns, max_bytes=cfg.max_bytes)
         except WireError as err:
             with self._lock:
                 self.rejects.reject(err)
@@ -533,6 +542,7 @@ class DelayProxy:
             "accepted": accepted,
             "rejected": rejected,
             "bad_keys": self.bad_keys,
+            "handler_errors": self.handler_errors,
             "spin_us": self.spin_now_ns / 1000.0,
             "links": links,
         }
@@ -559,7 +569,7 @@ class DelayProxy:
                 os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
         except (AttributeError, OSError):
             pass
-        while not self._stop.wait(self.stats_period):
+        while not self._stop.wait(self.config.stats_period):
             try:
                 self.publish_stats()
             except Exception:
@@ -631,7 +641,7 @@ class DelayProxy:
             return {"ok": False, "error": f"{arg}: required"}
         if op == "set_profile":
             try:
-                prof = parse_profile(req["profile"], base_dir=self.base_dir, where="profile")
+                prof = parse_profile(req["profile"], base_dir=self.config.base_dir, where="profile")
             except ConfigError as exc:
                 return {"ok": False, "error": str(exc)}
             with self._lock:
@@ -643,7 +653,7 @@ class DelayProxy:
         with self._lock:
             old = self.sched.link(name)
         try:
-            spec = update_link(old, req["table"], base_dir=self.base_dir, where="table")
+            spec = update_link(old, req["table"], base_dir=self.config.base_dir, where="table")
         except ConfigError as exc:
             return {"ok": False, "error": str(exc)}
         with self._lock:
@@ -654,12 +664,7 @@ class DelayProxy:
         log.info("link %s: now %s", name, json.dumps(spec.to_table()))
         return {"ok": True, "shard": self.shard_name, "link": spec.to_table()}
 
-    def _on_query(self, query) -> None:
-        try:
-            p = query.payload
-            reply = self.handle_admin(p.to_bytes() if p is not None else None)
-            if reply is None:
-                return
-            query.reply(wire.admin_key(self.run_id), json.dumps(reply).encode())
-        except Exception:
-            log.exception("admin query failed")
+    def _on_query(self, payload: bytes) -> bytes | None:
+        """The admin queryable's handler (on the bus' thread): JSON in, JSON out."""
+        reply = self.handle_admin(payload)
+        return None if reply is None else json.dumps(reply).encode()

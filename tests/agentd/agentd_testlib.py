@@ -121,3 +121,11 @@ def stop_all(procs, grace: float = 10.0) -> None:
         except subprocess.TimeoutExpired:
             p.kill()
             p.wait()
+
+
+def agent_wiring(scenario, run: str, dt: float, time_scale: float = 1.0):
+    """The wiring of ``scenario`` for a runtime ticking every ``dt`` scenario seconds."""
+    from netem.wiring import build_wiring, time_grid
+
+    tick_hz = time_scale / dt
+    return build_wiring(run, scenario.links, time_grid(tick_hz, tick_hz, time_scale))

@@ -17,7 +17,7 @@ import pytest
 
 from agentd.daemon import AgentRuntime
 from agentd.model import build_agent
-from agentd_testlib import PAPER_A, paper_gains_a
+from agentd_testlib import PAPER_A, agent_wiring, paper_gains_a
 from design.scenario import load_scenario
 from mascore import wire
 from mascore.bus import MemoryBus
@@ -70,7 +70,8 @@ def test_absolute_deadlines_overruns_and_catch_up(scn):
     wall = FakeWall(EPOCH - 3 * period_ns)                    # start before the epoch
     model = CostlyModel(build_agent(scn, 0, None, dt), wall, {5: int(3.5 * period_ns),
                                                                  12: period_ns // 3})
-    rt = AgentRuntime(model, MemoryBus(), ScenarioClock(EPOCH, scale, wall), "dl", dt,
+    rt = AgentRuntime(model, MemoryBus(), ScenarioClock(EPOCH, scale, wall),
+                      agent_wiring(scn, "dl", dt, scale),
                       sleep=wall.sleep)
     rt.run_loop(duration=20 * dt)
     assert rt.k == 20 and rt.catch_up_ticks == 0
@@ -90,7 +91,7 @@ def test_late_start_fast_forwards_open_loop(scn):
     dt = 0.05
     wall = FakeWall(EPOCH + 1_230_000_000)                   # 1.23 s (scale 1) after the epoch
     model = build_agent(scn, 3, paper_gains_a(), dt)
-    rt = AgentRuntime(model, MemoryBus(), ScenarioClock(EPOCH, 1.0, wall), "ff", dt,
+    rt = AgentRuntime(model, MemoryBus(), ScenarioClock(EPOCH, 1.0, wall), agent_wiring(scn, "ff", dt),
                       sleep=wall.sleep)
     rt.run_loop(max_ticks=1)
     assert rt.catch_up_ticks == 24 and rt.k == 25
@@ -108,7 +109,8 @@ def test_publishes_on_the_wire_keys(scn):
     got: list[tuple[str, wire.Envelope]] = []
     bus.subscribe("mas/pk/**", lambda k, p: got.append((k, wire.decode(p))))
     model = build_agent(scn, 2, paper_gains_a(), dt)
-    rt = AgentRuntime(model, bus, ScenarioClock(EPOCH, 1.0, wall), "pk", dt, sleep=wall.sleep)
+    rt = AgentRuntime(model, bus, ScenarioClock(EPOCH, 1.0, wall), agent_wiring(scn, "pk", dt),
+                      sleep=wall.sleep)
     rt.run_loop(duration=0.04)                                # ticks 0..3, publish on 0 and 2
     keys = [k for k, _ in got]
     assert keys == ["mas/pk/raw/obs/2", "mas/pk/raw/act/2", "mas/pk/tel/2"] * 2
@@ -123,7 +125,8 @@ def test_a_late_tick_sees_only_what_arrived_by_its_nominal_time(scn):
     wall = FakeWall(EPOCH + 2_000_000_000)                    # t = 2.0 s, scale 1
     bus = MemoryBus()
     model = build_agent(scn, 1, paper_gains_a(), dt)
-    rt = AgentRuntime(model, bus, ScenarioClock(EPOCH, 1.0, wall), "hb", dt, sleep=wall.sleep)
+    rt = AgentRuntime(model, bus, ScenarioClock(EPOCH, 1.0, wall), agent_wiring(scn, "hb", dt),
+                      sleep=wall.sleep)
     rt.subscribe()
     key = wire.link_key("hb", "obs", 0, 1)
     bus.publish(key, wire.pack("hb", "obs", 0, 0, 1_000_000_000, [1.0, 0.0]))   # arrives at 2.0
@@ -190,7 +193,7 @@ def test_leader_process_telemetry_liveliness_and_sigterm(router, tmp_path):
             with lock:
                 got.append(wire.decode(p, run=run))
 
-        bus.subscribe(f"mas/{run}/**", on)
+        bus.subscribe(wire.run_expr(run), on)
         epoch = time.time_ns() + 300_000_000
         proc = _agentd("run", str(PAPER_A), "--agent", "0", "--run-id", run, "--epoch-ns",
                        str(epoch), "--time-scale", "5", "--connect", router, "--stats", str(stats))
@@ -201,9 +204,14 @@ def test_leader_process_telemetry_liveliness_and_sigterm(router, tmp_path):
                     if sum(e.kind == "tel" for e in got) >= 50:
                         break
                 time.sleep(0.05)
-            alive = list(bus.session.liveliness().get(f"mas/{run}/alive/*", timeout=5.0))
-            keys = sorted(str(r.ok.key_expr) for r in alive if r.ok is not None)
-            assert keys == [f"mas/{run}/alive/0"], keys
+            alive: list[tuple[str, bool]] = []
+            live = bus.subscribe_liveliness(wire.alive_expr(run),
+                                            lambda k, up: alive.append((k, up)))
+            deadline = time.time() + 5
+            while not alive and time.time() < deadline:
+                time.sleep(0.05)
+            live.close()
+            assert alive == [(wire.alive_key(run, 0), True)], alive
             proc.send_signal(signal.SIGTERM)
             out, err = _finish(proc, 30)
         finally:

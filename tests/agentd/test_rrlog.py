@@ -14,7 +14,7 @@ from agentd import rrlog
 from agentd.daemon import AgentRuntime
 from agentd.model import build_agent
 from agentd.monitor import Monitor
-from agentd_testlib import PAPER_A, paper_gains_a
+from agentd_testlib import PAPER_A, agent_wiring, paper_gains_a
 from design.scenario import load_scenario
 from mascore import wire
 from mascore.bus import MemoryBus
@@ -72,7 +72,7 @@ def test_daemon_and_monitor_write_one_recording(tmp_path):
     rec_a = rrlog.open_recording("run-42", save=str(tmp_path / "agent1.rrd"))
     logger = rrlog.BackgroundLogger(rec_a, interval=0.05)
     model = build_agent(scn, 1, paper_gains_a(), dt)
-    rt = AgentRuntime(model, bus, clock, "r42", dt, logger, sleep=wall.sleep)
+    rt = AgentRuntime(model, bus, clock, agent_wiring(scn, "r42", dt), logger, sleep=wall.sleep)
     rt.subscribe()
     rec_m = rrlog.open_recording("run-42", save=str(tmp_path / "monitor.rrd"))
     mon = Monitor(scn, "r42", clock, rec_m)

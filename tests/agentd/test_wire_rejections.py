@@ -11,7 +11,7 @@ import pytest
 
 from agentd.daemon import AgentRuntime
 from agentd.model import build_agent
-from agentd_testlib import PAPER_A, paper_gains_a
+from agentd_testlib import PAPER_A, agent_wiring, paper_gains_a
 from design.scenario import load_scenario
 from mascore import wire
 from mascore.bus import MemoryBus
@@ -73,7 +73,7 @@ def runtime():
     model = build_agent(scn, 1, paper_gains_a(), dt)        # in-links: obs 0, obs 4; act 1
     wall = FakeWall(EPOCH + 10_000_000_000)                 # scale 1: t = 10 s
     bus = MemoryBus()
-    rt = AgentRuntime(model, bus, ScenarioClock(EPOCH, 1.0, wall), RUN, dt)
+    rt = AgentRuntime(model, bus, ScenarioClock(EPOCH, 1.0, wall), agent_wiring(scn, RUN, dt))
     rt.subscribe()
     for k in range(200):                                    # bring the model to t = 10 s
         rt.tick(k)

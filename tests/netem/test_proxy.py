@@ -13,7 +13,7 @@ from mascore import wire
 from mascore.bus import MemoryBus
 from mascore.clock import ScenarioClock
 from netem.links import parse_links
-from netem.proxy import DelayProxy
+from netem.proxy import DelayProxy, ProxyConfig
 from netem.scheduler import Scheduler
 
 RUN = "t1"
@@ -33,7 +33,7 @@ class Receiver:
         self.got = []
         self.lock = threading.Lock()
         self.clock = clock
-        bus.subscribe(f"mas/{RUN}/link/**", self.cb)
+        bus.subscribe(wire.link_expr(RUN), self.cb)
 
     def cb(self, key, payload):
         t = time.time_ns()
@@ -48,7 +48,7 @@ def test_delays_fanout_and_malformed_input():
     rx = Receiver(bus, clock)
     stats = []
     bus.subscribe(wire.stats_key(RUN, 0), lambda k, p: stats.append(msgpack.unpackb(p)))
-    with DelayProxy(links, run_id=RUN, clock=clock, bus=bus, stats_period=0.2) as proxy:
+    with DelayProxy(links, ProxyConfig(RUN, stats_period=0.2), clock=clock, bus=bus) as proxy:
         sent = []
         for k in range(30):
             t = clock.now_ns()
@@ -102,8 +102,8 @@ def test_admin_get_and_set_profile():
     bus = MemoryBus()
     clock = ScenarioClock(epoch_ns=time.time_ns(), scale=1.0)
     links = mk_links()
-    proxy = DelayProxy(links[:2], run_id=RUN, clock=clock, bus=bus, all_links=links,
-                       shard=(0, 2))
+    proxy = DelayProxy(links[:2], ProxyConfig(RUN, shard=(0, 2)), clock=clock, bus=bus,
+                       all_links=links)
     r = proxy.handle_admin(None)
     assert r["ok"] and r["shard"] == "0/2" and [l["dst"] for l in r["links"]] == [2, 3]
     assert r["links"][0] == links[0].to_table()
@@ -135,7 +135,7 @@ def test_trace_file(tmp_path):
     bus = MemoryBus()
     clock = ScenarioClock(epoch_ns=time.time_ns(), scale=1.0)
     trace = tmp_path / "trace.csv"
-    with DelayProxy(mk_links()[1:2], run_id=RUN, clock=clock, bus=bus, trace_path=trace):
+    with DelayProxy(mk_links()[1:2], ProxyConfig(RUN, trace_path=trace), clock=clock, bus=bus):
         for k in range(5):
             bus.publish(wire.raw_key(RUN, "obs", 1),
                         wire.pack(RUN, "obs", 1, k, clock.now_ns(), [0.0]))
@@ -157,8 +157,8 @@ def test_time_scale_shrinks_wall_delay():
     links = parse_links([{"kind": "obs", "src": 1, "dst": 2,
                           "profile": {"kind": "constant", "value": 0.5}}], base_dir=None, seed=1)
     got = []
-    bus.subscribe(f"mas/{RUN}/link/**", lambda k, p: got.append(time.time_ns()))
-    with DelayProxy(links, run_id=RUN, clock=clock, bus=bus):
+    bus.subscribe(wire.link_expr(RUN), lambda k, p: got.append(time.time_ns()))
+    with DelayProxy(links, ProxyConfig(RUN), clock=clock, bus=bus):
         t_wall = time.time_ns()
         bus.publish(wire.raw_key(RUN, "obs", 1), wire.pack(RUN, "obs", 1, 0, clock.now_ns(), [0.]))
         time.sleep(0.2)
@@ -178,8 +178,8 @@ def test_rerun_recording(tmp_path):
     bus = MemoryBus()
     clock = ScenarioClock(epoch_ns=time.time_ns(), scale=1.0)
     sink = RerunSink("mas", "rec-test", save=rrd)
-    with DelayProxy(mk_links()[1:2], run_id=RUN, clock=clock, bus=bus, rerun=sink,
-                    stats_period=0.1):
+    with DelayProxy(mk_links()[1:2], ProxyConfig(RUN, stats_period=0.1), clock=clock,
+                    bus=bus, rerun=sink):
         for k in range(5):
             bus.publish(wire.raw_key(RUN, "obs", 1),
                         wire.pack(RUN, "obs", 1, k, clock.now_ns(), [0.0]))
@@ -199,7 +199,7 @@ def test_overflow_is_counted_and_logged(caplog):
     links = parse_links([{"kind": "obs", "src": 1, "dst": 2, "queue_limit": 3,
                           "profile": {"kind": "constant", "value": 5.0}}], base_dir=None, seed=1)
     with caplog.at_level("WARNING", logger="netem.proxy"):
-        with DelayProxy(links, run_id=RUN, clock=clock, bus=bus) as proxy:
+        with DelayProxy(links, ProxyConfig(RUN), clock=clock, bus=bus) as proxy:
             for k in range(10):
                 bus.publish(wire.raw_key(RUN, "obs", 1),
                             wire.pack(RUN, "obs", 1, k, clock.now_ns(), [0.0]))
@@ -253,15 +253,16 @@ class ManualNet:
     step (through the proxy's own publish path), so every time is exact.
     """
 
-    def __init__(self, links, **kw):
+    def __init__(self, links, all_links=None, shard=(0, 1)):
         self.wall = 1_700_000_000 * 10**9
         self.clock = ScenarioClock(epoch_ns=self.wall, scale=1.0, wall_ns=lambda: self.wall)
         self.bus = MemoryBus()
-        self.proxy = DelayProxy(links, run_id=RUN, clock=self.clock, bus=self.bus, **kw)
+        self.proxy = DelayProxy(links, ProxyConfig(RUN, shard=shard), clock=self.clock,
+                                bus=self.bus, all_links=all_links)
         self.proxy._declare_publishers()
-        self.bus.subscribe(f"mas/{RUN}/raw/*/*", self.proxy.handle_raw)
+        self.bus.subscribe(wire.raw_expr(RUN), self.proxy.handle_raw)
         self.got = []  # (link key, wall ns, envelope)
-        self.bus.subscribe(f"mas/{RUN}/link/**",
+        self.bus.subscribe(wire.link_expr(RUN),
                            lambda k, p: self.got.append((k, self.wall, wire.decode(p))))
         self.seq = {}
 

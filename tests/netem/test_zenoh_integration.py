@@ -355,7 +355,8 @@ def test_no_router_is_one_line_exit_1(tmp_path):
                         "--connect", f"tcp/127.0.0.1:{free_port()}"],
                        capture_output=True, text=True, timeout=60)
     assert r.returncode == 1
-    assert r.stderr.strip().startswith("netem: cannot open a Zenoh session to tcp/127.0.0.1:")
+    assert r.stderr.strip().startswith(
+        "netem: --connect: cannot open a Zenoh client session with tcp/127.0.0.1:")
     assert len(r.stderr.strip().splitlines()) == 1
 
 

@@ -1,0 +1,366 @@
+"""The agent's real-time loop (:class:`AgentRuntime`), written against :class:`mascore.bus.Bus`.
+
+Every tick ``k`` happens at scenario time ``t_k = k dt_ns`` (``dt_ns`` from the
+run's :class:`netem.wiring.TimeGrid`, integer scenario nanoseconds), i.e. at the
+wall-clock deadline ``epoch + t_k / s``: the loop sleeps until that *absolute*
+deadline, so lateness never accumulates (no drift).  A tick that ends after
+the next deadline is an overrun; the following ticks then run back to back
+until the loop has caught up, so the model never skips time.
+
+At each tick the loop takes the messages received since the previous tick
+(handed over from the transport's threads through a lock-protected list),
+steps the model (:mod:`agentd.model`) and publishes its outbox on the keys of
+the wiring: ``raw/obs/<i>`` and ``raw/act/<i>`` (netem delays them per link)
+and ``tel/<i>`` (undelayed telemetry for the monitor).  Send time is the
+tick's nominal scenario time ``t_k`` (the vectors are the state at ``t_k``).
+
+Every received message is validated by :func:`mascore.wire.decode` (run id,
+kind, the sender expected on that key, dimension, finite values, send time
+not too far in the future or the past) on the receiving thread; a rejected
+message is counted under its reason and dropped, it never reaches the model.
+
+A runtime that starts after the epoch first fast-forwards its model from
+``t = 0`` (no messages, zero input: the plant has been running open loop
+since the epoch) and then joins the grid.
+
+The process around it (configuration, Zenoh session, signals, Rerun, the
+exit summary) is :mod:`agentd.daemon`.
+"""
+
+from __future__ import annotations
+
+import functools
+import logging
+import os
+import resource
+import threading
+import time
+from array import array
+from typing import Callable
+
+import numpy as np
+
+from agentd import rrlog
+from mascore import wire
+from mascore.bus import Bus, Subscription
+from mascore.clock import ScenarioClock
+from mascore.errors import ConfigError, WireError
+from mascore.host import host_steal, steal_fraction
+from netem.wiring import Wiring
+
+__all__ = ["AgentRuntime", "percentiles_ms", "COUNTER_EVERY"]
+
+log = logging.getLogger("agentd.runtime")
+
+#: Telemetry carries the running counters (``ctr_*``) every this many publications.
+COUNTER_EVERY = 100
+
+
+def percentiles_ms(values_ns) -> dict:
+    """p50/p99/max (ms) of a sequence of ns values."""
+    a = np.frombuffer(values_ns, dtype=np.int64) if isinstance(values_ns, array) else np.asarray(values_ns)
+    if a.size == 0:
+        return {"p50": None, "p99": None, "max": None, "n": 0}
+    return {"p50": float(np.percentile(a, 50)) / 1e6, "p99": float(np.percentile(a, 99)) / 1e6,
+            "max": float(a.max()) / 1e6, "n": int(a.size)}
+
+
+class AgentRuntime:
+    """The loop of one agent, written against :class:`mascore.bus.Bus`.
+
+    Parameters
+    ----------
+    model : agentd.model.Leader or agentd.model.Follower
+        The agent.
+    bus : mascore.bus.Bus
+        Transport (a ZenohBus in ``agentd run``, a MemoryBus in tests).
+    clock : mascore.clock.ScenarioClock
+        Shared epoch and time scale.
+    wiring : netem.wiring.Wiring
+        The run's keys, this agent's in-links and the tick grid (``dt_ns``,
+        integer scenario ns per tick: tick ``k`` is at exactly ``k * dt_ns``,
+        and the model steps ``dt_ns * 1e-9`` seconds, as in the simulation).
+    logger : rrlog.BackgroundLogger, optional
+        Rerun logging (off when None).
+    sleep : callable
+        ``sleep(seconds)``; injected for tests.
+    """
+
+    def __init__(self, model, bus: Bus, clock: ScenarioClock, wiring: Wiring,
+                 logger: rrlog.BackgroundLogger | None = None,
+                 sleep: Callable[[float], None] = time.sleep) -> None:
+        if wiring.grid is None:
+            raise ConfigError("wiring: the agent runtime needs a time grid (build_wiring(grid=...))")
+        self.model = model
+        self.bus = bus
+        self.clock = clock
+        self.wiring = wiring
+        self.run = wiring.run_id
+        self.dt_ns = wiring.grid.dt_ns
+        self.dt = wiring.grid.dt
+        self.logger = logger
+        self.sleep = sleep
+        self.id = model.id
+        self.state = model.initial_state()
+        self.k = 0
+        self._lock = threading.Lock()
+        self._inbox: list = []
+        self.counters: dict[str, wire.RejectCounter] = {}
+        self.seq = {"obs": 0, "act": 0, "tel": 0}
+        self.lateness_ns = array("q")
+        self.overruns = 0
+        self.catch_up_ticks = 0
+        self.log_submit_ns = 0
+        self.log_submits = 0
+        self.publish_errors = 0
+        self.handler_errors = 0     # exceptions of the receive path other than bad input
+        self.held_back = 0          # message-ticks held for a later tick (arrived after t_k)
+        self._publications = 0
+        self.stop_requested = threading.Event()
+        self._subs: list[Subscription] = []
+        self._pub: dict[str, Callable[[bytes], None]] = {}
+        self.started_wall_ns = 0
+        self.cpu0 = os.times()
+        self.steal0: tuple[int, int] | None = None      # read at the first tick
+
+    # -- receiving (runs on the transport's threads) -----------------------
+
+    def link_keys(self) -> list[tuple[str, str, int]]:
+        """``(key, kind, src)`` of every in-link of this agent (from the wiring)."""
+        return [(r.link_key, r.kind, r.src) for r in self.wiring.in_links(self.id)]
+
+    def out_keys(self) -> list[str]:
+        return list(self.wiring.out_keys(self.id))
+
+    def declare_publishers(self) -> None:
+        """Declare the publishers before the first tick (Zenoh drops the first puts of
+        a publisher declared on the spot while its routes are being set up)."""
+        self._pub = {key: self.bus.declare_publisher(key).put for key in self.out_keys()}
+
+    def subscribe(self) -> None:
+        for key, kind, src in self.link_keys():
+            counter = wire.RejectCounter()
+            self.counters[f"{kind}_{src}"] = counter
+            self._subs.append(self.bus.subscribe(key, self._handler(kind, src, counter)))
+
+    def _handler(self, kind: str, src: int, counter: wire.RejectCounter):
+        """The callback of one in-link (runs on the transport's threads).
+
+        Bad input (anything :func:`mascore.wire.decode` refuses) is counted
+        under its reason and dropped.  Any other exception is a programming
+        error of this process, not of the sender: it is counted separately
+        (``handler_errors`` in the stats and the summary line) and logged
+        with its traceback the first time only; it is not re-raised, because
+        the exception would land in the transport's thread (Zenoh prints it
+        and drops the message anyway; a MemoryBus would hand it to the
+        sender), once per message at the publication rate.
+        """
+        kinds = (kind,)
+        senders = {src: 1}
+        dims = self.model.dims
+
+        def on_message(key: str, payload: bytes) -> None:
+            try:
+                arrived = self.clock.now_ns()
+                try:
+                    env = wire.decode(payload, run=self.run, kinds=kinds, senders=senders,
+                                      dims=dims, now_ns=arrived)
+                except WireError as err:
+                    with self._lock:
+                        counter.reject(err)
+                    return
+                with self._lock:
+                    counter.accepted += 1
+                    self._inbox.append((arrived, env))
+            except Exception:
+                self._handler_failed(key)
+
+        return on_message
+
+    def _handler_failed(self, key: str) -> None:
+        with self._lock:
+            self.handler_errors += 1
+            first = self.handler_errors == 1
+        if first:
+            log.exception("agent %s: handling a message on %s failed (further failures "
+                          "only counted, as handler_errors)", self.id, key)
+
+    def take_inbox(self, t_ns: int | None = None) -> list:
+        """Messages that arrived by scenario time ``t_ns`` (all when None).
+
+        A late tick (nominal time ``t_k``, running after it) must not see what
+        arrived after ``t_k``: that would use samples before netem's release
+        time; they wait for the tick they arrived in.
+        """
+        with self._lock:
+            box = self._inbox
+            if t_ns is None or all(a <= t_ns for a, _ in box):
+                self._inbox = []
+                later = None
+            else:
+                later = [m for m in box if m[0] > t_ns]
+                box = [m for m in box if m[0] <= t_ns]
+                self._inbox = later
+        if later is not None:
+            self.held_back += len(later)
+        return [env for _, env in box]
+
+    # -- the loop -----------------------------------------------------------
+
+    def t_ns(self, k: int) -> int:
+        return k * self.dt_ns
+
+    def publish(self, t_ns: int, outbox) -> None:
+        run, i = self.run, self.id
+        for ob in outbox:
+            kind = ob.kind
+            key = self.wiring.out_key(kind, i)
+            # lists of Python floats: wire.pack converts element by element, which is
+            # several times slower on numpy arrays
+            aux = {k: v.tolist() for k, v in ob.aux.items()} if ob.aux else None
+            payload = wire.pack(run, kind, i, self.seq[kind], t_ns, ob.x.tolist(), aux)
+            self.seq[kind] += 1
+            put = self._pub.get(key)
+            try:
+                if put is None:
+                    self.bus.publish(key, payload)
+                else:
+                    put(payload)
+            except Exception:   # the session is closing (counted, the loop goes on)
+                self.publish_errors += 1
+
+    def fast_forward(self) -> None:
+        """Bring a late-started model to the current tick (open loop, nothing published)."""
+        now = self.clock.now_ns()
+        if now <= 0:
+            return
+        k_now = int(now // self.dt_ns)
+        while self.k < k_now:
+            self.state, _ = self.model.step(self.t_ns(self.k) * 1e-9, self.state, ())
+            self.k += 1
+            self.catch_up_ticks += 1
+
+    def counter_aux(self, lateness_ns: int | None) -> dict:
+        """Running counters carried in telemetry (``ctr_*``, 1-vectors) for the monitor."""
+        with self._lock:
+            acc = sum(c.accepted for c in self.counters.values())
+            rej = sum(c.total_rejected for c in self.counters.values())
+        st = self.state
+        return {
+            "ctr_ticks": np.array([float(self.k)]),
+            "ctr_overruns": np.array([float(self.overruns)]),
+            "ctr_accepted": np.array([float(acc)]),
+            "ctr_rejected": np.array([float(rej)]),
+            "ctr_stale": np.array([float(sum(st.stale.values()))]),
+            "ctr_held_back": np.array([float(self.held_back)]),
+            "ctr_lateness_ms": np.array([0.0 if lateness_ns is None else lateness_ns / 1e6]),
+        }
+
+    def tick(self, k: int, lateness_ns: int | None = None) -> None:
+        """Step the model at tick ``k`` with the inbox, publish, log."""
+        t_ns = self.t_ns(k)
+        t = t_ns * 1e-9              # as the simulation: the grid is integer ns
+        inbox = self.take_inbox(t_ns)
+        self.state, out = self.model.step(t, self.state, inbox)
+        if out:
+            self._publications += 1
+            if self._publications % COUNTER_EVERY == 1 or COUNTER_EVERY == 1:
+                out = [ob._replace(aux={**ob.aux, **self.counter_aux(lateness_ns)})
+                       if ob.kind == "tel" else ob for ob in out]
+            self.publish(t_ns, out)
+            if self.logger is not None:
+                c0 = time.perf_counter_ns()
+                for ob in out:
+                    if ob.kind == "tel":
+                        self.logger.submit(t, functools.partial(
+                            rrlog.agent_entries, self.id, ob.aux,
+                            None if lateness_ns is None else lateness_ns / 1e6))
+                self.log_submit_ns += time.perf_counter_ns() - c0
+                self.log_submits += 1
+
+    def run_loop(self, duration: float | None = None, max_ticks: int | None = None) -> None:
+        """Run ticks on absolute wall-clock deadlines until stopped or ``duration``."""
+        clock = self.clock
+        wall = clock.wall_ns
+        self.started_wall_ns = wall()
+        self.cpu0 = os.times()
+        self.fast_forward()
+        ticks = 0
+        while not self.stop_requested.is_set():
+            k = self.k
+            t_ns = self.t_ns(k)
+            if duration is not None and t_ns >= duration * 1e9 - 1:
+                break
+            if max_ticks is not None and ticks >= max_ticks:
+                break
+            deadline = clock.wall_of(t_ns)
+            now = wall()
+            if now < deadline:
+                self.sleep((deadline - now) * 1e-9)
+                if self.stop_requested.is_set():
+                    break
+                now = wall()
+            if ticks == 0:               # CPU and wall figures count from the first tick
+                self.started_wall_ns = now
+                self.cpu0 = os.times()
+                self.steal0 = host_steal()
+            late = now - deadline
+            self.lateness_ns.append(late)
+            self.tick(k, late)
+            self.k = k + 1
+            ticks += 1
+            if wall() > clock.wall_of(self.t_ns(k + 1)):
+                self.overruns += 1
+
+    def close(self) -> None:
+        for s in self._subs:
+            s.close()
+        self._subs.clear()
+
+    # -- reporting ----------------------------------------------------------
+
+    def stats(self) -> dict:
+        t1 = os.times()
+        wall_s = max(1e-9, (self.clock.wall_ns() - self.started_wall_ns) * 1e-9) \
+            if self.started_wall_ns else 0.0
+        cpu_s = (t1.user - self.cpu0.user) + (t1.system - self.cpu0.system)
+        with self._lock:
+            links = {name: c.as_dict() for name, c in self.counters.items()}
+        accepted = sum(c["accepted"] for c in links.values())
+        rejected: dict[str, int] = {}
+        for c in links.values():
+            for r, n in c["rejected"].items():
+                rejected[r] = rejected.get(r, 0) + n
+        st = self.state
+        out = {
+            "agent": self.id,
+            "run": self.run,
+            "ticks": self.k,
+            "scenario_time": self.t_ns(self.k) * 1e-9,
+            "catch_up_ticks": self.catch_up_ticks,
+            "overruns": self.overruns,
+            "lateness_ms": percentiles_ms(self.lateness_ns),
+            "published": dict(self.seq),
+            "publish_errors": self.publish_errors,
+            "handler_errors": self.handler_errors,
+            "held_back": self.held_back,
+            "wire": {"accepted": accepted, "rejected": rejected,
+                     "total_rejected": sum(rejected.values()), "links": links},
+            "model": {"stale": dict(st.stale), "unexpected": st.unexpected},
+            "wall_seconds": wall_s,
+            "cpu_seconds": cpu_s,
+            "cpu_fraction": cpu_s / wall_s if wall_s else None,
+            # CPU the hypervisor stole from the whole host while the loop ran (None: unknown)
+            "host_steal_fraction": _finite(steal_fraction(self.steal0, host_steal())),
+            "max_rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0,
+        }
+        if self.logger is not None:
+            lg = self.logger.stats()
+            lg["loop_us_per_publish_tick"] = (self.log_submit_ns / 1e3 / self.log_submits
+                                              if self.log_submits else 0.0)
+            out["rerun"] = lg
+        return out
+
+
+def _finite(v: float) -> float | None:
+    return v if v == v else None
