@@ -157,8 +157,10 @@ class _MemPublisher:
 class MemoryBus:
     """In-process bus: every operation calls the matching callbacks before it returns.
 
-    ``channel`` is accepted and ignored (delivery is always synchronous, on the
-    publisher's thread).  ``published`` counts the publications.
+    ``channel`` and ``block`` are accepted and ignored (delivery is always
+    synchronous, on the publisher's thread); an exception of a callback
+    propagates to the publisher, so that tests see their bugs.  ``published``
+    counts the publications.
     """
 
     def __init__(self) -> None:
@@ -166,6 +168,7 @@ class MemoryBus:
         self._tokens: list[_MemDecl] = []
         self._live: list[_MemDecl] = []
         self._queryables: list[_MemDecl] = []
+        self._pubs: dict[str, _MemPublisher] = {}
         self._lock = threading.Lock()
         self.published = 0
 
@@ -177,7 +180,11 @@ class MemoryBus:
             s.fn(key, bytes(payload))
 
     def declare_publisher(self, key: str, *, block: bool = False) -> _MemPublisher:
-        return _MemPublisher(self, key)
+        with self._lock:
+            pub = self._pubs.get(key)
+            if pub is None:
+                pub = self._pubs[key] = _MemPublisher(self, key)
+        return pub
 
     def subscribe(self, key_expr: str, callback: Callback, *,
                   channel: int | None = None) -> _MemDecl:

@@ -101,3 +101,29 @@ def test_the_checker_sees_lazy_imports(graph):
     # agentd.viewer imports design.scenario inside main(): a graph that missed
     # function-level imports would make the tests above vacuous.
     assert "design.scenario" in graph.find_modules_directly_imported_by("agentd.viewer")
+
+
+#: The one module that may import ``zenoh``: the transport seam.
+ZENOH_MAY_IMPORT = {"mascore.bus"}
+#: Modules that still open raw Zenoh sessions, pending their move onto mascore.bus
+#: (the stress harness: its publisher child and its receiver).  Each entry must
+#: still be needed: the second test fails once the module no longer imports zenoh.
+ZENOH_PENDING = {"netem.stress"}
+
+
+@pytest.fixture(scope="module")
+def graph_with_zenoh():
+    return grimp.build_graph(*PACKAGES, cache_dir=None, include_external_packages=True)
+
+
+def test_only_the_bus_imports_zenoh(graph_with_zenoh):
+    importers = graph_with_zenoh.find_modules_that_directly_import("zenoh")
+    assert "mascore.bus" in importers          # the checker sees external (and lazy) imports
+    bad = sorted(importers - ZENOH_MAY_IMPORT - ZENOH_PENDING)
+    assert not bad, f"only mascore.bus may import zenoh (use mascore.bus.Bus): {bad}"
+
+
+def test_zenoh_exemptions_are_still_needed(graph_with_zenoh):
+    importers = graph_with_zenoh.find_modules_that_directly_import("zenoh")
+    stale = sorted(ZENOH_PENDING - importers)
+    assert not stale, f"no longer import zenoh, remove from ZENOH_PENDING: {stale}"

@@ -140,6 +140,31 @@ def test_a_late_tick_sees_only_what_arrived_by_its_nominal_time(scn):
     assert rt.state.sample_t_ns[0] == 1_020_000_000
 
 
+def test_the_daemon_ticks_on_the_simulations_integer_grid(tmp_path):
+    """tick_hz 300: dt is 3_333_333 ns in the daemon as in the simulation (not 1/300 s)."""
+    from agentd.daemon import RunConfig, load_agent
+    from agentd.model import default_publish_every
+    from agentd.simulate import SimConfig
+    from agentd_testlib import paper_gains_record
+    from design.gains import save_gains
+
+    scn = load_scenario(PAPER_A)
+    gains = tmp_path / "g.json"
+    save_gains(paper_gains_record(scn), gains)
+    cfg = RunConfig(str(PAPER_A), 2, str(gains), "grid", 0, tick_hz=300.0, publish_hz=100.0)
+    _, model, wiring = load_agent(cfg)
+    sim = SimConfig(tick_hz=300.0, publish_hz=100.0)
+    assert wiring.grid.dt_ns == sim.dt_ns == 3_333_333
+    assert model.dt == sim.dt == wiring.grid.dt and model.publish_every == sim.publish_every
+    rt = AgentRuntime(model, MemoryBus(), ScenarioClock(EPOCH, 1.0, FakeWall(EPOCH)), wiring)
+    assert rt.t_ns(3000) == 3000 * 3_333_333 == sim.dt_ns * 3000
+    assert [k for k, _, _ in rt.link_keys()] == [r.link_key for r in wiring.in_links(2)]
+    from netem.wiring import publish_every
+
+    assert default_publish_every(scn) == publish_every(scn.runtime.tick_hz,
+                                                       scn.runtime.publish_hz)
+
+
 # ---------------------------------------------------------------- real processes
 
 

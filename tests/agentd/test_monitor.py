@@ -203,3 +203,43 @@ def test_monitor_process_writes_summary_on_sigterm(tmp_path):
     assert a2["final_tracking"] > 0.5                              # y = 0 while y0 ~ (1.x, 0.x)
     tel = s["counters"]["telemetry"]["agents"]["2"]
     assert tel["accepted"] == 20 and tel["rejected"]["not_msgpack"] >= 15
+
+
+def test_attach_on_a_bus_counts_bad_input_and_handler_errors_apart(setup, caplog):
+    from mascore.bus import MemoryBus
+
+    scn, wall, mon = setup
+    bus = MemoryBus()
+    subs = mon.attach(bus)
+    tok = bus.declare_token(wire.alive_key(RUN, 2))
+    x0 = scn.leader.x0
+    bus.publish(wire.tel_key(RUN, 0), _tel(0, 0, 0.0, x0, {"x": x0, "y": x0}))
+    bus.publish(wire.tel_key(RUN, 0), b"\xc1")                              # not msgpack
+    bus.publish(wire.stats_key(RUN, 0), b"\xc1")                            # undecodable
+    bus.publish(wire.stats_key(RUN, 1), b"\x93\x01\x02\x03")               # not a map
+    bus.publish(wire.stats_key(RUN, 0), msgpack_map({"shard": "0/1"}))
+    tok.close()
+    # a bug in the monitor itself: not a rejection of the sender's message
+    def broken():
+        raise ZeroDivisionError("bug")
+
+    mon.clock = ScenarioClock(EPOCH, 1.0, broken)
+    with caplog.at_level("ERROR", logger="agentd.monitor"):
+        for k in (1, 2):
+            bus.publish(wire.tel_key(RUN, 0), _tel(0, k, 0.0, x0, {"x": x0, "y": x0}))
+    c = mon.counters()
+    tel0 = c["telemetry"]["agents"]["0"]
+    assert tel0["accepted"] == 1 and tel0["rejected"]["not_msgpack"] == 1
+    assert sum(tel0["rejected"].values()) == 1
+    assert c["telemetry"]["handler_errors"] == 2
+    assert sum("handler_errors" in r.message for r in caplog.records) == 1
+    assert c["netem"]["undecodable"] == 2 and c["netem"]["shards"] == {"0": {"shard": "0/1"}}
+    assert c["alive"]["2"]["joins"] == 1 and c["alive"]["2"]["left"] is not None
+    for s in subs:
+        s.close()
+
+
+def msgpack_map(d):
+    import msgpack
+
+    return msgpack.packb(d, use_bin_type=True)

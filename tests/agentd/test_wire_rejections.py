@@ -133,3 +133,22 @@ def test_random_garbage_never_raises(runtime):
     assert c.accepted == 0 and c.total_rejected == 500
     rt.tick(200)
     assert rt.state.sample_t_ns == [-1, -1]
+
+
+def test_a_programming_error_is_not_counted_as_bad_input(runtime, caplog):
+    """A bug on the receive path (here: the clock raises) is a handler error, logged
+    once with its traceback; it is not a wire rejection and never escapes the callback."""
+    rt, bus = runtime
+
+    def broken():
+        raise ZeroDivisionError("bug")
+
+    rt.clock = ScenarioClock(EPOCH, 1.0, broken)
+    with caplog.at_level("ERROR", logger="agentd.runtime"):
+        for _ in range(3):
+            bus.publish(wire.link_key(RUN, "obs", 0, 1), _pack(_good()))
+    c = rt.counters["obs_0"]
+    assert c.total_rejected == 0 and c.accepted == 0
+    assert rt.handler_errors == 3
+    errors = [r for r in caplog.records if "handler_errors" in r.message]
+    assert len(errors) == 1 and errors[0].exc_info[0] is ZeroDivisionError

@@ -464,3 +464,39 @@ def test_set_link_other_shard_is_silent_and_set_profile_still_works():
     net.advance(100_000_000)
     got = net.take()
     assert [t - net.clock.wall_of(sent[env.seq]) for t, env in got] == [20_000_000] * 5
+
+
+@pytest.mark.parametrize("kw, msg", [
+    ({"run_id": "a/b"}, "run_id: must be a non-empty key chunk, got 'a/b'"),
+    ({"shard": (2, 2)}, "shard: must be (K, N) with 0 <= K < N, got (2, 2)"),
+    ({"rate_hz": 0}, "rate_hz: must be a positive number, got 0"),
+    ({"stats_period": -1.0}, "stats_period: must be a positive number, got -1.0"),
+    ({"horizon": 0}, "horizon: must be a positive number or None, got 0"),
+    ({"max_bytes": 0}, "max_bytes: must be a positive integer, got 0"),
+    ({"spin_ns": -5}, "spin_ns: must be None or an integer in 0..100000000, got -5"),
+    ({"receive": "poll"}, "receive: must be one of callback, channel, got 'poll'"),
+])
+def test_proxy_config_refusals_name_the_field(kw, msg):
+    from mascore.errors import ConfigError
+
+    with pytest.raises(ConfigError) as e:
+        ProxyConfig(**{"run_id": RUN, **kw})
+    assert str(e.value) == msg
+
+
+def test_admin_queryable_on_the_bus_and_shards():
+    """The admin queryable is declared on any Bus; only the serving shard answers a set."""
+    bus = MemoryBus()
+    clock = ScenarioClock(epoch_ns=time.time_ns(), scale=1.0)
+    links = mk_links()
+    with DelayProxy(links[:2], ProxyConfig(RUN, shard=(0, 2)), clock=clock, bus=bus,
+                    all_links=links), \
+         DelayProxy(links[2:], ProxyConfig(RUN, shard=(1, 2)), clock=clock, bus=bus,
+                    all_links=links):
+        gets = [json.loads(r) for r in bus.query(wire.admin_key(RUN))]
+        assert sorted(g["shard"] for g in gets) == ["0/2", "1/2"]
+        req = {"op": "set_profile", "link": "act/2/2",
+               "profile": {"kind": "constant", "value": 0.5}}
+        (r,) = [json.loads(r) for r in bus.query(wire.admin_key(RUN), json.dumps(req).encode())]
+        assert r["ok"] and r["shard"] == "1/2"
+    assert bus.query(wire.admin_key(RUN)) == []              # stopped: undeclared

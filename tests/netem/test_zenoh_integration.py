@@ -13,6 +13,10 @@ import time
 import msgpack
 import numpy as np
 import pytest
+# A hard dependency: a missing zenoh fails here, it never skips.  The test side
+# talks raw Zenoh on purpose: the proxy (through mascore.bus) is checked against
+# an independent client, not against the same seam.
+import zenoh
 
 from mascore import wire
 from mascore.bus import open_router, zenoh_config
@@ -21,7 +25,6 @@ from netem.stress import free_port
 
 pytestmark = pytest.mark.multiprocess
 
-zenoh = pytest.importorskip("zenoh")
 
 SCENARIO = """
 name = "it"
@@ -71,8 +74,8 @@ class Net:
         self.got = []
         self.lock = threading.Lock()
         self._subs = [
-            self.sess.declare_subscriber(f"mas/{self.run}/link/**", self._on_link),
-            self.sess.declare_subscriber(f"mas/{self.run}/netem/stats/*", self._on_stats),
+            self.sess.declare_subscriber(wire.link_expr(self.run), self._on_link),
+            self.sess.declare_subscriber(wire.stats_expr(self.run), self._on_stats),
         ]
 
     def _on_link(self, sample):
