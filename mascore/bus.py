@@ -23,6 +23,9 @@ declared with ``channel=N`` (samples queue in a Zenoh FIFO channel of ``N``
 samples that one Python thread drains).  An exception escaping a callback is
 logged (once per subscription) and counted in :attr:`ZenohBus.callback_errors`;
 it never reaches Zenoh's threads.
+
+Size: over 400 lines because the protocol and its two implementations stay
+side by side, operation by operation, so that they are read (and kept) alike.
 """
 
 from __future__ import annotations

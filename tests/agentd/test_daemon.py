@@ -165,6 +165,66 @@ def test_the_daemon_ticks_on_the_simulations_integer_grid(tmp_path):
                                                        scn.runtime.publish_hz)
 
 
+def test_a_whole_cluster_in_one_process_matches_the_simulation():
+    """Leader, followers, the delay proxy and the monitor on one MemoryBus, on the
+    wiring every driver shares: the agents' telemetry is the simulation's, bit for bit."""
+    import numpy as np
+
+    from agentd.model import build_agent
+    from agentd.monitor import Monitor
+    from agentd.runtime import AgentRuntime
+    from agentd.simulate import SimConfig, simulate
+    from agentd_testlib import paper_gains_a
+    from mascore import wire
+    from mascore.bus import MemoryBus
+    from mascore.clock import ScenarioClock
+    from netem.proxy import DelayProxy, ProxyConfig
+    from netem.wiring import build_wiring, time_grid
+
+    scn = load_scenario(PAPER_A)
+    gains = paper_gains_a()
+    run, duration = "one", 2.0
+    grid = time_grid(200.0, 100.0, 1.0)
+    wiring = build_wiring(run, scn.links, grid)
+    wall = [10 ** 18]
+    clock = ScenarioClock(wall[0], 1.0, lambda: wall[0])
+    bus = MemoryBus()
+    proxy = DelayProxy(scn.links, ProxyConfig(run, rate_hz=grid.publish_hz, horizon=duration),
+                       clock=clock, bus=bus)
+    proxy._declare_publishers()                  # driven by hand: no release thread
+    for expr in wiring.raw_subscriptions(every_sender=True):
+        bus.subscribe(expr, proxy.handle_raw)
+    mon = Monitor(scn, run, clock)
+    mon.attach(bus)
+    tel: dict[int, list] = {}
+    bus.subscribe(wire.tel_expr(run), lambda k, p: tel.setdefault(
+        int(k.rsplit("/", 1)[1]), []).append(wire.decode(p).aux["x"]))
+    rts = []
+    for i in (0, *scn.ids):
+        model = build_agent(scn, i, gains if i else None, grid.dt, grid.publish_every)
+        rt = AgentRuntime(model, bus, clock, wiring)
+        rt.declare_publishers()
+        rt.subscribe()
+        rts.append(rt)
+    for k in range(grid.ticks(duration)):
+        wall[0] = clock.wall_of(grid.t_ns(k))
+        proxy._publish(proxy.sched.due(clock.now_ns()))
+        for rt in rts:
+            rt.tick(k)
+            rt.k = k + 1
+    sim = simulate(scn, gains, SimConfig(duration=duration, tick_hz=200.0, publish_hz=100.0))
+    for i in (0, *scn.ids):
+        want = sim.agents[i].series["x"]
+        assert np.array_equal(np.array(tel[i]), want), i
+    for rt in rts:
+        s = rt.stats()
+        assert s["wire"]["total_rejected"] == 0 and s["handler_errors"] == 0
+        assert rt.id == 0 or s["wire"]["accepted"] > 0
+    c = mon.counters()
+    assert c["telemetry"]["handler_errors"] == 0 and mon.process() > 0
+    assert proxy.snapshot()["rejected"] == {}
+
+
 # ---------------------------------------------------------------- real processes
 
 
