@@ -17,7 +17,7 @@ import pytest
 
 from agentd.daemon import AgentRuntime
 from agentd.model import build_agent
-from agentd_testlib import PAPER_A, paper_gains_a
+from agentd_testlib import PAPER_A, agent_wiring, paper_gains_a
 from design.scenario import load_scenario
 from mascore import wire
 from mascore.bus import MemoryBus
@@ -70,7 +70,8 @@ def test_absolute_deadlines_overruns_and_catch_up(scn):
     wall = FakeWall(EPOCH - 3 * period_ns)                    # start before the epoch
     model = CostlyModel(build_agent(scn, 0, None, dt), wall, {5: int(3.5 * period_ns),
                                                                  12: period_ns // 3})
-    rt = AgentRuntime(model, MemoryBus(), ScenarioClock(EPOCH, scale, wall), "dl", dt,
+    rt = AgentRuntime(model, MemoryBus(), ScenarioClock(EPOCH, scale, wall),
+                      agent_wiring(scn, "dl", dt, scale),
                       sleep=wall.sleep)
     rt.run_loop(duration=20 * dt)
     assert rt.k == 20 and rt.catch_up_ticks == 0
@@ -90,7 +91,7 @@ def test_late_start_fast_forwards_open_loop(scn):
     dt = 0.05
     wall = FakeWall(EPOCH + 1_230_000_000)                   # 1.23 s (scale 1) after the epoch
     model = build_agent(scn, 3, paper_gains_a(), dt)
-    rt = AgentRuntime(model, MemoryBus(), ScenarioClock(EPOCH, 1.0, wall), "ff", dt,
+    rt = AgentRuntime(model, MemoryBus(), ScenarioClock(EPOCH, 1.0, wall), agent_wiring(scn, "ff", dt),
                       sleep=wall.sleep)
     rt.run_loop(max_ticks=1)
     assert rt.catch_up_ticks == 24 and rt.k == 25
@@ -108,7 +109,8 @@ def test_publishes_on_the_wire_keys(scn):
     got: list[tuple[str, wire.Envelope]] = []
     bus.subscribe("mas/pk/**", lambda k, p: got.append((k, wire.decode(p))))
     model = build_agent(scn, 2, paper_gains_a(), dt)
-    rt = AgentRuntime(model, bus, ScenarioClock(EPOCH, 1.0, wall), "pk", dt, sleep=wall.sleep)
+    rt = AgentRuntime(model, bus, ScenarioClock(EPOCH, 1.0, wall), agent_wiring(scn, "pk", dt),
+                      sleep=wall.sleep)
     rt.run_loop(duration=0.04)                                # ticks 0..3, publish on 0 and 2
     keys = [k for k, _ in got]
     assert keys == ["mas/pk/raw/obs/2", "mas/pk/raw/act/2", "mas/pk/tel/2"] * 2
@@ -123,7 +125,8 @@ def test_a_late_tick_sees_only_what_arrived_by_its_nominal_time(scn):
     wall = FakeWall(EPOCH + 2_000_000_000)                    # t = 2.0 s, scale 1
     bus = MemoryBus()
     model = build_agent(scn, 1, paper_gains_a(), dt)
-    rt = AgentRuntime(model, bus, ScenarioClock(EPOCH, 1.0, wall), "hb", dt, sleep=wall.sleep)
+    rt = AgentRuntime(model, bus, ScenarioClock(EPOCH, 1.0, wall), agent_wiring(scn, "hb", dt),
+                      sleep=wall.sleep)
     rt.subscribe()
     key = wire.link_key("hb", "obs", 0, 1)
     bus.publish(key, wire.pack("hb", "obs", 0, 0, 1_000_000_000, [1.0, 0.0]))   # arrives at 2.0
@@ -135,6 +138,91 @@ def test_a_late_tick_sees_only_what_arrived_by_its_nominal_time(scn):
     assert rt.state.sample_t_ns[0] == 1_000_000_000 and rt.held_back == 1
     rt.tick(41)                                               # t = 2.05: now it is due
     assert rt.state.sample_t_ns[0] == 1_020_000_000
+
+
+def test_the_daemon_ticks_on_the_simulations_integer_grid(tmp_path):
+    """tick_hz 300: dt is 3_333_333 ns in the daemon as in the simulation (not 1/300 s)."""
+    from agentd.daemon import RunConfig, load_agent
+    from agentd.model import default_publish_every
+    from agentd.simulate import SimConfig
+    from agentd_testlib import paper_gains_record
+    from design.gains import save_gains
+
+    scn = load_scenario(PAPER_A)
+    gains = tmp_path / "g.json"
+    save_gains(paper_gains_record(scn), gains)
+    cfg = RunConfig(str(PAPER_A), 2, str(gains), "grid", 0, tick_hz=300.0, publish_hz=100.0)
+    _, model, wiring = load_agent(cfg)
+    sim = SimConfig(tick_hz=300.0, publish_hz=100.0)
+    assert wiring.grid.dt_ns == sim.dt_ns == 3_333_333
+    assert model.dt == sim.dt == wiring.grid.dt and model.publish_every == sim.publish_every
+    rt = AgentRuntime(model, MemoryBus(), ScenarioClock(EPOCH, 1.0, FakeWall(EPOCH)), wiring)
+    assert rt.t_ns(3000) == 3000 * 3_333_333 == sim.dt_ns * 3000
+    assert [k for k, _, _ in rt.link_keys()] == [r.link_key for r in wiring.in_links(2)]
+    from netem.wiring import publish_every
+
+    assert default_publish_every(scn) == publish_every(scn.runtime.tick_hz,
+                                                       scn.runtime.publish_hz)
+
+
+def test_a_whole_cluster_in_one_process_matches_the_simulation():
+    """Leader, followers, the delay proxy and the monitor on one MemoryBus, on the
+    wiring every driver shares: the agents' telemetry is the simulation's, bit for bit."""
+    import numpy as np
+
+    from agentd.model import build_agent
+    from agentd.monitor import Monitor
+    from agentd.runtime import AgentRuntime
+    from agentd.simulate import SimConfig, simulate
+    from agentd_testlib import paper_gains_a
+    from mascore import wire
+    from mascore.bus import MemoryBus
+    from mascore.clock import ScenarioClock
+    from netem.proxy import DelayProxy, ProxyConfig
+    from netem.wiring import build_wiring, time_grid
+
+    scn = load_scenario(PAPER_A)
+    gains = paper_gains_a()
+    run, duration = "one", 2.0
+    grid = time_grid(200.0, 100.0, 1.0)
+    wiring = build_wiring(run, scn.links, grid)
+    wall = [10 ** 18]
+    clock = ScenarioClock(wall[0], 1.0, lambda: wall[0])
+    bus = MemoryBus()
+    proxy = DelayProxy(scn.links, ProxyConfig(run, rate_hz=grid.publish_hz, horizon=duration),
+                       clock=clock, bus=bus)
+    proxy._declare_publishers()                  # driven by hand: no release thread
+    for expr in wiring.raw_subscriptions(every_sender=True):
+        bus.subscribe(expr, proxy.handle_raw)
+    mon = Monitor(scn, run, clock)
+    mon.attach(bus)
+    tel: dict[int, list] = {}
+    bus.subscribe(wire.tel_expr(run), lambda k, p: tel.setdefault(
+        int(k.rsplit("/", 1)[1]), []).append(wire.decode(p).aux["x"]))
+    rts = []
+    for i in (0, *scn.ids):
+        model = build_agent(scn, i, gains if i else None, grid.dt, grid.publish_every)
+        rt = AgentRuntime(model, bus, clock, wiring)
+        rt.declare_publishers()
+        rt.subscribe()
+        rts.append(rt)
+    for k in range(grid.ticks(duration)):
+        wall[0] = clock.wall_of(grid.t_ns(k))
+        proxy._publish(proxy.sched.due(clock.now_ns()))
+        for rt in rts:
+            rt.tick(k)
+            rt.k = k + 1
+    sim = simulate(scn, gains, SimConfig(duration=duration, tick_hz=200.0, publish_hz=100.0))
+    for i in (0, *scn.ids):
+        want = sim.agents[i].series["x"]
+        assert np.array_equal(np.array(tel[i]), want), i
+    for rt in rts:
+        s = rt.stats()
+        assert s["wire"]["total_rejected"] == 0 and s["handler_errors"] == 0
+        assert rt.id == 0 or s["wire"]["accepted"] > 0
+    c = mon.counters()
+    assert c["telemetry"]["handler_errors"] == 0 and mon.process() > 0
+    assert proxy.snapshot()["rejected"] == {}
 
 
 # ---------------------------------------------------------------- real processes
@@ -190,7 +278,7 @@ def test_leader_process_telemetry_liveliness_and_sigterm(router, tmp_path):
             with lock:
                 got.append(wire.decode(p, run=run))
 
-        bus.subscribe(f"mas/{run}/**", on)
+        bus.subscribe(wire.run_expr(run), on)
         epoch = time.time_ns() + 300_000_000
         proc = _agentd("run", str(PAPER_A), "--agent", "0", "--run-id", run, "--epoch-ns",
                        str(epoch), "--time-scale", "5", "--connect", router, "--stats", str(stats))
@@ -201,9 +289,14 @@ def test_leader_process_telemetry_liveliness_and_sigterm(router, tmp_path):
                     if sum(e.kind == "tel" for e in got) >= 50:
                         break
                 time.sleep(0.05)
-            alive = list(bus.session.liveliness().get(f"mas/{run}/alive/*", timeout=5.0))
-            keys = sorted(str(r.ok.key_expr) for r in alive if r.ok is not None)
-            assert keys == [f"mas/{run}/alive/0"], keys
+            alive: list[tuple[str, bool]] = []
+            live = bus.subscribe_liveliness(wire.alive_expr(run),
+                                            lambda k, up: alive.append((k, up)))
+            deadline = time.time() + 5
+            while not alive and time.time() < deadline:
+                time.sleep(0.05)
+            live.close()
+            assert alive == [(wire.alive_key(run, 0), True)], alive
             proc.send_signal(signal.SIGTERM)
             out, err = _finish(proc, 30)
         finally:

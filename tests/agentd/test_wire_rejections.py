@@ -11,7 +11,7 @@ import pytest
 
 from agentd.daemon import AgentRuntime
 from agentd.model import build_agent
-from agentd_testlib import PAPER_A, paper_gains_a
+from agentd_testlib import PAPER_A, agent_wiring, paper_gains_a
 from design.scenario import load_scenario
 from mascore import wire
 from mascore.bus import MemoryBus
@@ -73,7 +73,7 @@ def runtime():
     model = build_agent(scn, 1, paper_gains_a(), dt)        # in-links: obs 0, obs 4; act 1
     wall = FakeWall(EPOCH + 10_000_000_000)                 # scale 1: t = 10 s
     bus = MemoryBus()
-    rt = AgentRuntime(model, bus, ScenarioClock(EPOCH, 1.0, wall), RUN, dt)
+    rt = AgentRuntime(model, bus, ScenarioClock(EPOCH, 1.0, wall), agent_wiring(scn, RUN, dt))
     rt.subscribe()
     for k in range(200):                                    # bring the model to t = 10 s
         rt.tick(k)
@@ -133,3 +133,22 @@ def test_random_garbage_never_raises(runtime):
     assert c.accepted == 0 and c.total_rejected == 500
     rt.tick(200)
     assert rt.state.sample_t_ns == [-1, -1]
+
+
+def test_a_programming_error_is_not_counted_as_bad_input(runtime, caplog):
+    """A bug on the receive path (here: the clock raises) is a handler error, logged
+    once with its traceback; it is not a wire rejection and never escapes the callback."""
+    rt, bus = runtime
+
+    def broken():
+        raise ZeroDivisionError("bug")
+
+    rt.clock = ScenarioClock(EPOCH, 1.0, broken)
+    with caplog.at_level("ERROR", logger="agentd.runtime"):
+        for _ in range(3):
+            bus.publish(wire.link_key(RUN, "obs", 0, 1), _pack(_good()))
+    c = rt.counters["obs_0"]
+    assert c.total_rejected == 0 and c.accepted == 0
+    assert rt.handler_errors == 3
+    errors = [r for r in caplog.records if "handler_errors" in r.message]
+    assert len(errors) == 1 and errors[0].exc_info[0] is ZeroDivisionError
