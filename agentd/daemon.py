@@ -31,7 +31,6 @@ from __future__ import annotations
 import functools
 import gc
 import json
-import math
 import os
 import resource
 import signal
@@ -47,7 +46,7 @@ import numpy as np
 
 from agentd import rrlog
 from agentd.model import build_agent
-from mascore import wire
+from mascore import validators, wire
 from mascore.bus import open_bus
 from mascore.clock import ScenarioClock, check_epoch, wait_for_epoch
 from mascore.errors import ConfigError, WireError
@@ -64,7 +63,7 @@ SWITCH_INTERVAL = 0.0005
 
 @dataclass(frozen=True)
 class RunConfig:
-    """Everything ``agentd run`` needs (validated by :meth:`check`).
+    """Everything ``agentd run`` needs; an invalid one cannot be made (:class:`ConfigError`).
 
     Attributes
     ----------
@@ -126,27 +125,23 @@ class RunConfig:
     rt_priority: int = 0
     epoch_file: str | None = None
 
-    def check(self) -> "RunConfig":
-        if not self.run_id or "/" in self.run_id or any(c in self.run_id for c in "*?#$ "):
-            raise ConfigError(f"--run-id: must be a non-empty key chunk, got {self.run_id!r}")
-        if not (isinstance(self.time_scale, (int, float)) and self.time_scale >= 1.0
-                and math.isfinite(self.time_scale)):
-            raise ConfigError(f"--time-scale: must be a number >= 1, got {self.time_scale!r}")
+    def __post_init__(self) -> None:
+        validators.run_id(self.run_id, "--run-id")
+        validators.time_scale(self.time_scale, "--time-scale")
         check_epoch(self.epoch_ns, self.epoch_file)
-        for name in ("tick_hz", "publish_hz"):
-            v = getattr(self, name)
-            if v is not None and not (math.isfinite(v) and v > 0):
-                raise ConfigError(f"--{name.replace('_', '-')}: must be positive, got {v!r}")
-        if self.duration is not None and not (math.isfinite(self.duration) and self.duration > 0):
-            raise ConfigError(f"--duration: must be a positive number of scenario seconds, got {self.duration!r}")
-        if self.mode not in ("client", "peer"):
-            raise ConfigError(f"--mode: must be client or peer, got {self.mode!r}")
+        for name in ("tick_hz", "publish_hz", "duration"):
+            if getattr(self, name) is not None:
+                validators.positive(getattr(self, name), "--" + name.replace("_", "-"))
+        validators.choice(self.mode, "--mode", ("client", "peer"))
         if self.mode == "client" and not self.connect:
             raise ConfigError("--connect: a client needs at least one router endpoint")
         if self.rerun_url and self.rerun_save:
             raise ConfigError("--rerun-url, --rerun-save: give one of them")
-        if not 0 <= self.rt_priority <= 99:
+        if validators.integer(self.rt_priority, "--rt-priority") not in range(100):
             raise ConfigError(f"--rt-priority: must be 0 (off) .. 99, got {self.rt_priority}")
+
+    def check(self) -> "RunConfig":
+        """The config itself: it was validated when it was made (kept for callers)."""
         return self
 
 

@@ -45,8 +45,8 @@ import msgpack
 
 from agentd import rrlog
 from agentd.summary import SummaryBuilder
-from mascore import wire
-from mascore.clock import ScenarioClock
+from mascore import validators, wire
+from mascore.clock import ScenarioClock, check_epoch
 from mascore.errors import ConfigError, WireError
 from mascore.stop import StopRequest
 
@@ -80,21 +80,21 @@ class MonitorConfig:
     grace: float = 0.5
     epoch_file: str | None = None
 
-    def check(self) -> "MonitorConfig":
-        if not self.run_id or "/" in self.run_id or any(c in self.run_id for c in "*?#$ "):
-            raise ConfigError(f"--run-id: must be a non-empty key chunk, got {self.run_id!r}")
-        if not (self.time_scale >= 1.0 and math.isfinite(self.time_scale)):
-            raise ConfigError(f"--time-scale: must be a number >= 1, got {self.time_scale!r}")
-        from mascore.clock import check_epoch
-
+    def __post_init__(self) -> None:
+        validators.run_id(self.run_id, "--run-id")
+        validators.time_scale(self.time_scale, "--time-scale")
         check_epoch(self.epoch_ns, self.epoch_file)
-        if self.duration is not None and not (math.isfinite(self.duration) and self.duration > 0):
-            raise ConfigError(f"--duration: must be a positive number of scenario seconds, got {self.duration!r}")
+        if self.duration is not None:
+            validators.positive(self.duration, "--duration")
+        validators.nonnegative(self.grace, "grace")
         parent = Path(self.summary).resolve().parent
         if not parent.is_dir():
             raise ConfigError(f"--summary: directory {parent} does not exist")
         if self.rerun_url and self.rerun_save:
             raise ConfigError("--rerun-url, --rerun-save: give one of them")
+
+    def check(self) -> "MonitorConfig":
+        """The config itself: it was validated when it was made (kept for callers)."""
         return self
 
 

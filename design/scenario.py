@@ -15,232 +15,34 @@ keys, missing keys, wrong dimensions, non-finite numbers, duplicate ids, edges
 to unknown agents, a graph with no spanning tree rooted at the leader, a
 graph edge or follower without a delay profile, a link that is not in the
 graph.
+
+The records themselves live in :mod:`design.scenario_records` and are
+re-exported here.
 """
 
 from __future__ import annotations
 
-import dataclasses
-import hashlib
-import json
 import math
-from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Mapping
 
 import numpy as np
 
 from design.exceptions import ScenarioError
+from design.scenario_records import (DesignParams, Disturbance, Edge, Follower, Leader,
+                                     ObserverParams, RuntimeParams, Scenario)
+from mascore import validators as val
 from mascore.errors import ConfigError
 from mascore.files import read_document
+
+__all__ = ["load_scenario", "parse_scenario", "spanning_tree_unreached", "FORMAT", "VERSION",
+           "MODES", "SOLVERS", "Disturbance", "Leader", "Follower", "Edge", "DesignParams",
+           "ObserverParams", "RuntimeParams", "Scenario"]
 
 FORMAT = "mas-scenario"
 VERSION = 1
 MODES = ("heterogeneous", "homogeneous")
-
-
-# --------------------------------------------------------------------------
-# Records
-
-
-@dataclass(frozen=True)
-class Disturbance:
-    """``v(t) = sum_k vectors[k] * sin(omegas[k] t + phases[k])`` on [start, stop)."""
-
-    start: float
-    stop: float
-    vectors: np.ndarray  # (k, n)
-    omegas: np.ndarray  # (k,)
-    phases: np.ndarray  # (k,)
-
-    def active(self, t: float) -> bool:
-        return self.start <= t < self.stop
-
-    def value(self, t: float) -> np.ndarray:
-        if not self.active(t):
-            return np.zeros(self.vectors.shape[1])
-        return self.vectors.T @ np.sin(self.omegas * t + self.phases)
-
-    def amplitude_bound(self) -> float:
-        """An upper bound of ``||v(t)||`` (the paper's Delta_i)."""
-        return float(np.sum(np.linalg.norm(self.vectors, axis=1)))
-
-
-@dataclass(frozen=True)
-class Leader:
-    A: np.ndarray
-    C: np.ndarray
-    x0: np.ndarray
-
-    @property
-    def n(self) -> int:
-        return self.A.shape[0]
-
-    @property
-    def q(self) -> int:
-        return self.C.shape[0]
-
-
-@dataclass(frozen=True)
-class Follower:
-    id: int
-    A: np.ndarray
-    B: np.ndarray
-    C: np.ndarray
-    x0: np.ndarray
-    disturbance: Disturbance | None = None
-
-    @property
-    def n(self) -> int:
-        return self.A.shape[0]
-
-    @property
-    def p(self) -> int:
-        return self.B.shape[1]
-
-    @property
-    def q(self) -> int:
-        return self.C.shape[0]
-
-    @property
-    def plant_key(self) -> str:
-        """Equal for followers with identical (A, B): their LMIs are solved once."""
-        return _digest({"A": self.A, "B": self.B})[:16]
-
-
-@dataclass(frozen=True)
-class Edge:
-    src: int
-    dst: int
-    weight: float = 1.0
-
-
-@dataclass(frozen=True)
-class DesignParams:
-    algorithm: int = 1
-    tau_bar: float = 0.9
-    tau_hat: float = 0.8
-    delta: float = 0.1
-    varepsilon: float = 0.3
-    chi: float | None = None
-    solver: str = "CLARABEL"
-    least_squares: bool = False
-
-
-@dataclass(frozen=True)
-class ObserverParams:
-    epsilon: float = 0.3
-
-
-@dataclass(frozen=True)
-class RuntimeParams:
-    duration: float = 400.0
-    tick_hz: float = 200.0
-    publish_hz: float = 100.0
-    phases: tuple[float, ...] = (0.0, 400.0)
-
-
-@dataclass(frozen=True)
-class Scenario:
-    name: str
-    mode: str
-    seed: int
-    leader: Leader
-    followers: tuple[Follower, ...]
-    edges: tuple[Edge, ...]
-    links: tuple[Any, ...]  # netem.links.LinkSpec
-    design: DesignParams = field(default_factory=DesignParams)
-    observer: ObserverParams = field(default_factory=ObserverParams)
-    runtime: RuntimeParams = field(default_factory=RuntimeParams)
-    source: Path | None = None
-
-    # -- lookup ------------------------------------------------------------
-    @property
-    def ids(self) -> tuple[int, ...]:
-        return tuple(f.id for f in self.followers)
-
-    @property
-    def N(self) -> int:
-        return len(self.followers)
-
-    def follower(self, i: int) -> Follower:
-        for f in self.followers:
-            if f.id == i:
-                return f
-        raise KeyError(f"agent {i} is not a follower of scenario {self.name!r}")
-
-    def in_neighbors(self, i: int) -> tuple[tuple[int, float], ...]:
-        return tuple((e.src, e.weight) for e in self.edges if e.dst == i)
-
-    def link(self, kind: str, src: int, dst: int):
-        for lk in self.links:
-            if lk.kind == kind and lk.src == src and lk.dst == dst:
-                return lk
-        raise KeyError(f"no {kind} link {src}->{dst} in scenario {self.name!r}")
-
-    # -- graph matrices ----------------------------------------------------
-    def _index(self) -> dict[int, int]:
-        idx = {0: 0}
-        idx.update({fid: k + 1 for k, fid in enumerate(self.ids)})
-        return idx
-
-    def adjacency(self) -> np.ndarray:
-        """(N+1)x(N+1), ``a[i, j]`` = weight of edge j -> i; index 0 is the leader."""
-        idx = self._index()
-        a = np.zeros((self.N + 1, self.N + 1))
-        for e in self.edges:
-            a[idx[e.dst], idx[e.src]] += e.weight
-        return a
-
-    def laplacian(self) -> np.ndarray:
-        a = self.adjacency()
-        return np.diag(a.sum(axis=1)) - a
-
-    def L1(self) -> np.ndarray:
-        return self.laplacian()[1:, 1:]
-
-    def L2(self) -> np.ndarray:
-        return self.laplacian()[1:, :1]
-
-    # -- identity ----------------------------------------------------------
-    @property
-    def hash(self) -> str:
-        """sha256 of the design-relevant content (what a gains file depends on)."""
-        return _digest(self._design_content())
-
-    def _design_content(self) -> dict:
-        return {
-            "mode": self.mode,
-            "leader": {"A": self.leader.A, "C": self.leader.C},
-            "followers": [
-                {"id": f.id, "A": f.A, "B": f.B, "C": f.C} for f in self.followers
-            ],
-            "edges": [[e.src, e.dst, e.weight] for e in self.edges],
-            "design": dataclasses.asdict(self.design),
-            "observer": dataclasses.asdict(self.observer),
-        }
-
-    def replace(self, **changes) -> "Scenario":
-        return dataclasses.replace(self, **changes)
-
-    def with_design(self, **changes) -> "Scenario":
-        return dataclasses.replace(self, design=dataclasses.replace(self.design, **changes))
-
-
-def _canon(obj):
-    if isinstance(obj, np.ndarray):
-        return [_canon(v) for v in obj.tolist()]
-    if isinstance(obj, (list, tuple)):
-        return [_canon(v) for v in obj]
-    if isinstance(obj, dict):
-        return {str(k): _canon(v) for k, v in sorted(obj.items())}
-    if isinstance(obj, float):
-        return float(repr(obj)) if math.isfinite(obj) else repr(obj)
-    return obj
-
-
-def _digest(obj) -> str:
-    text = json.dumps(_canon(obj), sort_keys=True, separators=(",", ":"))
-    return hashlib.sha256(text.encode()).hexdigest()
+SOLVERS = ("CLARABEL", "SCS")
 
 
 # --------------------------------------------------------------------------
@@ -248,70 +50,32 @@ def _digest(obj) -> str:
 
 
 def _err(where: str, msg: str) -> ScenarioError:
-    return ScenarioError(f"{where}: {msg}")
+    return val.fail(where, msg, ScenarioError)
 
 
-def _table(d: Any, where: str, allowed: set[str], required: set[str] = frozenset()) -> dict:
-    if not isinstance(d, dict):
-        raise _err(where, f"expected a table, got {type(d).__name__}")
-    unknown = sorted(set(d) - allowed)
-    if unknown:
-        raise _err(f"{where}.{unknown[0]}" if where else unknown[0],
-                   f"unknown key (allowed: {', '.join(sorted(allowed))})")
-    missing = sorted(required - set(d))
-    if missing:
-        raise _err(f"{where}.{missing[0]}" if where else missing[0], "missing")
-    return d
+def _table(d: Any, where: str, allowed: set[str], required: set[str] = frozenset()) -> Mapping:
+    return val.table(d, where, sorted(allowed), sorted(required), error=ScenarioError)
 
 
 def _num(v: Any, where: str, *, positive=False, nonneg=False, integer=False) -> float:
-    if isinstance(v, bool) or not isinstance(v, (int, float)):
-        raise _err(where, f"must be a number, got {v!r}")
-    if integer and not isinstance(v, int):
-        raise _err(where, f"must be an integer, got {v!r}")
-    if not math.isfinite(v):
-        raise _err(where, f"must be finite, got {v!r}")
-    if positive and not v > 0:
-        raise _err(where, f"must be > 0, got {v!r}")
-    if nonneg and not v >= 0:
-        raise _err(where, f"must be >= 0, got {v!r}")
-    return v
+    if integer:
+        return val.integer(v, where, minimum=1 if positive else 0 if nonneg else None,
+                           error=ScenarioError)
+    rule = val.positive if positive else val.nonnegative if nonneg else val.number
+    return rule(v, where, error=ScenarioError)
 
 
 def _matrix(v: Any, where: str, rows: int | None = None, cols: int | None = None,
-            what_rows: str = "", what_cols: str = "") -> np.ndarray:
-    if not isinstance(v, list) or not v or not all(isinstance(r, list) for r in v):
-        raise _err(where, "must be a non-empty list of rows (a matrix)")
-    widths = {len(r) for r in v}
-    if len(widths) != 1 or 0 in widths:
-        raise _err(where, f"rows have different or zero lengths {sorted(widths)}")
-    for r_i, r in enumerate(v):
-        for c_i, x in enumerate(r):
-            _num(x, f"{where}[{r_i}][{c_i}]")
-    m = np.array(v, dtype=float)
-    if rows is not None and m.shape[0] != rows:
-        raise _err(where, f"expected {rows} rows{what_rows}, got {m.shape[0]}")
-    if cols is not None and m.shape[1] != cols:
-        raise _err(where, f"expected {cols} columns{what_cols}, got {m.shape[1]}")
-    return m
+            why: str = "") -> np.ndarray:
+    return val.matrix(v, where, rows, cols, why=why, error=ScenarioError)
 
 
-def _vector(v: Any, where: str, n: int | None = None, what: str = "") -> np.ndarray:
-    if not isinstance(v, list) or not v:
-        raise _err(where, "must be a non-empty list of numbers")
-    for k, x in enumerate(v):
-        _num(x, f"{where}[{k}]")
-    a = np.array(v, dtype=float)
-    if n is not None and a.size != n:
-        raise _err(where, f"expected {n} entries{what}, got {a.size}")
-    return a
+def _vector(v: Any, where: str, n: int | None = None, why: str = "") -> np.ndarray:
+    return val.vector(v, where, n, why=why, error=ScenarioError)
 
 
 def _square(v: Any, where: str) -> np.ndarray:
-    m = _matrix(v, where)
-    if m.shape[0] != m.shape[1]:
-        raise _err(where, f"must be square, got {m.shape[0]}x{m.shape[1]}")
-    return m
+    return val.matrix(v, where, square=True, error=ScenarioError)
 
 
 def _disturbance(d: Any, where: str, n: int) -> Disturbance:
@@ -320,9 +84,8 @@ def _disturbance(d: Any, where: str, n: int) -> Disturbance:
     stop = _num(d["stop"], f"{where}.stop") if "stop" in d else math.inf
     if stop <= start:
         raise _err(f"{where}.stop", f"must be > start ({start}), got {stop}")
-    terms = d["terms"]
-    if not isinstance(terms, list) or not terms:
-        raise _err(f"{where}.terms", "must be a non-empty list of tables")
+    terms = val.array(d["terms"], f"{where}.terms", nonempty=True,
+                      what="a non-empty list of tables", error=ScenarioError)
     vecs, oms, phs = [], [], []
     for k, t in enumerate(terms):
         w = f"{where}.terms[{k}]"
@@ -377,12 +140,8 @@ def parse_scenario(data: Mapping, base_dir: Path | None = None,
         raise _err("format", f"must be {FORMAT!r}, got {d['format']!r}")
     if d["version"] != VERSION:
         raise _err("version", f"unsupported version {d['version']!r} (this reader: {VERSION})")
-    name = d["name"]
-    if not isinstance(name, str) or not name or "/" in name or "*" in name:
-        raise _err("name", "must be a non-empty string without '/' or '*'")
-    mode = d.get("mode", "heterogeneous")
-    if mode not in MODES:
-        raise _err("mode", f"must be one of {', '.join(MODES)}, got {mode!r}")
+    name = val.string(d["name"], "name", forbidden="/*", error=ScenarioError)
+    mode = val.choice(d.get("mode", "heterogeneous"), "mode", MODES, error=ScenarioError)
     seed = int(_num(d.get("seed", 0), "seed", integer=True, nonneg=True))
 
     # -- leader and plants -------------------------------------------------
@@ -391,7 +150,7 @@ def parse_scenario(data: Mapping, base_dir: Path | None = None,
             raise _err("plant", "missing (a homogeneous scenario has one [plant] A, B)")
         pl = _table(d["plant"], "plant", {"A", "B"}, {"A", "B"})
         A = _square(pl["A"], "plant.A")
-        B = _matrix(pl["B"], "plant.B", rows=A.shape[0], what_rows=" (the size of A)")
+        B = _matrix(pl["B"], "plant.B", rows=A.shape[0], why=" (the size of A)")
         ld = _table(d["leader"], "leader", {"x0"}, {"x0"})
         leader = Leader(A=A, C=np.eye(A.shape[0]),
                         x0=_vector(ld["x0"], "leader.x0", A.shape[0], " (the size of A)"))
@@ -400,13 +159,12 @@ def parse_scenario(data: Mapping, base_dir: Path | None = None,
             raise _err("plant", "only allowed with mode = \"homogeneous\"")
         ld = _table(d["leader"], "leader", {"A", "C", "x0"}, {"A", "C", "x0"})
         A0 = _square(ld["A"], "leader.A")
-        C0 = _matrix(ld["C"], "leader.C", cols=A0.shape[0], what_cols=" (the size of leader.A)")
+        C0 = _matrix(ld["C"], "leader.C", cols=A0.shape[0], why=" (the size of leader.A)")
         leader = Leader(A=A0, C=C0,
                         x0=_vector(ld["x0"], "leader.x0", A0.shape[0], " (the size of leader.A)"))
 
-    fl = d["followers"]
-    if not isinstance(fl, list) or not fl:
-        raise _err("followers", "must be a non-empty array of tables ([[followers]])")
+    fl = val.array(d["followers"], "followers", nonempty=True,
+                   what="a non-empty array of tables ([[followers]])", error=ScenarioError)
     followers: list[Follower] = []
     seen_ids: set[int] = set()
     for k, f in enumerate(fl):
@@ -424,10 +182,9 @@ def parse_scenario(data: Mapping, base_dir: Path | None = None,
             Ai, Bi, Ci = leader.A, B, np.eye(leader.n)
         else:
             Ai = _square(f["A"], f"{w}.A")
-            Bi = _matrix(f["B"], f"{w}.B", rows=Ai.shape[0], what_rows=" (the size of A)")
+            Bi = _matrix(f["B"], f"{w}.B", rows=Ai.shape[0], why=" (the size of A)")
             Ci = _matrix(f["C"], f"{w}.C", rows=leader.q, cols=Ai.shape[0],
-                         what_rows=" (the size of the leader's output, leader.C)",
-                         what_cols=" (the size of A)")
+                         why=" (leader.C's rows by the size of A)")
         x0 = _vector(f["x0"], f"{w}.x0", Ai.shape[0], " (the size of A)")
         dist = (_disturbance(f["disturbance"], f"{w}.disturbance", Ai.shape[0])
                 if "disturbance" in f else None)
@@ -435,8 +192,8 @@ def parse_scenario(data: Mapping, base_dir: Path | None = None,
 
     # -- graph -------------------------------------------------------------
     g = _table(d["graph"], "graph", {"edges"}, {"edges"})
-    if not isinstance(g["edges"], list) or not g["edges"]:
-        raise _err("graph.edges", "must be a non-empty list of {src, dst, weight}")
+    val.array(g["edges"], "graph.edges", nonempty=True,
+              what="a non-empty list of {src, dst, weight}", error=ScenarioError)
     agents = {0} | seen_ids
     edges: list[Edge] = []
     seen_edges: set[tuple[int, int]] = set()
@@ -464,8 +221,7 @@ def parse_scenario(data: Mapping, base_dir: Path | None = None,
     # -- links ---------------------------------------------------------------
     from netem.links import parse_links
 
-    if not isinstance(d["links"], list):
-        raise _err("links", "must be an array of tables ([[links]])")
+    val.array(d["links"], "links", what="an array of tables ([[links]])", error=ScenarioError)
     try:
         links = parse_links(d["links"], base_dir=base_dir, seed=seed, where="links")
     except ScenarioError:
@@ -491,20 +247,15 @@ def parse_scenario(data: Mapping, base_dir: Path | None = None,
     dz = _table(d.get("design", {}), "design",
                 {"algorithm", "tau_bar", "tau_hat", "delta", "varepsilon", "chi", "solver",
                  "least_squares"})
-    alg = dz.get("algorithm", 1)
-    if alg not in (1, 2) or isinstance(alg, bool):
-        raise _err("design.algorithm", f"must be 1 or 2, got {alg!r}")
+    alg = val.choice(dz.get("algorithm", 1), "design.algorithm", (1, 2), error=ScenarioError)
     chi = dz.get("chi")
     if chi is not None:
         chi = float(_num(chi, "design.chi", positive=True))
     if alg == 2 and chi is None:
         raise _err("design.chi", "required with algorithm = 2")
-    solver = dz.get("solver", "CLARABEL")
-    if solver not in ("CLARABEL", "SCS"):
-        raise _err("design.solver", f"must be CLARABEL or SCS, got {solver!r}")
-    lsq = dz.get("least_squares", False)
-    if not isinstance(lsq, bool):
-        raise _err("design.least_squares", f"must be true or false, got {lsq!r}")
+    solver = val.choice(dz.get("solver", "CLARABEL"), "design.solver", SOLVERS,
+                        error=ScenarioError)
+    lsq = val.boolean(dz.get("least_squares", False), "design.least_squares", error=ScenarioError)
     design = DesignParams(
         algorithm=int(alg),
         tau_bar=float(_num(dz.get("tau_bar", 0.9), "design.tau_bar", nonneg=True)),
@@ -525,9 +276,10 @@ def parse_scenario(data: Mapping, base_dir: Path | None = None,
     ratio = tick_hz / publish_hz
     if abs(ratio - round(ratio)) > 1e-9:
         raise _err("runtime.publish_hz", f"tick_hz / publish_hz must be an integer, got {ratio}")
-    phases = rt.get("phases", [0.0, duration])
-    if not isinstance(phases, list) or len(phases) < 2:
-        raise _err("runtime.phases", "must be a list of at least two times")
+    phases = val.array(rt.get("phases", [0.0, duration]), "runtime.phases",
+                       what="a list of at least two times", error=ScenarioError)
+    if len(phases) < 2:
+        raise _err("runtime.phases", f"must be a list of at least two times, got {phases!r}")
     ph = tuple(float(_num(p, f"runtime.phases[{k}]", nonneg=True)) for k, p in enumerate(phases))
     if any(b <= a for a, b in zip(ph, ph[1:])):
         raise _err("runtime.phases", f"must be strictly increasing, got {list(ph)}")

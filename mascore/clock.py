@@ -8,6 +8,7 @@ from pathlib import Path
 from typing import Callable
 
 from mascore.errors import ConfigError
+from mascore.validators import time_scale
 
 
 @dataclass(frozen=True)
@@ -30,8 +31,7 @@ class ScenarioClock:
     wall_ns: Callable[[], int] = time.time_ns
 
     def __post_init__(self) -> None:
-        if not (self.scale >= 1.0):
-            raise ValueError(f"time scale must be >= 1, got {self.scale}")
+        time_scale(self.scale, "scale")
 
     def now_ns(self) -> int:
         """Scenario time now, in integer nanoseconds."""

@@ -52,6 +52,7 @@ def run_main(
     out=sys.stdout,
 ) -> int:
     """Run the proxy until SIGINT/SIGTERM (or ``duration`` wall seconds); print a summary."""
+    from mascore import validators
     from mascore.bus import ZenohBus
     from mascore.clock import ScenarioClock
     from netem.config import load_config, parse_shard, shard_links
@@ -59,9 +60,7 @@ def run_main(
 
     cfg = load_config(scenario)
     k_n = parse_shard(shard)
-    if not run_id or "/" in run_id or "*" in run_id:
-        raise ConfigError(
-            f"--run-id: must be a non-empty key chunk without / or *, got {run_id!r}")
+    validators.run_id(run_id, "--run-id")
     if not time_scale >= 1.0:
         raise ConfigError(f"--time-scale: must be >= 1, got {time_scale}")
     if not -20 <= nice <= 19:

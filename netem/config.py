@@ -7,11 +7,11 @@ their owners.  Every problem is one :class:`~mascore.errors.ConfigError` line.
 
 from __future__ import annotations
 
-import math
 import pathlib
 from dataclasses import dataclass
 from typing import Any
 
+from mascore import validators as val
 from mascore.errors import ConfigError
 from mascore.files import read_document
 from netem.links import DEFAULT_RATE_HZ, LinkSpec, parse_links
@@ -45,36 +45,19 @@ class NetemConfig:
     source: pathlib.Path | None = None
 
 
-def _pos_number(tab: dict, key: str, where: str) -> float | None:
-    if key not in tab:
-        return None
-    v = tab[key]
-    if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(float(v)):
-        raise ConfigError(f"{where}.{key}: must be a finite number, got {v!r}")
-    if v <= 0:
-        raise ConfigError(f"{where}.{key}: must be > 0, got {v!r}")
-    return float(v)
-
-
 def parse_config(data: dict[str, Any], *, base_dir: pathlib.Path | None = None,
                  source: pathlib.Path | None = None) -> NetemConfig:
     """Build a :class:`NetemConfig` from a parsed scenario mapping."""
-    name = data.get("name", source.stem if source else "scenario")
-    if not isinstance(name, str) or not name:
-        raise ConfigError(f"name: must be a non-empty string, got {name!r}")
-    seed = data.get("seed", 0)
-    if isinstance(seed, bool) or not isinstance(seed, int):
-        raise ConfigError(f"seed: must be an integer, got {seed!r}")
+    name = val.string(data.get("name", source.stem if source else "scenario"), "name")
+    seed = val.key(data, "seed", "", val.integer, default=0)
     if "links" not in data:
         raise ConfigError("links: required (one [[links]] table per delayed link)")
     links = parse_links(data["links"], base_dir=base_dir, seed=seed)
     if not links:
         raise ConfigError("links: at least one [[links]] table is needed")
-    rt = data.get("runtime", {})
-    if not isinstance(rt, dict):
-        raise ConfigError("runtime: must be a table")
-    publish_hz = _pos_number(rt, "publish_hz", "runtime") or DEFAULT_RATE_HZ
-    duration = _pos_number(rt, "duration", "runtime")
+    rt = val.table(data.get("runtime", {}), "runtime")
+    publish_hz = val.key(rt, "publish_hz", "runtime", val.positive, default=DEFAULT_RATE_HZ)
+    duration = val.key(rt, "duration", "runtime", val.positive, default=None)
     return NetemConfig(name=name, seed=seed, links=links, publish_hz=publish_hz,
                        duration=duration, source=source)
 

@@ -47,6 +47,7 @@ import pathlib
 from dataclasses import dataclass, replace
 from typing import Any, Mapping, Sequence
 
+from mascore import validators as val
 from mascore.errors import ConfigError
 from netem.profiles import Profile, parse_profile
 
@@ -95,57 +96,9 @@ def derive_seed(scenario_seed: int, name: str) -> int:
 # --------------------------------------------------------------------------- field helpers
 
 
-def _check_num(v: Any, field: str) -> float:
-    if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(float(v)):
-        raise ConfigError(f"{field}: must be a finite number, got {v!r}")
-    return float(v)
-
-
-def _check_prob(v: Any, field: str) -> float:
-    p = _check_num(v, field)
-    if not 0.0 <= p <= 1.0:
-        raise ConfigError(f"{field}: must be a probability in [0, 1], got {p!r}")
-    return p
-
-
-def _check_int(v: Any, field: str, *, minimum: int = 0) -> int:
-    if isinstance(v, bool) or not isinstance(v, int):
-        raise ConfigError(f"{field}: must be an integer, got {v!r}")
-    if v < minimum:
-        raise ConfigError(f"{field}: must be >= {minimum}, got {v}")
-    return v
-
-
-def _num(table: Mapping[str, Any], key: str, where: str, default: float | None = None) -> float:
-    if key not in table:
-        if default is None:
-            raise ConfigError(f"{where}.{key}: required")
-        return default
-    return _check_num(table[key], f"{where}.{key}")
-
-
-def _prob(table: Mapping[str, Any], key: str, where: str, default: float | None = None) -> float:
-    if key not in table:
-        return _num(table, key, where, default)
-    return _check_prob(table[key], f"{where}.{key}")
-
-
-def _int(table: Mapping[str, Any], key: str, where: str, *, minimum: int = 0) -> int:
-    if key not in table:
-        raise ConfigError(f"{where}.{key}: required")
-    return _check_int(table[key], f"{where}.{key}", minimum=minimum)
-
-
-def _keys(table: Mapping[str, Any], allowed: Sequence[str], where: str) -> None:
-    for k in table:
-        if k not in allowed:
-            raise ConfigError(f"{where}.{k}: unknown key (allowed: {', '.join(allowed)})")
-
-
-def _table(v: Any, where: str) -> Mapping[str, Any]:
-    if not isinstance(v, Mapping):
-        raise ConfigError(f"{where}: must be a table, got {v!r}"[:200])
-    return v
+def _num(table: Mapping[str, Any], key: str, where: str, default: float | None = val.REQUIRED,
+         rule=val.number) -> float:
+    return val.key(table, key, where, rule, default=default)
 
 
 # --------------------------------------------------------------------------- records
@@ -161,8 +114,7 @@ class JitterSpec:
     cap: float | None = None
 
     def __post_init__(self) -> None:
-        if self.dist not in JITTER_DISTS:
-            raise ValueError(f"jitter dist must be one of {JITTER_DISTS}, got {self.dist!r}")
+        val.choice(self.dist, "jitter.dist", JITTER_DISTS)
 
     def bound(self, quantile: float = 0.9999) -> float:
         """A practical upper bound of the jitter (the cap, or a high quantile)."""
@@ -198,8 +150,7 @@ class LossSpec:
     loss_bad: float = 1.0
 
     def __post_init__(self) -> None:
-        if self.model not in LOSS_MODELS:
-            raise ValueError(f"loss model must be one of {LOSS_MODELS}, got {self.model!r}")
+        val.choice(self.model, "loss.model", LOSS_MODELS)
 
     @property
     def mean_rate(self) -> float:
@@ -307,54 +258,29 @@ class LinkSpec:
 
 
 def _parse_jitter(v: Any, where: str) -> JitterSpec:
-    t = _table(v, where)
-    dist = t.get("dist")
-    if dist is None:
-        raise ConfigError(f"{where}.dist: required (one of {', '.join(JITTER_DISTS)})")
-    if dist not in JITTER_DISTS:
-        raise ConfigError(f"{where}.dist: must be one of {', '.join(JITTER_DISTS)}, got {dist!r}")
+    t = val.table(v, where)
+    dist = val.key(t, "dist", where, val.choice, JITTER_DISTS)
     heavy = dist in ("pareto", "lognormal")
-    _keys(t, ("dist", "scale", "shape", "cap") if heavy else ("dist", "scale", "cap"), where)
-    scale = _num(t, "scale", where)
-    if scale < 0.0:
-        raise ConfigError(f"{where}.scale: must be >= 0, got {scale}")
-    shape = None
-    if heavy:
-        shape = _num(t, "shape", where)
-        if shape <= 0.0:
-            raise ConfigError(f"{where}.shape: must be > 0, got {shape}")
-    cap = None
-    if "cap" in t:
-        cap = _num(t, "cap", where)
-        if cap < 0.0:
-            raise ConfigError(f"{where}.cap: must be >= 0, got {cap}")
-    return JitterSpec(dist=dist, scale=scale, shape=shape, cap=cap)
+    val.table(t, where, ("dist", "scale", "shape", "cap") if heavy else ("dist", "scale", "cap"))
+    return JitterSpec(dist=dist, scale=_num(t, "scale", where, rule=val.nonnegative),
+                      shape=_num(t, "shape", where, rule=val.positive) if heavy else None,
+                      cap=_num(t, "cap", where, None, rule=val.nonnegative))
 
 
 def _parse_loss(v: Any, where: str) -> LossSpec:
-    t = _table(v, where)
-    model = t.get("model")
-    if model is None:
-        raise ConfigError(f"{where}.model: required (one of {', '.join(LOSS_MODELS)})")
-    if model not in LOSS_MODELS:
-        raise ConfigError(f"{where}.model: must be one of {', '.join(LOSS_MODELS)}, got {model!r}")
+    t = val.table(v, where)
+    model = val.key(t, "model", where, val.choice, LOSS_MODELS)
     if model == "bernoulli":
-        _keys(t, ("model", "p"), where)
-        return LossSpec(model="bernoulli", p=_prob(t, "p", where))
-    _keys(t, ("model", "p_gb", "p_bg", "loss_good", "loss_bad"), where)
+        val.table(t, where, ("model", "p"))
+        return LossSpec(model="bernoulli", p=_num(t, "p", where, rule=val.probability))
+    val.table(t, where, ("model", "p_gb", "p_bg", "loss_good", "loss_bad"))
     return LossSpec(
         model="gilbert",
-        p_gb=_prob(t, "p_gb", where),
-        p_bg=_prob(t, "p_bg", where),
-        loss_good=_prob(t, "loss_good", where, 0.0),
-        loss_bad=_prob(t, "loss_bad", where, 1.0),
+        p_gb=_num(t, "p_gb", where, rule=val.probability),
+        p_bg=_num(t, "p_bg", where, rule=val.probability),
+        loss_good=_num(t, "loss_good", where, 0.0, rule=val.probability),
+        loss_bad=_num(t, "loss_bad", where, 1.0, rule=val.probability),
     )
-
-
-def _check_ordering(v: Any, field: str) -> str:
-    if v not in ORDERINGS:
-        raise ConfigError(f"{field}: must be one of {', '.join(ORDERINGS)}, got {v!r}")
-    return v
 
 
 #: The link table's keys other than kind/src/dst, each with its validator
@@ -362,12 +288,12 @@ def _check_ordering(v: Any, field: str) -> str:
 #: :func:`parse_link_field` and :func:`update_link`.
 _FIELD_PARSERS: dict[str, Any] = {
     "profile": lambda v, f, b: parse_profile(v, base_dir=b, where=f),
-    "ordering": lambda v, f, b: _check_ordering(v, f),
+    "ordering": lambda v, f, b: val.choice(v, f, ORDERINGS),
     "jitter": lambda v, f, b: _parse_jitter(v, f),
     "loss": lambda v, f, b: _parse_loss(v, f),
-    "duplicate": lambda v, f, b: _check_prob(v, f),
-    "seed": lambda v, f, b: _check_int(v, f),
-    "queue_limit": lambda v, f, b: _check_int(v, f, minimum=1),
+    "duplicate": lambda v, f, b: val.probability(v, f),
+    "seed": lambda v, f, b: val.integer(v, f, minimum=0),
+    "queue_limit": lambda v, f, b: val.integer(v, f, minimum=1),
 }
 #: Keys of :data:`_FIELD_PARSERS` that may be reset to their absent-key default
 #: with ``null`` in :func:`update_link` (``profile`` is required; a link's
@@ -440,7 +366,7 @@ def update_link(spec: LinkSpec, table: Any, *, base_dir: pathlib.Path | None = N
     ConfigError
         One line naming the first bad key.
     """
-    t = _table(table, where)
+    t = val.table(table, where)
     changes: dict[str, Any] = {}
     for k, v in t.items():
         field = f"{where}.{k}"
@@ -473,22 +399,16 @@ def parse_link(table: Any, *, base_dir: pathlib.Path | None = None, seed: int = 
     where : str
         Field path used in error messages.
     """
-    t = _table(table, where)
-    _keys(t, _LINK_KEYS, where)
-    kind = t.get("kind")
-    if kind is None:
-        raise ConfigError(f"{where}.kind: required (one of {', '.join(LINK_KINDS)})")
-    if kind not in LINK_KINDS:
-        raise ConfigError(f"{where}.kind: must be one of {', '.join(LINK_KINDS)}, got {kind!r}")
-    src = _int(t, "src", where)
-    dst = _int(t, "dst", where)
+    t = val.table(table, where, _LINK_KEYS)
+    kind = val.key(t, "kind", where, val.choice, LINK_KINDS)
+    src = val.key(t, "src", where, val.integer, minimum=0)
+    dst = val.key(t, "dst", where, val.integer, minimum=0)
     if kind == "act" and src != dst:
         raise ConfigError(f"{where}.dst: an act link goes back to its own plant (src == dst), "
                           f"got src={src}, dst={dst}")
     if kind == "obs" and src == dst:
         raise ConfigError(f"{where}.dst: an obs link joins two agents (src != dst), got {src}")
-    if "profile" not in t:
-        raise ConfigError(f"{where}.profile: required")
+    val.table(t, where, required=("profile",))
     fields: dict[str, Any] = {"seed": derive_seed(seed, link_name(kind, src, dst))}
     for k in UPDATABLE_KEYS:  # the scenario file's key order, so the first bad key is named
         if k in t:
@@ -499,10 +419,8 @@ def parse_link(table: Any, *, base_dir: pathlib.Path | None = None, seed: int = 
 def parse_links(tables: Any, *, base_dir: pathlib.Path | None = None, seed: int = 0,
                 where: str = "links") -> tuple[LinkSpec, ...]:
     """Validate a scenario's ``[[links]]`` array; refuse duplicate ``(kind, src, dst)``."""
-    if not isinstance(tables, (list, tuple)):
-        raise ConfigError(f"{where}: must be an array of tables ([[links]]), got {tables!r}"[:200])
-    if isinstance(seed, bool) or not isinstance(seed, int):
-        raise ConfigError(f"seed: must be an integer, got {seed!r}")
+    val.array(tables, where, what="an array of tables ([[links]])")
+    val.integer(seed, "seed")
     out: list[LinkSpec] = []
     seen: dict[tuple[str, int, int], int] = {}
     for i, tab in enumerate(tables):

@@ -36,6 +36,7 @@ from typing import Any, Mapping
 
 import numpy as np
 
+from mascore import validators as val
 from mascore.errors import ConfigError
 
 __all__ = [
@@ -54,23 +55,9 @@ PROFILE_KINDS = ("constant", "sin", "cos", "sum", "trace")
 # --------------------------------------------------------------------------- validation helpers
 
 
-def _number(table: Mapping[str, Any], key: str, where: str, *, default: float | None = None,
-            required: bool = True) -> float:
-    if key not in table:
-        if default is not None or not required:
-            return default  # type: ignore[return-value]
-        raise ConfigError(f"{where}.{key}: required")
-    v = table[key]
-    if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(float(v)):
-        raise ConfigError(f"{where}.{key}: must be a finite number, got {v!r}")
-    return float(v)
-
-
-def _check_keys(table: Mapping[str, Any], allowed: tuple[str, ...], where: str) -> None:
-    for k in table:
-        if k not in allowed:
-            raise ConfigError(
-                f"{where}.{k}: unknown key (allowed: {', '.join(allowed)})")
+def _number(table: Mapping[str, Any], key: str, where: str, *,
+            default: float | None = val.REQUIRED) -> float:
+    return val.key(table, key, where, val.number, default=default)
 
 
 # --------------------------------------------------------------------------- profiles
@@ -357,15 +344,9 @@ def parse_profile(table: Any, *, base_dir: pathlib.Path | None = None,
     where : str
         Field path used in error messages, e.g. ``links[4].profile``.
     """
-    if not isinstance(table, Mapping):
-        raise ConfigError(f"{where}: must be a table with a 'kind', got {table!r}"[:200])
-    kind = table.get("kind")
-    if kind is None:
-        raise ConfigError(f"{where}.kind: required (one of {', '.join(PROFILE_KINDS)})")
-    if kind not in _KEYS:
-        raise ConfigError(
-            f"{where}.kind: must be one of {', '.join(PROFILE_KINDS)}, got {kind!r}")
-    _check_keys(table, _KEYS[kind], where)
+    val.table(table, where)
+    kind = val.key(table, "kind", where, val.choice, PROFILE_KINDS)
+    val.table(table, where, _KEYS[kind])
     if kind == "constant":
         return Constant(_number(table, "value", where))
     if kind in ("sin", "cos"):
@@ -377,19 +358,12 @@ def parse_profile(table: Any, *, base_dir: pathlib.Path | None = None,
             kind=kind,
         )
     if kind == "sum":
-        terms = table.get("terms")
-        if terms is None:
-            raise ConfigError(f"{where}.terms: required")
-        if not isinstance(terms, (list, tuple)) or not terms:
-            raise ConfigError(f"{where}.terms: must be a non-empty list of profile tables")
+        terms = val.key(table, "terms", where, val.array, nonempty=True,
+                        what="a non-empty list of profile tables")
         return Sum(tuple(parse_profile(t, base_dir=base_dir, where=f"{where}.terms[{i}]")
                          for i, t in enumerate(terms)))
     # trace
-    f = table.get("file")
-    if f is None:
-        raise ConfigError(f"{where}.file: required")
-    if not isinstance(f, str) or not f:
-        raise ConfigError(f"{where}.file: must be a path string, got {f!r}")
+    f = val.key(table, "file", where, val.string)
     p = pathlib.Path(f)
     if not p.is_absolute():
         p = (base_dir if base_dir is not None else pathlib.Path.cwd()) / p

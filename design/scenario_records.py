@@ -1,0 +1,223 @@
+"""The scenario's records: frozen dataclasses, arrays in, no I/O.
+
+:mod:`design.scenario` validates a scenario file into these records (and
+re-exports them); everything downstream (checks, LMIs, agents, netem's
+scenario view) reads only the records.  ``Scenario.hash`` identifies the
+design-relevant content: a gains file stores it.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import json
+import math
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+__all__ = ["Disturbance", "Leader", "Follower", "Edge", "DesignParams", "ObserverParams",
+           "RuntimeParams", "Scenario"]
+
+
+# --------------------------------------------------------------------------
+# Records
+
+
+@dataclass(frozen=True)
+class Disturbance:
+    """``v(t) = sum_k vectors[k] * sin(omegas[k] t + phases[k])`` on [start, stop)."""
+
+    start: float
+    stop: float
+    vectors: np.ndarray  # (k, n)
+    omegas: np.ndarray  # (k,)
+    phases: np.ndarray  # (k,)
+
+    def active(self, t: float) -> bool:
+        return self.start <= t < self.stop
+
+    def value(self, t: float) -> np.ndarray:
+        if not self.active(t):
+            return np.zeros(self.vectors.shape[1])
+        return self.vectors.T @ np.sin(self.omegas * t + self.phases)
+
+
+@dataclass(frozen=True)
+class Leader:
+    A: np.ndarray
+    C: np.ndarray
+    x0: np.ndarray
+
+    @property
+    def n(self) -> int:
+        return self.A.shape[0]
+
+    @property
+    def q(self) -> int:
+        return self.C.shape[0]
+
+
+@dataclass(frozen=True)
+class Follower:
+    id: int
+    A: np.ndarray
+    B: np.ndarray
+    C: np.ndarray
+    x0: np.ndarray
+    disturbance: Disturbance | None = None
+
+    @property
+    def n(self) -> int:
+        return self.A.shape[0]
+
+    @property
+    def p(self) -> int:
+        return self.B.shape[1]
+
+    @property
+    def q(self) -> int:
+        return self.C.shape[0]
+
+    @property
+    def plant_key(self) -> str:
+        """Equal for followers with identical (A, B): their LMIs are solved once."""
+        return _digest({"A": self.A, "B": self.B})[:16]
+
+
+@dataclass(frozen=True)
+class Edge:
+    src: int
+    dst: int
+    weight: float = 1.0
+
+
+@dataclass(frozen=True)
+class DesignParams:
+    algorithm: int = 1
+    tau_bar: float = 0.9
+    tau_hat: float = 0.8
+    delta: float = 0.1
+    varepsilon: float = 0.3
+    chi: float | None = None
+    solver: str = "CLARABEL"
+    least_squares: bool = False
+
+
+@dataclass(frozen=True)
+class ObserverParams:
+    epsilon: float = 0.3
+
+
+@dataclass(frozen=True)
+class RuntimeParams:
+    duration: float = 400.0
+    tick_hz: float = 200.0
+    publish_hz: float = 100.0
+    phases: tuple[float, ...] = (0.0, 400.0)
+
+
+@dataclass(frozen=True)
+class Scenario:
+    name: str
+    mode: str
+    seed: int
+    leader: Leader
+    followers: tuple[Follower, ...]
+    edges: tuple[Edge, ...]
+    links: tuple[Any, ...]  # netem.links.LinkSpec
+    design: DesignParams = field(default_factory=DesignParams)
+    observer: ObserverParams = field(default_factory=ObserverParams)
+    runtime: RuntimeParams = field(default_factory=RuntimeParams)
+    source: Path | None = None
+
+    # -- lookup ------------------------------------------------------------
+    @property
+    def ids(self) -> tuple[int, ...]:
+        return tuple(f.id for f in self.followers)
+
+    @property
+    def N(self) -> int:
+        return len(self.followers)
+
+    def follower(self, i: int) -> Follower:
+        for f in self.followers:
+            if f.id == i:
+                return f
+        raise KeyError(f"agent {i} is not a follower of scenario {self.name!r}")
+
+    def in_neighbors(self, i: int) -> tuple[tuple[int, float], ...]:
+        return tuple((e.src, e.weight) for e in self.edges if e.dst == i)
+
+    def link(self, kind: str, src: int, dst: int):
+        for lk in self.links:
+            if lk.kind == kind and lk.src == src and lk.dst == dst:
+                return lk
+        raise KeyError(f"no {kind} link {src}->{dst} in scenario {self.name!r}")
+
+    # -- graph matrices ----------------------------------------------------
+    def _index(self) -> dict[int, int]:
+        idx = {0: 0}
+        idx.update({fid: k + 1 for k, fid in enumerate(self.ids)})
+        return idx
+
+    def adjacency(self) -> np.ndarray:
+        """(N+1)x(N+1), ``a[i, j]`` = weight of edge j -> i; index 0 is the leader."""
+        idx = self._index()
+        a = np.zeros((self.N + 1, self.N + 1))
+        for e in self.edges:
+            a[idx[e.dst], idx[e.src]] += e.weight
+        return a
+
+    def laplacian(self) -> np.ndarray:
+        a = self.adjacency()
+        return np.diag(a.sum(axis=1)) - a
+
+    def L1(self) -> np.ndarray:
+        return self.laplacian()[1:, 1:]
+
+    def L2(self) -> np.ndarray:
+        return self.laplacian()[1:, :1]
+
+    # -- identity ----------------------------------------------------------
+    @property
+    def hash(self) -> str:
+        """sha256 of the design-relevant content (what a gains file depends on)."""
+        return _digest(self._design_content())
+
+    def _design_content(self) -> dict:
+        return {
+            "mode": self.mode,
+            "leader": {"A": self.leader.A, "C": self.leader.C},
+            "followers": [
+                {"id": f.id, "A": f.A, "B": f.B, "C": f.C} for f in self.followers
+            ],
+            "edges": [[e.src, e.dst, e.weight] for e in self.edges],
+            "design": dataclasses.asdict(self.design),
+            "observer": dataclasses.asdict(self.observer),
+        }
+
+    def replace(self, **changes) -> "Scenario":
+        return dataclasses.replace(self, **changes)
+
+    def with_design(self, **changes) -> "Scenario":
+        return dataclasses.replace(self, design=dataclasses.replace(self.design, **changes))
+
+
+def _canon(obj):
+    if isinstance(obj, np.ndarray):
+        return [_canon(v) for v in obj.tolist()]
+    if isinstance(obj, (list, tuple)):
+        return [_canon(v) for v in obj]
+    if isinstance(obj, dict):
+        return {str(k): _canon(v) for k, v in sorted(obj.items())}
+    if isinstance(obj, float):
+        return float(repr(obj)) if math.isfinite(obj) else repr(obj)
+    return obj
+
+
+def _digest(obj) -> str:
+    text = json.dumps(_canon(obj), sort_keys=True, separators=(",", ":"))
+    return hashlib.sha256(text.encode()).hexdigest()
