@@ -10,7 +10,6 @@ observer error exceeds it (a gate for scripts: 0 agree, 1 differ, 2 bad input).
 
 from __future__ import annotations
 
-import json
 import math
 from pathlib import Path
 from typing import Any
@@ -18,6 +17,7 @@ from typing import Any
 from agentd.summary import validate_summary
 from mascore.errors import ConfigError
 from mascore.files import read_document
+from mascore.jsonio import dumps
 
 #: Metrics compared per phase; the gated ones are the RMS errors.
 PHASE_METRICS = ("rms_tracking", "max_tracking", "rms_observer", "max_observer")
@@ -161,20 +161,9 @@ def main(a_path: str | Path, b_path: str | Path, *, as_json: bool = False,
         cmp["rtol"] = rtol
         cmp["agree"] = worst <= rtol
     if as_json:
-        out.write(json.dumps(_clean(cmp), indent=1, allow_nan=False) + "\n")
+        out.write(dumps(cmp, indent=1) + "\n")
     else:
         out.write(format_table(cmp) + "\n")
         if rtol is not None:
             out.write(("agree" if worst <= rtol else "DIFFER") + f" (rtol {rtol:g})\n")
     return 0 if rtol is None or worst <= rtol else 1
-
-
-def _clean(v):
-    """Strict JSON: infinite relative differences become the string ``"inf"``."""
-    if isinstance(v, dict):
-        return {k: _clean(x) for k, x in v.items()}
-    if isinstance(v, list):
-        return [_clean(x) for x in v]
-    if isinstance(v, float) and not math.isfinite(v):
-        return "inf" if v > 0 else ("-inf" if v < 0 else None)
-    return v

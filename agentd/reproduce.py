@@ -136,16 +136,17 @@ def describe_gains(scenario, gains) -> dict:
     for i in scenario.ids:
         a = gains.agent(i)
         f = scenario.follower(i)
-        cert = a.certificate or {}
+        cert = a.certificate
         m = delay_margin(f.A, f.B @ a.K1)
         out[str(i)] = {
             "status": a.status, "certified": a.certified, "flags": list(a.flags),
-            "bound": cert.get("bound"), "t": cert.get("t"),
-            "max_eig_phi2": cert.get("max_eig_phi2"), "reasons": cert.get("reasons"),
+            "bound": cert and cert.bound, "t": cert and cert.t,
+            "max_eig_phi2": cert and cert.max_eig_phi2,
+            "reasons": cert and list(cert.reasons),
             "margin_status": m.status, "margin_tau": m.tau if math.isfinite(m.tau) else None,
             "margin_omega": m.omega if math.isfinite(m.omega) else None,
             "closed_loop_max_re": m.zero_delay_max_re,
-            "regulator_residual": (a.regulator or {}).get("residual"),
+            "regulator_residual": a.regulator and a.regulator.residual,
             "K1": np.round(a.K1, 4).tolist(),
         }
     return out
@@ -202,11 +203,13 @@ class Ctx:
         return SimConfig(duration=300.0 if not self.quick else 200.0, tick_hz=20.0, publish_hz=10.0)
 
 
+from agentd.simulate import ConvergenceCriterion  # noqa: E402
+
 #: "converges": the largest tracking-error norm of the last 50 s is at most half the
 #: largest of the first 50 s, and at most the largest of the 50 s before.
-CONVERGES = dict(window=100.0, threshold=0.5, relative=True)
+CONVERGES = ConvergenceCriterion(window=100.0, threshold=0.5, relative=True)
 #: "does not grow": the same without the threshold (for gains too slow to converge in the horizon).
-NOT_GROWING = dict(window=100.0, threshold=math.inf)
+NOT_GROWING = ConvergenceCriterion(window=100.0, threshold=math.inf)
 
 
 def scenario(case: str):
@@ -216,6 +219,7 @@ def scenario(case: str):
 
 
 from agentd.summary import DIVERGED  # noqa: E402
+from mascore.jsonio import to_json  # noqa: E402
 
 
 def agent_stats(res, i: int, spans=((0, 200), (150, 200), (350, 400))) -> dict:
@@ -358,13 +362,13 @@ def sim_margin(scn, gains, cfg, hi: float, lo: float = 0.0,
     scn = without_disturbances(scn)
     tol = tol or (0.05 if hi <= 8 else 0.1)
     m = input_delay_margins(scn, gains, cfg, lo=lo, hi=hi, tol=tol,
-                            crit=ConvergenceCriterion(**CONVERGES))
+                            crit=CONVERGES)
     runs = m.runs
     out = {str(i): {"criterion": "converges", "lo": m.lo[i], "hi": m.hi[i]} for i in m.lo}
     slow = [i for i in m.lo if math.isnan(m.lo[i])]
     if slow:  # not even tau_u = 0 converges within the horizon: fall back to "does not grow"
         m2 = input_delay_margins(scn, gains, cfg, lo=lo, hi=hi, tol=tol,
-                                 crit=ConvergenceCriterion(**NOT_GROWING), agents=slow)
+                                 crit=NOT_GROWING, agents=slow)
         runs += m2.runs
         for i in slow:
             out[str(i)] = {"criterion": "not growing", "lo": m2.lo[i], "hi": m2.hi[i]}
@@ -443,7 +447,7 @@ def sensitivity(ctx: Ctx) -> None:
 
 def certified_bounds(ctx: Ctx) -> None:
     """Largest certified tau_bar of Algorithm 1 per plant (design.bounds)."""
-    from design.bounds import max_certified_tau_bar
+    from design.bounds import TauSearch, max_certified_tau_bar
 
     ctx.log("largest certified tau_bar (Algorithm 1)")
     scn = scenario("a")
@@ -455,7 +459,7 @@ def certified_bounds(ctx: Ctx) -> None:
             continue
         t0 = time.perf_counter()
         b = max_certified_tau_bar(f.A, f.B, tau_hat=dp.tau_hat, delta=dp.delta,
-                                  varepsilon=dp.varepsilon, tol=0.02)
+                                  varepsilon=dp.varepsilon, search=TauSearch(tol=0.02))
         r = {"tau_bar": b.tau_bar, "upper": b.upper if math.isfinite(b.upper) else None,
              "evaluations": b.evaluations, "seconds": time.perf_counter() - t0}
         seen[f.plant_key] = out[str(f.id)] = r
@@ -601,30 +605,15 @@ def main(argv: list[str] | None = None) -> int:
     data = {"designs": {k: d.row() for k, d in ctx.designs.items()}, **ctx.data,
             "timings": ctx.timings, "quick": ctx.quick}
     if chosen == {s for s, _ in steps}:
-        (ctx.figures / "reproduction.json").write_text(json.dumps(_jsonable(data), indent=1) + "\n")
+        (ctx.figures / "reproduction.json").write_text(json.dumps(to_json(data), indent=1, allow_nan=False) + "\n")
         update_doc(docs / "reproduction.md", {
             "designs": table_designs(ctx), "fig2abc": table_fig2abc(ctx), "rate": table_rate(ctx),
             "ordering": table_ordering(ctx), "bounds": table_bounds(ctx), "timing": table_timing(ctx),
         })
     else:  # a partial run refreshes its figures only; the document keeps the full run's tables
-        (ctx.figures / "reproduction.partial.json").write_text(json.dumps(_jsonable(data), indent=1) + "\n")
+        (ctx.figures / "reproduction.partial.json").write_text(json.dumps(to_json(data), indent=1, allow_nan=False) + "\n")
     ctx.log(f"done in {ctx.timings['total']:.0f} s; figures and data in {ctx.figures}")
     return 0
-
-
-def _jsonable(v):
-    if isinstance(v, dict):
-        return {str(k): _jsonable(x) for k, x in v.items()}
-    if isinstance(v, (list, tuple)):
-        return [_jsonable(x) for x in v]
-    if isinstance(v, (np.floating, float)):
-        v = float(v)
-        return v if math.isfinite(v) else ("inf" if v > 0 else "-inf" if v < 0 else None)
-    if isinstance(v, (np.integer,)):
-        return int(v)
-    if isinstance(v, np.ndarray):
-        return _jsonable(v.tolist())
-    return v
 
 
 if __name__ == "__main__":

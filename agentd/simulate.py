@@ -29,6 +29,7 @@ float64 exactly); ``direct`` is faster.
 from __future__ import annotations
 
 import dataclasses
+import functools
 import math
 import time
 from dataclasses import dataclass, field
@@ -310,8 +311,9 @@ def simulate(scenario, gains, config: SimConfig | None = None) -> SimResult:
     decoders = {}
     if wire:
         for a in agents:
-            decoders[a.id] = dict(run=cfg.run_id, kinds=("obs", "act"),
-                                  senders={s: 1 for s in (*a.in_links, a.id)}, dims=a.dims)
+            decoders[a.id] = functools.partial(
+                decode, run=cfg.run_id, kinds=("obs", "act"),
+                senders={s: 1 for s in (*a.in_links, a.id)}, dims=a.dims)
 
     inbox: list[list] = [[] for _ in ids]
     seq: dict[tuple[str, int], int] = {}
@@ -344,7 +346,7 @@ def simulate(scenario, gains, config: SimConfig | None = None) -> SimResult:
                 msg = rel.payload
                 if wire:
                     try:
-                        msg = decode(msg, now_ns=t_ns, **decoders[d])
+                        msg = decoders[d](msg, now_ns=t_ns)
                     except WireError as err:
                         rejects[d].reject(err)
                         continue

@@ -45,6 +45,7 @@ import numpy as np
 from scipy.linalg import expm
 
 from mascore.errors import ConfigError
+from mascore.jsonio import to_json
 
 FORMAT = "mas-summary"
 VERSION = 1
@@ -170,6 +171,12 @@ def tracking_errors(
 
 
 def _num(v: float) -> float | None:
+    """A metric: its value, or None when it is not finite (the run diverged).
+
+    Unlike :func:`mascore.jsonio.to_json` (which writes infinity as ``"inf"``),
+    a summary metric is a number or null, so that readers (``agentd compare``)
+    see a diverged metric as missing, not as a string.
+    """
     v = float(v)
     return v if math.isfinite(v) else None
 
@@ -407,7 +414,7 @@ class SummaryBuilder:
 
     def set_counters(self, name: str, counters: Mapping) -> None:
         """Attach a JSON-able dict of counters (wire rejects, netem stats, ...)."""
-        self._counters[str(name)] = _jsonable(counters)
+        self._counters[str(name)] = to_json(counters)
 
     # ---------------------------------------------------------------- result
     def _flush_series(self) -> None:
@@ -441,24 +448,6 @@ class SummaryBuilder:
             "agents": {str(i): ag.as_dict() for i, ag in sorted(self._agents.items())},
             "counters": dict(self._counters),
         }
-
-
-def _jsonable(v):
-    if isinstance(v, Mapping):
-        return {str(k): _jsonable(x) for k, x in v.items()}
-    if isinstance(v, (list, tuple)):
-        return [_jsonable(x) for x in v]
-    if isinstance(v, (bool, np.bool_)):
-        return bool(v)
-    if isinstance(v, (int, np.integer)):
-        return int(v)
-    if isinstance(v, (float, np.floating)):
-        return _num(v)
-    if isinstance(v, np.ndarray):
-        return _jsonable(v.tolist())
-    if v is None or isinstance(v, str):
-        return v
-    return str(v)
 
 
 def validate_summary(d) -> dict:

@@ -185,11 +185,10 @@ def main(repeat: int = 3, skip_bound: bool = False) -> int:
         t0 = time.perf_counter()
         scn = load_scenario(toml)
         t_load = time.perf_counter() - t0
-        rep: list = []
         t0 = time.perf_counter()
-        g = design_scenario(scn, report=rep, warn=lambda m: None)
+        g = design_scenario(scn, warn=lambda m: None)
         t_design = time.perf_counter() - t0
-        r = rep[0]
+        r = g.report
         print(f"   in process: load {t_load:.2f} s, design {t_design:.2f} s; "
               f"{r.followers} followers, {r.plant_types} plant types, {r.lmi_solves} LMI solves "
               f"(sum of solve times {sum(r.solve_seconds.values()):.2f} s), "

@@ -16,7 +16,7 @@ import numpy as np
 
 from design import checks as ck
 from design.exceptions import AssumptionError, InfeasibleError, RegulatorError, SolverError
-from design.gains import AgentGains, Gains
+from design.gains import AgentGains, DesignReport, Gains, RegulatorRecord
 from design.margin import DelayMargin, delay_margin
 from design.regulator import RegulatorSolution, solve_regulator
 
@@ -76,7 +76,7 @@ def check_scenario(scenario, *, least_squares: bool | None = None,
                    _regs: dict | None = None) -> tuple[ck.CheckResult, ...]:
     """Every assumption check of the scenario, in a fixed order.
 
-    Controllability (per follower), spanning tree, Assumption 5 (or 4), the
+    Controllability (per follower), spanning tree, Assumption 6 (or 4), the
     observer condition and (heterogeneous) the regulator equations per follower.
     Work is shared between followers with identical matrices.
     """
@@ -113,24 +113,8 @@ def check_scenario(scenario, *, least_squares: bool | None = None,
     return tuple(out)
 
 
-@dataclass(frozen=True)
-class DesignReport:
-    """Timing and reuse figures of one :func:`design_scenario` call."""
-
-    plant_types: int
-    followers: int
-    lmi_solves: int
-    solve_seconds: dict
-    total_seconds: float
-
-
-def _margin_dict(m: DelayMargin) -> dict:
-    return m.as_dict()
-
-
 def design_scenario(scenario, *, least_squares: bool | None = None, best_effort: bool = False,
-                    options=None, margins: bool = True, warn: Progress = None,
-                    report: list | None = None) -> Gains:
+                    options=None, margins: bool = True, warn: Progress = None) -> Gains:
     """Design the gains of every follower of a scenario.
 
     Parameters
@@ -148,8 +132,12 @@ def design_scenario(scenario, *, least_squares: bool | None = None, best_effort:
         Compute each plant type's exact constant-delay margin.
     warn : callable, optional
         Receives warning lines (default: print to stderr).
-    report : list, optional
-        A :class:`DesignReport` is appended to it.
+
+    Returns
+    -------
+    Gains
+        With its :attr:`~design.gains.Gains.report` (a :class:`DesignReport`:
+        plant types, LMI solves, timing) set.
 
     Raises
     ------
@@ -180,7 +168,7 @@ def design_scenario(scenario, *, least_squares: bool | None = None, best_effort:
                 raise RegulatorError(r.message, r.value)
             raise AssumptionError(r.message)
         warn(r.message)
-        if r.name in ("assumption5", "assumption4"):
+        if r.name in ("assumption6", "assumption4"):
             flags.append(r.name.upper() + "_VIOLATED")
     prm = lmi_params(scenario)
     groups = plant_groups(scenario, keys)
@@ -209,23 +197,21 @@ def design_scenario(scenario, *, least_squares: bool | None = None, best_effort:
         K1 = res.K
         if homog:
             X, U = np.eye(f.n), np.zeros((f.p, f.n))
-            reg = {"residual": 0.0, "rank": None, "unknowns": None, "unique": True,
-                   "note": "homogeneous: X = I, U = 0"}
+            reg = RegulatorRecord(residual=0.0, note="homogeneous: X = I, U = 0")
             aflags: tuple[str, ...] = ()
         else:
             s = regs[f.id]
             assert isinstance(s, RegulatorSolution)  # refusals were raised by the checks
             X, U = s.X, s.U
-            reg = {"residual": s.residual, "rank": s.rank, "unknowns": s.unknowns,
-                   "unique": s.unique}
+            reg = RegulatorRecord(residual=s.residual, rank=s.rank, unknowns=s.unknowns,
+                                  unique=s.unique)
             aflags = () if s.exact else ("LSQ_APPROX",)
         assert X.shape == (f.n, m0)
         agents.append(AgentGains(
             id=f.id, plant_key=keys[f.id], A=f.A, B=f.B, K1=K1, K2=U - K1 @ X, X=X, U=U,
             status=res.certificate.status, flags=aflags,
-            certificate={**res.certificate.as_dict(), "mode": res.mode,
-                         "solve_seconds": res.solve_time},
-            regulator=reg, margin=_margin_dict(m) if m is not None else {}))
+            certificate=replace(res.certificate, mode=res.mode, solve_seconds=res.solve_time),
+            regulator=reg, margin=m))
     design = {
         "algorithm": d.algorithm, "tau_bar": d.tau_bar, "tau_hat": d.tau_hat, "delta": d.delta,
         "varepsilon": d.varepsilon, "chi": d.chi, "solver": opt.solver,
@@ -236,13 +222,11 @@ def design_scenario(scenario, *, least_squares: bool | None = None, best_effort:
     }
     checks_doc = tuple({"name": r.name, "ok": r.ok, "fatal": r.fatal, "message": r.message}
                        for r in results)
-    g = Gains(scenario_name=scenario.name, scenario_hash=scenario.hash, mode=scenario.mode,
-              design=design, agents=tuple(agents), flags=tuple(flags), checks=checks_doc)
-    if report is not None:
-        report.append(DesignReport(plant_types=len(groups), followers=len(agents),
-                                   lmi_solves=len(sols), solve_seconds=times,
-                                   total_seconds=time.perf_counter() - t_start))
-    return g
+    report = DesignReport(plant_types=len(groups), followers=len(agents), lmi_solves=len(sols),
+                          solve_seconds=times, total_seconds=time.perf_counter() - t_start)
+    return Gains(scenario_name=scenario.name, scenario_hash=scenario.hash, mode=scenario.mode,
+                 design=design, agents=tuple(agents), flags=tuple(flags), checks=checks_doc,
+                 report=report)
 
 
 @dataclass(frozen=True)
@@ -285,7 +269,7 @@ def bound_scenario(scenario, *, search: bool = False, tol: float = 1e-3,
     algorithm and ``chi``; each comes with the exact constant-delay margin of the
     gain designed at that bound and of the gain at the scenario's own ``tau_bar``.
     """
-    from design.bounds import max_certified_tau_bar, search_varepsilon
+    from design.bounds import TauSearch, max_certified_tau_bar, search_varepsilon
     from design.lmi import SolverOptions, solve_lmi
 
     d = scenario.design
@@ -300,7 +284,8 @@ def bound_scenario(scenario, *, search: bool = False, tol: float = 1e-3,
             progress(f"{label}bisection on tau_bar (varepsilon = {d.varepsilon:g})")
         b = max_certified_tau_bar(f0.A, f0.B, tau_hat=d.tau_hat, delta=d.delta,
                                   varepsilon=d.varepsilon, algorithm=d.algorithm, chi=chi,
-                                  tol=tol, start=max(d.tau_bar, tol), options=opt)
+                                  search=TauSearch(tol=tol, start=max(d.tau_bar, tol),
+                                                   options=opt))
         evals = b.evaluations
         mb = delay_margin(f0.A, f0.B @ b.result.K) if b.result is not None else None
         try:

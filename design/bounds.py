@@ -23,9 +23,39 @@ import numpy as np
 from design.exceptions import InfeasibleError, SolverError
 from design.lmi import LmiParams, LmiResult, SolverOptions, solve_lmi
 
-__all__ = ["TauBound", "EpsSearch", "max_certified_tau_bar", "search_varepsilon"]
+__all__ = ["TauSearch", "TauBound", "EpsSearch", "max_certified_tau_bar", "search_varepsilon"]
 
 Progress = Callable[[str], None] | None
+
+
+@dataclass(frozen=True)
+class TauSearch:
+    """How :func:`max_certified_tau_bar` searches and solves.
+
+    Attributes
+    ----------
+    tol : float
+        Absolute width of the final bracket.
+    start : float
+        First trial value; the bracket grows by doubling until a value fails or
+        ``cap`` is reached.
+    cap : float
+        Largest value tried.
+    options : SolverOptions or None
+        Defaults to feasibility mode without the SCS fallback (SCS cannot meet the
+        certificate's margins where Clarabel fails, and is slow).
+    """
+
+    tol: float = 1e-3
+    start: float = 1.0
+    cap: float = 100.0
+    options: SolverOptions | None = None
+
+    def __post_init__(self) -> None:
+        if not (self.tol > 0 and math.isfinite(self.tol)):
+            raise ValueError(f"tol must be a positive number, got {self.tol}")
+        if not (self.start > 0 and self.cap >= self.start and math.isfinite(self.cap)):
+            raise ValueError(f"need 0 < start <= cap < inf, got {self.start}, {self.cap}")
 
 
 @dataclass(frozen=True)
@@ -72,9 +102,8 @@ def _certified(A, B, prm: LmiParams, opt: SolverOptions) -> LmiResult | None:
 
 def max_certified_tau_bar(A: np.ndarray, B: np.ndarray, *, tau_hat: float, delta: float,
                           varepsilon: float, algorithm: int = 1, chi: float | None = None,
-                          tol: float = 1e-3, start: float = 1.0, cap: float = 100.0,
-                          options: SolverOptions | None = None,
-                          progress: Progress = None, label: str = "") -> TauBound:
+                          search: TauSearch = TauSearch(), progress: Progress = None,
+                          label: str = "") -> TauBound:
     """Bisection for the largest certified ``tau_bar``.
 
     Parameters
@@ -83,22 +112,19 @@ def max_certified_tau_bar(A: np.ndarray, B: np.ndarray, *, tau_hat: float, delta
         The plant.
     tau_hat, delta, varepsilon, algorithm, chi
         Fixed LMI parameters (see :class:`design.lmi.LmiParams`).
-    tol : float
-        Absolute width of the final bracket.
-    start : float
-        First trial value; the bracket grows by doubling until a value fails or
-        ``cap`` is reached.
-    options : SolverOptions, optional
-        Defaults to feasibility mode without the SCS fallback (SCS cannot meet the
-        certificate's margins where Clarabel fails, and is slow).
+    search : TauSearch
+        Bracket tolerance, first trial, cap and solver options.
     progress : callable, optional
         Receives one line per evaluation.
+    label : str
+        Prefix of the progress lines.
 
     Returns
     -------
     TauBound
     """
-    opt = options or SolverOptions(fallback=None)
+    tol, start, cap = search.tol, search.start, search.cap
+    opt = search.options or SolverOptions(fallback=None)
     if opt.best_effort:
         opt = replace(opt, best_effort=False)
     evals = 0
@@ -175,9 +201,9 @@ def search_varepsilon(A: np.ndarray, B: np.ndarray, *, tau_hat: float, delta: fl
         eps = float(math.exp(le))
         key = round(le, 12)
         if key not in cache:
-            b = max_certified_tau_bar(A, B, tau_hat=tau_hat, delta=delta, varepsilon=eps,
-                                      algorithm=algorithm, chi=chi, tol=tol,
-                                      start=max(best_tb[0], tol), options=options)
+            b = max_certified_tau_bar(
+                A, B, tau_hat=tau_hat, delta=delta, varepsilon=eps, algorithm=algorithm,
+                chi=chi, search=TauSearch(tol=tol, start=max(best_tb[0], tol), options=options))
             cache[key] = b
             best_tb[0] = max(best_tb[0], b.tau_bar)
             if progress:

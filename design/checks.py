@@ -2,9 +2,10 @@
 
 * controllability of every ``(A_i, B_i)`` (rank of the controllability matrix);
 * Assumption 3: the graph has a directed spanning tree rooted at the leader;
-* Assumption 5 on ``A0`` (heterogeneous case): every eigenvalue has a negative
+* Assumption 6 on ``A0`` (heterogeneous case): every eigenvalue has a negative
   real part, or a zero real part and is simple; Assumption 4 (homogeneous case):
   no eigenvalue with a positive real part;
+  (Assumption 5 of the paper is the regulator equations, :mod:`design.regulator`);
 * the observer condition ``Re lambda(I_N (x) A0 - L1 (x) epsilon I_n) < 0``.
 
 Each check returns a frozen :class:`CheckResult` (``ok``, a one-line
@@ -44,7 +45,7 @@ class CheckResult:
     Attributes
     ----------
     name : str
-        Short identifier (``controllable[3]``, ``spanning_tree``, ``assumption5``,
+        Short identifier (``controllable[3]``, ``spanning_tree``, ``assumption6``,
         ``observer``).
     ok : bool
     message : str
@@ -146,12 +147,12 @@ def _fmt_eigs(ev: np.ndarray) -> str:
 
 
 def leader_eigenvalues(A0: np.ndarray, homogeneous: bool = False) -> CheckResult:
-    """Assumption 5 (heterogeneous) or Assumption 4 (homogeneous) on ``A0``.
+    """Assumption 6 (heterogeneous) or Assumption 4 (homogeneous) on ``A0``.
 
-    Assumption 5: every eigenvalue has ``Re < 0``, or ``Re = 0`` and is simple
+    Assumption 6: every eigenvalue has ``Re < 0``, or ``Re = 0`` and is simple
     (distinct from every other eigenvalue).  Assumption 4: no eigenvalue with
     ``Re > 0``.  A failure is *not* fatal (``fatal=False``): the paper itself runs
-    case (c), which violates Assumption 5, to show the tracking error growing; the
+    case (c), which violates Assumption 6, to show the tracking error growing; the
     design continues with a warning and the gains file records the flag.
     """
     A0 = np.atleast_2d(np.asarray(A0, float))
@@ -159,8 +160,8 @@ def leader_eigenvalues(A0: np.ndarray, homogeneous: bool = False) -> CheckResult
     scale = max(1.0, float(np.linalg.norm(A0, 2)))
     tol = EIG_ATOL * scale
     maxre = float(np.max(ev.real))
-    name = "assumption4" if homogeneous else "assumption5"
-    label = "Assumption 4" if homogeneous else "Assumption 5"
+    name = "assumption4" if homogeneous else "assumption6"
+    label = "Assumption 4" if homogeneous else "Assumption 6"
     if np.any(ev.real > tol):
         bad = ev[ev.real > tol]
         return CheckResult(name, False, f"{label} violated: A0 has eigenvalue(s) with positive "

@@ -55,9 +55,9 @@ def _table(rows: list[list[str]], header: list[str]) -> str:
 
 
 def _dump(doc) -> None:
-    from design.gains import _clean
+    from mascore.jsonio import dumps
 
-    print(json.dumps(_clean(doc), indent=1, allow_nan=False))
+    print(dumps(doc, indent=1))
 
 
 def _load(path: str):
@@ -113,13 +113,13 @@ def gains_main(scenario: str, output: str, *, least_squares: bool = False,
         print(f"flags: {', '.join(g.flags)}")
     rows = []
     for a in g.agents:
-        c = a.certificate
+        c, m, r = a.certificate, a.margin, a.regulator
         rows.append([str(a.id), a.plant_key[:8], a.status + ("+" + "+".join(a.flags)
                                                               if a.flags else ""),
-                     _fmt(c.get("max_eig_phi2")), _fmt(c.get("gamma")),
-                     _fmt(c.get("lambda_min_P")), _fmt(c.get("bound")),
-                     _fmt(c.get("closed_loop_max_re")), _fmt(a.margin.get("tau")),
-                     _fmt(a.regulator.get("residual"), 2)])
+                     _fmt(c and c.max_eig_phi2), _fmt(c and c.gamma),
+                     _fmt(c and c.lambda_min_P), _fmt(c and c.bound),
+                     _fmt(c and c.closed_loop_max_re), _fmt(m and m.tau),
+                     _fmt(r and r.residual, 2)])
     print(_table(rows, ["agent", "plant", "status", "maxeig(Phi2)", "gamma", "lmin(P)",
                         "bound", "maxRe(A+BK)", "margin", "reg.res"]))
     for a in g.agents:

@@ -6,11 +6,18 @@ JSON, versioned::
      "scenario": {"name": ..., "hash": ..., "mode": ...},
      "design": {algorithm, tau_bar, tau_hat, delta, varepsilon, chi, solver,
                 least_squares, best_effort, margin, cert_margin},
-     "flags": [...],                  # e.g. "ASSUMPTION5_VIOLATED"
+     "flags": [...],                  # e.g. "ASSUMPTION6_VIOLATED"
      "checks": [{"name", "ok", "message"}, ...],
      "agents": [{"id", "plant_key", "A", "B", "K1", "K2", "X", "U",
                  "status": "CERTIFIED" | "UNCERTIFIED", "flags": ["LSQ_APPROX"?],
                  "certificate": {...}, "regulator": {...}, "margin": {...}}, ...]}
+
+Non-finite numbers follow :mod:`mascore.jsonio` (NaN is ``null``, infinity
+``"inf"``); files that hold ``"nan"`` (written before that rule) still load.
+In memory the certificate, regulator and margin are records
+(:class:`~design.lmi.Certificate`, :class:`RegulatorRecord`,
+:class:`~design.margin.DelayMargin`), converted only by :func:`gains_to_dict`
+and :func:`gains_from_dict`.
 
 The control law is ``u_i = K1_i x_i + K2_i xi_i`` with ``K2_i = U_i - K1_i X_i``
 (homogeneous scenarios: ``X = I, U = 0``, so ``K1 = K, K2 = -K``).
@@ -22,7 +29,7 @@ matrices of the wrong size.
 from __future__ import annotations
 
 import json
-import math
+from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -30,15 +37,73 @@ from typing import Any
 import numpy as np
 
 from design.exceptions import GainsError
+from design.lmi import Certificate
+from design.margin import DelayMargin
+from mascore import validators as val
 from mascore.files import read_document
+from mascore.jsonio import float_of, to_json
 
-__all__ = ["AgentGains", "Gains", "load_gains", "save_gains", "gains_to_dict",
-           "gains_from_dict", "FORMAT", "VERSION", "STATUSES"]
+__all__ = ["AgentGains", "Gains", "Certificate", "RegulatorRecord", "DelayMargin",
+           "DesignReport", "load_gains", "save_gains", "gains_to_dict", "gains_from_dict",
+           "FORMAT", "VERSION", "STATUSES"]
 
 FORMAT = "mas-gains"
 VERSION = 1
 STATUSES = ("CERTIFIED", "UNCERTIFIED")
 AGENT_FLAGS = ("LSQ_APPROX",)
+
+
+@dataclass(frozen=True)
+class RegulatorRecord:
+    """How ``(X, U)`` was obtained (see :class:`design.regulator.RegulatorSolution`).
+
+    Attributes
+    ----------
+    residual : float
+        Frobenius norm of the regulator equations' residual.
+    rank, unknowns : int or None
+        Rank of the vectorised system and its number of unknowns (None in the
+        homogeneous case, where ``X = I, U = 0`` is not solved for).
+    unique : bool
+    note : str or None
+        E.g. ``homogeneous: X = I, U = 0``.
+    """
+
+    residual: float
+    rank: int | None = None
+    unknowns: int | None = None
+    unique: bool = True
+    note: str | None = None
+
+    def as_dict(self) -> dict:
+        d = {"residual": self.residual, "rank": self.rank, "unknowns": self.unknowns,
+             "unique": self.unique}
+        if self.note is not None:
+            d["note"] = self.note
+        return d
+
+    @classmethod
+    def from_dict(cls, d: Mapping, where: str = "regulator") -> "RegulatorRecord":
+        val.table(d, where, ("residual", "rank", "unknowns", "unique", "note"), ("residual",),
+                  error=GainsError)
+        opt_int = lambda k: (None if d.get(k) is None  # noqa: E731
+                             else val.integer(d[k], f"{where}.{k}", error=GainsError))
+        return cls(residual=float_of(d["residual"], f"{where}.residual", error=GainsError),
+                   rank=opt_int("rank"), unknowns=opt_int("unknowns"),
+                   unique=val.boolean(d.get("unique", True), f"{where}.unique",
+                                      error=GainsError),
+                   note=None if d.get("note") is None else str(d["note"]))
+
+
+@dataclass(frozen=True)
+class DesignReport:
+    """Timing and reuse figures of one :func:`design.api.design_scenario` call."""
+
+    plant_types: int
+    followers: int
+    lmi_solves: int
+    solve_seconds: dict
+    total_seconds: float
 
 
 @dataclass(frozen=True)
@@ -58,9 +123,12 @@ class AgentGains:
         ``CERTIFIED`` or ``UNCERTIFIED`` (the LMI certificate).
     flags : tuple of str
         ``LSQ_APPROX`` when ``(X, U)`` is a least-squares approximation.
-    certificate, regulator, margin : dict
-        The numbers behind the status (see :class:`design.lmi.Certificate`),
-        the regulator residual/rank, and the exact constant-delay margin.
+    certificate : design.lmi.Certificate or None
+        The numbers behind the status (None: not recorded, e.g. hand-made gains).
+    regulator : RegulatorRecord or None
+        The regulator residual and rank.
+    margin : design.margin.DelayMargin or None
+        The exact constant-delay margin of the closed loop (None: not computed).
     """
 
     id: int
@@ -73,9 +141,9 @@ class AgentGains:
     U: np.ndarray
     status: str
     flags: tuple[str, ...] = ()
-    certificate: dict = field(default_factory=dict)
-    regulator: dict = field(default_factory=dict)
-    margin: dict = field(default_factory=dict)
+    certificate: Certificate | None = None
+    regulator: RegulatorRecord | None = None
+    margin: DelayMargin | None = None
 
     @property
     def certified(self) -> bool:
@@ -102,6 +170,8 @@ class Gains:
     agents: tuple[AgentGains, ...]
     flags: tuple[str, ...] = ()
     checks: tuple[dict, ...] = ()
+    #: How the design went (timing, reuse); not part of the file.
+    report: DesignReport | None = field(default=None, compare=False)
 
     def agent(self, i: int) -> AgentGains:
         for a in self.agents:
@@ -121,37 +191,18 @@ class Gains:
 # ---------------------------------------------------------------------------
 # (de)serialisation
 
-def _clean(x: Any) -> Any:
-    """JSON-safe: arrays to lists, non-finite floats to strings."""
-    if isinstance(x, np.ndarray):
-        return _clean(x.tolist())
-    if isinstance(x, (np.floating, float)):
-        x = float(x)
-        if math.isfinite(x):
-            return x
-        return "nan" if math.isnan(x) else ("inf" if x > 0 else "-inf")
-    if isinstance(x, (np.integer,)):
-        return int(x)
-    if isinstance(x, (np.bool_,)):
-        return bool(x)
-    if isinstance(x, dict):
-        return {str(k): _clean(v) for k, v in x.items()}
-    if isinstance(x, (list, tuple)):
-        return [_clean(v) for v in x]
-    return x
-
-
 def gains_to_dict(g: Gains) -> dict:
     """The JSON document of a :class:`Gains`."""
-    return _clean({
+    rec = lambda r: r.as_dict() if r is not None else {}  # noqa: E731
+    return to_json({
         "format": FORMAT, "version": VERSION,
         "scenario": {"name": g.scenario_name, "hash": g.scenario_hash, "mode": g.mode},
         "design": g.design, "flags": list(g.flags), "checks": list(g.checks),
         "agents": [{
             "id": a.id, "plant_key": a.plant_key, "A": a.A, "B": a.B,
             "K1": a.K1, "K2": a.K2, "X": a.X, "U": a.U, "status": a.status,
-            "flags": list(a.flags), "certificate": a.certificate, "regulator": a.regulator,
-            "margin": a.margin,
+            "flags": list(a.flags), "certificate": rec(a.certificate),
+            "regulator": rec(a.regulator), "margin": rec(a.margin),
         } for a in g.agents],
     })
 
@@ -170,28 +221,23 @@ def save_gains(g: Gains, path: str | Path) -> Path:
 
 
 def _mat(v: Any, where: str, rows: int | None = None, cols: int | None = None) -> np.ndarray:
-    if not isinstance(v, list) or not v or not all(isinstance(r, list) for r in v):
-        raise GainsError(f"{where}: must be a non-empty matrix (list of rows)")
-    if len({len(r) for r in v}) != 1:
-        raise GainsError(f"{where}: rows of unequal length")
-    for r in v:
-        for x in r:
-            if isinstance(x, bool) or not isinstance(x, (int, float)) or not math.isfinite(x):
-                raise GainsError(f"{where}: entries must be finite numbers, got {x!r}")
-    a = np.array(v, dtype=float)
-    if (rows is not None and a.shape[0] != rows) or (cols is not None and a.shape[1] != cols):
-        raise GainsError(f"{where}: expected {rows if rows is not None else '?'}x"
-                         f"{cols if cols is not None else '?'}, got {a.shape[0]}x{a.shape[1]}")
-    return a
+    return val.matrix(v, where, rows, cols, error=GainsError)
 
 
-def _get(d: dict, key: str, where: str, typ: type | tuple[type, ...]) -> Any:
-    if not isinstance(d, dict) or key not in d:
-        raise GainsError(f"{where}{key}: missing")
-    v = d[key]
-    if not isinstance(v, typ) or (isinstance(v, bool) and typ is int):
-        raise GainsError(f"{where}{key}: wrong type {type(v).__name__}")
-    return v
+_RULES = {int: val.integer, str: lambda v, f, error: val.string(v, f, nonempty=False, error=error),
+          dict: val.table, list: val.array}
+
+
+def _get(d: Mapping, key: str, where: str, typ: type) -> Any:
+    """``d[key]`` checked by the rule of ``typ``; the field is ``where + key``."""
+    val.table(d, where.rstrip("."), required=(key,), error=GainsError)
+    return _RULES[typ](d[key], f"{where}{key}", error=GainsError)
+
+
+def _record(a: Mapping, key: str, where: str, parse):
+    """An agent's optional record: absent, null or ``{}`` is None."""
+    v = a.get(key)
+    return parse(v, f"{where}{key}") if v else None
 
 
 def gains_from_dict(doc: Any, scenario=None, source: str = "gains") -> Gains:
@@ -228,8 +274,7 @@ def gains_from_dict(doc: Any, scenario=None, source: str = "gains") -> Gains:
     seen: set[int] = set()
     for k, a in enumerate(agents_doc):
         w = f"agents[{k}]."
-        if not isinstance(a, dict):
-            raise GainsError(f"agents[{k}]: must be an object")
+        val.table(a, f"agents[{k}]", error=GainsError)
         aid = _get(a, "id", w, int)
         if aid in seen:
             raise GainsError(f"{w}id: duplicate follower {aid}")
@@ -254,19 +299,18 @@ def gains_from_dict(doc: Any, scenario=None, source: str = "gains") -> Gains:
         U = _mat(a.get("U"), f"{w}U", p, m_i)
         if f is not None and (not np.array_equal(A, f.A) or not np.array_equal(B, f.B)):
             raise GainsError(f"{w}A/B: plant differs from follower {aid} of the scenario")
-        status = _get(a, "status", w, str)
-        if status not in STATUSES:
-            raise GainsError(f"{w}status: must be one of {', '.join(STATUSES)}, got {status!r}")
-        aflags = _get(a, "flags", w, list)
-        for fl in aflags:
-            if fl not in AGENT_FLAGS:
-                raise GainsError(f"{w}flags: unknown flag {fl!r}")
+        status = val.choice(_get(a, "status", w, str), f"{w}status", STATUSES, error=GainsError)
+        aflags = [val.choice(fl, f"{w}flags[{j}]", AGENT_FLAGS, error=GainsError)
+                  for j, fl in enumerate(_get(a, "flags", w, list))]
         if not np.allclose(K2, U - K1 @ X, rtol=1e-9, atol=1e-9):
             raise GainsError(f"{w}K2: inconsistent with U - K1 X")
         agents.append(AgentGains(
             id=aid, plant_key=str(a.get("plant_key", "")), A=A, B=B, K1=K1, K2=K2, X=X, U=U,
-            status=status, flags=tuple(aflags), certificate=dict(a.get("certificate") or {}),
-            regulator=dict(a.get("regulator") or {}), margin=dict(a.get("margin") or {})))
+            status=status, flags=tuple(aflags),
+            certificate=_record(a, "certificate", w,
+                                lambda v, f: Certificate.from_dict(v, f, GainsError)),
+            regulator=_record(a, "regulator", w, RegulatorRecord.from_dict),
+            margin=_record(a, "margin", w, lambda v, f: DelayMargin.from_dict(v, f, GainsError))))
     if scenario is not None:
         missing = [i for i in scenario.ids if i not in seen]
         if missing:

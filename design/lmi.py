@@ -65,11 +65,15 @@ from __future__ import annotations
 import math
 import time
 import warnings
+from collections.abc import Mapping
 from dataclasses import dataclass, field
 
 import numpy as np
 
 from design.exceptions import InfeasibleError, SolverError
+from mascore import validators as val
+from mascore.errors import ConfigError
+from mascore.jsonio import float_of
 
 __all__ = [
     "LmiParams", "SolverOptions", "LmiVariables", "Certificate", "LmiResult",
@@ -217,6 +221,10 @@ class Certificate:
     t : float or None
         Best-effort objective (``Phi_2 <= t I``).
     cert_margin : float
+    mode : str or None
+        ``feasibility`` or ``best_effort`` (set when the gain is recorded).
+    solve_seconds : float or None
+        Time of the solve that produced it (set when the gain is recorded).
     """
 
     status: str
@@ -236,6 +244,8 @@ class Certificate:
     closed_loop_max_re: float
     t: float | None
     cert_margin: float
+    mode: str | None = None
+    solve_seconds: float | None = None
 
     @property
     def certified(self) -> bool:
@@ -252,7 +262,41 @@ class Certificate:
             "min_eig_pos": self.min_eig_pos, "min_eig_q": self.min_eig_q,
             "cond_M": self.cond_M, "closed_loop_max_re": self.closed_loop_max_re,
             "t": self.t, "cert_margin": self.cert_margin,
+            **({"mode": self.mode} if self.mode is not None else {}),
+            **({"solve_seconds": self.solve_seconds} if self.solve_seconds is not None else {}),
         }
+
+    @classmethod
+    def from_dict(cls, d: Mapping, where: str = "certificate",
+                  error: type[ConfigError] = ConfigError) -> "Certificate":
+        """The inverse of :meth:`as_dict` (after :func:`mascore.jsonio.to_json`).
+
+        Floats may be numbers, ``null`` (NaN) or ``"inf"``/``"-inf"``/``"nan"``;
+        ``mu``, ``t``, ``mode`` and ``solve_seconds`` may be absent or null.
+        """
+        val.table(d, where, error=error)
+        def num(k: str) -> float:
+            val.table(d, where, required=(k,), error=error)
+            return float_of(d[k], f"{where}.{k}", error=error)
+
+        def opt(k: str) -> float | None:
+            return None if d.get(k) is None else num(k)
+
+        return cls(
+            status=val.key(d, "status", where, val.choice, (CERTIFIED, UNCERTIFIED), error=error),
+            reasons=tuple(str(r) for r in val.key(d, "reasons", where, val.array, error=error)),
+            solver=val.key(d, "solver", where, val.string, nonempty=False, error=error),
+            solver_status=val.key(d, "solver_status", where, val.string, nonempty=False,
+                                  error=error),
+            gamma=num("gamma"), mu=opt("mu"), lambda_min_P=num("lambda_min_P"),
+            bound=num("bound"), max_eig_phi2=num("max_eig_phi2"),
+            max_eig_phi2_unit_gamma=num("max_eig_phi2_unit_gamma"),
+            min_eig_phi2p=num("min_eig_phi2p"), min_eig_pos=num("min_eig_pos"),
+            min_eig_q=num("min_eig_q"), cond_M=num("cond_M"),
+            closed_loop_max_re=num("closed_loop_max_re"), t=opt("t"),
+            cert_margin=num("cert_margin"),
+            mode=None if d.get("mode") is None else str(d["mode"]),
+            solve_seconds=opt("solve_seconds"))
 
 
 @dataclass(frozen=True)

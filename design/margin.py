@@ -22,9 +22,14 @@ constant delay.
 from __future__ import annotations
 
 import math
+from collections.abc import Mapping
 from dataclasses import dataclass
 
 import numpy as np
+
+from mascore import validators as val
+from mascore.errors import ConfigError
+from mascore.jsonio import float_of
 
 __all__ = ["DelayMargin", "Crossing", "delay_margin", "STABLE_ALL_DELAYS", "FINITE",
            "UNSTABLE_AT_ZERO"]
@@ -70,17 +75,32 @@ class DelayMargin:
     crossings: tuple[Crossing, ...]
 
     def as_dict(self) -> dict:
-        return {"status": self.status, "tau": _json_float(self.tau),
-                "omega": _json_float(self.omega), "zero_delay_max_re": self.zero_delay_max_re,
+        """Plain dict (floats as they are: write it with :func:`mascore.jsonio.to_json`).
+
+        The crossings' residuals are left out.
+        """
+        return {"status": self.status, "tau": self.tau, "omega": self.omega,
+                "zero_delay_max_re": self.zero_delay_max_re,
                 "crossings": [{"omega": c.omega, "tau": c.tau} for c in self.crossings]}
 
-
-def _json_float(x: float):
-    if math.isinf(x):
-        return "inf"
-    if math.isnan(x):
-        return None
-    return x
+    @classmethod
+    def from_dict(cls, d: Mapping, where: str = "margin",
+                  error: type[ConfigError] = ConfigError) -> "DelayMargin":
+        """The inverse of :meth:`as_dict` after :func:`mascore.jsonio.to_json`
+        (residuals come back as NaN)."""
+        val.table(d, where, required=("status", "tau", "omega", "zero_delay_max_re"),
+                  error=error)
+        status = val.choice(d["status"], f"{where}.status",
+                            (FINITE, STABLE_ALL_DELAYS, UNSTABLE_AT_ZERO), error=error)
+        fl = lambda v, f: float_of(v, f, error=error)  # noqa: E731
+        cr = []
+        for k, c in enumerate(val.array(d.get("crossings", []), f"{where}.crossings",
+                                        error=error)):
+            w = f"{where}.crossings[{k}]"
+            val.table(c, w, required=("omega", "tau"), error=error)
+            cr.append(Crossing(fl(c["omega"], f"{w}.omega"), fl(c["tau"], f"{w}.tau"), math.nan))
+        return cls(status, fl(d["tau"], f"{where}.tau"), fl(d["omega"], f"{where}.omega"),
+                   fl(d["zero_delay_max_re"], f"{where}.zero_delay_max_re"), tuple(cr))
 
 
 def _bisect(g, a: float, b: float, fa: float, iters: int = 200) -> float:

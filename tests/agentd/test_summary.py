@@ -170,7 +170,7 @@ def test_counters_and_validation(scn):
     sb = SummaryBuilder(scn)
     sb.set_counters("wire/1", {"accepted": np.int64(3), "rejected": {"bad_time": 1}, "lat": np.float64(np.inf)})
     res = sb.result()
-    assert res["counters"]["wire/1"] == {"accepted": 3, "rejected": {"bad_time": 1}, "lat": None}
+    assert res["counters"]["wire/1"] == {"accepted": 3, "rejected": {"bad_time": 1}, "lat": "inf"}
     json.dumps(res, allow_nan=False)
     with pytest.raises(ConfigError, match="format"):
         validate_summary({"format": "other"})

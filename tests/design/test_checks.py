@@ -1,4 +1,4 @@
-"""Assumption checks: controllability, spanning tree, Assumption 5/4, observer condition."""
+"""Assumption checks: controllability, spanning tree, Assumption 6/4, observer condition."""
 
 from __future__ import annotations
 
@@ -76,12 +76,12 @@ def test_loader_also_refuses_no_spanning_tree(scenarios):
     ([[0.1, 0], [0, -1]], False),     # unstable
     ([[0, 0], [0, 0]], False),        # 0 double (semisimple but not simple)
 ])
-def test_assumption5(A0, ok):
+def test_assumption6(A0, ok):
     r = ck.leader_eigenvalues(np.array(A0, float))
     assert r.ok is ok
     assert not r.fatal or r.ok   # a violation is a warning, never fatal
     if not ok:
-        assert "Assumption 5 violated" in r.message
+        assert "Assumption 6 violated" in r.message
 
 
 def test_assumption4_homogeneous():

@@ -52,7 +52,7 @@ def test_gains_paper_a_then_margin(design_bin, env, tmp_path, scenarios):
 def test_check_case_c_warns_case_b_fails(design_bin, env):
     rc, so, se = run(design_bin, env, "check", SCEN / "paper_c.toml")
     assert rc == 0, se
-    assert "WARN  Assumption 5 violated" in so
+    assert "WARN  Assumption 6 violated" in so
     rc, so, se = run(design_bin, env, "check", SCEN / "paper_b.toml", "--json")
     assert rc == 3
     doc = json.loads(so)
@@ -118,7 +118,7 @@ def test_gains_file_for_another_scenario_refused(design_bin, env, tmp_path, scen
     with pytest.raises(GainsError, match="hash"):
         load_gains(out, scenarios["a"])
     doc = json.loads(out.read_text())
-    assert doc["flags"] == ["ASSUMPTION5_VIOLATED"]
+    assert doc["flags"] == ["ASSUMPTION6_VIOLATED"]
 
 
 @pytest.mark.slow

@@ -12,11 +12,20 @@ from design.exceptions import AssumptionError, GainsError, RegulatorError
 from design.gains import gains_to_dict, load_gains, save_gains
 
 
+# The paper's printed regulator solutions for leader (a) (Section "Simulations"),
+# agents 1 and 4, 2 and 3 (with the NOTES.md correction A3(4,4) = A3(5,5) = -0.2003).
+PAPER_XU = {
+    1: ([[1, 0], [0, 1], [0, -1]], [[0, -0.5]]),
+    2: ([[1, 0], [0, 1], [0, 1], [0, -1]], [[0, -1], [0, 1]]),
+    3: ([[1, 0], [0, 1], [0, 3.9925], [0, 1], [0, -1], [0, -3.9925]], [[0, 0.0426], [0, -0.0426]]),
+}
+PAPER_XU[4] = PAPER_XU[1]
+
+
 @pytest.fixture(scope="module")
 def gains_a(scenarios):
-    rep = []
-    g = design_scenario(scenarios["a"], report=rep, warn=lambda m: None)
-    return g, rep[0]
+    g = design_scenario(scenarios["a"], warn=lambda m: None)
+    return g, g.report
 
 
 def test_paper_a_all_certified_and_reused(gains_a, scenarios):
@@ -27,12 +36,22 @@ def test_paper_a_all_certified_and_reused(gains_a, scenarios):
     assert a1.plant_key == a4.plant_key
     np.testing.assert_array_equal(a1.K1, a4.K1)
     s = scenarios["a"]
+    rng = np.random.default_rng(0)
     for a in g.agents:
         f = s.follower(a.id)
-        np.testing.assert_allclose(a.K2, a.U - a.K1 @ a.X)
-        # X, U solve the regulator equations; the law's steady state tracks the leader.
-        np.testing.assert_allclose(a.X @ s.leader.A, f.A @ a.X + f.B @ a.U, atol=1e-9)
-        assert a.margin["tau"] > s.design.tau_bar
+        # (X, U) is the paper's printed (unique) regulator solution, to its 4 decimals.
+        X, U = PAPER_XU[a.id]
+        np.testing.assert_allclose(a.X, X, atol=1e-4)
+        np.testing.assert_allclose(a.U, U, atol=1e-4)
+        assert a.regulator.unique and a.regulator.residual < 1e-9
+        # On the regulator manifold x = X xi the law is the pure feed-forward U xi ...
+        xi = rng.normal(size=s.leader.n)
+        np.testing.assert_allclose(a.u(a.X @ xi, xi), a.U @ xi, atol=1e-12)
+        # ... and off it the feedback K1 stabilises the zero-delay closed loop.
+        max_re = np.linalg.eigvals(f.A + f.B @ a.K1).real.max()
+        assert max_re < 0
+        assert a.certificate.closed_loop_max_re == pytest.approx(max_re, rel=1e-9)
+        assert a.margin.tau > s.design.tau_bar
 
 
 def test_roundtrip_and_hash(gains_a, scenarios, tmp_path):
@@ -65,10 +84,16 @@ def _write(tmp_path, doc):
     (lambda d: d["agents"].pop(), "no gains for follower"),
     (lambda d: d["agents"][0].update(K1=[[1.0, 2.0]]), r"agents\[0\]\.K1: expected 1x3"),
     (lambda d: d["agents"][1].update(status="MAYBE"), "status"),
-    (lambda d: d["agents"][0].update(K1=[[1.0, "x", 0.0]]), "finite numbers"),
+    (lambda d: d["agents"][0].update(K1=[[1.0, "x", 0.0]]),
+     r"agents\[0\]\.K1\[0\]\[1\]: must be a finite number, got 'x'"),
+    (lambda d: d["agents"][0].update(K1=[[1.0, float("nan"), 0.0]]), r"K1\[0\]\[1\]: must be a finite"),
+    (lambda d: d["agents"][0].update(id=True), r"agents\[0\]\.id: must be an integer"),
+    (lambda d: d["agents"][0]["margin"].update(tau="far"), r"agents\[0\]\.margin\.tau: must be a number"),
+    (lambda d: d["agents"][0]["regulator"].update(colour=1), r"agents\[0\]\.regulator\.colour: unknown key"),
+    (lambda d: d["agents"][0]["certificate"].pop("bound"), r"agents\[0\]\.certificate\.bound: required"),
     (lambda d: d["agents"][0].update(id=9), "not in scenario"),
     (lambda d: d["agents"][0]["K2"][0].__setitem__(0, 5.0), "K2: inconsistent"),
-    (lambda d: d.pop("agents"), "agents: missing"),
+    (lambda d: d.pop("agents"), "agents: required"),
 ])
 def test_malformed_gains_refused(gains_a, scenarios, tmp_path, mutate, match):
     doc = gains_to_dict(gains_a[0])
@@ -98,8 +123,8 @@ def test_case_b_refused_unless_least_squares(scenarios):
 def test_case_c_warns_and_flags(scenarios):
     msgs = []
     g = design_scenario(scenarios["c"], warn=msgs.append)
-    assert "ASSUMPTION5_VIOLATED" in g.flags
-    assert any("Assumption 5" in m for m in msgs)
+    assert "ASSUMPTION6_VIOLATED" in g.flags
+    assert any("Assumption 6" in m for m in msgs)
     assert g.agent(1).certified
 
 
@@ -118,7 +143,7 @@ def test_observer_condition_failure_is_fatal(scenarios):
     bad = s.replace(leader=type(s.leader)(A=np.array([[0.5, 1.0], [0.0, -1.0]]), C=s.leader.C,
                                           x0=s.leader.x0))
     res = {r.name: r for r in check_scenario(bad)}
-    assert not res["assumption5"].ok and not res["assumption5"].fatal
+    assert not res["assumption6"].ok and not res["assumption6"].fatal
     bad = bad.replace(observer=type(s.observer)(epsilon=0.01))
     res = {r.name: r for r in check_scenario(bad)}
     assert not res["observer"].ok
