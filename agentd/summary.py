@@ -33,6 +33,10 @@ Norms are Euclidean norms of the error vectors; ``rms`` is the root of the
 mean squared norm over the phase's samples.  Phase ``j`` covers
 ``[phases[j], phases[j+1])``, the last one includes its stop.  Non-finite
 numbers are written as ``null`` (strict JSON).
+
+Length: a little over the project's ~400-line guide: the builder, the
+error evaluation it needs (leader propagation, tracking errors) and the
+file's validator describe one format and are kept in one place.
 """
 
 from __future__ import annotations

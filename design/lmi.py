@@ -58,6 +58,12 @@ that backend (its import alone takes 1.5-4 s).  Solver statuses map to
 ``solver_error``: infeasible -> :class:`InfeasibleError`; anything but optimal ->
 the fallback solver; nothing usable -> :class:`InfeasibleError` (inaccurate) or
 :class:`SolverError`.  Never ``None``.
+
+Length: this module is longer than the project's ~400-line guide on purpose.
+It holds one job, Algorithms 1 and 2: their records (parameters, options,
+certificate), the numpy evaluation of the LMIs that certifies a solution
+independently of the solver, and the two model backends; the certificate and
+the models must be read side by side (same block layout), so they stay together.
 """
 
 from __future__ import annotations

@@ -37,6 +37,9 @@ A running link is changed with :func:`update_link` (the proxy's ``set_link``
 admin op): any keys but ``kind``, ``src`` and ``dst``, each validated by the
 same code as in the file (:func:`parse_link_field`, which ``netem stress``
 uses for its ``--jitter``, ``--loss``, ``--duplicate`` and ``--ordering``).
+
+Length: slightly over the project's ~400-line guide because the module
+docstring documents the whole ``[[links]]`` format next to its parser.
 """
 
 from __future__ import annotations
