@@ -14,6 +14,7 @@ message is one line, ``<field>: <what is wrong>, got <value>``, e.g.
 ``links[4].profile.omega: must be a finite number, got 'x'``.  A rule returns
 the value converted to its canonical type (``float``, ``int``, ``ndarray``).
 
+A range error shows the value as the float it was read as (``got 2.0``).
 ``bool`` is never accepted where a number is expected (TOML and JSON
 distinguish them; Python does not).
 """
@@ -86,7 +87,7 @@ def positive(v: Any, field: str, *, error: ErrorType = ConfigError) -> float:
     """A finite number ``> 0``."""
     x = number(v, field, error=error)
     if not x > 0:
-        raise fail(field, f"must be > 0, got {shown(v)}", error)
+        raise fail(field, f"must be > 0, got {x}", error)
     return x
 
 
@@ -94,7 +95,7 @@ def nonnegative(v: Any, field: str, *, error: ErrorType = ConfigError) -> float:
     """A finite number ``>= 0``."""
     x = number(v, field, error=error)
     if not x >= 0:
-        raise fail(field, f"must be >= 0, got {shown(v)}", error)
+        raise fail(field, f"must be >= 0, got {x}", error)
     return x
 
 
@@ -102,7 +103,7 @@ def probability(v: Any, field: str, *, error: ErrorType = ConfigError) -> float:
     """A finite number in ``[0, 1]``."""
     x = number(v, field, error=error)
     if not 0.0 <= x <= 1.0:
-        raise fail(field, f"must be a probability in [0, 1], got {shown(v)}", error)
+        raise fail(field, f"must be a probability in [0, 1], got {x}", error)
     return x
 
 

@@ -50,7 +50,7 @@ def test_number():
 
 def test_positive_and_nonnegative():
     assert val.positive(1e-9, "x") == 1e-9 and val.nonnegative(0, "x") == 0.0
-    refused(val.positive, 0, "x", match=r"^x: must be > 0, got 0$")
+    refused(val.positive, 0, "x", match=r"^x: must be > 0, got 0\.0$")
     refused(val.positive, math.inf, "x", match=r"^x: must be a finite number")
     refused(val.nonnegative, -1e-12, "x", match=r"^x: must be >= 0")
     refused(val.nonnegative, math.nan, "x", match=r"^x: must be a finite number")
