@@ -33,6 +33,10 @@ Norms are Euclidean norms of the error vectors; ``rms`` is the root of the
 mean squared norm over the phase's samples.  Phase ``j`` covers
 ``[phases[j], phases[j+1])``, the last one includes its stop.  Non-finite
 numbers are written as ``null`` (strict JSON).
+
+Length: a little over the project's ~400-line guide: the builder, the
+error evaluation it needs (leader propagation, tracking errors) and the
+file's validator describe one format and are kept in one place.
 """
 
 from __future__ import annotations
@@ -45,6 +49,7 @@ import numpy as np
 from scipy.linalg import expm
 
 from mascore.errors import ConfigError
+from mascore.jsonio import to_json
 
 FORMAT = "mas-summary"
 VERSION = 1
@@ -170,6 +175,12 @@ def tracking_errors(
 
 
 def _num(v: float) -> float | None:
+    """A metric: its value, or None when it is not finite (the run diverged).
+
+    Unlike :func:`mascore.jsonio.to_json` (which writes infinity as ``"inf"``),
+    a summary metric is a number or null, so that readers (``agentd compare``)
+    see a diverged metric as missing, not as a string.
+    """
     v = float(v)
     return v if math.isfinite(v) else None
 
@@ -407,7 +418,7 @@ class SummaryBuilder:
 
     def set_counters(self, name: str, counters: Mapping) -> None:
         """Attach a JSON-able dict of counters (wire rejects, netem stats, ...)."""
-        self._counters[str(name)] = _jsonable(counters)
+        self._counters[str(name)] = to_json(counters)
 
     # ---------------------------------------------------------------- result
     def _flush_series(self) -> None:
@@ -441,24 +452,6 @@ class SummaryBuilder:
             "agents": {str(i): ag.as_dict() for i, ag in sorted(self._agents.items())},
             "counters": dict(self._counters),
         }
-
-
-def _jsonable(v):
-    if isinstance(v, Mapping):
-        return {str(k): _jsonable(x) for k, x in v.items()}
-    if isinstance(v, (list, tuple)):
-        return [_jsonable(x) for x in v]
-    if isinstance(v, (bool, np.bool_)):
-        return bool(v)
-    if isinstance(v, (int, np.integer)):
-        return int(v)
-    if isinstance(v, (float, np.floating)):
-        return _num(v)
-    if isinstance(v, np.ndarray):
-        return _jsonable(v.tolist())
-    if v is None or isinstance(v, str):
-        return v
-    return str(v)
 
 
 def validate_summary(d) -> dict:

@@ -40,7 +40,7 @@ from typing import Mapping
 
 import msgpack
 
-from mascore.errors import ConfigError, WireError
+from mascore.errors import WireError
 
 VERSION = 1
 KINDS = ("obs", "act", "tel")
@@ -94,19 +94,6 @@ def admin_key(run: str) -> str:
 
 def alive_key(run: str, agent: int) -> str:
     return f"mas/{run}/alive/{agent}"
-
-
-def check_run_id(run_id: str, option: str = "--run-id") -> str:
-    """Return ``run_id`` if it is one key chunk (non-empty, no ``/``, wildcard or space).
-
-    Raises
-    ------
-    ConfigError
-        One line naming ``option``.
-    """
-    if not isinstance(run_id, str) or not run_id or any(c in run_id for c in "/*?#$ "):
-        raise ConfigError(f"{option}: must be a non-empty key chunk, got {run_id!r}")
-    return run_id
 
 
 # Key expressions (subscriptions): what a receiver listens to.

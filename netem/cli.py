@@ -25,6 +25,7 @@ import sys
 import time
 from dataclasses import dataclass
 
+from mascore import validators
 from mascore.errors import ConfigError, MasError
 from mascore.stop import StopRequest
 
@@ -91,11 +92,8 @@ class NetemRunConfig:
     receive: str = "callback"
 
     def __post_init__(self) -> None:
-        from mascore.wire import check_run_id
-
-        check_run_id(self.run_id)
-        if not self.time_scale >= 1.0:
-            raise ConfigError(f"--time-scale: must be >= 1, got {self.time_scale}")
+        validators.run_id(self.run_id, "--run-id")
+        validators.time_scale(self.time_scale, "--time-scale")
         if not -20 <= self.nice <= 19:
             raise ConfigError(f"--nice: must be in -20..19, got {self.nice}")
         if not 0 <= self.rt_priority <= 99:

@@ -76,7 +76,7 @@ from typing import Any, Callable, Sequence
 
 import msgpack
 
-from mascore import wire
+from mascore import validators, wire
 from mascore.bus import Bus, Publisher, Subscription
 from mascore.clock import ScenarioClock
 from mascore.errors import ConfigError, WireError
@@ -170,7 +170,7 @@ class ProxyConfig:
     receive: str = "callback"
 
     def __post_init__(self) -> None:
-        wire.check_run_id(self.run_id, "run_id")
+        validators.run_id(self.run_id, "run_id")
         k_n = self.shard
         if not (isinstance(k_n, tuple) and len(k_n) == 2
                 and all(isinstance(v, int) and not isinstance(v, bool) for v in k_n)

@@ -27,7 +27,7 @@ import math
 from dataclasses import dataclass, field
 from typing import Iterable, Mapping
 
-from mascore import wire
+from mascore import validators, wire
 from mascore.errors import ConfigError
 
 __all__ = ["TimeGrid", "Route", "Wiring", "time_grid", "publish_every", "build_wiring"]
@@ -74,12 +74,6 @@ class TimeGrid:
         return int(math.floor(duration * 1e9 / self.dt_ns + 1e-9)) + 1
 
 
-def _positive(name: str, v) -> float:
-    if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) or v <= 0:
-        raise ConfigError(f"{name}: must be a positive number, got {v!r}")
-    return float(v)
-
-
 def time_grid(tick_hz: float, publish_hz: float, time_scale: float = 1.0) -> TimeGrid:
     """The :class:`TimeGrid` of these rates.
 
@@ -89,11 +83,9 @@ def time_grid(tick_hz: float, publish_hz: float, time_scale: float = 1.0) -> Tim
         One line naming the field: a rate that is not positive, a publication
         rate above the tick rate, a time scale below 1.
     """
-    tick_hz = _positive("tick_hz", tick_hz)
-    publish_hz = _positive("publish_hz", publish_hz)
-    time_scale = _positive("time_scale", time_scale)
-    if time_scale < 1.0:
-        raise ConfigError(f"time_scale: must be >= 1, got {time_scale!r}")
+    tick_hz = validators.positive(tick_hz, "tick_hz")
+    publish_hz = validators.positive(publish_hz, "publish_hz")
+    time_scale = validators.time_scale(time_scale, "time_scale")
     if publish_hz > tick_hz:
         raise ConfigError(f"publish_hz: {publish_hz} exceeds the tick rate {tick_hz}")
     dt_ns = int(round(time_scale / tick_hz * 1e9))

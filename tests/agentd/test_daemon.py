@@ -151,7 +151,7 @@ def test_the_daemon_ticks_on_the_simulations_integer_grid(tmp_path):
     scn = load_scenario(PAPER_A)
     gains = tmp_path / "g.json"
     save_gains(paper_gains_record(scn), gains)
-    cfg = RunConfig(str(PAPER_A), 2, str(gains), "grid", 0, tick_hz=300.0, publish_hz=100.0)
+    cfg = RunConfig(str(PAPER_A), 2, str(gains), "grid", 1, tick_hz=300.0, publish_hz=100.0)
     _, model, wiring = load_agent(cfg)
     sim = SimConfig(tick_hz=300.0, publish_hz=100.0)
     assert wiring.grid.dt_ns == sim.dt_ns == 3_333_333

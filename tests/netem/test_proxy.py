@@ -467,7 +467,7 @@ def test_set_link_other_shard_is_silent_and_set_profile_still_works():
 
 
 @pytest.mark.parametrize("kw, msg", [
-    ({"run_id": "a/b"}, "run_id: must be a non-empty key chunk, got 'a/b'"),
+    ({"run_id": "a/b"}, "run_id: must be a non-empty key chunk (no '/', '*', '?', '#', '$' or space), got 'a/b'"),
     ({"shard": (2, 2)}, "shard: must be (K, N) with 0 <= K < N, got (2, 2)"),
     ({"rate_hz": 0}, "rate_hz: must be a positive number, got 0"),
     ({"stats_period": -1.0}, "stats_period: must be a positive number, got -1.0"),

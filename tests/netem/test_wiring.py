@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import pytest
 
-from mascore import wire
+from mascore import validators, wire
 from mascore.errors import ConfigError
 from netem.links import parse_links
 from netem.wiring import build_wiring, publish_every, time_grid
@@ -23,10 +23,10 @@ def test_time_grid_is_integer_ns():
 
 @pytest.mark.parametrize("args, msg", [
     ((100.0, 200.0, 1.0), "publish_hz: 200.0 exceeds the tick rate 100.0"),
-    ((0.0, 1.0, 1.0), "tick_hz: must be a positive number, got 0.0"),
-    ((100.0, float("nan"), 1.0), "publish_hz: must be a positive number, got nan"),
-    ((100.0, 10.0, 0.5), "time_scale: must be >= 1, got 0.5"),
-    ((True, 10.0, 1.0), "tick_hz: must be a positive number, got True"),
+    ((0.0, 1.0, 1.0), "tick_hz: must be > 0, got 0.0"),
+    ((100.0, float("nan"), 1.0), "publish_hz: must be a finite number, got nan"),
+    ((100.0, 10.0, 0.5), "time_scale: must be a number >= 1, got 0.5"),
+    ((True, 10.0, 1.0), "tick_hz: must be a finite number, got True"),
 ])
 def test_time_grid_refusals_name_the_field(args, msg):
     with pytest.raises(ConfigError) as e:
@@ -77,4 +77,4 @@ def test_key_expressions():
     assert wire.alive_expr("r") == "mas/r/alive/*" and wire.run_expr("r") == "mas/r/**"
     for bad in ("", "a/b", "a*", "a b", "x?"):
         with pytest.raises(ConfigError, match="^--run-id: must be a non-empty key chunk"):
-            wire.check_run_id(bad)
+            validators.run_id(bad)

@@ -367,7 +367,7 @@ def test_no_router_is_one_line_exit_1(tmp_path):
     (["--trace", "/nonexistent/dir/t.csv"], "netem: --trace: cannot write"),
     (["--rerun-url", "notaurl"], "netem: --rerun-url: "),
     (["--shard", "2/2"], "netem: --shard: need 0 <= K < N, got '2/2'"),
-    (["--time-scale", "0.5"], "netem: --time-scale: must be >= 1, got 0.5"),
+    (["--time-scale", "0.5"], "netem: --time-scale: must be a number >= 1, got 0.5"),
     (["--run-id", "a/b"], "netem: --run-id: must be a non-empty key chunk"),
 ])
 def test_bad_options_exit_2(tmp_path, args, msg):
