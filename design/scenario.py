@@ -134,8 +134,8 @@ def load_scenario(path: str | Path) -> Scenario:
 def parse_scenario(data: Mapping, base_dir: Path | None = None,
                    source: Path | None = None) -> Scenario:
     """Validate a scenario given as a parsed TOML mapping (see :func:`load_scenario`)."""
-    d = _table(dict(data), "", _TOP, {"format", "version", "name", "leader", "followers",
-                                       "graph", "links"})
+    d = dict(_table(data, "scenario", _TOP, {"format", "version", "name", "leader",
+                                             "followers", "graph", "links"}))
     if d["format"] != FORMAT:
         raise _err("format", f"must be {FORMAT!r}, got {d['format']!r}")
     if d["version"] != VERSION:

@@ -33,14 +33,17 @@ def read_document(path: str | pathlib.Path, fmt: str, what: str,
     Raises
     ------
     error
-        ``<path>: cannot read <what> (<reason>)`` or ``<path>: not valid JSON
+        ``<path>: cannot read <what> (<reason>)``, ``<path>: not valid UTF-8
+        text (byte <n>)`` or ``<path>: not valid JSON
         (<msg> at line <n>)`` / ``<path>: not valid TOML (<reason>)``.
     """
     p = pathlib.Path(path)
     try:
-        text = p.read_text()
+        text = p.read_text(encoding="utf-8")
     except OSError as exc:
         raise error(f"{p}: cannot read {what} ({exc.strerror or exc})") from None
+    except UnicodeDecodeError as exc:
+        raise error(f"{p}: not valid UTF-8 text (byte {exc.start})") from None
     if fmt == "json":
         try:
             return json.loads(text)

@@ -22,7 +22,6 @@ values = st.recursive(
     max_leaves=12,
 )
 deep = st.integers(min_value=20, max_value=200).map(lambda d: _nest(d))
-huge = st.sampled_from([[0.0] * 100_000, [[1.0] * 300] * 300, "x" * 200_000, 10**400])
 
 
 def _nest(depth: int):
@@ -67,20 +66,19 @@ def delete_at(doc, path):
 
 @st.composite
 def mutated(draw, doc, rounds: int = 3):
-    """``doc`` with 1..rounds mutations: a value replaced (any type, NaN/inf, huge,
-    deeply nested), a key deleted, an unknown key added, or a list resized."""
+    """``doc`` with 1..rounds mutations: a value replaced (any type, NaN/inf, deeply
+    nested), a key deleted, an unknown key added, or a list resized (up to twice its
+    length plus two).  Huge inputs are cheap to write directly, and each fuzz module
+    has its own test of them."""
     out = doc
     for _ in range(draw(st.integers(1, rounds))):
         ps = list(paths(out))
         path, node = ps[draw(st.integers(0, len(ps) - 1))]
-        op = draw(st.sampled_from(["replace", "replace", "delete", "add", "resize", "deep",
-                                   "huge"]))
+        op = draw(st.sampled_from(["replace", "replace", "delete", "add", "resize", "deep"]))
         if op == "replace":
             out = set_at(out, path, draw(values))
         elif op == "deep":
             out = set_at(out, path, draw(deep))
-        elif op == "huge":
-            out = set_at(out, path, draw(huge))
         elif op == "delete" and path:
             out = delete_at(out, path)
         elif op == "add" and isinstance(node, dict):
@@ -90,6 +88,14 @@ def mutated(draw, doc, rounds: int = 3):
             filler = node[0] if node else draw(values)
             out = set_at(out, path, (node * (n // max(len(node), 1) + 1))[:n] or [filler] * n)
     return out
+
+
+#: Inputs fed to each parser in this run (printed at the end by conftest.py).
+COUNT: dict[str, int] = {}
+
+
+def count(parser: str) -> None:
+    COUNT[parser] = COUNT.get(parser, 0) + 1
 
 
 def one_line(exc: BaseException) -> bool:

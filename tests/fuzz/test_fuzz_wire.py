@@ -9,7 +9,7 @@ import msgpack
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from fuzzlib import mutated, one_line, values
+from fuzzlib import count, mutated, one_line, values
 from mascore import wire
 from mascore.errors import WireError
 
@@ -24,6 +24,7 @@ SETTINGS = settings(max_examples=3000, deadline=None,
 
 
 def check(payload: bytes) -> None:
+    count("wire.decode")
     try:
         env = wire.decode(payload, run=RUN, senders=SENDERS, dims=DIMS, now_ns=NOW)
     except WireError as e:
