@@ -52,7 +52,7 @@ def test_random_bytes(payload):
     check(payload)
 
 
-@SETTINGS
+@settings(SETTINGS, max_examples=4000)
 @given(mutated(VALID))
 def test_mutated_envelopes(doc):
     try:
