@@ -55,9 +55,15 @@ REQUIRED: Any = _Required()
 
 
 def join(where: str, name: str | int) -> str:
-    """The field path of ``name`` inside ``where`` (``where.name``, ``where[3]``)."""
+    """The field path of ``name`` inside ``where`` (``where.name``, ``where[3]``).
+
+    A name that is not a plain key (a newline, a space, a dot, over 40 characters)
+    is shown quoted and shortened, so that the message stays one line.
+    """
     if isinstance(name, int):
         return f"{where}[{name}]"
+    if not name.isprintable() or len(name) > 40 or any(c in name for c in " .[]"):
+        name = shown(name, 40)
     return f"{where}.{name}" if where else name
 
 
