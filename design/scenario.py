@@ -134,8 +134,10 @@ def load_scenario(path: str | Path) -> Scenario:
 def parse_scenario(data: Mapping, base_dir: Path | None = None,
                    source: Path | None = None) -> Scenario:
     """Validate a scenario given as a parsed TOML mapping (see :func:`load_scenario`)."""
-    d = dict(_table(data, "scenario", _TOP, {"format", "version", "name", "leader",
-                                             "followers", "graph", "links"}))
+    if not isinstance(data, Mapping):
+        raise _err("scenario", f"must be a table, got {val.shown(data)}")
+    d = _table(dict(data), "", _TOP, {"format", "version", "name", "leader", "followers",
+                                       "graph", "links"})
     if d["format"] != FORMAT:
         raise _err("format", f"must be {FORMAT!r}, got {d['format']!r}")
     if d["version"] != VERSION:
