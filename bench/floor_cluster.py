@@ -1,0 +1,192 @@
+"""The transport floor of a run: its message pattern over Zenoh, with no work.
+
+    .venv/bin/python bench/floor_cluster.py SCENARIO [--seconds 40] [--warmup 3]
+
+The same processes as ``deploy/run_cluster.sh`` starts (a router where the cluster has
+one, the forwarder in netem's place, the leader and every follower, the monitor), each
+a plain :class:`mascore.bus.ZenohBus` client that does only what the transport needs:
+
+- every agent runs a 200 Hz loop on absolute deadlines and, on each publish tick,
+  publishes the messages the runtime publishes (keys and payload sizes from
+  :func:`netem.wiring.build_wiring` and the agent's real dimensions), and receives its
+  in-links (counted, not decoded);
+- the forwarder receives every raw message and republishes it at once on each of its
+  links (no scheduling, no delay);
+- the monitor receives the telemetry (counted).
+
+It prints one JSON line: CPU % of one core per role (whole process tree, from
+``/proc``), the total, steal, and the message counts.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import multiprocessing as mp
+import os
+import pathlib
+import socket
+import sys
+import time
+
+ROOT = pathlib.Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+sys.path.insert(0, str(ROOT / "bench"))
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def _router(ep: str, stop) -> None:
+    from mascore.bus import open_router
+
+    with open_router((ep,)):
+        stop.wait()
+
+
+def _forwarder(scenario: str, run: str, ep: str, ready, stop, counts) -> None:
+    from design.scenario import load_scenario
+    from mascore import wire
+    from mascore.bus import ZenohBus
+    from netem.wiring import build_wiring
+
+    w = build_wiring(run, load_scenario(scenario).links)
+    with ZenohBus((ep,)) as bus:
+        pubs = {}
+        for (kind, src), routes in w.fanout.items():
+            pubs[wire.raw_key(run, kind, src)] = [bus.declare_publisher(r.link_key) for r in routes]
+        n = [0]
+
+        def on(key: str, payload: bytes) -> None:
+            n[0] += 1
+            for p in pubs.get(key, ()):
+                p.put(payload)
+
+        bus.subscribe(wire.raw_expr(run), on)
+        ready.set()
+        stop.wait()
+        counts["forwarder"] = n[0]
+
+
+def _agent(scenario: str, run: str, ep: str, i: int, ready, go, stop, counts) -> None:
+    import numpy as np
+
+    from design.scenario import load_scenario
+    from mascore import wire
+    from mascore.bus import ZenohBus
+    from netem.wiring import build_wiring, time_grid
+
+    scn = load_scenario(scenario)
+    rt = scn.runtime
+    grid = time_grid(rt.tick_hz, rt.publish_hz)
+    w = build_wiring(run, scn.links, grid)
+    n0 = scn.leader.n
+    if i == 0:
+        out = {"obs": np.zeros(n0)}
+        tel = {"x": np.zeros(n0), "y": np.zeros(scn.leader.C.shape[0])}
+    else:
+        f = scn.follower(i)
+        p = f.B.shape[1]
+        out = {"obs": np.zeros(n0), "act": np.zeros(p)}
+        tel = {"x": np.zeros(f.n), "y": np.zeros(f.C.shape[0]), "xi": np.zeros(n0),
+               "u": np.zeros(p), "u_applied": np.zeros(p)}
+        tel.update({f"age_{lk.src}": np.zeros(1) for lk in scn.links
+                    if lk.dst == i and lk.kind == "obs"})
+        tel["age_act"] = np.zeros(1)
+    with ZenohBus((ep,)) as bus:
+        keys = {k: bus.declare_publisher(wire.raw_key(run, k, i)) for k in out}
+        tel_pub = bus.declare_publisher(wire.tel_key(run, i))
+        got = [0]
+        for r in w.in_links(i):
+            bus.subscribe(r.link_key, lambda key, payload: got.__setitem__(0, got[0] + 1))
+        ready.set()
+        go.wait()
+        dt = grid.dt_ns * 1e-9
+        nxt = time.monotonic()
+        k = seq = 0
+        while not stop.is_set():
+            if k % grid.publish_every == 0:
+                t_ns = k * grid.dt_ns
+                for kind, pub in keys.items():
+                    pub.put(wire.pack(run, kind, i, seq, t_ns, out[kind]))
+                tel_pub.put(wire.pack(run, "tel", i, seq, t_ns, out["obs"], tel))
+                seq += 1
+            k += 1
+            nxt += dt
+            time.sleep(max(0.0, nxt - time.monotonic()))
+        counts[f"agent{i}"] = got[0]
+
+
+def _monitor(run: str, ep: str, ready, stop, counts) -> None:
+    from mascore import wire
+    from mascore.bus import ZenohBus
+
+    with ZenohBus((ep,)) as bus:
+        n = [0]
+        bus.subscribe(wire.tel_expr(run), lambda key, payload: n.__setitem__(0, n[0] + 1))
+        ready.set()
+        stop.wait()
+        counts["monitor"] = n[0]
+
+
+def main(argv: list[str] | None = None) -> int:
+    from bench_footprint import CpuSampler
+    from design.scenario import load_scenario
+
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("scenario")
+    ap.add_argument("--seconds", type=float, default=40.0)
+    ap.add_argument("--warmup", type=float, default=3.0)
+    args = ap.parse_args(argv)
+    scn = load_scenario(args.scenario)
+    ctx = mp.get_context("spawn")
+    ep = f"tcp/127.0.0.1:{free_port()}"
+    run = "floor"
+    stop, go = ctx.Event(), ctx.Event()
+    counts = ctx.Manager().dict()
+    procs: dict[str, mp.Process] = {}
+    procs["router"] = ctx.Process(target=_router, args=(ep, stop), daemon=True)
+    procs["router"].start()
+    time.sleep(1.0)
+    readies = []
+
+    ev = ctx.Event()
+    readies.append(ev)
+    procs["netem"] = ctx.Process(target=_forwarder, args=(args.scenario, run, ep, ev, stop, counts),
+                                 daemon=True)
+    ev = ctx.Event()
+    readies.append(ev)
+    procs["monitor"] = ctx.Process(target=_monitor, args=(run, ep, ev, stop, counts), daemon=True)
+    for i in (0, *scn.ids):
+        ev = ctx.Event()
+        readies.append(ev)
+        procs[f"agent{i}"] = ctx.Process(target=_agent,
+                                         args=(args.scenario, run, ep, i, ev, go, stop, counts),
+                                         daemon=True)
+    for r, p in procs.items():
+        if r != "router":
+            p.start()
+    for ev in readies:
+        if not ev.wait(120):
+            raise SystemExit("floor_cluster: a process did not get ready")
+    go.set()
+    time.sleep(args.warmup)
+    sampler = CpuSampler({r: p.pid for r, p in procs.items()})
+    sampler.start()
+    time.sleep(args.seconds)
+    out = sampler.stop()
+    stop.set()
+    for p in procs.values():
+        p.join(10)
+        if p.is_alive():
+            p.kill()
+    out["received"] = dict(counts)
+    print(json.dumps(out))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
