@@ -144,12 +144,81 @@ def _add_simulate(sub) -> None:
 
 
 def _run_simulate(a) -> int:
-    from agentd.simulate import main
+    return simulate_main(a.scenario, gains_path=a.gains, duration=a.duration, out_dir=a.out,
+                         seed=a.seed, tick_hz=a.tick_hz, publish_hz=a.publish_hz,
+                         time_scale=a.time_scale, transport=a.transport, rrd=not a.no_rrd,
+                         rrd_hz=a.rrd_hz, plots=not a.no_plots, least_squares=a.least_squares,
+                         ordering=a.ordering)
 
-    return main(a.scenario, gains_path=a.gains, duration=a.duration, out_dir=a.out, seed=a.seed,
-                tick_hz=a.tick_hz, publish_hz=a.publish_hz, time_scale=a.time_scale,
-                transport=a.transport, rrd=not a.no_rrd, rrd_hz=a.rrd_hz, plots=not a.no_plots,
-                least_squares=a.least_squares, ordering=a.ordering)
+
+def simulate_main(scenario_path, *, gains_path=None, duration: float | None = None, out_dir=None,
+                  seed: int | None = None, tick_hz: float | None = None,
+                  publish_hz: float | None = None, time_scale: float | None = None,
+                  transport: str = "direct", rrd: bool = True, rrd_hz: float | None = 20.0,
+                  plots: bool = True, least_squares: bool = False, ordering: str | None = None,
+                  quiet: bool = False) -> int:
+    """``agentd simulate``: run a scenario offline and write its outputs.
+
+    Loads the scenario, applies the overrides (:mod:`design.transforms`),
+    loads or designs the gains, runs :func:`agentd.simulate.simulate` and
+    writes :func:`agentd.simulate.write_outputs` into ``out_dir`` (default
+    ``./sim-<scenario name>``); prints a per-agent summary unless ``quiet``.
+
+    Returns
+    -------
+    int
+        The exit code (0).  Bad input raises :class:`mascore.errors.ConfigError`
+        (exit 2); a design that cannot proceed raises the design's errors (exit 3).
+    """
+    from pathlib import Path
+
+    from agentd.simulate import config_from_scenario, simulate, write_outputs
+    from design.scenario import load_scenario
+    from design.transforms import with_ordering, with_seed
+
+    scn = load_scenario(scenario_path)
+    if least_squares:
+        scn = scn.with_design(least_squares=True)
+    if seed is not None:
+        scn = with_seed(scn, seed)
+    if ordering is not None:
+        scn = with_ordering(scn, ordering)
+    cfg = config_from_scenario(scn, duration=duration, tick_hz=tick_hz, publish_hz=publish_hz,
+                               time_scale=time_scale, transport=transport, record_links=rrd)
+    if gains_path:
+        from design.gains import load_gains
+
+        gains = load_gains(gains_path, scn)
+    else:
+        from design.api import design_scenario
+
+        gains = design_scenario(scn)
+    res = simulate(scn, gains, cfg)
+    out = Path(out_dir) if out_dir else Path("sim-" + scn.name)
+    files = write_outputs(res, out, rrd=rrd, plots=plots, rrd_hz=rrd_hz)
+    if not quiet:
+        _print_simulation(res, files)
+    return 0
+
+
+def _print_simulation(res, files: dict[str, str]) -> None:
+    """The run in a few lines: rates, per-agent RMS tracking per phase, the files written."""
+    cfg, sim = res.config, res.stats["simulation"]
+    print(f"{res.scenario.name}: {cfg.duration:g} s simulated in {res.wall_s:.2f} s wall "
+          f"({sim['ticks']} ticks x {sim['agents']} agents, dt {cfg.dt:g} s, "
+          f"publish every {cfg.publish_every} ticks)")
+    for i, ag in res.summary["agents"].items():
+        rms = ", ".join(f"{p['start']:g}-{p['stop']:g}: {_three_digits(p['rms_tracking'])}"
+                        for p in ag["phases"])
+        print(f"  agent {i}: rms tracking [{rms}]  final {_three_digits(ag['final_tracking'])}"
+              + ("" if ag["finite"] else "  DIVERGED"))
+    for k, v in files.items():
+        print(f"  {k}: {v}")
+
+
+def _three_digits(v) -> str:
+    """``v`` to 3 significant digits, ``-`` for None (a phase without samples)."""
+    return "-" if v is None else f"{v:.3g}"
 
 
 # --------------------------------------------------------------------------- compare

@@ -47,290 +47,36 @@ Time semantics of one tick ``step(t, state, inbox)``:
 ``step`` updates ``state`` in place (no per-tick allocation of state) and
 returns it; use :meth:`AgentState.copy` to keep a snapshot.  Outbound vectors
 are fresh arrays, safe to keep.
+
+The records (:class:`~agentd.state.Outbound`, :class:`~agentd.state.StateLayout`,
+:class:`~agentd.state.AgentState`) live in :mod:`agentd.state`, the exact
+discretisations in :mod:`agentd.discretise`; this module holds the agents'
+tick and their construction from a scenario.  A received message is a
+:class:`mascore.wire.Envelope` (the model reads its ``kind``, ``src``,
+``t_ns`` and ``x``).
 """
 
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
-from typing import Iterable, Mapping, NamedTuple, Protocol, Sequence
+from typing import Iterable, Protocol, Sequence
 
 import numpy as np
 from scipy.linalg import expm
 
+from agentd.discretise import ObserverMaps, PlantMaps, Prediction, observer_maps, plant_maps
+from agentd.state import AgentState, Outbound, StateLayout
 from design.exceptions import GainsError
 from mascore.errors import ConfigError
 
 __all__ = [
-    "Inbound", "Outbound", "AgentState", "Leader", "Follower", "build_agent",
-    "plant_maps", "observer_maps",
+    "Outbound", "AgentState", "StateLayout", "Leader", "Follower", "build_agent",
+    "plant_maps", "observer_maps", "default_publish_every",
 ]
-
-
-# --------------------------------------------------------------------------
-# Records
-
-
-@dataclass(frozen=True)
-class Inbound:
-    """A received sample (what the model reads of a :class:`mascore.wire.Envelope`).
-
-    Any object with these attributes is accepted by :meth:`Follower.step`,
-    including :class:`mascore.wire.Envelope` itself.
-
-    Attributes
-    ----------
-    kind : str
-        ``"obs"`` (an in-neighbour's observer state; the leader's state) or
-        ``"act"`` (the agent's own delayed actuation command).
-    src : int
-        Sender id (0 = leader).
-    t_ns : int
-        Send time, scenario nanoseconds.
-    x : sequence of float
-        The vector.
-    """
-
-    kind: str
-    src: int
-    t_ns: int
-    x: Sequence[float]
-
-
-class Outbound(NamedTuple):
-    """A message to publish; the driver stamps sequence number and send time ``t``.
-
-    Attributes
-    ----------
-    kind : str
-        ``"obs"``, ``"act"`` or ``"tel"``.
-    x : numpy.ndarray
-        The vector (tel: the plant state).
-    aux : dict of str to numpy.ndarray, optional
-        Named vectors (telemetry only).
-    """
-
-    kind: str
-    x: np.ndarray
-    aux: Mapping[str, np.ndarray] | None = None
 
 
 class _GainsLike(Protocol):
     def agent(self, i: int): ...
-
-
-@dataclass(frozen=True)
-class StateLayout:
-    """Where each part of a follower's state sits in its state vector ``s``.
-
-    ``s = [x (n), xi (n0), W (L*n0, row per in-link), u_applied (p), z (nz)]``
-    where ``z`` is the disturbance exosystem's state (``sin``, ``cos`` of every
-    term's phase).  The leader's vector is just ``x0``.
-    """
-
-    n: int
-    n0: int = 0
-    L: int = 0
-    p: int = 0
-    nz: int = 0
-
-    @property
-    def size(self) -> int:
-        return self.n + self.n0 * (1 + self.L) + self.p + self.nz
-
-
-class AgentState:
-    """Mutable state of one agent at tick ``k`` (scenario time ``k dt``).
-
-    Attributes
-    ----------
-    k : int
-        Tick index of the state.
-    s : numpy.ndarray
-        The state vector (see :class:`StateLayout`); ``x``, ``xi``, ``W``,
-        ``u_applied`` and ``z`` are views into it.
-    x : numpy.ndarray
-        Plant state (the leader: x0).
-    xi : numpy.ndarray
-        Observer state (followers; empty for the leader).
-    W : numpy.ndarray
-        Per in-link prediction ``e^{A0 (t - t_send)} xi_j(t_send)`` of the held
-        sample at the state's time, one row per in-link (zero rows for links
-        without a sample).
-    u_applied : numpy.ndarray
-        The input the plant is holding (the freshest arrived command; zero
-        before the first).
-    z : numpy.ndarray
-        Disturbance exosystem state ``[sin(w_k t + phi_k), cos(w_k t + phi_k)]_k``.
-    aw : numpy.ndarray
-        Per in-link weight ``a_ij`` if the link has a sample, else 0.
-    sample_t_ns : list of int
-        Send time of the held sample per in-link (-1: none yet).
-    u_t_ns : int
-        Send time of the applied command (-1: none yet).
-    u : numpy.ndarray
-        The command computed at the last tick.
-    stale : dict
-        Count of samples ignored by the freshest-sample rule, per
-        ``"obs_<src>"`` / ``"act"`` (older than or as old as the held one).
-    unexpected : int
-        Inbound messages that are not for this agent (wrong kind, sender or length).
-    """
-
-    __slots__ = ("k", "s", "layout", "aw", "mask", "sample_t_ns", "u_t_ns", "u", "stale",
-                 "unexpected")
-
-    def __init__(self, k: int, s: np.ndarray, layout: StateLayout, aw=None, mask: int = 0,
-                 sample_t_ns=None, u_t_ns: int = -1, u=None, stale=None,
-                 unexpected: int = 0) -> None:
-        self.k = k
-        self.s = s
-        self.layout = layout
-        self.aw = np.zeros(layout.L) if aw is None else aw
-        self.mask = mask
-        self.sample_t_ns = [-1] * layout.L if sample_t_ns is None else sample_t_ns
-        self.u_t_ns = u_t_ns
-        self.u = np.zeros(layout.p) if u is None else u
-        self.stale = {} if stale is None else stale
-        self.unexpected = unexpected
-
-    # views into s
-    @property
-    def x(self) -> np.ndarray:
-        return self.s[:self.layout.n]
-
-    @x.setter
-    def x(self, v) -> None:
-        self.s[:self.layout.n] = v
-
-    @property
-    def xi(self) -> np.ndarray:
-        lay = self.layout
-        return self.s[lay.n:lay.n + lay.n0]
-
-    @xi.setter
-    def xi(self, v) -> None:
-        lay = self.layout
-        self.s[lay.n:lay.n + lay.n0] = v
-
-    @property
-    def W(self) -> np.ndarray:
-        lay = self.layout
-        a = lay.n + lay.n0
-        return self.s[a:a + lay.L * lay.n0].reshape(lay.L, lay.n0)
-
-    @property
-    def u_applied(self) -> np.ndarray:
-        lay = self.layout
-        a = lay.n + lay.n0 * (1 + lay.L)
-        return self.s[a:a + lay.p]
-
-    @u_applied.setter
-    def u_applied(self, v) -> None:
-        lay = self.layout
-        a = lay.n + lay.n0 * (1 + lay.L)
-        self.s[a:a + lay.p] = v
-
-    @property
-    def z(self) -> np.ndarray:
-        lay = self.layout
-        return self.s[lay.size - lay.nz:]
-
-    def copy(self) -> "AgentState":
-        return AgentState(
-            k=self.k, s=self.s.copy(), layout=self.layout, aw=self.aw.copy(), mask=self.mask,
-            sample_t_ns=list(self.sample_t_ns), u_t_ns=self.u_t_ns, u=self.u.copy(),
-            stale=dict(self.stale), unexpected=self.unexpected,
-        )
-
-    def __repr__(self) -> str:
-        return f"AgentState(k={self.k}, x={self.x!r}, xi={self.xi!r})"
-
-
-# --------------------------------------------------------------------------
-# Exact discretisations (pure functions, also used by the tests)
-
-
-@dataclass(frozen=True)
-class PlantMaps:
-    """``x(t+h) = Ad x(t) + Gu u + Gz z(t)`` over one interval of length ``h``.
-
-    ``z(t) = [sin(w_k t + phi_k), cos(w_k t + phi_k)]_k`` is the disturbance
-    exosystem's state; ``Gz`` is the map of the disturbance while it is on.
-    """
-
-    h: float
-    Ad: np.ndarray
-    Gu: np.ndarray
-    Gz: np.ndarray
-
-
-def _exo_matrices(vectors: np.ndarray, omegas: np.ndarray, n: int) -> tuple[np.ndarray, np.ndarray]:
-    """E (n x 2K) and W (2K x 2K) with ``v = E z``, ``z' = W z``."""
-    K = len(omegas)
-    E = np.zeros((n, 2 * K))
-    Wm = np.zeros((2 * K, 2 * K))
-    for k in range(K):
-        E[:, 2 * k] = vectors[k]
-        Wm[2 * k, 2 * k + 1] = omegas[k]
-        Wm[2 * k + 1, 2 * k] = -omegas[k]
-    return E, Wm
-
-
-def plant_maps(A: np.ndarray, B: np.ndarray, h: float, vectors: np.ndarray | None = None,
-               omegas: np.ndarray | None = None) -> PlantMaps:
-    """Exact maps of ``x' = A x + B u + sum_k vectors[k] sin(w_k t + phi_k)`` over ``h``.
-
-    Parameters
-    ----------
-    A, B : numpy.ndarray
-        Plant matrices (n x n, n x p).
-    h : float
-        Interval length (scenario seconds), ``u`` held constant over it.
-    vectors, omegas : numpy.ndarray, optional
-        Disturbance terms (K x n, K); none means ``Gz`` is n x 0.
-
-    Returns
-    -------
-    PlantMaps
-        From the exponential of the augmented generator
-        ``[[A, E, B], [0, W, 0], [0, 0, 0]]``.
-    """
-    n, p = B.shape
-    if vectors is None or omegas is None or len(omegas) == 0:
-        E, Wm = np.zeros((n, 0)), np.zeros((0, 0))
-    else:
-        E, Wm = _exo_matrices(np.asarray(vectors, float), np.asarray(omegas, float), n)
-    K2 = E.shape[1]
-    m = n + K2 + p
-    M = np.zeros((m, m))
-    M[:n, :n] = A
-    M[:n, n:n + K2] = E
-    M[:n, n + K2:] = B
-    M[n:n + K2, n:n + K2] = Wm
-    Phi = expm(M * h)
-    return PlantMaps(h=h, Ad=Phi[:n, :n].copy(), Gu=Phi[:n, n + K2:].copy(),
-                     Gz=Phi[:n, n:n + K2].copy())
-
-
-@dataclass(frozen=True)
-class ObserverMaps:
-    """``xi(t+h) = F xi(t) + G S(t)`` for a fixed coupling ``c = eps sum a_ij``."""
-
-    F: np.ndarray
-    G: np.ndarray
-
-
-def observer_maps(E0: np.ndarray, c: float, eps: float, h: float) -> ObserverMaps:
-    """Exact observer maps over ``h`` given ``E0 = e^{A0 h}``.
-
-    ``xi' = (A0 - c I) xi + eps S``, ``S' = A0 S``; since ``A0`` commutes with
-    ``c I``: ``xi(t+h) = E0 (e^{-c h} xi + eps (1 - e^{-c h}) / c * S)``
-    (``eps h S`` in the limit ``c -> 0``).
-    """
-    ech = math.exp(-c * h)
-    g = eps * (-math.expm1(-c * h) / c if c > 0.0 else h)
-    return ObserverMaps(F=E0 * ech, G=E0 * g)
 
 
 # --------------------------------------------------------------------------
@@ -366,58 +112,6 @@ def _check_time(t: float, state: AgentState, dt: float) -> None:
             f"step at t={t!r} but the state is at tick {state.k} (t={want!r}); "
             "ticks must be consecutive")
 
-
-def _expm_small(M: np.ndarray) -> np.ndarray:
-    """``e^M`` by its Taylor series, for ``||M||_1 <= 1`` (no LAPACK call)."""
-    n = M.shape[0]
-    out = np.eye(n)
-    term = np.eye(n)
-    for j in range(1, 30):
-        term = term.dot(M) / j
-        out += term
-        if np.abs(term).max() < 1e-18:
-            break
-    return out
-
-
-class _Prediction:
-    """``e^{A0 age}``: powers of ``e^{A0 dt}`` for ages on the tick grid, a short
-    Taylor series for the off-grid remainder.
-
-    The real-time path never calls a LAPACK routine here (scipy's ``expm`` can
-    stall for milliseconds when BLAS threads compete for the cores); the table
-    grows by one 2-matrix product per new tick of age, so a 60 s age at 200 Hz
-    costs 12 000 small products once.
-    """
-
-    def __init__(self, A0: np.ndarray, dt: float) -> None:
-        self.A0 = A0
-        self.dt = dt
-        n = A0.shape[0]
-        self._E = expm(A0 * dt)
-        self._Einv = expm(-A0 * dt)
-        self._pos = [np.eye(n)]       # e^{A0 m dt}, m = 0, 1, ...
-        self._neg = [np.eye(n)]       # e^{-A0 m dt}
-        self._small = float(np.abs(A0).sum(axis=0).max()) * dt <= 1.0
-        self.off_grid = 0
-
-    def power(self, m: int) -> np.ndarray:
-        table, E = (self._pos, self._E) if m >= 0 else (self._neg, self._Einv)
-        m = abs(m)
-        while len(table) <= m:
-            table.append(table[-1].dot(E))
-        return table[m]
-
-    def __call__(self, age: float) -> np.ndarray:
-        dt = self.dt
-        m = round(age / dt)
-        r = age - m * dt
-        if abs(r) <= 2e-9 + 1e-12 * abs(age):
-            return self.power(m)
-        self.off_grid += 1
-        if self._small:
-            return self.power(m).dot(_expm_small(self.A0 * r))
-        return expm(self.A0 * age)
 
 
 class Leader:
@@ -555,12 +249,6 @@ class Follower:
             self._d_on, self._d_off = math.inf, math.inf
         L = len(self.in_links)
         self.layout = lay = StateLayout(self.n, self.n0, L, self.p, 2 * len(self._dw))
-        self._ox = 0
-        self._oxi = lay.n
-        self._oW = lay.n + lay.n0
-        self._ou = self._oW + L * lay.n0
-        self._oz = self._ou + lay.p
-        self._nk = lay.n + lay.n0                      # the law reads s[:n + n0]
 
         self._maps_cache: dict[float, PlantMaps] = {}
         self._pm = self._plant_maps(dt)
@@ -573,7 +261,7 @@ class Follower:
         self.E0 = expm(self.A0 * dt)
         self._obs_maps: dict[float, ObserverMaps] = {}
         self._M: dict[tuple[int, bool], np.ndarray] = {}
-        self._predict = _Prediction(self.A0, dt)
+        self._predict = Prediction(self.A0, dt)
 
     # -- set-up helpers ---------------------------------------------------
 
@@ -604,11 +292,11 @@ class Follower:
         aw = np.array([self.weights[r] if mask >> r & 1 else 0.0 for r in range(L)])
         om = self._omaps(self.eps * float(aw.sum()))
         M = np.zeros((lay.size, lay.size))
-        ox, oxi, oW, ou, oz = self._ox, self._oxi, self._oW, self._ou, self._oz
-        M[ox:ox + n, ox:ox + n] = pm.Ad
-        M[ox:ox + n, ou:ou + p] = pm.Gu
+        oxi, oW, ou, oz = lay.xi_at, lay.W_at, lay.u_at, lay.z_at
+        M[:n, :n] = pm.Ad
+        M[:n, ou:ou + p] = pm.Gu
         if dist_on:
-            M[ox:ox + n, oz:oz + lay.nz] = pm.Gz
+            M[:n, oz:oz + lay.nz] = pm.Gz
         M[oxi:oxi + n0, oxi:oxi + n0] = om.F
         for r in range(L):
             b = oW + r * n0
@@ -624,10 +312,11 @@ class Follower:
 
     def initial_state(self) -> AgentState:
         """Tick 0: ``x = x0``, ``xi = 0``, no samples, zero input (the paper's set-up)."""
-        s = np.zeros(self.layout.size)
+        lay = self.layout
+        s = np.zeros(lay.size)
         s[:self.n] = self.x0
-        s[self._oz:self._oz + self.layout.nz:2] = np.sin(self._dphi)
-        s[self._oz + 1:self._oz + self.layout.nz:2] = np.cos(self._dphi)
+        s[lay.z_at:lay.size:2] = np.sin(self._dphi)
+        s[lay.z_at + 1:lay.size:2] = np.cos(self._dphi)
         return AgentState(
             k=0, s=s, layout=self.layout,
             stale={**{k: 0 for k in self._stale_keys.values()}, "act": 0},
@@ -636,9 +325,11 @@ class Follower:
     def output(self, state: AgentState) -> np.ndarray:
         return self.C @ state.x
 
-    def control(self, x: np.ndarray, xi: np.ndarray) -> np.ndarray:
-        """``u = K1 x + K2 xi``."""
-        return self.K1 @ x + self.K2 @ xi
+    @property
+    def off_grid_predictions(self) -> int:
+        """How many received samples had a send time off the tick grid (their
+        prediction ``e^{A0 age}`` needed a series for the remainder)."""
+        return self._predict.off_grid
 
     def ages(self, state: AgentState) -> dict[int, float]:
         """Measured age (scenario s) of the held sample per in-link, at the state's time."""
@@ -646,17 +337,13 @@ class Follower:
         return {s: t - state.sample_t_ns[r] * 1e-9
                 for r, s in enumerate(self.in_links) if state.sample_t_ns[r] >= 0}
 
-    def disturbance_value(self, t: float) -> np.ndarray:
-        if self._dv is None or not (self._d_on <= t < self._d_off):
-            return np.zeros(self.n)
-        return self._dv.T @ np.sin(self._dw * t + self._dphi)
-
     # -- the tick ---------------------------------------------------------
 
     def _merge(self, t: float, state: AgentState, inbox: Iterable) -> None:
         idx = self._link_index
         s = state.s
         n0 = self.n0
+        lay = self.layout
         for m in inbox:
             kind, src, t_ns = m.kind, m.src, m.t_ns
             if kind == "obs":
@@ -674,7 +361,7 @@ class Follower:
                     state.aw[r] = self.weights[r]
                     state.mask |= 1 << r
                 state.sample_t_ns[r] = t_ns
-                b = self._oW + r * n0
+                b = lay.W_at + r * n0
                 s[b:b + n0] = self._predict(t - t_ns * 1e-9).dot(m.x)
             elif kind == "act" and src == self.id:
                 if t_ns <= state.u_t_ns:
@@ -684,7 +371,7 @@ class Follower:
                     state.unexpected += 1
                     continue
                 state.u_t_ns = t_ns
-                s[self._ou:self._ou + self.p] = m.x
+                s[lay.u_at:lay.z_at] = m.x
             else:
                 state.unexpected += 1
 
@@ -725,16 +412,17 @@ class Follower:
         if inbox:
             self._merge(t, state, inbox)
         s = state.s
-        u = self._K.dot(s[:self._nk])
+        lay = self.layout
+        u = self._K.dot(s[:lay.W_at])            # [K1 K2] [x; xi]
         state.u = u
         out: list[Outbound] = []
         if state.k % self.publish_every == 0:
             x_c = s[:self.n].copy()
-            xi_c = s[self._oxi:self._oW].copy()
+            xi_c = s[lay.xi_at:lay.W_at].copy()
             out.append(Outbound("obs", xi_c))
             out.append(Outbound("act", u))
             aux = {"x": x_c, "y": self.C.dot(x_c), "xi": xi_c, "u": u,
-                   "u_applied": s[self._ou:self._oz].copy()}
+                   "u_applied": s[lay.u_at:lay.z_at].copy()}
             for r, src in enumerate(self.in_links):
                 ts = state.sample_t_ns[r]
                 if ts >= 0:

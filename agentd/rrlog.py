@@ -16,7 +16,11 @@ sends one column per entity path (``send_columns``), which costs far less
 per sample than ``log``.  :class:`BackgroundLogger` does that on its own
 thread so that a control loop only appends to a list.
 
-Importing this module does not import Rerun; :func:`open_recording` does.
+:func:`write_rrd` writes a finished offline run (:mod:`agentd.simulate`) as
+one recording, with the same entity paths.
+
+Importing this module does not import Rerun; :func:`open_recording` and
+:func:`write_rrd` do.
 """
 
 from __future__ import annotations
@@ -185,3 +189,81 @@ def agent_entries(i: int, aux: Mapping[str, np.ndarray], lateness_ms: float | No
     if lateness_ms is not None:
         out.append((f"{base}/tick_lateness_ms", float(lateness_ms)))
     return out
+
+
+# --------------------------------------------------------------------------
+# A finished offline run as a recording
+
+
+def _stride(t: np.ndarray, hz: float | None) -> np.ndarray:
+    """Indices that keep at most ``hz`` samples per scenario second (all if None)."""
+    if hz is None or t.size < 2:
+        return np.arange(t.size)
+    step = float(np.median(np.diff(t)))
+    k = max(1, int(round(1.0 / (hz * step)))) if step > 0 else 1
+    return np.arange(0, t.size, k)
+
+
+def write_rrd(result, path, *, rrd_hz: float | None = 20.0,
+              recording_id: str | None = None) -> str:
+    """Write ``result`` as a Rerun recording (timeline ``scenario_time``, seconds).
+
+    Entity paths as the live processes log them: ``agent/<i>/{output,state,
+    observer,input}/<k>``, ``agent/<i>/link_age/<src>`` (``act`` for the input
+    link), ``monitor/tracking_error/<i>/<k>``, ``monitor/tracking_norm/<i>``,
+    ``monitor/observer_error/<i>`` and, with recorded links,
+    ``netem/link/<kind>_<src>_<dst>/{target_delay,achieved_delay}``.
+    ``rrd_hz`` thins the series to that many samples per scenario second
+    (``None``: every published sample).
+
+    Parameters
+    ----------
+    result : agentd.simulate.SimResult
+        The run.
+    path : str or path-like
+        The ``.rrd`` file to write.
+    rrd_hz : float or None
+        Samples per scenario second kept (``None``: all).
+    recording_id : str, optional
+        Default ``sim-<scenario name>-<seed>``.
+
+    Returns
+    -------
+    str
+        The recording id.
+    """
+    rid = recording_id or f"sim-{result.scenario.name}-{result.scenario.seed}"
+    rec = rerun_api.recording(rid, save=str(path))
+
+    def send(entity: str, t: np.ndarray, v: np.ndarray) -> None:
+        ok = np.isfinite(v)
+        if not np.any(ok):
+            return
+        rerun_api.send_scalars(rec, entity, t[ok], v[ok])
+
+    names = {"y": "output", "x": "state", "xi": "observer", "u_applied": "input"}
+    for i, tr in result.agents.items():
+        sel = _stride(tr.t, rrd_hz)
+        t = tr.t[sel]
+        for key, ent in names.items():
+            if key in tr.series:
+                arr = tr.series[key][sel]
+                for k in range(arr.shape[1]):
+                    send(f"agent/{i}/{ent}/{k}", t, arr[:, k])
+        for key, arr in tr.series.items():
+            if key.startswith("age_"):
+                send(f"agent/{i}/link_age/{key[4:]}", t, arr[sel, 0])
+        if i in result.tracking:
+            e = result.tracking[i][sel]
+            for k in range(e.shape[1]):
+                send(f"monitor/tracking_error/{i}/{k}", t, e[:, k])
+            with np.errstate(all="ignore"):
+                send(f"monitor/tracking_norm/{i}", t, np.linalg.norm(e, axis=1))
+                send(f"monitor/observer_error/{i}", t, np.linalg.norm(result.observer[i][sel], axis=1))
+    for name, lt in result.links.items():
+        ent = "netem/link/" + name.replace("/", "_")
+        sel = _stride(lt.t, rrd_hz) if lt.t.size else np.arange(0)
+        send(f"{ent}/target_delay", lt.t[sel], lt.target[sel])
+        send(f"{ent}/achieved_delay", lt.t[sel], lt.achieved[sel])
+    rec.flush()
+    return rid

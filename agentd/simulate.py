@@ -24,31 +24,33 @@ Transports: ``"direct"`` hands the :class:`mascore.wire.Envelope` objects over;
 validates it at the receiver with :func:`mascore.wire.decode`, exactly like the
 daemon (rejections counted).  Both give identical trajectories (msgpack keeps
 float64 exactly); ``direct`` is faster.
+
+Related modules: the scenario transforms (``with_input_delay``, ``with_seed``,
+...) are in :mod:`design.transforms`; the convergence criterion and the
+input-delay bisection in :mod:`agentd.sweep`; the Rerun writer
+(:func:`agentd.rrlog.write_rrd`) next to the live processes' Rerun logging;
+the plots in :mod:`agentd.plots`; the ``agentd simulate`` command in
+:mod:`agentd.cli`.
 """
 
 from __future__ import annotations
 
-import dataclasses
 import math
 import time
 from dataclasses import dataclass, field
-from typing import Mapping, Sequence
+from typing import Mapping
 
 import numpy as np
 
 from agentd.model import build_agent
 from agentd.summary import SummaryBuilder, tracking_errors
-from mascore.errors import ConfigError
-from netem.links import derive_seed
-from netem.profiles import Sinusoid, Constant
+from mascore.errors import ConfigError, WireError
+from mascore.wire import Envelope, RejectCounter, decode, pack
 from netem.scheduler import Scheduler
-from mascore.wire import RejectCounter, decode, pack
-from mascore.errors import WireError
 
 __all__ = [
-    "SimConfig", "AgentTrace", "SimResult", "simulate", "config_from_scenario",
-    "with_input_delay", "without_disturbances", "with_ordering", "with_seed",
-    "ConvergenceCriterion", "Verdict", "converged", "input_delay_margins",
+    "SimConfig", "AgentTrace", "LinkTrace", "SimResult", "simulate", "config_from_scenario",
+    "write_outputs",
 ]
 
 TRANSPORTS = ("direct", "wire")
@@ -190,86 +192,7 @@ class SimResult:
 
 
 # --------------------------------------------------------------------------
-# Scenario transforms (pure; used by the reproduction and the tests)
-
-
-def with_input_delay(scenario, tau_u: float | Mapping[int, float]):
-    """Set the mean input delay ``tau_u`` of the ``act`` links (paper: ``tau_u_i = tau_u + ...``).
-
-    A sinusoidal act profile keeps its amplitude and frequency and gets
-    ``offset = tau_u``; a constant profile becomes ``tau_u``.  ``tau_u`` is a
-    number (every follower) or ``{follower id: tau_u}`` (those followers).
-    Delays are clipped at 0 by netem, so ``tau_u`` below a profile's
-    amplitude clips the low part of the sinusoid.
-    """
-    if isinstance(tau_u, Mapping):
-        per = {int(k): float(v) for k, v in tau_u.items()}
-    else:
-        per = {i: float(tau_u) for i in scenario.ids}
-    links = []
-    for lk in scenario.links:
-        if lk.kind == "act" and lk.src in per:
-            v = per[lk.src]
-            if not (math.isfinite(v) and v >= 0):
-                raise ConfigError(f"tau_u[{lk.src}]: must be a non-negative number, got {v!r}")
-            p = lk.profile
-            if isinstance(p, Sinusoid):
-                p = dataclasses.replace(p, offset=v)
-            elif isinstance(p, Constant):
-                p = Constant(v)
-            else:
-                raise ConfigError(f"links act/{lk.src}/{lk.src}.profile: only constant and sin/cos "
-                                  f"profiles can be shifted, got {p.kind!r}")
-            lk = lk.replace(profile=p)
-        links.append(lk)
-    return scenario.replace(links=tuple(links))
-
-
-def without_disturbances(scenario):
-    """The scenario with every follower's disturbance removed."""
-    return scenario.replace(followers=tuple(dataclasses.replace(f, disturbance=None)
-                                            for f in scenario.followers))
-
-
-def with_ordering(scenario, ordering: str):
-    """Every link with ordering policy ``ordering`` (``exact`` or ``fifo``)."""
-    if ordering not in ("exact", "fifo"):
-        raise ConfigError(f"ordering: must be exact or fifo, got {ordering!r}")
-    return scenario.replace(links=tuple(lk.replace(ordering=ordering) for lk in scenario.links))
-
-
-def with_seed(scenario, seed: int):
-    """The scenario with seed ``seed``; links whose seed was derived from the old one re-derive it.
-
-    Links with an explicit seed in the file keep it.
-    """
-    if isinstance(seed, bool) or not isinstance(seed, int):
-        raise ConfigError(f"seed: must be an integer, got {seed!r}")
-    links = []
-    for lk in scenario.links:
-        if lk.seed == derive_seed(scenario.seed, lk.name):
-            lk = lk.replace(seed=derive_seed(seed, lk.name))
-        links.append(lk)
-    return scenario.replace(seed=seed, links=tuple(links))
-
-
-# --------------------------------------------------------------------------
 # The driver
-
-
-class _Msg:
-    """A delivered message on the direct transport: the fields of
-    :class:`mascore.wire.Envelope` that the model reads (``x`` is the sender's
-    fresh outbound array, never mutated afterwards)."""
-
-    __slots__ = ("kind", "src", "seq", "t_ns", "x")
-
-    def __init__(self, kind: str, src: int, seq: int, t_ns: int, x) -> None:
-        self.kind, self.src, self.seq, self.t_ns, self.x = kind, src, seq, t_ns, x
-
-    @property
-    def t(self) -> float:
-        return self.t_ns * 1e-9
 
 
 def simulate(scenario, gains, config: SimConfig | None = None) -> SimResult:
@@ -380,8 +303,8 @@ def simulate(scenario, gains, config: SimConfig | None = None) -> SimResult:
                     continue
                 if wire:
                     msg = pack(run, kind, src, s, t_ns, ob.x)
-                else:
-                    msg = _Msg(kind, src, s, t_ns, ob.x)
+                else:  # x: the sender's fresh outbound array, never mutated afterwards
+                    msg = Envelope(run, kind, src, s, t_ns, ob.x)
                 if measure:
                     c0 = clock()
                     for name in names:
@@ -423,34 +346,33 @@ def _trace(i: int, ts: list[float], rows: list[Mapping]) -> AgentTrace:
 def _finish(scenario, cfg, traces, sched, rejects, link_rec, states, agents, wall, timing) -> SimResult:
     lead = traces[0]
     x_lead = lead.series["x"]
-    sb = SummaryBuilder(scenario, source="simulation")
-    sb.add_leader_series(lead.t, x_lead)
+    summary = SummaryBuilder(scenario, source="simulation")
+    summary.add_leader_series(lead.t, x_lead)
     tracking, observer = {}, {}
     for i in scenario.ids:
         tr = traces[i]
         ages = {name[4:]: tr.series[name][:, 0] for name in tr.series if name.startswith("age_")}
-        sb.add_follower_series(i, tr.t, tr.series["y"], tr.series["xi"], ages=ages)
+        summary.add_follower_series(i, tr.t, tr.series["y"], tr.series["xi"], ages=ages)
         e_tr, e_ob = tracking_errors(scenario, i, tr.t, tr.series["y"], tr.series["xi"], lead.t, x_lead)
         tracking[i], observer[i] = e_tr, e_ob
     netem_stats = sched.stats()
     for v in netem_stats.values():
         v.pop("error", None)  # release errors are a live-proxy statistic
-    sb.set_counters("netem", netem_stats)
+    summary.set_counters("netem", netem_stats)
     if cfg.transport == "wire":
-        sb.set_counters("wire", {str(i): c.as_dict() for i, c in rejects.items()})
+        summary.set_counters("wire", {str(i): c.as_dict() for i, c in rejects.items()})
     model = {}
     for a, s in zip(agents, states):
         if a.id:
-            pred = getattr(a, "_predict", None)  # the model's prediction cache, if it has one
             model[str(a.id)] = {"stale": dict(s.stale), "unexpected": s.unexpected,
-                                "off_grid_predictions": getattr(pred, "off_grid", None)}
-    sb.set_counters("model", model)
+                                "off_grid_predictions": a.off_grid_predictions}
+    summary.set_counters("model", model)
     ticks = cfg.ticks
     sim = {"ticks": ticks, "agents": len(agents), "dt": cfg.dt, "publish_every": cfg.publish_every,
            "tick_hz": cfg.tick_hz, "publish_hz": cfg.publish_hz, "time_scale": cfg.time_scale,
            "transport": cfg.transport, "wall_s": wall,
            "agent_steps_per_s": ticks * len(agents) / wall if wall > 0 else None, **timing}
-    sb.set_counters("simulation", sim)
+    summary.set_counters("simulation", sim)
     links = {}
     for name, rows in link_rec.items():
         a = np.asarray(rows, dtype=float).reshape(-1, 3)
@@ -459,206 +381,12 @@ def _finish(scenario, cfg, traces, sched, rejects, link_rec, states, agents, wal
     if cfg.transport == "wire":
         stats["wire"] = {str(i): c.as_dict() for i, c in rejects.items()}
     return SimResult(scenario=scenario, config=cfg, agents=traces, tracking=tracking,
-                     observer=observer, summary=sb.result(), links=links, stats=stats,
+                     observer=observer, summary=summary.result(), links=links, stats=stats,
                      wall_s=wall)
 
 
 # --------------------------------------------------------------------------
-# Convergence and the largest tolerated input delay
-
-
-@dataclass(frozen=True)
-class ConvergenceCriterion:
-    """When a run counts as converged (per follower).
-
-    With ``E(a, b)`` the largest tracking-error norm ``||y_i - y_0||`` over
-    ``[a, b]`` and ``T`` the run's end: the follower converged iff every sample
-    is finite and ``E(T - window/2, T) <= threshold`` (times ``E(0, window/2)``
-    when ``relative``) and the error is not growing,
-    ``E(T - window/2, T) <= E(T - window, T - window/2)`` (or already below
-    ``floor``).
-
-    Attributes
-    ----------
-    window : float
-        Scenario seconds at the end of the run that are judged.
-    threshold : float
-        Largest admissible error at the end.
-    floor : float
-        Below this the growth test is waived (numerical zero).
-    relative : bool
-        Threshold relative to the largest error of the first ``window/2``.
-    """
-
-    window: float = 100.0
-    threshold: float = 0.05
-    floor: float = 1e-6
-    relative: bool = False
-
-
-@dataclass(frozen=True)
-class Verdict:
-    """The judgement of one follower's run."""
-
-    converged: bool
-    late: float      # E(T - window/2, T)
-    early: float     # E(T - window, T - window/2)
-    finite: bool
-
-
-def converged(result: SimResult, i: int, crit: ConvergenceCriterion = ConvergenceCriterion()) -> Verdict:
-    """Judge follower ``i`` of ``result`` by ``crit`` (see :class:`ConvergenceCriterion`)."""
-    t = result.agents[i].t
-    e = result.tracking_norm(i)
-    finite = bool(np.all(np.isfinite(e)))
-    if not finite:
-        return Verdict(False, math.inf, math.inf, False)
-    T = float(t[-1])
-    half = crit.window / 2.0
-    late_sel = t >= T - half
-    early_sel = (t >= T - crit.window) & ~late_sel
-    late = float(np.max(e[late_sel])) if np.any(late_sel) else math.inf
-    early = float(np.max(e[early_sel])) if np.any(early_sel) else math.inf
-    thr = crit.threshold
-    if crit.relative:
-        first = t <= float(t[0]) + half
-        thr = thr * float(np.max(e[first]))
-    ok = late <= thr and (late <= early or late <= crit.floor)
-    return Verdict(ok, late, early, True)
-
-
-@dataclass(frozen=True)
-class MarginResult:
-    """Largest tolerated mean input delay per follower, from bisection on simulations.
-
-    ``lo[i]`` converged, ``hi[i]`` did not (``hi[i] = inf`` if even the upper
-    end of the search converged, ``lo[i] = nan`` if even the lower end
-    failed).  ``runs`` simulations were needed.
-    """
-
-    lo: Mapping[int, float]
-    hi: Mapping[int, float]
-    runs: int
-    criterion: ConvergenceCriterion
-    config: SimConfig
-
-
-def input_delay_margins(scenario, gains, config: SimConfig, *, lo: float = 0.0, hi: float = 8.0,
-                        tol: float = 0.05, crit: ConvergenceCriterion = ConvergenceCriterion(),
-                        agents: Sequence[int] | None = None) -> MarginResult:
-    """Bisect the mean input delay ``tau_u`` per follower on simulated runs.
-
-    Every follower's plant loop depends only on its own input delay (the
-    observers do not depend on the plants), so one simulation tests a
-    different ``tau_u`` for each follower: all followers are bisected at once,
-    ``ceil(log2((hi - lo) / tol)) + 2`` runs in all.
-
-    Parameters
-    ----------
-    scenario : design.scenario.Scenario
-        Its act profiles keep their amplitude and frequency; the offset is
-        bisected (see :func:`with_input_delay`).
-    gains : design.gains.Gains
-    config : SimConfig
-        Rates and horizon of each run (the criterion's window must fit).
-    lo, hi : float
-        Search interval of ``tau_u`` (scenario seconds).
-    tol : float
-        Width at which the bisection stops.
-    """
-    ids = tuple(agents or scenario.ids)
-    if config.duration < crit.window:
-        raise ConfigError(f"duration: {config.duration} is shorter than the convergence window {crit.window}")
-    runs = 0
-
-    def run(tau: Mapping[int, float]) -> dict[int, bool]:
-        nonlocal runs
-        runs += 1
-        res = simulate(with_input_delay(scenario, tau), gains, config)
-        return {i: converged(res, i, crit).converged for i in ids}
-
-    ok_hi = run({i: hi for i in ids})
-    ok_lo = run({i: lo for i in ids})
-    L = {i: lo for i in ids}
-    H = {i: hi for i in ids}
-    active = {i for i in ids if ok_lo[i] and not ok_hi[i]}
-    while active and max(H[i] - L[i] for i in active) > tol:
-        mid = {i: (0.5 * (L[i] + H[i]) if i in active else L[i] if ok_lo[i] else lo) for i in ids}
-        ok = run(mid)
-        for i in list(active):
-            if ok[i]:
-                L[i] = mid[i]
-            else:
-                H[i] = mid[i]
-            if H[i] - L[i] <= tol:
-                active.discard(i)
-    out_lo = {i: (L[i] if ok_lo[i] else math.nan) for i in ids}
-    out_hi = {i: (math.inf if ok_hi[i] else (H[i] if ok_lo[i] else lo)) for i in ids}
-    return MarginResult(out_lo, out_hi, runs, crit, config)
-
-
-# --------------------------------------------------------------------------
-# Outputs: summary JSON, Rerun recording, PNG plots
-
-
-def _stride(t: np.ndarray, hz: float | None) -> np.ndarray:
-    """Indices that keep at most ``hz`` samples per scenario second (all if None)."""
-    if hz is None or t.size < 2:
-        return np.arange(t.size)
-    step = float(np.median(np.diff(t)))
-    k = max(1, int(round(1.0 / (hz * step)))) if step > 0 else 1
-    return np.arange(0, t.size, k)
-
-
-def write_rrd(result: SimResult, path, *, rrd_hz: float | None = 20.0,
-              recording_id: str | None = None) -> str:
-    """Write ``result`` as a Rerun recording (timeline ``scenario_time``, seconds).
-
-    Entity paths as the live processes log them: ``agent/<i>/{output,state,
-    observer,input}/<k>``, ``agent/<i>/link_age/<src>`` (``act`` for the input
-    link), ``monitor/tracking_error/<i>/<k>``, ``monitor/tracking_norm/<i>``,
-    ``monitor/observer_error/<i>`` and, with recorded links,
-    ``netem/link/<kind>_<src>_<dst>/{target_delay,achieved_delay}``.
-    ``rrd_hz`` thins the series to that many samples per scenario second
-    (``None``: every published sample).
-    """
-    from mascore import rerun_api
-
-    rid = recording_id or f"sim-{result.scenario.name}-{result.scenario.seed}"
-    rec = rerun_api.recording(rid, save=str(path))
-
-    def send(entity: str, t: np.ndarray, v: np.ndarray) -> None:
-        ok = np.isfinite(v)
-        if not np.any(ok):
-            return
-        rerun_api.send_scalars(rec, entity, t[ok], v[ok])
-
-    names = {"y": "output", "x": "state", "xi": "observer", "u_applied": "input"}
-    for i, tr in result.agents.items():
-        sel = _stride(tr.t, rrd_hz)
-        t = tr.t[sel]
-        for key, ent in names.items():
-            if key in tr.series:
-                arr = tr.series[key][sel]
-                for k in range(arr.shape[1]):
-                    send(f"agent/{i}/{ent}/{k}", t, arr[:, k])
-        for key, arr in tr.series.items():
-            if key.startswith("age_"):
-                send(f"agent/{i}/link_age/{key[4:]}", t, arr[sel, 0])
-        if i in result.tracking:
-            e = result.tracking[i][sel]
-            for k in range(e.shape[1]):
-                send(f"monitor/tracking_error/{i}/{k}", t, e[:, k])
-            with np.errstate(all="ignore"):
-                send(f"monitor/tracking_norm/{i}", t, np.linalg.norm(e, axis=1))
-                send(f"monitor/observer_error/{i}", t, np.linalg.norm(result.observer[i][sel], axis=1))
-    for name, lt in result.links.items():
-        ent = "netem/link/" + name.replace("/", "_")
-        sel = _stride(lt.t, rrd_hz) if lt.t.size else np.arange(0)
-        send(f"{ent}/target_delay", lt.t[sel], lt.target[sel])
-        send(f"{ent}/achieved_delay", lt.t[sel], lt.achieved[sel])
-    rec.flush()
-    return rid
+# Outputs: summary JSON, Rerun recording (agentd.rrlog), PNG plots (agentd.plots)
 
 
 def write_outputs(result: SimResult, out_dir, *, rrd: bool = True, plots: bool = True,
@@ -676,6 +404,8 @@ def write_outputs(result: SimResult, out_dir, *, rrd: bool = True, plots: bool =
     files["summary"] = str(p)
     if rrd:
         p = out / f"{stem}.rrd"
+        from agentd.rrlog import write_rrd
+
         write_rrd(result, p, rrd_hz=rrd_hz)
         files["rrd"] = str(p)
     if plots:
@@ -691,64 +421,3 @@ def write_outputs(result: SimResult, out_dir, *, rrd: bool = True, plots: bool =
                       f"{result.config.publish_hz:g} Hz messages)", shade=sorted(set(shade))[:1])
         files["plot"] = str(p)
     return files
-
-
-# --------------------------------------------------------------------------
-# Command line (argparse lives in agentd/cli.py)
-
-
-def _design_gains(scenario):
-    from design.api import design_scenario
-
-    return design_scenario(scenario)
-
-
-def _load_gains(path, scenario):
-    from design.gains import load_gains
-
-    return load_gains(path, scenario)
-
-
-def main(scenario_path, *, gains_path=None, duration: float | None = None, out_dir=None,
-         seed: int | None = None, tick_hz: float | None = None, publish_hz: float | None = None,
-         time_scale: float | None = None, transport: str = "direct", rrd: bool = True,
-         rrd_hz: float | None = 20.0, plots: bool = True, least_squares: bool = False,
-         ordering: str | None = None, quiet: bool = False) -> int:
-    """``agentd simulate``: run a scenario offline and write its outputs.
-
-    Returns the exit code (0).  Bad input raises :class:`ConfigError` (exit 2);
-    a design that cannot proceed raises the design's errors (exit 3).
-    """
-    from pathlib import Path
-
-    from design.scenario import load_scenario
-
-    scn = load_scenario(scenario_path)
-    if least_squares:
-        scn = scn.with_design(least_squares=True)
-    if seed is not None:
-        scn = with_seed(scn, seed)
-    if ordering is not None:
-        scn = with_ordering(scn, ordering)
-    cfg = config_from_scenario(scn, duration=duration, tick_hz=tick_hz, publish_hz=publish_hz,
-                               time_scale=time_scale, transport=transport, record_links=rrd)
-    gains = _load_gains(gains_path, scn) if gains_path else _design_gains(scn)
-    res = simulate(scn, gains, cfg)
-    out = Path(out_dir) if out_dir else Path("sim-" + scn.name)
-    files = write_outputs(res, out, rrd=rrd, plots=plots, rrd_hz=rrd_hz)
-    if not quiet:
-        sim = res.stats["simulation"]
-        print(f"{scn.name}: {cfg.duration:g} s simulated in {res.wall_s:.2f} s wall "
-              f"({sim['ticks']} ticks x {sim['agents']} agents, dt {cfg.dt:g} s, "
-              f"publish every {cfg.publish_every} ticks)")
-        for i, ag in res.summary["agents"].items():
-            rms = ", ".join(f"{p['start']:g}-{p['stop']:g}: {_f(p['rms_tracking'])}" for p in ag["phases"])
-            print(f"  agent {i}: rms tracking [{rms}]  final {_f(ag['final_tracking'])}"
-                  + ("" if ag["finite"] else "  DIVERGED"))
-        for k, v in files.items():
-            print(f"  {k}: {v}")
-    return 0
-
-
-def _f(v) -> str:
-    return "-" if v is None else f"{v:.3g}"

@@ -39,9 +39,10 @@ from mascore.host import host_steal, steal_fraction  # noqa: E402
 
 
 def model_cost(ticks: int = 20000) -> dict:
-    from agentd.model import Inbound, build_agent
+    from agentd.model import build_agent
     from agentd_testlib import paper_gains_a
     from design.scenario import load_scenario
+    from mascore.wire import Envelope
 
     scn = load_scenario(SCENARIO)
     g = paper_gains_a()
@@ -54,9 +55,10 @@ def model_cost(ticks: int = 20000) -> dict:
             t = k * dt
             box = []
             if k % 2 == 0 and k > 1300:
-                box = [Inbound("obs", s, round((t - 6.0) * 1e9), (0.1, 0.2)) for s in a.in_links]
+                box = [Envelope("bench", "obs", s, k, round((t - 6.0) * 1e9), (0.1, 0.2))
+                       for s in a.in_links]
                 if i:
-                    box.append(Inbound("act", i, round((t - 0.5) * 1e9), (0.0,) * a.p))
+                    box.append(Envelope("bench", "act", i, k, round((t - 0.5) * 1e9), (0.0,) * a.p))
             inboxes.append(box)
         st = a.initial_state()
         t0 = time.perf_counter()

@@ -10,8 +10,7 @@ import pytest
 from scipy.integrate import solve_ivp
 from scipy.linalg import expm
 
-from agentd.model import (Follower, Inbound, build_agent, observer_maps,
-                          plant_maps)
+from agentd.model import Follower, build_agent, observer_maps, plant_maps
 from agentd_testlib import (HOMOGENEOUS, K_14, PAPER_A, env, homogeneous_gains,
                             paper_gains_a, run_constant_delay)
 from design.exceptions import GainsError
@@ -49,7 +48,7 @@ def _dist(start, stop, amp, omega, phase):
 
 def _run_plant(f, u, ticks):
     st = f.initial_state()
-    inbox = [Inbound("act", 1, 0, (u,))]
+    inbox = [env("act", 1, 0.0, (u,))]
     for k in range(ticks):
         st, _ = f.step(k * f.dt, st, inbox)
         inbox = []
@@ -118,7 +117,7 @@ def test_plant_step_is_independent_of_tick_rate(scn):
         f = Follower(3, f3.A, f3.B, f3.C, f3.x0, scn.leader.A, np.zeros((2, 6)),
                      np.zeros((2, 2)), (), 0.3, dt, d_early)
         st = f.initial_state()
-        inbox = [Inbound("act", 3, 0, (0.1, -0.2))]
+        inbox = [env("act", 3, 0.0, (0.1, -0.2))]
         for k in range(int(round(2.0 / dt))):
             st, _ = f.step(k * dt, st, inbox)
             inbox = []
@@ -218,7 +217,7 @@ def test_observer_prediction_and_step_exact():
     for k in range(37):
         st, _ = f.step(k * dt, st, [])
     xi0 = st.xi.copy()
-    st, _ = f.step(0.37, st, [Inbound("obs", 0, int(0.02e9), tuple(xj))])
+    st, _ = f.step(0.37, st, [env("obs", 0, 0.02, xj)])
     w = expm(A0_A * 0.35) @ xj
     assert np.allclose(st.W[0], expm(A0_A * dt) @ w, atol=1e-13)
 
@@ -228,9 +227,11 @@ def test_observer_prediction_and_step_exact():
 
     ref = solve_ivp(rhs, (0, dt), np.concatenate([xi0, w]), rtol=1e-13, atol=1e-14).y[:2, -1]
     assert np.allclose(st.xi, ref, atol=1e-11)
-    off = f._predict.off_grid
-    st, _ = f.step(0.38, st, [Inbound("obs", 0, 123_456_789, tuple(xj))])
-    assert f._predict.off_grid == off + 1
+    off = f.off_grid_predictions
+    assert off == 0
+    st, _ = f.step(0.38, st, [env("obs", 0, 0.123456789, xj)])
+    assert st.sample_t_ns[0] == 123_456_789
+    assert f.off_grid_predictions == off + 1
     assert np.allclose(st.W[0], expm(A0_A * (0.39 - 0.123456789)) @ xj, atol=1e-12)
     assert f.ages(st)[0] == pytest.approx(0.39 - 0.123456789, abs=1e-9)
 
@@ -256,14 +257,23 @@ def test_control_law_and_feedforward(scn):
     assert np.allclose(tel.aux["u"], u_want) and np.allclose(tel.aux["u_applied"], 0)
     # on the regulator manifold x = X xi the law is the feed-forward u = U xi
     xi = np.array([0.8, -0.25])
-    assert np.allclose(f.control(ag.X @ xi, xi), ag.U @ xi, atol=1e-14)
+    st = f.initial_state()
+    st.x, st.xi = ag.X @ xi, xi
+    st, out = f.step(0.0, st, [])
+    act = [o for o in out if o.kind == "act"][0]
+    assert np.allclose(act.x, ag.U @ xi, atol=1e-14) and np.allclose(st.u, act.x)
 
 
 def test_homogeneous_law_is_k_times_x_minus_xi():
     scn = load_scenario(HOMOGENEOUS)
     f = build_agent(scn, 3, homogeneous_gains(), 0.01)
     x, xi = np.array([0.1, 0.2, -0.3]), np.array([-0.4, 0.5, 0.6])
-    assert np.allclose(f.control(x, xi), K_14 @ (x - xi))
+    st = f.initial_state()
+    st.x, st.xi = x, xi
+    st, out = f.step(0.0, st, [])
+    (act,) = [o for o in out if o.kind == "act"]
+    assert np.allclose(act.x, K_14 @ (x - xi), atol=1e-15)
+    assert not np.allclose(act.x, K_14 @ (x + xi))       # the sign of the xi term matters
     assert np.array_equal(f.A0, scn.follower(3).A)
 
 
