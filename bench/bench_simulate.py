@@ -34,7 +34,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from agentd.model import build_agent  # noqa: E402
-from agentd.reproduce import AgentLaw, Laws, PRINTED_K, printed_gains  # noqa: E402
+from reproduce import AgentLaw, Laws, PRINTED_K, printed_gains  # noqa: E402  (bench/reproduce.py)
 from agentd.simulate import SimConfig, simulate  # noqa: E402
 from design.regulator import solve_regulator  # noqa: E402
 from design.scenario import load_scenario, parse_scenario  # noqa: E402
@@ -186,7 +186,7 @@ def main(argv=None) -> int:
 
 def write_doc(path: Path, r: dict, quick: bool) -> None:
     from agentd.plots import plot_xy
-    from agentd.reproduce import update_doc
+    from reproduce import update_doc
 
     fig = path.parent / "figures" / "bench_scaling.png"
     sc = r["scaling"]

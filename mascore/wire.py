@@ -87,9 +87,34 @@ def alive_key(run: str, agent: int) -> str:
     return f"mas/{run}/alive/{agent}"
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, slots=True)
 class Envelope:
-    """One validated message."""
+    """One message: what :func:`decode` returns and what the agent model reads.
+
+    The model (:meth:`agentd.model.Follower.step`) reads ``kind``, ``src``,
+    ``t_ns`` and ``x``; the offline simulation builds one per message on its
+    direct transport, hence ``slots`` (less memory, faster attribute access).
+
+    Attributes
+    ----------
+    run : str
+        Run id.
+    kind : str
+        ``obs``, ``act`` or ``tel``.
+    src : int
+        Sender id (0 = leader).
+    seq : int
+        Per (sender, kind) sequence number.
+    t_ns : int
+        Send time, scenario nanoseconds since the run's epoch.
+    x : sequence of float
+        The vector (a tuple from :func:`decode`; the simulation passes the
+        sender's fresh array, never mutated afterwards).
+    aux : mapping of str to tuple of float
+        Named vectors (telemetry only).
+    version : int
+        Format version.
+    """
 
     run: str
     kind: str

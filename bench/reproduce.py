@@ -1,9 +1,16 @@
-"""Regenerate every figure and table of docs/reproduction.md: ``python -m agentd.reproduce``.
+"""Regenerate every figure and table of docs/reproduction.md: ``.venv/bin/python bench/reproduce.py``.
 
 See docs/reproduction.md for what is reproduced and why.  Everything here is
 driven by :func:`agentd.simulate.simulate` (the agents' own model in virtual
-time, every link through netem's scheduler) and by the design package
-(regulator equations, LMIs of Algorithms 1 and 2, exact delay margins).
+time, every link through netem's scheduler), :mod:`agentd.sweep` (convergence
+and the input-delay bisection), :mod:`design.transforms` and by the design
+package (regulator equations, LMIs of Algorithms 1 and 2, exact delay
+margins).  A tool of the repository, not part of the runtime packages: it
+writes into ``docs/``.
+
+The module is over 400 lines because it is one document's generator: each
+figure's runs and each table's formatting belong to that document and are
+read side by side with it.
 """
 
 from __future__ import annotations
@@ -25,6 +32,8 @@ from typing import Mapping  # noqa: E402
 import numpy as np  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
+if str(ROOT) not in sys.path:  # run as a script from anywhere: the repository's packages
+    sys.path.insert(0, str(ROOT))
 SCENARIOS = ROOT / "deploy" / "scenarios"
 
 # The paper's printed Algorithm 1 gains at tau_bar = 0.9 (Section "Simulations").
@@ -116,7 +125,8 @@ class Design:
                 "bisection_runs": self.margin_runs}
 
 
-def _f(v, fmt=".3g"):
+def _cell(v, fmt=".3g") -> str:
+    """A table cell: ``v`` formatted with ``fmt``; ``-`` for None and NaN, ``inf``, strings as they are."""
     if v is None:
         return "-"
     if isinstance(v, str):
@@ -172,8 +182,9 @@ def make_design(scenario, key: str, label: str, *, algorithm: int, tau_bar: floa
 
 
 @dataclass
-class Ctx:
-    """Where outputs go, which rates and horizons are used, and everything measured."""
+class ReproductionRun:
+    """One regeneration: where outputs go, which rates and horizons are used, and
+    everything measured (passed to every step and every table)."""
 
     figures: Path
     quick: bool = False
@@ -240,7 +251,7 @@ def panel(res, i: int, title: str, note: str = "", shade=()) -> dict:
             "note": note, "shade": shade}
 
 
-def fig2_abc(ctx: Ctx) -> None:
+def fig2_abc(ctx: ReproductionRun) -> None:
     """Fig. 2 (a)-(c): agent 1's tracking error for the three leader matrices, Algorithm 1 at 0.9."""
     from agentd.plots import plot_panels
     from agentd.simulate import simulate
@@ -284,10 +295,11 @@ def fig2_abc(ctx: Ctx) -> None:
     ctx.data["fig2_abc"] = rows
 
 
-def fig2_def(ctx: Ctx) -> None:
+def fig2_def(ctx: ReproductionRun) -> None:
     """Fig. 2 (d)-(f): Algorithm 1 against Algorithm 2 as tau_bar (and tau_u = tau_bar - 0.4) grows."""
     from agentd.plots import plot_panels
-    from agentd.simulate import simulate, without_disturbances, with_input_delay
+    from agentd.simulate import simulate
+    from design.transforms import with_input_delay, without_disturbances
 
     ctx.log("Fig. 2 (d)-(f)")
     base = without_disturbances(scenario("a"))
@@ -313,7 +325,7 @@ def fig2_def(ctx: Ctx) -> None:
             a2 = d.agents["2"]
             plist.append(panel(res, 2, f"{d.label}, tau_u {tau_u:g}",
                                f"agent 2: {'certified' if a2['certified'] else 'UNCERTIFIED'}, "
-                               f"exact margin {_f(a2['margin_tau'])} s"))
+                               f"exact margin {_cell(a2['margin_tau'])} s"))
     d = make_design(base, "alg2_2.5e5_5.6", "Algorithm 2, chi 2.5e5, tau_bar 5.6", algorithm=2,
                     tau_bar=5.6, chi=2.5e5, log=ctx.log)
     ctx.designs[d.key] = d
@@ -323,10 +335,11 @@ def fig2_def(ctx: Ctx) -> None:
     ctx.data["fig2_def"] = rows
 
 
-def fig3(ctx: Ctx) -> None:
+def fig3(ctx: ReproductionRun) -> None:
     """Fig. 3: Algorithm 2 at tau_bar = 2.4 for chi = 1, 10, ..., 1e5 (tau_u = 2.0)."""
     from agentd.plots import plot_panels
-    from agentd.simulate import simulate, without_disturbances, with_input_delay
+    from agentd.simulate import simulate
+    from design.transforms import with_input_delay, without_disturbances
 
     ctx.log("Fig. 3")
     base = without_disturbances(scenario("a"))
@@ -344,7 +357,7 @@ def fig3(ctx: Ctx) -> None:
         a2 = d.agents["2"]
         panels.append(panel(res, 2, f"({'abcdef'[k]}) chi = {chi:g}",
                             f"agent 2: {'certified' if a2['certified'] else 'UNCERTIFIED'}, "
-                            f"bound {_f(a2['bound'])}, exact margin {_f(a2['margin_tau'])} s"))
+                            f"bound {_cell(a2['bound'])}, exact margin {_cell(a2['margin_tau'])} s"))
     plot_panels(panels, ctx.figures / "fig3_chi.png",
                 title="Fig. 3: Algorithm 2 at tau_bar = 2.4 (tau_u = 2.0), agent 2, no disturbances")
     ctx.data["fig3"] = rows
@@ -353,7 +366,8 @@ def fig3(ctx: Ctx) -> None:
 def sim_margin(scn, gains, cfg, hi: float, lo: float = 0.0,
                tol: float | None = None) -> tuple[dict, int]:
     """Bisection of tau_u per follower ("converges"; "not growing" where even ``lo`` does not converge)."""
-    from agentd.simulate import ConvergenceCriterion, input_delay_margins, without_disturbances
+    from agentd.sweep import ConvergenceCriterion, input_delay_margins
+    from design.transforms import without_disturbances
 
     scn = without_disturbances(scn)
     tol = tol or (0.05 if hi <= 8 else 0.1)
@@ -371,7 +385,7 @@ def sim_margin(scn, gains, cfg, hi: float, lo: float = 0.0,
     return out, runs
 
 
-def margins(ctx: Ctx) -> None:
+def margins(ctx: ReproductionRun) -> None:
     """Largest tau_u for which the simulated time-varying run converges, for every design."""
     ctx.log("bisection on tau_u (simulated convergence)")
     for key, d in ctx.designs.items():
@@ -380,16 +394,17 @@ def margins(ctx: Ctx) -> None:
         t0 = time.perf_counter()
         out, runs = sim_margin(d.scenario, d.gains, ctx.bisect, hi)
         d.margins_sim, d.margin_runs = out, runs
-        ctx.log(f"  {key}: " + ", ".join(f"{i}: {_f(v['lo'])}..{_f(v['hi'])}"
+        ctx.log(f"  {key}: " + ", ".join(f"{i}: {_cell(v['lo'])}..{_cell(v['hi'])}"
                                          + ("*" if v["criterion"] != "converges" else "")
                                          for i, v in out.items())
                 + f" ({runs} runs, {time.perf_counter() - t0:.1f} s)")
 
 
-def sensitivity(ctx: Ctx) -> None:
+def sensitivity(ctx: ReproductionRun) -> None:
     """Message rate and ordering policy: errors of Fig. 2(a)'s run and the simulated tau_u margin."""
     from agentd.plots import plot_panels
-    from agentd.simulate import SimConfig, simulate, with_ordering
+    from agentd.simulate import SimConfig, simulate
+    from design.transforms import with_ordering
 
     ctx.log("sensitivity")
     d = ctx.designs["fig2a"]
@@ -404,7 +419,7 @@ def sensitivity(ctx: Ctx) -> None:
                                       for i, a in res.summary["agents"].items()},
                            "agent1": agent_stats(res, 1)}
         panels.append(panel(res, 1, f"messages at {hz:g} Hz (ticks {cfg.tick_hz:g} Hz)",
-                            f"rms x~1 on [100,200): {_f(res.summary['agents']['1']['phases'][1]['rms_tracking'])}",
+                            f"rms x~1 on [100,200): {_cell(res.summary['agents']['1']['phases'][1]['rms_tracking'])}",
                             ((200.0, dur),)))
     plot_panels(panels, ctx.figures / "sensitivity_rate.png", ncols=len(panels),
                 title="Fig. 2(a)'s run with the observer and actuation messages at lower rates (agent 1)")
@@ -441,7 +456,7 @@ def sensitivity(ctx: Ctx) -> None:
     ctx.data["ordering"] = orders
 
 
-def certified_bounds(ctx: Ctx) -> None:
+def certified_bounds(ctx: ReproductionRun) -> None:
     """Largest certified tau_bar of Algorithm 1 per plant (design.bounds)."""
     from design.bounds import max_certified_tau_bar
 
@@ -473,13 +488,13 @@ def _margin_cell(v: dict | None) -> str:
     lo, hi, crit = v.get("lo"), v.get("hi"), v.get("criterion", "converges")
     star = "" if crit == "converges" else " (not growing)"
     if lo is None or (isinstance(lo, float) and math.isnan(lo)):
-        return f"< {_f(hi, '.2f')}" if hi not in (None, 0.0) else "none" + star
+        return f"< {_cell(hi, '.2f')}" if hi not in (None, 0.0) else "none" + star
     if hi is None or (isinstance(hi, float) and math.isinf(hi)):
-        return f">= {_f(lo, '.2f')}" + star
-    return f"{_f(lo, '.2f')}" + star
+        return f">= {_cell(lo, '.2f')}" + star
+    return f"{_cell(lo, '.2f')}" + star
 
 
-def table_designs(ctx: Ctx) -> str:
+def table_designs(ctx: ReproductionRun) -> str:
     lines = ["| gain set | agent | LMI status | gamma/(2 delta lambda_min P) | best-effort t "
              "| max Re eig(A+BK) | exact constant-delay margin (s) | largest tau_u converging (sim., s) |",
              "|---|---|---|---|---|---|---|---|"]
@@ -489,13 +504,13 @@ def table_designs(ctx: Ctx) -> str:
             mt = a["margin_tau"]
             mcell = ("stable for all delays" if a["margin_status"] == "stable_for_all_delays"
                      else "unstable at 0" if a["margin_status"] == "unstable_at_zero_delay"
-                     else _f(mt, ".3f"))
-            lines.append(f"| {d.label} | {i} | {st} | {_f(a['bound'])} | {_f(a['t'])} | "
-                         f"{_f(a['closed_loop_max_re'])} | {mcell} | {_margin_cell(d.margins_sim.get(i))} |")
+                     else _cell(mt, ".3f"))
+            lines.append(f"| {d.label} | {i} | {st} | {_cell(a['bound'])} | {_cell(a['t'])} | "
+                         f"{_cell(a['closed_loop_max_re'])} | {mcell} | {_margin_cell(d.margins_sim.get(i))} |")
     return "\n".join(lines)
 
 
-def table_fig2abc(ctx: Ctx) -> str:
+def table_fig2abc(ctx: ReproductionRun) -> str:
     rows = ctx.data.get("fig2_abc", {})
     lines = ["| case | control law | agent 1: max abs x~11 on [150, 200) | max norm on [150, 200) "
              "| max norm on [350, 400] (disturbed) | x~1 at the end |",
@@ -504,18 +519,18 @@ def table_fig2abc(ctx: Ctx) -> str:
         for law in ("corrected", "printed_sign"):
             s = r[law]["1"]
             lines.append(f"| ({case}) | {'u = K1 x + K2 xi' if law == 'corrected' else 'printed: u = K1 x - K2 xi'} "
-                         f"| {_f(s.get('max_abs_x11_150_200'))} | {_f(s.get('max_150_200'))} "
-                         f"| {_f(s.get('max_350_400'))} | [{', '.join(_f(v) for v in s['final_vector'])}] |")
+                         f"| {_cell(s.get('max_abs_x11_150_200'))} | {_cell(s.get('max_150_200'))} "
+                         f"| {_cell(s.get('max_350_400'))} | [{', '.join(_cell(v) for v in s['final_vector'])}] |")
     return "\n".join(lines)
 
 
-def table_rate(ctx: Ctx) -> str:
+def table_rate(ctx: ReproductionRun) -> str:
     rows = ctx.data.get("rate", {})
     lines = ["| messages (Hz) | ticks (Hz) | RMS tracking, agents 1-4, [0, 100) | [100, 200) | [200, 400] |",
              "|---|---|---|---|---|"]
     for hz, r in rows.items():
         ph = r["phases"]
-        cols = [" / ".join(_f(ph[i][k]) for i in sorted(ph, key=int)) for k in range(3)]
+        cols = [" / ".join(_cell(ph[i][k]) for i in sorted(ph, key=int)) for k in range(3)]
         lines.append(f"| {hz} | {r['tick_hz']:g} | " + " | ".join(cols) + " |")
     bis = ctx.data.get("rate_margin", {})
     if bis:
@@ -525,31 +540,31 @@ def table_rate(ctx: Ctx) -> str:
     return "\n".join(lines)
 
 
-def table_ordering(ctx: Ctx) -> str:
+def table_ordering(ctx: ReproductionRun) -> str:
     rows = ctx.data.get("ordering", {})
     lines = ["| ordering | RMS tracking agent 4, phases | age of 2's samples at 4: mean / max (s) "
              "| overtaken on 2->4 | stale at 4 | largest tau_u converging, agents 1-4 (s) |",
              "|---|---|---|---|---|---|"]
     for pol, r in rows.items():
         age = r["age_2_at_4"] or {}
-        lines.append(f"| {pol} | {' / '.join(_f(v) for v in r['phases']['4'])} | "
-                     f"{_f(age.get('mean'))} / {_f(age.get('max'))} | {r['reordered_2_4']} | "
+        lines.append(f"| {pol} | {' / '.join(_cell(v) for v in r['phases']['4'])} | "
+                     f"{_cell(age.get('mean'))} / {_cell(age.get('max'))} | {r['reordered_2_4']} | "
                      f"{r['stale_at_4'].get('obs_2')} | "
                      + " / ".join(_margin_cell(r["tau_u_margin"][i]) for i in sorted(r["tau_u_margin"], key=int))
                      + " |")
     return "\n".join(lines)
 
 
-def table_bounds(ctx: Ctx) -> str:
+def table_bounds(ctx: ReproductionRun) -> str:
     rows = ctx.data.get("certified_tau_bar", {})
     lines = ["| agent | largest certified tau_bar, Algorithm 1 | first failing value | LMI solves |",
              "|---|---|---|---|"]
     for i, r in rows.items():
-        lines.append(f"| {i} | {_f(r['tau_bar'])} | {_f(r['upper'])} | {r['evaluations']} |")
+        lines.append(f"| {i} | {_cell(r['tau_bar'])} | {_cell(r['upper'])} | {r['evaluations']} |")
     return "\n".join(lines)
 
 
-def table_timing(ctx: Ctx) -> str:
+def table_timing(ctx: ReproductionRun) -> str:
     t = ctx.timings
     return (f"Regenerated in {t.get('total', float('nan')):.0f} s wall ({t.get('cpu', float('nan')):.0f} s of CPU) "
             f"on a {os.cpu_count()}-core machine "
@@ -575,14 +590,14 @@ def update_doc(path: Path, blocks: Mapping[str, str]) -> None:
 
 
 def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(prog="python -m agentd.reproduce", description=__doc__.splitlines()[0])
+    ap = argparse.ArgumentParser(prog="bench/reproduce.py", description=__doc__.splitlines()[0])
     ap.add_argument("--quick", action="store_true", help="shorter horizons, fewer designs (development)")
     ap.add_argument("--docs", default=str(ROOT / "docs"), help="docs directory (default: the repo's)")
     ap.add_argument("--only", nargs="*", help="steps to run (default all): fig2abc fig2def fig3 "
                                              "bounds margins sensitivity")
     a = ap.parse_args(argv)
     docs = Path(a.docs)
-    ctx = Ctx(figures=docs / "figures", quick=a.quick)
+    ctx = ReproductionRun(figures=docs / "figures", quick=a.quick)
     ctx.figures.mkdir(parents=True, exist_ok=True)
     steps = [("fig2abc", fig2_abc), ("fig2def", fig2_def), ("fig3", fig3),
              ("bounds", certified_bounds), ("margins", margins), ("sensitivity", sensitivity)]
