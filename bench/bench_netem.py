@@ -35,7 +35,7 @@ sys.path.insert(0, str(pathlib.Path(__file__).resolve().parents[1]))
 
 from netem.links import parse_links  # noqa: E402
 from netem.scheduler import Scheduler  # noqa: E402
-from netem.stress import run_stress  # noqa: E402
+from netem.stress import StressConfig, run_stress  # noqa: E402
 
 REPO = pathlib.Path(__file__).resolve().parents[1]
 
@@ -127,8 +127,8 @@ def ceiling(shards: int, ladder: list[float], duration: float, links: int) -> tu
     """Highest rate with p99 <= 1 ms, and highest rate the proxy keeps up with."""
     best_p99 = best_cap = 0.0
     for rate in ladder:
-        r = run_stress(links=links, rate=rate, duration=duration, shards=shards,
-                       profile="sin:0.05,0.02,3")
+        r = run_stress(StressConfig(links=links, rate=rate, duration=duration, shards=shards,
+                                    profile="sin:0.05,0.02,3"))
         line(f"ceiling/{shards}", r)
         if r.ok(1.0):
             best_p99 = rate
@@ -168,10 +168,11 @@ def main() -> int:
         return 0
     p50s, p99s, d50s, d99s = [], [], [], []
     for _ in range(args.pairs):  # alternate with the bare transport at the same rate
-        r = run_stress(links=args.links, rate=5000.0, duration=args.duration,
-                       profile="sin:0.05,0.02,3")
+        r = run_stress(StressConfig(links=args.links, rate=5000.0, duration=args.duration,
+                                    profile="sin:0.05,0.02,3"))
         line("5k", r)
-        d = run_stress(links=args.links, rate=5000.0, duration=args.duration, direct=True)
+        d = run_stress(StressConfig(links=args.links, rate=5000.0, duration=args.duration,
+                                    direct=True))
         line("5k/direct", d)
         p50s.append(r.p50_ms), p99s.append(r.p99_ms), d50s.append(d.p50_ms), d99s.append(d.p99_ms)
     p50, p99 = median(p50s), median(p99s)
@@ -183,10 +184,11 @@ def main() -> int:
 
     dp50, dp99, zp50, zp99 = [], [], [], []
     for _ in range(args.pairs):  # alternate, so both see the same (changing) load
-        d = run_stress(links=args.links, rate=1000.0, duration=args.duration, direct=True)
+        d = run_stress(StressConfig(links=args.links, rate=1000.0, duration=args.duration,
+                                    direct=True))
         line("zero/direct", d)
-        z = run_stress(links=args.links, rate=1000.0, duration=args.duration,
-                       profile="constant:0")
+        z = run_stress(StressConfig(links=args.links, rate=1000.0, duration=args.duration,
+                                    profile="constant:0"))
         line("zero/netem", z)
         dp50.append(d.p50_ms), dp99.append(d.p99_ms), zp50.append(z.p50_ms), zp99.append(z.p99_ms)
     print(f"[zero] latency at zero delay (median of {args.pairs} alternating runs), netem / "
@@ -200,8 +202,8 @@ def main() -> int:
         _, cap1 = ceiling(1, ladder, args.duration, args.links)
         ceiling(2, ladder, args.duration, args.links)
     rate = cap1 or 5000.0
-    m = run_stress(links=args.links, rate=rate, duration=max(args.duration, 15.0),
-                   profile="constant:11")
+    m = run_stress(StressConfig(links=args.links, rate=rate, duration=max(args.duration, 15.0),
+                                profile="constant:11"))
     line("memory", m)
     held = rate * 11.0
     print(f"[memory] 11 s delays at {rate:g} msg/s (about {held:.0f} messages held at the peak): "

@@ -188,10 +188,85 @@ def _build_parser() -> argparse.ArgumentParser:
     l.add_argument("scenario")
 
     s = sub.add_parser("stress", help="the proxy alone against synthetic traffic")
-    from netem.stress import add_stress_arguments
-
-    add_stress_arguments(s)
+    _add_stress_arguments(s)
     return p
+
+
+# --------------------------------------------------------------------------- stress
+
+
+def _add_stress_arguments(p: argparse.ArgumentParser) -> None:
+    """The ``stress`` subcommand's options (the fields of :class:`netem.stress.StressConfig`)."""
+    from netem.stress.spec import RECEIVE_PATHS
+
+    p.add_argument("--links", type=int, default=10, help="number of links (default 10)")
+    p.add_argument("--rate", type=float, default=5000.0,
+                   help="messages per second, all links together (default 5000)")
+    p.add_argument("--payload", type=int, default=100, help="payload size in bytes (approx.)")
+    p.add_argument("--profile", default="sin:0.05,0.02,3",
+                   help="delay: constant:V | sin:OFF,AMP,OMEGA[,PHASE] | cos:... | JSON table "
+                        "(scenario seconds; default sin:0.05,0.02,3)")
+    p.add_argument("--jitter", default=None, metavar="JSON",
+                   help='jitter on every link, a link-table jitter as JSON, e.g. '
+                        '\'{"dist": "normal", "scale": 0.002}\' (scenario seconds)')
+    p.add_argument("--loss", default=None, metavar="JSON",
+                   help='loss on every link, a link-table loss as JSON, e.g. '
+                        '\'{"model": "bernoulli", "p": 0.1}\' or '
+                        '\'{"model": "gilbert", "p_gb": 0.01, "p_bg": 0.3}\'')
+    p.add_argument("--duplicate", default=None, metavar="P",
+                   help="probability that a message is released twice (every link)")
+    p.add_argument("--ordering", default=None, metavar="exact|fifo",
+                   help="the links' ordering (default exact)")
+    p.add_argument("--duration", type=float, default=10.0, help="seconds of traffic")
+    p.add_argument("--shards", type=int, default=1, help="proxy processes (split by receiver)")
+    p.add_argument("--warmup", type=float, default=1.0,
+                   help="seconds left out of the error percentiles")
+    p.add_argument("--budget-p99-ms", type=float, default=1.0)
+    p.add_argument("--budget-p50-ms", type=float, default=None)
+    p.add_argument("--direct", action="store_true",
+                   help="no proxy: measure plain Zenoh pub/sub latency")
+    p.add_argument("--port", type=int, default=None, help="router port (default: a free one)")
+    p.add_argument("--rt-priority", type=int, default=0, metavar="P",
+                   help="SCHED_FIFO priority P for the proxies, router, publisher, receiver")
+    p.add_argument("--nice", type=int, default=0, metavar="N",
+                   help="nice value for the proxies, router, publisher, receiver")
+    p.add_argument("--spin-us", type=float, default=None, metavar="US",
+                   help="the proxies' --spin-us (default: netem run's)")
+    p.add_argument("--receive", choices=RECEIVE_PATHS, default=None,
+                   help="the proxies' --receive (default: netem run's)")
+    p.add_argument("--json", action="store_true", help="print the result as JSON too")
+
+
+def _stress_main(args: argparse.Namespace) -> int:
+    """``netem stress``: one run, its report, the verdict against the budgets (exit 0 or 1)."""
+    from netem.stress import StressConfig, run_stress
+
+    cfg = StressConfig.from_options(
+        links=args.links, rate=args.rate, payload=args.payload, profile=args.profile,
+        duration=args.duration, shards=args.shards, warmup=args.warmup, direct=args.direct,
+        port=args.port, rt_priority=args.rt_priority, spin_us=args.spin_us,
+        receive=args.receive, nice=args.nice, jitter=args.jitter, loss=args.loss,
+        duplicate=args.duplicate, ordering=args.ordering, verbose=args.verbose)
+    res = run_stress(cfg)
+    print(res.report())
+    for shard, d in sorted(res.proxy_stats.items()):
+        tot = {k: sum(s[k] for s in d["links"].values())
+               for k in ("in", "out", "dropped_loss", "duplicated", "dropped_overflow",
+                         "reordered", "malformed")}
+        print(f"  proxy {shard}: " + ", ".join(f"{k} {v}" for k, v in tot.items()))
+    if args.json:
+        d = {k: v for k, v in res.__dict__.items() if k != "proxy_stats"}
+        d["missing_copies"] = res.missing_copies
+        print(json.dumps(d))
+    ok = res.ok(args.budget_p99_ms, args.budget_p50_ms)
+    verdict = "within" if ok else "BROKEN:"
+    print(f"budget p99 <= {args.budget_p99_ms:g} ms"
+          + (f", p50 <= {args.budget_p50_ms:g} ms" if args.budget_p50_ms is not None else "")
+          + f", no unexpected loss: {verdict} {'ok' if ok else 'see above'}")
+    return 0 if ok else 1
+
+
+# --------------------------------------------------------------------------- entry point
 
 
 def cli(argv: list[str] | None = None) -> int:
@@ -212,9 +287,7 @@ def cli(argv: list[str] | None = None) -> int:
                 receive=args.receive)
         if args.cmd == "links":
             return links_main(args.scenario)
-        from netem.stress import stress_main_from_args
-
-        return stress_main_from_args(args)
+        return _stress_main(args)
     except MasError as exc:
         print(f"netem: {exc}", file=sys.stderr)
         return exc.exit_code

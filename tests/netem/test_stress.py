@@ -12,7 +12,8 @@ from netem.config import parse_config
 from mascore.errors import ConfigError
 from netem.links import JitterSpec, LossSpec
 from netem.profiles import Constant, Sinusoid
-from netem.stress import Impairments, _scenario_toml, analyse, parse_impairments
+from netem.stress import (Impairments, RunReadings, StressConfig, analyse, parse_impairments,
+                          scenario_toml)
 
 MS = 1_000_000
 
@@ -42,10 +43,11 @@ def stats(n_in, dropped=0, dup=0, error=None, link="obs/0/1", final=True):
                              "duplicated": dup, "dropped_overflow": 0, "error": err}}}
 
 
-def run(arrivals, sent, proxy, imp=Impairments(), profile=Constant(0.02), **kw):
-    return analyse(arrivals, {"sent": sent, "per_src": {0: sent}}, proxy, profile=profile,
-                   impairments=imp, epoch_ns=0, warm_ns=0, links=1, rate=100.0, shards=1,
-                   duration=1.0, payload_bytes=90, **kw)
+def run(arrivals, sent, proxy, imp=Impairments(), profile=Constant(0.02), **readings):
+    cfg = StressConfig(links=1, rate=100.0, shards=1, duration=1.0, profile=profile,
+                       impairments=imp)
+    return analyse(arrivals, {"sent": sent, "per_src": {0: sent}}, proxy, cfg,
+                   RunReadings(**readings))
 
 
 def test_no_impairments_every_message_counts():
@@ -137,7 +139,7 @@ def test_generated_scenario_carries_the_impairments():
     imp = parse_impairments(jitter='{"dist": "pareto", "scale": 0.001, "shape": 2.5}',
                             loss='{"model": "gilbert", "p_gb": 0.01, "p_bg": 0.3}',
                             duplicate="0.02", ordering="fifo")
-    cfg = parse_config(tomllib.loads(_scenario_toml(3, Constant(0.05), 100.0, 5.0,
+    cfg = parse_config(tomllib.loads(scenario_toml(3, Constant(0.05), 100.0, 5.0,
                                                     imp.to_table())))
     assert len(cfg.links) == 3
     for link in cfg.links:
@@ -168,11 +170,50 @@ def test_bad_impairment_options_name_the_option(kw, msg):
 
 
 def test_direct_refuses_impairments():
-    from netem.stress import run_stress
-
     with pytest.raises(ConfigError, match=r"^--loss: impairs the proxy's links; not with "
                                           r"--direct$"):
-        run_stress(direct=True, loss={"model": "bernoulli", "p": 0.1})
+        StressConfig.from_options(direct=True, loss={"model": "bernoulli", "p": 0.1})
+    # given at its default value on the command line: still refused
+    with pytest.raises(ConfigError, match=r"^--ordering: impairs the proxy's links"):
+        StressConfig.from_options(direct=True, ordering="exact")
+    with pytest.raises(ConfigError, match=r"^--duplicate: impairs the proxy's links"):
+        StressConfig(direct=True, impairments=parse_impairments(duplicate=0.1))
+    assert StressConfig.from_options(direct=True).impairments == Impairments()
+
+
+@pytest.mark.parametrize("kw, msg", [
+    ({"links": 0}, "--links: must be >= 1, got 0"),
+    ({"links": 2.5}, "--links: must be >= 1, got 2.5"),
+    ({"rate": 0.0}, "--rate: must be > 0, got 0.0"),
+    ({"rate": math.nan}, "--rate: must be > 0, got nan"),
+    ({"duration": -1.0}, "--duration: must be > 0, got -1.0"),
+    ({"shards": 0}, "--shards: must be >= 1, got 0"),
+    ({"payload": 0}, f"--payload: must be in 1..{wire.MAX_PAYLOAD}, got 0"),
+    ({"payload": wire.MAX_PAYLOAD + 1}, f"--payload: must be in 1..{wire.MAX_PAYLOAD}"),
+    ({"ready_timeout": 0}, "ready_timeout: must be > 0 seconds, got 0"),
+    ({"port": 70000}, "--port: must be in 1..65535, got 70000"),
+    ({"rt_priority": 100}, "--rt-priority: must be 0 (off) .. 99, got 100"),
+    ({"nice": 20}, "--nice: must be in -20..19, got 20"),
+    ({"spin_us": -1.0}, "--spin-us: must be in 0..100000, got -1.0"),
+    ({"receive": "poll"}, "--receive: must be one of channel, callback, got 'poll'"),
+    ({"profile": "square:1"}, "--profile: expected constant:V"),
+    ({"impairments": {"loss": 0.1}}, "impairments: expected an Impairments, got dict"),
+])
+def test_bad_config_names_the_option(kw, msg):
+    with pytest.raises(ConfigError) as ei:
+        StressConfig(**kw)
+    assert str(ei.value).startswith(msg) and "\n" not in str(ei.value)
+
+
+def test_config_parses_the_profile_and_derives_the_message_size():
+    cfg = StressConfig(profile="constant:0.02", payload=100,
+                       impairments=parse_impairments(jitter='{"dist": "uniform", "scale": 0.01}'))
+    assert cfg.profile == Constant(0.02)
+    assert cfg.n_floats == 6 and cfg.payload_bytes == len(wire.pack("stress", "obs", 0, 0, 0,
+                                                                     [0.5] * 6))
+    assert cfg.max_delay == pytest.approx(0.02 + cfg.impairments.jitter.bound())
+    with pytest.raises(AttributeError):
+        cfg.links = 3                                   # frozen
 
 
 def test_report_shows_the_proxys_own_share_of_the_error_and_the_steal():

@@ -1,0 +1,47 @@
+"""The scenario file ``netem stress`` writes for its proxies: ``links`` links ``obs/k/k+1``."""
+
+from __future__ import annotations
+
+import json
+
+from netem.profiles import Profile
+
+__all__ = ["scenario_toml"]
+
+
+def _toml_value(v) -> str:
+    """A TOML inline value for the generated scenario (tables, arrays, strings, numbers)."""
+    if isinstance(v, dict):
+        return "{ " + ", ".join(f"{json.dumps(k)} = {_toml_value(x)}" for k, x in v.items()) + " }"
+    if isinstance(v, (list, tuple)):
+        return "[" + ", ".join(_toml_value(x) for x in v) + "]"
+    if isinstance(v, str):
+        return json.dumps(v)  # a JSON string is a TOML basic string
+    return repr(float(v)) if isinstance(v, float) else str(v)
+
+
+def _absolute_traces(profile: Profile) -> dict:
+    """The profile's table with trace files made absolute (the scenario lives elsewhere)."""
+    from netem.profiles import Sum, Trace
+
+    if isinstance(profile, Trace) and profile.path is not None:
+        return {"kind": "trace", "file": str(profile.path.resolve())}
+    if isinstance(profile, Sum):
+        return {"kind": "sum", "terms": [_absolute_traces(t) for t in profile.terms]}
+    return profile.to_table()
+
+
+def scenario_toml(links: int, profile: Profile, rate_per_link: float, duration: float,
+                   impair: dict | None = None) -> str:
+    """The generated scenario: ``links`` links ``obs/k/k+1``, each with ``profile`` and
+    the link table keys ``impair`` (``Impairments.to_table()``)."""
+    prof = _toml_value(_absolute_traces(profile))
+    extra = [f"{k} = {_toml_value(v)}" for k, v in (impair or {}).items()]
+    out = ['name = "stress"', "seed = 1", "",
+           "[runtime]", f"publish_hz = {max(rate_per_link, 1.0)!r}",
+           f"duration = {max(duration, 1.0)!r}", ""]
+    for k in range(links):
+        out += ["[[links]]", 'kind = "obs"', f"src = {k}", f"dst = {k + 1}",
+                f"profile = {prof}", *extra, ""]
+    return "\n".join(out)
+
