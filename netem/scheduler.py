@@ -307,16 +307,6 @@ class Scheduler:
             append(_tnew(Release, (rel, st.name, payload)))
         return out
 
-    def pop_next(self) -> Release | None:
-        """Pop the earliest release whatever its time (for drivers that wait themselves)."""
-        h = self._heap
-        if not h:
-            return None
-        rel, _, st, payload = heappop(h)
-        st.held -= 1
-        st.n_out += 1
-        return _tnew(Release, (rel, st.name, payload))
-
     def note_release(self, link: str, release_ns: int, actual_ns: int) -> None:
         """Record the achieved release time of a message (error = actual - target)."""
         self._links[link].error.add(actual_ns - release_ns)

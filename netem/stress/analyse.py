@@ -115,6 +115,7 @@ def analyse(arrivals: list[tuple[int, bytes]], pub_result: dict, proxy_stats: di
         p50 = float(np.percentile(e, 50)) if e.size else math.nan
         p99 = float(np.percentile(e, 99)) if e.size else math.nan
         mx = float(e.max()) if e.size else math.nan
+        mn = float(e.min()) if e.size else math.nan
         mean = float(e.mean()) if e.size else math.nan
     else:
         errs_by_link = [st["error"] for d in proxy_stats.values() for st in d["links"].values()
@@ -124,9 +125,10 @@ def analyse(arrivals: list[tuple[int, bytes]], pub_result: dict, proxy_stats: di
             p50 = max(x["p50_ns"] for x in errs_by_link) * 1e-6
             p99 = max(x["p99_ns"] for x in errs_by_link) * 1e-6
             mx = max(x["max_ns"] for x in errs_by_link) * 1e-6
+            mn = min(x["min_ns"] for x in errs_by_link) * 1e-6
             mean = sum(x["mean_ns"] * x["count"] for x in errs_by_link) / measured * 1e-6
         else:
-            p50 = p99 = mx = mean = math.nan
+            p50 = p99 = mx = mn = mean = math.nan
 
     received = len(seen)
     missing = tuple((src, q) for src, n in sorted(pub_result["per_src"].items())
@@ -141,7 +143,7 @@ def analyse(arrivals: list[tuple[int, bytes]], pub_result: dict, proxy_stats: di
         lost=sent - received - tot["dropped_loss"], duplicates=dups, reordered=reordered,
         throughput=(received / span) if span and span > 0 else math.nan,
         p50_ms=p50, p99_ms=p99, max_ms=mx, mean_ms=mean, measured=measured,
-        rss_peak_kb=readings.rss_peak_kb, proxy_stats=proxy_stats, load=readings.load,
+        min_ms=mn, rss_peak_kb=readings.rss_peak_kb, proxy_stats=proxy_stats, load=readings.load,
         missing=missing[:50],
         cpu_us_per_msg=(readings.cpu_s / received * 1e6)
         if (readings.cpu_s is not None and received) else math.nan,

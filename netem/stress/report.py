@@ -60,6 +60,8 @@ class StressResult:
     error_source: str = "receiver"
     #: Fraction of the host's CPU stolen by the hypervisor while traffic ran (NaN: unknown).
     steal: float = math.nan
+    #: The smallest release error (negative: a message arrived before its target), ms.
+    min_ms: float = math.nan
 
     @property
     def stats_final(self) -> bool:

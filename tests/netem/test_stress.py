@@ -55,6 +55,7 @@ def test_no_impairments_every_message_counts():
     assert (r.sent, r.received, r.lost, r.duplicates, r.missing_copies) == (100, 100, 0, 0, 0)
     assert r.error_source == "receiver" and r.measured == 100
     assert r.p50_ms == pytest.approx(0.3) and r.p99_ms == pytest.approx(0.3)
+    assert r.min_ms == pytest.approx(0.3)
     assert r.ok(1.0) and not r.ok(0.1)
     rep = r.report()
     assert "sent 100, received 100, lost 0, duplicates 0" in rep
@@ -115,6 +116,7 @@ def test_with_jitter_the_error_is_the_proxys_own():
     assert r.error_source == "proxy" and r.measured == 100
     assert r.p50_ms == pytest.approx(0.15) and r.p99_ms == pytest.approx(0.7)
     assert r.max_ms == pytest.approx(0.9) and r.mean_ms == pytest.approx(0.14)
+    assert r.min_ms == 0.0
     assert r.ok(1.0) and not r.ok(0.5)
     assert "release error (proxy publish - per-message target with jitter, from the proxy's " \
            "stats; worst link's p50/p99" in r.report()
@@ -133,6 +135,10 @@ def test_fifo_target_is_the_running_maximum():
     # Against the exact target the same arrivals would look late.
     r = run(arr, 60, {"0/1": stats(60)}, profile=fall)
     assert r.max_ms > 10.0
+    # Arrivals before their target (a scheduler that ignores the delay) show as a negative min.
+    early = observe(20, profile=Constant(0.0), late_ns=0)
+    r = run(early, 20, {"0/1": stats(20)}, profile=Constant(0.05))
+    assert r.min_ms == pytest.approx(-50.0) and r.max_ms == pytest.approx(-50.0)
 
 
 def test_generated_scenario_carries_the_impairments():
