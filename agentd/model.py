@@ -53,7 +53,10 @@ The records (:class:`~agentd.state.Outbound`, :class:`~agentd.state.StateLayout`
 discretisations in :mod:`agentd.discretise`; this module holds the agents'
 tick and their construction from a scenario.  A received message is a
 :class:`mascore.wire.Envelope` (the model reads its ``kind``, ``src``,
-``t_ns`` and ``x``).
+``t_ns`` and ``x``).  It is about 500 lines because the follower's tick is
+one piece (merge, law, publication and the one-product advance share the
+state layout and the cached tick matrices); splitting it would spread one
+step function over several files.
 """
 
 from __future__ import annotations

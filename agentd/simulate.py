@@ -30,7 +30,8 @@ Related modules: the scenario transforms (``with_input_delay``, ``with_seed``,
 input-delay bisection in :mod:`agentd.sweep`; the Rerun writer
 (:func:`agentd.rrlog.write_rrd`) next to the live processes' Rerun logging;
 the plots in :mod:`agentd.plots`; the ``agentd simulate`` command in
-:mod:`agentd.cli`.
+:mod:`agentd.cli`.  What is left here is the driver, its configuration and
+result records, and the bundle of a run's output files.
 """
 
 from __future__ import annotations
