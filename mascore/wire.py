@@ -31,8 +31,8 @@ receivers and netem compare it with their own scenario clock directly.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
-from typing import Mapping
+from types import MappingProxyType
+from typing import Mapping, NamedTuple
 
 import msgpack
 
@@ -87,13 +87,16 @@ def alive_key(run: str, agent: int) -> str:
     return f"mas/{run}/alive/{agent}"
 
 
-@dataclass(frozen=True, slots=True)
-class Envelope:
+class Envelope(NamedTuple):
     """One message: what :func:`decode` returns and what the agent model reads.
 
-    The model (:meth:`agentd.model.Follower.step`) reads ``kind``, ``src``,
-    ``t_ns`` and ``x``; the offline simulation builds one per message on its
-    direct transport, hence ``slots`` (less memory, faster attribute access).
+    Immutable.  A :class:`~typing.NamedTuple` rather than a frozen dataclass,
+    like :class:`netem.scheduler.Release` and :class:`agentd.state.Outbound`:
+    the offline simulation builds one per message on its direct transport, and
+    a frozen dataclass (``slots`` or not) costs about 1 us to build against
+    0.25 us, about a tenth of the simulation's loop (measured on the paper's
+    run).  The model (:meth:`agentd.model.Follower.step`) reads ``kind``,
+    ``src``, ``t_ns`` and ``x``.
 
     Attributes
     ----------
@@ -111,7 +114,7 @@ class Envelope:
         The vector (a tuple from :func:`decode`; the simulation passes the
         sender's fresh array, never mutated afterwards).
     aux : mapping of str to tuple of float
-        Named vectors (telemetry only).
+        Named vectors (telemetry only; default: an empty read-only mapping).
     version : int
         Format version.
     """
@@ -122,7 +125,7 @@ class Envelope:
     seq: int
     t_ns: int
     x: tuple[float, ...]
-    aux: Mapping[str, tuple[float, ...]] = field(default_factory=dict)
+    aux: Mapping[str, tuple[float, ...]] = MappingProxyType({})
     version: int = VERSION
 
     @property
