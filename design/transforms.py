@@ -27,6 +27,22 @@ def with_input_delay(scenario, tau_u: float | Mapping[int, float]):
     number (every follower) or ``{follower id: tau_u}`` (those followers).
     Delays are clipped at 0 by netem, so ``tau_u`` below a profile's
     amplitude clips the low part of the sinusoid.
+
+    Parameters
+    ----------
+    scenario : design.scenario.Scenario
+    tau_u : float or mapping of int to float
+        Scenario seconds, >= 0.
+
+    Returns
+    -------
+    design.scenario.Scenario
+
+    Raises
+    ------
+    mascore.errors.ConfigError
+        A negative or non-finite ``tau_u``, or an act profile that is neither
+        constant nor sinusoidal.
     """
     if isinstance(tau_u, Mapping):
         per = {int(k): float(v) for k, v in tau_u.items()}
@@ -52,13 +68,33 @@ def with_input_delay(scenario, tau_u: float | Mapping[int, float]):
 
 
 def without_disturbances(scenario):
-    """The scenario with every follower's disturbance removed."""
+    """The scenario with every follower's disturbance removed.
+
+    Parameters
+    ----------
+    scenario : design.scenario.Scenario
+
+    Returns
+    -------
+    design.scenario.Scenario
+    """
     return scenario.replace(followers=tuple(dataclasses.replace(f, disturbance=None)
                                             for f in scenario.followers))
 
 
 def with_ordering(scenario, ordering: str):
-    """Every link with ordering policy ``ordering`` (``exact`` or ``fifo``)."""
+    """Every link with ordering policy ``ordering``.
+
+    Parameters
+    ----------
+    scenario : design.scenario.Scenario
+    ordering : str
+        ``exact`` or ``fifo`` (else :class:`mascore.errors.ConfigError`).
+
+    Returns
+    -------
+    design.scenario.Scenario
+    """
     if ordering not in ("exact", "fifo"):
         raise ConfigError(f"ordering: must be exact or fifo, got {ordering!r}")
     return scenario.replace(links=tuple(lk.replace(ordering=ordering) for lk in scenario.links))
@@ -68,6 +104,16 @@ def with_seed(scenario, seed: int):
     """The scenario with seed ``seed``; links whose seed was derived from the old one re-derive it.
 
     Links with an explicit seed in the file keep it.
+
+    Parameters
+    ----------
+    scenario : design.scenario.Scenario
+    seed : int
+        The new scenario seed (else :class:`mascore.errors.ConfigError`).
+
+    Returns
+    -------
+    design.scenario.Scenario
     """
     if isinstance(seed, bool) or not isinstance(seed, int):
         raise ConfigError(f"seed: must be an integer, got {seed!r}")

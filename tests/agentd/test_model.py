@@ -366,3 +366,18 @@ def test_state_copy_is_independent(scn):
     snap = st.copy()
     st, _ = f.step(0.0, st, [env("obs", 1, 0.0, [1.0, 1.0])])
     assert snap.k == 0 and snap.sample_t_ns == [-1, -1] and np.all(snap.W == 0)
+
+
+def test_state_layout_offsets_partition_the_state_vector():
+    from agentd.state import AgentState, StateLayout
+
+    lay = StateLayout(n=3, n0=2, L=2, p=1, nz=4)
+    assert (lay.xi_at, lay.W_at, lay.u_at, lay.z_at, lay.size) == (3, 5, 9, 10, 14)
+    st = AgentState(0, np.arange(14.0), lay)
+    parts = [st.x, st.xi, st.W.ravel(), st.u_applied, st.z]
+    assert np.array_equal(np.concatenate(parts), np.arange(14.0))
+    st.u_applied = [-1.0]
+    assert st.s[9] == -1.0                            # views write through
+    leader = StateLayout(n=2)
+    assert (leader.xi_at, leader.W_at, leader.u_at, leader.z_at, leader.size) == (2, 2, 2, 2, 2)
+    assert lay == StateLayout(3, 2, 2, 1, 4) and lay != leader
