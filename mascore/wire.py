@@ -35,8 +35,8 @@ receivers and netem compare it with their own scenario clock directly.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
-from typing import Mapping
+from types import MappingProxyType
+from typing import Mapping, NamedTuple
 
 import msgpack
 
@@ -129,9 +129,37 @@ def run_expr(run: str) -> str:
     return f"mas/{run}/**"
 
 
-@dataclass(frozen=True)
-class Envelope:
-    """One validated message."""
+class Envelope(NamedTuple):
+    """One message: what :func:`decode` returns and what the agent model reads.
+
+    Immutable.  A :class:`~typing.NamedTuple` rather than a frozen dataclass,
+    like :class:`netem.scheduler.Release` and :class:`agentd.state.Outbound`:
+    the offline simulation builds one per message on its direct transport, and
+    a frozen dataclass (``slots`` or not) costs about 1 us to build against
+    0.25 us, about a tenth of the simulation's loop (measured on the paper's
+    run).  The model (:meth:`agentd.model.Follower.step`) reads ``kind``,
+    ``src``, ``t_ns`` and ``x``.
+
+    Attributes
+    ----------
+    run : str
+        Run id.
+    kind : str
+        ``obs``, ``act`` or ``tel``.
+    src : int
+        Sender id (0 = leader).
+    seq : int
+        Per (sender, kind) sequence number.
+    t_ns : int
+        Send time, scenario nanoseconds since the run's epoch.
+    x : sequence of float
+        The vector (a tuple from :func:`decode`; the simulation passes the
+        sender's fresh array, never mutated afterwards).
+    aux : mapping of str to tuple of float
+        Named vectors (telemetry only; default: an empty read-only mapping).
+    version : int
+        Format version.
+    """
 
     run: str
     kind: str
@@ -139,7 +167,7 @@ class Envelope:
     seq: int
     t_ns: int
     x: tuple[float, ...]
-    aux: Mapping[str, tuple[float, ...]] = field(default_factory=dict)
+    aux: Mapping[str, tuple[float, ...]] = MappingProxyType({})
     version: int = VERSION
 
     @property
