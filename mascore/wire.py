@@ -4,6 +4,8 @@ Key layout (``<run>`` is the run id, agents are integers, 0 is the leader)::
 
     mas/<run>/raw/<kind>/<src>          what agent <src> publishes (kind obs|act)
     mas/<run>/link/<kind>/<src>/<dst>   netem's delayed copy for receiver <dst>
+    mas/<run>/link/in/<dst>             netem's bundle for <dst>: every sample released
+                                        to it at one instant, in one message
     mas/<run>/tel/<src>                 undelayed telemetry for the monitor
     mas/<run>/netem/stats/<shard>       netem's per-link counters (periodic)
     mas/<run>/netem/admin               netem's queryable (links, reconfigure)
@@ -78,6 +80,11 @@ def raw_key(run: str, kind: str, src: int) -> str:
 
 def link_key(run: str, kind: str, src: int, dst: int) -> str:
     return f"mas/{run}/link/{kind}/{src}/{dst}"
+
+
+def in_key(run: str, dst: int) -> str:
+    """netem's bundle for receiver ``dst``: every sample released to it at one instant."""
+    return f"mas/{run}/link/in/{dst}"
 
 
 def tel_key(run: str, src: int) -> str:
