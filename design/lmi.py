@@ -553,15 +553,20 @@ class _Model:
 class _Direct:
     """The same LMIs written straight into conic form (see :mod:`design.sdp`)."""
 
-    def __init__(self, A: np.ndarray, B: np.ndarray, prm: LmiParams, opt: SolverOptions) -> None:
+    def __init__(self, A: np.ndarray, B: np.ndarray, prm: LmiParams, opt: SolverOptions,
+                 K: np.ndarray | None = None) -> None:
         n, p = B.shape
         self.A, self.B, self.prm, self.opt = A, B, prm, opt
         self.n, self.p = n, p
+        #: A fixed gain: ``Y = K M`` (affine in ``M``) instead of a free ``Y``.
+        self.K = None if K is None else np.asarray(K, float)
         iu = np.triu_indices(n)
         self.iu = iu
         ns = len(iu[0])
         layout = [("Pbar", ns)] + ([] if prm.q_zero else [("Qbar", ns)]) + [
-            ("Rbar", ns), ("Sbar", ns), ("S12", n * n), ("M", n * n), ("Y", p * n)]
+            ("Rbar", ns), ("Sbar", ns), ("S12", n * n), ("M", n * n)]
+        if self.K is None:
+            layout += [("Y", p * n)]
         if prm.algorithm == 2:
             layout += [("gamma", 1), ("mu", 1)]
         if opt.best_effort:
@@ -586,11 +591,12 @@ class _Direct:
         gamma = x[..., sl["gamma"]][..., 0] if "gamma" in sl else np.ones(lead)
         mu = x[..., sl["mu"]][..., 0] if "mu" in sl else None
         t = x[..., sl["t"]][..., 0] if "t" in sl else None
+        M = x[..., sl["M"]].reshape(lead + (n, n))
+        Y = x[..., sl["Y"]].reshape(lead + (p, n)) if self.K is None else self.K @ M
         v = LmiVariables(Pbar=self._sym(x, "Pbar"), Qbar=Q, Rbar=self._sym(x, "Rbar"),
                          Sbar=self._sym(x, "Sbar"),
                          S12=x[..., sl["S12"]].reshape(lead + (n, n)),
-                         M=x[..., sl["M"]].reshape(lead + (n, n)),
-                         Y=x[..., sl["Y"]].reshape(lead + (p, n)), gamma=gamma, mu=mu)
+                         M=M, Y=Y, gamma=gamma, mu=mu)
         return v, t
 
     def unpack(self, x: np.ndarray) -> tuple[LmiVariables, float | None]:
@@ -621,7 +627,7 @@ class _Direct:
         if t is not None:
             for X in (v.Pbar, v.Rbar, v.Sbar) + (() if prm.q_zero else (v.Qbar,)):
                 out.append(rho * I - X)
-            for X in (v.M, v.S12, v.Y):
+            for X in (v.M, v.S12) + ((v.Y,) if self.K is None else ()):
                 r, c = X.shape[-2:]
                 out.append(_blk([[rho * np.eye(r), X], [_T(X), rho * np.eye(c)]]))
         return out
@@ -684,7 +690,7 @@ def _run(model: _Model, solver: str) -> tuple[str, list[str]]:
 
 
 def solve_lmi(A: np.ndarray, B: np.ndarray, prm: LmiParams,
-              opt: SolverOptions | None = None) -> LmiResult:
+              opt: SolverOptions | None = None, *, K: np.ndarray | None = None) -> LmiResult:
     """Solve Algorithm 1 or 2 for one plant ``(A, B)`` and certify the result.
 
     Parameters
@@ -693,6 +699,12 @@ def solve_lmi(A: np.ndarray, B: np.ndarray, prm: LmiParams,
         ``n x n`` and ``n x p``.
     prm : LmiParams
     opt : SolverOptions, optional
+    K : ndarray, optional
+        ``p x n``: certify this gain instead of designing one.  ``Y`` is then
+        not a variable but ``K M``, which is linear in ``M``, so the problem is
+        still an LMI; a feasible point proves that Lemma ``chap_7_theorem``
+        holds for this ``K`` at ``prm`` (the returned ``K`` is ``K`` itself,
+        recomputed as ``Y M^-1``).  Direct backend only.
 
     Returns
     -------
@@ -713,9 +725,15 @@ def solve_lmi(A: np.ndarray, B: np.ndarray, prm: LmiParams,
     B = np.atleast_2d(np.asarray(B, float))
     if B.shape[0] != A.shape[0] or A.shape[0] != A.shape[1]:
         raise ValueError(f"incompatible shapes A{A.shape} B{B.shape}")
+    if K is not None:
+        K = np.atleast_2d(np.asarray(K, float))
+        if K.shape != (B.shape[1], A.shape[0]):
+            raise ValueError(f"K must be {B.shape[1]}x{A.shape[0]}, got {K.shape}")
+        if opt.backend != "direct":
+            raise ValueError("a fixed gain K is supported by the direct backend only")
     t0 = time.perf_counter()
     if opt.backend == "direct":
-        model = _Direct(A, B, prm, opt)
+        model = _Direct(A, B, prm, opt, K)
         run = lambda s: model.solve(s) + ([],)  # noqa: E731
     else:
         model = _model(A, B, prm, opt)

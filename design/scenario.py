@@ -14,7 +14,8 @@ whose one-line message starts with the offending field, e.g.
 keys, missing keys, wrong dimensions, non-finite numbers, duplicate ids, edges
 to unknown agents, a graph with no spanning tree rooted at the leader, a
 graph edge or follower without a delay profile, a link that is not in the
-graph.
+graph, a delay profile that goes negative within ``runtime.duration`` without
+``clip = true`` (:func:`netem.profiles.first_negative`).
 
 The records themselves live in :mod:`design.scenario_records` and are
 re-exported here.
@@ -224,8 +225,12 @@ def parse_scenario(data: Mapping, base_dir: Path | None = None,
     from netem.links import parse_links
 
     val.array(d["links"], "links", what="an array of tables ([[links]])", error=ScenarioError)
+    rt_table = d.get("runtime", {})
+    horizon = (rt_table.get("duration", 400.0) if isinstance(rt_table, Mapping) else 400.0)
+    horizon = float(_num(horizon, "runtime.duration", positive=True))
     try:
-        links = parse_links(d["links"], base_dir=base_dir, seed=seed, where="links")
+        links = parse_links(d["links"], base_dir=base_dir, seed=seed, where="links",
+                            horizon=horizon)
     except ScenarioError:
         raise
     except ConfigError as exc:

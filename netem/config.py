@@ -18,6 +18,10 @@ from netem.links import DEFAULT_RATE_HZ, LinkSpec, parse_links
 
 __all__ = ["NetemConfig", "load_config", "parse_config", "parse_shard", "shard_links"]
 
+#: Horizon over which profiles are checked for negative values when ``[runtime]``
+#: has no ``duration`` (the scenario format's default duration).
+DEFAULT_HORIZON = 400.0
+
 
 @dataclass(frozen=True)
 class NetemConfig:
@@ -52,12 +56,13 @@ def parse_config(data: dict[str, Any], *, base_dir: pathlib.Path | None = None,
     seed = val.key(data, "seed", "", val.integer, default=0)
     if "links" not in data:
         raise ConfigError("links: required (one [[links]] table per delayed link)")
-    links = parse_links(data["links"], base_dir=base_dir, seed=seed)
-    if not links:
-        raise ConfigError("links: at least one [[links]] table is needed")
     rt = val.table(data.get("runtime", {}), "runtime")
     publish_hz = val.key(rt, "publish_hz", "runtime", val.positive, default=DEFAULT_RATE_HZ)
     duration = val.key(rt, "duration", "runtime", val.positive, default=None)
+    links = parse_links(data["links"], base_dir=base_dir, seed=seed,
+                        horizon=duration if duration is not None else DEFAULT_HORIZON)
+    if not links:
+        raise ConfigError("links: at least one [[links]] table is needed")
     return NetemConfig(name=name, seed=seed, links=links, publish_hz=publish_hz,
                        duration=duration, source=source)
 

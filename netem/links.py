@@ -52,7 +52,7 @@ from typing import Any, Mapping
 
 from mascore import validators as val
 from mascore.errors import ConfigError
-from netem.profiles import Profile, parse_profile
+from netem.profiles import Profile, first_negative, negative_message, parse_profile
 
 __all__ = [
     "LinkSpec",
@@ -420,8 +420,14 @@ def parse_link(table: Any, *, base_dir: pathlib.Path | None = None, seed: int = 
 
 
 def parse_links(tables: Any, *, base_dir: pathlib.Path | None = None, seed: int = 0,
-                where: str = "links") -> tuple[LinkSpec, ...]:
-    """Validate a scenario's ``[[links]]`` array; refuse duplicate ``(kind, src, dst)``."""
+                where: str = "links", horizon: float | None = None) -> tuple[LinkSpec, ...]:
+    """Validate a scenario's ``[[links]]`` array; refuse duplicate ``(kind, src, dst)``.
+
+    ``horizon`` is the scenario's duration: a profile that goes negative on
+    ``[0, horizon]`` without ``clip = true`` is refused, naming the time and
+    value (:func:`netem.profiles.first_negative`; a trace's rows are checked
+    whatever the horizon).
+    """
     val.array(tables, where, what="an array of tables ([[links]])")
     val.integer(seed, "seed")
     out: list[LinkSpec] = []
@@ -429,6 +435,10 @@ def parse_links(tables: Any, *, base_dir: pathlib.Path | None = None, seed: int 
     for i, tab in enumerate(tables):
         w = f"{where}[{i}]"
         spec = parse_link(tab, base_dir=base_dir, seed=seed, where=w)
+        if horizon is not None and not spec.profile.clip:
+            found = first_negative(spec.profile, horizon)
+            if found is not None:
+                raise ConfigError(f"{w}.profile: {negative_message(found)}")
         if spec.key in seen:
             raise ConfigError(f"{w}: duplicate link {spec.name} (also {where}[{seen[spec.key]}])")
         seen[spec.key] = i

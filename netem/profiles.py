@@ -14,7 +14,18 @@ selects the family (the paper's delays are all of the ``sin``/``cos`` kind)::
 required.  A ``sum`` adds its terms' raw values and clips the total.  A
 ``trace`` is interpolated piecewise-linearly and held constant before its
 first and after its last row; its path is relative to the scenario's
-directory.  Every profile is clipped at 0: a delay is never negative.
+directory.
+
+A delay is never negative.  A profile whose formula goes below 0 is refused
+(:func:`first_negative` finds where: over the scenario's duration on a 1 ms
+grid, over its rows for a ``trace``) unless its table says ``clip = true``,
+which clips it to 0 on purpose::
+
+    { kind = "sin", offset = 0.5, amp = 1.0, omega = 1.0, clip = true }
+
+``clip`` belongs to the profile's top table (not to a ``sum``'s terms, whose
+raw values are added before the total is clipped).  Whatever ``clip`` says,
+``tau`` is ``max(raw, 0)``; the key only records that the clipping is wanted.
 
 Every profile offers
 
@@ -46,10 +57,15 @@ __all__ = [
     "Sum",
     "Trace",
     "parse_profile",
+    "first_negative",
+    "negative_message",
     "PROFILE_KINDS",
+    "NEGATIVE_GRID",
 ]
 
 PROFILE_KINDS = ("constant", "sin", "cos", "sum", "trace")
+#: Grid step (scenario seconds) on which :func:`first_negative` evaluates a profile.
+NEGATIVE_GRID = 1e-3
 
 
 # --------------------------------------------------------------------------- validation helpers
@@ -67,6 +83,8 @@ class Profile:
     """Base of every delay profile (scenario seconds in, scenario seconds out)."""
 
     kind: str = ""
+    #: ``clip = true`` in the table: the profile may go below 0 and is clipped on purpose.
+    clip: bool = False
 
     def raw(self, t: float) -> float:  # pragma: no cover - overridden
         raise NotImplementedError
@@ -111,6 +129,7 @@ class Constant(Profile):
 
     value: float
     kind: str = field(default="constant", init=False)
+    clip: bool = field(default=False, kw_only=True)
 
     def raw(self, t: float) -> float:
         return self.value
@@ -126,7 +145,7 @@ class Constant(Profile):
         return self.value, self.value
 
     def to_table(self) -> dict:
-        return {"kind": "constant", "value": self.value}
+        return _clip_key(self, {"kind": "constant", "value": self.value})
 
     def describe(self) -> str:
         return f"{self.value:g}"
@@ -141,6 +160,7 @@ class Sinusoid(Profile):
     omega: float
     phase: float = 0.0
     kind: str = "sin"
+    clip: bool = field(default=False, kw_only=True)
 
     def __post_init__(self) -> None:
         if self.kind not in ("sin", "cos"):
@@ -189,7 +209,7 @@ class Sinusoid(Profile):
         d = {"kind": self.kind, "offset": self.offset, "amp": self.amp, "omega": self.omega}
         if self.phase != 0.0:
             d["phase"] = self.phase
-        return d
+        return _clip_key(self, d)
 
     def describe(self) -> str:
         arg = f"{self.omega:g} t" + (f" + {self.phase:g}" if self.phase else "")
@@ -202,6 +222,7 @@ class Sum(Profile):
 
     terms: tuple[Profile, ...]
     kind: str = field(default="sum", init=False)
+    clip: bool = field(default=False, kw_only=True)
 
     def raw(self, t: float) -> float:
         s = 0.0
@@ -224,7 +245,7 @@ class Sum(Profile):
         return lo, hi
 
     def to_table(self) -> dict:
-        return {"kind": "sum", "terms": [t.to_table() for t in self.terms]}
+        return _clip_key(self, {"kind": "sum", "terms": [t.to_table() for t in self.terms]})
 
     def describe(self) -> str:
         return " + ".join(f"({t.describe()})" for t in self.terms)
@@ -243,6 +264,7 @@ class Trace(Profile):
     values: tuple[float, ...]
     path: pathlib.Path | None = field(default=None, compare=False)
     kind: str = field(default="trace", init=False)
+    clip: bool = field(default=False, kw_only=True)
 
     def __post_init__(self) -> None:
         if len(self.times) != len(self.values) or not self.times:
@@ -274,7 +296,7 @@ class Trace(Profile):
         return min(pts), max(pts)
 
     def to_table(self) -> dict:
-        return {"kind": "trace", "file": self.file}
+        return _clip_key(self, {"kind": "trace", "file": self.file})
 
     def describe(self) -> str:
         return f"trace({self.file}, {len(self.times)} rows)"
@@ -309,8 +331,6 @@ def _read_trace(path: pathlib.Path, where: str) -> tuple[tuple[float, ...], tupl
                 f"{where}.file: {path.name} line {lineno}: not numbers: {s[:40]!r}") from None
         if not (math.isfinite(t) and math.isfinite(v)):
             raise ConfigError(f"{where}.file: {path.name} line {lineno}: non-finite value")
-        if v < 0.0:
-            raise ConfigError(f"{where}.file: {path.name} line {lineno}: negative delay {v}")
         if times and not t > times[-1]:
             raise ConfigError(
                 f"{where}.file: {path.name} line {lineno}: times must increase strictly")
@@ -330,8 +350,63 @@ _KEYS = {
 }
 
 
+def _clip_key(p: Profile, d: dict) -> dict:
+    if p.clip:
+        d["clip"] = True
+    return d
+
+
+def first_negative(profile: Profile, horizon: float | None,
+                   step: float = NEGATIVE_GRID) -> tuple[float, float, float] | None:
+    """Where the profile's formula first goes below 0, or None if it never does.
+
+    Parameters
+    ----------
+    profile : Profile
+    horizon : float or None
+        Scenario duration: the formula is evaluated on ``[0, horizon]`` on a
+        grid of ``step`` (plus a trace's rows in that interval).  A
+        :class:`Trace` is checked over all its rows whatever the horizon (its
+        values between rows are their linear interpolation); other profiles
+        are not checked when ``horizon`` is None.
+    step : float
+        Grid step, scenario seconds.
+
+    Returns
+    -------
+    tuple of float or None
+        ``(t_first, t_min, v_min)``: the first grid time where the value is
+        negative, and the time and value of the minimum of that first negative
+        stretch.
+    """
+    if isinstance(profile, Trace):
+        t = np.asarray(profile.times, dtype=float)
+    elif horizon is None:
+        return None
+    else:
+        n = int(math.ceil(horizon / step))
+        t = np.minimum(np.arange(n + 1, dtype=float) * step, horizon)
+    v = profile.raw_array(t)
+    neg = v < 0.0
+    if not neg.any():
+        return None
+    k0 = int(np.argmax(neg))
+    back = np.nonzero(~neg[k0:])[0]
+    k1 = k0 + int(back[0]) if back.size else len(v)
+    km = k0 + int(np.argmin(v[k0:k1]))
+    return float(t[k0]), float(t[km]), float(v[km])
+
+
+def negative_message(found: tuple[float, float, float]) -> str:
+    """The refusal's text (after the field name) for a :func:`first_negative` result."""
+    t0, tm, vm = found
+    start = f"from t = {t0:.3f} s, " if t0 != tm else ""
+    return (f"goes negative ({start}{vm:.3f} s at t = {tm:.3f} s); set clip = true to clip "
+            "it to 0 on purpose")
+
+
 def parse_profile(table: Any, *, base_dir: pathlib.Path | None = None,
-                  where: str = "profile") -> Profile:
+                  where: str = "profile", horizon: float | None = None) -> Profile:
     """Build a :class:`Profile` from its table; raise :class:`ConfigError` naming the field.
 
     Parameters
@@ -343,29 +418,46 @@ def parse_profile(table: Any, *, base_dir: pathlib.Path | None = None,
         (the scenario's directory); the working directory when None.
     where : str
         Field path used in error messages, e.g. ``links[4].profile``.
+    horizon : float, optional
+        The scenario's duration: a profile without ``clip = true`` that goes
+        negative on ``[0, horizon]`` is refused (see :func:`first_negative`;
+        a trace's rows are always checked).
     """
+    p = _parse(table, base_dir, where, top=True)
+    if not p.clip:
+        found = first_negative(p, horizon)
+        if found is not None:
+            raise ConfigError(f"{where}: {negative_message(found)}")
+    return p
+
+
+def _parse(table: Any, base_dir: pathlib.Path | None, where: str, top: bool) -> Profile:
     val.table(table, where)
     kind = val.key(table, "kind", where, val.choice, PROFILE_KINDS)
-    val.table(table, where, _KEYS[kind])
+    if not top and "clip" in table:
+        raise ConfigError(f"{where}.clip: only allowed on the profile's top table (a sum "
+                          "clips its total)")
+    val.table(table, where, _KEYS[kind] + (("clip",) if top else ()))
+    clip = val.key(table, "clip", where, val.boolean, default=False)
     if kind == "constant":
-        return Constant(_number(table, "value", where))
+        return Constant(_number(table, "value", where), clip=clip)
     if kind in ("sin", "cos"):
         return Sinusoid(
             offset=_number(table, "offset", where, default=0.0),
             amp=_number(table, "amp", where),
             omega=_number(table, "omega", where),
             phase=_number(table, "phase", where, default=0.0),
-            kind=kind,
+            kind=kind, clip=clip,
         )
     if kind == "sum":
         terms = val.key(table, "terms", where, val.array, nonempty=True,
                         what="a non-empty list of profile tables")
-        return Sum(tuple(parse_profile(t, base_dir=base_dir, where=f"{where}.terms[{i}]")
-                         for i, t in enumerate(terms)))
+        return Sum(tuple(_parse(t, base_dir, f"{where}.terms[{i}]", top=False)
+                         for i, t in enumerate(terms)), clip=clip)
     # trace
     f = val.key(table, "file", where, val.string)
     p = pathlib.Path(f)
     if not p.is_absolute():
         p = (base_dir if base_dir is not None else pathlib.Path.cwd()) / p
     times, values = _read_trace(p, where)
-    return Trace(file=f, times=times, values=values, path=p)
+    return Trace(file=f, times=times, values=values, path=p, clip=clip)

@@ -158,6 +158,20 @@ def test_bad_profile_refused_with_field():
     refused(d, "links[0].profile")
 
 
+def test_negative_delay_refused_over_the_duration():
+    # links[3] is 2->3; offset 2, amp 4: below 0 from t = 3.666 s, -2 s at 3 pi / 2.
+    d = paper(); d["links"][3]["profile"] = {"kind": "sin", "offset": 2.0, "amp": 4.0,
+                                             "omega": 1.0}
+    msg = refused(d, "links[3].profile")
+    assert msg == ("links[3].profile: goes negative (from t = 3.666 s, -2.000 s at "
+                   "t = 4.712 s); set clip = true to clip it to 0 on purpose")
+    d["runtime"]["duration"] = 3.0; d["runtime"]["phases"] = [0.0, 3.0]
+    assert parse_scenario(d, base_dir=SCN).link("obs", 2, 3).profile.bounds(3.0)[0] > 0
+    d = paper(); d["links"][6]["profile"] = {"kind": "sin", "offset": -6.0, "amp": 4.0,
+                                             "omega": 1.0, "clip": True}
+    assert parse_scenario(d, base_dir=SCN).link("act", 1, 1).profile.tau(2.0) == 0.0
+
+
 def test_parameters_refused():
     d = paper(); d["design"]["algorithm"] = 3; refused(d, "design.algorithm")
     d = paper(); d["design"]["algorithm"] = 2; del d["design"]["chi"]; refused(d, "design.chi")

@@ -89,7 +89,7 @@ def test_trace_interpolates_and_holds(tmp_path):
 
 @pytest.mark.parametrize("text, msg", [
     ("1,2\n1,3\n", "increase strictly"),
-    ("1,-2\n", "negative delay"),
+    ("0,1\n1,-2\n2,1\n", r"^profile: goes negative \(from t = 0\.000|-2\.000 s at t = 1\.000 s"),
     ("1;2\n", "expected 't,tau'"),
     ("t,tau\n", "no 't,tau' rows"),
     ("1,2\nx,y\n", "not numbers"),
@@ -134,3 +134,52 @@ def test_parse_errors_name_the_field(table, msg):
 def test_round_trip(table):
     p = parse_profile(table)
     assert parse_profile(p.to_table()) == p
+
+
+def test_negative_profile_refused_with_time_and_value():
+    # 2 + 4 sin(t) first drops below 0 at t = pi + asin(1/2) and reaches -2 at 3 pi / 2.
+    table = {"kind": "sin", "offset": 2.0, "amp": 4.0, "omega": 1.0}
+    with pytest.raises(ConfigError) as exc:
+        parse_profile(table, where="links[3].profile", horizon=400.0)
+    msg = str(exc.value)
+    assert msg == ("links[3].profile: goes negative (from t = 3.666 s, -2.000 s at "
+                   "t = 4.712 s); set clip = true to clip it to 0 on purpose")
+    # Within a horizon that ends before the dip, the same formula is a valid delay.
+    assert parse_profile(table, horizon=3.0).tau(1.0) == pytest.approx(2 + 4 * math.sin(1.0))
+
+
+def test_negative_offset_refused_at_t0():
+    with pytest.raises(ConfigError, match=r"^p: goes negative \(from t = 0\.000 s, -10\.000 s at t = 4\.712 s\)"):
+        parse_profile({"kind": "sin", "offset": -6.0, "amp": 4.0, "omega": 1.0}, where="p",
+                      horizon=10.0)
+
+
+def test_clip_true_accepts_and_clips_on_purpose():
+    table = {"kind": "sin", "offset": -6.0, "amp": 4.0, "omega": 1.0, "clip": True}
+    p = parse_profile(table, horizon=400.0)
+    assert p.clip and p.tau(1.0) == 0.0
+    assert p.to_table()["clip"] is True and parse_profile(p.to_table()) == p
+    assert "clip" not in parse_profile({"kind": "constant", "value": 1.0}).to_table()
+
+
+def test_clip_only_on_the_top_table():
+    with pytest.raises(ConfigError, match=r"^p\.terms\[1\]\.clip: only allowed on the profile"):
+        parse_profile({"kind": "sum", "clip": True, "terms": [
+            {"kind": "constant", "value": 1.0},
+            {"kind": "sin", "amp": 2.0, "omega": 1.0, "clip": True}]}, where="p")
+    with pytest.raises(ConfigError, match=r"^p\.clip: must be"):
+        parse_profile({"kind": "constant", "value": 1.0, "clip": "yes"}, where="p")
+
+
+def test_sum_checked_as_a_whole():
+    table = {"kind": "sum", "terms": [{"kind": "constant", "value": 1.0},
+                                      {"kind": "sin", "amp": 2.0, "omega": 1.0}]}
+    with pytest.raises(ConfigError, match=r"-1\.000 s at t = 4\.712 s"):
+        parse_profile(table, where="p", horizon=10.0)
+    assert parse_profile(dict(table, clip=True), horizon=10.0).bounds(10.0) == (0.0, 3.0)
+
+
+def test_negative_trace_accepted_with_clip(tmp_path):
+    (tmp_path / "d.csv").write_text("0,1\n1,-2\n2,1\n")
+    p = parse_profile({"kind": "trace", "file": "d.csv", "clip": True}, base_dir=tmp_path)
+    assert p.tau(1.0) == 0.0 and p.tau(0.0) == 1.0
