@@ -15,13 +15,14 @@ from dataclasses import dataclass, replace
 import numpy as np
 
 from design import checks as ck
+from design import delays as dl
 from design.exceptions import AssumptionError, InfeasibleError, RegulatorError, SolverError
 from design.gains import AgentGains, DesignReport, Gains, RegulatorRecord
 from design.margin import DelayMargin, delay_margin
 from design.regulator import RegulatorSolution, solve_regulator
 
-__all__ = ["check_scenario", "design_scenario", "plant_groups", "lmi_params",
-           "bound_scenario", "PlantBound", "DesignReport"]
+__all__ = ["check_scenario", "check_delays", "design_scenario", "plant_groups", "lmi_params",
+           "bound_scenario", "publish_period", "PlantBound", "DesignReport"]
 
 Progress = Callable[[str], None] | None
 
@@ -71,13 +72,51 @@ def lmi_params(scenario, **overrides):
     return LmiParams(**kw)
 
 
-def check_scenario(scenario, *, least_squares: bool | None = None,
+def publish_period(scenario, time_scale: float = 1.0) -> float:
+    """``P = time_scale / publish_hz``: scenario seconds between two actuation messages."""
+    from mascore.validators import time_scale as _ts
+
+    return _ts(time_scale, "time_scale") / scenario.runtime.publish_hz
+
+
+def check_delays(scenario, *, time_scale: float = 1.0) -> tuple[dl.LinkDelayCheck, ...]:
+    """Every link's delays over ``[0, runtime.duration]`` (:mod:`design.delays`).
+
+    Act links are compared with the scenario's ``design.tau_bar`` and
+    ``design.tau_hat``; obs links are checked for a finite maximum.  The order
+    is the scenario's link order.
+
+    Parameters
+    ----------
+    scenario : design.scenario.Scenario
+    time_scale : float
+        Scenario seconds per wall-clock second of the run (``agentd``'s
+        ``--time-scale``); sets the publish period of the sample-and-hold.
+    """
+    P = publish_period(scenario, time_scale)
+    d, T = scenario.design, scenario.runtime.duration
+    return tuple(dl.check_link(lk, horizon=T, publish_period=P,
+                               tau_bar=d.tau_bar if lk.kind == "act" else None,
+                               tau_hat=d.tau_hat if lk.kind == "act" else None)
+                 for lk in scenario.links)
+
+
+def _delay_result(c: dl.LinkDelayCheck) -> ck.CheckResult:
+    if c.kind == "obs":
+        return ck.CheckResult(f"comm_delay[{c.link}]", c.ok, c.message(), c.max_tau)
+    return ck.CheckResult(f"input_delay[{c.link}]", c.ok, c.message(), c.max_tau, fatal=False)
+
+
+def check_scenario(scenario, *, least_squares: bool | None = None, time_scale: float = 1.0,
                    _keys: dict | None = None,
-                   _regs: dict | None = None) -> tuple[ck.CheckResult, ...]:
+                   _regs: dict | None = None,
+                   _delays: tuple | None = None) -> tuple[ck.CheckResult, ...]:
     """Every assumption check of the scenario, in a fixed order.
 
     Controllability (per follower), spanning tree, Assumption 6 (or 4), the
-    observer condition and (heterogeneous) the regulator equations per follower.
+    observer condition, (heterogeneous) the regulator equations per follower,
+    then each link's delays (:func:`check_delays`: an act link beyond
+    ``tau_bar`` or ``tau_hat`` is a warning, an unbounded obs link fatal).
     Work is shared between followers with identical matrices.
     """
     lsq = scenario.design.least_squares if least_squares is None else least_squares
@@ -110,11 +149,49 @@ def check_scenario(scenario, *, least_squares: bool | None = None,
                     f"follower {f.id}: regulator equations have no exact solution; "
                     f"least-squares approximation accepted (residual {s.residual:.4g}, "
                     "flag LSQ_APPROX)", s.residual, fatal=False))
+    delays = _delays if _delays is not None else check_delays(scenario, time_scale=time_scale)
+    out.extend(_delay_result(c) for c in delays)
     return tuple(out)
 
 
+def _sampled_check(f0, K, scenario, tau_bar: float, opt) -> tuple[bool, float | None, str]:
+    """Does gain ``K`` pass Algorithm 1's LMIs at ``(tau_bar, tau_hat = 1)``?
+
+    Returns ``(ok, max eig(Phi_2) or None, reason)``.  Algorithm 1 whatever the
+    scenario's algorithm: Lemma ``chap_7_theorem`` needs only its LMIs
+    (Algorithm 2's ``chi`` bounds the ISS gain, not the delays covered).
+    """
+    from design.lmi import solve_lmi
+
+    prm = lmi_params(scenario, tau_bar=tau_bar, tau_hat=dl.SAMPLED_TAU_HAT, algorithm=1,
+                     chi=None)
+    try:
+        r = solve_lmi(f0.A, f0.B, prm, replace(opt, best_effort=False), K=K)
+    except (InfeasibleError, SolverError) as exc:
+        return False, None, (f"the gain fails the LMIs at the sampled input delay's bounds "
+                             f"tau_bar' = {tau_bar:.4g}, tau_hat' = 1 ({exc})")
+    return True, r.certificate.max_eig_phi2, ""
+
+
+def _coverage(link: dl.LinkDelayCheck, lmi_ok: bool, sampled: tuple, tau_bar: float,
+              P: float) -> dl.DelayCoverage:
+    ok, eig, why = sampled
+    reasons = [] if ok else list(link.violations) + [why]
+    if not ok and not lmi_ok:
+        reasons.insert(0, "the LMIs are not certified at the design's tau_bar, tau_hat")
+    if not ok and link.ok:
+        reasons.insert(0, f"the sampled input delay (< {link.sampled_max:.4g} s, slope 1) is "
+                          f"outside tau_hat = {link.tau_hat:g}")
+    status = dl.coverage_status(lmi_ok, link.ok, ok)
+    return dl.DelayCoverage(status=status, link=link, sampled_tau_bar=tau_bar,
+                            sampled_tau_hat=dl.SAMPLED_TAU_HAT, sampled_ok=ok,
+                            sampled_max_eig_phi2=eig, reasons=tuple(r for r in reasons if r),
+                            publish_period=P)
+
+
 def design_scenario(scenario, *, least_squares: bool | None = None, best_effort: bool = False,
-                    options=None, margins: bool = True, warn: Progress = None) -> Gains:
+                    options=None, margins: bool = True, warn: Progress = None,
+                    time_scale: float = 1.0) -> Gains:
     """Design the gains of every follower of a scenario.
 
     Parameters
@@ -132,12 +209,20 @@ def design_scenario(scenario, *, least_squares: bool | None = None, best_effort:
         Compute each plant type's exact constant-delay margin.
     warn : callable, optional
         Receives warning lines (default: print to stderr).
+    time_scale : float
+        Scenario seconds per wall-clock second of the run: sets the publish
+        period ``P = time_scale / publish_hz`` of the sample-and-hold.
 
     Returns
     -------
     Gains
         With its :attr:`~design.gains.Gains.report` (a :class:`DesignReport`:
-        plant types, LMI solves, timing) set.
+        plant types, LMI solves, timing) set.  Each agent's
+        ``certificate.delays`` (:class:`design.delays.DelayCoverage`) says
+        whether the gain is certified for the scenario's sampled input delays:
+        the designed gain is re-checked against Algorithm 1's LMIs at
+        ``tau_bar'`` = the largest sampled input delay of its plant type's
+        followers and ``tau_hat' = 1`` (one solve per plant type).
 
     Raises
     ------
@@ -159,7 +244,11 @@ def design_scenario(scenario, *, least_squares: bool | None = None, best_effort:
     flags: list[str] = []
     keys = _plant_keys(scenario)
     regs = _regulators(scenario, lsq) if not homog else {}
-    results = check_scenario(scenario, least_squares=lsq, _keys=keys, _regs=regs)
+    P = publish_period(scenario, time_scale)
+    delays = check_delays(scenario, time_scale=time_scale)
+    act = {c.link: c for c in delays if c.kind == "act"}
+    results = check_scenario(scenario, least_squares=lsq, _keys=keys, _regs=regs,
+                             _delays=delays)
     for r in results:
         if r.ok:
             continue
@@ -189,12 +278,19 @@ def design_scenario(scenario, *, least_squares: bool | None = None, best_effort:
                  f"UNCERTIFIED with t = {res.certificate.t:.4g}")
         times[key] = res.solve_time
         m = delay_margin(f0.A, f0.B @ res.K) if margins else None
-        sols[key] = (res, m)
+        tb_s = max(act[scenario.link("act", f.id, f.id).name].sampled_max for f in fs)
+        sampled = _sampled_check(f0, res.K, scenario, tb_s, opt)
+        sols[key] = (res, m, sampled, tb_s)
     agents: list[AgentGains] = []
     m0 = scenario.leader.n
     for f in scenario.followers:
-        res, m = sols[keys[f.id]]
+        res, m, sampled, tb_s = sols[keys[f.id]]
         K1 = res.K
+        cov = _coverage(act[scenario.link("act", f.id, f.id).name], res.certificate.certified,
+                        sampled, tb_s, P)
+        if not cov.scenario_certified:
+            warn(f"follower {f.id}: gain not certified for the scenario's input delays "
+                 f"({cov.status}): {'; '.join(cov.reasons)}")
         if homog:
             X, U = np.eye(f.n), np.zeros((f.p, f.n))
             reg = RegulatorRecord(residual=0.0, note="homogeneous: X = I, U = 0")
@@ -210,7 +306,8 @@ def design_scenario(scenario, *, least_squares: bool | None = None, best_effort:
         agents.append(AgentGains(
             id=f.id, plant_key=keys[f.id], A=f.A, B=f.B, K1=K1, K2=U - K1 @ X, X=X, U=U,
             status=res.certificate.status, flags=aflags,
-            certificate=replace(res.certificate, mode=res.mode, solve_seconds=res.solve_time),
+            certificate=replace(res.certificate, mode=res.mode, solve_seconds=res.solve_time,
+                                delays=cov),
             regulator=reg, margin=m))
     design = {
         "algorithm": d.algorithm, "tau_bar": d.tau_bar, "tau_hat": d.tau_hat, "delta": d.delta,
@@ -219,6 +316,8 @@ def design_scenario(scenario, *, least_squares: bool | None = None, best_effort:
         "margin": opt.margin, "cert_margin": opt.cert_margin,
         "normalisation": "gamma = 1 (algorithm 1); Phi_3 fixes the scale (algorithm 2)",
         "observer_epsilon": scenario.observer.epsilon,
+        "time_scale": float(time_scale), "publish_period": P,
+        "sampled_tau_hat": dl.SAMPLED_TAU_HAT,
     }
     checks_doc = tuple({"name": r.name, "ok": r.ok, "fatal": r.fatal, "message": r.message}
                        for r in results)

@@ -2,8 +2,8 @@
 
 Commands::
 
-    design check SCENARIO [--least-squares] [--json]
-    design gains SCENARIO -o FILE [--least-squares] [--best-effort] [--json]
+    design check SCENARIO [--least-squares] [--time-scale S] [--json]
+    design gains SCENARIO -o FILE [--least-squares] [--best-effort] [--time-scale S] [--json]
     design bound SCENARIO [--search-varepsilon] [--tol TOL] [--varepsilon E] [--tau-hat T]
                           [--delta D] [--algorithm 1|2] [--chi C] [--json]
     design margin SCENARIO|GAINS [--json]
@@ -68,17 +68,25 @@ def _load(path: str):
 
 # ---------------------------------------------------------------------------
 
-def check_main(scenario: str, *, least_squares: bool = False, as_json: bool = False) -> int:
-    """``design check``: every assumption, one line each; exit 3 if a fatal one fails."""
-    from design.api import check_scenario
+def check_main(scenario: str, *, least_squares: bool = False, as_json: bool = False,
+               time_scale: float = 1.0) -> int:
+    """``design check``: every assumption and every link's delays, one line each.
+
+    Exit 3 if a fatal check fails.  An input delay beyond ``tau_bar`` or
+    ``tau_hat`` is a warning: the gains can be designed, but not certified for
+    the scenario (``design gains`` says which bound fails, with value and time).
+    """
+    from design.api import check_delays, check_scenario
 
     scn = _load(scenario)
-    res = check_scenario(scn, least_squares=least_squares or None)
+    delays = check_delays(scn, time_scale=time_scale)
+    res = check_scenario(scn, least_squares=least_squares or None, _delays=delays)
     fatal = [r for r in res if not r.ok and r.fatal]
     if as_json:
         _dump({"scenario": scn.name, "hash": scn.hash, "ok": not fatal,
                "checks": [{"name": r.name, "ok": r.ok, "fatal": r.fatal, "value": r.value,
-                           "message": r.message} for r in res]})
+                           "message": r.message} for r in res],
+               "delays": [c.as_dict() for c in delays]})
     else:
         print(f"scenario {scn.name} ({scn.mode}, {scn.N} followers, hash {scn.hash[:12]})")
         for r in res:
@@ -94,14 +102,20 @@ def check_main(scenario: str, *, least_squares: bool = False, as_json: bool = Fa
 
 
 def gains_main(scenario: str, output: str, *, least_squares: bool = False,
-               best_effort: bool = False, as_json: bool = False) -> int:
-    """``design gains``: design and write the gains file."""
+               best_effort: bool = False, as_json: bool = False,
+               time_scale: float = 1.0) -> int:
+    """``design gains``: design and write the gains file.
+
+    The ``status`` column is the LMI certificate at the design's ``tau_bar,
+    tau_hat``; the ``delays`` column what it covers of the scenario's input
+    delays (:mod:`design.delays`).
+    """
     from design.api import design_scenario
     from design.gains import gains_to_dict, save_gains
 
     scn = _load(scenario)
     g = design_scenario(scn, least_squares=least_squares or None, best_effort=best_effort,
-                        warn=lambda m: _note(f"warning: {m}"))
+                        warn=lambda m: _note(f"warning: {m}"), time_scale=time_scale)
     save_gains(g, output)
     if as_json:
         _dump(gains_to_dict(g))
@@ -116,12 +130,19 @@ def gains_main(scenario: str, output: str, *, least_squares: bool = False,
         c, m, r = a.certificate, a.margin, a.regulator
         rows.append([str(a.id), a.plant_key[:8], a.status + ("+" + "+".join(a.flags)
                                                               if a.flags else ""),
+                     a.coverage,
                      _fmt(c and c.max_eig_phi2), _fmt(c and c.gamma),
                      _fmt(c and c.lambda_min_P), _fmt(c and c.bound),
                      _fmt(c and c.closed_loop_max_re), _fmt(m and m.tau),
                      _fmt(r and r.residual, 2)])
-    print(_table(rows, ["agent", "plant", "status", "maxeig(Phi2)", "gamma", "lmin(P)",
+    print(_table(rows, ["agent", "plant", "status", "delays", "maxeig(Phi2)", "gamma", "lmin(P)",
                         "bound", "maxRe(A+BK)", "margin", "reg.res"]))
+    for a in g.agents:
+        cov = a.certificate.delays if a.certificate is not None else None
+        if cov is not None:
+            print(f"delays[{a.id}]: {cov.link.message()}; gain checked at tau_bar' = "
+                  f"{cov.sampled_tau_bar:.4g}, tau_hat' = {cov.sampled_tau_hat:g}: "
+                  + ("passes" if cov.sampled_ok else "; ".join(cov.reasons)))
     for a in g.agents:
         print(f"K1[{a.id}] = {_mat(a.K1)}")
     return 0
@@ -226,6 +247,10 @@ def margin_main(path: str, *, as_json: bool = False) -> int:
 
 # ---------------------------------------------------------------------------
 
+_TS_HELP = ("scenario seconds per wall-clock second of the run (agentd --time-scale, "
+            "default 1): sets the actuation's publish period time_scale / publish_hz")
+
+
 def _parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(prog="design", description=__doc__.split("\n\n")[0])
     sub = ap.add_subparsers(dest="cmd", required=True)
@@ -233,6 +258,7 @@ def _parser() -> argparse.ArgumentParser:
     c.add_argument("scenario")
     c.add_argument("--least-squares", action="store_true",
                    help="accept least-squares regulator solutions (flag LSQ_APPROX)")
+    c.add_argument("--time-scale", type=float, default=1.0, help=_TS_HELP)
     c.add_argument("--json", action="store_true")
     g = sub.add_parser("gains", help="design the gains and write the gains file")
     g.add_argument("scenario")
@@ -242,6 +268,7 @@ def _parser() -> argparse.ArgumentParser:
     g.add_argument("--best-effort", action="store_true",
                    help="where the LMIs cannot be certified, write the best-effort gain "
                         "flagged UNCERTIFIED instead of failing")
+    g.add_argument("--time-scale", type=float, default=1.0, help=_TS_HELP)
     g.add_argument("--json", action="store_true")
     b = sub.add_parser("bound", help="largest certified tau_bar per plant type")
     b.add_argument("scenario")
@@ -266,10 +293,11 @@ def main(argv: Sequence[str] | None = None) -> int:
     try:
         if args.cmd == "check":
             return check_main(args.scenario, least_squares=args.least_squares,
-                              as_json=args.json)
+                              as_json=args.json, time_scale=_time_scale(args.time_scale))
         if args.cmd == "gains":
             return gains_main(args.scenario, args.output, least_squares=args.least_squares,
-                              best_effort=args.best_effort, as_json=args.json)
+                              best_effort=args.best_effort, as_json=args.json,
+                              time_scale=_time_scale(args.time_scale))
         if args.cmd == "bound":
             if not (args.tol > 0 and math.isfinite(args.tol)):
                 _err(f"--tol: must be a positive number, got {args.tol}")
@@ -288,6 +316,12 @@ def main(argv: Sequence[str] | None = None) -> int:
         _err("interrupted")
         return 130
     return 2
+
+
+def _time_scale(v: float) -> float:
+    from mascore.validators import time_scale
+
+    return time_scale(v, "--time-scale")
 
 
 def cli() -> None:

@@ -10,7 +10,18 @@ JSON, versioned::
      "checks": [{"name", "ok", "message"}, ...],
      "agents": [{"id", "plant_key", "A", "B", "K1", "K2", "X", "U",
                  "status": "CERTIFIED" | "UNCERTIFIED", "flags": ["LSQ_APPROX"?],
-                 "certificate": {...}, "regulator": {...}, "margin": {...}}, ...]}
+                 "certificate": {..., "delays": {...}}, "regulator": {...},
+                 "margin": {...}}, ...]}
+
+``status`` is the LMI certificate at the design's ``tau_bar, tau_hat``.
+``certificate.delays`` (:class:`design.delays.DelayCoverage`) says what that
+covers of the scenario: ``status`` ``SCENARIO_CERTIFIED`` (the gain passes the
+LMIs at the scenario's sampled input delays), ``PROFILE_CERTIFIED`` (the act
+link's ``tau_u(t)`` is within the design's bounds, the sampled delay is not
+covered), ``NOT_COVERED`` or ``LMI_UNCERTIFIED``, with the act link's check
+(maximum delay and derivative, their times, the hold, the violations) under
+``link``.  Files written before it was recorded have no ``delays``: they load,
+and :attr:`AgentGains.coverage` is ``NOT_CHECKED``.
 
 Non-finite numbers follow :mod:`mascore.jsonio` (NaN is ``null``, infinity
 ``"inf"``); files that hold ``"nan"`` (written before that rule) still load.
@@ -151,6 +162,17 @@ class AgentGains:
         return self.status == "CERTIFIED" and "LSQ_APPROX" not in self.flags
 
     @property
+    def coverage(self) -> str:
+        """``certificate.delays.status``, or ``NOT_CHECKED`` when not recorded."""
+        c = self.certificate
+        return c.delays.status if c is not None and c.delays is not None else "NOT_CHECKED"
+
+    @property
+    def scenario_certified(self) -> bool:
+        """Certified for the scenario's sampled input delays, with an exact regulator."""
+        return self.coverage == "SCENARIO_CERTIFIED" and "LSQ_APPROX" not in self.flags
+
+    @property
     def K(self) -> np.ndarray:
         return self.K1
 
@@ -186,6 +208,10 @@ class Gains:
     @property
     def all_certified(self) -> bool:
         return all(a.certified for a in self.agents)
+
+    @property
+    def all_scenario_certified(self) -> bool:
+        return all(a.scenario_certified for a in self.agents)
 
 
 # ---------------------------------------------------------------------------

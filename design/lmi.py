@@ -76,6 +76,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from design.delays import DelayCoverage
 from design.exceptions import InfeasibleError, SolverError
 from mascore import validators as val
 from mascore.errors import ConfigError
@@ -231,6 +232,10 @@ class Certificate:
         ``feasibility`` or ``best_effort`` (set when the gain is recorded).
     solve_seconds : float or None
         Time of the solve that produced it (set when the gain is recorded).
+    delays : design.delays.DelayCoverage or None
+        What the certificate covers of the scenario's input delays (set by
+        :func:`design.api.design_scenario`; None in gains files written before
+        it was recorded, and for certificates of a bare LMI solve).
     """
 
     status: str
@@ -252,9 +257,11 @@ class Certificate:
     cert_margin: float
     mode: str | None = None
     solve_seconds: float | None = None
+    delays: "DelayCoverage | None" = None
 
     @property
     def certified(self) -> bool:
+        """The LMIs are certified at the design's ``tau_bar, tau_hat``."""
         return self.status == CERTIFIED
 
     def as_dict(self) -> dict:
@@ -270,6 +277,7 @@ class Certificate:
             "t": self.t, "cert_margin": self.cert_margin,
             **({"mode": self.mode} if self.mode is not None else {}),
             **({"solve_seconds": self.solve_seconds} if self.solve_seconds is not None else {}),
+            **({"delays": self.delays.as_dict()} if self.delays is not None else {}),
         }
 
     @classmethod
@@ -278,7 +286,7 @@ class Certificate:
         """The inverse of :meth:`as_dict` (after :func:`mascore.jsonio.to_json`).
 
         Floats may be numbers, ``null`` (NaN) or ``"inf"``/``"-inf"``/``"nan"``;
-        ``mu``, ``t``, ``mode`` and ``solve_seconds`` may be absent or null.
+        ``mu``, ``t``, ``mode``, ``solve_seconds`` and ``delays`` may be absent or null.
         """
         val.table(d, where, error=error)
         def num(k: str) -> float:
@@ -302,7 +310,9 @@ class Certificate:
             closed_loop_max_re=num("closed_loop_max_re"), t=opt("t"),
             cert_margin=num("cert_margin"),
             mode=None if d.get("mode") is None else str(d["mode"]),
-            solve_seconds=opt("solve_seconds"))
+            solve_seconds=opt("solve_seconds"),
+            delays=(None if d.get("delays") is None
+                    else DelayCoverage.from_dict(d["delays"], f"{where}.delays", error)))
 
 
 @dataclass(frozen=True)

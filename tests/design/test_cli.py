@@ -35,11 +35,15 @@ def test_gains_paper_a_then_margin(design_bin, env, tmp_path, scenarios):
     out = tmp_path / "g.json"
     rc, so, se = run(design_bin, env, "gains", SCEN / "paper_a.toml", "-o", out)
     assert rc == 0, se
-    assert so.count("CERTIFIED") == 4 and "K1[3]" in so
+    assert so.count(" CERTIFIED ") == 4 and so.count("SCENARIO_CERTIFIED") == 4, so
+    assert "K1[3]" in so
     from design.gains import load_gains
 
     g = load_gains(out, scenarios["a"])
-    assert g.all_certified
+    assert g.all_certified and g.all_scenario_certified
+    cov = g.agent(4).certificate.delays
+    assert cov.link.link == "act/4/4" and cov.link.max_tau == pytest.approx(0.9)
+    assert cov.sampled_tau_bar == pytest.approx(0.9 + cov.link.hold)
     rc, so, se = run(design_bin, env, "margin", out, "--json")
     assert rc == 0, se
     doc = json.loads(so)
@@ -149,3 +153,38 @@ def test_margin_of_scenario_and_bound_overrides(design_bin, env):
     assert json.loads(so)["design"]["varepsilon"] == 1.0 and p["tau_bar"] > 1.2
     rc, so, se = run(design_bin, env, "bound", SCEN / "homogeneous.toml", "--delta", "-1")
     assert rc == 2 and "--delta" in _one_error_line(se)
+
+
+@pytest.mark.multiprocess
+def test_input_delay_beyond_tau_bar_reported_and_not_certified_for_scenario(
+        design_bin, env, tmp_path):
+    # Follower 4's input delay 1.1 + 0.4 sin(0.5 t) peaks at 1.5 s (t = pi) > tau_bar = 0.9.
+    p = _variant(tmp_path, 'profile = { kind = "sin", offset = 0.5, amp = 0.4, omega = 0.5 }',
+                 'profile = { kind = "sin", offset = 1.1, amp = 0.4, omega = 0.5 }')
+    rc, so, se = run(design_bin, env, "check", p)
+    assert rc == 0, se      # a warning: the design can proceed, uncovered
+    line = [ln for ln in so.splitlines() if "act/4/4" in ln]
+    assert len(line) == 1 and line[0].lstrip().startswith("WARN"), so
+    assert "max tau_u 1.500 s at t = 3.142 s exceeds tau_bar 0.9" in line[0], line[0]
+    assert "all fatal checks pass (warnings above)" in so
+    rc, so, se = run(design_bin, env, "check", p, "--json")
+    doc = json.loads(so)
+    d4 = [d for d in doc["delays"] if d["link"] == "act/4/4"][0]
+    assert not d4["ok"] and d4["max_tau"] == pytest.approx(1.5) and d4["t_max_tau"] == \
+        pytest.approx(3.142, abs=1e-3)
+    out = tmp_path / "g.json"
+    rc, so, se = run(design_bin, env, "gains", p, "-o", out)
+    assert rc == 0, se
+    from design.gains import load_gains
+    from design.scenario import load_scenario
+
+    g = load_gains(out, load_scenario(p))
+    a4 = g.agent(4)
+    assert a4.certified and not a4.scenario_certified and a4.coverage == "NOT_COVERED"
+    assert any("exceeds tau_bar 0.9" in r for r in a4.certificate.delays.reasons)
+    assert any("tau_bar' = 1.51" in r for r in a4.certificate.delays.reasons)
+    # Follower 1 shares the plant and so the sampled check at tau_bar' = 1.51: its own
+    # profile is within the bounds, the gain is certified for it, but not for the sampled delay.
+    assert g.agent(1).coverage == "PROFILE_CERTIFIED"
+    assert g.agent(2).scenario_certified and not g.all_scenario_certified
+    assert "follower 4: gain not certified for the scenario's input delays (NOT_COVERED)" in se
