@@ -264,7 +264,7 @@ def fig2_abc(ctx: ReproductionRun) -> None:
     cfg = ctx.full
     rows, panels, panels_ps = {}, [], []
     names = {"a": "(a) A0 marginally stable", "b": "(b) A0 asymptotically stable",
-             "c": "(c) A0 = [[0,1],[0,0]] (violates Assumption 5)"}
+             "c": "(c) A0 = [[0,1],[0,0]] (violates Assumption 6)"}
     for case in "abc":
         scn = scenario(case)
         if case == "b":
