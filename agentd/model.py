@@ -206,6 +206,11 @@ class Follower:
         of the messages it accepts (for :func:`mascore.wire.decode`).
     publish_every : int
         Ticks between publications of obs, act and tel.
+    latest_delivered : frozenset
+        In-link sources (``"act"`` for the own actuation link) with the paper's
+        delay semantics: the sample held is the latest *delivered*, also when it
+        is older than the one held (``t - tau(t)`` running backwards); on the
+        other links it is the freshest by send time.
     """
 
     kind = "follower"
@@ -213,7 +218,8 @@ class Follower:
     def __init__(self, agent_id: int, A: np.ndarray, B: np.ndarray, C: np.ndarray,
                  x0: np.ndarray, A0: np.ndarray, K1: np.ndarray, K2: np.ndarray,
                  in_links: Sequence[tuple[int, float]], epsilon: float, dt: float,
-                 disturbance=None, publish_every: int = 1) -> None:
+                 disturbance=None, publish_every: int = 1,
+                 latest_delivered: Iterable[str | int] = ()) -> None:
         self.id = int(agent_id)
         self.dt = dt = _check_dt(dt)
         self.A = np.asarray(A, float)
@@ -238,6 +244,9 @@ class Follower:
         self.dims[("act", self.id)] = self.p
         self._stale_keys = {s: f"obs_{s}" for s in self.in_links}
         self._age_keys = {s: f"age_{s}" for s in self.in_links}
+        self.latest_delivered = frozenset(latest_delivered)
+        self._latest_obs = frozenset(s for s in self.in_links if s in self.latest_delivered)
+        self._latest_act = "act" in self.latest_delivered
 
         self.disturbance = disturbance
         if disturbance is not None and len(disturbance.omegas) > 0:
@@ -354,7 +363,8 @@ class Follower:
                 if r is None:
                     state.unexpected += 1
                     continue
-                if t_ns <= state.sample_t_ns[r]:
+                held = state.sample_t_ns[r]
+                if t_ns == held or (t_ns < held and src not in self._latest_obs):
                     state.stale[self._stale_keys[src]] += 1
                     continue
                 if len(m.x) != n0:
@@ -367,7 +377,7 @@ class Follower:
                 b = lay.W_at + r * n0
                 s[b:b + n0] = self._predict(t - t_ns * 1e-9).dot(m.x)
             elif kind == "act" and src == self.id:
-                if t_ns <= state.u_t_ns:
+                if t_ns == state.u_t_ns or (t_ns < state.u_t_ns and not self._latest_act):
                     state.stale["act"] += 1
                     continue
                 if len(m.x) != self.p:
@@ -508,7 +518,9 @@ def build_agent(scenario, agent_id: int, gains: _GainsLike | None, dt: float,
             f"agent: {agent_id} is not in scenario {scenario.name!r} (agents {ids})")
     f = scenario.follower(agent_id)
     g = _agent_gains(gains, agent_id)
+    paper = [("act" if lk.kind == "act" else lk.src) for lk in scenario.links
+             if lk.dst == agent_id and getattr(lk, "semantics", "network") == "paper"]
     return Follower(
         agent_id, f.A, f.B, f.C, f.x0, L.A, g.K1, g.K2, scenario.in_neighbors(agent_id),
-        scenario.observer.epsilon, dt, f.disturbance, every,
+        scenario.observer.epsilon, dt, f.disturbance, every, latest_delivered=paper,
     )

@@ -11,7 +11,9 @@ At each tick the loop takes the messages received since the previous tick
 (handed over from the transport's threads through a lock-protected list),
 steps the model (:mod:`agentd.model`) and publishes its outbox on the keys of
 the wiring: ``raw/obs/<i>`` and ``raw/act/<i>`` (netem delays them per link)
-and ``tel/<i>`` (undelayed telemetry for the monitor).  Send time is the
+and ``tel/<i>`` (undelayed telemetry for the monitor).  It receives netem's
+bundle ``link/in/<i>`` (every sample released to it at one instant, in one
+message) and, for a proxy that does not bundle, each in-link's own key.  Send time is the
 tick's nominal scenario time ``t_k`` (the vectors are the state at ``t_k``).
 
 Every received message is validated by :func:`mascore.wire.decode` (run id,
@@ -138,10 +140,40 @@ class AgentRuntime:
         self._pub = {key: self.bus.declare_publisher(key).put for key in self.out_keys()}
 
     def subscribe(self) -> None:
+        handlers = {}
         for key, kind, src in self.link_keys():
             counter = wire.RejectCounter()
             self.counters[f"{kind}_{src}"] = counter
-            self._subs.append(self.bus.subscribe(key, self._handler(kind, src, counter)))
+            handlers[(kind, src)] = h = self._handler(kind, src, counter)
+            self._subs.append(self.bus.subscribe(key, h))
+        self.counters["bundle"] = bundle_counter = wire.RejectCounter()
+        self._subs.append(self.bus.subscribe(wire.in_key(self.run, self.id),
+                                             self._bundle_handler(handlers, bundle_counter)))
+
+    def _bundle_handler(self, handlers: dict, counter: wire.RejectCounter):
+        """The callback of netem's bundle for this agent: each item goes to its
+        in-link's handler (validated there, as a message on its own key); a bundle
+        that is not one, or an item of no in-link of this agent, is counted here."""
+
+        def on_bundle(key: str, payload: bytes) -> None:
+            try:
+                try:
+                    items = wire.unpack_bundle(payload)
+                except WireError as err:
+                    with self._lock:
+                        counter.reject(err)
+                    return
+                for kind, src, item in items:
+                    h = handlers.get((kind, src))
+                    if h is None:
+                        with self._lock:
+                            counter.reject(WireError("bad_sender", f"{kind}/{src}"))
+                        continue
+                    h(key, item)
+            except Exception:
+                self._handler_failed(key)
+
+        return on_bundle
 
     def _handler(self, kind: str, src: int, counter: wire.RejectCounter):
         """The callback of one in-link (runs on the transport's threads).

@@ -225,7 +225,8 @@ def simulate(scenario, gains, config: SimConfig | None = None) -> SimResult:
     out_links = {ks: [r.link for r in rs] for ks, rs in wiring.fanout.items()}
     dst_of = {r.link: r.dst for r in wiring.routes}
     rate = cfg.publish_hz / cfg.time_scale  # messages per scenario second
-    sched = Scheduler(scenario.links, rate_hz=rate, horizon=cfg.duration)
+    sched = Scheduler(scenario.links, rate_hz=rate, horizon=cfg.duration,
+                      grid_ns=grid.publish_every * grid.dt_ns)
 
     wire = cfg.transport == "wire"
     rejects = {i: RejectCounter() for i in ids}

@@ -114,8 +114,8 @@ def spanning_tree_unreached(n_followers_ids: tuple[int, ...], edges: tuple[Edge,
 # --------------------------------------------------------------------------
 # Loading
 
-_TOP = {"format", "version", "name", "mode", "seed", "leader", "plant", "followers",
-        "graph", "links", "design", "observer", "runtime"}
+_TOP = {"format", "version", "name", "mode", "seed", "semantics", "leader", "plant",
+        "followers", "graph", "links", "design", "observer", "runtime"}
 
 
 def load_scenario(path: str | Path) -> Scenario:
@@ -225,7 +225,12 @@ def parse_scenario(data: Mapping, base_dir: Path | None = None,
 
     val.array(d["links"], "links", what="an array of tables ([[links]])", error=ScenarioError)
     try:
-        links = parse_links(d["links"], base_dir=base_dir, seed=seed, where="links")
+        from netem.links import SEMANTICS
+
+        semantics = val.choice(d.get("semantics", "network"), "semantics", SEMANTICS,
+                               error=ScenarioError)
+        links = parse_links(d["links"], base_dir=base_dir, seed=seed, where="links",
+                            default_semantics=semantics)
     except ScenarioError:
         raise
     except ConfigError as exc:

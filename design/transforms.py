@@ -100,6 +100,28 @@ def with_ordering(scenario, ordering: str):
     return scenario.replace(links=tuple(lk.replace(ordering=ordering) for lk in scenario.links))
 
 
+def with_semantics(scenario, semantics: str):
+    """``scenario`` with every link's delay semantics set to ``semantics``.
+
+    Parameters
+    ----------
+    scenario : design.scenario.Scenario
+    semantics : {"paper", "network"}
+
+    Returns
+    -------
+    design.scenario.Scenario
+    """
+    from netem.links import SEMANTICS, check_semantics
+
+    if semantics not in SEMANTICS:
+        raise ConfigError(f"semantics: must be one of {', '.join(SEMANTICS)}, got {semantics!r}")
+    links = tuple(lk.replace(semantics=semantics) for lk in scenario.links)
+    for k, lk in enumerate(links):
+        check_semantics(lk, f"links[{k}]")
+    return scenario.replace(links=links)
+
+
 def with_seed(scenario, seed: int):
     """The scenario with seed ``seed``; links whose seed was derived from the old one re-derive it.
 

@@ -65,7 +65,10 @@ REJECT_REASONS = (
     "bad_vector",
     "bad_dimension",
     "non_finite",
+    "bad_bundle",
 )
+#: Most items one bundle may carry (a receiver has one item per in-link per release).
+MAX_BUNDLE = 256
 _FIELDS = ("v", "run", "k", "src", "seq", "t", "x")
 #: What ``msgpack.unpackb`` raises on bad input: its own errors (truncated data,
 #: extra bytes, nesting too deep: ``UnpackException`` or ``ValueError``
@@ -204,6 +207,51 @@ def _floats(values, reason_dim_ok=True) -> tuple[float, ...]:
             raise WireError("non_finite", "vector holds NaN or infinity")
         out.append(f)
     return tuple(out)
+
+
+def pack_bundle(items) -> bytes:
+    """netem's per-receiver bundle: ``[[kind, src, payload], ...]`` (payloads unchanged)."""
+    return msgpack.packb([[k, s, p] for k, s, p in items], use_bin_type=True)
+
+
+def unpack_bundle(payload: bytes, max_bytes: int = MAX_PAYLOAD,
+                  max_items: int = MAX_BUNDLE) -> list[tuple[str, int, bytes]]:
+    """The ``(kind, src, payload)`` items of a bundle; :class:`WireError` ``bad_bundle``
+    (or ``oversize``) when it is not one.  Each item's payload is still to be
+    validated by :func:`decode` (and its kind and sender checked against the item's)."""
+    if len(payload) > max_bytes * 4:
+        raise WireError("oversize", f"{len(payload)} bytes > {max_bytes * 4}")
+    try:
+        d = msgpack.unpackb(payload, raw=False, strict_map_key=False)
+    except UNPACK_ERRORS as exc:
+        raise WireError("bad_bundle", type(exc).__name__) from None
+    if not isinstance(d, list) or len(d) > max_items:
+        raise WireError("bad_bundle", "not a list of at most "
+                        f"{max_items} items" if isinstance(d, list) else type(d).__name__)
+    out = []
+    for item in d:
+        if not (isinstance(item, list) and len(item) == 3 and isinstance(item[0], str)
+                and isinstance(item[1], int) and not isinstance(item[1], bool)
+                and isinstance(item[2], bytes)):
+            raise WireError("bad_bundle", "an item is not [kind, src, payload]")
+        out.append((item[0], item[1], item[2]))
+    return out
+
+
+def deliveries(key: str, payload: bytes) -> list[tuple[str, int, int, bytes]]:
+    """``(kind, src, dst, payload)`` of what netem delivered on ``key``: one item for a
+    per-link key ``.../link/<kind>/<src>/<dst>``, every item for a bundle
+    ``.../link/in/<dst>`` (for observers: tests, benches, stress; raises WireError)."""
+    parts = key.split("/")
+    try:
+        if len(parts) >= 5 and parts[-3] == "link" and parts[-2] == "in":
+            dst = int(parts[-1])
+            return [(k, s, dst, p) for k, s, p in unpack_bundle(payload)]
+        if len(parts) >= 6 and parts[-4] == "link":
+            return [(parts[-3], int(parts[-2]), int(parts[-1]), payload)]
+    except ValueError:
+        pass
+    raise WireError("bad_bundle", f"not a delivery key: {key[:80]}")
 
 
 def decode(

@@ -124,6 +124,14 @@ class NetemRunConfig:
             receive=args.receive)
 
 
+def _grid_ns(scn, time_scale: float) -> int:
+    """The release grid of paper links: the agents' publication period (scenario ns)."""
+    from netem.wiring import time_grid
+
+    g = time_grid(scn.tick_hz, scn.publish_hz, time_scale)
+    return g.publish_every * g.dt_ns
+
+
 def run_main(cfg: NetemRunConfig, out=sys.stdout) -> int:
     """Run the proxy until SIGINT/SIGTERM (or ``cfg.duration`` wall seconds); print a summary."""
     from mascore.bus import open_bus
@@ -137,7 +145,8 @@ def run_main(cfg: NetemRunConfig, out=sys.stdout) -> int:
         run_id=cfg.run_id, shard=k_n, rate_hz=scn.publish_hz, horizon=scn.duration,
         stats_period=cfg.stats_period, trace_path=cfg.trace,
         spin_ns=None if cfg.spin_us is None else int(cfg.spin_us * 1000),
-        receive=cfg.receive, base_dir=scn.source.resolve().parent if scn.source else None)
+        receive=cfg.receive, base_dir=scn.source.resolve().parent if scn.source else None,
+        grid_ns=_grid_ns(scn, cfg.time_scale))
     mine = shard_links(scn.links, k_n)
     clock = ScenarioClock(epoch_ns=int(cfg.epoch_ns), scale=float(cfg.time_scale))
     # not threading.Event (see mascore.stop); a 0.1 s slice: the main thread only waits

@@ -14,7 +14,7 @@ from typing import Any
 from mascore import validators as val
 from mascore.errors import ConfigError
 from mascore.files import read_document
-from netem.links import DEFAULT_RATE_HZ, LinkSpec, parse_links
+from netem.links import DEFAULT_RATE_HZ, SEMANTICS, LinkSpec, parse_links
 
 __all__ = ["NetemConfig", "load_config", "parse_config", "parse_shard", "shard_links"]
 
@@ -32,6 +32,10 @@ class NetemConfig:
     publish_hz : float
         Messages per second per link (``[runtime].publish_hz``, wall clock),
         used to size the default queue limits.
+    tick_hz : float
+        The agents' loop rate (``[runtime].tick_hz``); with ``publish_hz`` and
+        the time scale it sets the release grid of ``paper`` links
+        (:func:`netem.wiring.time_grid`, as the agents' publication grid).
     duration : float or None
         Scenario seconds (``[runtime].duration``), the horizon of the delay bounds.
     source : pathlib.Path or None
@@ -41,6 +45,7 @@ class NetemConfig:
     seed: int
     links: tuple[LinkSpec, ...]
     publish_hz: float = DEFAULT_RATE_HZ
+    tick_hz: float = 200.0
     duration: float | None = None
     source: pathlib.Path | None = None
 
@@ -52,14 +57,17 @@ def parse_config(data: dict[str, Any], *, base_dir: pathlib.Path | None = None,
     seed = val.key(data, "seed", "", val.integer, default=0)
     if "links" not in data:
         raise ConfigError("links: required (one [[links]] table per delayed link)")
-    links = parse_links(data["links"], base_dir=base_dir, seed=seed)
+    semantics = val.key(data, "semantics", "", val.choice, SEMANTICS, default="network")
+    links = parse_links(data["links"], base_dir=base_dir, seed=seed,
+                        default_semantics=semantics)
     if not links:
         raise ConfigError("links: at least one [[links]] table is needed")
     rt = val.table(data.get("runtime", {}), "runtime")
     publish_hz = val.key(rt, "publish_hz", "runtime", val.positive, default=DEFAULT_RATE_HZ)
+    tick_hz = val.key(rt, "tick_hz", "runtime", val.positive, default=200.0)
     duration = val.key(rt, "duration", "runtime", val.positive, default=None)
     return NetemConfig(name=name, seed=seed, links=links, publish_hz=publish_hz,
-                       duration=duration, source=source)
+                       tick_hz=tick_hz, duration=duration, source=source)
 
 
 def load_config(path: str | pathlib.Path) -> NetemConfig:

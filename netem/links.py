@@ -7,7 +7,8 @@ A scenario file declares one ``[[links]]`` table per link::
     src = 2                      # sender (0 = the leader)
     dst = 4                      # receiver (act links: src == dst)
     profile = { kind = "sin", offset = 6.0, amp = 4.0, omega = 2.0 }   # see netem.profiles
-    ordering = "exact"           # exact (default) | fifo
+    semantics = "paper"          # paper | network (default: the scenario's `semantics`)
+    ordering = "exact"           # exact (default) | fifo (network semantics only)
     jitter = { dist = "normal", scale = 0.002 }                       # optional, see below
     loss = { model = "gilbert", p_gb = 0.01, p_bg = 0.3 }              # optional, see below
     duplicate = 0.0              # probability that a message is delivered twice
@@ -28,6 +29,19 @@ Loss::
     { model = "gilbert", p_gb = a, p_bg = b, loss_good = 0, loss_bad = 1 }
         # Gilbert-Elliott: two-state Markov chain (good -> bad w.p. p_gb per
         # message, bad -> good w.p. p_bg), loss probability loss_good / loss_bad.
+
+Delay semantics (``semantics``)::
+
+    "network"   a message sent at t_s is released at t_s + tau(t_s); the receiver
+                keeps the freshest sample (largest send time)
+    "paper"     the paper's observer, xi_j(t - tau(t)): at every release instant t of
+                the link's grid (the publish period), the receiver is given the
+                sample with the latest send time <= t - tau(t), also where t - tau(t)
+                runs backwards; the receiver uses the latest *delivered* sample
+
+A ``paper`` link takes loss (a lost sample is never delivered; the one before it
+stays due) but not jitter, duplication or an ordering, which only mean something
+for messages released one by one.
 
 Everything is validated strictly: unknown keys are refused and every error is
 one line naming the field, e.g. ``links[4].profile.omega: must be a finite
@@ -67,19 +81,21 @@ __all__ = [
     "link_name",
     "LINK_KINDS",
     "ORDERINGS",
+    "SEMANTICS",
     "DEFAULT_RATE_HZ",
 ]
 
 LINK_KINDS = ("obs", "act")
 ORDERINGS = ("exact", "fifo")
+SEMANTICS = ("paper", "network")
 JITTER_DISTS = ("uniform", "normal", "pareto", "lognormal")
 LOSS_MODELS = ("bernoulli", "gilbert")
 #: Message rate assumed for the default queue limit when none is known (the paper's 100 Hz).
 DEFAULT_RATE_HZ = 100.0
 #: Smallest default queue limit, whatever the delay.
 MIN_QUEUE_LIMIT = 1024
-_LINK_KEYS = ("kind", "src", "dst", "profile", "ordering", "jitter", "loss", "duplicate",
-              "seed", "queue_limit")
+_LINK_KEYS = ("kind", "src", "dst", "profile", "semantics", "ordering", "jitter", "loss",
+              "duplicate", "seed", "queue_limit")
 
 
 def link_name(kind: str, src: int, dst: int) -> str:
@@ -184,6 +200,9 @@ class LinkSpec:
         Sender and receiver ids (0 = the leader; ``act`` links have src == dst).
     profile : Profile
         ``tau(t)`` in scenario seconds, evaluated at the message's send time.
+    semantics : str
+        ``network`` (release at ``t_s + tau(t_s)``) or ``paper`` (at each grid
+        instant ``t``, the latest sample sent at or before ``t - tau(t)``).
     ordering : str
         ``exact``: each message at its own target, so messages may overtake;
         ``fifo``: never released before the previous message on the link.
@@ -201,6 +220,7 @@ class LinkSpec:
     src: int
     dst: int
     profile: Profile
+    semantics: str = "network"
     ordering: str = "exact"
     jitter: JitterSpec | None = None
     loss: LossSpec | None = None
@@ -243,7 +263,8 @@ class LinkSpec:
         """The ``[[links]]`` table of this link (round trip with :func:`parse_link`)."""
         d: dict[str, Any] = {
             "kind": self.kind, "src": self.src, "dst": self.dst,
-            "profile": self.profile.to_table(), "ordering": self.ordering,
+            "profile": self.profile.to_table(), "semantics": self.semantics,
+            "ordering": self.ordering,
         }
         if self.jitter is not None:
             d["jitter"] = self.jitter.to_table()
@@ -291,6 +312,7 @@ def _parse_loss(v: Any, where: str) -> LossSpec:
 #: :func:`parse_link_field` and :func:`update_link`.
 _FIELD_PARSERS: dict[str, Any] = {
     "profile": lambda v, f, b: parse_profile(v, base_dir=b, where=f),
+    "semantics": lambda v, f, b: val.choice(v, f, SEMANTICS),
     "ordering": lambda v, f, b: val.choice(v, f, ORDERINGS),
     "jitter": lambda v, f, b: _parse_jitter(v, f),
     "loss": lambda v, f, b: _parse_loss(v, f),
@@ -375,6 +397,9 @@ def update_link(spec: LinkSpec, table: Any, *, base_dir: pathlib.Path | None = N
         field = f"{where}.{k}"
         if k in ("kind", "src", "dst"):
             raise ConfigError(f"{field}: cannot be changed (kind, src and dst name the link)")
+        if k == "semantics" and v != spec.semantics:
+            raise ConfigError(f"{field}: cannot be changed on a running link (the receiver's "
+                              f"policy depends on it)")
         if k not in _FIELD_PARSERS:
             raise ConfigError(f"{field}: unknown key (allowed: {', '.join(UPDATABLE_KEYS)})")
         if v is None:
@@ -384,11 +409,13 @@ def update_link(spec: LinkSpec, table: Any, *, base_dir: pathlib.Path | None = N
             changes[k] = _NULLABLE[k]
         else:
             changes[k] = _FIELD_PARSERS[k](v, field, base_dir)
-    return spec.replace(**changes) if changes else spec
+    out = spec.replace(**changes) if changes else spec
+    check_semantics(out, where)
+    return out
 
 
 def parse_link(table: Any, *, base_dir: pathlib.Path | None = None, seed: int = 0,
-               where: str = "links[0]") -> LinkSpec:
+               where: str = "links[0]", default_semantics: str = "network") -> LinkSpec:
     """Validate one ``[[links]]`` table into a :class:`LinkSpec`.
 
     Parameters
@@ -401,6 +428,8 @@ def parse_link(table: Any, *, base_dir: pathlib.Path | None = None, seed: int = 
         The scenario seed; the link's default seed is derived from it.
     where : str
         Field path used in error messages.
+    default_semantics : str
+        The semantics of a link whose table has no ``semantics`` key.
     """
     t = val.table(table, where, _LINK_KEYS)
     kind = val.key(t, "kind", where, val.choice, LINK_KINDS)
@@ -416,11 +445,26 @@ def parse_link(table: Any, *, base_dir: pathlib.Path | None = None, seed: int = 
     for k in UPDATABLE_KEYS:  # the scenario file's key order, so the first bad key is named
         if k in t:
             fields[k] = _FIELD_PARSERS[k](t[k], f"{where}.{k}", base_dir)
-    return LinkSpec(kind=kind, src=src, dst=dst, **fields)
+    fields.setdefault("semantics", default_semantics)
+    spec = LinkSpec(kind=kind, src=src, dst=dst, **fields)
+    check_semantics(spec, where)
+    return spec
+
+
+def check_semantics(spec: LinkSpec, where: str) -> None:
+    """A ``paper`` link takes no jitter, duplication or ordering (one line naming the key)."""
+    if spec.semantics != "paper":
+        return
+    for key, bad in (("jitter", spec.jitter is not None), ("duplicate", spec.duplicate > 0),
+                     ("ordering", spec.ordering != "exact")):
+        if bad:
+            raise ConfigError(f"{where}.{key}: applies to network semantics only (messages "
+                              f"released one by one); this link has semantics = \"paper\"")
 
 
 def parse_links(tables: Any, *, base_dir: pathlib.Path | None = None, seed: int = 0,
-                where: str = "links") -> tuple[LinkSpec, ...]:
+                where: str = "links", default_semantics: str = "network"
+                ) -> tuple[LinkSpec, ...]:
     """Validate a scenario's ``[[links]]`` array; refuse duplicate ``(kind, src, dst)``."""
     val.array(tables, where, what="an array of tables ([[links]])")
     val.integer(seed, "seed")
@@ -428,7 +472,8 @@ def parse_links(tables: Any, *, base_dir: pathlib.Path | None = None, seed: int 
     seen: dict[tuple[str, int, int], int] = {}
     for i, tab in enumerate(tables):
         w = f"{where}[{i}]"
-        spec = parse_link(tab, base_dir=base_dir, seed=seed, where=w)
+        spec = parse_link(tab, base_dir=base_dir, seed=seed, where=w,
+                          default_semantics=default_semantics)
         if spec.key in seen:
             raise ConfigError(f"{w}: duplicate link {spec.name} (also {where}[{seen[spec.key]}])")
         seen[spec.key] = i

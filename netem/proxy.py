@@ -149,6 +149,14 @@ class ProxyConfig:
         subscriber callbacks; ``channel``: they queue in the bus' channel and
         one thread per subscription handles them, so the transport's threads
         never wait for the GIL (:meth:`mascore.bus.Bus.subscribe`).
+    bundle : bool
+        True (default): every release batch goes out as one message per
+        receiver on ``link/in/<dst>`` (:func:`mascore.wire.pack_bundle`);
+        False: one message per release on its link key.
+    grid_ns : int, optional
+        The release grid of ``paper`` links, scenario ns (the agents'
+        publication period, :class:`netem.wiring.TimeGrid`); default
+        ``1e9 / rate_hz``.
 
     Raises
     ------
@@ -168,6 +176,8 @@ class ProxyConfig:
     base_dir: pathlib.Path | None = None
     spin_ns: int | None = SPIN_NS
     receive: str = "callback"
+    bundle: bool = True
+    grid_ns: int | None = None
 
     def __post_init__(self) -> None:
         validators.run_id(self.run_id, "run_id")
@@ -192,6 +202,9 @@ class ProxyConfig:
                 self.spin_ns, int) or not 0 <= self.spin_ns <= 100_000_000):
             raise ConfigError(f"spin_ns: must be None or an integer in 0..100000000, "
                               f"got {self.spin_ns!r}")
+        if self.grid_ns is not None and (isinstance(self.grid_ns, bool) or not isinstance(
+                self.grid_ns, int) or self.grid_ns <= 0):
+            raise ConfigError(f"grid_ns: must be None or a positive integer, got {self.grid_ns!r}")
         if self.receive not in RECEIVE_MODES:
             raise ConfigError(f"receive: must be one of {', '.join(RECEIVE_MODES)}, "
                               f"got {self.receive!r}")
@@ -233,7 +246,8 @@ class DelayProxy:
         self.all_links = {l.name: l for l in (all_links if all_links is not None else links)}
         self.shard = config.shard
         self.shard_name = f"{config.shard[0]}/{config.shard[1]}"
-        self.sched = Scheduler(self.links, rate_hz=config.rate_hz, horizon=config.horizon)
+        self.sched = Scheduler(self.links, rate_hz=config.rate_hz, horizon=config.horizon,
+                               grid_ns=config.grid_ns)
         self.rerun = rerun
         self.spin_ns = config.spin_ns
         self.spin_now_ns = config.spin_ns if config.spin_ns is not None else MAX_SPIN_NS
@@ -241,9 +255,9 @@ class DelayProxy:
         self.bad_keys = 0
         self.handler_errors = 0
         self.wiring = build_wiring(run_id, self.links)
-        # (kind, src) -> [(link name, out key)]
-        self._routes: dict[tuple[str, int], list[tuple[str, str]]] = {
-            ks: [(r.link, r.link_key) for r in rs] for ks, rs in self.wiring.fanout.items()}
+        # (kind, src) -> [(link name, out key, dst)]
+        self._routes: dict[tuple[str, int], list[tuple[str, str, int]]] = {
+            ks: [(r.link, r.link_key, r.dst) for r in rs] for ks, rs in self.wiring.fanout.items()}
         self._lock = threading.Lock()
         self._wake = threading.Event()
         self._stop = threading.Event()
@@ -272,10 +286,12 @@ class DelayProxy:
         The link keys block under congestion (``block=True``): the proxy must
         not add losses that the scenario did not ask for.
         """
-        for r in self.wiring.routes:
-            pub = self.bus.declare_publisher(r.link_key, block=True)
+        keys = ({wire.in_key(self.run_id, r.dst) for r in self.wiring.routes}
+                if self.config.bundle else {r.link_key for r in self.wiring.routes})
+        for key in sorted(keys):
+            pub = self.bus.declare_publisher(key, block=True)
             self._publishers.append(pub)
-            self._put[r.link_key] = pub.put
+            self._put[key] = pub.put
 
     def start(self) -> "DelayProxy":
         self._old_switch = sys.getswitchinterval()
@@ -373,15 +389,15 @@ class DelayProxy:
         except WireError as err:
             with self._lock:
                 self.rejects.reject(err)
-                for name, _ in routes:
+                for name, _, _ in routes:
                     self.sched.count_malformed(name, err.reason)
             return
         wake = False
         with self._lock:
             self.rejects.accepted += 1
-            for name, out_key in routes:
-                for r in self.sched.offer(name, (payload, out_key, env.seq, env.t_ns),
-                                          env.t_ns, now):
+            for name, out_key, dst in routes:
+                item = (payload, out_key, env.seq, env.t_ns, kind, src, dst)
+                for r in self.sched.offer(name, item, env.t_ns, now):
                     if r.release_ns == self.sched.next_release_ns():
                         wake = True
         if wake:
@@ -436,11 +452,22 @@ class DelayProxy:
         rerun = self.rerun
         trace = self._trace
         notes = []
-        for rel, name, (payload, out_key, seq, send_ns) in due:
-            try:
-                put[out_key](payload)
-            except Exception as exc:  # session closing; count as released, log once
-                log.warning("publish on %s failed: %s", out_key, exc)
+        if self.config.bundle:
+            bundles: dict[int, list] = {}
+            for _, _, (payload, _, _, _, kind, src, dst) in due:
+                bundles.setdefault(dst, []).append((kind, src, payload))
+            for dst, items in bundles.items():
+                key = wire.in_key(self.run_id, dst)
+                try:
+                    put[key](wire.pack_bundle(items))
+                except Exception as exc:  # session closing; count as released, log once
+                    log.warning("publish on %s failed: %s", key, exc)
+        for rel, name, (payload, out_key, seq, send_ns, _, _, _) in due:
+            if not self.config.bundle:
+                try:
+                    put[out_key](payload)
+                except Exception as exc:  # session closing; count as released, log once
+                    log.warning("publish on %s failed: %s", out_key, exc)
             actual_wall = clock.wall_ns()
             target_wall = clock.wall_of(rel)
             notes.append((name, target_wall, actual_wall))

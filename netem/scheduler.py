@@ -8,10 +8,11 @@ offline simulation (``now`` from the simulation loop).
 
 API
 ---
-``Scheduler(links, rate_hz=100.0, horizon=None)``
+``Scheduler(links, rate_hz=100.0, horizon=None, grid_ns=None)``
     ``links`` an iterable of :class:`netem.links.LinkSpec`; ``rate_hz`` the
     message rate per link, in messages per scenario second, used only to size
-    the default queue limits (:meth:`LinkSpec.resolved_queue_limit`).
+    the default queue limits (:meth:`LinkSpec.resolved_queue_limit`);
+    ``grid_ns`` the release grid of ``paper`` links (default ``1e9 / rate_hz``).
 ``offer(link, payload, send_t_ns, now_ns) -> list[Release]``
     Accept one message on link ``link`` (its name, e.g. ``"obs/2/4"``).
     ``payload`` is opaque (bytes, or any object the caller wants back).
@@ -38,6 +39,20 @@ API
 ``stats() -> dict[str, dict]``
     Per link counters ``in, out, dropped_loss, dropped_overflow, malformed,
     duplicated, reordered, held, queue_limit`` and release-error statistics.
+
+Semantics
+---------
+A ``network`` link releases each message at its own target (above).  A
+``paper`` link keeps the samples it was offered (by send time) and releases on
+a grid instead: at every grid instant ``g`` (multiples of ``grid_ns``, the
+publish period in scenario time) it looks up the sample with the latest send
+time ``<= g - tau(g)`` and releases it when it differs from the one it
+released last.  That is the paper's ``xi_j(t - tau(t))`` sampled on the grid:
+the delivered send time lies in ``(g - tau(g) - P, g - tau(g)]`` for samples
+sent every ``P``, and it goes *backwards* where ``t - tau(t)`` does (link
+2 -> 4); such a release is counted as ``backwards``.  The samples a future grid
+instant could still select are kept (``t_s >= g - max tau``, plus the one
+before), the rest dropped; ``held`` counts them.
 
 Ordering policies
 -----------------
@@ -66,6 +81,7 @@ paper's 400 s run (400k messages) takes about 1.2 s (``bench/bench_netem.py
 from __future__ import annotations
 
 import math
+from bisect import bisect_right
 from heapq import heappop, heappush
 from typing import Any, Iterable, NamedTuple
 
@@ -154,7 +170,8 @@ class LinkState:
 
     __slots__ = ("spec", "name", "profile_tau", "imp", "fifo", "limit", "held", "last_release",
                  "n_in", "n_out", "dropped_loss", "dropped_overflow", "malformed",
-                 "malformed_by_reason", "duplicated", "reordered", "error")
+                 "malformed_by_reason", "duplicated", "reordered", "error",
+                 "paper", "hist_t", "hist_p", "last_sent", "keep_ns", "backwards")
 
     def __init__(self, spec: LinkSpec, limit: int) -> None:
         self.spec = spec
@@ -174,6 +191,13 @@ class LinkState:
         self.duplicated = 0
         self.reordered = 0
         self.error = ErrorStats()
+        # paper semantics: the samples by send time, the one released last
+        self.paper = spec.semantics == "paper"
+        self.hist_t: list[int] = []
+        self.hist_p: list[Any] = []
+        self.last_sent = -(2**62)
+        self.keep_ns = 0
+        self.backwards = 0
 
     def as_dict(self) -> dict:
         return {
@@ -185,6 +209,7 @@ class LinkState:
             "malformed_by_reason": dict(self.malformed_by_reason),
             "duplicated": self.duplicated,
             "reordered": self.reordered,
+            "backwards": self.backwards,
             "held": self.held,
             "queue_limit": self.limit,
             "error": self.error.as_dict(),
@@ -196,8 +221,8 @@ class LinkState:
             "in": self.n_in, "out": self.n_out, "dropped_loss": self.dropped_loss,
             "dropped_overflow": self.dropped_overflow, "malformed": self.malformed,
             "malformed_by_reason": dict(self.malformed_by_reason),
-            "duplicated": self.duplicated, "reordered": self.reordered, "held": self.held,
-            "queue_limit": self.limit,
+            "duplicated": self.duplicated, "reordered": self.reordered,
+            "backwards": self.backwards, "held": self.held, "queue_limit": self.limit,
         }
         return counters, self.error.copy()
 
@@ -206,17 +231,27 @@ class Scheduler:
     """Per-link release scheduling on one heap.  See the module docstring."""
 
     def __init__(self, links: Iterable[LinkSpec], *, rate_hz: float = DEFAULT_RATE_HZ,
-                 horizon: float | None = None) -> None:
+                 horizon: float | None = None, grid_ns: int | None = None) -> None:
         self.rate_hz = float(rate_hz)
         self.horizon = horizon
+        self.grid_ns = int(grid_ns if grid_ns is not None else round(1e9 / self.rate_hz))
+        if self.grid_ns <= 0:
+            raise ValueError(f"grid_ns must be positive, got {self.grid_ns}")
         self._links: dict[str, LinkState] = {}
         for spec in links:
             if spec.name in self._links:
                 raise ValueError(f"duplicate link {spec.name}")
-            self._links[spec.name] = LinkState(
-                spec, spec.resolved_queue_limit(self.rate_hz, horizon))
+            st = LinkState(spec, spec.resolved_queue_limit(self.rate_hz, horizon))
+            st.keep_ns = self._keep_ns(spec)
+            self._links[spec.name] = st
         self._heap: list[tuple[int, int, LinkState, Any]] = []
         self._n = 0  # tie-breaker: offer order
+        self._paper = [st for st in self._links.values() if st.paper]
+        self._grid_next: int | None = None  # the next grid instant, once a paper link has data
+
+    def _keep_ns(self, spec: LinkSpec) -> int:
+        """How far back a paper link's grid can still look: its largest delay plus a period."""
+        return int(spec.max_delay(self.horizon) * 1e9) + 2 * self.grid_ns
 
     # ------------------------------------------------------------------ queries
 
@@ -237,7 +272,11 @@ class Scheduler:
 
     def next_release_ns(self) -> int | None:
         h = self._heap
-        return h[0][0] if h else None
+        nxt = h[0][0] if h else None
+        g = self._grid_next
+        if g is not None and (nxt is None or g < nxt):
+            return g
+        return nxt
 
     # ------------------------------------------------------------------ core
 
@@ -246,6 +285,8 @@ class Scheduler:
         st = self._links[link]
         st.n_in += 1
         imp = st.imp
+        if st.paper:
+            return self._offer_paper(st, payload, send_t_ns, now_ns)
         if not imp.active:  # fast path: no loss, jitter or duplication
             if st.held >= st.limit:
                 st.dropped_overflow += 1
@@ -292,8 +333,60 @@ class Scheduler:
             out.append(_tnew(Release, (rel, link, payload)))
         return out
 
+    def _offer_paper(self, st: LinkState, payload: Any, send_t_ns: int,
+                     now_ns: int) -> list[Release]:
+        """Keep a sample of a paper link (by send time); it is released on the grid."""
+        if st.imp.active and st.imp.lost():
+            st.dropped_loss += 1
+            return []
+        ts = st.hist_t
+        if ts and send_t_ns <= ts[-1]:
+            k = bisect_right(ts, send_t_ns)
+            if k and ts[k - 1] == send_t_ns:
+                st.duplicated += 1          # the same sample again: nothing new to hold
+                return []
+            ts.insert(k, send_t_ns)
+            st.hist_p.insert(k, payload)
+        else:
+            ts.append(send_t_ns)
+            st.hist_p.append(payload)
+        if len(ts) > st.limit:              # bounded memory: the oldest goes first
+            del ts[0], st.hist_p[0]
+            st.dropped_overflow += 1
+        st.held = len(ts)
+        if self._grid_next is None:
+            g = self.grid_ns
+            self._grid_next = -(-now_ns // g) * g  # the first grid instant at or after now
+        return []
+
+    def _grid(self, g: int, out: list) -> None:
+        """The releases of every paper link at grid instant ``g``."""
+        t = g * 1e-9
+        for st in self._paper:
+            ts = st.hist_t
+            if not ts:
+                continue
+            target = g - int(st.profile_tau(t) * 1e9)
+            k = bisect_right(ts, target) - 1
+            if k >= 0:
+                sent = ts[k]
+                if sent != st.last_sent:
+                    if sent < st.last_sent:
+                        st.backwards += 1
+                    st.last_sent = sent
+                    st.n_out += 1
+                    out.append(_tnew(Release, (g, st.name, st.hist_p[k])))
+            # drop what no later grid instant can select (keep the one before the cut)
+            cut = bisect_right(ts, g - st.keep_ns) - 1
+            if cut > 0:
+                del ts[:cut], st.hist_p[:cut]
+                st.held = len(ts)
+
     def due(self, now_ns: int) -> list[Release]:
-        """Pop every release due at or before ``now_ns``."""
+        """Pop every release due at or before ``now_ns``, in release order."""
+        g = self._grid_next
+        if g is not None and g <= now_ns:
+            return self._due_with_grid(now_ns)
         h = self._heap
         if not h or h[0][0] > now_ns:
             return []
@@ -305,6 +398,27 @@ class Scheduler:
             st.held -= 1
             st.n_out += 1
             append(_tnew(Release, (rel, st.name, payload)))
+        return out
+
+    def _due_with_grid(self, now_ns: int) -> list[Release]:
+        out: list[Release] = []
+        h = self._heap
+        g = self._grid_next
+        step = self.grid_ns
+        while g <= now_ns:
+            while h and h[0][0] <= g:      # network releases before this grid instant
+                rel, _, st, payload = heappop(h)
+                st.held -= 1
+                st.n_out += 1
+                out.append(_tnew(Release, (rel, st.name, payload)))
+            self._grid(g, out)
+            g += step
+        self._grid_next = g
+        while h and h[0][0] <= now_ns:
+            rel, _, st, payload = heappop(h)
+            st.held -= 1
+            st.n_out += 1
+            out.append(_tnew(Release, (rel, st.name, payload)))
         return out
 
     def note_release(self, link: str, release_ns: int, actual_ns: int) -> None:
@@ -324,6 +438,7 @@ class Scheduler:
         st.spec = st.spec.replace(profile=profile)
         st.profile_tau = profile.compile()
         st.limit = st.spec.resolved_queue_limit(self.rate_hz, self.horizon)
+        st.keep_ns = max(st.keep_ns, self._keep_ns(st.spec))
         return st.spec
 
     def replace_link(self, spec: LinkSpec, *, reseed: bool = False) -> LinkSpec:
@@ -366,6 +481,7 @@ class Scheduler:
         st.profile_tau = spec.profile.compile()
         st.fifo = spec.ordering == "fifo"
         st.limit = spec.resolved_queue_limit(self.rate_hz, self.horizon)
+        st.keep_ns = max(st.keep_ns, self._keep_ns(spec))
         if reseed or spec.seed != old.seed:
             st.imp = Impairment(spec)
         elif (old.jitter, old.loss, old.duplicate) != (spec.jitter, spec.loss, spec.duplicate):

@@ -278,6 +278,10 @@ def test_homogeneous_law_is_k_times_x_minus_xi():
 
 
 def test_freshest_sample_rule_under_reordering(scn):
+    """Network semantics: the freshest sample by send time is held."""
+    from design.transforms import with_semantics
+
+    scn = with_semantics(scn, "network")
     f = build_agent(scn, 1, paper_gains_a(), 0.01)   # in-links 0 and 4
     st = f.initial_state()
     a, b, c = np.array([1.0, 0.0]), np.array([2.0, 0.0]), np.array([3.0, 0.0])
@@ -303,6 +307,26 @@ def test_freshest_sample_rule_under_reordering(scn):
     # and messages not for this agent are counted, not used
     st, _ = f.step(0.07, st, [env("obs", 3, 0.06, a), env("act", 2, 0.06, [1.0])])
     assert st.unexpected == 2
+
+
+def test_latest_delivered_rule_in_paper_semantics(scn):
+    """Paper semantics: the sample held is the latest delivered, also an older one
+    (t - tau(t) running backwards); the same sample again is stale."""
+    f = build_agent(scn, 1, paper_gains_a(), 0.01)   # in-links 0 and 4, all paper
+    assert f.latest_delivered == {0, 4, "act"}
+    st = f.initial_state()
+    a, b = np.array([1.0, 0.0]), np.array([2.0, 0.0])
+    st, _ = f.step(0.0, st, [env("obs", 0, 0.0, a)])
+    st, _ = f.step(0.01, st, [env("obs", 0, 0.005, b)])
+    assert st.sample_t_ns[0] == int(0.005e9)
+    st, _ = f.step(0.02, st, [env("obs", 0, 0.0, a)])            # backwards: taken
+    assert st.sample_t_ns[0] == 0
+    assert np.allclose(st.W[0], expm(scn.leader.A * 0.02) @ a)
+    st, _ = f.step(0.03, st, [env("obs", 0, 0.0, a)])            # the same again: stale
+    assert st.stale["obs_0"] == 1
+    st, _ = f.step(0.04, st, [env("act", 1, 0.03, [0.5])])
+    st, _ = f.step(0.05, st, [env("act", 1, 0.02, [0.7])])       # older command: applied
+    assert np.allclose(st.u_applied, [0.7])
 
 
 def test_missing_sample_rule(scn):

@@ -24,8 +24,11 @@ def scn_a():
     return load_scenario(PAPER_A)
 
 
-def constant_links(scn, tau: float):
-    return scn.replace(links=tuple(lk.replace(profile=Constant(tau)) for lk in scn.links))
+def constant_links(scn, tau: float, semantics: str = "network"):
+    """Every link at constant delay ``tau``, network semantics unless said (the release
+    timing these tests check is the network one's; paper semantics has its own test)."""
+    return scn.replace(links=tuple(lk.replace(profile=Constant(tau), semantics=semantics)
+                                   for lk in scn.links))
 
 
 def closed_loop(scn, gains):
@@ -91,6 +94,21 @@ def test_zero_delay_matches_the_closed_form_linear_system(scn_a):
     assert 1.6 < dev[500.0] / dev[1000.0] < 2.4
 
 
+def test_paper_semantics_delivers_on_the_grid(scn_a):
+    """Paper semantics, constant tau: at each grid instant g (the publication period)
+    the sample sent at or before g - tau is delivered, so the age the receiver measures
+    is tau rounded up to the publication grid, and never below tau."""
+    scn = constant_links(scn_a, 0.0123, semantics="paper")
+    cfg = SimConfig(duration=2.0, tick_hz=100.0, publish_hz=50.0, record_links=True)
+    res = simulate(scn, paper_gains_a(), cfg)
+    for name, lt in res.links.items():
+        assert lt.t.size > 0, name
+        np.testing.assert_allclose(lt.achieved, 0.02, atol=1e-9)   # ceil(0.0123 / 0.02) periods
+    age = res.agents[1]["age_0"][:, 0]
+    age = age[np.isfinite(age)]
+    assert age.min() >= 0.0123 and age.max() <= 0.0123 + 0.02 + 1e-9
+
+
 def test_messages_are_seen_at_the_first_tick_at_or_after_release(scn_a):
     scn = constant_links(scn_a, 0.0123)
     cfg = SimConfig(duration=2.0, tick_hz=100.0, publish_hz=50.0, record_links=True)
@@ -152,6 +170,9 @@ def test_wire_transport_gives_identical_trajectories(scn_a):
 
 
 def test_overtaking_link_reorders_under_exact_and_not_under_fifo(scn_a):
+    from design.transforms import with_semantics
+
+    scn_a = with_semantics(scn_a, "network")   # ordering policies are network semantics'
     cfg = SimConfig(duration=30.0, tick_hz=50.0, publish_hz=50.0, record_links=True)
     g = paper_gains_a()
     exact = simulate(with_ordering(scn_a, "exact"), g, cfg)
@@ -264,12 +285,16 @@ def test_case_b_errors_decay_before_200():
 
 
 @pytest.mark.slow
-def test_bisection_matches_the_exact_constant_delay_margin(scn_a, gains_a):
+@pytest.mark.parametrize("semantics", ["network", "paper"])
+def test_bisection_matches_the_exact_constant_delay_margin(scn_a, gains_a, semantics):
     """With constant input delays the simulated margin must agree with design.margin's
-    exact one, up to the sampling (one tick of transport plus a held command)."""
+    exact one, up to the sampling: one tick of transport plus a held command in network
+    semantics; in paper semantics the grid release adds up to two publication periods
+    (the sample is up to one period older than t - tau, and held for one more)."""
     from design.margin import delay_margin
+    from design.transforms import with_semantics
 
-    scn = without_disturbances(scn_a)
+    scn = with_semantics(without_disturbances(scn_a), semantics)
     scn = scn.replace(links=tuple(lk.replace(profile=Constant(0.5)) if lk.kind == "act" else lk
                                   for lk in scn.links))
     cfg = SimConfig(duration=250.0, tick_hz=40.0, publish_hz=20.0)
@@ -279,8 +304,9 @@ def test_bisection_matches_the_exact_constant_delay_margin(scn_a, gains_a):
         f = scn.follower(i)
         exact = delay_margin(f.A, f.B @ gains_a.agent(i).K1).tau
         print(f"agent {i}: exact {exact:.4f}, simulated {m.lo[i]:.4f}..{m.hi[i]:.4f}")
-        assert exact - 0.06 <= m.lo[i] <= exact + 0.03, (i, m.lo[i], exact)
-        assert m.hi[i] >= exact - 0.03, (i, m.hi[i], exact)
+        hold = 0.0 if semantics == "network" else 2 / cfg.publish_hz
+        assert exact - 0.06 - hold <= m.lo[i] <= exact + 0.03, (i, m.lo[i], exact)
+        assert m.hi[i] >= exact - 0.03 - hold, (i, m.hi[i], exact)
 
 
 @pytest.mark.slow

@@ -82,7 +82,28 @@ def runtime():
 
 
 def test_cases_cover_every_reason():
-    assert set(CASES) == set(wire.REJECT_REASONS)
+    # bad_bundle is the bundle key's own reason: test_bundles_are_validated_item_by_item
+    assert set(CASES) | {"bad_bundle"} == set(wire.REJECT_REASONS)
+
+
+def test_bundles_are_validated_item_by_item(runtime):
+    rt, bus = runtime
+    key = wire.in_key(RUN, 1)
+    good_obs = _pack(_good())
+    good_act = _pack(_good(k="act", src=1, x=[0.25]))
+    bus.publish(key, wire.pack_bundle([("obs", 0, good_obs), ("act", 1, good_act)]))
+    assert rt.counters["obs_0"].accepted == 1 and rt.counters["act_1"].accepted == 1
+    assert len(rt.take_inbox()) == 2
+    # not a bundle, an item for no in-link of agent 1, an item whose envelope lies
+    bus.publish(key, b"\xc1")
+    bus.publish(key, _pack({"not": "a list"}))
+    bus.publish(key, wire.pack_bundle([("obs", 3, good_obs)]))
+    bus.publish(key, wire.pack_bundle([("obs", 4, good_obs)]))      # src 0 inside
+    assert rt.counters["bundle"].rejected["bad_bundle"] == 2
+    assert rt.counters["bundle"].rejected["bad_sender"] == 1
+    assert rt.counters["obs_4"].rejected["bad_sender"] == 1
+    assert rt.take_inbox() == []
+    assert rt.handler_errors == 0
 
 
 @pytest.mark.parametrize("reason", sorted(CASES))

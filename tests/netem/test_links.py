@@ -9,7 +9,8 @@ import pytest
 
 from mascore.errors import ConfigError
 from netem.links import (JitterSpec, LinkSpec, LossSpec, derive_seed, parse_link,
-                         parse_links)
+                         parse_links, update_link)
+
 from netem.profiles import Sinusoid
 
 REPO = pathlib.Path(__file__).resolve().parents[2]
@@ -18,6 +19,7 @@ PAPER = REPO / "deploy" / "scenarios" / "paper_a.toml"
 
 def _paper_links(**kw):
     data = tomllib.loads(PAPER.read_text())
+    kw.setdefault("default_semantics", data.get("semantics", "network"))
     return parse_links(data["links"], base_dir=PAPER.parent, seed=data["seed"], **kw), data
 
 
@@ -54,6 +56,7 @@ def test_full_table_round_trip():
     tab = {
         "kind": "obs", "src": 2, "dst": 4,
         "profile": {"kind": "sin", "offset": 6.0, "amp": 4.0, "omega": 2.0},
+        "semantics": "network",
         "ordering": "fifo",
         "jitter": {"dist": "pareto", "scale": 0.001, "shape": 2.5, "cap": 0.05},
         "loss": {"model": "gilbert", "p_gb": 0.01, "p_bg": 0.3, "loss_good": 0.0,
@@ -179,3 +182,21 @@ def test_netem_links_command_prints_the_table():
     tabs = json.loads(r.stdout)
     links, _ = _paper_links()
     assert tabs == [l.to_table() for l in links]
+
+
+def test_semantics_default_and_what_a_paper_link_refuses():
+    base = {"kind": "obs", "src": 0, "dst": 1, "profile": {"kind": "constant", "value": 1.0}}
+    assert parse_link(base).semantics == "network"
+    assert parse_link(base, default_semantics="paper").semantics == "paper"
+    assert parse_link({**base, "semantics": "network"}, default_semantics="paper").semantics \
+        == "network"
+    for key, value in (("jitter", {"dist": "uniform", "scale": 0.001}), ("duplicate", 0.1),
+                       ("ordering", "fifo")):
+        with pytest.raises(ConfigError, match=rf"^links\[0\]\.{key}: applies to network "
+                                              "semantics only"):
+            parse_link({**base, key: value, "semantics": "paper"})
+    with pytest.raises(ConfigError, match=r"^links\[0\]\.semantics: must be one of"):
+        parse_link({**base, "semantics": "receive"})
+    spec = parse_link({**base, "semantics": "paper"})
+    with pytest.raises(ConfigError, match="cannot be changed on a running link"):
+        update_link(spec, {"semantics": "network"})

@@ -37,8 +37,9 @@ class Receiver:
 
     def cb(self, key, payload):
         t = time.time_ns()
-        with self.lock:
-            self.got.append((key, t, payload))
+        with self.lock:    # netem's bundles split into what each link delivered
+            for kind, src, dst, p in wire.deliveries(key, payload):
+                self.got.append((wire.link_key(RUN, kind, src, dst), t, p))
 
 
 def test_delays_fanout_and_malformed_input():
@@ -262,8 +263,9 @@ class ManualNet:
         self.proxy._declare_publishers()
         self.bus.subscribe(wire.raw_expr(RUN), self.proxy.handle_raw)
         self.got = []  # (link key, wall ns, envelope)
-        self.bus.subscribe(wire.link_expr(RUN),
-                           lambda k, p: self.got.append((k, self.wall, wire.decode(p))))
+        self.bus.subscribe(wire.link_expr(RUN), lambda k, p: self.got.extend(
+            (wire.link_key(RUN, kind, src, dst), self.wall, wire.decode(item))
+            for kind, src, dst, item in wire.deliveries(k, p)))
         self.seq = {}
 
     def admin(self, req):
@@ -387,7 +389,7 @@ def test_set_link_every_key_takes_effect():
     assert net.admin({"op": "get"})["links"][0] == net.proxy.sched.link(name).to_table()
 
 
-ALLOWED = "profile, ordering, jitter, loss, duplicate, seed, queue_limit"
+ALLOWED = "profile, semantics, ordering, jitter, loss, duplicate, seed, queue_limit"
 
 
 @pytest.mark.parametrize("req, error", [

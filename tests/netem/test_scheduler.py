@@ -441,3 +441,83 @@ def test_replace_link_smaller_queue_limit_keeps_held_messages():
     assert st["held"] == 10 and st["dropped_overflow"] == 4 and st["queue_limit"] == 3
     assert [r.payload for r in s.due(2 * NS)] == list(range(10))
     assert s.offer("obs/2/4", "y", 3 * NS, 3 * NS)
+
+
+# ---------------------------------------------------------------------------- paper semantics
+
+
+def paper_run(profile, period_ns=10_000_000, duration_s=60.0, step_ns=5_000_000, **kw):
+    """Samples sent every ``period_ns`` (payload = send time), the scheduler stepped on a
+    ``step_ns`` virtual clock; returns (release times, delivered send times)."""
+    s = Scheduler([link(profile, semantics="paper", **kw)], grid_ns=period_ns)
+    rel, sent = [], []
+    now = 0
+    end = int(duration_s * NS)
+    while now <= end:
+        for r in s.due(now):            # the tick first, as the drivers do ...
+            rel.append(r.release_ns)
+            sent.append(r.payload)
+        if now % period_ns == 0:        # ... then this tick's publication
+            s.offer("obs/2/4", now, now, now)
+        now += step_ns
+    return s, np.array(rel), np.array(sent)
+
+
+def test_paper_semantics_follow_t_minus_tau_within_one_period():
+    """On 6 + 4 sin 2t the delivered send time is the latest sample <= t - tau(t): within
+    one publish period below it, at every release, also where t - tau(t) decreases."""
+    P = 10_000_000
+    s, rel, sent = paper_run(SIN24, period_ns=P)
+    t = rel * 1e-9
+    target = rel - (6.0 + 4.0 * np.sin(2.0 * t)) * NS
+    ok = target >= 0
+    assert np.all(sent[ok] <= target[ok] + 1)            # never newer than t - tau(t)
+    assert np.all(sent[ok] > target[ok] - P - 1)          # at most one period older
+    assert np.all(rel % P == 0)                           # released on the grid
+    # where t - tau(t) runs backwards the delivered send times go back too
+    back = np.diff(sent) < 0
+    assert back.sum() > 100 and s.stats()["obs/2/4"]["backwards"] == back.sum()
+    # and every grid instant with a new sample due released it (none skipped)
+    grid = np.arange(P * math.ceil(6.5e9 / P), 59 * NS, P)
+    due = grid - np.floor((6.0 + 4.0 * np.sin(2.0 * grid * 1e-9)) * NS)
+    latest = (due // P) * P
+    real = (latest[1:] >= 0) & (latest[:-1] >= 0)
+    changes = grid[np.flatnonzero((np.diff(latest) != 0) & real) + 1]
+    assert changes.size > 1000
+    assert set(changes) <= set(rel)
+
+
+def test_paper_semantics_hold_between_changes_and_bounded_memory():
+    """A constant delay releases each sample once, tau after it was sent (on the grid);
+    the history keeps only what a later grid instant can still select."""
+    P = 10_000_000
+    s, rel, sent = paper_run({"kind": "constant", "value": 0.5}, period_ns=P, duration_s=30.0)
+    np.testing.assert_array_equal(rel - sent, 500_000_000)
+    assert len(set(sent)) == len(sent)
+    held = s.stats()["obs/2/4"]["held"]
+    assert held <= 0.5 * 1e9 / P + 3
+
+
+def test_paper_semantics_loss_keeps_the_previous_sample():
+    P = 10_000_000
+    s, rel, sent = paper_run({"kind": "constant", "value": 0.2}, period_ns=P, duration_s=20.0,
+                             loss={"model": "bernoulli", "p": 0.5})
+    st = s.stats()["obs/2/4"]
+    assert 0.4 < st["dropped_loss"] / st["in"] < 0.6
+    assert st["out"] == len(rel) < st["in"]
+    assert np.all(rel - sent >= 200_000_000)              # an older sample stays due
+
+
+def test_paper_and_network_links_release_in_time_order():
+    a = link({"kind": "constant", "value": 0.015}, semantics="paper")
+    b = parse_link({"kind": "obs", "src": 1, "dst": 4, "seed": 1,
+                    "profile": {"kind": "constant", "value": 0.0123}})
+    s = Scheduler([a, b], grid_ns=10_000_000)
+    for k in range(5):
+        s.offer("obs/2/4", ("a", k), k * 10_000_000, k * 10_000_000)
+        s.offer("obs/1/4", ("b", k), k * 10_000_000, k * 10_000_000)
+    out = s.due(10**9)
+    times = [r.release_ns for r in out]
+    assert times == sorted(times)
+    assert [r.payload for r in out if r.link == "obs/2/4"] == [("a", k) for k in range(5)]
+    assert s.next_release_ns() is None or s.next_release_ns() > 10**9
