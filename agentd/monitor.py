@@ -17,10 +17,14 @@ samples need not be simultaneous), and logs them to Rerun
 
 Measured delays against the profiles: each follower sample carries the age of
 the freshest sample per in-link (``age_<src>``, and ``age_act`` for its own
-delayed command).  The sample was sent at ``t - age``, so netem's profile says
-it was due ``tau(t - age)`` after sending; ``excess = age - tau(t - age)`` is
-the time the sample has been held since its release (>= 0 up to the release
-error; a link whose delay grows faster than time holds samples longer).  The
+delayed command).  On a ``network`` link the sample was sent at ``t - age``, so netem's profile
+says it was due ``tau(t - age)`` after sending; ``excess = age - tau(t - age)``
+is the time the sample has been held since its release (>= 0 up to the release
+error; a link whose delay grows faster than time holds samples longer).  On a
+``paper`` link the sample was delivered at the last grid instant ``g <= t`` as
+the latest sent at or before ``g - tau(g)``, so ``excess = age - tau(g) - (t -
+g)`` is how much older it is than ``g - tau(g)``: in ``[0, P)`` for samples sent
+every ``P``, up to the release error.  The
 summary's counters carry min / mean / max excess per link.
 
 At ``--duration`` (scenario time, plus a short wall-clock grace for the last
@@ -51,6 +55,7 @@ from mascore.bus import Bus, Subscription, open_bus
 from mascore.clock import ScenarioClock, check_epoch
 from mascore.errors import ConfigError, WireError
 from mascore.stop import StopRequest
+from netem.wiring import time_grid
 
 __all__ = ["MonitorConfig", "Monitor", "main"]
 
@@ -162,8 +167,14 @@ class Monitor:
         self.alive: dict[str, dict] = {}
         self.excess: dict[str, _Excess] = {}
         self._profiles = {}
+        self._paper = set()
         for ln in scenario.links:
             self._profiles[(ln.kind, ln.src, ln.dst)] = ln.profile
+            if getattr(ln, "semantics", "network") == "paper":
+                self._paper.add((ln.kind, ln.src, ln.dst))
+        rt = scenario.runtime
+        g = time_grid(rt.tick_hz, rt.publish_hz, clock.scale)
+        self._grid_s = g.publish_every * g.dt_ns * 1e-9      # netem's release grid
         self.samples = 0
         self._batch = rrlog.ScalarBatch()
         self.last_error: dict[int, tuple[float, float, float]] = {}
@@ -292,7 +303,11 @@ class Monitor:
                     ex = self.excess.get(name)
                     if ex is None:
                         ex = self.excess[name] = _Excess()
-                    ex.add(age - prof.tau(t - age))
+                    if (kind, s, i) in self._paper:   # due from the last grid instant
+                        g = math.floor(t / self._grid_s + 1e-9) * self._grid_s
+                        ex.add(age - prof.tau(g) - (t - g))
+                    else:
+                        ex.add(age - prof.tau(t - age))
             try:
                 err = self.sb.add_follower(i, t, aux["y"], aux["xi"], ages=ages)
             except ConfigError:

@@ -13,8 +13,8 @@ class DelaySubscriber:
     time minus the time it was due (wall ms).
 
     The due time comes from the link's profile and semantics alone (never from the
-    proxy): ``network``, ``t_send + tau(t_send)``; ``paper``, the first ``t`` with
-    ``t - tau(t) >= t_send``.
+    proxy): ``network``, ``t_send + tau(t_send)``; ``paper``, the first instant ``g``
+    of the release grid (the publication period) with ``g - tau(g) >= t_send``.
     """
 
     def __init__(self, scenario_path: str, run_id: str, epoch_ns: int, scale: float,
@@ -23,8 +23,12 @@ class DelaySubscriber:
         from mascore import wire
         from mascore.bus import ZenohBus
 
+        from netem.wiring import time_grid
+
         scn = load_scenario(scenario_path)
         self.links = {(lk.kind, lk.src, lk.dst): lk for lk in scn.links}
+        g = time_grid(scn.runtime.tick_hz, scn.runtime.publish_hz, scale)
+        self.grid_ns = g.publish_every * g.dt_ns
         self.epoch_ns, self.scale, self.run_id = epoch_ns, scale, run_id
         self._lock = threading.Lock()
         self.reset()
@@ -40,37 +44,35 @@ class DelaySubscriber:
     def _due_s(self, lk, t_send: float) -> float:
         semantics = getattr(lk, "semantics", "network")
         if semantics == "paper":
-            # first t >= t_send with t - tau(t) >= t_send (tau >= 0): scan, then bisect
             tau = lk.profile.tau
-            lo = t_send
-            step = 0.01
-            hi = t_send + step
-            while hi - tau(hi) < t_send:
-                lo, hi = hi, hi + step
-            for _ in range(40):
-                mid = 0.5 * (lo + hi)
-                if mid - tau(mid) >= t_send:
-                    hi = mid
-                else:
-                    lo = mid
-            return hi
+            p = self.grid_ns
+            g = -(-int(round(t_send * 1e9)) // p) * p
+            while g * 1e-9 - tau(g * 1e-9) < t_send - 1e-9:
+                g += p
+            return g * 1e-9
         return t_send + lk.profile.tau(t_send)
 
     def _on(self, key: str, payload: bytes) -> None:
         now_ns = time.time_ns()
+        t_recv = (now_ns - self.epoch_ns) * self.scale * 1e-9
         try:
-            parts = key.split("/")
-            kind, src, dst = parts[3], int(parts[4]), int(parts[5])
-            env = self._wire.decode(payload, run=self.run_id)
-            lk = self.links[(kind, src, dst)]
-        except Exception:
+            items = self._wire.deliveries(key, payload)
+        except self._wire.WireError:
             with self._lock:
                 self.bad += 1
             return
-        t_recv = (now_ns - self.epoch_ns) * self.scale * 1e-9
-        err_ms = (t_recv - self._due_s(lk, env.t_ns * 1e-9)) / self.scale * 1e3
+        errs = []
+        for kind, src, dst, item in items:
+            try:
+                env = self._wire.decode(item, run=self.run_id)
+                lk = self.links[(kind, src, dst)]
+            except (self._wire.WireError, KeyError):
+                with self._lock:
+                    self.bad += 1
+                continue
+            errs.append((t_recv - self._due_s(lk, env.t_ns * 1e-9)) / self.scale * 1e3)
         with self._lock:
-            self.errors_ms.append(err_ms)
+            self.errors_ms.extend(errs)
 
     def snapshot(self) -> dict:
         with self._lock:

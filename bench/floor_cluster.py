@@ -10,8 +10,9 @@ a plain :class:`mascore.bus.ZenohBus` client that does only what the transport n
   publishes the messages the runtime publishes (keys and payload sizes from
   :func:`netem.wiring.build_wiring` and the agent's real dimensions), and receives its
   in-links (counted, not decoded);
-- the forwarder receives every raw message and republishes it at once on each of its
-  links (no scheduling, no delay);
+- the forwarder receives every raw message and, every publication period, sends each
+  receiver one bundle of the latest sample of each of its in-links (what netem sends
+  on paper-semantics links; no scheduling, no validation);
 - the monitor receives the telemetry (counted).
 
 It prints one JSON line: CPU % of one core per role (whole process tree, from
@@ -52,21 +53,38 @@ def _forwarder(scenario: str, run: str, ep: str, ready, stop, counts) -> None:
     from mascore.bus import ZenohBus
     from netem.wiring import build_wiring
 
-    w = build_wiring(run, load_scenario(scenario).links)
+    import threading
+
+    scn = load_scenario(scenario)
+    w = build_wiring(run, scn.links)
+    period = 1.0 / scn.runtime.publish_hz
     with ZenohBus((ep,)) as bus:
-        pubs = {}
-        for (kind, src), routes in w.fanout.items():
-            pubs[wire.raw_key(run, kind, src)] = [bus.declare_publisher(r.link_key) for r in routes]
+        # what netem publishes: one bundle per receiver per release instant (the grid)
+        latest: dict[str, bytes] = {}
+        lock = threading.Lock()
+        dsts = sorted({r.dst for r in w.routes})
+        pubs = {d: bus.declare_publisher(wire.in_key(run, d), block=True) for d in dsts}
+        ins = {d: [(r.kind, r.src, wire.raw_key(run, r.kind, r.src)) for r in w.in_links(d)]
+               for d in dsts}
         n = [0]
 
         def on(key: str, payload: bytes) -> None:
             n[0] += 1
-            for p in pubs.get(key, ()):
-                p.put(payload)
+            with lock:
+                latest[key] = payload
 
         bus.subscribe(wire.raw_expr(run), on)
         ready.set()
-        stop.wait()
+        nxt = time.monotonic()
+        while not stop.is_set():
+            nxt += period
+            time.sleep(max(0.0, nxt - time.monotonic()))
+            with lock:
+                snap = dict(latest)
+            for d in dsts:
+                items = [(k, s, snap[key]) for k, s, key in ins[d] if key in snap]
+                if items:
+                    pubs[d].put(wire.pack_bundle(items))
         counts["forwarder"] = n[0]
 
 
@@ -99,8 +117,7 @@ def _agent(scenario: str, run: str, ep: str, i: int, ready, go, stop, counts) ->
         keys = {k: bus.declare_publisher(wire.raw_key(run, k, i)) for k in out}
         tel_pub = bus.declare_publisher(wire.tel_key(run, i))
         got = [0]
-        for r in w.in_links(i):
-            bus.subscribe(r.link_key, lambda key, payload: got.__setitem__(0, got[0] + 1))
+        bus.subscribe(wire.in_key(run, i), lambda key, payload: got.__setitem__(0, got[0] + 1))
         ready.set()
         go.wait()
         dt = grid.dt_ns * 1e-9

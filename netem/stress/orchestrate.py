@@ -18,6 +18,7 @@ import tempfile
 import time
 
 from mascore import wire
+from mascore.errors import WireError
 from mascore.host import host_steal, steal_fraction
 from netem.stress.analyse import RunReadings, analyse
 from netem.stress.report import StressResult
@@ -159,7 +160,13 @@ def run_stress(config: StressConfig) -> StressResult:
 
         def on_arrival(key: str, payload: bytes) -> None:
             t = time.time_ns()
-            arrivals.append((t, payload))
+            if direct:
+                arrivals.append((t, payload))
+                return
+            try:   # netem's bundles: each item as it was released
+                arrivals.extend((t, item) for _, _, _, item in wire.deliveries(key, payload))
+            except WireError:
+                arrivals.append((t, payload))   # counted as undecodable by the analysis
 
         def on_stats(key: str, payload: bytes) -> None:
             import msgpack
@@ -171,8 +178,7 @@ def run_stress(config: StressConfig) -> StressResult:
                 pass
 
         # Every raw obs key, or every delayed copy obs/<src>/<dst>; every shard's stats.
-        sub_key = (wire.raw_key(run_id, "obs", "*") if direct
-                   else wire.link_key(run_id, "obs", "*", "*"))
+        sub_key = wire.raw_key(run_id, "obs", "*") if direct else wire.link_expr(run_id)
         sub = bus.subscribe(sub_key, on_arrival)
         stats_sub = bus.subscribe(wire.stats_expr(run_id), on_stats)
         if not direct:

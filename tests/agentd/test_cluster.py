@@ -161,12 +161,16 @@ def test_agents_kept_time_and_nothing_was_rejected(cluster):
         assert s["ticks"] == int(DURATION / (SCALE / 200.0)), s
         assert s["lateness_ms"]["p50"] < 50.0, s["lateness_ms"]
         if i:
-            links = s["wire"]["links"]
+            links = dict(s["wire"]["links"])
+            bundle = links.pop("bundle")          # netem's bundles: split without a loss
+            assert not any(bundle["rejected"].values()) and bundle["accepted"] == 0, bundle
             assert set(links) == ({f"obs_{j}" for j, _ in cluster["scn"].in_neighbors(i)}
                                   | {f"act_{i}"})
-            # every in-link delivered most of what was sent after its first delay
+            # every in-link delivered after its first delay: a sample on every grid
+            # instant at which the due one changes, i.e. at the rate 1 - d tau / dt,
+            # which is at least 1/2 on these links (tau = 6 + 5 sin 0.1 t: 0.5)
             for name, c in links.items():
-                assert c["accepted"] > 0.8 * (DURATION - 12.0) / (SCALE / 100.0), (name, c)
+                assert c["accepted"] > 0.4 * (DURATION - 12.0) / (SCALE / 100.0), (name, c)
 
 
 def test_summary_carries_the_agents_counters(cluster):
@@ -215,11 +219,18 @@ def test_measured_delays_match_the_profiles(cluster):
     ex = s["counters"]["delay_excess"]
     assert set(ex) == {ln.name for ln in cluster["scn"].links}
     for name, e in ex.items():
+        if name == "obs/2/4":
+            # t - tau(t) moves by up to 8 P per period P here: the excess against the
+            # last grid instant is meaningless for a delivery that arrives after the
+            # tick; tests/netem/test_zenoh_integration.py checks this link's age
+            continue
         # a sample is never used before netem's release time (up to the release error,
         # here a few wall ms = a few 0.01 s of scenario time)
         assert e["min"] > -0.1, (name, e)
-        if name != "obs/2/4":          # d tau/dt up to 8: samples held long on this link
-            assert e["mean"] < 0.5, (name, e)
+        # paper semantics: the delivered sample is at most one publication period P older
+        # than g - tau(g), and a delivery at g reaches the agent after its tick at g (one
+        # more P), up to the release error (a few wall ms, times the time scale)
+        assert e["mean"] < 2 * SCALE * 0.01 + 0.2, (name, e)
 
 
 def test_live_run_matches_the_offline_simulation(cluster):

@@ -68,8 +68,13 @@ def test_errors_use_the_exactly_propagated_leader(setup):
     assert a1["samples"] == 1 and a1["final_tracking"] == pytest.approx(tn)
 
 
-def test_delay_excess_against_the_profile(setup):
-    scn, wall, mon = setup
+@pytest.mark.parametrize("semantics", ["network", "paper"])
+def test_delay_excess_against_the_profile(semantics):
+    from design.transforms import with_semantics
+
+    scn = with_semantics(load_scenario(PAPER_A), semantics)
+    wall = FakeWall(EPOCH)
+    mon = Monitor(scn, RUN, ScenarioClock(EPOCH, 1.0, wall))
     wall.ns = EPOCH + 20_000_000_000
     x0 = scn.leader.x0
     mon.on_tel(wire.tel_key(RUN, 0), _tel(0, 0, 0.0, x0, {"x": x0, "y": x0}))
@@ -81,12 +86,15 @@ def test_delay_excess_against_the_profile(setup):
         mon.on_tel(wire.tel_key(RUN, 4), _tel(4, k, t, [0, 0, 0], aux))
     mon.process()
     ex = mon.counters()["delay_excess"]
-    # excess = age - tau(t - age)
-    want = [7.0 - prof.tau(t - 7.0) for t in (10.0, 10.5, 11.0)]
+    if semantics == "network":        # excess = age - tau(t - age)
+        want = [7.0 - prof.tau(t - 7.0) for t in (10.0, 10.5, 11.0)]
+        wa = [0.6 - act.tau(t - 0.6) for t in (10.0, 10.5, 11.0)]
+    else:                             # the telemetry times are grid instants: age - tau(t)
+        want = [7.0 - prof.tau(t) for t in (10.0, 10.5, 11.0)]
+        wa = [0.6 - act.tau(t) for t in (10.0, 10.5, 11.0)]
     assert ex["obs/2/4"]["samples"] == 3
     assert ex["obs/2/4"]["min"] == pytest.approx(min(want))
     assert ex["obs/2/4"]["max"] == pytest.approx(max(want))
-    wa = [0.6 - act.tau(t - 0.6) for t in (10.0, 10.5, 11.0)]
     assert ex["act/4/4"]["mean"] == pytest.approx(np.mean(wa))
     assert "obs/2/4" in json.dumps(mon.result()["counters"])
 

@@ -80,8 +80,10 @@ class Net:
 
     def _on_link(self, sample):
         t = time.time_ns()
-        with self.lock:
-            self.got.append((str(sample.key_expr), t, sample.payload.to_bytes()))
+        with self.lock:    # netem's bundles split into what each link delivered
+            for kind, src, dst, p in wire.deliveries(str(sample.key_expr),
+                                                     sample.payload.to_bytes()):
+                self.got.append((wire.link_key(self.run, kind, src, dst), t, p))
 
     def _on_stats(self, sample):
         d = msgpack.unpackb(sample.payload.to_bytes(), raw=False)
