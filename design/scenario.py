@@ -115,8 +115,8 @@ def spanning_tree_unreached(n_followers_ids: tuple[int, ...], edges: tuple[Edge,
 # --------------------------------------------------------------------------
 # Loading
 
-_TOP = {"format", "version", "name", "mode", "seed", "leader", "plant", "followers",
-        "graph", "links", "design", "observer", "runtime"}
+_TOP = {"format", "version", "name", "mode", "seed", "semantics", "leader", "plant",
+        "followers", "graph", "links", "design", "observer", "runtime"}
 
 
 def load_scenario(path: str | Path) -> Scenario:
@@ -229,8 +229,12 @@ def parse_scenario(data: Mapping, base_dir: Path | None = None,
     horizon = (rt_table.get("duration", 400.0) if isinstance(rt_table, Mapping) else 400.0)
     horizon = float(_num(horizon, "runtime.duration", positive=True))
     try:
+        from netem.links import SEMANTICS
+
+        semantics = val.choice(d.get("semantics", "network"), "semantics", SEMANTICS,
+                               error=ScenarioError)
         links = parse_links(d["links"], base_dir=base_dir, seed=seed, where="links",
-                            horizon=horizon)
+                            horizon=horizon, default_semantics=semantics)
     except ScenarioError:
         raise
     except ConfigError as exc:

@@ -116,11 +116,12 @@ def test_paper_a_certified_for_its_sampled_delays(scenarios):
 
 
 def test_coarse_publish_rate_breaks_the_sampled_certificate(scenarios):
-    # At time scale 20 a 100 Hz actuation is a 0.2 s hold: tau_bar' = 0.9 + 0.2 is
-    # beyond what follower 4's gain tolerates, though its profile is within the bounds.
+    # At time scale 20 a 100 Hz actuation is a 0.2 s period; on the paper scenario's
+    # paper-semantics links the hold is two periods: tau_bar' = 0.9 + 0.4 is beyond what
+    # follower 4's gain tolerates, though its profile is within the bounds.
     g = design_scenario(scenarios["a"], margins=False, warn=lambda m: None, time_scale=20.0)
     a4 = g.agent(4)
     assert a4.certified and a4.coverage == "PROFILE_CERTIFIED"
-    assert a4.certificate.delays.sampled_tau_bar == pytest.approx(1.1)
+    assert a4.certificate.delays.sampled_tau_bar == pytest.approx(1.3)
     assert "outside tau_hat = 0.8" in a4.certificate.delays.reasons[0]
     assert g.design["publish_period"] == pytest.approx(0.2)
