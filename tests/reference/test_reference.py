@@ -94,16 +94,28 @@ def _compare(sim, ref, ids, rtol):
     return worst
 
 
-@pytest.mark.slow
-def test_the_simulation_matches_the_reference_in_network_semantics():
-    from agentd.simulate import config_from_scenario, simulate
+@pytest.fixture(scope="module")
+def paper_run():
     from design.scenario import load_scenario
 
     scn = load_scenario(PAPER_A)
     g, gains = _gains(scn)
+    return scn, g, gains
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("semantics", ["paper", "network"])
+def test_the_simulation_matches_the_reference(paper_run, semantics):
+    """The paper scenario in both semantics: ||y_i - y0|| and ||xi_i - x0|| at t = 50,
+    100, 199, 250, 300 and 399 and the RMS per phase within 2 % of the continuous-time
+    reference; and the two semantics differ by far more than that."""
+    from agentd.simulate import config_from_scenario, simulate
+    from design.transforms import with_semantics
+
+    scn, g, gains = paper_run
+    scn = with_semantics(scn, semantics)
     sim = simulate(scn, g, config_from_scenario(scn))
-    ref = integrate(PAPER_A, gains, "network")
-    _compare(sim, ref, scn.ids, 0.02)
-    # The semantics matter: the paper's (receive-time) reference differs by far more.
+    _compare(sim, integrate(PAPER_A, gains, semantics), scn.ids, 0.02)
+    other = "network" if semantics == "paper" else "paper"
     with pytest.raises(AssertionError, match="differ by"):
-        _compare(sim, integrate(PAPER_A, gains, "paper"), scn.ids, 0.05)
+        _compare(sim, integrate(PAPER_A, gains, other), scn.ids, 0.05)
