@@ -380,3 +380,90 @@ def test_bad_options_exit_2(tmp_path, args, msg):
     r = subprocess.run(cmd, capture_output=True, text=True, timeout=60)
     assert r.returncode == 2, r.stderr
     assert r.stderr.strip().startswith(msg) and len(r.stderr.strip().splitlines()) == 1
+
+
+PAPER_24 = """
+name = "paper24"
+seed = 3
+semantics = "paper"
+[runtime]
+tick_hz = 200.0
+publish_hz = 100.0
+duration = 120.0
+
+[[links]]
+kind = "obs"
+src = 2
+dst = 4
+profile = { kind = "sin", offset = 6.0, amp = 4.0, omega = 2.0 }
+"""
+
+
+def test_paper_semantics_age_on_link_2_to_4_follows_tau(tmp_path):
+    """Real netem process, real Zenoh: agent 2's samples every publication period P on
+    the paper's link 2 -> 4 (tau = 6 + 4 sin 2t, |d tau/dt| up to 8), time scale 10.
+    At every delivery, the sample is the one due at netem's grid instant g (the last one
+    before the arrival): its send time lies in (g - tau(g) - P, g - tau(g)], i.e. the
+    receiver's age at g follows tau(g) within one publication period, plus the transport
+    (a delivery that arrives after the next grid instant counts against that one: the
+    transport's p99 must stay under P for the check to hold at p99)."""
+    scale = 10.0
+    port = free_port()
+    ep = f"tcp/127.0.0.1:{port}"
+    run = f"p24{os.getpid()}"
+    scn = tmp_path / "p24.toml"
+    scn.write_text(PAPER_24)
+    period_ns = int(scale * 1e9 / 100.0)                 # scenario ns between samples
+    got = []
+    lock = threading.Lock()
+    with open_router(listen=(ep,)):
+        sess = zenoh.open(zenoh_config("client", connect=(ep,)))
+        try:
+            def on(sample):
+                t = time.time_ns()
+                for kind, src, dst, p in wire.deliveries(str(sample.key_expr),
+                                                         sample.payload.to_bytes()):
+                    with lock:
+                        got.append((t, wire.decode(p).t_ns))
+
+            sub = sess.declare_subscriber(wire.in_key(run, 4), on)
+            epoch = time.time_ns() + int(3e9)
+            proc = subprocess.Popen(
+                [sys.executable, "-m", "netem.cli", "run", str(scn), "--run-id", run,
+                 "--epoch-ns", str(epoch), "--time-scale", str(scale), "--connect", ep],
+                stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+            try:
+                pub = sess.declare_publisher(wire.raw_key(run, "obs", 2))
+                while time.time_ns() < epoch:
+                    time.sleep(0.001)
+                k = 0
+                end = epoch + int(8e9)                    # 80 s of scenario time
+                while time.time_ns() < end:
+                    t_ns = k * period_ns
+                    wall = epoch + int(t_ns / scale)
+                    time.sleep(max(0.0, (wall - time.time_ns()) * 1e-9))
+                    pub.put(wire.pack(run, "obs", 2, k, t_ns, [0.0, 0.0]))
+                    k += 1
+                time.sleep(0.3)
+                pub.undeclare()
+            finally:
+                proc.send_signal(signal.SIGINT)
+                out, err = proc.communicate(timeout=30)
+            assert proc.returncode == 0, err
+            sub.undeclare()
+        finally:
+            sess.close()
+    assert len(got) > 500                                 # about one per grid instant
+    arr = np.array(got, dtype=float)
+    t_arr = (arr[:, 0] - epoch) * scale                     # scenario ns at arrival
+    sent = arr[:, 1]
+    g = np.floor(t_arr / period_ns) * period_ns             # netem's last grid instant
+    tau = (6.0 + 4.0 * np.sin(2.0 * g * 1e-9)) * 1e9
+    slack = (g - tau) - sent                                # 0 <= slack < P when exact
+    ok = (slack >= -1e6) & (slack < period_ns + 1e6)
+    assert ok.mean() >= 0.99, (ok.mean(), np.percentile(slack, [1, 50, 99]) / 1e9)
+    # where t - tau(t) runs backwards, so did the delivered send times
+    assert np.sum(np.diff(sent) < 0) > 50
+    # the age at each grid instant follows tau there within one period
+    age = g - sent
+    assert np.percentile(np.abs(age - tau - period_ns / 2), 99) <= period_ns / 2 + 1e6
