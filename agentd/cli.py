@@ -70,6 +70,8 @@ def _add_run(sub) -> None:
     p.add_argument("--stats", help="write the final counters as JSON to this file")
     p.add_argument("--rt-priority", type=int, default=0,
                    help="run the loop under SCHED_FIFO at this priority (1..99; default 0: off)")
+    p.add_argument("--tel-batch", type=int, default=10,
+                   help="telemetry rows per message (every row is sent; default 10)")
     p.set_defaults(func=_run_run)
 
 
@@ -87,7 +89,8 @@ def _run_run(a) -> int:
 
     cfg = RunConfig(
         **_common_net_config(a), agent=a.agent, gains=a.gains, tick_hz=a.tick_hz,
-        publish_hz=a.publish_hz, stats=a.stats, rt_priority=a.rt_priority)
+        publish_hz=a.publish_hz, stats=a.stats, rt_priority=a.rt_priority,
+        tel_batch=a.tel_batch)
     return main(cfg)
 
 

@@ -101,8 +101,10 @@ class RunConfig:
     stats: str | None = None
     rt_priority: int = 0
     epoch_file: str | None = None
+    tel_batch: int = 10
 
     def __post_init__(self) -> None:
+        validators.integer(self.tel_batch, "--tel-batch", minimum=1, maximum=1000)
         validators.run_id(self.run_id, "--run-id")
         validators.time_scale(self.time_scale, "--time-scale")
         check_epoch(self.epoch_ns, self.epoch_file)
@@ -225,7 +227,7 @@ def main(cfg: RunConfig, out=sys.stdout) -> int:
                           flush=True)
                     return 0
             clock = ScenarioClock(epoch, cfg.time_scale)
-            rt = AgentRuntime(model, bus, clock, wiring, logger)
+            rt = AgentRuntime(model, bus, clock, wiring, logger, tel_batch=cfg.tel_batch)
             rt.stop_requested = stop
             try:
                 bus.declare_token(wire.alive_key(cfg.run_id, cfg.agent))

@@ -140,7 +140,8 @@ class Monitor:
         Where errors are logged (none: no logging).
     """
 
-    def __init__(self, scenario, run_id: str, clock: ScenarioClock, rec=None) -> None:
+    def __init__(self, scenario, run_id: str, clock: ScenarioClock, rec=None,
+                 log_agents: bool = True) -> None:
         self.scenario = scenario
         self.run = run_id
         self.clock = clock
@@ -166,6 +167,8 @@ class Monitor:
         self.handler_errors = 0      # exceptions of on_tel other than bad input
         self.alive: dict[str, dict] = {}
         self.excess: dict[str, _Excess] = {}
+        # every agent's series (agent/<i>/...) are logged here, once, from the telemetry
+        self.log_agents = log_agents and rec is not None
         self._profiles = {}
         self._paper = set()
         for ln in scenario.links:
@@ -217,21 +220,32 @@ class Monitor:
         except ValueError:
             src = -1
         counter = self.tel.get(src, self.other)
-        try:
-            env = wire.decode(payload, run=self.run, kinds=("tel",),
-                              senders={src: 1} if src in self.tel else self.senders,
-                              dims=self.dims, now_ns=self.clock.now_ns())
-        except WireError as err:
+        if payload[:1] and (0x90 <= payload[0] <= 0x9F or payload[0] in (0xDC, 0xDD)):
+            try:                      # a batch of rows (agentd.runtime.TEL_BATCH)
+                rows = [p for _, _, p in wire.unpack_bundle(payload)]
+            except WireError as err:
+                with self._lock:
+                    counter.reject(err)
+                return
+        else:
+            rows = [payload]
+        now = self.clock.now_ns()
+        for row in rows:
+            try:
+                env = wire.decode(row, run=self.run, kinds=("tel",),
+                                  senders={src: 1} if src in self.tel else self.senders,
+                                  dims=self.dims, now_ns=now)
+            except WireError as err:
+                with self._lock:
+                    counter.reject(err)
+                continue
+            if src not in self.tel:
+                with self._lock:
+                    counter.reject(WireError("bad_sender", f"tel key {key}"))
+                return
             with self._lock:
-                counter.reject(err)
-            return
-        if src not in self.tel:
-            with self._lock:
-                counter.reject(WireError("bad_sender", f"tel key {key}"))
-            return
-        with self._lock:
-            counter.accepted += 1
-            self._pending.append(env)
+                counter.accepted += 1
+                self._pending.append(env)
 
     def on_stats(self, key: str, payload: bytes) -> None:
         """Keep one netem stats map; an undecodable one is counted (``undecodable``)."""
@@ -275,6 +289,8 @@ class Monitor:
                 self._last_seq[i] = env.seq
             t = env.t
             aux = env.aux
+            if self.log_agents:
+                self._batch.add_entries(t, rrlog.agent_entries(i, aux))
             if i == 0:
                 ctr = {k[4:]: v[0] for k, v in aux.items() if k.startswith("ctr_") and v}
                 if ctr:

@@ -56,6 +56,10 @@ log = logging.getLogger("agentd.runtime")
 
 #: Telemetry carries the running counters (``ctr_*``) every this many publications.
 COUNTER_EVERY = 100
+#: Telemetry rows per message: every row is kept (the monitor sees every publication
+#: tick), but they travel ``TEL_BATCH`` to a message, as a bundle of envelopes
+#: (:func:`mascore.wire.pack_bundle`), a tenth of the messages at the default.
+TEL_BATCH = 10
 
 
 def percentiles_ms(values_ns) -> dict:
@@ -90,7 +94,7 @@ class AgentRuntime:
 
     def __init__(self, model, bus: Bus, clock: ScenarioClock, wiring: Wiring,
                  logger: rrlog.BackgroundLogger | None = None,
-                 sleep: Callable[[float], None] = time.sleep) -> None:
+                 sleep: Callable[[float], None] = time.sleep, tel_batch: int = TEL_BATCH) -> None:
         if wiring.grid is None:
             raise ConfigError("wiring: the agent runtime needs a time grid (build_wiring(grid=...))")
         self.model = model
@@ -102,6 +106,10 @@ class AgentRuntime:
         self.dt = wiring.grid.dt
         self.logger = logger
         self.sleep = sleep
+        if isinstance(tel_batch, bool) or not isinstance(tel_batch, int) or tel_batch < 1:
+            raise ConfigError(f"tel_batch: must be an integer >= 1, got {tel_batch!r}")
+        self.tel_batch = tel_batch
+        self._tel_rows: list[tuple[str, int, bytes]] = []
         self.id = model.id
         self.state = model.initial_state()
         self.k = 0
@@ -252,6 +260,12 @@ class AgentRuntime:
             aux = {k: v.tolist() for k, v in ob.aux.items()} if ob.aux else None
             payload = wire.pack(run, kind, i, self.seq[kind], t_ns, ob.x.tolist(), aux)
             self.seq[kind] += 1
+            if kind == "tel" and self.tel_batch > 1:
+                self._tel_rows.append(("tel", i, payload))
+                if len(self._tel_rows) < self.tel_batch:
+                    continue
+                payload = wire.pack_bundle(self._tel_rows)
+                self._tel_rows = []
             put = self._pub.get(key)
             try:
                 if put is None:
@@ -344,7 +358,17 @@ class AgentRuntime:
             if wall() > clock.wall_of(self.t_ns(k + 1)):
                 self.overruns += 1
 
+    def flush_telemetry(self) -> None:
+        """Publish the telemetry rows still waiting for a full batch."""
+        if self._tel_rows:
+            rows, self._tel_rows = self._tel_rows, []
+            try:
+                self.bus.publish(self.wiring.out_key("tel", self.id), wire.pack_bundle(rows))
+            except Exception:
+                self.publish_errors += 1
+
     def close(self) -> None:
+        self.flush_telemetry()
         for s in self._subs:
             s.close()
         self._subs.clear()

@@ -253,6 +253,26 @@ class MemoryBus:
 # --------------------------------------------------------------------------- zenoh
 
 
+#: Zenoh's runtime: the receive and accept workers hand each message over to the
+#: application's thread instead of waking a second one (about a fifth less CPU per
+#: received message, docs/agentd.md); ``tx`` is left alone (handing it over stalled a
+#: chain of processes).  Read by Zenoh when the first session opens; an explicit
+#: ``ZENOH_RUNTIME`` in the environment wins.
+ZENOH_RUNTIME = "(rx: (handover: app), acc: (handover: app))"
+#: Batches queued per link for the real-time priority (Zenoh's default is 2): bursts of
+#: express messages no longer overflow it.
+TX_QUEUE_REAL_TIME = 16
+
+
+def _zenoh():
+    import os
+
+    os.environ.setdefault("ZENOH_RUNTIME", ZENOH_RUNTIME)
+    import zenoh
+
+    return zenoh
+
+
 def zenoh_config(
     mode: str = "client",
     connect: Sequence[str] = ("tcp/127.0.0.1:7447",),
@@ -260,7 +280,7 @@ def zenoh_config(
     multicast_scouting: bool = False,
 ):
     """A Zenoh config that stays on the given endpoints (no scouting by default)."""
-    import zenoh
+    zenoh = _zenoh()
 
     conf = zenoh.Config()
     conf.insert_json5("mode", json.dumps(mode))
@@ -269,6 +289,7 @@ def zenoh_config(
     conf.insert_json5("scouting/multicast/enabled", json.dumps(multicast_scouting))
     if mode != "router":
         conf.insert_json5("scouting/gossip/enabled", "false")
+    conf.insert_json5("transport/link/tx/queue/size/real_time", str(TX_QUEUE_REAL_TIME))
     return conf
 
 
@@ -349,7 +370,7 @@ class ZenohBus:
         mode: str = "client",
         listen: Sequence[str] = (),
     ) -> None:
-        import zenoh
+        zenoh = _zenoh()
 
         self._z = zenoh
         self._session = zenoh.open(zenoh_config(mode, connect, listen))
@@ -525,7 +546,7 @@ def open_router(listen: Sequence[str] = ("tcp/127.0.0.1:7447",),
     ConfigError
         One line naming the endpoints, when the address is taken or invalid.
     """
-    import zenoh
+    zenoh = _zenoh()
 
     try:
         session = zenoh.open(zenoh_config("router", connect=connect, listen=listen))

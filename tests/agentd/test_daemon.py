@@ -110,7 +110,7 @@ def test_publishes_on_the_wire_keys(scn):
     bus.subscribe("mas/pk/**", lambda k, p: got.append((k, wire.decode(p))))
     model = build_agent(scn, 2, paper_gains_a(), dt)
     rt = AgentRuntime(model, bus, ScenarioClock(EPOCH, 1.0, wall), agent_wiring(scn, "pk", dt),
-                      sleep=wall.sleep)
+                      sleep=wall.sleep, tel_batch=1)
     rt.run_loop(duration=0.04)                                # ticks 0..3, publish on 0 and 2
     keys = [k for k, _ in got]
     assert keys == ["mas/pk/raw/obs/2", "mas/pk/raw/act/2", "mas/pk/tel/2"] * 2
@@ -118,6 +118,24 @@ def test_publishes_on_the_wire_keys(scn):
     assert e.kind == "obs" and e.src == 2 and e.seq == 1 and e.t_ns == 20_000_000
     tel = got[5][1]
     assert set(tel.aux) == {"x", "y", "xi", "u", "u_applied"}
+
+
+def test_telemetry_travels_in_batches_and_nothing_is_lost(scn):
+    dt = 0.01
+    wall = FakeWall(EPOCH)
+    bus = MemoryBus()
+    got = []
+    bus.subscribe("mas/tb/tel/*", lambda k, p: got.append(p))
+    model = build_agent(scn, 2, paper_gains_a(), dt)
+    rt = AgentRuntime(model, bus, ScenarioClock(EPOCH, 1.0, wall), agent_wiring(scn, "tb", dt),
+                      sleep=wall.sleep, tel_batch=4)
+    rt.run_loop(duration=0.2)                                 # 20 ticks: 10 publications
+    assert len(got) == 2                                      # 4 + 4, 2 waiting
+    rt.close()                                                # ... flushed at close
+    assert len(got) == 3
+    rows = [wire.decode(p) for b in got for _, _, p in wire.unpack_bundle(b)]
+    assert [r.seq for r in rows] == list(range(10))
+    assert [r.t_ns for r in rows] == [k * 20_000_000 for k in range(10)]
 
 
 def test_a_late_tick_sees_only_what_arrived_by_its_nominal_time(scn):
@@ -198,7 +216,8 @@ def test_a_whole_cluster_in_one_process_matches_the_simulation():
     mon.attach(bus)
     tel: dict[int, list] = {}
     bus.subscribe(wire.tel_expr(run), lambda k, p: tel.setdefault(
-        int(k.rsplit("/", 1)[1]), []).append(wire.decode(p).aux["x"]))
+        int(k.rsplit("/", 1)[1]), []).extend(wire.decode(row).aux["x"]
+                                             for _, _, row in wire.unpack_bundle(p)))
     rts = []
     for i in (0, *scn.ids):
         model = build_agent(scn, i, gains if i else None, grid.dt, grid.publish_every)
@@ -212,6 +231,8 @@ def test_a_whole_cluster_in_one_process_matches_the_simulation():
         for rt in rts:
             rt.tick(k)
             rt.k = k + 1
+    for rt in rts:
+        rt.flush_telemetry()                   # the rows of the last, partial batch
     sim = simulate(scn, gains, SimConfig(duration=duration, tick_hz=200.0, publish_hz=100.0))
     for i in (0, *scn.ids):
         want = sim.agents[i].series["x"]
@@ -275,8 +296,10 @@ def test_leader_process_telemetry_liveliness_and_sigterm(router, tmp_path):
     lock = threading.Lock()
     with ZenohBus(connect=(router,)) as bus:
         def on(k, p):
+            rows = ([row for _, _, row in wire.unpack_bundle(p)] if k.split("/")[2] == "tel"
+                    else [p])               # telemetry travels in batches of rows
             with lock:
-                got.append(wire.decode(p, run=run))
+                got.extend(wire.decode(r, run=run) for r in rows)
 
         bus.subscribe(wire.run_expr(run), on)
         epoch = time.time_ns() + 300_000_000

@@ -182,7 +182,8 @@ def test_input_delay_beyond_tau_bar_reported_and_not_certified_for_scenario(
     a4 = g.agent(4)
     assert a4.certified and not a4.scenario_certified and a4.coverage == "NOT_COVERED"
     assert any("exceeds tau_bar 0.9" in r for r in a4.certificate.delays.reasons)
-    assert any("tau_bar' = 1.51" in r for r in a4.certificate.delays.reasons)
+    # 1.5 plus the hold of two publication periods (paper semantics, 10 ms each)
+    assert any("tau_bar' = 1.52" in r for r in a4.certificate.delays.reasons)
     # Follower 1 shares the plant and so the sampled check at tau_bar' = 1.51: its own
     # profile is within the bounds, the gain is certified for it, but not for the sampled delay.
     assert g.agent(1).coverage == "PROFILE_CERTIFIED"
