@@ -374,11 +374,13 @@ start_monitor() { # start_monitor EPOCH-ARGS...
     --summary "$run_dir/summary.json" --duration "$duration" "${rerun_args[@]}"
 }
 start_agent() { # start_agent I EPOCH-ARGS...
+  # No Rerun logging of its own: the monitor logs every agent's series from the
+  # telemetry, once (docs/agentd.md, "Footprint").
   local i="$1" gains_arg=()
   shift
   [ "$i" = 0 ] || gains_arg=(--gains "$gains")
   start "agent$i" "$bin/agentd" run "$scenario" --agent "$i" "${gains_arg[@]}" --run-id "$run_id" \
-    "$@" "${base[@]}" --duration "$duration" --stats "$run_dir/stats/agent$i.json" "${rerun_args[@]}" \
+    "$@" "${base[@]}" --duration "$duration" --stats "$run_dir/stats/agent$i.json" \
     ${rt_args[@]+"${rt_args[@]}"}
 }
 start_netem() { # start_netem EPOCH_NS
