@@ -217,7 +217,8 @@ def main(argv: list[str] | None = None) -> int:
     print(f"tick lateness p99 (worst agent): {live['lateness_p99_ms']:.2f} ms; overruns "
           f"{live['overruns']} of {live['ticks']} ticks ({100 * live['overruns'] / max(1, live['ticks']):.3f} %)")
     print(f"release error at the receiver ({d['count']} messages): p50 {d['p50_ms']:.2f} ms, "
-          f"p99 {d['p99_ms']:.2f} ms, max {d['max_ms']:.2f} ms; early {d['early']}")
+          f"p99 {d['p99_ms']:.2f} ms, max {d['max_ms']:.2f} ms; early {d['early']}, "
+          f"not the due sample {d['wrong']}")
     ok = {
         "total CPU <= 80 % of one core": live["total"] <= 80.0,
         "tick lateness p99 <= 2 ms": live["lateness_p99_ms"] <= 2.0,

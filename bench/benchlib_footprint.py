@@ -13,8 +13,12 @@ class DelaySubscriber:
     time minus the time it was due (wall ms).
 
     The due time comes from the link's profile and semantics alone (never from the
-    proxy): ``network``, ``t_send + tau(t_send)``; ``paper``, the first instant ``g``
-    of the release grid (the publication period) with ``g - tau(g) >= t_send``.
+    proxy): ``network``, ``t_send + tau(t_send)``; ``paper``, the latest instant ``g``
+    of the release grid (the publication period ``P``) at or before the arrival at
+    which the sample was the one due, ``t_send`` in ``(g - tau(g) - P, g - tau(g)]``
+    (a sample delivered again where ``t - tau(t)`` runs backwards is due again).  A
+    paper-link sample due at no grid instant of the last second is counted as
+    ``wrong``.
     """
 
     def __init__(self, scenario_path: str, run_id: str, epoch_ns: int, scale: float,
@@ -40,16 +44,20 @@ class DelaySubscriber:
         with getattr(self, "_lock", threading.Lock()):
             self.errors_ms: list[float] = []
             self.bad = 0
+            self.wrong = 0
 
-    def _due_s(self, lk, t_send: float) -> float:
+    def _due_s(self, lk, t_send: float, t_recv: float) -> float | None:
         semantics = getattr(lk, "semantics", "network")
         if semantics == "paper":
             tau = lk.profile.tau
-            p = self.grid_ns
-            g = -(-int(round(t_send * 1e9)) // p) * p
-            while g * 1e-9 - tau(g * 1e-9) < t_send - 1e-9:
-                g += p
-            return g * 1e-9
+            p = self.grid_ns * 1e-9
+            g = (t_recv // p) * p
+            for _ in range(int(1.0 / p) + 2):
+                due = g - tau(g)
+                if due - p - 1e-9 < t_send <= due + 1e-9:
+                    return g
+                g -= p
+            return None
         return t_send + lk.profile.tau(t_send)
 
     def _on(self, key: str, payload: bytes) -> None:
@@ -70,20 +78,25 @@ class DelaySubscriber:
                 with self._lock:
                     self.bad += 1
                 continue
-            errs.append((t_recv - self._due_s(lk, env.t_ns * 1e-9)) / self.scale * 1e3)
+            due = self._due_s(lk, env.t_ns * 1e-9, t_recv)
+            if due is None:
+                with self._lock:
+                    self.wrong += 1
+                continue
+            errs.append((t_recv - due) / self.scale * 1e3)
         with self._lock:
             self.errors_ms.extend(errs)
 
     def snapshot(self) -> dict:
         with self._lock:
             e = np.asarray(self.errors_ms, dtype=float)
-            bad = self.bad
+            bad, wrong = self.bad, self.wrong
         if e.size == 0:
             return {"count": 0, "p50_ms": float("nan"), "p99_ms": float("nan"),
-                    "max_ms": float("nan"), "early": 0, "undecodable": bad}
+                    "max_ms": float("nan"), "early": 0, "undecodable": bad, "wrong": wrong}
         return {"count": int(e.size), "p50_ms": float(np.percentile(e, 50)),
                 "p99_ms": float(np.percentile(e, 99)), "max_ms": float(e.max()),
-                "early": int(np.sum(e < -0.5)), "undecodable": bad}
+                "early": int(np.sum(e < -0.5)), "undecodable": bad, "wrong": wrong}
 
     def close(self) -> None:
         self.bus.close()
