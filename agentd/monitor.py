@@ -59,6 +59,10 @@ from netem.wiring import time_grid
 
 __all__ = ["MonitorConfig", "Monitor", "main"]
 
+#: Rows per scenario second and agent that the monitor logs to Rerun (the plots'
+#: resolution; the summary uses every row).
+LOG_HZ = 25.0
+
 log = logging.getLogger("agentd.monitor")
 
 
@@ -141,7 +145,7 @@ class Monitor:
     """
 
     def __init__(self, scenario, run_id: str, clock: ScenarioClock, rec=None,
-                 log_agents: bool = True) -> None:
+                 log_agents: bool = True, log_hz: float = LOG_HZ) -> None:
         self.scenario = scenario
         self.run = run_id
         self.clock = clock
@@ -169,6 +173,8 @@ class Monitor:
         self.excess: dict[str, _Excess] = {}
         # every agent's series (agent/<i>/...) are logged here, once, from the telemetry
         self.log_agents = log_agents and rec is not None
+        self._log_every = 1.0 / validators.positive(log_hz, "log_hz")
+        self._next_log: dict[int, float] = {}
         self._profiles = {}
         self._paper = set()
         for ln in scenario.links:
@@ -289,14 +295,19 @@ class Monitor:
                 self._last_seq[i] = env.seq
             t = env.t
             aux = env.aux
-            if self.log_agents:
+            # Rerun gets every agent's series at log_hz per agent (scenario time); the
+            # summary below uses every row
+            log_row = self.rec is not None and t >= self._next_log.get(i, -math.inf)
+            if log_row:
+                self._next_log[i] = t + self._log_every
+            if log_row and self.log_agents:
                 self._batch.add_entries(t, rrlog.agent_entries(i, aux))
             if i == 0:
                 ctr = {k[4:]: v[0] for k, v in aux.items() if k.startswith("ctr_") and v}
                 if ctr:
                     self.agent_counters[0] = {"t": t, **ctr}
                 self.sb.add_leader(t, env.x)
-                if self.rec is not None and "y" in aux:
+                if log_row and "y" in aux:
                     self._batch.add_vector("monitor/leader_output", t, aux["y"])
                 continue
             if (len(aux.get("y", ())) != self._q0 or len(aux.get("xi", ())) != self._n0):
@@ -333,7 +344,7 @@ class Monitor:
             if err is not None:
                 tn, on = err.tracking_norm, err.observer_norm
                 self.last_error[i] = (t, tn, on)
-                if self.rec is not None:
+                if log_row:
                     self._batch.add_vector(f"monitor/tracking_error/{i}", t, err.tracking)
                     self._batch.add(f"monitor/tracking_norm/{i}", t, tn)
                     self._batch.add(f"monitor/observer_error/{i}", t, on)

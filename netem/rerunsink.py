@@ -41,7 +41,7 @@ class RerunSink:
     """
 
     def __init__(self, app_id: str, recording_id: str | None, *, url: str | None = None,
-                 save: str | pathlib.Path | None = None, max_rate_hz: float = 100.0) -> None:
+                 save: str | pathlib.Path | None = None, max_rate_hz: float = 25.0) -> None:
         self.rec = rerun_api.recording(recording_id, url=url,
                                        save=None if save is None else str(save),
                                        application_id=app_id)
