@@ -62,6 +62,8 @@ __all__ = ["MonitorConfig", "Monitor", "main"]
 #: Rows per scenario second and agent that the monitor logs to Rerun (the plots'
 #: resolution; the summary uses every row).
 LOG_HZ = 25.0
+#: Wall seconds between two sends of the batched series to Rerun.
+FLUSH_S = 2.0
 
 log = logging.getLogger("agentd.monitor")
 
@@ -174,6 +176,7 @@ class Monitor:
         # every agent's series (agent/<i>/...) are logged here, once, from the telemetry
         self.log_agents = log_agents and rec is not None
         self._log_every = 1.0 / validators.positive(log_hz, "log_hz")
+        self._flushed = time.monotonic()
         self._next_log: dict[int, float] = {}
         self._profiles = {}
         self._paper = set()
@@ -348,12 +351,23 @@ class Monitor:
                     self._batch.add_vector(f"monitor/tracking_error/{i}", t, err.tracking)
                     self._batch.add(f"monitor/tracking_norm/{i}", t, tn)
                     self._batch.add(f"monitor/observer_error/{i}", t, on)
-        if self.rec is not None and len(self._batch):
-            try:
-                self._batch.flush(self.rec)
-            except Exception:
-                self._batch = rrlog.ScalarBatch()
+        self.flush_rerun(force=False)
         return len(batch)
+
+    def flush_rerun(self, force: bool = True) -> None:
+        """Send the batched series to Rerun: one column per entity path, at most every
+        ``FLUSH_S`` wall seconds (each ``send_columns`` costs about a millisecond,
+        whatever its length), or now with ``force``."""
+        if self.rec is None or not len(self._batch):
+            return
+        now = time.monotonic()
+        if not force and now - self._flushed < FLUSH_S:
+            return
+        self._flushed = now
+        try:
+            self._batch.flush(self.rec)
+        except Exception:            # a logging failure never stops the monitor
+            self._batch = rrlog.ScalarBatch()
 
     def counters(self) -> dict:
         with self._lock:
@@ -373,6 +387,7 @@ class Monitor:
 
     def result(self) -> dict:
         self.process()
+        self.flush_rerun()
         for name, c in self.counters().items():
             self.sb.set_counters(name, c)
         return self.sb.result()
