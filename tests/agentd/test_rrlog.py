@@ -93,6 +93,8 @@ def test_daemon_and_monitor_write_one_recording(tmp_path):
                     wire.pack("r42", "act", 1, k, int(k * dt * 1e9), [0.01]))
         rt.run_loop(max_ticks=1)
         mon.process()
+    rt.flush_telemetry()
+    mon.result()                                      # the last rows, flushed to Rerun
     logger.close()
     rec_m.flush()
     st = rt.stats()
@@ -108,3 +110,6 @@ def test_daemon_and_monitor_write_one_recording(tmp_path):
     assert {"/monitor/tracking_error/1/0", "/monitor/tracking_error/1/1",
             "/monitor/tracking_norm/1", "/monitor/observer_error/1"} <= ents
     assert ids == {"run-42"}
+    # the monitor logs every agent's series too, from the telemetry (run_cluster.sh
+    # starts the agents without Rerun logging of their own)
+    assert {"/agent/1/output/0", "/agent/1/state/2", "/agent/0/output/1"} <= ents
