@@ -33,9 +33,12 @@ from __future__ import annotations
 import json
 import logging
 import threading
-from typing import Callable, Protocol, Sequence
+from typing import TYPE_CHECKING, Callable, Protocol, Sequence
 
 from mascore.errors import ConfigError
+
+if TYPE_CHECKING:
+    from mascore.security import Security
 
 __all__ = [
     "Bus", "Publisher", "Subscription", "Callback", "LivenessCallback", "QueryHandler",
@@ -253,13 +256,49 @@ class MemoryBus:
 # --------------------------------------------------------------------------- zenoh
 
 
+def _check_secure_endpoints(endpoints: Sequence[str], option: str) -> None:
+    for ep in endpoints:
+        if not ep.startswith("tls/"):
+            raise ConfigError(f"{option} {ep}: with TLS every endpoint must be tls/HOST:PORT "
+                              f"(plain tcp would bypass the certificates)")
+
+
 def zenoh_config(
     mode: str = "client",
     connect: Sequence[str] = ("tcp/127.0.0.1:7447",),
     listen: Sequence[str] = (),
     multicast_scouting: bool = False,
+    security: "Security | None" = None,
+    access_control: dict | None = None,
 ):
-    """A Zenoh config that stays on the given endpoints (no scouting by default)."""
+    """A Zenoh config that stays on the given endpoints (no scouting by default).
+
+    Parameters
+    ----------
+    mode : str
+        ``client``, ``peer`` or ``router``.
+    connect, listen : sequence of str
+        Endpoints.  With ``security`` every one must be ``tls/...``.
+    multicast_scouting : bool
+        Multicast scouting (off by default: only the given endpoints).
+    security : mascore.security.Security, optional
+        TLS with mutual authentication: only the ``tls`` link protocol,
+        ``transport/link/tls/root_ca_certificate`` the run's CA (the only
+        authority trusted, both ways), ``enable_mtls``, the process's
+        certificate and key as ``connect_certificate`` / ``connect_private_key``
+        (and, for routers and listening peers, ``listen_certificate`` /
+        ``listen_private_key``), and ``verify_name_on_connect``: a client checks
+        that the router's certificate names the address it dialled.
+    access_control : dict, optional
+        The ``access_control`` object (routers:
+        :func:`mascore.security.router_access_control`).
+
+    Raises
+    ------
+    ConfigError
+        A ``tcp/`` endpoint with ``security``, or access control without it
+        (certificate common names are the ACL's subjects).
+    """
     import zenoh
 
     conf = zenoh.Config()
@@ -269,6 +308,23 @@ def zenoh_config(
     conf.insert_json5("scouting/multicast/enabled", json.dumps(multicast_scouting))
     if mode != "router":
         conf.insert_json5("scouting/gossip/enabled", "false")
+    if security is not None:
+        _check_secure_endpoints(connect, "--connect")
+        _check_secure_endpoints(listen, "--listen")
+        tls = {"root_ca_certificate": str(security.ca), "enable_mtls": True,
+               "verify_name_on_connect": True,
+               "connect_certificate": str(security.cert),
+               "connect_private_key": str(security.key)}
+        if mode == "router" or listen:
+            tls["listen_certificate"] = str(security.cert)
+            tls["listen_private_key"] = str(security.key)
+        conf.insert_json5("transport/link/protocols", json.dumps(["tls"]))
+        conf.insert_json5("transport/link/tls", json.dumps(tls))
+    if access_control is not None:
+        if security is None:
+            raise ConfigError("--access-control: needs TLS (--tls-dir): the rules' subjects "
+                              "are certificate common names")
+        conf.insert_json5("access_control", json.dumps(access_control))
     return conf
 
 
@@ -336,6 +392,8 @@ class ZenohBus:
         ``client`` (default; talks through a router) or ``peer``.
     listen : sequence of str
         Endpoints to listen on (peers and routers only).
+    security : mascore.security.Security, optional
+        TLS with mutual authentication (:func:`zenoh_config`).
 
     Attributes
     ----------
@@ -348,11 +406,12 @@ class ZenohBus:
         connect: Sequence[str] = ("tcp/127.0.0.1:7447",),
         mode: str = "client",
         listen: Sequence[str] = (),
+        security: "Security | None" = None,
     ) -> None:
         import zenoh
 
         self._z = zenoh
-        self._session = zenoh.open(zenoh_config(mode, connect, listen))
+        self._session = zenoh.open(zenoh_config(mode, connect, listen, security=security))
         self._lock = threading.Lock()
         self._pubs: dict[tuple[str, bool], ZenohPublisher] = {}
         self._decls: list[ZenohDecl] = []
@@ -517,28 +576,50 @@ def _first_line(exc: BaseException) -> str:
 
 
 def open_router(listen: Sequence[str] = ("tcp/127.0.0.1:7447",),
-                connect: Sequence[str] = ()) -> Router:
+                connect: Sequence[str] = (), security: "Security | None" = None,
+                access_control: dict | None = None) -> Router:
     """Open a Zenoh router (what ``deploy`` starts; nothing downloaded).
+
+    Parameters
+    ----------
+    listen, connect : sequence of str
+        Endpoints (``tls/...`` with ``security``).
+    security : mascore.security.Security, optional
+        The router's certificate: TLS with mutual authentication on every link.
+    access_control : dict, optional
+        Zenoh's ``access_control`` object
+        (:func:`mascore.security.router_access_control`); needs ``security``.
 
     Raises
     ------
     ConfigError
-        One line naming the endpoints, when the address is taken or invalid.
+        One line naming the endpoints, when the address is taken or invalid
+        (or the TLS files cannot be loaded).
     """
     import zenoh
 
+    conf = zenoh_config("router", connect=connect, listen=listen, security=security,
+                        access_control=access_control)
     try:
-        session = zenoh.open(zenoh_config("router", connect=connect, listen=listen))
+        session = zenoh.open(conf)
     except Exception as e:  # zenoh.ZError: the address is taken or invalid
         raise ConfigError(f"--listen {','.join(listen)}: cannot open the router: "
                           f"{_first_line(e)}") from None
     return Router(session)
 
 
-def open_bus(connect: Sequence[str], mode: str = "client", listen: Sequence[str] = ()) -> ZenohBus:
-    """A :class:`ZenohBus`; an unreachable router is one line (ConfigError)."""
+def open_bus(connect: Sequence[str], mode: str = "client", listen: Sequence[str] = (),
+             security: "Security | None" = None) -> ZenohBus:
+    """A :class:`ZenohBus`; an unreachable router is one line (ConfigError).
+
+    With ``security``, a router that refuses this process's certificate (another
+    run's CA, or none) is the same one line.
+    """
+    if security is not None:
+        _check_secure_endpoints(connect, "--connect")
+        _check_secure_endpoints(listen, "--listen")
     try:
-        return ZenohBus(connect=connect, mode=mode, listen=listen)
+        return ZenohBus(connect=connect, mode=mode, listen=listen, security=security)
     except Exception as e:                 # zenoh.ZError: nothing listens there, bad endpoint
         raise ConfigError(f"--connect: cannot open a Zenoh {mode} session with "
                           f"{', '.join(connect) or 'no endpoint'} ({_first_line(e)})") from None
