@@ -45,13 +45,23 @@ def _add_common_net(p) -> None:
     p.add_argument("--time-scale", type=float, default=1.0,
                    help="scenario seconds per wall second, >= 1 (default 1)")
     p.add_argument("--connect", action="append",
-                   help="Zenoh endpoint, repeatable (default tcp/127.0.0.1:7447)")
+                   help="Zenoh endpoint, repeatable (default tcp/127.0.0.1:7447, "
+                        "tls/127.0.0.1:7447 with --tls-dir)")
     p.add_argument("--mode", choices=("client", "peer"), default="client",
                    help="Zenoh mode (default client of a router)")
     p.add_argument("--listen", action="append", default=[], help="endpoint to listen on (peer mode)")
     p.add_argument("--duration", type=_positive, help="exit at this scenario time (seconds)")
     p.add_argument("--rerun-url", help="Rerun gRPC url, e.g. rerun+http://127.0.0.1:9876/proxy")
     p.add_argument("--recording-id", help="the run's Rerun recording id (default: the run id)")
+    _add_tls(p, "agent<I> for run, monitor for monitor")
+
+
+def _add_tls(p, default_identity: str) -> None:
+    p.add_argument("--tls-dir", metavar="DIR",
+                   help="the run's certificates (agentd certs): TLS with mutual authentication "
+                        "to the router; without it, plain TCP (insecure)")
+    p.add_argument("--identity", metavar="NAME",
+                   help=f"whose certificate in --tls-dir (default {default_identity})")
 
 
 def _add_run(sub) -> None:
@@ -75,11 +85,14 @@ def _add_run(sub) -> None:
 
 def _common_net_config(a) -> dict:
     """The config fields of the options ``_add_common_net`` adds (run, monitor)."""
+    from mascore.security import default_connect
+
     return dict(scenario=a.scenario, run_id=a.run_id, epoch_ns=a.epoch_ns,
                 epoch_file=a.epoch_file, time_scale=a.time_scale,
-                connect=tuple(a.connect or ("tcp/127.0.0.1:7447",)), mode=a.mode,
+                connect=default_connect(a.connect, a.tls_dir is not None), mode=a.mode,
                 listen=tuple(a.listen), duration=a.duration, rerun_url=a.rerun_url,
-                rerun_save=a.rerun_save, recording_id=a.recording_id)
+                rerun_save=a.rerun_save, recording_id=a.recording_id, tls_dir=a.tls_dir,
+                identity=a.identity)
 
 
 def _run_run(a) -> int:
@@ -252,16 +265,69 @@ def _add_router(sub) -> None:
                        description="Run a Zenoh router (router mode from Python, no scouting) "
                                    "until SIGINT/SIGTERM.")
     p.add_argument("--listen", action="append",
-                   help="endpoint to listen on, repeatable (default tcp/127.0.0.1:7447)")
+                   help="endpoint to listen on, repeatable (default tcp/127.0.0.1:7447, "
+                        "tls/127.0.0.1:7447 with --tls-dir)")
     p.add_argument("--connect", action="append", default=[],
                    help="another router to connect to (one router per site), repeatable")
+    _add_tls(p, "router")
+    p.add_argument("--access-control", metavar="FILE",
+                   help="the run's access-control rules (JSON, agentd certs writes it); "
+                        "needs --tls-dir")
     p.set_defaults(func=_run_router)
 
 
 def _run_router(a) -> int:
-    from agentd.router import DEFAULT_LISTEN, main
+    from agentd.router import main
+    from mascore.security import default_connect
 
-    return main(listen=a.listen or DEFAULT_LISTEN, connect=a.connect)
+    return main(listen=default_connect(a.listen, a.tls_dir is not None), connect=a.connect,
+                tls_dir=a.tls_dir, identity=a.identity, access_control=a.access_control)
+
+
+# --------------------------------------------------------------------------- certs
+
+
+def _add_certs(sub) -> None:
+    p = sub.add_parser("certs", help="a run's CA, certificates and router access control",
+                       description="Create a new certificate authority for one run, one "
+                                   "certificate per process (router, agent<i>, netem, monitor, "
+                                   "viewer, operator; files mode 0600), and the router's "
+                                   "access-control rules for the run (access_control.json) "
+                                   "and the run id they are for (run_id). "
+                                   "The CA's private key is not kept.")
+    p.add_argument("scenario", help="scenario TOML file (its agent ids)")
+    p.add_argument("--run-id", required=True, help="the run's id (the rules name its keys)")
+    p.add_argument("--tls-dir", required=True, metavar="DIR", help="where the files go")
+    p.add_argument("--router-host", action="append", metavar="HOST",
+                   help="an address clients reach the router at, repeatable "
+                        "(default 127.0.0.1, ::1 and localhost)")
+    p.add_argument("--days", type=int, default=7, help="validity (default 7 days)")
+    p.set_defaults(func=_run_certs)
+
+
+def _run_certs(a) -> int:
+    from pathlib import Path
+
+    from design.scenario import load_scenario
+    from mascore import security as sec
+    from mascore.validators import run_id
+
+    run_id(a.run_id, "--run-id")
+    if not 1 <= a.days <= 3650:
+        from mascore.errors import ConfigError
+
+        raise ConfigError(f"--days: must be 1..3650, got {a.days}")
+    scn = load_scenario(a.scenario)
+    agents = (0, *scn.ids)
+    hosts = tuple(a.router_host or sec.DEFAULT_ROUTER_HOSTS)
+    sec.make_run_pki(a.tls_dir, sec.run_identities(agents), router_hosts=hosts,
+                     run_id=a.run_id, days=a.days)
+    acl = sec.write_access_control(f"{a.tls_dir}/access_control.json",
+                                   sec.router_access_control(a.run_id, agents))
+    sec.write_private(Path(a.tls_dir) / "run_id", f"{a.run_id}\n".encode())
+    print(f"certs: a new CA and {len(sec.run_identities(agents))} certificates in {a.tls_dir} "
+          f"(router named {', '.join(hosts)}); access control {acl}", flush=True)
+    return 0
 
 
 # --------------------------------------------------------------------------- viewer
@@ -315,6 +381,7 @@ def build_parser() -> argparse.ArgumentParser:
     _add_simulate(sub)
     _add_compare(sub)
     _add_router(sub)
+    _add_certs(sub)
     _add_viewer(sub)
     return parser
 

@@ -26,6 +26,7 @@ from agentd.model import build_agent
 from agentd.runtime import COUNTER_EVERY, AgentRuntime, percentiles_ms
 from mascore import validators, wire
 from mascore.bus import open_bus
+from mascore.security import Security, agent_identity, security_options
 from mascore.clock import ScenarioClock, check_epoch, wait_for_epoch
 from mascore.errors import ConfigError
 from mascore.stop import StopRequest
@@ -81,6 +82,11 @@ class RunConfig:
         needs CAP_SYS_NICE; refused permission is reported and the loop runs at
         normal priority).  The loop sleeps most of the time (a few % of a core),
         so it cannot starve the host.
+    tls_dir : str or None
+        The run's certificates (``mascore.security``): TLS with mutual
+        authentication to the router; None: plain TCP (insecure mode).
+    identity : str or None
+        The certificate to use from ``tls_dir`` (default ``agent<agent>``).
     """
 
     scenario: str
@@ -101,9 +107,12 @@ class RunConfig:
     stats: str | None = None
     rt_priority: int = 0
     epoch_file: str | None = None
+    tls_dir: str | None = None
+    identity: str | None = None
 
     def __post_init__(self) -> None:
         validators.run_id(self.run_id, "--run-id")
+        self.security()
         validators.time_scale(self.time_scale, "--time-scale")
         check_epoch(self.epoch_ns, self.epoch_file)
         for name in ("tick_hz", "publish_hz", "duration"):
@@ -116,6 +125,10 @@ class RunConfig:
             raise ConfigError("--rerun-url, --rerun-save: give one of them")
         if validators.integer(self.rt_priority, "--rt-priority") not in range(100):
             raise ConfigError(f"--rt-priority: must be 0 (off) .. 99, got {self.rt_priority}")
+
+    def security(self) -> "Security | None":
+        """This agent's TLS material (None: insecure); ConfigError for a missing file."""
+        return security_options(self.tls_dir, self.identity, agent_identity(self.agent))
 
     def check(self) -> "RunConfig":
         """The config itself: it was validated when it was made (kept for callers)."""
@@ -214,7 +227,7 @@ def main(cfg: RunConfig, out=sys.stdout) -> int:
             rec = rrlog.open_recording(cfg.recording_id or cfg.run_id, cfg.rerun_url,
                                        cfg.rerun_save)
             logger = rrlog.BackgroundLogger(rec)
-        with open_bus(cfg.connect, cfg.mode, cfg.listen) as bus:
+        with open_bus(cfg.connect, cfg.mode, cfg.listen, security=cfg.security()) as bus:
             epoch = cfg.epoch_ns
             if epoch is None:
                 print(f"agent {cfg.agent}: ready, waiting for the epoch in {cfg.epoch_file}",

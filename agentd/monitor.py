@@ -48,6 +48,7 @@ from agentd import rrlog
 from agentd.summary import SummaryBuilder
 from mascore import validators, wire
 from mascore.bus import Bus, Subscription, open_bus
+from mascore.security import MONITOR, Security, security_options
 from mascore.clock import ScenarioClock, check_epoch
 from mascore.errors import ConfigError, WireError
 from mascore.stop import StopRequest
@@ -67,6 +68,8 @@ class MonitorConfig:
         Where the summary JSON is written.
     grace : float
         Wall seconds to keep listening after ``duration`` for the last messages.
+    tls_dir, identity : str or None
+        TLS with mutual authentication (identity default ``monitor``); None: insecure.
     """
 
     scenario: str
@@ -83,9 +86,12 @@ class MonitorConfig:
     recording_id: str | None = None
     grace: float = 0.5
     epoch_file: str | None = None
+    tls_dir: str | None = None
+    identity: str | None = None
 
     def __post_init__(self) -> None:
         validators.run_id(self.run_id, "--run-id")
+        self.security()
         validators.time_scale(self.time_scale, "--time-scale")
         check_epoch(self.epoch_ns, self.epoch_file)
         if self.duration is not None:
@@ -96,6 +102,10 @@ class MonitorConfig:
             raise ConfigError(f"--summary: directory {parent} does not exist")
         if self.rerun_url and self.rerun_save:
             raise ConfigError("--rerun-url, --rerun-save: give one of them")
+
+    def security(self) -> "Security | None":
+        """The monitor's TLS material (None: insecure); ConfigError for a missing file."""
+        return security_options(self.tls_dir, self.identity, MONITOR)
 
     def check(self) -> "MonitorConfig":
         """The config itself: it was validated when it was made (kept for callers)."""
@@ -353,7 +363,7 @@ def main(cfg: MonitorConfig, out=sys.stdout) -> int:
     stop = StopRequest()       # not threading.Event: see mascore.stop
     old = {s: signal.signal(s, stop.handler) for s in (signal.SIGINT, signal.SIGTERM)}
     try:
-        with open_bus(cfg.connect, cfg.mode, cfg.listen) as bus:
+        with open_bus(cfg.connect, cfg.mode, cfg.listen, security=cfg.security()) as bus:
             epoch = cfg.epoch_ns
             if epoch is None:
                 from mascore.clock import wait_for_epoch

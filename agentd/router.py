@@ -6,6 +6,12 @@ only talks on the endpoints it is given; the default listens on loopback
 only.  For several hosts, give it a routable address
 (``--listen tcp/192.0.2.10:7447``) or run one router per site and point them at
 each other with ``--connect`` (see docs/deploy.md).
+
+Secure mode (``--tls-dir DIR --access-control DIR/access_control.json``, what
+``deploy/run_cluster.sh`` starts by default): ``tls/`` endpoints only, every
+client authenticated by a certificate of the run's CA, and every message
+checked against the run's rules (``mascore.security.router_access_control``,
+docs/security.md).
 """
 
 from __future__ import annotations
@@ -17,6 +23,7 @@ from typing import Sequence
 
 from mascore.bus import open_router
 from mascore.errors import ConfigError
+from mascore.security import ROUTER, read_access_control, security_options
 from mascore.stop import StopRequest
 
 DEFAULT_LISTEN = ("tcp/127.0.0.1:7447",)
@@ -49,6 +56,9 @@ def main(
     listen: Sequence[str] = DEFAULT_LISTEN,
     connect: Sequence[str] = (),
     stop: threading.Event | None = None,
+    tls_dir: str | None = None,
+    identity: str | None = None,
+    access_control: str | None = None,
 ) -> int:
     """Run a Zenoh router until SIGINT/SIGTERM (or until ``stop`` is set).
 
@@ -60,6 +70,11 @@ def main(
         Other routers to connect to (one router per site, docs/deploy.md).
     stop : threading.Event, optional
         Set it to stop the router (tests); signals set it too.
+    tls_dir, identity : str, optional
+        The run's certificates and the router's identity in them (default
+        ``router``): TLS with mutual authentication on every link.
+    access_control : str, optional
+        The access-control JSON (``agentd certs`` writes it); needs ``tls_dir``.
 
     Returns
     -------
@@ -68,6 +83,11 @@ def main(
     """
     listen = [parse_endpoint(e) for e in listen]
     connect = [parse_endpoint(e) for e in connect]
+    security = security_options(tls_dir, identity, ROUTER)
+    if access_control is not None and security is None:
+        raise ConfigError("--access-control: needs --tls-dir (the rules' subjects are "
+                          "certificate common names)")
+    acl = read_access_control(access_control) if access_control is not None else None
     # Signals set a StopRequest, never an Event (Event.set deadlocks in a handler
     # that interrupts Event.wait: see mascore.stop); ``stop`` is polled beside it.
     own = StopRequest(slice_s=0.1)
@@ -75,10 +95,19 @@ def main(
         for sig in (signal.SIGINT, signal.SIGTERM):
             signal.signal(sig, own.handler)
 
-    router = open_router(listen, connect)   # ConfigError: the address is taken or invalid
+    # ConfigError: the address is taken or invalid, a TLS file unreadable
+    router = open_router(listen, connect, security=security, access_control=acl)
     try:
+        if security is None:
+            mode = "insecure: plain TCP, no authentication, no access control"
+        elif acl is None:
+            mode = f"TLS, mutual authentication as {security.identity}, no access control"
+        else:
+            mode = (f"TLS, mutual authentication as {security.identity}, access control "
+                    f"{access_control} ({len(acl['rules'])} rules, default deny)")
         print(f"router: zid {router.zid} listening on {', '.join(listen)}"
-              + (f", connected to {', '.join(connect)}" if connect else ""), flush=True)
+              + (f", connected to {', '.join(connect)}" if connect else "") + f"; {mode}",
+              flush=True)
         while not (own.wait(0.5) or (stop is not None and stop.is_set())):
             pass
     finally:

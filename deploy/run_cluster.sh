@@ -6,6 +6,9 @@
 #
 # Default: deploy/scenarios/paper_a.toml, time scale 1, the scenario's duration (400 s),
 # viewer native where there is a display and none (record only) where there is not.
+# Secure by default (docs/security.md): a per-run CA and one certificate per process in
+# RUN_DIR/tls (mode 0600), TLS with mutual authentication to the router, and the router's
+# access control (deny by default; each identity only its own keys); --insecure: plain TCP.
 # Every run writes into its run directory (default runs/<time>): logs/<process>.log,
 # recording.rrd (the whole Rerun recording, every mode), summary.json (the monitor's),
 # simulation/ (the offline prediction of the same scenario) and comparison.txt.
@@ -48,6 +51,11 @@ usage: deploy/run_cluster.sh [SCENARIO] [options]
   --netns-plan FILE     start every process in its network namespace (deploy/netns/up.sh)
   --rt-priority P       run netem and the agents under SCHED_FIFO at priority P (1..99;
                         needs root or CAP_SYS_NICE; default 0: normal priority)
+  --tls-dir DIR         the run's certificates, made beforehand by `agentd certs` (several
+                        machines: the same files on each, docs/security.md); default: a new
+                        CA and certificates in RUN_DIR/tls
+  --insecure            no TLS, no authentication, no access control (plain TCP: anyone who
+                        reaches the router can publish as any agent); default: secure mode
   -h, --help            this help
 EOF
 }
@@ -72,6 +80,8 @@ compare=1
 keep_viewer=""
 netns_plan=""
 rt_priority=0
+secure=1
+opt_tls_dir=""
 
 need_arg() { [ $# -ge 2 ] && [ -n "$2" ] || mas_die "$1: missing value"; }
 while [ $# -gt 0 ]; do
@@ -96,6 +106,8 @@ while [ $# -gt 0 ]; do
     --keep-viewer) keep_viewer=1; shift ;;
     --netns-plan) need_arg "$@"; netns_plan="$2"; shift 2 ;;
     --rt-priority) need_arg "$@"; rt_priority="$2"; shift 2 ;;
+    --tls-dir) need_arg "$@"; opt_tls_dir="$2"; shift 2 ;;
+    --insecure) secure=0; shift ;;
     --*) mas_die "$1: unknown option (see --help)" ;;
     *)
       [ "$scenario" = "$MAS_ROOT/deploy/scenarios/paper_a.toml" ] || mas_die "$1: only one SCENARIO"
@@ -128,6 +140,16 @@ case "$viewer" in native | web | none) ;; *) mas_die "--viewer: expected native,
 [ -z "$netns_plan" ] || [ -f "$netns_plan" ] || mas_die "--netns-plan: $netns_plan: no such file"
 [ -z "$opt_run_id" ] || [[ "$opt_run_id" =~ ^[A-Za-z0-9_-]+$ ]] \
   || mas_die "--run-id: letters, digits, _ and - only (a Zenoh key chunk), got '$opt_run_id'"
+[ "$secure" = 1 ] || [ -z "$opt_tls_dir" ] || mas_die "--tls-dir: not with --insecure"
+if [ -n "$opt_tls_dir" ]; then
+  [ -d "$opt_tls_dir" ] || mas_die "--tls-dir: $opt_tls_dir: no such directory (make it with agentd certs)"
+  opt_tls_dir="$(cd "$opt_tls_dir" && pwd)"
+  [ -f "$opt_tls_dir/run_id" ] || mas_die "--tls-dir: $opt_tls_dir/run_id: no such file (make the directory with agentd certs)"
+  tls_run_id="$(head -n 1 "$opt_tls_dir/run_id")"
+  [ -z "$opt_run_id" ] || [ "$opt_run_id" = "$tls_run_id" ] \
+    || mas_die "--run-id: $opt_run_id, but the certificates of --tls-dir are for run $tls_run_id"
+  opt_run_id="$tls_run_id"
+fi
 [ -z "$opt_epoch_ns" ] || [[ "$opt_epoch_ns" =~ ^[0-9]{16,20}$ ]] \
   || mas_die "--epoch-ns: expected wall-clock nanoseconds (date +%s%N), got '$opt_epoch_ns'"
 [ -z "$opt_rerun_url" ] || [[ "$opt_rerun_url" =~ ^rerun\+https?://.+/proxy$ ]] \
@@ -201,7 +223,8 @@ fi
 router_addr="${ADDR[router]:-$listen}"
 viewer_addr="${ADDR[viewer]:-$listen}"
 bracket() { case "$1" in *:*) echo "[$1]" ;; *) echo "$1" ;; esac; }
-router_ep="tcp/$(bracket "$router_addr"):$router_port"
+if [ "$secure" = 1 ]; then proto=tls; else proto=tcp; fi
+router_ep="$proto/$(bracket "$router_addr"):$router_port"
 connect_ep="${connect:-$router_ep}"
 rerun_url="${opt_rerun_url:-rerun+http://$(bracket "$viewer_addr"):$grpc_port/proxy}"
 
@@ -212,6 +235,35 @@ if [ -z "$netns_plan" ]; then
     || mas_die "--grpc-port: $viewer_addr:$grpc_port is already in use (pick another port)"
   ! wants viewer || [ "$viewer" != web ] || ! port_in_use "$viewer_addr" "$web_port" \
     || mas_die "--web-port: $viewer_addr:$web_port is already in use (pick another port)"
+fi
+
+# -- security: the run's CA and certificates (or those of --tls-dir), TLS everywhere
+tls_args=()
+router_tls_args=()
+if [ "$secure" = 1 ]; then
+  if [ -n "$opt_tls_dir" ]; then
+    tls_dir="$opt_tls_dir"
+  else
+    tls_dir="$run_dir/tls"
+    hosts=()
+    for h in "$router_addr" 127.0.0.1 ::1 localhost; do
+      [[ " ${hosts[*]-} " == *" $h "* ]] || hosts+=("$h")
+    done
+    host_args=()
+    for h in "${hosts[@]}"; do host_args+=(--router-host "$h"); done
+    "$bin/agentd" certs "$scenario" --run-id "$run_id" --tls-dir "$tls_dir" "${host_args[@]}" \
+      >"$run_dir/logs/certs.log" 2>&1 || {
+      cat "$run_dir/logs/certs.log" >&2
+      mas_die "agentd certs failed (log: $run_dir/logs/certs.log)"
+    }
+  fi
+  tls_args=(--tls-dir "$tls_dir")
+  router_tls_args=(--tls-dir "$tls_dir" --access-control "$tls_dir/access_control.json")
+  security_note="TLS with mutual authentication, router access control (certificates: $tls_dir)"
+else
+  tls_dir=""
+  security_note="INSECURE: plain TCP, no authentication, no access control"
+  mas_note "--insecure: plain TCP without authentication; any process that reaches $router_ep can publish as any agent and change links (docs/security.md)"
 fi
 
 # -- gains: computed when missing or stale (the gains file stores the scenario hash)
@@ -344,12 +396,13 @@ cat >"$run_dir/run.md" <<EOF
 | time scale | $time_scale |
 | duration | $duration s (scenario time) |
 | router | $connect_ep |
+| security | $security_note |
 | recording | $run_dir/recording.rrd |
 | logs | $run_dir/logs |
 EOF
 
 if wants router; then
-  start router "$bin/agentd" router --listen "$router_ep"
+  start router "$bin/agentd" router --listen "$router_ep" ${router_tls_args[@]+"${router_tls_args[@]}"}
   wait_for_line "$run_dir/logs/router.log" '^router: .*listening' 20 "${PIDS[-1]}" router \
     || fail "the Zenoh router did not start (port $router_port taken?)"
 fi
@@ -365,7 +418,7 @@ viewer_start_s=$(awk -v a="$viewer_start_ns" -v b="$(date +%s%N)" 'BEGIN { print
 
 now_ns() { date +%s%N; }
 ns_after() { echo $(($(now_ns) + $(awk -v d="$1" 'BEGIN { printf "%.0f", d * 1e9 }'))); }
-base=(--time-scale "$time_scale" --connect "$connect_ep")
+base=(--time-scale "$time_scale" --connect "$connect_ep" ${tls_args[@]+"${tls_args[@]}"})
 rerun_args=(--rerun-url "$rerun_url" --recording-id "$recording_id")
 mkdir -p "$run_dir/stats"
 
@@ -449,6 +502,7 @@ fi
   echo "duration=$duration"
   echo "connect=$connect_ep"
   echo "rerun_url=$rerun_url"
+  echo "tls_dir=$tls_dir"
 } >"$run_dir/run.env"
 
 wall_s=$(awk -v d="$duration" -v s="$time_scale" 'BEGIN { printf "%.1f", d / s }')
@@ -471,6 +525,10 @@ if wants viewer; then
 fi
 echo "  live gRPC      $rerun_url   (another viewer: $bin/rerun --connect $rerun_url)"
 echo "  Zenoh router   $connect_ep   (keys mas/$run_id/...)"
+echo "  security       $security_note"
+if [ "$secure" = 1 ]; then
+  echo "  change a link  $bin/netem admin --run-id $run_id --connect $connect_ep --tls-dir $tls_dir set_link obs/1/2 '{\"loss\": null}'"
+fi
 echo "  epoch          $epoch_ns ($epoch_note; the same --run-id and --epoch-ns join this run)"
 echo "Ctrl-C stops everything."
 

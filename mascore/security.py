@@ -49,6 +49,7 @@ __all__ = [
     "Security", "ROUTER", "NETEM", "MONITOR", "VIEWER", "OPERATOR", "agent_identity",
     "run_identities", "make_run_pki", "load_identity", "router_access_control",
     "write_private", "write_access_control", "read_access_control", "DEFAULT_ROUTER_HOSTS",
+    "security_options", "default_connect", "DEFAULT_CONNECT", "DEFAULT_TLS_CONNECT",
 ]
 
 ROUTER = "router"
@@ -284,7 +285,9 @@ def router_access_control(run_id: str, agent_ids: Iterable[int], *,
     ``ingress`` rules are what an identity may send, ``egress`` what the router
     forwards to it.  Agent ``i`` (``agent<i>``): put ``raw/*/i`` and ``tel/i``,
     declare the liveliness token ``alive/i``, subscribe to (and receive) its own
-    ``link/*/*/i`` and ``link/in/i``.  netem: subscribe to ``raw/**`` (receive it),
+    ``link/*/*/i`` and ``link/in/i``; it learns of the subscriptions to ``raw/**``
+    and ``tel/**`` (egress ``declare_subscriber``: without it, a publisher
+    declared before its subscribers never sends).  netem: subscribe to ``raw/**`` (receive it),
     put ``link/**`` and its stats, declare the ``admin`` queryable, receive its
     queries and reply.  Observers (monitor, viewer): subscribe to and receive
     ``tel``, ``stats`` and the ``alive`` tokens.  Operators: query ``admin`` and
@@ -318,6 +321,11 @@ def router_access_control(run_id: str, agent_ids: Iterable[int], *,
         policies.append({"id": f"{sid}-policy", "rules": [r["id"] for r in role_rules],
                          "subjects": [sid]})
 
+    # A client's publisher sends only while it knows of a matching subscriber: it
+    # must receive the declarations of the subscribers of its keys (netem's
+    # ``raw/obs/*``, the monitor's ``tel/*``), which ``raw/*/i`` does not include.
+    # Declarations carry no data.
+    pub_interest = [wire.tree_expr(run, "raw"), wire.tree_expr(run, "tel")]
     for i in sorted(set(int(a) for a in agent_ids)):
         name = agent_identity(i)
         own_out = [wire.raw_key(run, "*", i), wire.tel_key(run, i)]
@@ -327,6 +335,7 @@ def router_access_control(run_id: str, agent_ids: Iterable[int], *,
             _rule(f"{name}-token", "ingress", ["liveliness_token"], [wire.alive_key(run, i)]),
             _rule(f"{name}-sub", "ingress", ["declare_subscriber"], own_in),
             _rule(f"{name}-recv", "egress", ["put"], own_in),
+            _rule(f"{name}-matching", "egress", ["declare_subscriber"], pub_interest),
         ])
     raw = wire.raw_expr(run, "*")
     links, stats, admin = wire.link_expr(run), wire.stats_expr(run), wire.admin_key(run)
@@ -334,6 +343,7 @@ def router_access_control(run_id: str, agent_ids: Iterable[int], *,
         _rule("netem-sub", "ingress", ["declare_subscriber"], [raw]),
         _rule("netem-recv", "egress", ["put"], [raw]),
         _rule("netem-put", "ingress", ["put"], [links, stats]),
+        _rule("netem-matching", "egress", ["declare_subscriber"], [links, stats]),
         _rule("netem-admin", "ingress", ["declare_queryable", "reply"], [admin]),
         _rule("netem-admin-query", "egress", ["query"], [admin]),
     ])
@@ -382,3 +392,33 @@ def read_access_control(path: str | os.PathLike) -> dict:
     if acl.get("default_permission", "deny") != "deny":
         raise ConfigError(f"--access-control: {path}: default_permission must be deny")
     return acl
+
+
+# --------------------------------------------------------------------------- command lines
+
+#: The router endpoint of a loopback run, plain and secure.
+DEFAULT_CONNECT = ("tcp/127.0.0.1:7447",)
+DEFAULT_TLS_CONNECT = ("tls/127.0.0.1:7447",)
+
+
+def security_options(tls_dir: str | os.PathLike | None, identity: str | None,
+                     default_identity: str) -> Security | None:
+    """The :class:`Security` of a command line's ``--tls-dir`` / ``--identity`` (None: insecure).
+
+    Raises
+    ------
+    ConfigError
+        ``--identity`` without ``--tls-dir``, or what :func:`load_identity` refuses.
+    """
+    if tls_dir is None:
+        if identity is not None:
+            raise ConfigError("--identity: needs --tls-dir (the run's certificates)")
+        return None
+    return load_identity(tls_dir, identity or default_identity)
+
+
+def default_connect(connect: Sequence[str] | None, secure: bool) -> tuple[str, ...]:
+    """``connect`` if given, else the loopback router (``tls/`` when ``secure``)."""
+    if connect:
+        return tuple(connect)
+    return DEFAULT_TLS_CONNECT if secure else DEFAULT_CONNECT

@@ -12,7 +12,7 @@ Key layout (``<run>`` is the run id, agents are integers, 0 is the leader)::
     mas/<run>/alive/<agent>             liveliness token of a running agent
 
 Every key, and every key expression subscribed to (``raw_expr``, ``link_expr``,
-``tel_expr``, ``stats_expr``, ``alive_expr``, ``run_expr``), is built by a
+``tel_expr``, ``stats_expr``, ``alive_expr``, ``tree_expr``, ``run_expr``), is built by a
 function of this module; no other module spells a key.
 
 ``obs`` carries an observer state (the leader's: its own state), ``act`` an
@@ -129,6 +129,11 @@ def stats_expr(run: str) -> str:
 def alive_expr(run: str) -> str:
     """Every agent's liveliness token."""
     return f"mas/{run}/alive/*"
+
+
+def tree_expr(run: str, part: str) -> str:
+    """Everything under ``mas/<run>/<part>`` (``raw``, ``tel``, ``link``...), e.g. for access rules."""
+    return f"mas/{run}/{part}/**"
 
 
 def run_expr(run: str) -> str:

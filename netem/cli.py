@@ -9,8 +9,18 @@
                  [--jitter JSON] [--loss JSON] [--duplicate P] [--ordering exact|fifo]
                  [--shards N] [--budget-p99-ms MS] ...
     netem links SCENARIO            # print the parsed link table (JSON) and exit
+    netem admin --run-id ID [--connect EP] [--tls-dir DIR [--identity operator]]
+                get | set_profile LINK PROFILE_JSON | set_link LINK TABLE_JSON
+                                    # query or change a running proxy's links (the operator)
 
-Exit codes: 0 ok, 1 stress budget broken or runtime failure, 2 bad input.
+``run`` and ``admin`` take ``--tls-dir DIR`` (the run's certificates, ``agentd
+certs``): TLS with mutual authentication to the router, as identity ``netem``
+(``run``) or ``operator`` (``admin``) unless ``--identity`` says otherwise.  In
+secure mode only the ``operator`` identity may query the admin queryable: the
+router drops anyone else's query, and ``admin`` then gets no reply (exit 1).
+
+Exit codes: 0 ok, 1 stress budget broken, runtime failure, or (admin) no reply or a
+refused request, 2 bad input.
 """
 
 from __future__ import annotations
@@ -29,7 +39,7 @@ from mascore import validators
 from mascore.errors import ConfigError, MasError
 from mascore.stop import StopRequest
 
-__all__ = ["cli", "NetemRunConfig", "run_main", "links_main"]
+__all__ = ["cli", "NetemRunConfig", "run_main", "links_main", "admin_main", "admin_request"]
 
 DEFAULT_CONNECT = ("tcp/127.0.0.1:7447",)
 
@@ -66,6 +76,9 @@ class NetemRunConfig:
         Fixed spin window before each release (None: adaptive).
     receive : str
         ``callback`` or ``channel`` (:class:`netem.proxy.ProxyConfig`).
+    tls_dir, identity : str, optional
+        The run's certificates and whose (default ``netem``): TLS with mutual
+        authentication; None: plain TCP (insecure).
 
     Raises
     ------
@@ -90,9 +103,12 @@ class NetemRunConfig:
     nice: int = 0
     spin_us: float | None = None
     receive: str = "callback"
+    tls_dir: str | None = None
+    identity: str | None = None
 
     def __post_init__(self) -> None:
         validators.run_id(self.run_id, "--run-id")
+        self.security()
         validators.time_scale(self.time_scale, "--time-scale")
         if not -20 <= self.nice <= 19:
             raise ConfigError(f"--nice: must be in -20..19, got {self.nice}")
@@ -110,18 +126,25 @@ class NetemRunConfig:
                 raise ConfigError(
                     f"--trace: cannot write {self.trace!r}: no writable directory {str(parent)!r}")
 
+    def security(self):
+        """netem's TLS material (a :class:`mascore.security.Security`, None: insecure)."""
+        from mascore.security import NETEM, security_options
+
+        return security_options(self.tls_dir, self.identity, NETEM)
+
     @classmethod
     def from_args(cls, args: argparse.Namespace) -> "NetemRunConfig":
         """The parsed ``netem run`` command line (the CLI boundary)."""
         return cls(
             scenario=args.scenario, run_id=args.run_id,
             epoch_ns=args.epoch_ns if args.epoch_ns is not None else time.time_ns(),
-            time_scale=args.time_scale, connect=_connect_list(args.connect),
+            time_scale=args.time_scale,
+            connect=_connect_list(args.connect, args.tls_dir is not None),
             shard=args.shard, trace=args.trace, rerun_url=args.rerun_url,
             rerun_save=args.rerun_save, recording_id=args.recording_id, app_id=args.app_id,
             stats_period=args.stats_period, duration=args.duration,
             rt_priority=args.rt_priority, nice=args.nice, spin_us=args.spin_us,
-            receive=args.receive)
+            receive=args.receive, tls_dir=args.tls_dir, identity=args.identity)
 
 
 def run_main(cfg: NetemRunConfig, out=sys.stdout) -> int:
@@ -174,7 +197,7 @@ def run_main(cfg: NetemRunConfig, out=sys.stdout) -> int:
               f"links ({', '.join(l.name for l in mine) or 'none'}), time scale "
               f"{cfg.time_scale:g}", file=out, flush=True)
         try:
-            bus = open_bus(cfg.connect)
+            bus = open_bus(cfg.connect, security=cfg.security())
         except ConfigError as exc:  # no router there
             print(f"netem: {exc}", file=sys.stderr, flush=True)
             if rerun is not None:
@@ -200,8 +223,76 @@ def links_main(scenario: str | pathlib.Path, out=sys.stdout) -> int:
     return 0
 
 
-def _connect_list(values: list[str] | None) -> tuple[str, ...]:
-    return tuple(values) if values else DEFAULT_CONNECT
+def _connect_list(values: list[str] | None, secure: bool = False) -> tuple[str, ...]:
+    from mascore.security import default_connect
+
+    return default_connect(values, secure)
+
+
+# --------------------------------------------------------------------------- admin
+
+
+def admin_request(op: str, link: str | None = None, value: str | None = None) -> dict:
+    """The admin queryable's JSON request for ``netem admin OP [LINK] [JSON]``.
+
+    Raises
+    ------
+    ConfigError
+        A missing or extra argument, or a value that is not JSON.
+    """
+    if op == "get":
+        if link is not None or value is not None:
+            raise ConfigError("get: takes no LINK or value")
+        return {"op": "get"}
+    if op not in ("set_profile", "set_link"):
+        raise ConfigError(f"OP: expected get, set_profile or set_link, got {op!r}")
+    arg = "profile" if op == "set_profile" else "table"
+    if link is None or value is None:
+        raise ConfigError(f"{op}: expected LINK (e.g. obs/2/4) and a JSON {arg}")
+    try:
+        parsed = json.loads(value)
+    except ValueError as exc:
+        raise ConfigError(f"{op}: the {arg} is not JSON ({exc})") from None
+    return {"op": op, "link": link, arg: parsed}
+
+
+def admin_main(run_id: str, request: dict, *, connect: tuple[str, ...] = DEFAULT_CONNECT,
+               tls_dir: str | None = None, identity: str | None = None,
+               timeout: float = 5.0, out=sys.stdout) -> int:
+    """Send one request to every shard's admin queryable; print each reply (JSON lines).
+
+    Returns
+    -------
+    int
+        0 when every reply says ``ok``; 1 when there is no reply (no proxy, or
+        the router denied the query: in secure mode only ``operator`` may ask)
+        or one refuses the request.
+    """
+    from mascore import wire
+    from mascore.bus import open_bus
+    from mascore.security import OPERATOR, security_options
+
+    validators.run_id(run_id, "--run-id")
+    if not timeout > 0:
+        raise ConfigError(f"--timeout: must be > 0, got {timeout}")
+    security = security_options(tls_dir, identity, OPERATOR)
+    with open_bus(connect, security=security) as bus:
+        replies = bus.query(wire.admin_key(run_id), json.dumps(request).encode(),
+                            timeout=timeout)
+    if not replies:
+        who = f" as {security.identity}" if security is not None else ""
+        print(f"netem admin: no reply from mas/{run_id}/netem/admin within {timeout:g} s{who} "
+              "(no proxy of that run, or the router denied the query)", file=sys.stderr)
+        return 1
+    ok = True
+    for r in replies:
+        try:
+            d = json.loads(r)
+        except ValueError:
+            d = {"ok": False, "error": "reply: not JSON"}
+        ok = ok and bool(d.get("ok"))
+        print(json.dumps(d), file=out, flush=True)
+    return 0 if ok else 1
 
 
 def _build_parser() -> argparse.ArgumentParser:
@@ -238,6 +329,29 @@ def _build_parser() -> argparse.ArgumentParser:
                         "a thread")
     r.add_argument("--duration", type=float, default=None, metavar="S",
                    help="stop after S wall seconds (default: run until SIGINT/SIGTERM)")
+
+    r.add_argument("--tls-dir", metavar="DIR",
+                   help="the run's certificates: TLS with mutual authentication (default "
+                        "identity netem); without it, plain TCP (insecure)")
+    r.add_argument("--identity", metavar="NAME", help="whose certificate in --tls-dir")
+
+    a = sub.add_parser("admin", help="query or change a running proxy's links (the operator)",
+                       description="One request to the admin queryable of run ID: get, "
+                                   "set_profile LINK PROFILE_JSON or set_link LINK TABLE_JSON "
+                                   "(docs/netem.md); prints every shard's reply.")
+    a.add_argument("op", metavar="OP", help="get | set_profile | set_link")
+    a.add_argument("link", nargs="?", metavar="LINK", help="e.g. obs/2/4")
+    a.add_argument("value", nargs="?", metavar="JSON",
+                   help='the profile (set_profile) or table keys (set_link), e.g. '
+                        '\'{"loss": {"model": "bernoulli", "p": 0.1}}\'')
+    a.add_argument("--run-id", required=True)
+    a.add_argument("--connect", action="append", metavar="ENDPOINT",
+                   help="Zenoh router endpoint (default tcp/127.0.0.1:7447, tls/... with "
+                        "--tls-dir)")
+    a.add_argument("--tls-dir", metavar="DIR", help="the run's certificates (secure mode)")
+    a.add_argument("--identity", metavar="NAME",
+                   help="whose certificate in --tls-dir (default operator)")
+    a.add_argument("--timeout", type=float, default=5.0, help="seconds to wait for replies")
 
     l = sub.add_parser("links", help="print a scenario's parsed link table as JSON")
     l.add_argument("scenario")
@@ -334,6 +448,11 @@ def cli(argv: list[str] | None = None) -> int:
             return run_main(NetemRunConfig.from_args(args))
         if args.cmd == "links":
             return links_main(args.scenario)
+        if args.cmd == "admin":
+            return admin_main(args.run_id, admin_request(args.op, args.link, args.value),
+                              connect=_connect_list(args.connect, args.tls_dir is not None),
+                              tls_dir=args.tls_dir, identity=args.identity,
+                              timeout=args.timeout)
         return _stress_main(args)
     except MasError as exc:
         print(f"netem: {exc}", file=sys.stderr)
