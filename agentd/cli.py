@@ -302,6 +302,9 @@ def _add_certs(sub) -> None:
                    help="an address clients reach the router at, repeatable "
                         "(default 127.0.0.1, ::1 and localhost)")
     p.add_argument("--days", type=int, default=7, help="validity (default 7 days)")
+    p.add_argument("--extra-identity", action="append", default=[], metavar="NAME",
+                   help="one more certificate of the run's CA with no rights at all (drills "
+                        "and tests: a stranger the router authenticates and denies), repeatable")
     p.set_defaults(func=_run_certs)
 
 
@@ -320,12 +323,18 @@ def _run_certs(a) -> int:
     scn = load_scenario(a.scenario)
     agents = (0, *scn.ids)
     hosts = tuple(a.router_host or sec.DEFAULT_ROUTER_HOSTS)
-    sec.make_run_pki(a.tls_dir, sec.run_identities(agents), router_hosts=hosts,
-                     run_id=a.run_id, days=a.days)
+    names = sec.run_identities(agents)
+    for extra in a.extra_identity:
+        if extra in names or not extra.replace("-", "").replace("_", "").isalnum():
+            from mascore.errors import ConfigError
+
+            raise ConfigError(f"--extra-identity: {extra!r} is taken or not a plain name")
+    names += tuple(a.extra_identity)
+    sec.make_run_pki(a.tls_dir, names, router_hosts=hosts, run_id=a.run_id, days=a.days)
     acl = sec.write_access_control(f"{a.tls_dir}/access_control.json",
                                    sec.router_access_control(a.run_id, agents))
     sec.write_private(Path(a.tls_dir) / "run_id", f"{a.run_id}\n".encode())
-    print(f"certs: a new CA and {len(sec.run_identities(agents))} certificates in {a.tls_dir} "
+    print(f"certs: a new CA and {len(names)} certificates in {a.tls_dir} "
           f"(router named {', '.join(hosts)}); access control {acl}", flush=True)
     return 0
 
