@@ -305,6 +305,9 @@ def _add_certs(sub) -> None:
     p.add_argument("--extra-identity", action="append", default=[], metavar="NAME",
                    help="one more certificate of the run's CA with no rights at all (drills "
                         "and tests: a stranger the router authenticates and denies), repeatable")
+    p.add_argument("--probe", action="append", default=[], metavar="NAME",
+                   help="one more certificate that may only subscribe to the delayed link keys "
+                        "(a measuring subscriber: bench/bench_footprint.py), repeatable")
     p.set_defaults(func=_run_certs)
 
 
@@ -324,15 +327,16 @@ def _run_certs(a) -> int:
     agents = (0, *scn.ids)
     hosts = tuple(a.router_host or sec.DEFAULT_ROUTER_HOSTS)
     names = sec.run_identities(agents)
-    for extra in a.extra_identity:
+    for extra in (*a.extra_identity, *a.probe):
         if extra in names or not extra.replace("-", "").replace("_", "").isalnum():
             from mascore.errors import ConfigError
 
             raise ConfigError(f"--extra-identity: {extra!r} is taken or not a plain name")
-    names += tuple(a.extra_identity)
+    names += (*a.extra_identity, *a.probe)
     sec.make_run_pki(a.tls_dir, names, router_hosts=hosts, run_id=a.run_id, days=a.days)
     acl = sec.write_access_control(f"{a.tls_dir}/access_control.json",
-                                   sec.router_access_control(a.run_id, agents))
+                                   sec.router_access_control(a.run_id, agents,
+                                                             probes=tuple(a.probe)))
     sec.write_private(Path(a.tls_dir) / "run_id", f"{a.run_id}\n".encode())
     print(f"certs: a new CA and {len(names)} certificates in {a.tls_dir} "
           f"(router named {', '.join(hosts)}); access control {acl}", flush=True)

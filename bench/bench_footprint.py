@@ -1,7 +1,14 @@
 """The paper cluster's footprint, measured from outside, beside its transport floor.
 
     .venv/bin/python bench/bench_footprint.py [--seconds 40] [--warmup 12]
-        [--scenario deploy/scenarios/paper_a.toml] [--no-floor] [-- RUN_CLUSTER_ARGS...]
+        [--scenario deploy/scenarios/paper_a.toml] [--no-floor] [--security-overhead]
+        [-- RUN_CLUSTER_ARGS...]
+
+The cluster runs in run_cluster.sh's default secure mode (TLS with mutual
+authentication, router access control; the independent subscriber below holds a
+``probe`` certificate that may only read the link keys); ``-- --insecure``
+measures plain TCP instead.  ``--security-overhead`` runs the cluster twice, secure
+then insecure, and prints their CPU side by side (no floor run).
 
 Two runs, one after the other, in the same invocation:
 
@@ -134,8 +141,18 @@ def percentile(values, q: float) -> float:
 def run_cluster(args, extra: list[str]) -> dict:
     from benchlib_footprint import DelaySubscriber
 
+    from mascore.security import load_identity
+
     run_dir = pathlib.Path(tempfile.mkdtemp(prefix="footprint-"))
     total_s = args.warmup + args.seconds + 8.0
+    secure = "--insecure" not in extra
+    if secure and "--tls-dir" not in extra:
+        # the run's certificates made here, with one for the independent subscriber
+        run_id = f"fp{os.getpid()}{int(time.time())}"
+        subprocess.run([str(pathlib.Path(sys.executable).parent / "agentd"), "certs", args.scenario,
+                        "--run-id", run_id, "--tls-dir", str(run_dir / "tls"), "--probe", "probe"],
+                       check=True, capture_output=True)
+        extra = [*extra, "--tls-dir", str(run_dir / "tls")]
     cmd = [str(ROOT / "deploy" / "run_cluster.sh"), args.scenario, "--duration", f"{total_s:g}",
            "--viewer", "none", "--no-compare", "--run-dir", str(run_dir), *extra]
     log = open(run_dir.parent / f"{run_dir.name}.log", "w")
@@ -147,8 +164,10 @@ def run_cluster(args, extra: list[str]) -> dict:
             raise SystemExit(f"bench_footprint: run_cluster.sh exited with {proc.returncode}; "
                              f"log {log.name}")
         env = read_env(run_dir)
+        tls = env.get("tls_dir") or None
         sub = DelaySubscriber(args.scenario, env["run_id"], int(env["epoch_ns"]),
-                              float(env["time_scale"]), env["connect"])
+                              float(env["time_scale"]), env["connect"],
+                              security=load_identity(tls, "probe") if tls else None)
         epoch_s = int(env["epoch_ns"]) * 1e-9
         wait_for(lambda: time.time() > epoch_s + args.warmup, 600, "the warm-up")
         sampler = CpuSampler(read_pids(run_dir))
@@ -172,7 +191,7 @@ def run_cluster(args, extra: list[str]) -> dict:
         lateness.append(st["lateness_ms"]["p99"])
         overruns += st["overruns"]
         ticks += st["ticks"]
-    out = dict(cpu, lateness_p99_ms=max(lateness) if lateness else float("nan"),
+    out = dict(cpu, secure=secure, lateness_p99_ms=max(lateness) if lateness else float("nan"),
                overruns=overruns, ticks=ticks, delays=delays, run_dir=str(run_dir))
     if not args.keep:
         shutil.rmtree(run_dir, ignore_errors=True)
@@ -188,6 +207,31 @@ def run_floor(args, extra: list[str]) -> dict:
     return json.loads(r.stdout.strip().splitlines()[-1])
 
 
+def security_overhead(args) -> int:
+    """The cluster secure, then insecure (same options): CPU per process side by side."""
+    extra = [a for a in args.extra if a != "--insecure"]
+    sec = run_cluster(args, extra)
+    ins = run_cluster(args, [*extra, "--insecure"])
+    roles = sorted(sec["cpu"], key=lambda r: (not r.startswith("agent"), r))
+    print(f"security overhead: {pathlib.Path(args.scenario).name}, {args.seconds:g} s window "
+          f"after {args.warmup:g} s; steal {sec['steal']:.1f} % / {ins['steal']:.1f} %")
+    print(f"{'process':10} {'secure %':>9} {'insecure %':>11} {'difference':>11}")
+    for r in roles:
+        a, b = sec["cpu"][r], ins["cpu"].get(r, float("nan"))
+        print(f"{r:10} {a:9.1f} {b:11.1f} {a - b:+11.1f}")
+    print(f"{'total':10} {sec['total']:9.1f} {ins['total']:11.1f} {sec['total'] - ins['total']:+11.1f}"
+          f"  ({100 * (sec['total'] / ins['total'] - 1):+.1f} %)")
+    for name, r in (("secure", sec), ("insecure", ins)):
+        d = r["delays"]
+        print(f"{name:9} lateness p99 {r['lateness_p99_ms']:.2f} ms, overruns {r['overruns']} of "
+              f"{r['ticks']}; release error p50 {d['p50_ms']:.2f} ms p99 {d['p99_ms']:.2f} ms "
+              f"({d['count']} messages)")
+    print(json.dumps({"secure": {k: v for k, v in sec.items() if k != "delays"},
+                      "insecure": {k: v for k, v in ins.items() if k != "delays"},
+                      "delays": {"secure": sec["delays"], "insecure": ins["delays"]}}))
+    return 0
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--scenario", default=str(ROOT / "deploy" / "scenarios" / "paper_a.toml"))
@@ -195,10 +239,14 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--warmup", type=float, default=12.0, help="scenario s before it")
     ap.add_argument("--no-floor", action="store_true")
     ap.add_argument("--keep", action="store_true", help="keep the run directory")
+    ap.add_argument("--security-overhead", action="store_true",
+                    help="run secure then insecure; print the CPU of both side by side")
     ap.add_argument("extra", nargs="*", help="more run_cluster.sh options (after --)")
     args = ap.parse_args(argv)
     sys.path.insert(0, str(ROOT / "bench"))
 
+    if args.security_overhead:
+        return security_overhead(args)
     live = run_cluster(args, args.extra)
     floor = None if args.no_floor else run_floor(args, [])
 

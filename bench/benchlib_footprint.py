@@ -18,7 +18,7 @@ class DelaySubscriber:
     """
 
     def __init__(self, scenario_path: str, run_id: str, epoch_ns: int, scale: float,
-                 connect: str) -> None:
+                 connect: str, security=None) -> None:
         from design.scenario import load_scenario
         from mascore import wire
         from mascore.bus import ZenohBus
@@ -28,7 +28,7 @@ class DelaySubscriber:
         self.epoch_ns, self.scale, self.run_id = epoch_ns, scale, run_id
         self._lock = threading.Lock()
         self.reset()
-        self.bus = ZenohBus(connect=(connect,))
+        self.bus = ZenohBus(connect=(connect,), security=security)
         self._wire = wire
         self.bus.subscribe(wire.link_expr(run_id), self._on)
 

@@ -270,6 +270,11 @@ def make_run_pki(tls_dir: str | os.PathLike, identities: Iterable[str], *,
 # --------------------------------------------------------------------------- access control
 
 
+#: Every message type Zenoh's access control knows (``access_control.rules[].messages``).
+_ALL_MESSAGES = ("put", "delete", "declare_subscriber", "query", "reply", "declare_queryable",
+                 "liveliness_token", "liveliness_query", "declare_liveliness_subscriber")
+
+
 def _rule(rid: str, flow: str, messages: Sequence[str], keys: Sequence[str]) -> dict:
     return {"id": rid, "permission": "allow", "flows": [flow], "messages": list(messages),
             "key_exprs": list(keys)}
@@ -278,7 +283,9 @@ def _rule(rid: str, flow: str, messages: Sequence[str], keys: Sequence[str]) -> 
 def router_access_control(run_id: str, agent_ids: Iterable[int], *,
                           netem: Sequence[str] = (NETEM,),
                           observers: Sequence[str] = (MONITOR, VIEWER),
-                          operators: Sequence[str] = (OPERATOR,)) -> dict:
+                          operators: Sequence[str] = (OPERATOR,),
+                          probes: Sequence[str] = (),
+                          routers: Sequence[str] = (ROUTER,)) -> dict:
     """The router's ``access_control`` object for a run: deny by default, and per identity
     exactly what its process does.
 
@@ -291,7 +298,11 @@ def router_access_control(run_id: str, agent_ids: Iterable[int], *,
     put ``link/**`` and its stats, declare the ``admin`` queryable, receive its
     queries and reply.  Observers (monitor, viewer): subscribe to and receive
     ``tel``, ``stats`` and the ``alive`` tokens.  Operators: query ``admin`` and
-    receive the replies.  Nobody else may do anything.
+    receive the replies.  Probes (none by default; benches' independent
+    subscribers): subscribe to and receive every ``link`` key, nothing else.
+    Routers (one per site, connected to each other): everything of the run, both
+    ways; each router enforces the rules on its own clients, and a router's
+    link carries the traffic of all of them.  Nobody else may do anything.
 
     Parameters
     ----------
@@ -299,7 +310,7 @@ def router_access_control(run_id: str, agent_ids: Iterable[int], *,
         The run (every key expression is under ``mas/<run>/``).
     agent_ids : iterable of int
         Every agent of the scenario, the leader (0) included.
-    netem, observers, operators : sequence of str
+    netem, observers, operators, probes, routers : sequence of str
         The common names of each role (several netem shards may share ``netem``).
 
     Returns
@@ -359,6 +370,14 @@ def router_access_control(run_id: str, agent_ids: Iterable[int], *,
     grant(list(operators), "operators", [
         _rule("operators-query", "ingress", ["query"], [admin]),
         _rule("operators-reply", "egress", ["reply"], [admin]),
+    ])
+    grant(list(probes), "probes", [
+        _rule("probes-sub", "ingress", ["declare_subscriber"], [links]),
+        _rule("probes-recv", "egress", ["put"], [links]),
+    ])
+    grant(list(routers), "routers", [
+        _rule("routers-in", "ingress", list(_ALL_MESSAGES), [wire.run_expr(run)]),
+        _rule("routers-out", "egress", list(_ALL_MESSAGES), [wire.run_expr(run)]),
     ])
     return {"enabled": True, "default_permission": "deny", "rules": rules,
             "subjects": subjects, "policies": policies}

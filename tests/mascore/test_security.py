@@ -140,7 +140,8 @@ def test_the_rules_of_paper_a():
     assert len({r["id"] for r in acl["rules"]}) == len(acl["rules"])
     cns = {s["id"]: s["cert_common_names"] for s in acl["subjects"]}
     assert cns == {**{f"agent{i}": [f"agent{i}"] for i in AGENTS}, "netem": ["netem"],
-                   "observers": ["monitor", "viewer"], "operators": ["operator"]}
+                   "observers": ["monitor", "viewer"], "operators": ["operator"],
+                   "routers": ["router"]}
     got = {(r["flows"][0], m, k) for r in _rules_of(acl, "agent3")
            for m in r["messages"] for k in r["key_exprs"]}
     m = f"mas/{RUN}"
@@ -154,7 +155,11 @@ def test_the_rules_of_paper_a():
         ("egress", "declare_subscriber", f"{m}/tel/**"),
     }
     # nobody but the operator may query admin, nobody but netem may put on link keys
+    # (routers aside: a router's link carries its site's clients, each checked there)
     for r in acl["rules"]:
+        if r["id"].startswith("routers-"):
+            assert r["key_exprs"] == [f"{m}/**"], r
+            continue
         if "query" in r["messages"] and r["flows"] == ["ingress"]:
             assert r["id"].startswith("operators"), r
         if "put" in r["messages"] and r["flows"] == ["ingress"]:
@@ -332,3 +337,34 @@ def test_the_monitor_sees_telemetry_and_tokens_but_no_one_else_does(run):
     assert tel.wait(1) == [wire.tel_key(RUN, 1)]
     assert alive == [(wire.alive_key(RUN, 1), True)]
     assert spied.wait(1, timeout=0.5) == []
+
+
+@pytest.mark.multiprocess
+def test_two_sites_two_routers_each_enforcing_its_clients(pki):
+    """Site B's router connects to site A's with the router certificate; agents of
+    site B reach netem on site A, and a forgery on site B dies at site B's router."""
+    _, ids = pki
+    acl = sec.router_access_control(RUN, AGENTS)
+    ep_a, ep_b = (f"tls/127.0.0.1:{_free_port()}" for _ in range(2))
+    ra = open_router([ep_a], security=ids[sec.ROUTER], access_control=acl)
+    rb = open_router([ep_b], [ep_a], security=ids[sec.ROUTER], access_control=acl)
+    buses = []
+    try:
+        netem = open_bus([ep_a], security=ids["netem"])
+        buses.append(netem)
+        seen = Inbox()
+        netem.subscribe(wire.raw_expr(RUN, "obs"), seen)
+        leader, f3 = (open_bus([ep_b], security=ids[i]) for i in ("agent0", "agent3"))
+        buses += [leader, f3]
+        time.sleep(1.0)
+        for k in range(10):
+            leader.publish(wire.raw_key(RUN, "obs", 0), b"real")
+            f3.publish(wire.raw_key(RUN, "obs", 0), b"forged")
+            time.sleep(0.01)
+        keys = seen.wait(10)
+        assert 5 <= len(keys) <= 10 and set(keys) == {wire.raw_key(RUN, "obs", 0)}, keys
+    finally:
+        for b in buses:
+            b.close()
+        rb.close()
+        ra.close()
