@@ -2,6 +2,10 @@
 # A run with every process in its own network namespace (root, iproute2): the router,
 # the Rerun sink, netem, the monitor, the leader and each follower talk over veth links
 # to one bridge, agents reaching the router at its namespace address, never loopback.
+# Secure mode as run_cluster.sh's default: the run's CA and certificates in RUN_DIR/tls
+# (the router's names its namespace address, which every client verifies on connect),
+# TLS with mutual authentication across the bridge, the router's access control;
+# --insecure for plain TCP.
 #
 #   sudo deploy/netns/run.sh [SCENARIO] [run_cluster.sh options]
 #

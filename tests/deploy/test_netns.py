@@ -3,8 +3,10 @@
 deploy/netns/run.sh puts the router, the Rerun sink, netem, the monitor, the
 leader and each follower in a namespace of its own, each linked by a veth pair
 to one bridge; every Zenoh session reaches the router at its namespace address
-(10.77.0.1), never loopback.  The run must converge as the single-host run
-does, and leave no namespace and no process behind.
+(10.77.0.1), never loopback, in the default secure mode (TLS with mutual
+authentication to the router, whose certificate names 10.77.0.1, and the
+router's access control).  The run must converge as the single-host run does,
+and leave no namespace and no process behind.
 """
 
 from __future__ import annotations
@@ -55,9 +57,12 @@ def test_paper_run_across_namespaces(tmp_path):
             seen[role] = os.readlink(f"/proc/{pids[role]}/ns/net")
         assert own_ns not in seen.values(), seen
         assert len(set(seen.values())) == len(roles), seen
-        # everyone talks to the router at its namespace address
+        # everyone talks to the router at its namespace address, over TLS (secure mode:
+        # the router's certificate names 10.77.0.1, which every client verifies)
         cmdlines = (run_dir / "pids").read_text()
-        assert "--listen tcp/10.77.0.1:" in cmdlines
+        assert "--listen tls/10.77.0.1:" in cmdlines
+        assert cmdlines.count(f"--tls-dir {run_dir}/tls") == len(roles) - 1, cmdlines  # not the sink
+        assert "--access-control" in cmdlines
         assert "127.0.0.1" not in cmdlines, cmdlines
         rc = p.wait(timeout=300)
     finally:

@@ -49,6 +49,9 @@ def test_bad_input_one_line_exit_2(tmp_path):
         (["--bogus"], "--bogus"),
         (["--rt-priority", "120"], "--rt-priority"),
         (["--rt-priority", "high"], "--rt-priority"),
+        (["--insecure", "--tls-dir", str(tmp_path)], "--tls-dir"),
+        (["--tls-dir", str(tmp_path / "none")], "--tls-dir"),
+        (["--tls-dir", str(tmp_path)], "run_id"),
         ([str(tmp_path / "nope.toml")], "nope.toml"),
         ([str(bad)], "tick_hz"),
     ]
@@ -62,7 +65,8 @@ def test_bad_input_one_line_exit_2(tmp_path):
 
 
 def test_paper_run_converges_and_matches_simulation(tmp_path):
-    """The README's command at time scale 20 over the full 400 s of scenario (a)."""
+    """The README's command at time scale 20 over the full 400 s of scenario (a), in the
+    default secure mode (TLS with mutual authentication, router access control)."""
     run_dir = tmp_path / "run"
     rp, gp, wp = ports(0)
     log = tmp_path / "run_cluster.out"
@@ -84,6 +88,15 @@ def test_paper_run_converges_and_matches_simulation(tmp_path):
     for role in ["router", "viewer", "netem", "monitor", "agent0", *(f"agent{i}" for i in _followers())]:
         assert (run_dir / "logs" / f"{role}.log").exists(), role
     assert (run_dir / "recording.rrd").stat().st_size > 100_000
+
+    # secure by default: the run's certificates, private, and the router's access control
+    assert "security       TLS with mutual authentication, router access control" in out
+    assert grep(run_dir / "logs" / "router.log", r"listening on tls/127\.0\.0\.1:.*default deny")
+    tls = run_dir / "tls"
+    assert (tls / "ca.crt").exists() and (tls / "agent1.key").exists()
+    assert all(f.stat().st_mode & 0o077 == 0 for f in tls.iterdir()), sorted(tls.iterdir())
+    assert "BEGIN" not in out and not any("PRIVATE KEY" in f.read_text(errors="replace")
+                                          for f in (run_dir / "logs").iterdir())
 
     live = load_json(run_dir / "summary.json")
     sim = load_json(run_dir / "simulation" / "paper-a.summary.json")

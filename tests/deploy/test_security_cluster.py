@@ -177,6 +177,9 @@ def _flood(tmp_path: Path, slot: int, secure: bool) -> dict:
         who = ["--forge-as", "0"]          # insecure: anyone may claim to be the leader
     p, run_dir, log, env, _ = _start(tmp_path, slot, extra, duration=400)
     try:
+        if not secure:
+            assert grep(log, r"--insecure: plain TCP without authentication"), log.read_text()
+            assert env["connect"].startswith("tcp/") and not env["tls_dir"]
         roles = {r: q for r, q in read_pids(run_dir).items() if r != "viewer"}
         cpu = _Cpu(roles)
         quiet = cpu.measure(4.0)
