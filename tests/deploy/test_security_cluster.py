@@ -212,7 +212,8 @@ def _report(name: str, res: dict) -> None:
     print(f"  {'total':8} {sum(res['quiet'].values()):11.1f} {sum(res['flood'].values()):11.1f}")
     for i, s in sorted(st.items()):
         print(f"  agent{i}: lateness p99 {s['lateness_ms']['p99']:.2f} ms, max "
-              f"{s['lateness_ms']['max']:.2f} ms, overruns {s['overruns']}, accepted "
+              f"{s['lateness_ms']['max']:.2f} ms, overruns {s['overruns']}, published "
+              f"{s['published']['obs']} obs, accepted "
               f"{s['wire']['accepted']}, rejected {s['wire']['total_rejected']}")
 
 
