@@ -243,6 +243,8 @@ router_tls_args=()
 if [ "$secure" = 1 ]; then
   if [ -n "$opt_tls_dir" ]; then
     tls_dir="$opt_tls_dir"
+  elif ! wants router; then
+    mas_die "--tls-dir: this machine starts no router (--roles or --connect): give the run's certificates, made once with agentd certs and copied (docs/security.md), or --insecure"
   else
     tls_dir="$run_dir/tls"
     hosts=()

@@ -52,6 +52,7 @@ def test_bad_input_one_line_exit_2(tmp_path):
         (["--insecure", "--tls-dir", str(tmp_path)], "--tls-dir"),
         (["--tls-dir", str(tmp_path / "none")], "--tls-dir"),
         (["--tls-dir", str(tmp_path)], "run_id"),
+        (["--roles", "1,2", "--connect", "tls/127.0.0.1:1"], "--tls-dir"),
         ([str(tmp_path / "nope.toml")], "nope.toml"),
         ([str(bad)], "tick_hz"),
     ]
