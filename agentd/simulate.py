@@ -226,7 +226,7 @@ def simulate(scenario, gains, config: SimConfig | None = None) -> SimResult:
     dst_of = {r.link: r.dst for r in wiring.routes}
     rate = cfg.publish_hz / cfg.time_scale  # messages per scenario second
     sched = Scheduler(scenario.links, rate_hz=rate, horizon=cfg.duration,
-                      grid_ns=grid.publish_every * grid.dt_ns)
+                      grid_ns=grid.release_ns, grid_offset_ns=grid.release_offset_ns)
 
     wire = cfg.transport == "wire"
     rejects = {i: RejectCounter() for i in ids}

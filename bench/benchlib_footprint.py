@@ -32,7 +32,7 @@ class DelaySubscriber:
         scn = load_scenario(scenario_path)
         self.links = {(lk.kind, lk.src, lk.dst): lk for lk in scn.links}
         g = time_grid(scn.runtime.tick_hz, scn.runtime.publish_hz, scale)
-        self.grid_ns = g.publish_every * g.dt_ns
+        self.grid_ns, self.grid_offset_ns = g.release_ns, g.release_offset_ns
         self.epoch_ns, self.scale, self.run_id = epoch_ns, scale, run_id
         self._lock = threading.Lock()
         self.reset()
@@ -50,8 +50,8 @@ class DelaySubscriber:
         semantics = getattr(lk, "semantics", "network")
         if semantics == "paper":
             tau = lk.profile.tau
-            p = self.grid_ns * 1e-9
-            g = (t_recv // p) * p
+            p, off = self.grid_ns * 1e-9, self.grid_offset_ns * 1e-9
+            g = ((t_recv - off) // p) * p + off
             for _ in range(int(1.0 / p) + 2):
                 due = g - tau(g)
                 if due - p - 1e-9 < t_send <= due + 1e-9:

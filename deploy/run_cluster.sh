@@ -403,7 +403,26 @@ cat >"$run_dir/run.md" <<EOF
 | logs | $run_dir/logs |
 EOF
 
-if wants router; then
+# netem is the run's router when both run here on one host (no namespaces): each delayed
+# message crosses two hops instead of four and the router process disappears
+# (docs/agentd.md, "Footprint"); netem waits for the epoch in --epoch-file like the others.
+netem_router=0
+if wants router && wants netem && [ -z "$netns_plan" ] && [ "${MAS_SEPARATE_ROUTER:-0}" != 1 ]; then
+  netem_router=1
+fi
+epoch_file="$run_dir/epoch"
+rm -f "$epoch_file"
+if [ "$netem_router" = 1 ]; then
+  netem_tls=()
+  [ "$secure" = 0 ] || netem_tls=(--tls-dir "$tls_dir" --identity router
+                                  --access-control "$tls_dir/access_control.json")
+  start netem "$bin/netem" run "$scenario" --run-id "$run_id" --listen "$router_ep" \
+    --epoch-file "$epoch_file" --time-scale "$time_scale" ${netem_tls[@]+"${netem_tls[@]}"} \
+    --rerun-url "$rerun_url" --recording-id "$recording_id" --app-id mas \
+    ${rt_args[@]+"${rt_args[@]}"}
+  wait_for_line "$run_dir/logs/netem.log" '^netem: router listening' 60 "${PIDS[-1]}" netem \
+    || fail "netem (the router) did not start (port $router_port taken?)"
+elif wants router; then
   start router "$bin/agentd" router --listen "$router_ep" ${router_tls_args[@]+"${router_tls_args[@]}"}
   wait_for_line "$run_dir/logs/router.log" '^router: .*listening' 20 "${PIDS[-1]}" router \
     || fail "the Zenoh router did not start (port $router_port taken?)"
@@ -452,8 +471,6 @@ if [ "$start_delay" = auto ] && [ -z "$opt_epoch_ns" ] && [ ${#barrier_roles[@]}
   # ready (imports, model, Zenoh session, subscriptions) and wait; once all
   # are, netem starts with an epoch a little ahead, and the epoch is written
   # to the file.  Nobody starts late however loaded the host is.
-  epoch_file="$run_dir/epoch"
-  rm -f "$epoch_file"
   for r in "${barrier_roles[@]}"; do
     if [ "$r" = monitor ]; then start_monitor --epoch-file "$epoch_file"
     else start_agent "${r#agent}" --epoch-file "$epoch_file"; fi
@@ -467,8 +484,9 @@ if [ "$start_delay" = auto ] && [ -z "$opt_epoch_ns" ] && [ ${#barrier_roles[@]}
   # netem needs about what the sink needed to start; 2 s more for its session
   netem_s=$(awk -v v="$viewer_start_s" 'BEGIN { d = 2 + 1.5 * v; if (d < 3) d = 3; printf "%.1f", d }')
   wants viewer || netem_s=5
+  [ "$netem_router" = 0 ] || netem_s=2   # netem is up already
   epoch_ns=$(ns_after "$netem_s")
-  if wants netem; then
+  if wants netem && [ "$netem_router" = 0 ]; then
     start_netem "$epoch_ns"
     wait_for_line "$run_dir/logs/netem.log" '^netem: scenario' 60 "${PIDS[-1]}" netem \
       || fail "netem did not start"
@@ -491,7 +509,11 @@ else
   epoch_ns="${opt_epoch_ns:-$(ns_after "$start_delay")}"
   epoch_note="in $start_delay s"
   [ -z "$opt_epoch_ns" ] || epoch_note="given"
-  ! wants netem || start_netem "$epoch_ns"
+  if [ "$netem_router" = 1 ]; then
+    echo "$epoch_ns" >"$epoch_file.tmp" && mv -f "$epoch_file.tmp" "$epoch_file"
+  elif wants netem; then
+    start_netem "$epoch_ns"
+  fi
   ! wants monitor || start_monitor --epoch-ns "$epoch_ns"
   for i in 0 $follower_ids; do
     ! wants "agent$i" || start_agent "$i" --epoch-ns "$epoch_ns"

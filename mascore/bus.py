@@ -428,11 +428,13 @@ class ZenohBus:
         mode: str = "client",
         listen: Sequence[str] = (),
         security: "Security | None" = None,
+        access_control: dict | None = None,
     ) -> None:
         zenoh = _zenoh()
 
         self._z = zenoh
-        self._session = zenoh.open(zenoh_config(mode, connect, listen, security=security))
+        self._session = zenoh.open(zenoh_config(mode, connect, listen, security=security,
+                                                access_control=access_control))
         self._lock = threading.Lock()
         self._pubs: dict[tuple[str, bool], ZenohPublisher] = {}
         self._decls: list[ZenohDecl] = []
@@ -630,7 +632,8 @@ def open_router(listen: Sequence[str] = ("tcp/127.0.0.1:7447",),
 
 
 def open_bus(connect: Sequence[str], mode: str = "client", listen: Sequence[str] = (),
-             security: "Security | None" = None) -> ZenohBus:
+             security: "Security | None" = None,
+             access_control: dict | None = None) -> ZenohBus:
     """A :class:`ZenohBus`; an unreachable router is one line (ConfigError).
 
     With ``security``, a router that refuses this process's certificate (another
@@ -640,7 +643,9 @@ def open_bus(connect: Sequence[str], mode: str = "client", listen: Sequence[str]
         _check_secure_endpoints(connect, "--connect")
         _check_secure_endpoints(listen, "--listen")
     try:
-        return ZenohBus(connect=connect, mode=mode, listen=listen, security=security)
+        return ZenohBus(connect=connect, mode=mode, listen=listen, security=security,
+                        access_control=access_control)
     except Exception as e:                 # zenoh.ZError: nothing listens there, bad endpoint
-        raise ConfigError(f"--connect: cannot open a Zenoh {mode} session with "
-                          f"{', '.join(connect) or 'no endpoint'} ({_first_line(e)})") from None
+        opt, eps = ("--listen", listen) if mode == "router" else ("--connect", connect)
+        raise ConfigError(f"{opt}: cannot open a Zenoh {mode} session with "
+                          f"{', '.join(eps) or 'no endpoint'} ({_first_line(e)})") from None

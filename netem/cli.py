@@ -36,6 +36,7 @@ import time
 from dataclasses import dataclass
 
 from mascore import validators
+from mascore.clock import check_epoch
 from mascore.errors import ConfigError, MasError
 from mascore.stop import StopRequest
 
@@ -105,9 +106,19 @@ class NetemRunConfig:
     receive: str = "callback"
     tls_dir: str | None = None
     identity: str | None = None
+    listen: tuple[str, ...] = ()
+    access_control: str | None = None
+    epoch_file: str | None = None
 
     def __post_init__(self) -> None:
         validators.run_id(self.run_id, "--run-id")
+        if self.access_control is not None and not self.listen:
+            raise ConfigError("--access-control: only for a netem that is the router (--listen)")
+        if self.listen and self.shard != "0/1":
+            raise ConfigError("--listen: a netem that is the router serves every link "
+                              "(--shard 0/1); with several shards run a separate router")
+        if self.epoch_file is not None:      # the epoch comes from the file (epoch_ns 0)
+            check_epoch(self.epoch_ns or None, self.epoch_file)
         self.security()
         validators.time_scale(self.time_scale, "--time-scale")
         if not -20 <= self.nice <= 19:
@@ -137,28 +148,40 @@ class NetemRunConfig:
         """The parsed ``netem run`` command line (the CLI boundary)."""
         return cls(
             scenario=args.scenario, run_id=args.run_id,
-            epoch_ns=args.epoch_ns if args.epoch_ns is not None else time.time_ns(),
+            epoch_ns=(args.epoch_ns if args.epoch_ns is not None
+                      else 0 if args.epoch_file else time.time_ns()),
             time_scale=args.time_scale,
             connect=_connect_list(args.connect, args.tls_dir is not None),
             shard=args.shard, trace=args.trace, rerun_url=args.rerun_url,
             rerun_save=args.rerun_save, recording_id=args.recording_id, app_id=args.app_id,
             stats_period=args.stats_period, duration=args.duration,
             rt_priority=args.rt_priority, nice=args.nice, spin_us=args.spin_us,
-            receive=args.receive, tls_dir=args.tls_dir, identity=args.identity)
+            receive=args.receive, tls_dir=args.tls_dir, identity=args.identity,
+            listen=tuple(args.listen or ()), access_control=args.access_control,
+            epoch_file=args.epoch_file)
 
 
-def _grid_ns(scn, time_scale: float) -> int:
-    """The release grid of paper links: the agents' publication period (scenario ns)."""
+def _release_grid(scn, time_scale: float) -> tuple[int, int]:
+    """The release grid of paper links (period, offset; scenario ns), as the agents'."""
     from netem.wiring import time_grid
 
     g = time_grid(scn.tick_hz, scn.publish_hz, time_scale)
-    return g.publish_every * g.dt_ns
+    return g.release_ns, g.release_offset_ns
+
+
+def _rerun_sink(cfg: NetemRunConfig, sink_type):
+    try:
+        return sink_type(cfg.app_id, cfg.recording_id, url=cfg.rerun_url, save=cfg.rerun_save)
+    except Exception as exc:  # a malformed URL or an unwritable file
+        opt = "--rerun-url" if cfg.rerun_url else "--rerun-save"
+        raise ConfigError(f"{opt}: {str(exc).splitlines()[0] if str(exc) else exc!r}"
+                          ) from None
 
 
 def run_main(cfg: NetemRunConfig, out=sys.stdout) -> int:
     """Run the proxy until SIGINT/SIGTERM (or ``cfg.duration`` wall seconds); print a summary."""
     from mascore.bus import open_bus
-    from mascore.clock import ScenarioClock
+    from mascore.clock import ScenarioClock, wait_for_epoch
     from netem.config import load_config, parse_shard, shard_links
     from netem.proxy import DelayProxy, ProxyConfig, RerunSink
 
@@ -169,22 +192,19 @@ def run_main(cfg: NetemRunConfig, out=sys.stdout) -> int:
         stats_period=cfg.stats_period, trace_path=cfg.trace,
         spin_ns=None if cfg.spin_us is None else int(cfg.spin_us * 1000),
         receive=cfg.receive, base_dir=scn.source.resolve().parent if scn.source else None,
-        grid_ns=_grid_ns(scn, cfg.time_scale))
+        grid_ns=_release_grid(scn, cfg.time_scale)[0],
+        grid_offset_ns=_release_grid(scn, cfg.time_scale)[1])
     mine = shard_links(scn.links, k_n)
-    clock = ScenarioClock(epoch_ns=int(cfg.epoch_ns), scale=float(cfg.time_scale))
     # not threading.Event (see mascore.stop); a 0.1 s slice: the main thread only waits
     stop = StopRequest(slice_s=0.1)
     old = {s: signal.signal(s, stop.handler) for s in (signal.SIGINT, signal.SIGTERM)}
+    rerun = None
     try:
-        rerun = None
-        if cfg.rerun_url or cfg.rerun_save:
-            try:
-                rerun = RerunSink(cfg.app_id, cfg.recording_id, url=cfg.rerun_url,
-                                  save=cfg.rerun_save)
-            except Exception as exc:  # a malformed URL or an unwritable file
-                opt = "--rerun-url" if cfg.rerun_url else "--rerun-save"
-                raise ConfigError(f"{opt}: {str(exc).splitlines()[0] if str(exc) else exc!r}"
-                                  ) from None
+        # A sink now, so that a bad --rerun-url is refused at once; a netem that waits
+        # for the epoch (the router of run_cluster.sh) connects once the run begins,
+        # when the viewer is surely up.
+        if cfg.epoch_file is None and (cfg.rerun_url or cfg.rerun_save):
+            rerun = _rerun_sink(cfg, RerunSink)
         if cfg.nice:
             # Linux nice values are per thread: set before Zenoh's threads and the
             # release thread exist, so that they inherit it.
@@ -206,12 +226,36 @@ def run_main(cfg: NetemRunConfig, out=sys.stdout) -> int:
               f"links ({', '.join(l.name for l in mine) or 'none'}), time scale "
               f"{cfg.time_scale:g}", file=out, flush=True)
         try:
-            bus = open_bus(cfg.connect, security=cfg.security())
-        except ConfigError as exc:  # no router there
+            if cfg.listen:   # netem is the run's router: every client connects to it
+                from mascore.security import read_access_control
+
+                acl = (read_access_control(cfg.access_control)
+                       if cfg.access_control is not None else None)
+                bus = open_bus((), mode="router", listen=cfg.listen,
+                               security=cfg.security(), access_control=acl)
+                print(f"netem: router listening on {', '.join(cfg.listen)}"
+                      + (f", access control {cfg.access_control}" if acl else ""),
+                      file=out, flush=True)
+            else:
+                bus = open_bus(cfg.connect, security=cfg.security())
+        except ConfigError as exc:  # no router there, or the address is taken
             print(f"netem: {exc}", file=sys.stderr, flush=True)
-            if rerun is not None:
-                rerun.close()
             return 1
+        epoch_ns = int(cfg.epoch_ns)
+        if cfg.epoch_file is not None:
+            print("netem: ready, waiting for the epoch", file=out, flush=True)
+            got = wait_for_epoch(cfg.epoch_file, stop)
+            if got is None:           # stopped before the run began
+                bus.close()
+                return 0
+            epoch_ns = got
+        clock = ScenarioClock(epoch_ns=epoch_ns, scale=float(cfg.time_scale))
+        if rerun is None and (cfg.rerun_url or cfg.rerun_save):
+            try:
+                rerun = _rerun_sink(cfg, RerunSink)
+            except ConfigError:
+                bus.close()
+                raise
         with bus, DelayProxy(mine, proxy_cfg, clock=clock, bus=bus, all_links=scn.links,
                              rerun=rerun) as proxy:
             proxy.publish_stats()  # announces the shard (stress and monitors wait for it)
@@ -314,6 +358,15 @@ def _build_parser() -> argparse.ArgumentParser:
     r.add_argument("--run-id", required=True)
     r.add_argument("--epoch-ns", type=int, default=None,
                    help="wall-clock ns of scenario time 0 (default: now)")
+    r.add_argument("--epoch-file", metavar="FILE",
+                   help="wait until FILE holds the epoch (wall ns) instead (run_cluster.sh's "
+                        "start barrier)")
+    r.add_argument("--listen", action="append", metavar="ENDPOINT",
+                   help="be the run's Zenoh router, listening here (one shard, one machine: "
+                        "two hops per delayed message instead of four, no router process)")
+    r.add_argument("--access-control", metavar="FILE",
+                   help="the router's access-control rules (agentd certs writes them), "
+                        "with --listen and --tls-dir")
     r.add_argument("--time-scale", type=float, default=1.0)
     r.add_argument("--connect", action="append", metavar="ENDPOINT",
                    help="Zenoh router endpoint (repeatable; default tcp/127.0.0.1:7447)")

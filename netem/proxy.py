@@ -157,6 +157,8 @@ class ProxyConfig:
         The release grid of ``paper`` links, scenario ns (the agents'
         publication period, :class:`netem.wiring.TimeGrid`); default
         ``1e9 / rate_hz``.
+    grid_offset_ns : int
+        Its instants' offset (:attr:`netem.wiring.TimeGrid.release_offset_ns`).
 
     Raises
     ------
@@ -178,6 +180,7 @@ class ProxyConfig:
     receive: str = "callback"
     bundle: bool = True
     grid_ns: int | None = None
+    grid_offset_ns: int = 0
 
     def __post_init__(self) -> None:
         validators.run_id(self.run_id, "run_id")
@@ -247,7 +250,7 @@ class DelayProxy:
         self.shard = config.shard
         self.shard_name = f"{config.shard[0]}/{config.shard[1]}"
         self.sched = Scheduler(self.links, rate_hz=config.rate_hz, horizon=config.horizon,
-                               grid_ns=config.grid_ns)
+                               grid_ns=config.grid_ns, grid_offset_ns=config.grid_offset_ns)
         self.rerun = rerun
         self.spin_ns = config.spin_ns
         self.spin_now_ns = config.spin_ns if config.spin_ns is not None else MAX_SPIN_NS

@@ -8,11 +8,12 @@ offline simulation (``now`` from the simulation loop).
 
 API
 ---
-``Scheduler(links, rate_hz=100.0, horizon=None, grid_ns=None)``
+``Scheduler(links, rate_hz=100.0, horizon=None, grid_ns=None, grid_offset_ns=0)``
     ``links`` an iterable of :class:`netem.links.LinkSpec`; ``rate_hz`` the
     message rate per link, in messages per scenario second, used only to size
     the default queue limits (:meth:`LinkSpec.resolved_queue_limit`);
-    ``grid_ns`` the release grid of ``paper`` links (default ``1e9 / rate_hz``).
+    ``grid_ns`` the release grid of ``paper`` links (default ``1e9 / rate_hz``),
+    its instants ``grid_offset_ns + k grid_ns``.
 ``offer(link, payload, send_t_ns, now_ns) -> list[Release]``
     Accept one message on link ``link`` (its name, e.g. ``"obs/2/4"``).
     ``payload`` is opaque (bytes, or any object the caller wants back).
@@ -47,7 +48,10 @@ A ``network`` link releases each message at its own target (above).  A
 a grid instead: at every grid instant ``g`` (multiples of ``grid_ns``, the
 publish period in scenario time) it looks up the sample with the latest send
 time ``<= g - tau(g)`` and releases it when it differs from the one it
-released last.  That is the paper's ``xi_j(t - tau(t))`` sampled on the grid:
+released last.  The grid may be offset (``grid_offset_ns``): the drivers put it
+half a tick after the agents' publication ticks, so that a release reaches the
+receiver by its next tick in real time as in the offline simulation, instead of
+racing the tick it coincides with.  That is the paper's ``xi_j(t - tau(t))`` sampled on the grid:
 the delivered send time lies in ``(g - tau(g) - P, g - tau(g)]`` for samples
 sent every ``P``, and it goes *backwards* where ``t - tau(t)`` does (link
 2 -> 4); such a release is counted as ``backwards``.  The samples a future grid
@@ -231,12 +235,16 @@ class Scheduler:
     """Per-link release scheduling on one heap.  See the module docstring."""
 
     def __init__(self, links: Iterable[LinkSpec], *, rate_hz: float = DEFAULT_RATE_HZ,
-                 horizon: float | None = None, grid_ns: int | None = None) -> None:
+                 horizon: float | None = None, grid_ns: int | None = None,
+                 grid_offset_ns: int = 0) -> None:
         self.rate_hz = float(rate_hz)
         self.horizon = horizon
         self.grid_ns = int(grid_ns if grid_ns is not None else round(1e9 / self.rate_hz))
         if self.grid_ns <= 0:
             raise ValueError(f"grid_ns must be positive, got {self.grid_ns}")
+        self.grid_offset_ns = int(grid_offset_ns)
+        if not 0 <= self.grid_offset_ns < self.grid_ns:
+            raise ValueError(f"grid_offset_ns must be in [0, grid_ns), got {grid_offset_ns}")
         self._links: dict[str, LinkState] = {}
         for spec in links:
             if spec.name in self._links:
@@ -354,9 +362,9 @@ class Scheduler:
             del ts[0], st.hist_p[0]
             st.dropped_overflow += 1
         st.held = len(ts)
-        if self._grid_next is None:
-            g = self.grid_ns
-            self._grid_next = -(-now_ns // g) * g  # the first grid instant at or after now
+        if self._grid_next is None:          # the first grid instant at or after now
+            g, off = self.grid_ns, self.grid_offset_ns
+            self._grid_next = off + -(-(now_ns - off) // g) * g
         return []
 
     def _grid(self, g: int, out: list) -> None:

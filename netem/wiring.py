@@ -65,6 +65,17 @@ class TimeGrid:
         """Scenario seconds per tick (``dt_ns * 1e-9``: what the models are given)."""
         return self.dt_ns * 1e-9
 
+    @property
+    def release_ns(self) -> int:
+        """The release grid of ``paper`` links: the publication period (scenario ns)."""
+        return self.publish_every * self.dt_ns
+
+    @property
+    def release_offset_ns(self) -> int:
+        """Where the release grid sits: half a tick after each publication tick, so
+        that a release reaches its receiver by the next tick, live as offline."""
+        return self.dt_ns // 2
+
     def t_ns(self, k: int) -> int:
         """Scenario time of tick ``k`` (ns)."""
         return k * self.dt_ns

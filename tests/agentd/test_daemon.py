@@ -207,7 +207,9 @@ def test_a_whole_cluster_in_one_process_matches_the_simulation():
     wall = [10 ** 18]
     clock = ScenarioClock(wall[0], 1.0, lambda: wall[0])
     bus = MemoryBus()
-    proxy = DelayProxy(scn.links, ProxyConfig(run, rate_hz=grid.publish_hz, horizon=duration),
+    proxy = DelayProxy(scn.links, ProxyConfig(run, rate_hz=grid.publish_hz, horizon=duration,
+                                              grid_ns=grid.release_ns,
+                                              grid_offset_ns=grid.release_offset_ns),
                        clock=clock, bus=bus)
     proxy._declare_publishers()                  # driven by hand: no release thread
     for expr in wiring.raw_subscriptions(every_sender=True):

@@ -95,18 +95,20 @@ def test_zero_delay_matches_the_closed_form_linear_system(scn_a):
 
 
 def test_paper_semantics_delivers_on_the_grid(scn_a):
-    """Paper semantics, constant tau: at each grid instant g (the publication period)
-    the sample sent at or before g - tau is delivered, so the age the receiver measures
-    is tau rounded up to the publication grid, and never below tau."""
+    """Paper semantics, constant tau: at each grid instant g (every publication period,
+    half a tick after the publication ticks) the sample sent at or before g - tau is
+    delivered and seen at the next tick; so the age the receiver measures is never below
+    tau and at most two periods and half a tick above it."""
     scn = constant_links(scn_a, 0.0123, semantics="paper")
     cfg = SimConfig(duration=2.0, tick_hz=100.0, publish_hz=50.0, record_links=True)
     res = simulate(scn, paper_gains_a(), cfg)
     for name, lt in res.links.items():
         assert lt.t.size > 0, name
-        np.testing.assert_allclose(lt.achieved, 0.02, atol=1e-9)   # ceil(0.0123 / 0.02) periods
+        # sent at 0, due at the grid instant 0.025 (0.005 + 0.02 >= 0.0123), seen at 0.03
+        np.testing.assert_allclose(lt.achieved, 0.03, atol=1e-9)
     age = res.agents[1]["age_0"][:, 0]
     age = age[np.isfinite(age)]
-    assert age.min() >= 0.0123 and age.max() <= 0.0123 + 0.02 + 1e-9
+    assert age.min() >= 0.0123 and age.max() <= 0.0123 + 2 * 0.02 + 0.005 + 1e-9
 
 
 def test_messages_are_seen_at_the_first_tick_at_or_after_release(scn_a):

@@ -457,7 +457,8 @@ def test_paper_semantics_age_on_link_2_to_4_follows_tau(tmp_path):
     arr = np.array(got, dtype=float)
     t_arr = (arr[:, 0] - epoch) * scale                     # scenario ns at arrival
     sent = arr[:, 1]
-    g = np.floor(t_arr / period_ns) * period_ns             # netem's last grid instant
+    offset = int(scale * 1e9 / 200.0) // 2                  # half a tick (tick_hz 200)
+    g = np.floor((t_arr - offset) / period_ns) * period_ns + offset   # netem's last instant
     tau = (6.0 + 4.0 * np.sin(2.0 * g * 1e-9)) * 1e9
     slack = (g - tau) - sent                                # 0 <= slack < P when exact
     ok = (slack >= -1e6) & (slack < period_ns + 1e6)
