@@ -2,9 +2,9 @@
 
     .venv/bin/python bench/floor_cluster.py SCENARIO [--seconds 40] [--warmup 3]
 
-The same processes as ``deploy/run_cluster.sh`` starts (a router where the cluster has
-one, the forwarder in netem's place, the leader and every follower, the monitor), each
-a plain :class:`mascore.bus.ZenohBus` client that does only what the transport needs:
+The same processes as ``deploy/run_cluster.sh`` starts (the forwarder in netem's place,
+the run's router as netem is, the leader and every follower, the monitor), each a plain
+:class:`mascore.bus.ZenohBus` session that does only what the transport needs:
 
 - every agent runs a 200 Hz loop on absolute deadlines and, on each publish tick,
   publishes the messages the runtime publishes (keys and payload sizes from
@@ -40,13 +40,6 @@ def free_port() -> int:
         return s.getsockname()[1]
 
 
-def _router(ep: str, stop) -> None:
-    from mascore.bus import open_router
-
-    with open_router((ep,)):
-        stop.wait()
-
-
 def _forwarder(scenario: str, run: str, ep: str, ready, stop, counts) -> None:
     from design.scenario import load_scenario
     from mascore import wire
@@ -58,7 +51,8 @@ def _forwarder(scenario: str, run: str, ep: str, ready, stop, counts) -> None:
     scn = load_scenario(scenario)
     w = build_wiring(run, scn.links)
     period = 1.0 / scn.runtime.publish_hz
-    with ZenohBus((ep,)) as bus:
+    # the forwarder is the router, as netem is in run_cluster.sh
+    with ZenohBus(connect=(), mode="router", listen=(ep,)) as bus:
         # what netem publishes: one bundle per receiver per release instant (the grid)
         latest: dict[str, bytes] = {}
         lock = threading.Lock()
@@ -164,9 +158,6 @@ def main(argv: list[str] | None = None) -> int:
     stop, go = ctx.Event(), ctx.Event()
     counts = ctx.Manager().dict()
     procs: dict[str, mp.Process] = {}
-    procs["router"] = ctx.Process(target=_router, args=(ep, stop), daemon=True)
-    procs["router"].start()
-    time.sleep(1.0)
     readies = []
 
     ev = ctx.Event()
@@ -182,8 +173,11 @@ def main(argv: list[str] | None = None) -> int:
         procs[f"agent{i}"] = ctx.Process(target=_agent,
                                          args=(args.scenario, run, ep, i, ev, go, stop, counts),
                                          daemon=True)
+    procs["netem"].start()
+    if not readies[0].wait(120):
+        raise SystemExit("floor_cluster: the forwarder (the router) did not start")
     for r, p in procs.items():
-        if r != "router":
+        if r != "netem":
             p.start()
     for ev in readies:
         if not ev.wait(120):
