@@ -460,6 +460,61 @@ def sensitivity(ctx: ReproductionRun) -> None:
     ctx.data["ordering"] = orders
 
 
+def semantics(ctx: ReproductionRun) -> None:
+    """The paper scenario (a) under both delay semantics: per-link age, errors, tolerated tau_u."""
+    import numpy as np
+
+    from agentd.simulate import simulate
+    from design.api import design_scenario
+    from design.transforms import with_semantics
+
+    ctx.log("delay semantics: paper (receive time) against network (send time)")
+    base = scenario("a")
+    gains = design_scenario(base, warn=lambda m: None)
+    out: dict = {"links": {}, "agents": {}, "margins": {}}
+    for sem in ("paper", "network"):
+        scn = with_semantics(base, sem)
+        res = simulate(scn, gains, ctx.full)
+        for lk in scn.links:
+            key = "act" if lk.kind == "act" else str(lk.src)
+            age = res.agents[lk.dst].series.get(f"age_{key}")
+            if age is not None:
+                a = age[:, 0]
+                a = a[np.isfinite(a)]
+                out["links"].setdefault(lk.name, {})[sem] = {
+                    "mean": float(a.mean()), "min": float(a.min()), "max": float(a.max()),
+                    "tau_mean": float(np.mean(lk.profile.tau_array(res.agents[lk.dst].t)))}
+        for i in scn.ids:
+            t, n = res.agents[i].t, res.tracking_norm(i)
+            rms = [float(np.sqrt(np.mean(n[(t >= a) & (t < b)] ** 2)))
+                   for a, b in ((0, 100), (100, 200), (200, 400.001))]
+            out["agents"].setdefault(str(i), {})[sem] = {"rms": rms}
+        m, _ = sim_margin(scn, gains, ctx.bisect, 3.0)
+        out["margins"][sem] = m
+    ctx.data["semantics"] = out
+
+
+def table_semantics(ctx: ReproductionRun) -> str:
+    d = ctx.data.get("semantics")
+    if not d:
+        return "(not run)"
+    lines = ["| link | profile's mean tau | age paper: mean (min..max) | age network: mean (min..max) |",
+             "|---|---|---|---|"]
+    for name, v in d["links"].items():
+        p, n = v["paper"], v["network"]
+        lines.append(f"| {name} | {p['tau_mean']:.3f} | {p['mean']:.3f} ({p['min']:.2f}..{p['max']:.2f}) "
+                     f"| {n['mean']:.3f} ({n['min']:.2f}..{n['max']:.2f}) |")
+    lines += ["", "| follower | RMS tracking [0,100) paper / network | [100,200) | [200,400] "
+              "| tolerated tau_u paper | network |", "|---|---|---|---|---|---|"]
+    for i, v in d["agents"].items():
+        p, n = v["paper"], v["network"]
+        cells = [f"{_cell(a)} / {_cell(b)}" for a, b in zip(p["rms"], n["rms"])]
+        mp, mn = d["margins"]["paper"][i], d["margins"]["network"][i]
+        lines.append(f"| {i} | " + " | ".join(cells)
+                     + f" | {_cell(mp['lo'])}..{_cell(mp['hi'])} | {_cell(mn['lo'])}..{_cell(mn['hi'])} |")
+    return "\n".join(lines)
+
+
 def certified_bounds(ctx: ReproductionRun) -> None:
     """Largest certified tau_bar of Algorithm 1 per plant (design.bounds)."""
     from design.bounds import TauSearch, max_certified_tau_bar
@@ -598,13 +653,14 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--quick", action="store_true", help="shorter horizons, fewer designs (development)")
     ap.add_argument("--docs", default=str(ROOT / "docs"), help="docs directory (default: the repo's)")
     ap.add_argument("--only", nargs="*", help="steps to run (default all): fig2abc fig2def fig3 "
-                                             "bounds margins sensitivity")
+                                             "bounds margins sensitivity semantics")
     a = ap.parse_args(argv)
     docs = Path(a.docs)
     ctx = ReproductionRun(figures=docs / "figures", quick=a.quick)
     ctx.figures.mkdir(parents=True, exist_ok=True)
     steps = [("fig2abc", fig2_abc), ("fig2def", fig2_def), ("fig3", fig3),
-             ("bounds", certified_bounds), ("margins", margins), ("sensitivity", sensitivity)]
+             ("bounds", certified_bounds), ("margins", margins), ("sensitivity", sensitivity),
+             ("semantics", semantics)]
     chosen = set(a.only or [s for s, _ in steps])
     t_all = time.perf_counter()
     cpu_all = time.process_time()
@@ -624,6 +680,7 @@ def main(argv: list[str] | None = None) -> int:
         update_doc(docs / "reproduction.md", {
             "designs": table_designs(ctx), "fig2abc": table_fig2abc(ctx), "rate": table_rate(ctx),
             "ordering": table_ordering(ctx), "bounds": table_bounds(ctx), "timing": table_timing(ctx),
+            "semantics": table_semantics(ctx),
         })
     else:  # a partial run refreshes its figures only; the document keeps the full run's tables
         (ctx.figures / "reproduction.partial.json").write_text(json.dumps(to_json(data), indent=1, allow_nan=False) + "\n")

@@ -234,8 +234,8 @@ def run_main(cfg: NetemRunConfig, out=sys.stdout) -> int:
                 bus = open_bus((), mode="router", listen=cfg.listen,
                                security=cfg.security(), access_control=acl)
                 print(f"netem: router listening on {', '.join(cfg.listen)}"
-                      + (f", access control {cfg.access_control}" if acl else ""),
-                      file=out, flush=True)
+                      + (f", access control {cfg.access_control} ({len(acl['rules'])} rules, "
+                         "default deny)" if acl else ""), file=out, flush=True)
             else:
                 bus = open_bus(cfg.connect, security=cfg.security())
         except ConfigError as exc:  # no router there, or the address is taken

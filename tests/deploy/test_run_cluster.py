@@ -86,13 +86,16 @@ def test_paper_run_converges_and_matches_simulation(tmp_path):
 
     # what the user is told, and what is kept
     assert "recording" in out and str(run_dir) in out
-    for role in ["router", "viewer", "netem", "monitor", "agent0", *(f"agent{i}" for i in _followers())]:
+    # netem is the router on one host: no router process
+    assert not (run_dir / "logs" / "router.log").exists()
+    for role in ["viewer", "netem", "monitor", "agent0", *(f"agent{i}" for i in _followers())]:
         assert (run_dir / "logs" / f"{role}.log").exists(), role
     assert (run_dir / "recording.rrd").stat().st_size > 100_000
 
     # secure by default: the run's certificates, private, and the router's access control
     assert "security       TLS with mutual authentication, router access control" in out
-    assert grep(run_dir / "logs" / "router.log", r"listening on tls/127\.0\.0\.1:.*default deny")
+    assert grep(run_dir / "logs" / "netem.log",
+                r"router listening on tls/127\.0\.0\.1:.*access control")
     tls = run_dir / "tls"
     assert (tls / "ca.crt").exists() and (tls / "agent1.key").exists()
     assert all(f.stat().st_mode & 0o077 == 0 for f in tls.iterdir()), sorted(tls.iterdir())
@@ -160,8 +163,7 @@ def test_ctrl_c_stops_the_whole_run(tmp_path):
             wait_for(lambda r=role: os.sched_getscheduler(pids[r]) == os.SCHED_FIFO, 60,
                      f"{role} to run under SCHED_FIFO")
             assert os.sched_getparam(pids[role]).sched_priority == 10, role
-        for role in ("router", "monitor"):
-            assert os.sched_getscheduler(pids[role]) == os.SCHED_OTHER, role
+        assert os.sched_getscheduler(pids["monitor"]) == os.SCHED_OTHER
         os.kill(p.pid, signal.SIGINT)
         rc = p.wait(timeout=40)
     finally:

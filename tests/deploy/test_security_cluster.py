@@ -108,7 +108,7 @@ def test_secure_run_refuses_strangers_spoofers_and_agents_admin(tmp_path):
     p, run_dir, log, env, rp = _start(tmp_path, 15, ["--tls-dir", str(tls)])
     try:
         assert env["connect"] == f"tls/127.0.0.1:{rp}" and env["tls_dir"] == str(tls)
-        assert grep(run_dir / "logs" / "router.log", r"access control .*default deny")
+        assert grep(run_dir / "logs" / "netem.log", r"router listening on tls/.*access control")
         # 1. no certificate: no session, whether over TLS or plain TCP (exit 2, one line)
         for ep in (env["connect"], f"tcp/127.0.0.1:{rp}"):
             r = _admin({**env, "connect": ep}, None, None, "get")
@@ -236,11 +236,14 @@ def test_rogue_flood_is_denied_in_secure_mode_and_counted_in_insecure_mode(tmp_p
     assert total_rejected > 1000, {i: s["wire"]["rejected"] for i, s in ins["stats"].items()}
     for i, s in ins["stats"].items():
         assert s["handler_errors"] == 0, (i, s)
-    # the control: without the router's rules the forged leader messages get through
-    sent0 = ins["stats"][0]["published"]["obs"]
+    # the control: without the router's rules the forged leader messages get through.
+    # netem delivers a paper link's due sample once per grid instant, so the count to
+    # beat is what the same scenario delivered in the secure run (deterministic)
     fed = _followers_fed_by(0)
-    assert any(ins["stats"][i]["wire"]["links"]["obs_0"]["accepted"] > sent0 for i in fed), \
-        {i: ins["stats"][i]["wire"]["links"]["obs_0"] for i in fed}
+    assert any(ins["stats"][i]["wire"]["links"]["obs_0"]["accepted"]
+               > sec["stats"][i]["wire"]["links"]["obs_0"]["accepted"] + 100 for i in fed), \
+        {i: (ins["stats"][i]["wire"]["links"]["obs_0"],
+             sec["stats"][i]["wire"]["links"]["obs_0"]["accepted"]) for i in fed}
     # both runs went to the end: every process exited 0 (run_cluster.sh exit 0), summaries whole
     for res in (sec, ins):
         assert res["summary"]["duration"] >= 395.0
