@@ -32,6 +32,9 @@ messages) or on SIGINT/SIGTERM it writes the summary JSON (``mas-summary``
 v1, see :mod:`agentd.summary`) with the counters: telemetry per agent
 (accepted, sequence gaps, rejections per reason), netem's latest stats, the
 delay excess per link and the agents seen alive.
+
+Length: a little over the project's ~400-line guide: the monitor's receive
+path, its evaluation and its process glue (config, signals) are one command.
 """
 
 from __future__ import annotations

@@ -27,6 +27,9 @@ since the epoch) and then joins the grid.
 
 The process around it (configuration, Zenoh session, signals, Rerun, the
 exit summary) is :mod:`agentd.daemon`.
+
+Length: a little over the project's ~400-line guide: receiving, the loop and
+its counters share the runtime's lock and state.
 """
 
 from __future__ import annotations

@@ -32,6 +32,9 @@ input-delay bisection in :mod:`agentd.sweep`; the Rerun writer
 the plots in :mod:`agentd.plots`; the ``agentd simulate`` command in
 :mod:`agentd.cli`.  What is left here is the driver, its configuration and
 result records, and the bundle of a run's output files.
+
+Length: a little over the project's ~400-line guide: the driver and its
+result records (SimConfig, SimResult) are one job.
 """
 
 from __future__ import annotations

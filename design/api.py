@@ -3,6 +3,9 @@
 Followers with identical ``(A, B)`` (equal :attr:`Follower.plant_key`) share one
 LMI solve and one margin computation: the LMI size depends on the plant, never
 on the number of followers.
+
+Length: a little over the project's ~400-line guide: it is the one entry point of
+the design (check, design, bound), each a short composition of the pure modules.
 """
 
 from __future__ import annotations

@@ -29,6 +29,10 @@ router sends to it.  A message is allowed when a rule's key expression
 *includes* the message's (a subscription to ``mas/<run>/**`` is not included
 in ``mas/<run>/link/*/*/3``).  A certificate whose common name is in no subject
 has no rights at all.
+
+Length: over the project's ~400-line guide because certificate making, loading
+and the access-control rules are one policy: who a process is and what it may do;
+splitting it would put the identities in one file and their rights in another.
 """
 
 from __future__ import annotations

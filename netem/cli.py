@@ -21,6 +21,10 @@ router drops anyone else's query, and ``admin`` then gets no reply (exit 1).
 
 Exit codes: 0 ok, 1 stress budget broken, runtime failure, or (admin) no reply or a
 refused request, 2 bad input.
+
+Length: over the project's ~400-line guide because it holds the argparse of
+every netem command (run, links, stress, admin) and the run command's config
+record; the commands' work is in their modules.
 """
 
 from __future__ import annotations

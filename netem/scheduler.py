@@ -80,6 +80,10 @@ Cost: one ``heapq`` push and pop per message plus one ``tau`` evaluation:
 about 3 microseconds per message (offer and release) in CPython 3.11, so the
 paper's 400 s run (400k messages) takes about 1.2 s (``bench/bench_netem.py
 --scheduler-only``).
+
+Length: over the project's ~400-line guide because both semantics (per-message
+releases on a heap, grid releases of kept samples) share one release order, one
+set of counters and the reconfiguration API; split, they would race each other.
 """
 
 from __future__ import annotations
