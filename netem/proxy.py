@@ -477,7 +477,12 @@ class DelayProxy:
             if rerun is not None or trace is not None:
                 actual_t = int((actual_wall - clock.epoch_ns) * clock.scale)
                 if rerun is not None:
-                    rerun.sample(name, send_ns, (rel - send_ns) * 1e-9,
+                    st = self.sched.state(name)
+                    # target: the paper's tau at the release instant on a paper link (the
+                    # age its sample should have there), t_send's release delay otherwise
+                    target = (st.profile_tau(rel * 1e-9) if st.paper
+                              else (rel - send_ns) * 1e-9)
+                    rerun.sample(name, rel if st.paper else send_ns, target,
                                  (actual_t - send_ns) * 1e-9)
                 if trace is not None:
                     trace.write(f"{name},{seq},{send_ns * 1e-9:.9f},{rel * 1e-9:.9f},"
