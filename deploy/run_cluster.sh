@@ -46,6 +46,10 @@ usage: deploy/run_cluster.sh [SCENARIO] [options]
   --start-delay S       fix the epoch S wall seconds after launch (default: a start barrier,
                         the epoch set once every process is ready)
   --no-compare          skip the offline simulation and the comparison at the end
+  --tolerance R         the verdict: the live run matches the prediction when the worst
+                        relative difference of its RMS errors is <= R (default 0.05) and
+                        the host kept up; otherwise the last line says so and the script
+                        exits 3 (start-up and process failures exit 1, bad options 2)
   --keep-viewer         after the run, keep the viewer serving until Ctrl-C
                         (default when the viewer is native or web and stdin is a terminal)
   --netns-plan FILE     start every process in its network namespace (deploy/netns/up.sh)
@@ -77,6 +81,7 @@ opt_run_id=""
 opt_epoch_ns=""
 opt_rerun_url=""
 compare=1
+tolerance=0.05
 keep_viewer=""
 netns_plan=""
 rt_priority=0
@@ -103,6 +108,7 @@ while [ $# -gt 0 ]; do
     --rerun-url) need_arg "$@"; opt_rerun_url="$2"; shift 2 ;;
     --start-delay) need_arg "$@"; start_delay="$2"; shift 2 ;;
     --no-compare) compare=0; shift ;;
+    --tolerance) need_arg "$@"; tolerance="$2"; shift 2 ;;
     --keep-viewer) keep_viewer=1; shift ;;
     --netns-plan) need_arg "$@"; netns_plan="$2"; shift 2 ;;
     --rt-priority) need_arg "$@"; rt_priority="$2"; shift 2 ;;
@@ -117,6 +123,8 @@ done
 
 is_number() { awk -v x="$1" 'BEGIN { exit !(x == x + 0 && x ~ /^[0-9.eE+-]+$/) }'; }
 is_port() { [[ "$1" =~ ^[0-9]+$ ]] && [ "$1" -ge 1 ] && [ "$1" -le 65535 ]; }
+is_number "$tolerance" && awk -v r="$tolerance" 'BEGIN { exit !(r >= 0) }' \
+  || mas_die "--tolerance: expected a number >= 0, got '$tolerance'"
 is_number "$time_scale" && awk -v s="$time_scale" 'BEGIN { exit !(s >= 1) }' \
   || mas_die "--time-scale: expected a number >= 1, got '$time_scale'"
 [ -z "$duration" ] || { is_number "$duration" && awk -v d="$duration" 'BEGIN { exit !(d > 0) }'; } \
@@ -621,7 +629,9 @@ fi
 # is scenario time added to every delay.
 worst=$(grep -h -o 'lateness ms p50 [0-9.]*' "$run_dir"/logs/agent*.log 2>/dev/null \
   | awk '{ if ($4 > m) m = $4 } END { printf "%.1f", m + 0 }')
+kept_up=1
 if awk -v l="$worst" -v s="$time_scale" 'BEGIN { exit !(l * s > 50) }'; then
+  kept_up=0
   mas_note "the host did not keep up: median tick lateness up to $worst ms wall, i.e. $(awk -v l="$worst" -v s="$time_scale" 'BEGIN { printf "%.2f", l * s / 1000 }') s of scenario time added to delays at time scale $time_scale; results will differ from the prediction (lower --time-scale)"
 fi
 
@@ -654,6 +664,12 @@ EOF
       echo "== simulation vs live run: agentd compare"
       "$bin/agentd" compare "$run_dir/simulation/$scen_name.summary.json" "$run_dir/summary.json" \
         | tee "$run_dir/comparison.txt" || status=$?
+      "$bin/agentd" compare --json "$run_dir/simulation/$scen_name.summary.json" \
+        "$run_dir/summary.json" >"$run_dir/comparison.json" 2>/dev/null || true
+      # The verdict: one line, in the summary too; exit 3 when the run does not match.
+      verdict_rc=0
+      verdict="$("$MAS_PY" "$MAS_ROOT/deploy/verdict.py" "$run_dir/comparison.json" \
+        "$run_dir/summary.json" "$tolerance" "$kept_up" "$worst")" || verdict_rc=$?
     else
       tail -n 15 "$run_dir/logs/simulate.log" >&2
       mas_note "agentd simulate failed (log: $run_dir/logs/simulate.log)"
@@ -664,6 +680,10 @@ fi
 
 echo
 echo "run $run_id finished: $run_dir"
+if [ -n "${verdict:-}" ]; then
+  echo "$verdict"
+  [ "${verdict_rc:-0}" = 0 ] || [ "$status" != 0 ] || status=3
+fi
 if [ "$keep_viewer" = 1 ] && wants viewer && [ "$viewer" != none ]; then
   finished="$status"
   echo "The viewer keeps serving the recording; Ctrl-C to stop it."

@@ -83,6 +83,10 @@ def test_paper_run_converges_and_matches_simulation(tmp_path):
     assert rc == 0, out[-4000:]
     wall = time.monotonic() - t0
     _assert_all_gone(run_dir)
+    # the verdict: the last line, and in the summary
+    assert out.strip().splitlines()[-1].startswith("live run matches the prediction: "), out[-500:]
+    verdict = load_json(run_dir / "summary.json")["verdict"]
+    assert verdict["match"] and verdict["worst_relative"] <= 0.05 and verdict["host_kept_up"]
 
     # what the user is told, and what is kept
     assert "recording" in out and str(run_dir) in out
@@ -118,8 +122,9 @@ def _start_and_wait_running(tmp_path, slot: int, extra: tuple[str, ...] = ()):
     run_dir = tmp_path / "run"
     rp, gp, wp = ports(slot)
     log = tmp_path / "run_cluster.out"
-    # a late start does not matter here: a short start delay saves time
-    p = start_cluster(["--time-scale", "20", "--duration", "400", "--viewer", "none",
+    # a late start does not matter here: a short start delay saves time; time scale 5 (80 s
+    # of wall clock) leaves the test all the time it needs before it stops the run itself
+    p = start_cluster(["--time-scale", "5", "--duration", "400", "--viewer", "none",
                        "--no-compare", "--start-delay", "4", "--run-dir", str(run_dir),
                        "--router-port", str(rp),
                        "--grpc-port", str(gp), "--web-port", str(wp), *extra], log)
@@ -221,3 +226,28 @@ def test_stale_gains_are_recomputed(tmp_path):
         cwd=REPO, capture_output=True, text=True, timeout=300)
     assert r.returncode == 0, r.stderr[-2000:]
     assert "gains" not in r.stderr, r.stderr
+
+
+def test_a_run_that_does_not_match_says_so_and_exits_3(tmp_path):
+    """A tolerance no live run can meet: the last line says so, the summary carries the
+    verdict, and the exit code (3) is not the start-up errors' (1, 2)."""
+    run_dir = tmp_path / "run"
+    rp, gp, wp = ports(5)
+    log = tmp_path / "run_cluster.out"
+    p = start_cluster(["--time-scale", "20", "--duration", "60", "--viewer", "none",
+                       "--tolerance", "0", "--run-dir", str(run_dir), "--router-port", str(rp),
+                       "--grpc-port", str(gp), "--web-port", str(wp)], log)
+    try:
+        rc = p.wait(timeout=300)
+    finally:
+        kill_leftovers(run_dir, p)
+    out = log.read_text()
+    assert rc == 3, out[-3000:]
+    last = out.strip().splitlines()[-1]
+    assert last.startswith("live run does NOT match the prediction: worst relative difference"), last
+    v = load_json(run_dir / "summary.json")["verdict"]
+    assert v["match"] is False and v["tolerance"] == 0 and v["worst_relative"] > 0
+    # a bad tolerance is a bad option
+    r = subprocess.run([str(RUN_CLUSTER), "--tolerance", "x"], capture_output=True, text=True,
+                       timeout=60)
+    assert r.returncode == 2 and "--tolerance: expected a number >= 0" in r.stderr
