@@ -153,7 +153,9 @@ def test_web_viewer_shows_the_live_run(tmp_path):
             (REPO / "docs" / "figures").mkdir(parents=True, exist_ok=True)
             shutil.copyfile(tmp_path / "viewer.png", REPO / "docs" / "figures" / "viewer.png")
         os.kill(p.pid, signal.SIGINT)  # --keep-viewer: Ctrl-C ends it
-        rc = p.wait(timeout=40)
+        # the sink closes its recording and its servers (up to 10 s each) before the
+        # script exits; a full suite on a loaded 2-core host needs more than that
+        rc = p.wait(timeout=120)
     finally:
         kill_leftovers(run_dir, p)
     assert rc == 0, log.read_text()[-3000:]
