@@ -92,12 +92,20 @@ def grep(path: Path, pattern: str) -> re.Match | None:
         return None
 
 
+def _terminal_signals() -> None:
+    """In the child: SIGINT and SIGQUIT back to their defaults, as under a terminal.  A
+    suite started as a background job of a non-interactive shell inherits both ignored,
+    and bash cannot trap a signal that was ignored when it started."""
+    signal.signal(signal.SIGINT, signal.SIG_DFL)
+    signal.signal(signal.SIGQUIT, signal.SIG_DFL)
+
+
 def start_cluster(args: list[str], log: Path, env: dict | None = None) -> subprocess.Popen:
     """run_cluster.sh in its own session (so a test can signal it like a terminal would)."""
     fh = open(log, "w")
     p = subprocess.Popen([str(RUN_CLUSTER), *args], cwd=REPO, stdout=fh, stderr=subprocess.STDOUT,
                          stdin=subprocess.DEVNULL, start_new_session=True,
-                         env={**os.environ, **(env or {})})
+                         env={**os.environ, **(env or {})}, preexec_fn=_terminal_signals)
     fh.close()
     return p
 
