@@ -82,6 +82,7 @@ __all__ = [
     "LINK_KINDS",
     "ORDERINGS",
     "SEMANTICS",
+    "impairment_table",
     "DEFAULT_RATE_HZ",
 ]
 
@@ -266,16 +267,24 @@ class LinkSpec:
             "profile": self.profile.to_table(), "semantics": self.semantics,
             "ordering": self.ordering,
         }
-        if self.jitter is not None:
-            d["jitter"] = self.jitter.to_table()
-        if self.loss is not None:
-            d["loss"] = self.loss.to_table()
-        if self.duplicate:
-            d["duplicate"] = self.duplicate
+        d.update(impairment_table(self.jitter, self.loss, self.duplicate))
         d["seed"] = self.seed
         if self.queue_limit is not None:
             d["queue_limit"] = self.queue_limit
         return d
+
+
+def impairment_table(jitter: JitterSpec | None, loss: LossSpec | None,
+                     duplicate: float) -> dict:
+    """The ``jitter``, ``loss`` and ``duplicate`` keys of a link table (only those set)."""
+    d: dict[str, Any] = {}
+    if jitter is not None:
+        d["jitter"] = jitter.to_table()
+    if loss is not None:
+        d["loss"] = loss.to_table()
+    if duplicate:
+        d["duplicate"] = duplicate
+    return d
 
 
 # --------------------------------------------------------------------------- parsing

@@ -14,7 +14,7 @@ from dataclasses import dataclass, field
 
 from mascore import wire
 from mascore.errors import ConfigError
-from netem.links import JitterSpec, LossSpec, parse_link_field
+from netem.links import JitterSpec, LossSpec, impairment_table, parse_link_field
 from netem.profiles import Profile, parse_profile
 
 __all__ = ["parse_profile_spec", "Impairments", "describe_table", "parse_impairments",
@@ -73,15 +73,8 @@ class Impairments:
 
     def to_table(self) -> dict:
         """The link table keys that differ from the scenario file's defaults."""
-        d: dict = {}
-        if self.ordering != "exact":
-            d["ordering"] = self.ordering
-        if self.jitter is not None:
-            d["jitter"] = self.jitter.to_table()
-        if self.loss is not None:
-            d["loss"] = self.loss.to_table()
-        if self.duplicate:
-            d["duplicate"] = self.duplicate
+        d: dict = {"ordering": self.ordering} if self.ordering != "exact" else {}
+        d.update(impairment_table(self.jitter, self.loss, self.duplicate))
         return d
 
     def describe(self) -> str:
