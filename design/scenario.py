@@ -30,8 +30,9 @@ from typing import Any, Mapping
 import numpy as np
 
 from design.exceptions import ScenarioError
-from design.scenario_records import (DesignParams, Disturbance, Edge, Follower, Leader,
-                                     ObserverParams, RuntimeParams, Scenario)
+from design.scenario_records import (RESTART_POLICIES, DesignParams, Disturbance, Edge,
+                                     Follower, Leader, ObserverParams, RuntimeParams, Scenario,
+                                     Supervision)
 from mascore import validators as val
 from mascore.errors import ConfigError
 from mascore.files import read_document
@@ -116,7 +117,7 @@ def spanning_tree_unreached(n_followers_ids: tuple[int, ...], edges: tuple[Edge,
 # Loading
 
 _TOP = {"format", "version", "name", "mode", "seed", "semantics", "leader", "plant",
-        "followers", "graph", "links", "design", "observer", "runtime"}
+        "followers", "graph", "links", "design", "observer", "runtime", "faults"}
 
 
 def load_scenario(path: str | Path) -> Scenario:
@@ -278,7 +279,8 @@ def parse_scenario(data: Mapping, base_dir: Path | None = None,
     ob = _table(d.get("observer", {}), "observer", {"epsilon"})
     observer = ObserverParams(float(_num(ob.get("epsilon", 0.3), "observer.epsilon",
                                          positive=True)))
-    rt = _table(d.get("runtime", {}), "runtime", {"duration", "tick_hz", "publish_hz", "phases"})
+    rt = _table(d.get("runtime", {}), "runtime", {"duration", "tick_hz", "publish_hz", "phases",
+                                                  "checkpoint_period", "max_age", "supervision"})
     duration = float(_num(rt.get("duration", 400.0), "runtime.duration", positive=True))
     tick_hz = float(_num(rt.get("tick_hz", 200.0), "runtime.tick_hz", positive=True))
     publish_hz = float(_num(rt.get("publish_hz", 100.0), "runtime.publish_hz", positive=True))
@@ -294,8 +296,43 @@ def parse_scenario(data: Mapping, base_dir: Path | None = None,
     ph = tuple(float(_num(p, f"runtime.phases[{k}]", nonneg=True)) for k, p in enumerate(phases))
     if any(b <= a for a, b in zip(ph, ph[1:])):
         raise _err("runtime.phases", f"must be strictly increasing, got {list(ph)}")
-    runtime = RuntimeParams(duration, tick_hz, publish_hz, ph)
+    ckpt = float(_num(rt.get("checkpoint_period", 1.0), "runtime.checkpoint_period",
+                      positive=True))
+    max_age = rt.get("max_age")
+    if max_age is not None:
+        max_age = float(_num(max_age, "runtime.max_age", positive=True))
+    runtime = RuntimeParams(duration, tick_hz, publish_hz, ph, ckpt, max_age,
+                            _supervision(rt.get("supervision", {})))
+
+    # -- faults --------------------------------------------------------------
+    from netem.faults import check_faults, parse_faults
+
+    try:
+        faults = check_faults(parse_faults(d.get("faults", []), base_dir=base_dir),
+                              [lk.name for lk in links], agents)
+    except ScenarioError:
+        raise
+    except ConfigError as exc:
+        raise ScenarioError(str(exc)) from None
 
     return Scenario(name=name, mode=mode, seed=seed, leader=leader,
                     followers=tuple(followers), edges=tuple(edges), links=tuple(links),
-                    design=design, observer=observer, runtime=runtime, source=source)
+                    design=design, observer=observer, runtime=runtime, faults=faults,
+                    source=source)
+
+
+def _supervision(v: Any) -> Supervision:
+    w = "runtime.supervision"
+    sv = _table(v, w, {"agents", "netem", "router", "monitor", "limit", "backoff",
+                       "backoff_max"})
+    base = Supervision()
+    pol = {k: val.choice(sv.get(k, getattr(base, k)), f"{w}.{k}", RESTART_POLICIES,
+                         error=ScenarioError)
+           for k in ("agents", "netem", "router", "monitor")}
+    limit = int(_num(sv.get("limit", base.limit), f"{w}.limit", integer=True, nonneg=True))
+    backoff = float(_num(sv.get("backoff", base.backoff), f"{w}.backoff", positive=True))
+    bmax = float(_num(sv.get("backoff_max", base.backoff_max), f"{w}.backoff_max",
+                      positive=True))
+    if bmax < backoff:
+        raise _err(f"{w}.backoff_max", f"must be >= backoff ({backoff:g}), got {bmax:g}")
+    return Supervision(**pol, limit=limit, backoff=backoff, backoff_max=bmax)

@@ -19,7 +19,7 @@ from typing import Any
 import numpy as np
 
 __all__ = ["Disturbance", "Leader", "Follower", "Edge", "DesignParams", "ObserverParams",
-           "RuntimeParams", "Scenario"]
+           "RuntimeParams", "Supervision", "RESTART_POLICIES", "Scenario"]
 
 
 # --------------------------------------------------------------------------
@@ -111,12 +111,45 @@ class ObserverParams:
     epsilon: float = 0.3
 
 
+#: Restart policies of a run's processes (docs/faults.md).
+RESTART_POLICIES = ("never", "on-failure", "always")
+
+
+@dataclass(frozen=True)
+class Supervision:
+    """``[runtime.supervision]``: how run_cluster restarts a process that exits.
+
+    ``agents``, ``netem``, ``router``, ``monitor``: a policy of
+    :data:`RESTART_POLICIES`; ``limit`` restarts per process before the run
+    gives up; the first restart waits ``backoff`` wall seconds, each next one
+    twice as long, at most ``backoff_max``.
+    """
+
+    agents: str = "on-failure"
+    netem: str = "on-failure"
+    router: str = "on-failure"
+    monitor: str = "never"
+    limit: int = 5
+    backoff: float = 0.5
+    backoff_max: float = 8.0
+
+
 @dataclass(frozen=True)
 class RuntimeParams:
+    """``[runtime]``.
+
+    ``checkpoint_period``: scenario seconds between an agent's checkpoints;
+    ``max_age``: scenario seconds past which a held in-link sample is flagged
+    ``stale`` (None: per link, its largest delay over the run plus one second).
+    """
+
     duration: float = 400.0
     tick_hz: float = 200.0
     publish_hz: float = 100.0
     phases: tuple[float, ...] = (0.0, 400.0)
+    checkpoint_period: float = 1.0
+    max_age: float | None = None
+    supervision: Supervision = field(default_factory=Supervision)
 
 
 @dataclass(frozen=True)
@@ -131,6 +164,7 @@ class Scenario:
     design: DesignParams = field(default_factory=DesignParams)
     observer: ObserverParams = field(default_factory=ObserverParams)
     runtime: RuntimeParams = field(default_factory=RuntimeParams)
+    faults: tuple[Any, ...] = ()  # netem.faults.Fault, checked against links and agents
     source: Path | None = None
 
     # -- lookup ------------------------------------------------------------

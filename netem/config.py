@@ -14,6 +14,7 @@ from typing import Any
 from mascore import validators as val
 from mascore.errors import ConfigError
 from mascore.files import read_document
+from netem.faults import Fault, check_faults, parse_faults
 from netem.links import DEFAULT_RATE_HZ, SEMANTICS, LinkSpec, parse_links
 
 __all__ = ["NetemConfig", "load_config", "parse_config", "parse_shard", "shard_links"]
@@ -42,6 +43,9 @@ class NetemConfig:
         (:func:`netem.wiring.time_grid`, as the agents' publication grid).
     duration : float or None
         Scenario seconds (``[runtime].duration``), the horizon of the delay bounds.
+    faults : tuple of netem.faults.Fault
+        The scenario's ``[[faults]]``, checked against its links (a partition's
+        links filled in); netem applies the network ones (docs/faults.md).
     source : pathlib.Path or None
     """
 
@@ -51,6 +55,7 @@ class NetemConfig:
     publish_hz: float = DEFAULT_RATE_HZ
     tick_hz: float = 200.0
     duration: float | None = None
+    faults: tuple[Fault, ...] = ()
     source: pathlib.Path | None = None
 
 
@@ -71,8 +76,11 @@ def parse_config(data: dict[str, Any], *, base_dir: pathlib.Path | None = None,
                         default_semantics=semantics)
     if not links:
         raise ConfigError("links: at least one [[links]] table is needed")
+    agents = {0} | {lk.src for lk in links} | {lk.dst for lk in links}
+    faults = check_faults(parse_faults(data.get("faults", []), base_dir=base_dir),
+                          [lk.name for lk in links], agents)
     return NetemConfig(name=name, seed=seed, links=links, publish_hz=publish_hz,
-                       tick_hz=tick_hz, duration=duration, source=source)
+                       tick_hz=tick_hz, duration=duration, faults=faults, source=source)
 
 
 def load_config(path: str | pathlib.Path) -> NetemConfig:

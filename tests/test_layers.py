@@ -5,7 +5,7 @@ Every import statement counts, the lazy ones inside functions included:
 - ``mascore`` (shared plumbing) imports none of the other three;
 - ``netem`` (delays) imports nothing of ``design`` or ``agentd``;
 - ``design`` (the mathematics) imports of ``netem`` only the pure delay
-  description (``netem.profiles``, ``netem.links``) that a scenario's links
+  description (``netem.profiles``, ``netem.links``, ``netem.faults``) that a scenario's links
   are written in, and nothing of ``agentd``;
 - no module takes part in an import cycle.
 """
@@ -17,7 +17,7 @@ import pytest
 
 PACKAGES = ("mascore", "design", "netem", "agentd")
 #: What design may take from netem: the delay profiles and link specs, pure and I/O-free.
-DESIGN_MAY_USE = {"netem", "netem.profiles", "netem.links"}
+DESIGN_MAY_USE = {"netem", "netem.profiles", "netem.links", "netem.faults"}
 
 
 @pytest.fixture(scope="module")

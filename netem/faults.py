@@ -1,0 +1,308 @@
+"""The scenario's fault schedule: ``[[faults]]`` tables parsed into frozen records (pure).
+
+A scenario may list faults, each at scenario times (seconds since the epoch)::
+
+    [[faults]]
+    kind = "kill"          # SIGKILL a process; the supervisor restarts it per its policy
+    target = "agent3"      # agent<i> | netem | router
+    at = 120.0
+    down = 2.0             # optional: scenario seconds until it is back, for `agentd simulate`
+                           # (a live run measures it; default DEFAULT_DOWN)
+
+    [[faults]]
+    kind = "outage"        # everything on the links is dropped for [start, stop)
+    links = ["obs/2/3"]    # link names (kind/src/dst)
+    start = 100.0
+    stop = 130.0
+
+    [[faults]]
+    kind = "partition"     # the obs links between `agents` and `others` are cut for [start, stop)
+    agents = [3, 4]
+    others = [2]           # optional: default every other agent (the leader 0 included)
+    start = 150.0
+    stop = 180.0
+
+    [[faults]]
+    kind = "profile"       # the link's delay becomes `profile` from `at` on
+    links = ["obs/0/1"]
+    at = 250.0
+    profile = { kind = "constant", value = 8.0 }   # as in [[links]] (netem.profiles)
+
+    [[faults]]
+    kind = "loss"          # a loss burst: each message lost with probability p in [start, stop)
+    links = ["obs/1/2"]
+    start = 300.0
+    stop = 310.0
+    p = 0.5
+
+What a network fault does to a message (the same rule in netem and in the
+offline simulation, :func:`dropped`): a message is dropped when the link is
+cut at its *send* time or at its *release* time, i.e. a message never enters
+a cut link, and what was in flight when the cut began never leaves it.  On a
+``paper`` link the release instants are the link's grid; a sample sent during
+the outage is never kept, so after the outage the receiver's samples resume
+once ``t - tau(t)`` has passed the outage's end (the link's pipeline refills).
+A loss burst draws per message at its send time (the link's seeded loss
+stream).  A profile change makes the link's delay piecewise: the old profile
+before ``at``, the new one from ``at`` on, evaluated where the link's
+semantics evaluates it (send time for ``network``, release time for
+``paper``).
+
+Every error is one :class:`~mascore.errors.ConfigError` line naming the field,
+e.g. ``faults[2].target: expected agent<i>, netem or router, got 'agnet3'``.
+"""
+
+from __future__ import annotations
+
+import math
+import pathlib
+import re
+from dataclasses import dataclass
+from typing import Any, Iterable, Mapping
+
+from mascore import validators as val
+from netem.profiles import Profile, parse_profile
+
+__all__ = ["Fault", "FAULT_KINDS", "PROCESS_TARGETS", "DEFAULT_DOWN", "parse_faults",
+           "check_faults", "link_cuts", "is_cut", "dropped", "profile_changes",
+           "process_kills", "fault_label"]
+
+FAULT_KINDS = ("kill", "outage", "partition", "profile", "loss")
+PROCESS_TARGETS = ("netem", "router")
+#: Scenario seconds a killed process is assumed to be away in `agentd simulate`
+#: when its fault gives no ``down`` (a live run measures the real outage).
+DEFAULT_DOWN = 2.0
+
+_KEYS = {
+    "kill": ({"kind", "target", "at", "down"}, {"target", "at"}),
+    "outage": ({"kind", "links", "start", "stop"}, {"links", "start", "stop"}),
+    "partition": ({"kind", "agents", "others", "start", "stop"}, {"agents", "start", "stop"}),
+    "profile": ({"kind", "links", "at", "profile"}, {"links", "at", "profile"}),
+    "loss": ({"kind", "links", "start", "stop", "p"}, {"links", "start", "stop", "p"}),
+}
+_AGENT = re.compile(r"agent(0|[1-9][0-9]*)")
+_LINK = re.compile(r"(obs|act)/(0|[1-9][0-9]*)/(0|[1-9][0-9]*)")
+
+
+@dataclass(frozen=True)
+class Fault:
+    """One scheduled fault (scenario seconds).
+
+    Attributes
+    ----------
+    kind : str
+        One of :data:`FAULT_KINDS`.
+    start, stop : float
+        The window (``kill`` and ``profile``: ``start = at``, ``stop = inf``
+        for ``profile``, ``at + down`` for ``kill``).
+    target : str
+        ``kill``: ``agent<i>``, ``netem`` or ``router``; else ``""``.
+    links : tuple of str
+        ``outage``, ``profile``, ``loss``: the link names; ``partition``: the
+        links it cuts (filled by :func:`check_faults` from the scenario's links).
+    agents, others : tuple of int
+        ``partition`` only (``others`` empty: every agent not in ``agents``).
+    profile : Profile or None
+        ``profile`` only.
+    p : float
+        ``loss`` only: the loss probability within the burst.
+    down : float
+        ``kill`` only: scenario seconds the simulation assumes it is away.
+    index : int
+        Position in the scenario's ``[[faults]]`` (stable name: ``fault_label``).
+    """
+
+    kind: str
+    start: float
+    stop: float
+    target: str = ""
+    links: tuple[str, ...] = ()
+    agents: tuple[int, ...] = ()
+    others: tuple[int, ...] = ()
+    profile: Profile | None = None
+    p: float = 0.0
+    down: float = 0.0
+    index: int = 0
+
+    @property
+    def at(self) -> float:
+        return self.start
+
+    def active(self, t: float) -> bool:
+        return self.start <= t < self.stop
+
+    def to_table(self) -> dict:
+        d: dict[str, Any] = {"kind": self.kind}
+        if self.kind == "kill":
+            d.update(target=self.target, at=self.start, down=self.down)
+        elif self.kind == "profile":
+            d.update(links=list(self.links), at=self.start, profile=self.profile.to_table())
+        elif self.kind == "partition":
+            d.update(agents=list(self.agents), start=self.start, stop=self.stop)
+            if self.others:
+                d["others"] = list(self.others)
+        else:
+            d.update(links=list(self.links), start=self.start, stop=self.stop)
+            if self.kind == "loss":
+                d["p"] = self.p
+        return d
+
+
+def fault_label(f: Fault) -> str:
+    """A short name, e.g. ``kill agent3 @120`` or ``outage obs/2/3 [100, 130)``."""
+    if f.kind == "kill":
+        return f"kill {f.target} @{f.start:g}"
+    if f.kind == "profile":
+        return f"profile {','.join(f.links)} @{f.start:g}"
+    what = (",".join(map(str, f.agents)) if f.kind == "partition" else ",".join(f.links))
+    return f"{f.kind} {what} [{f.start:g}, {f.stop:g})"
+
+
+def _time(t: Mapping, key: str, where: str) -> float:
+    return float(val.key(t, key, where, val.nonnegative))
+
+
+def _links(t: Mapping, where: str) -> tuple[str, ...]:
+    arr = val.array(t["links"], val.join(where, "links"), nonempty=True,
+                    what="a non-empty list of link names such as \"obs/2/3\"")
+    out = []
+    for k, name in enumerate(arr):
+        w = f"{where}.links[{k}]"
+        if not isinstance(name, str) or not _LINK.fullmatch(name):
+            raise val.fail(w, f"expected a link name kind/src/dst such as \"obs/2/3\", "
+                              f"got {val.shown(name)}")
+        out.append(name)
+    return tuple(out)
+
+
+def _agents(t: Mapping, key: str, where: str) -> tuple[int, ...]:
+    arr = val.array(t[key], val.join(where, key), nonempty=True,
+                    what="a non-empty list of agent ids")
+    ids = tuple(val.integer(a, f"{where}.{key}[{k}]", minimum=0) for k, a in enumerate(arr))
+    if len(set(ids)) != len(ids):
+        raise val.fail(val.join(where, key), f"lists an agent twice: {list(ids)}")
+    return ids
+
+
+def _parse_one(t: Any, where: str, index: int, base_dir: pathlib.Path | None) -> Fault:
+    t = val.table(t, where)
+    kind = val.key(t, "kind", where, val.choice, FAULT_KINDS)
+    allowed, required = _KEYS[kind]
+    val.table(t, where, sorted(allowed), sorted(required))
+    if kind == "kill":
+        target = t["target"]
+        if not isinstance(target, str) or not (
+                target in PROCESS_TARGETS or _AGENT.fullmatch(target)):
+            raise val.fail(f"{where}.target", "expected agent<i>, netem or router, got "
+                                              f"{val.shown(target)}")
+        at = _time(t, "at", where)
+        down = float(val.key(t, "down", where, val.positive, default=DEFAULT_DOWN))
+        return Fault(kind, at, at + down, target=target, down=down, index=index)
+    if kind == "profile":
+        at = _time(t, "at", where)
+        prof = parse_profile(t["profile"], base_dir=base_dir, where=f"{where}.profile")
+        return Fault(kind, at, math.inf, links=_links(t, where), profile=prof, index=index)
+    start, stop = _time(t, "start", where), _time(t, "stop", where)
+    if stop <= start:
+        raise val.fail(f"{where}.stop", f"must be > start ({start:g}), got {stop:g}")
+    if kind == "partition":
+        agents = _agents(t, "agents", where)
+        others = _agents(t, "others", where) if "others" in t else ()
+        both = sorted(set(agents) & set(others))
+        if both:
+            raise val.fail(f"{where}.others", f"agent(s) {both} also in agents")
+        return Fault(kind, start, stop, agents=agents, others=others, index=index)
+    p = 1.0 if kind == "outage" else float(val.key(t, "p", where, val.probability))
+    return Fault(kind, start, stop, links=_links(t, where), p=p, index=index)
+
+
+def parse_faults(tables: Any, *, base_dir: pathlib.Path | None = None,
+                 where: str = "faults") -> tuple[Fault, ...]:
+    """Parse the ``[[faults]]`` array (absent: pass ``()``); one-line ConfigError."""
+    arr = val.array(tables, where, what="an array of tables ([[faults]])")
+    return tuple(_parse_one(t, f"{where}[{k}]", k, base_dir) for k, t in enumerate(arr))
+
+
+def check_faults(faults: Iterable[Fault], link_names: Iterable[str], agents: Iterable[int],
+                 *, where: str = "faults") -> tuple[Fault, ...]:
+    """Check faults against the scenario's links and agents; fill a partition's links.
+
+    A partition cuts every ``obs`` link whose one end is in ``agents`` and the
+    other in ``others`` (default: every other agent), both directions; act
+    links are within an agent and are not cut.
+    """
+    names = tuple(link_names)
+    known = set(names)
+    ids = set(agents)
+    out = []
+    for f in faults:
+        w = f"{where}[{f.index}]"
+        if f.kind == "kill" and f.target.startswith("agent"):
+            i = int(f.target[5:])
+            if i not in ids:
+                raise val.fail(f"{w}.target", f"agent {i} is not in the scenario "
+                                              f"(agents {', '.join(map(str, sorted(ids)))})")
+        for k, name in enumerate(f.links):
+            if name not in known:
+                raise val.fail(f"{w}.links[{k}]", f"{name} is not a link of the scenario")
+        if f.kind == "partition":
+            for key, group in (("agents", f.agents), ("others", f.others)):
+                bad = sorted(set(group) - ids)
+                if bad:
+                    raise val.fail(f"{w}.{key}", f"agent(s) {bad} not in the scenario")
+            a = set(f.agents)
+            b = set(f.others) if f.others else ids - a
+            cut = tuple(n for n in names if _obs_between(n, a, b))
+            if not cut:
+                raise val.fail(w, "the partition cuts no link (no obs link between "
+                                  f"{sorted(a)} and {sorted(b)})")
+            f = Fault(f.kind, f.start, f.stop, links=cut, agents=f.agents, others=f.others,
+                      p=1.0, index=f.index)
+        out.append(f)
+    return tuple(out)
+
+
+def _obs_between(name: str, a: set[int], b: set[int]) -> bool:
+    kind, src, dst = name.split("/")
+    s, d = int(src), int(dst)
+    return kind == "obs" and ((s in a and d in b) or (s in b and d in a))
+
+
+# --------------------------------------------------------------------------- queries
+
+
+def link_cuts(faults: Iterable[Fault], link: str) -> tuple[tuple[float, float, float], ...]:
+    """``(start, stop, p)`` of every outage, partition and loss burst on ``link``."""
+    return tuple((f.start, f.stop, f.p) for f in faults
+                 if f.kind in ("outage", "partition", "loss") and link in f.links)
+
+
+def is_cut(cuts: Iterable[tuple[float, float, float]], t: float) -> bool:
+    """Is the link fully cut (p = 1) at scenario time ``t``?"""
+    return any(a <= t < b and p >= 1.0 for a, b, p in cuts)
+
+
+def dropped(cuts: Iterable[tuple[float, float, float]], t_send: float, t_release: float,
+            u: float) -> bool:
+    """Is a message sent at ``t_send`` and due at ``t_release`` dropped by the cuts?
+
+    ``u`` is the message's uniform draw in [0, 1) for loss bursts (drawn at send time).
+    """
+    for a, b, p in cuts:
+        if p >= 1.0:
+            if a <= t_send < b or a <= t_release < b:
+                return True
+        elif a <= t_send < b and u < p:
+            return True
+    return False
+
+
+def profile_changes(faults: Iterable[Fault], link: str) -> tuple[tuple[float, Profile], ...]:
+    """``(at, profile)`` of the link's profile changes, in time order."""
+    return tuple(sorted(((f.start, f.profile) for f in faults
+                         if f.kind == "profile" and link in f.links), key=lambda c: c[0]))
+
+
+def process_kills(faults: Iterable[Fault]) -> tuple[Fault, ...]:
+    """The ``kill`` faults in time order."""
+    return tuple(sorted((f for f in faults if f.kind == "kill"), key=lambda f: f.start))
