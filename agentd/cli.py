@@ -119,6 +119,10 @@ def _add_monitor(sub) -> None:
     _add_common_net(p)
     p.add_argument("--summary", required=True, help="where the summary JSON is written")
     p.add_argument("--rerun-save", help="write the monitor's Rerun data to this .rrd instead")
+    p.add_argument("--events", help="the supervisor's event log (RUN_DIR/events.jsonl): each "
+                                    "event is logged to Rerun and kept in the summary")
+    p.add_argument("--faults-executed", help="the kill faults as executed (RUN_DIR/faults.json), "
+                                             "read when the summary is written")
     p.set_defaults(func=_run_monitor)
 
 
@@ -126,7 +130,8 @@ def _run_monitor(a) -> int:
     from agentd.monitor import MonitorConfig, main
 
     cfg = MonitorConfig(
-        **_common_net_config(a), summary=a.summary)
+        **_common_net_config(a), summary=a.summary, events=a.events,
+        faults_executed=a.faults_executed)
     return main(cfg)
 
 

@@ -52,8 +52,10 @@ from pathlib import Path
 import msgpack
 
 from agentd import rrlog
+from agentd.events import EventLog, read_executed
+from agentd.faultsummary import fault_windows
 from agentd.summary import SummaryBuilder
-from mascore import validators, wire
+from mascore import rerun_api, validators, wire
 from mascore.bus import Bus, Subscription, open_bus
 from mascore.security import MONITOR, Security, security_options
 from mascore.clock import ScenarioClock, check_epoch
@@ -84,6 +86,12 @@ class MonitorConfig:
         Wall seconds to keep listening after ``duration`` for the last messages.
     tls_dir, identity : str or None
         TLS with mutual authentication (identity default ``monitor``); None: insecure.
+    events : str or None
+        The supervisor's event log (JSON lines, :mod:`agentd.events`), followed
+        while the run lasts: each event is logged to Rerun and kept in the summary.
+    faults_executed : str or None
+        The kill faults as executed (``faults.json``), read for the summary's
+        fault windows (:func:`agentd.faultsummary.fault_windows`).
     """
 
     scenario: str
@@ -102,9 +110,14 @@ class MonitorConfig:
     epoch_file: str | None = None
     tls_dir: str | None = None
     identity: str | None = None
+    events: str | None = None
+    faults_executed: str | None = None
 
     def __post_init__(self) -> None:
         validators.run_id(self.run_id, "--run-id")
+        for opt, v in (("--events", self.events), ("--faults-executed", self.faults_executed)):
+            if v is not None and not Path(v).resolve().parent.is_dir():
+                raise ConfigError(f"{opt}: directory {Path(v).resolve().parent} does not exist")
         self.security()
         validators.time_scale(self.time_scale, "--time-scale")
         check_epoch(self.epoch_ns, self.epoch_file)
@@ -186,6 +199,9 @@ class Monitor:
         self.handler_errors = 0      # exceptions of on_tel other than bad input
         self.alive: dict[str, dict] = {}
         self.excess: dict[str, _Excess] = {}
+        self.events: list[dict] = []                # the supervisor's (agentd.events)
+        self.event_log = None
+        self.executed: list[dict] = []              # kill faults as executed
         # every agent's series (agent/<i>/...) are logged here, once, from the telemetry
         self.log_agents = log_agents and rec is not None
         self._log_every = 1.0 / validators.positive(log_hz, "log_hz")
@@ -382,6 +398,24 @@ class Monitor:
         except Exception:            # a logging failure never stops the monitor
             self._batch = rrlog.ScalarBatch()
 
+    def on_events(self, events: list[dict]) -> None:
+        """The supervisor's new events: logged to Rerun at their scenario time, and kept."""
+        for ev in events:
+            self.events.append(ev)
+            t = ev.get("t")
+            if self.rec is None or not isinstance(t, (int, float)):
+                continue
+            text = " ".join(f"{k}={v}" for k, v in ev.items() if k not in ("t", "wall_ns"))
+            level = "WARN" if ev.get("event") in ("exit", "fault", "give-up") else "INFO"
+            try:
+                rerun_api.log_text(self.rec, "events/supervisor", float(t), text, level)
+            except Exception:        # a logging failure never stops the monitor
+                pass
+
+    def set_executed(self, executed: list[dict]) -> None:
+        """The run's kill faults as executed: the summary's fault windows use them."""
+        self.executed = list(executed)
+
     def counters(self) -> dict:
         with self._lock:
             tel = {str(i): {**c.as_dict(), "sequence_gaps": self.gaps[i],
@@ -396,9 +430,12 @@ class Monitor:
             "delay_excess": {name: ex.as_dict() for name, ex in sorted(self.excess.items())},
             "alive": alive,
             "agents": {str(i): dict(c) for i, c in sorted(self.agent_counters.items())},
+            "supervisor": {"events": list(self.events),
+                           "bad_lines": self.event_log.bad if self.event_log else 0},
         }
 
     def result(self) -> dict:
+        self.sb.set_faults(fault_windows(self.scenario.faults, self.executed))
         self.process()
         self.flush_rerun()
         for name, c in self.counters().items():
@@ -436,6 +473,7 @@ def main(cfg: MonitorConfig, out=sys.stdout) -> int:
                     return 0
             clock = ScenarioClock(epoch, cfg.time_scale)
             mon = Monitor(scn, cfg.run_id, clock, rec)
+            events = mon.event_log = EventLog(cfg.events) if cfg.events else None
             subs = mon.attach(bus)
             print(f"monitor: up (scenario {scn.name!r}, run {cfg.run_id}, agents "
                   f"{list(mon.ids)})", file=out, flush=True)
@@ -444,6 +482,8 @@ def main(cfg: MonitorConfig, out=sys.stdout) -> int:
             while not stop.is_set():
                 stop.wait(0.1)
                 mon.process()
+                if events is not None:
+                    mon.on_events(events.poll())
                 if time.monotonic() - last_status > 5.0:
                     print(_status_line(mon), file=out, flush=True)
                     last_status = time.monotonic()
@@ -453,6 +493,13 @@ def main(cfg: MonitorConfig, out=sys.stdout) -> int:
                     break
             for sub in subs:
                 sub.close()
+            if events is not None:
+                mon.on_events(events.poll())
+            try:
+                mon.set_executed(read_executed(cfg.faults_executed))
+            except ConfigError as exc:   # the summary is still written, with the schedule
+                print(f"monitor: --faults-executed: {exc}; using the scheduled fault times",
+                      file=out, flush=True)
             summary = mon.result()
     finally:
         for s, h in old.items():

@@ -47,6 +47,7 @@ from typing import Mapping
 import numpy as np
 
 from agentd.model import build_agent
+from agentd.faultsummary import fault_windows
 from agentd.summary import SummaryBuilder, tracking_errors
 from mascore import validators
 from mascore.errors import WireError
@@ -351,6 +352,7 @@ def _finish(scenario, cfg, traces, sched, rejects, link_rec, states, agents, wal
     lead = traces[0]
     x_lead = lead.series["x"]
     summary = SummaryBuilder(scenario, source="simulation")
+    summary.set_faults(fault_windows(scenario.faults))
     summary.add_leader_series(lead.t, x_lead)
     tracking, observer = {}, {}
     for i in scenario.ids:

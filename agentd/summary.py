@@ -27,6 +27,10 @@ Schema (``format = "mas-summary"``, ``version = 1``)::
          "final_time", "final_tracking", "final_observer",
          "final_tracking_vector", "final_observer_vector",
          "delays": {"<src>": {"samples", "mean", "max"}}}},
+     "faults": [{"index", "label", "kind", "start", "stop", "duration",
+                 "tracking": {"pre_level", "peak", "reconverged", "reconverged_at",
+                              "reconvergence_time"},
+                 "observer": {...}}, ...],      # agentd.faultsummary; [] without faults
      "counters": {name: {...}}}
 
 Norms are Euclidean norms of the error vectors; ``rms`` is the root of the
@@ -48,6 +52,7 @@ from typing import Mapping
 import numpy as np
 from scipy.linalg import expm
 
+from agentd.faultsummary import ErrorBins, fault_records
 from mascore.errors import ConfigError
 from mascore.jsonio import to_json
 
@@ -228,6 +233,7 @@ class _Agent:
         self.final_tr: np.ndarray | None = None
         self.final_obs: np.ndarray | None = None
         self.ages: dict[str, list[float]] = {}  # src -> [n, sum, max]
+        self.bins = ErrorBins()                  # for the faults' re-convergence
 
     def add(self, t: np.ndarray, tr: np.ndarray, ob: np.ndarray) -> None:
         with np.errstate(all="ignore"):
@@ -239,6 +245,7 @@ class _Agent:
             tr2 = np.where(np.isfinite(tr2), tr2, np.inf)
             ob2 = np.where(np.isfinite(ob2), ob2, np.inf)
         self.samples += int(t.size)
+        self.bins.add(t, tr2, ob2)
         b = self.bounds
         if b.size >= 2:
             # phase index of each sample; the last phase includes its stop
@@ -327,6 +334,7 @@ class SummaryBuilder:
         self._leader_latest: tuple[float, np.ndarray] | None = None
         self._series: list[tuple] = []
         self._counters: dict[str, dict] = {}
+        self._faults: list[dict] = []
         self._t_max = -math.inf
 
     # ---------------------------------------------------------------- leader
@@ -416,6 +424,11 @@ class SummaryBuilder:
             ag.add_ages(str(src), a)
         self._series.append((int(i), t, y, xi))
 
+    def set_faults(self, windows) -> None:
+        """The run's fault windows (``{"index", "label", "kind", "start", "stop"}``),
+        whose outage and re-convergence the summary reports (:mod:`agentd.faultsummary`)."""
+        self._faults = [dict(w) for w in windows]
+
     def set_counters(self, name: str, counters: Mapping) -> None:
         """Attach a JSON-able dict of counters (wire rejects, netem stats, ...)."""
         self._counters[str(name)] = to_json(counters)
@@ -450,6 +463,8 @@ class SummaryBuilder:
             "phases": [[a, b] for a, b in zip(self.phases[:-1], self.phases[1:])],
             "leader": {"samples": len(self._leader_t)},
             "agents": {str(i): ag.as_dict() for i, ag in sorted(self._agents.items())},
+            "faults": to_json(fault_records({i: ag.bins for i, ag in self._agents.items()},
+                                            self._faults)),
             "counters": dict(self._counters),
         }
 

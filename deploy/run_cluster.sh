@@ -60,6 +60,12 @@ usage: deploy/run_cluster.sh [SCENARIO] [options]
                         CA and certificates in RUN_DIR/tls
   --insecure            no TLS, no authentication, no access control (plain TCP: anyone who
                         reaches the router can publish as any agent); default: secure mode
+  --restart POLICY      restart policy of every process: never | on-failure | always
+                        (default: the scenario's [runtime.supervision], whose default is
+                        on-failure for the agents, netem and the router, never for the
+                        monitor; docs/faults.md)
+  --restart-limit N     restarts per process before the run gives up (default: the
+                        scenario's, 5)
   -h, --help            this help
 EOF
 }
@@ -87,6 +93,8 @@ netns_plan=""
 rt_priority=0
 secure=1
 opt_tls_dir=""
+opt_restart=""
+opt_restart_limit=""
 
 need_arg() { [ $# -ge 2 ] && [ -n "$2" ] || mas_die "$1: missing value"; }
 while [ $# -gt 0 ]; do
@@ -114,6 +122,8 @@ while [ $# -gt 0 ]; do
     --rt-priority) need_arg "$@"; rt_priority="$2"; shift 2 ;;
     --tls-dir) need_arg "$@"; opt_tls_dir="$2"; shift 2 ;;
     --insecure) secure=0; shift ;;
+    --restart) need_arg "$@"; opt_restart="$2"; shift 2 ;;
+    --restart-limit) need_arg "$@"; opt_restart_limit="$2"; shift 2 ;;
     --*) mas_die "$1: unknown option (see --help)" ;;
     *)
       [ "$scenario" = "$MAS_ROOT/deploy/scenarios/paper_a.toml" ] || mas_die "$1: only one SCENARIO"
@@ -162,6 +172,10 @@ fi
   || mas_die "--epoch-ns: expected wall-clock nanoseconds (date +%s%N), got '$opt_epoch_ns'"
 [ -z "$opt_rerun_url" ] || [[ "$opt_rerun_url" =~ ^rerun\+https?://.+/proxy$ ]] \
   || mas_die "--rerun-url: expected rerun+http://HOST:PORT/proxy, got '$opt_rerun_url'"
+case "$opt_restart" in '' | never | on-failure | always) ;;
+  *) mas_die "--restart: expected never, on-failure or always, got '$opt_restart'" ;; esac
+[ -z "$opt_restart_limit" ] || [[ "$opt_restart_limit" =~ ^[0-9]+$ ]] \
+  || mas_die "--restart-limit: expected a number of restarts >= 0, got '$opt_restart_limit'"
 
 ensure_venv
 bin="$MAS_VENV/bin"
@@ -177,9 +191,23 @@ except ConfigError as e:
     print(f"{sys.argv[1]}: {e}", file=sys.stderr)
     sys.exit(2)
 print(s.name, s.runtime.duration, " ".join(str(i) for i in s.ids))
+sv = s.runtime.supervision
+print(sv.agents, sv.netem, sv.router, sv.monitor, sv.limit, round(sv.backoff * 1000),
+      round(sv.backoff_max * 1000))
+for f in s.faults:
+    if f.kind == "kill":
+        print(f.index, f.target, repr(f.start), repr(f.down))
 EOF
 )" || exit 2
-read -r scen_name scen_duration follower_ids <<<"$info"
+{
+  read -r scen_name scen_duration follower_ids
+  read -r pol_agents pol_netem pol_router pol_monitor sv_limit sv_backoff_ms sv_backoff_max_ms
+  kill_faults="$(cat)"
+} <<<"$info"
+if [ -n "$opt_restart" ]; then
+  pol_agents="$opt_restart" pol_netem="$opt_restart" pol_router="$opt_restart" pol_monitor="$opt_restart"
+fi
+sv_limit="${opt_restart_limit:-$sv_limit}"
 duration="${duration:-$scen_duration}"
 stem="$(basename "$scenario" .toml)"
 
@@ -308,28 +336,19 @@ if wants_followers && ! gains_ok; then
 fi
 [ ! -f "$gains" ] || cp "$gains" "$run_dir/gains.json"
 
-# -- process supervision: every child in its own process group (set -m), killed as a
-# group; with setpriv, a child also gets SIGTERM if this script dies without cleaning up.
+# -- process supervision (deploy/supervise.sh): every child in its own process group
+# (set -m), killed as a group; with setpriv, a child also gets SIGTERM if this script dies
+# without cleaning up.  Exits are restarted per policy; events go to events.jsonl.
 : >"$run_dir/pids"
+: >"$run_dir/events.jsonl"
+echo "[]" >"$run_dir/faults.json"
 set -m
-PIDS=()
-ROLES=()
-DONE=()
 pdeath=()
 if command -v setpriv >/dev/null 2>&1 && setpriv --help 2>&1 | grep -q pdeathsig; then
   pdeath=(setpriv --pdeathsig TERM --)
 fi
-
-start() { # start ROLE CMD...: CMD in the background, log in logs/ROLE.log
-  local role="$1" prefix=()
-  shift
-  if [ -n "${NS[$role]:-}" ]; then prefix=(ip netns exec "${NS[$role]}"); fi
-  "${prefix[@]}" "${pdeath[@]}" "$@" >"$run_dir/logs/$role.log" 2>&1 </dev/null &
-  PIDS+=("$!")
-  ROLES+=("$role")
-  DONE+=("")
-  echo "$role $! $*" >>"$run_dir/pids"
-}
+# shellcheck source=deploy/supervise.sh
+. "$here/supervise.sh"
 
 alive() { kill -0 "$1" 2>/dev/null; }
 
@@ -338,6 +357,7 @@ stop_all() { # stop_all SIGNAL TIMEOUT IDX...: signal the groups, wait for them
   shift 2
   for idx in "$@"; do
     pid="${PIDS[$idx]}"
+    NEXT[$idx]=""
     [ -z "${DONE[$idx]}" ] && alive "$pid" && kill "-$sig" -- "-$pid" 2>/dev/null || true
   done
   n=$(awk -v t="$timeout" 'BEGIN { printf "%d", t * 10 }')
@@ -449,11 +469,12 @@ now_ns() { date +%s%N; }
 ns_after() { echo $(($(now_ns) + $(awk -v d="$1" 'BEGIN { printf "%.0f", d * 1e9 }'))); }
 base=(--time-scale "$time_scale" --connect "$connect_ep" ${tls_args[@]+"${tls_args[@]}"})
 rerun_args=(--rerun-url "$rerun_url" --recording-id "$recording_id")
-mkdir -p "$run_dir/stats"
+mkdir -p "$run_dir/stats" "$run_dir/checkpoints"
 
 start_monitor() { # start_monitor EPOCH-ARGS...
   start monitor "$bin/agentd" monitor "$scenario" --run-id "$run_id" "$@" "${base[@]}" \
-    --summary "$run_dir/summary.json" --duration "$duration" "${rerun_args[@]}"
+    --summary "$run_dir/summary.json" --duration "$duration" "${rerun_args[@]}" \
+    --events "$run_dir/events.jsonl" --faults-executed "$run_dir/faults.json"
 }
 start_agent() { # start_agent I EPOCH-ARGS...
   # No Rerun logging of its own: the monitor logs every agent's series from the
@@ -463,7 +484,7 @@ start_agent() { # start_agent I EPOCH-ARGS...
   [ "$i" = 0 ] || gains_arg=(--gains "$gains")
   start "agent$i" "$bin/agentd" run "$scenario" --agent "$i" "${gains_arg[@]}" --run-id "$run_id" \
     "$@" "${base[@]}" --duration "$duration" --stats "$run_dir/stats/agent$i.json" \
-    ${rt_args[@]+"${rt_args[@]}"}
+    --checkpoint-dir "$run_dir/checkpoints" ${rt_args[@]+"${rt_args[@]}"}
 }
 start_netem() { # start_netem EPOCH_NS
   start netem "$bin/netem" run "$scenario" --run-id "$run_id" --epoch-ns "$1" "${base[@]}" \
@@ -567,31 +588,40 @@ echo "  epoch          $epoch_ns ($epoch_note; the same --run-id and --epoch-ns 
 echo "Ctrl-C stops everything."
 
 # -- supervise: the run is over when the monitor has written its summary (or, on a machine
-# without the monitor, when this machine's agents have finished, or at the end of the run)
+# without the monitor, when this machine's agents have finished, or at the end of the run).
+# A process that exits is restarted per its policy (deploy/supervise.sh); the scenario's
+# kill faults are executed on time.
 end_ns=$((epoch_ns + $(awk -v d="$duration" -v s="$time_scale" 'BEGIN { printf "%.0f", d / s * 1e9 }')))
 deadline_ns=$((end_ns + 60 * 1000000000))
+sv_kill_faults "$kill_faults"
 has_agents=0
 for idx in "${!PIDS[@]}"; do [[ "${ROLES[$idx]}" == agent* ]] && has_agents=1; done
 finish_ns=""
 while :; do
+  sv_do_kills
+  sv_due_restarts
   for idx in "${!PIDS[@]}"; do
-    [ -z "${DONE[$idx]}" ] || continue
+    [ -z "${DONE[$idx]}" ] && [ -z "${NEXT[$idx]}" ] || continue
     pid="${PIDS[$idx]}"
     alive "$pid" && continue
     rc=0
     wait "$pid" || rc=$?
-    DONE[$idx]="$rc"
     role="${ROLES[$idx]}"
     if [ "$rc" = 0 ] && [ "$role" = monitor ]; then
+      DONE[$idx]="$rc"
       finish_ns=$(now_ns)
+      sv_event exit "$role" pid="$pid" how="code 0"
     elif [ "$rc" = 0 ] && [[ "$role" == agent* ]] && [ "$(now_ns)" -ge $((end_ns - 2000000000)) ]; then
-      :  # an agent that reached the end of its --duration
-    else
-      echo "${0##*/}: $role (pid $pid) exited with code $rc; the end of its log ($run_dir/logs/$role.log):" >&2
+      DONE[$idx]="$rc"  # an agent that reached the end of its --duration
+      sv_event exit "$role" pid="$pid" how="code 0"
+    elif ! sv_exited "$idx" "$rc"; then
+      DONE[$idx]="$rc"
+      echo "${0##*/}: $SV_REASON; the end of its log ($run_dir/logs/$role.log):" >&2
       tail -n 15 "$run_dir/logs/$role.log" >&2 || true
       fail "stopping the run because $role exited"
     fi
   done
+  sv_check_back
   pending=0
   for idx in "${!PIDS[@]}"; do
     [[ "${ROLES[$idx]}" == agent* ]] && [ -z "${DONE[$idx]}" ] && pending=1
@@ -606,8 +636,18 @@ while :; do
     [ "$(now_ns)" -lt $((end_ns + 5000000000)) ] || break
   fi
   [ "$(now_ns)" -lt "$deadline_ns" ] || fail "the run has not finished 60 s after its end"
-  sleep 0.25
+  # sleep 0.25 s, or up to the next scheduled kill
+  sv_now
+  nap=250
+  nk=$(sv_next_kill_ns)
+  if [ -n "$nk" ]; then
+    d=$(( (nk - SV_NOW) / 1000000 ))
+    [ "$d" -ge "$nap" ] || nap=$(( d > 1 ? d : 1 ))
+  fi
+  printf -v nap_s '0.%03d' "$nap"
+  sleep "$nap_s"
 done
+sv_write_faults
 
 if [ -n "$keep_viewer" ] || { wants viewer && [ "$viewer" != none ] && [ -t 0 ]; }; then
   keep_viewer=1
@@ -660,6 +700,8 @@ EOF
     echo "== offline prediction: agentd simulate (same scenario, gains, duration, time scale)"
     sim_args=("$scenario" --gains "$gains" --duration "$duration" --time-scale "$time_scale"
       --out "$run_dir/simulation" --no-plots)
+    # faults: the prediction takes the kills as executed (their measured outages)
+    ! grep -q index "$run_dir/faults.json" || sim_args+=(--faults-executed "$run_dir/faults.json")
     if "$bin/agentd" simulate "${sim_args[@]}" >"$run_dir/logs/simulate.log" 2>&1; then
       echo "== simulation vs live run: agentd compare"
       "$bin/agentd" compare "$run_dir/simulation/$scen_name.summary.json" "$run_dir/summary.json" \

@@ -283,6 +283,10 @@ def _check_secure_endpoints(endpoints: Sequence[str], option: str) -> None:
                               f"(plain tcp would bypass the certificates)")
 
 
+#: Zenoh's ``connect/retry``: reconnection to a router that went away (docs/faults.md).
+CONNECT_RETRY = {"period_init_ms": 250, "period_max_ms": 1000, "period_increase_factor": 2}
+
+
 def zenoh_config(
     mode: str = "client",
     connect: Sequence[str] = ("tcp/127.0.0.1:7447",),
@@ -329,6 +333,10 @@ def zenoh_config(
     if mode != "router":
         conf.insert_json5("scouting/gossip/enabled", "false")
     conf.insert_json5("transport/link/tx/queue/size/real_time", str(TX_QUEUE_REAL_TIME))
+    # A session whose router goes away keeps retrying (Zenoh's default for an
+    # established client session); retry every 0.25 s, backing off to 1 s, so
+    # that a restarted router is found within about a second (docs/faults.md).
+    conf.insert_json5("connect/retry", json.dumps(CONNECT_RETRY))
     if security is not None:
         _check_secure_endpoints(connect, "--connect")
         _check_secure_endpoints(listen, "--listen")

@@ -1,0 +1,80 @@
+"""The [[faults]] schedule: strict parsing, one-line errors, checks against the scenario."""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import pytest
+
+from design.exceptions import ScenarioError
+from design.scenario import load_scenario
+from mascore.errors import ConfigError
+from netem.faults import (check_faults, dropped, fault_label, link_cuts, parse_faults,
+                          process_kills, profile_changes)
+
+LINKS = ["obs/0/1", "obs/1/2", "obs/3/2", "obs/2/3", "obs/2/4", "obs/4/1",
+         "act/1/1", "act/2/2", "act/3/3", "act/4/4"]
+AGENTS = [0, 1, 2, 3, 4]
+
+
+def test_every_kind_parses_and_a_partition_cuts_exactly_its_links():
+    f = check_faults(parse_faults([
+        {"kind": "kill", "target": "agent3", "at": 120.0, "down": 3.0},
+        {"kind": "outage", "links": ["obs/2/3"], "start": 100.0, "stop": 130.0},
+        {"kind": "partition", "agents": [3, 4], "others": [2], "start": 150.0, "stop": 180.0},
+        {"kind": "partition", "agents": [4], "start": 10.0, "stop": 20.0},
+        {"kind": "profile", "links": ["obs/0/1"], "at": 250.0,
+         "profile": {"kind": "constant", "value": 8.0}},
+        {"kind": "loss", "links": ["obs/1/2"], "start": 300.0, "stop": 310.0, "p": 0.5},
+    ]), LINKS, AGENTS)
+    assert [x.kind for x in f] == ["kill", "outage", "partition", "partition", "profile", "loss"]
+    assert set(f[2].links) == {"obs/3/2", "obs/2/3", "obs/2/4"}
+    assert set(f[3].links) == {"obs/2/4", "obs/4/1"}
+    assert (f[0].start, f[0].stop) == (120.0, 123.0)
+    assert math.isinf(f[4].stop) and f[4].profile.tau(0.0) == 8.0
+    assert fault_label(f[1]) == "outage obs/2/3 [100, 130)"
+    assert process_kills(f) == (f[0],)
+    assert profile_changes(f, "obs/0/1")[0][0] == 250.0
+    cuts = link_cuts(f, "obs/2/3")
+    assert dropped(cuts, 105.0, 111.0, 0.9)            # sent in the outage
+    assert dropped(cuts, 95.0, 101.0, 0.9)             # released in it
+    assert not dropped(cuts, 131.0, 137.0, 0.9)
+    burst = link_cuts(f, "obs/1/2")
+    assert dropped(burst, 305.0, 311.0, 0.4) and not dropped(burst, 305.0, 311.0, 0.6)
+
+
+@pytest.mark.parametrize("table, message", [
+    ({"kind": "crash", "at": 1.0}, "faults[0].kind"),
+    ({"kind": "kill", "target": "agnet3", "at": 1.0}, "faults[0].target: expected agent<i>"),
+    ({"kind": "kill", "target": "agent9", "at": 1.0}, "faults[0].target: agent 9 is not"),
+    ({"kind": "kill", "target": "netem", "at": -1.0}, "faults[0].at"),
+    ({"kind": "outage", "links": ["obs/9/9"], "start": 1.0, "stop": 2.0}, "faults[0].links[0]"),
+    ({"kind": "outage", "links": ["x"], "start": 1.0, "stop": 2.0}, "faults[0].links[0]"),
+    ({"kind": "outage", "links": ["obs/2/3"], "start": 2.0, "stop": 2.0}, "faults[0].stop"),
+    ({"kind": "outage", "links": ["obs/2/3"], "start": 1.0, "stop": 2.0, "p": 1}, "faults[0].p"),
+    ({"kind": "loss", "links": ["obs/2/3"], "start": 1.0, "stop": 2.0, "p": 2.0}, "faults[0].p"),
+    ({"kind": "partition", "agents": [3], "others": [3], "start": 1.0, "stop": 2.0}, "others"),
+    ({"kind": "partition", "agents": [0, 1, 2, 3, 4], "start": 1.0, "stop": 2.0}, "cuts no link"),
+    ({"kind": "profile", "links": ["obs/0/1"], "at": 1.0, "profile": {"kind": "sin"}},
+     "faults[0].profile"),
+])
+def test_bad_faults_are_refused_in_one_line(table, message):
+    with pytest.raises(ConfigError, match=message.replace("[", r"\[").replace("]", r"\]")) as e:
+        check_faults(parse_faults([table]), LINKS, AGENTS)
+    assert "\n" not in str(e.value)
+
+
+def test_the_scenario_carries_its_checked_faults(tmp_path):
+    base = Path("deploy/scenarios/paper_a.toml").read_text()
+    p = tmp_path / "s.toml"
+    p.write_text(base + '\n[[faults]]\nkind = "partition"\nagents = [3, 4]\nothers = [2]\n'
+                        'start = 150.0\nstop = 180.0\n')
+    s = load_scenario(p)
+    assert s.faults[0].links == ("obs/3/2", "obs/2/3", "obs/2/4")
+    p.write_text(base + '\n[[faults]]\nkind = "kill"\ntarget = "agent7"\nat = 1.0\n')
+    with pytest.raises(ScenarioError, match=r"faults\[0\]\.target"):
+        load_scenario(p)
+    p.write_text(base.replace("[runtime]", "[runtime.supervision]\nagents = \"sometimes\"\n\n[runtime]"))
+    with pytest.raises(ScenarioError, match="runtime.supervision.agents"):
+        load_scenario(p)
