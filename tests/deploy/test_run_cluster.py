@@ -144,17 +144,26 @@ def _start_and_wait_running(tmp_path, slot: int, extra: tuple[str, ...] = ()):
     return p, run_dir, log
 
 
-def test_a_dying_agent_stops_the_whole_run(tmp_path):
-    p, run_dir, log = _start_and_wait_running(tmp_path, 1)
+def test_an_agent_that_keeps_dying_stops_the_whole_run(tmp_path):
+    """on-failure with --restart-limit 1: the first death is restarted, the second ends
+    the run with the reason (exit 1), and nothing is left behind."""
+    p, run_dir, log = _start_and_wait_running(tmp_path, 1, ("--restart-limit", "1"))
     try:
-        victim = read_pids(run_dir)["agent2"]
-        os.kill(victim, signal.SIGKILL)
+        os.kill(read_pids(run_dir)["agent2"], signal.SIGKILL)
+        first = read_pids(run_dir)["agent2"]
+        wait_for(lambda: read_pids(run_dir)["agent2"] != first or p.poll() is not None, 30,
+                 "agent2 to be restarted")
+        assert p.poll() is None, log.read_text()[-3000:]
+        time.sleep(2.0)
+        os.kill(read_pids(run_dir)["agent2"], signal.SIGKILL)
         rc = p.wait(timeout=40)
     finally:
         kill_leftovers(run_dir, p)
     out = log.read_text()
-    assert rc != 0, out[-3000:]
-    assert re.search(r"agent2 .*exited", out), out[-3000:]
+    assert rc == 1, out[-3000:]
+    assert re.search(r"agent2 exited with signal KILL; restart 1 of 1", out), out[-3000:]
+    assert re.search(r"agent2 exited with signal KILL and its restart policy \(on-failure\) "
+                     r"gave up after 1 restarts", out), out[-3000:]
     _assert_all_gone(run_dir)
 
 
