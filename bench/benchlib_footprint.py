@@ -18,7 +18,9 @@ class DelaySubscriber:
     which the sample was the one due, ``t_send`` in ``(g - tau(g) - P, g - tau(g)]``
     (a sample delivered again where ``t - tau(t)`` runs backwards is due again).  A
     paper-link sample due at no grid instant of the last second is counted as
-    ``wrong``.
+    ``wrong``.  ``messages`` counts the Zenoh messages received (what netem sent on
+    the link keys: one bundle per receiver per release instant on ``paper`` links),
+    ``samples`` the deliveries they carried.
     """
 
     def __init__(self, scenario_path: str, run_id: str, epoch_ns: int, scale: float,
@@ -45,6 +47,8 @@ class DelaySubscriber:
             self.errors_ms: list[float] = []
             self.bad = 0
             self.wrong = 0
+            self.messages = 0
+            self.samples = 0
 
     def _due_s(self, lk, t_send: float, t_recv: float) -> float | None:
         semantics = getattr(lk, "semantics", "network")
@@ -68,6 +72,7 @@ class DelaySubscriber:
         except self._wire.WireError:
             with self._lock:
                 self.bad += 1
+                self.messages += 1
             return
         errs = []
         for kind, src, dst, item in items:
@@ -86,17 +91,21 @@ class DelaySubscriber:
             errs.append((t_recv - due) / self.scale * 1e3)
         with self._lock:
             self.errors_ms.extend(errs)
+            self.messages += 1
+            self.samples += len(items)
 
     def snapshot(self) -> dict:
         with self._lock:
             e = np.asarray(self.errors_ms, dtype=float)
             bad, wrong = self.bad, self.wrong
+            counts = {"messages": self.messages, "samples": self.samples}
         if e.size == 0:
             return {"count": 0, "p50_ms": float("nan"), "p99_ms": float("nan"),
-                    "max_ms": float("nan"), "early": 0, "undecodable": bad, "wrong": wrong}
+                    "max_ms": float("nan"), "early": 0, "undecodable": bad, "wrong": wrong,
+                    **counts}
         return {"count": int(e.size), "p50_ms": float(np.percentile(e, 50)),
                 "p99_ms": float(np.percentile(e, 99)), "max_ms": float(e.max()),
-                "early": int(np.sum(e < -0.5)), "undecodable": bad, "wrong": wrong}
+                "early": int(np.sum(e < -0.5)), "undecodable": bad, "wrong": wrong, **counts}
 
     def close(self) -> None:
         self.bus.close()

@@ -1,0 +1,144 @@
+"""The scale bench's budgets, stop rule, table and plot (bench/bench_scale.py)."""
+
+from __future__ import annotations
+
+import math
+
+#: The budgets of docs/agentd.md ("Footprint"): what one size must meet.
+BUDGETS = {"total_cpu_pct": 80.0, "lateness_p99_ms": 2.0, "overrun_pct": 0.1,
+           "release_p99_ms": 2.0}
+#: The host saturates at this fraction of its cores (total CPU).
+SATURATION = 0.9
+
+
+def budget_misses(r: dict) -> list[str]:
+    """The budgets size ``r`` misses, one phrase each (empty: it meets them all)."""
+    out = []
+    if not r["total"] <= BUDGETS["total_cpu_pct"]:
+        out.append(f"total CPU {r['total']:.1f} % > {BUDGETS['total_cpu_pct']:g} % of one core")
+    out += _latency_misses(r)
+    p99 = r["release"]["p99_ms"]
+    if not p99 <= BUDGETS["release_p99_ms"]:
+        out.append(f"release error p99 {p99:.2f} ms > {BUDGETS['release_p99_ms']:g} ms")
+    return out
+
+
+def _latency_misses(r: dict) -> list[str]:
+    out = []
+    if not r["lateness_p99_ms"] <= BUDGETS["lateness_p99_ms"]:
+        out.append(f"tick lateness p99 {r['lateness_p99_ms']:.2f} ms > "
+                   f"{BUDGETS['lateness_p99_ms']:g} ms")
+    if not r["overrun_pct"] <= BUDGETS["overrun_pct"]:
+        out.append(f"overruns {r['overrun_pct']:.3f} % > {BUDGETS['overrun_pct']:g} % of ticks")
+    return out
+
+
+def saturation(r: dict, cores: int) -> list[str]:
+    """Why the host saturated at size ``r`` (empty: it did not): total CPU at
+    :data:`SATURATION` of the cores or more, or the lateness or overrun budget blown."""
+    out = []
+    if r["total"] >= SATURATION * 100.0 * cores:
+        out.append(f"total CPU {r['total']:.1f} % >= {100 * SATURATION:g} % of {cores} cores")
+    return out + _latency_misses(r)
+
+
+def _f(v, fmt: str) -> str:
+    return "-" if v is None or (isinstance(v, float) and math.isnan(v)) else format(v, fmt)
+
+
+COLUMNS = ("N", "edges", "total %", "agent % mean/max", "netem %", "monitor %",
+           "RSS MB mean/max", "msg/s", "lateness p99 ms", "overruns %", "release p99 ms",
+           "live-sim worst %", "steal %", "others %", "load")
+
+
+def row_cells(r: dict) -> list[str]:
+    sim = r.get("live_vs_sim")
+    return [str(r["N"]), str(r["edges"]), f"{r['total']:.1f}",
+            f"{r['agent_cpu_mean']:.1f} / {r['agent_cpu_max']:.1f}",
+            _f(r["cpu"].get("netem"), ".1f"), _f(r["cpu"].get("monitor"), ".1f"),
+            f"{r['rss_mean']:.0f} / {r['rss_max']:.0f}", f"{r['msgs']['total']:.0f}",
+            f"{r['lateness_p99_ms']:.2f}", f"{r['overrun_pct']:.3f}",
+            _f(r["release"]["p99_ms"], ".2f"), _f(None if sim is None else 100 * sim, ".2f"),
+            f"{r['steal']:.1f}", f"{r['others']:.1f}",
+            f"{r['load_before']:.2f} / {r['load_window']:.2f}"]
+
+
+def table(rows: list[dict], markdown: bool = False) -> str:
+    """The fixed-width (or Markdown) table of every size run."""
+    cells = [list(COLUMNS)] + [row_cells(r) for r in rows]
+    if markdown:
+        lines = ["| " + " | ".join(c) + " |" for c in cells]
+        return "\n".join([lines[0], "|" + "---|" * len(COLUMNS), *lines[1:]])
+    w = [max(len(c[k]) for c in cells) for k in range(len(COLUMNS))]
+    lines = ["  ".join(c[k].rjust(w[k]) for k in range(len(COLUMNS))) for c in cells]
+    return "\n".join([lines[0], "-" * len(lines[0]), *lines[1:]])
+
+
+def verdict_lines(rows: list[dict], best: int | None, after: dict | None, stop: dict | None,
+                  cores: int) -> list[str]:
+    """The conclusion: the largest size within the budgets, what the next missed, where
+    and why the bench stopped."""
+    out = ["(others: CPU of the host outside the run and this bench in the window, % of one "
+           "core; load: 1-minute load average before the run / at the end of the window; "
+           "msg/s: through netem, in + out + telemetry routed)"]
+    if best is None:
+        out.append("largest N within every budget: none"
+                   + (f" (N = {after['N']}: {'; '.join(budget_misses(after))})" if after else ""))
+    else:
+        out.append(f"largest N within every budget: {best}"
+                   + (f"; at N = {after['N']}: {'; '.join(budget_misses(after))}"
+                      if after else " (the largest size run)"))
+    if stop:
+        out.append(f"stopped at N = {stop['N']}: {'; '.join(stop['reasons'])}")
+    elif rows:
+        out.append(f"not saturated up to N = {rows[-1]['N']} ({cores} cores): add larger --sizes")
+    return out
+
+
+def plot(rows: list[dict], path: str, cores: int, conditions: dict) -> None:
+    """Cost against N: CPU (total, netem, monitor, agents) and the latency budgets."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    n = [r["N"] for r in rows]
+    fig, (a, b) = plt.subplots(1, 2, figsize=(11, 4.2))
+    a.plot(n, [r["total"] for r in rows], "o-", label="total")
+    a.plot(n, [r["cpu"].get("netem", float("nan")) for r in rows], "s-", label="netem (router)")
+    a.plot(n, [r["cpu"].get("monitor", float("nan")) for r in rows], "^-", label="monitor")
+    a.plot(n, [sum(v for k, v in r["cpu"].items() if k.startswith("agent")) for r in rows],
+           "d-", label="all agents")
+    a.axhline(BUDGETS["total_cpu_pct"], color="tab:red", ls="--", lw=1,
+              label=f"budget {BUDGETS['total_cpu_pct']:g} %")
+    a.axhline(100.0 * cores, color="k", ls=":", lw=1, label=f"{cores} cores")
+    a.set(xlabel="followers N", ylabel="CPU, % of one core", xscale="log", title="CPU")
+    b.plot(n, [r["lateness_p99_ms"] for r in rows], "o-", label="tick lateness p99 (worst agent)")
+    b.plot(n, [r["release"]["p99_ms"] for r in rows], "s-", label="release error p99")
+    b.axhline(BUDGETS["lateness_p99_ms"], color="tab:red", ls="--", lw=1, label="budget 2 ms")
+    b2 = b.twinx()
+    b2.plot(n, [r["overrun_pct"] for r in rows], "x:", color="tab:gray", label="overruns %")
+    b2.axhline(BUDGETS["overrun_pct"], color="tab:gray", ls="--", lw=1,
+               label=f"overrun budget {BUDGETS['overrun_pct']:g} %")
+    b2.set_ylabel("overruns, % of ticks")
+    b2.set_ylim(bottom=0)
+    b.set_ylim(bottom=0)
+    b.set(xlabel="followers N", ylabel="ms", xscale="log", title="latency")
+    for ax in (a, b):
+        ax.set_xticks(n, [str(x) for x in n])
+        ax.minorticks_off()
+        ax.grid(alpha=0.3)
+    a.legend(fontsize=8)
+    h1, l1 = b.get_legend_handles_labels()
+    h2, l2 = b2.get_legend_handles_labels()
+    b.legend(h1 + h2, l1 + l2, fontsize=8)
+    steal = max(r["steal"] for r in rows)
+    others = max(r["others"] for r in rows)
+    fig.suptitle(f"bench/bench_scale.py --sizes {','.join(map(str, conditions['sizes']))} "
+                 f"--seconds {conditions['seconds']:g}: {conditions['types']} plant types, "
+                 f"degree {conditions['degree']:g}, {conditions['duration']:g} s runs; "
+                 f"steal up to {steal:.1f} %, other work up to {others:.0f} % of a core",
+                 fontsize=9)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
