@@ -48,7 +48,7 @@ def _f(v, fmt: str) -> str:
 
 COLUMNS = ("N", "edges", "total %", "agent % mean/max", "netem %", "monitor %",
            "RSS MB mean/max", "msg/s", "lateness p99 ms", "overruns %", "release p99 ms",
-           "live-sim worst %", "steal %", "others %", "load")
+           "live-sim worst %", "steal %", "probe %", "others %", "load")
 
 
 def row_cells(r: dict) -> list[str]:
@@ -59,7 +59,7 @@ def row_cells(r: dict) -> list[str]:
             f"{r['rss_mean']:.0f} / {r['rss_max']:.0f}", f"{r['msgs']['total']:.0f}",
             f"{r['lateness_p99_ms']:.2f}", f"{r['overrun_pct']:.3f}",
             _f(r["release"]["p99_ms"], ".2f"), _f(None if sim is None else 100 * sim, ".2f"),
-            f"{r['steal']:.1f}", f"{r['others']:.1f}",
+            f"{r['steal']:.1f}", f"{r['bench_self']:.1f}", f"{r['others']:.1f}",
             f"{r['load_before']:.2f} / {r['load_window']:.2f}"]
 
 
@@ -78,8 +78,8 @@ def verdict_lines(rows: list[dict], best: int | None, after: dict | None, stop: 
                   cores: int) -> list[str]:
     """The conclusion: the largest size within the budgets, what the next missed, where
     and why the bench stopped."""
-    out = ["(others: CPU of the host outside the run and this bench in the window, % of one "
-           "core; load: 1-minute load average before the run / at the end of the window; "
+    out = ["(probe: this bench's own CPU, its independent subscriber; others: CPU of the "
+           "host outside the run and this bench in the window, % of one core; load: 1-minute load average before the run / at the end of the window; "
            "msg/s: through netem, in + out + telemetry routed)"]
     if best is None:
         out.append("largest N within every budget: none"
@@ -98,12 +98,13 @@ def verdict_lines(rows: list[dict], best: int | None, after: dict | None, stop: 
 def plot(rows: list[dict], path: str, cores: int, conditions: dict) -> None:
     """Cost against N: CPU (total, netem, monitor, agents) and the latency budgets."""
     import matplotlib
+    import matplotlib.ticker
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
     n = [r["N"] for r in rows]
-    fig, (a, b) = plt.subplots(1, 2, figsize=(11, 4.2))
+    fig, (a, b) = plt.subplots(1, 2, figsize=(11, 5.0))
     a.plot(n, [r["total"] for r in rows], "o-", label="total")
     a.plot(n, [r["cpu"].get("netem", float("nan")) for r in rows], "s-", label="netem (router)")
     a.plot(n, [r["cpu"].get("monitor", float("nan")) for r in rows], "^-", label="monitor")
@@ -122,16 +123,17 @@ def plot(rows: list[dict], path: str, cores: int, conditions: dict) -> None:
                label=f"overrun budget {BUDGETS['overrun_pct']:g} %")
     b2.set_ylabel("overruns, % of ticks")
     b2.set_ylim(bottom=0)
-    b.set_ylim(bottom=0)
     b.set(xlabel="followers N", ylabel="ms", xscale="log", title="latency")
+    b.set_ylim(bottom=0)
     for ax in (a, b):
         ax.set_xticks(n, [str(x) for x in n])
-        ax.minorticks_off()
+        ax.xaxis.set_minor_locator(matplotlib.ticker.NullLocator())
         ax.grid(alpha=0.3)
-    a.legend(fontsize=8)
+    below = {"fontsize": 8, "loc": "upper center", "bbox_to_anchor": (0.5, -0.14), "ncol": 3}
+    a.legend(**below)
     h1, l1 = b.get_legend_handles_labels()
     h2, l2 = b2.get_legend_handles_labels()
-    b.legend(h1 + h2, l1 + l2, fontsize=8)
+    b.legend(h1 + h2, l1 + l2, **below)
     steal = max(r["steal"] for r in rows)
     others = max(r["others"] for r in rows)
     fig.suptitle(f"bench/bench_scale.py --sizes {','.join(map(str, conditions['sizes']))} "
