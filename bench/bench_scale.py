@@ -25,10 +25,11 @@ For each N in ``--sizes``, in order:
 
 It stops after the first N at which the host saturates: total CPU at 90 % of the cores
 or more, tick lateness p99 above 2 ms or overruns above 0.1 % of ticks (the run failing
-counts too; ``--all`` runs the remaining sizes anyway, a failed run still ends it).  It reports the largest N that meets every budget (total <= 80 % of one core,
-lateness p99 <= 2 ms, overruns <= 0.1 %, release error p99 <= 2 ms) and what the next N
-missed, prints a table, writes the plot, and with ``--json`` prints one JSON document
-(the table goes to stderr).  Exit 0.
+counts too; ``--all`` runs the remaining sizes anyway, a failed run still ends it).  It
+reports the largest N that meets every budget (total <= 80 % of one core, lateness p99
+<= 2 ms, overruns <= 0.1 %, release error p99 <= 2 ms) and what the next N missed,
+prints a table, writes the plot, and with ``--json`` prints one JSON document (the table
+goes to stderr).  Exit 0; 2 for bad options.
 """
 
 from __future__ import annotations
@@ -240,7 +241,8 @@ def main(argv: list[str] | None = None) -> int:
                 f"after {args.warmup:g} s)")
             try:
                 r = run_size(n, args, work)
-            except (RuntimeError, subprocess.SubprocessError, OSError) as exc:
+            except (RuntimeError, subprocess.SubprocessError, OSError, KeyError,
+                    ValueError) as exc:
                 log(f"N = {n}: the run failed: {exc}")
                 stop = stop or {"N": n, "reasons": [f"the run failed: {exc}"]}
                 break

@@ -79,7 +79,8 @@ def verdict_lines(rows: list[dict], best: int | None, after: dict | None, stop: 
     """The conclusion: the largest size within the budgets, what the next missed, where
     and why the bench stopped."""
     out = ["(probe: this bench's own CPU, its independent subscriber; others: CPU of the "
-           "host outside the run and this bench in the window, % of one core; load: 1-minute load average before the run / at the end of the window; "
+           "host outside the run and this bench in the window, % of one core; load: "
+           "1-minute load average before the run / at the end of the window; "
            "msg/s: through netem, in + out + telemetry routed)"]
     if best is None:
         out.append("largest N within every budget: none"

@@ -18,8 +18,8 @@ def _row(n=4, total=40.0, late=1.0, overruns=0.05, release=1.0, **kw):
          "overrun_pct": overruns, "release": {"p99_ms": release}, "cpu": {"netem": 10.0,
                                                                           "monitor": 5.0},
          "agent_cpu_mean": 4.0, "agent_cpu_max": 5.0, "rss_mean": 80.0, "rss_max": 100.0,
-         "msgs": {"total": 1300.0}, "live_vs_sim": 0.001, "steal": 0.1, "others": 2.0, "bench_self": 3.0,
-         "load_before": 0.1, "load_window": 1.0}
+         "msgs": {"total": 1300.0}, "live_vs_sim": 0.001, "steal": 0.1, "others": 2.0,
+         "bench_self": 3.0, "load_before": 0.1, "load_window": 1.0}
     r.update(kw)
     return r
 
