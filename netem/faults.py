@@ -48,6 +48,13 @@ before ``at``, the new one from ``at`` on, evaluated where the link's
 semantics evaluates it (send time for ``network``, release time for
 ``paper``).
 
+A ``kill`` of ``netem`` in the offline simulation: at ``at`` netem loses
+everything it holds (counted as ``lost_in_restart``), accepts nothing until
+``at + down`` and then starts empty, as a restarted netem does; a ``kill`` of
+``router``: every link is cut for ``[at, at + down)`` and netem keeps what it
+holds.  A live run measures when a killed process was really away;
+:func:`with_executed` puts those times into the schedule.
+
 Every error is one :class:`~mascore.errors.ConfigError` line naming the field,
 e.g. ``faults[2].target: expected agent<i>, netem or router, got 'agnet3'``.
 """
@@ -65,7 +72,7 @@ from netem.profiles import Profile, parse_profile
 
 __all__ = ["Fault", "FAULT_KINDS", "PROCESS_TARGETS", "DEFAULT_DOWN", "parse_faults",
            "check_faults", "link_cuts", "is_cut", "dropped", "profile_changes",
-           "process_kills", "fault_label"]
+           "process_kills", "fault_label", "network_faults", "with_executed", "EXECUTED_KEYS"]
 
 FAULT_KINDS = ("kill", "outage", "partition", "profile", "loss")
 PROCESS_TARGETS = ("netem", "router")
@@ -306,3 +313,75 @@ def profile_changes(faults: Iterable[Fault], link: str) -> tuple[tuple[float, Pr
 def process_kills(faults: Iterable[Fault]) -> tuple[Fault, ...]:
     """The ``kill`` faults in time order."""
     return tuple(sorted((f for f in faults if f.kind == "kill"), key=lambda f: f.start))
+
+
+def network_faults(faults: Iterable[Fault]) -> tuple[Fault, ...]:
+    """The faults netem applies itself in a live run (all but the ``kill`` faults)."""
+    return tuple(f for f in faults if f.kind != "kill")
+
+
+#: The keys of one record of :func:`with_executed` (all required).
+EXECUTED_KEYS = ("index", "kind", "target", "at", "back")
+
+
+def with_executed(faults: Iterable[Fault], executed: Any, *,
+                  where: str = "executed") -> tuple[Fault, ...]:
+    """The faults with the measured times of the kills a supervisor executed.
+
+    Parameters
+    ----------
+    faults : iterable of Fault
+        The scenario's faults (their ``index`` is their position).
+    executed : list of dict
+        One record per executed kill: ``{"index", "kind", "target", "at",
+        "back"}``: the fault's index, kind (``kill``) and target as in the
+        scenario (checked, so that a record of another scenario is refused),
+        the scenario time it was killed (``at``) and the scenario time it was
+        back (``back``; null: it never came back).
+    where : str
+        The field path in errors (e.g. the file name).
+
+    Returns
+    -------
+    tuple of Fault
+        The same faults, each executed kill with ``at`` and ``down = back -
+        at`` (``inf`` when it never came back); kills without a record keep
+        their scheduled times.
+
+    Raises
+    ------
+    ConfigError
+        One line naming the record's field, e.g.
+        ``executed[0].target: fault 2 is a kill of agent3, got 'netem'``.
+    """
+    fs = tuple(faults)
+    by_index = {f.index: f for f in fs}
+    arr = val.array(executed, where, what="a list of {index, kind, target, at, back} records")
+    done: dict[int, Fault] = {}
+    for k, rec in enumerate(arr):
+        w = f"{where}[{k}]"
+        val.table(rec, w, EXECUTED_KEYS, EXECUTED_KEYS)
+        i = val.integer(rec["index"], f"{w}.index", minimum=0)
+        f = by_index.get(i)
+        if f is None:
+            raise val.fail(f"{w}.index", f"no fault {i} in the scenario ({len(fs)} faults)")
+        if i in done:
+            raise val.fail(f"{w}.index", f"fault {i} is listed twice")
+        if rec["kind"] != f.kind:
+            raise val.fail(f"{w}.kind", f"fault {i} is a {f.kind}, got {val.shown(rec['kind'])}")
+        if f.kind != "kill":
+            raise val.fail(f"{w}.kind", f"only kill faults are executed by the supervisor "
+                                        f"(fault {i} is a {f.kind})")
+        if rec["target"] != f.target:
+            raise val.fail(f"{w}.target", f"fault {i} is a kill of {f.target}, got "
+                                          f"{val.shown(rec['target'])}")
+        at = val.nonnegative(rec["at"], f"{w}.at")
+        if rec["back"] is None:
+            down = math.inf
+        else:
+            back = val.number(rec["back"], f"{w}.back")
+            if not back > at:
+                raise val.fail(f"{w}.back", f"must be > at ({at:g}) or null, got {back:g}")
+            down = back - at
+        done[i] = Fault(f.kind, at, at + down, target=f.target, down=down, index=i)
+    return tuple(done.get(f.index, f) for f in fs)

@@ -37,14 +37,21 @@ Every profile offers
 * ``to_table()`` -- the table it was parsed from (round trip with
   :func:`parse_profile`).
 
-Length: a little over the project's ~400-line guide: the five profile kinds,
-their parser and the negative-delay check share one table of kinds.
+A profile fault (``[[faults]]`` of kind ``profile``, :mod:`netem.faults`) makes
+a link's delay piecewise in time: :func:`with_changes` builds a
+:class:`Piecewise` from the link's profile and its changes (not a kind of the
+scenario file: it exists only at run time, and in the certificate's check).
+
+Length: over the project's ~400-line guide: the five profile kinds, their
+parser and the negative-delay check share one table of kinds, and the
+piecewise profile of profile faults is one more profile.
 """
 
 from __future__ import annotations
 
 import math
 import pathlib
+from bisect import bisect_right
 from dataclasses import dataclass, field
 from typing import Any, Mapping
 
@@ -59,6 +66,8 @@ __all__ = [
     "Sinusoid",
     "Sum",
     "Trace",
+    "Piecewise",
+    "with_changes",
     "parse_profile",
     "first_negative",
     "negative_message",
@@ -303,6 +312,102 @@ class Trace(Profile):
 
     def describe(self) -> str:
         return f"trace({self.file}, {len(self.times)} rows)"
+
+
+@dataclass(frozen=True)
+class Piecewise(Profile):
+    """``first`` before ``starts[0]``, then ``pieces[k]`` from ``starts[k]`` on.
+
+    Built by :func:`with_changes` from a link's profile and its profile
+    faults: each piece is evaluated at the same time ``t`` as the whole
+    (send time on a ``network`` link, release instant on a ``paper`` one).
+    """
+
+    first: Profile
+    starts: tuple[float, ...]
+    pieces: tuple[Profile, ...]
+    kind: str = field(default="piecewise", init=False)
+    clip: bool = field(default=False, kw_only=True)
+
+    def __post_init__(self) -> None:
+        if len(self.starts) != len(self.pieces) or not self.starts:
+            raise ValueError("piecewise needs as many starts as pieces, at least one")
+        if any(b < a for a, b in zip(self.starts, self.starts[1:])):
+            raise ValueError(f"piecewise starts must not decrease, got {self.starts}")
+
+    def _at(self, t: float) -> Profile:
+        k = bisect_right(self.starts, t)
+        return self.pieces[k - 1] if k else self.first
+
+    def raw(self, t: float) -> float:
+        return self._at(t).raw(t)
+
+    def tau(self, t: float) -> float:
+        return self._at(t).tau(t)
+
+    def compile(self):
+        starts, fns = self.starts, (self.first.compile(),) + tuple(p.compile()
+                                                                     for p in self.pieces)
+        if len(starts) == 1:
+            s0, f0, f1 = starts[0], fns[0], fns[1]
+            return lambda t: f1(t) if t >= s0 else f0(t)
+        return lambda t: fns[bisect_right(starts, t)](t)
+
+    def tau_array(self, t: np.ndarray) -> np.ndarray:
+        t = np.asarray(t, dtype=float)
+        k = np.searchsorted(np.asarray(self.starts), t, side="right")
+        out = self.first.tau_array(t)
+        for i, p in enumerate(self.pieces):
+            m = k == i + 1
+            if m.any():
+                out[m] = p.tau_array(t[m])
+        return out
+
+    def raw_array(self, t: np.ndarray) -> np.ndarray:
+        t = np.asarray(t, dtype=float)
+        k = np.searchsorted(np.asarray(self.starts), t, side="right")
+        out = np.asarray(self.first.raw_array(t), dtype=float)
+        for i, p in enumerate(self.pieces):
+            m = k == i + 1
+            if m.any():
+                out[m] = p.raw_array(t[m])
+        return out
+
+    def raw_bounds(self, horizon: float | None) -> tuple[float, float]:
+        """An enclosure: each piece's range up to where the next begins (or the horizon)."""
+        ends = self.starts + (math.inf,)
+        spans = [(self.first, 0.0, ends[0])] + [
+            (p, a, b) for p, a, b in zip(self.pieces, self.starts, ends[1:])]
+        lo, hi = math.inf, -math.inf
+        for p, a, b in spans:
+            if horizon is not None and a > horizon:
+                continue
+            end = b if horizon is None else min(b, horizon)
+            x, y = p.raw_bounds(None if math.isinf(end) else max(end, 0.0))
+            lo, hi = min(lo, x), max(hi, y)
+        return lo, hi
+
+    def to_table(self) -> dict:
+        """Not a scenario kind: the first profile and the changes, for display."""
+        return {"kind": "piecewise", "first": self.first.to_table(),
+                "changes": [{"at": a, "profile": p.to_table()}
+                            for a, p in zip(self.starts, self.pieces)]}
+
+    def describe(self) -> str:
+        return f"({self.first.describe()})" + "".join(
+            f", from {a:g}: ({p.describe()})" for a, p in zip(self.starts, self.pieces))
+
+
+def with_changes(profile: Profile, changes) -> Profile:
+    """``profile`` changed at the given ``(at, profile)`` instants (time order kept).
+
+    Returns ``profile`` itself when there are no changes, a :class:`Piecewise`
+    otherwise (``netem.faults.profile_changes`` gives a link's changes).
+    """
+    ch = sorted(changes, key=lambda c: c[0])
+    if not ch:
+        return profile
+    return Piecewise(profile, tuple(float(a) for a, _ in ch), tuple(p for _, p in ch))
 
 
 # --------------------------------------------------------------------------- parsing

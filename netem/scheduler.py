@@ -8,12 +8,15 @@ offline simulation (``now`` from the simulation loop).
 
 API
 ---
-``Scheduler(links, rate_hz=100.0, horizon=None, grid_ns=None, grid_offset_ns=0)``
+``Scheduler(links, rate_hz=100.0, horizon=None, grid_ns=None, grid_offset_ns=0, faults=())``
     ``links`` an iterable of :class:`netem.links.LinkSpec`; ``rate_hz`` the
     message rate per link, in messages per scenario second, used only to size
     the default queue limits (:meth:`LinkSpec.resolved_queue_limit`);
     ``grid_ns`` the release grid of ``paper`` links (default ``1e9 / rate_hz``),
-    its instants ``grid_offset_ns + k grid_ns``.
+    its instants ``grid_offset_ns + k grid_ns``; ``faults`` the scenario's
+    fault schedule (:mod:`netem.faults`, checked), applied as below.
+``add_fault(fault)``
+    Add one fault to the schedule while running (the admin op ``fault``).
 ``offer(link, payload, send_t_ns, now_ns) -> list[Release]``
     Accept one message on link ``link`` (its name, e.g. ``"obs/2/4"``).
     ``payload`` is opaque (bytes, or any object the caller wants back).
@@ -31,7 +34,7 @@ API
     publishing) for the target-versus-achieved error statistics.
 ``count_malformed(link, reason)``
     Count a rejected input message against a link.
-``set_profile(link, profile)`` / ``replace_link(spec, reseed=False)``
+``set_profile(link, profile, now_ns=None)`` / ``replace_link(spec, reseed=False, now_ns=None)``
     Reconfigure while running: new messages use the new profile (or the whole
     new spec: ordering, jitter, loss, duplication, queue limit); messages
     already held keep their release times and counters are kept.
@@ -39,7 +42,9 @@ API
     the seed changes or ``reseed`` is true, and otherwise continues them.
 ``stats() -> dict[str, dict]``
     Per link counters ``in, out, dropped_loss, dropped_overflow, malformed,
-    duplicated, reordered, held, queue_limit`` and release-error statistics.
+    duplicated, reordered, held, queue_limit``, the fault counters
+    ``fault_dropped, burst_lost, lost_in_restart, down_dropped`` and
+    release-error statistics.
 
 Semantics
 ---------
@@ -57,6 +62,28 @@ sent every ``P``, and it goes *backwards* where ``t - tau(t)`` does (link
 2 -> 4); such a release is counted as ``backwards``.  The samples a future grid
 instant could still select are kept (``t_s >= g - max tau``, plus the one
 before), the rest dropped; ``held`` counts them.
+
+Faults
+------
+The rule of :mod:`netem.faults` (its docstring), in scenario ns as everything
+here.  A full cut (outage, partition, a loss burst with ``p = 1``, a kill of
+the router) drops a message sent inside it (``offer``) and one whose release
+falls inside it (``due``), counted as ``fault_dropped``.  On a ``paper`` link a
+sample sent inside a cut is not kept, and a grid instant inside a cut releases
+nothing: the sample it selects counts as released (it never leaves later), so
+after the cut the link resumes once ``g - tau(g)`` has passed the cut's end.  A
+loss burst draws one uniform per message sent inside it from the link's burst
+stream (:func:`netem.faultplan.burst_stream`) and drops it below ``p``
+(``burst_lost``).  A dropped message still takes the link's own loss,
+duplication and jitter draws, so a fault changes only the messages it covers.
+A profile change makes ``tau`` piecewise (:func:`netem.profiles.with_changes`),
+evaluated where each semantics evaluates it.  A kill of netem (the offline
+simulation's: the live one is a real process): at its instant everything held
+is lost (``lost_in_restart``: the heap and the paper links' samples), every
+offer until it is back is dropped (``down_dropped``), and then the links start
+afresh, random streams restarted from their seeds, as a restarted netem's.  The
+down and up instants are applied by ``due`` and ``offer`` at the first call at
+or after them (``due`` first returns what was due before a kill).
 
 Ordering policies
 -----------------
@@ -83,21 +110,29 @@ paper's 400 s run (400k messages) takes about 1.2 s (``bench/bench_netem.py
 
 Length: over the project's ~400-line guide because both semantics (per-message
 releases on a heap, grid releases of kept samples) share one release order, one
-set of counters and the reconfiguration API; split, they would race each other.
+set of counters, the faults and the reconfiguration API; split, they would race
+each other.  The release-error statistics are :mod:`netem.errorstats`, the
+faults' windows and streams :mod:`netem.faultplan`.
 """
 
 from __future__ import annotations
 
 import math
-from bisect import bisect_right
+from bisect import bisect_right, insort
 from heapq import heappop, heappush
 from typing import Any, Iterable, NamedTuple
 
+from netem.errorstats import ErrorStats, finish_stats
+from netem.faultplan import NEVER_NS, burst_stream, inside, to_ns
+from netem.faults import Fault, link_cuts
 from netem.impair import Impairment
 from netem.links import DEFAULT_RATE_HZ, LinkSpec
-from netem.profiles import Profile
+from netem.profiles import Profile, with_changes
 
-__all__ = ["Scheduler", "Release", "LinkState", "ErrorStats", "finish_stats"]
+__all__ = ["Scheduler", "Release", "LinkState", "ErrorStats", "finish_stats", "FAULT_COUNTERS"]
+
+#: The per-link counters of faults (in :meth:`Scheduler.stats` beside the others).
+FAULT_COUNTERS = ("fault_dropped", "burst_lost", "lost_in_restart", "down_dropped")
 
 
 class Release(NamedTuple):
@@ -111,75 +146,15 @@ class Release(NamedTuple):
 _tnew = tuple.__new__  # builds a Release without the NamedTuple constructor's overhead
 
 
-class ErrorStats:
-    """Release error (actual minus target, ns): count, mean, max, and recent percentiles.
-
-    Percentiles are over the last ``window`` releases (a ring buffer), so they
-    follow the current load; count, mean, min and max are over the whole run.
-    """
-
-    __slots__ = ("count", "total", "min", "max", "_ring", "_i", "window")
-
-    def __init__(self, window: int = 8192) -> None:
-        self.window = window
-        self.count = 0
-        self.total = 0
-        self.min = 0
-        self.max = 0
-        self._ring: list[int] = []
-        self._i = 0
-
-    def add(self, err_ns: int) -> None:
-        if self.count == 0:
-            self.min = self.max = err_ns
-        elif err_ns > self.max:
-            self.max = err_ns
-        elif err_ns < self.min:
-            self.min = err_ns
-        self.count += 1
-        self.total += err_ns
-        ring = self._ring
-        if len(ring) < self.window:
-            ring.append(err_ns)
-        else:
-            ring[self._i] = err_ns
-            self._i = (self._i + 1) % self.window
-
-    def percentile(self, q: float) -> float:
-        """The ``q``-th percentile (0..100) of the recent errors, ns (nan if none)."""
-        if not self._ring:
-            return math.nan
-        s = sorted(self._ring)
-        k = min(len(s) - 1, max(0, int(math.ceil(q / 100.0 * len(s))) - 1))
-        return float(s[k])
-
-    def copy(self) -> "ErrorStats":
-        """A snapshot (the ring is copied, which is cheap; sorting it is not)."""
-        c = ErrorStats(self.window)
-        c.count, c.total, c.min, c.max = self.count, self.total, self.min, self.max
-        c._ring = list(self._ring)
-        c._i = self._i
-        return c
-
-    def as_dict(self) -> dict:
-        n = self.count
-        return {
-            "count": n,
-            "mean_ns": (self.total / n) if n else math.nan,
-            "min_ns": self.min if n else math.nan,
-            "max_ns": self.max if n else math.nan,
-            "p50_ns": self.percentile(50),
-            "p99_ns": self.percentile(99),
-        }
-
-
 class LinkState:
     """The scheduler's mutable state for one link (counters included)."""
 
     __slots__ = ("spec", "name", "profile_tau", "imp", "fifo", "limit", "held", "last_release",
                  "n_in", "n_out", "dropped_loss", "dropped_overflow", "malformed",
                  "malformed_by_reason", "duplicated", "reordered", "error",
-                 "paper", "hist_t", "hist_p", "last_sent", "keep_ns", "backwards")
+                 "paper", "hist_t", "hist_p", "last_sent", "keep_ns", "backwards",
+                 "faulty", "cuts", "bursts", "burst_u", "changes", "fault_dropped",
+                 "burst_lost", "lost_in_restart", "down_dropped")
 
     def __init__(self, spec: LinkSpec, limit: int) -> None:
         self.spec = spec
@@ -206,33 +181,36 @@ class LinkState:
         self.last_sent = -(2**62)
         self.keep_ns = 0
         self.backwards = 0
+        # faults: full cuts (a, b) and loss bursts (a, b, p) in scenario ns, profile changes
+        self.faulty = False                 # a cut or a burst: the offer's slow path
+        self.cuts: list[tuple[int, int]] = []
+        self.bursts: list[tuple[int, int, float]] = []
+        self.burst_u = None
+        self.changes: list[tuple[float, Profile]] = []
+        self.fault_dropped = 0
+        self.burst_lost = 0
+        self.lost_in_restart = 0
+        self.down_dropped = 0
 
-    def as_dict(self) -> dict:
+    def counters(self) -> dict:
         return {
-            "in": self.n_in,
-            "out": self.n_out,
-            "dropped_loss": self.dropped_loss,
-            "dropped_overflow": self.dropped_overflow,
-            "malformed": self.malformed,
-            "malformed_by_reason": dict(self.malformed_by_reason),
-            "duplicated": self.duplicated,
-            "reordered": self.reordered,
-            "backwards": self.backwards,
-            "held": self.held,
-            "queue_limit": self.limit,
-            "error": self.error.as_dict(),
-        }
-
-    def snapshot(self) -> tuple[dict, "ErrorStats"]:
-        """Counters now and a copy of the error stats (whose percentiles cost a sort)."""
-        counters = {
             "in": self.n_in, "out": self.n_out, "dropped_loss": self.dropped_loss,
             "dropped_overflow": self.dropped_overflow, "malformed": self.malformed,
             "malformed_by_reason": dict(self.malformed_by_reason),
             "duplicated": self.duplicated, "reordered": self.reordered,
             "backwards": self.backwards, "held": self.held, "queue_limit": self.limit,
+            "fault_dropped": self.fault_dropped, "burst_lost": self.burst_lost,
+            "lost_in_restart": self.lost_in_restart, "down_dropped": self.down_dropped,
         }
-        return counters, self.error.copy()
+
+    def as_dict(self) -> dict:
+        d = self.counters()
+        d["error"] = self.error.as_dict()
+        return d
+
+    def snapshot(self) -> tuple[dict, "ErrorStats"]:
+        """Counters now and a copy of the error stats (whose percentiles cost a sort)."""
+        return self.counters(), self.error.copy()
 
 
 class Scheduler:
@@ -240,7 +218,7 @@ class Scheduler:
 
     def __init__(self, links: Iterable[LinkSpec], *, rate_hz: float = DEFAULT_RATE_HZ,
                  horizon: float | None = None, grid_ns: int | None = None,
-                 grid_offset_ns: int = 0) -> None:
+                 grid_offset_ns: int = 0, faults: Iterable[Fault] = ()) -> None:
         self.rate_hz = float(rate_hz)
         self.horizon = horizon
         self.grid_ns = int(grid_ns if grid_ns is not None else round(1e9 / self.rate_hz))
@@ -260,6 +238,14 @@ class Scheduler:
         self._n = 0  # tie-breaker: offer order
         self._paper = [st for st in self._links.values() if st.paper]
         self._grid_next: int | None = None  # the next grid instant, once a paper link has data
+        # faults: the schedule, netem's own down/up instants, what was due before one
+        self.faults: list[Fault] = []
+        self._events: list[tuple[int, int, bool]] = []   # (t_ns, order, True = down)
+        self._ev_ns = NEVER_NS
+        self._down = 0                       # > 0 while netem is down (kill of netem)
+        self._carry: list[Release] = []
+        for f in faults:
+            self.add_fault(f)
 
     def _keep_ns(self, spec: LinkSpec) -> int:
         """How far back a paper link's grid can still look: its largest delay plus a period."""
@@ -287,8 +273,114 @@ class Scheduler:
         nxt = h[0][0] if h else None
         g = self._grid_next
         if g is not None and (nxt is None or g < nxt):
-            return g
+            nxt = g
+        if self._carry and (nxt is None or self._carry[0].release_ns < nxt):
+            return self._carry[0].release_ns
         return nxt
+
+    # ------------------------------------------------------------------ faults
+
+    def add_fault(self, fault: Fault) -> tuple[str, ...]:
+        """Apply one fault of the schedule (checked: :func:`netem.faults.check_faults`).
+
+        Outage, partition and loss burst: the windows of the links of this
+        scheduler that it names (another shard's links are left to it);
+        profile: the links' delays change at ``at`` (:func:`netem.profiles.with_changes`);
+        ``kill`` of ``router``: every link is cut for ``[at, at + down)``;
+        ``kill`` of ``netem``: at ``at`` everything held is lost
+        (``lost_in_restart``), offers are dropped until ``at + down``
+        (``down_dropped``) and the links then start afresh (random streams from
+        their seeds, no history), as a restarted netem does; ``kill`` of an agent is
+        the agents' driver's and does nothing here.
+
+        Returns
+        -------
+        tuple of str
+            The links of this scheduler that the fault affects (all of them for
+            a kill of netem or the router, none for an agent's).
+        """
+        self.faults.append(fault)
+        if fault.kind == "kill":
+            if fault.target == "router":
+                for st in self._links.values():
+                    self._add_cut(st, to_ns(fault.start), to_ns(fault.stop))
+            elif fault.target == "netem":
+                for t, down in ((fault.start, True), (fault.stop, False)):
+                    if not math.isinf(t):
+                        insort(self._events, (to_ns(t), len(self.faults) * 2 + (not down), down))
+                self._ev_ns = self._events[0][0]
+            else:
+                return ()
+            return tuple(self._links)
+        mine = tuple(n for n in fault.links if n in self._links)
+        for name in mine:
+            st = self._links[name]
+            if fault.kind == "profile":
+                st.changes.append((fault.start, fault.profile))
+                self._set_delay(st)
+                continue
+            for a, b, p in link_cuts((fault,), name):
+                if p >= 1.0:
+                    self._add_cut(st, to_ns(a), to_ns(b))
+                else:
+                    st.bursts.append((to_ns(a), to_ns(b), p))
+                    if st.burst_u is None:
+                        st.burst_u = burst_stream(st.spec.seed)
+                    st.faulty = True
+        return mine
+
+    @staticmethod
+    def _add_cut(st: LinkState, a: int, b: int) -> None:
+        st.cuts.append((a, b))
+        st.faulty = True
+
+    def _fault_drop(self, st: LinkState, send_t_ns: int) -> bool:
+        """Drop a message sent during a cut or lost in a burst; counted.
+
+        The link's own loss, duplication and jitter draws of a dropped message
+        are still made, so that the faults change only the messages they cover.
+        """
+        cut = inside(st.cuts, send_t_ns)
+        lost = False
+        if st.bursts:
+            p = max((p for a, b, p in st.bursts if a <= send_t_ns < b), default=None)
+            if p is not None:      # one draw per message sent inside a burst
+                lost = st.burst_u.next() < p
+        if cut:
+            st.fault_dropped += 1
+        elif lost:
+            st.burst_lost += 1
+        else:
+            return False
+        imp = st.imp
+        if imp.active and not imp.lost() and not st.paper:
+            for _ in range(2 if imp.duplicated() else 1):
+                imp.jitter()
+        return True
+
+    def _advance(self, now_ns: int) -> None:
+        """Apply netem's down and up instants up to ``now_ns`` (kill of netem)."""
+        ev = self._events
+        while ev and ev[0][0] <= now_ns:
+            t, _, down = ev.pop(0)
+            self._carry.extend(self._due_upto(t - 1))   # what left before the kill
+            if down:
+                self._down += 1
+                self._heap.clear()
+                for st in self._links.values():
+                    st.lost_in_restart += st.held
+                    st.held = 0
+                    st.hist_t.clear()
+                    st.hist_p.clear()
+            else:
+                self._down = max(0, self._down - 1)
+                if not self._down:   # a restarted netem: the streams from the seeds
+                    for st in self._links.values():
+                        st.imp = Impairment(st.spec)
+                        if st.burst_u is not None:
+                            st.burst_u = burst_stream(st.spec.seed)
+                        st.last_release = st.last_sent = -(2**62)
+        self._ev_ns = ev[0][0] if ev else NEVER_NS
 
     # ------------------------------------------------------------------ core
 
@@ -296,6 +388,13 @@ class Scheduler:
         """Schedule one message; see the module docstring."""
         st = self._links[link]
         st.n_in += 1
+        if now_ns >= self._ev_ns:
+            self._advance(now_ns)
+        if self._down:
+            st.down_dropped += 1
+            return []
+        if st.faulty and self._fault_drop(st, send_t_ns):
+            return []
         imp = st.imp
         if st.paper:
             return self._offer_paper(st, payload, send_t_ns, now_ns)
@@ -383,11 +482,15 @@ class Scheduler:
             if k >= 0:
                 sent = ts[k]
                 if sent != st.last_sent:
-                    if sent < st.last_sent:
-                        st.backwards += 1
-                    st.last_sent = sent
-                    st.n_out += 1
-                    out.append(_tnew(Release, (g, st.name, st.hist_p[k])))
+                    if st.faulty and inside(st.cuts, g):
+                        st.fault_dropped += 1      # due inside a cut: it never leaves
+                        st.last_sent = sent
+                    else:
+                        if sent < st.last_sent:
+                            st.backwards += 1
+                        st.last_sent = sent
+                        st.n_out += 1
+                        out.append(_tnew(Release, (g, st.name, st.hist_p[k])))
             # drop what no later grid instant can select (keep the one before the cut)
             cut = bisect_right(ts, g - st.keep_ns) - 1
             if cut > 0:
@@ -396,6 +499,15 @@ class Scheduler:
 
     def due(self, now_ns: int) -> list[Release]:
         """Pop every release due at or before ``now_ns``, in release order."""
+        if now_ns >= self._ev_ns:
+            self._advance(now_ns)
+        if self._carry:
+            out, self._carry = self._carry, []
+            out.extend(self._due_upto(now_ns))
+            return out
+        return self._due_upto(now_ns)
+
+    def _due_upto(self, now_ns: int) -> list[Release]:
         g = self._grid_next
         if g is not None and g <= now_ns:
             return self._due_with_grid(now_ns)
@@ -403,34 +515,32 @@ class Scheduler:
         if not h or h[0][0] > now_ns:
             return []
         out: list[Release] = []
+        self._pop(now_ns, out)
+        return out
+
+    def _pop(self, until_ns: int, out: list) -> None:
+        """Pop the heap's releases due by ``until_ns`` into ``out`` (a cut drops them)."""
+        h = self._heap
         append = out.append
-        pop = heappop
-        while h and h[0][0] <= now_ns:
-            rel, _, st, payload = pop(h)
+        while h and h[0][0] <= until_ns:
+            rel, _, st, payload = heappop(h)
             st.held -= 1
+            if st.faulty and inside(st.cuts, rel):
+                st.fault_dropped += 1           # due inside a cut: it never leaves
+                continue
             st.n_out += 1
             append(_tnew(Release, (rel, st.name, payload)))
-        return out
 
     def _due_with_grid(self, now_ns: int) -> list[Release]:
         out: list[Release] = []
-        h = self._heap
         g = self._grid_next
         step = self.grid_ns
         while g <= now_ns:
-            while h and h[0][0] <= g:      # network releases before this grid instant
-                rel, _, st, payload = heappop(h)
-                st.held -= 1
-                st.n_out += 1
-                out.append(_tnew(Release, (rel, st.name, payload)))
+            self._pop(g, out)       # network releases before this grid instant
             self._grid(g, out)
             g += step
         self._grid_next = g
-        while h and h[0][0] <= now_ns:
-            rel, _, st, payload = heappop(h)
-            st.held -= 1
-            st.n_out += 1
-            out.append(_tnew(Release, (rel, st.name, payload)))
+        self._pop(now_ns, out)
         return out
 
     def note_release(self, link: str, release_ns: int, actual_ns: int) -> None:
@@ -444,16 +554,30 @@ class Scheduler:
 
     # ------------------------------------------------------------------ reconfiguration
 
-    def set_profile(self, link: str, profile: Profile) -> LinkSpec:
-        """Give ``link`` a new delay profile for messages offered from now on."""
+    def set_profile(self, link: str, profile: Profile, *, now_ns: int | None = None) -> LinkSpec:
+        """Give ``link`` a new delay profile for messages offered from now on.
+
+        With ``now_ns`` (scenario ns), the profile faults of the link at or
+        before it are superseded by the new profile; later ones still change
+        it at their time.  Without, every profile fault still applies.
+        """
         st = self._links[link]
         st.spec = st.spec.replace(profile=profile)
-        st.profile_tau = profile.compile()
-        st.limit = st.spec.resolved_queue_limit(self.rate_hz, self.horizon)
-        st.keep_ns = max(st.keep_ns, self._keep_ns(st.spec))
+        self._set_delay(st, now_ns)
         return st.spec
 
-    def replace_link(self, spec: LinkSpec, *, reseed: bool = False) -> LinkSpec:
+    def _set_delay(self, st: LinkState, now_ns: int | None = None) -> None:
+        """The link's delay: its profile, changed at its profile faults' instants."""
+        if now_ns is not None:
+            st.changes = [(a, p) for a, p in st.changes if to_ns(a) > now_ns]
+        prof = with_changes(st.spec.profile, st.changes)
+        st.profile_tau = prof.compile()
+        whole = st.spec.replace(profile=prof)
+        st.limit = whole.resolved_queue_limit(self.rate_hz, self.horizon)
+        st.keep_ns = max(st.keep_ns, self._keep_ns(whole))
+
+    def replace_link(self, spec: LinkSpec, *, reseed: bool = False,
+                     now_ns: int | None = None) -> LinkSpec:
         """Replace a link's whole spec (same name) for messages offered from now on.
 
         Parameters
@@ -464,6 +588,8 @@ class Scheduler:
             Restart the link's random streams from ``spec.seed`` even when the
             seed is unchanged.  They restart anyway when the seed changes;
             otherwise they go on where they were (see below).
+        now_ns : int, optional
+            As for :meth:`set_profile`: the profile faults it supersedes.
 
         Returns
         -------
@@ -490,12 +616,12 @@ class Scheduler:
         st = self._links[spec.name]
         old = st.spec
         st.spec = spec
-        st.profile_tau = spec.profile.compile()
         st.fifo = spec.ordering == "fifo"
-        st.limit = spec.resolved_queue_limit(self.rate_hz, self.horizon)
-        st.keep_ns = max(st.keep_ns, self._keep_ns(spec))
+        self._set_delay(st, now_ns if spec.profile != old.profile else None)
         if reseed or spec.seed != old.seed:
             st.imp = Impairment(spec)
+            if st.burst_u is not None:
+                st.burst_u = burst_stream(spec.seed)
         elif (old.jitter, old.loss, old.duplicate) != (spec.jitter, spec.loss, spec.duplicate):
             st.imp = _continue_streams(st.imp, spec)
         return spec
@@ -511,22 +637,12 @@ class Scheduler:
 
     def totals(self) -> dict[str, int]:
         keys = ("n_in", "n_out", "dropped_loss", "dropped_overflow", "malformed", "duplicated",
-                "reordered", "held")
+                "reordered", "held") + FAULT_COUNTERS
         names = ("in", "out", "dropped_loss", "dropped_overflow", "malformed", "duplicated",
-                 "reordered", "held")
+                 "reordered", "held") + FAULT_COUNTERS
         return {nm: sum(getattr(s, k) for s in self._links.values()) for k, nm in zip(keys, names)}
 
 
 def _continue_streams(old: Impairment, spec: LinkSpec) -> Impairment:
     """An :class:`Impairment` for ``spec`` that goes on drawing from ``old``'s generators."""
     return old.continued(spec)
-
-
-def finish_stats(snap: dict[str, tuple[dict, ErrorStats]]) -> dict[str, dict]:
-    """Turn :meth:`Scheduler.stats_snapshot` into the same dicts as :meth:`Scheduler.stats`."""
-    out = {}
-    for name, (counters, err) in snap.items():
-        d = dict(counters)
-        d["error"] = err.as_dict()
-        out[name] = d
-    return out
