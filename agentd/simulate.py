@@ -228,8 +228,10 @@ def simulate(scenario, gains, config: SimConfig | None = None) -> SimResult:
     out_links = {ks: [r.link for r in rs] for ks, rs in wiring.fanout.items()}
     dst_of = {r.link: r.dst for r in wiring.routes}
     rate = cfg.publish_hz / cfg.time_scale  # messages per scenario second
+    # the scenario's faults: netem's network faults and its own (and the router's) kills
     sched = Scheduler(scenario.links, rate_hz=rate, horizon=cfg.duration,
-                      grid_ns=grid.release_ns, grid_offset_ns=grid.release_offset_ns)
+                      grid_ns=grid.release_ns, grid_offset_ns=grid.release_offset_ns,
+                      faults=getattr(scenario, "faults", ()))
 
     wire = cfg.transport == "wire"
     rejects = {i: RejectCounter() for i in ids}

@@ -1,0 +1,76 @@
+"""`agentd simulate` with network faults: the scenario's outage is a gap in the link's
+deliveries, exactly where netem.faults' rule puts it, and nowhere else."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from agentd.simulate import SimConfig, simulate
+from agentd_testlib import PAPER_A, paper_gains_a
+from design.scenario import load_scenario
+from netem.faults import check_faults, dropped, link_cuts, parse_faults
+from netem.profiles import Constant
+
+TAU = 0.0123
+CFG = SimConfig(duration=4.0, tick_hz=100.0, publish_hz=50.0, record_links=True)
+
+
+@pytest.fixture(scope="module")
+def scn_a():
+    return load_scenario(PAPER_A)
+
+
+def with_faults(scn, *tables, semantics="network"):
+    scn = scn.replace(links=tuple(lk.replace(profile=Constant(TAU), semantics=semantics)
+                                  for lk in scn.links))
+    fs = check_faults(parse_faults(list(tables)), [lk.name for lk in scn.links],
+                      (0, *scn.ids))
+    return scn.replace(faults=fs)
+
+
+OUTAGE = {"kind": "outage", "links": ["obs/0/1"], "start": 1.0, "stop": 2.0}
+
+
+def sent(lt):
+    """The send times of a link's delivered messages (delivery time - achieved delay)."""
+    return np.round((lt.t - lt.achieved) * 1e3) / 1e3
+
+
+def test_outage_is_a_gap_in_the_links_deliveries_network(scn_a):
+    scn = with_faults(scn_a, OUTAGE)
+    res = simulate(scn, paper_gains_a(), CFG)
+    ref = simulate(with_faults(scn_a), paper_gains_a(), CFG)
+    lt, lt0 = res.links["obs/0/1"], ref.links["obs/0/1"]
+    cuts = link_cuts(scn.faults, "obs/0/1")
+    s0 = sent(lt0)
+    keep = np.array([not dropped(cuts, s, s + TAU, 1.0) for s in s0])
+    np.testing.assert_array_equal(sent(lt), s0[keep])
+    assert not np.any((sent(lt) >= 1.0 - TAU) & (sent(lt) < 2.0))
+    assert (~keep).sum() == 50                          # sent at 1.00 .. 1.98 s, every 20 ms
+    st = res.stats["netem"]["obs/0/1"]
+    assert st["fault_dropped"] == 50 and st["dropped_loss"] == 0
+    # the other links deliver exactly what they deliver without the fault
+    for name, other in ref.links.items():
+        if name != "obs/0/1":
+            np.testing.assert_array_equal(res.links[name].t, other.t)
+            assert res.stats["netem"][name]["fault_dropped"] == 0
+    # and the receiver sees it: follower 1's sample of the leader ages through the outage
+    tr = res.agents[1]
+    age = tr["age_0"][:, 0]
+    during = (tr.t > 1.5) & (tr.t < 2.0)
+    assert age[during].max() > 0.9 and age[tr.t > 2.1].max() < 0.05
+
+
+def test_outage_is_a_gap_in_the_links_deliveries_paper(scn_a):
+    """Paper links: no grid release inside the outage, and after it the first sample is
+    one sent after its end (the pipeline refills once t - tau passes the end)."""
+    scn = with_faults(scn_a, OUTAGE, semantics="paper")
+    res = simulate(scn, paper_gains_a(), CFG)
+    lt = res.links["obs/0/1"]
+    rel = lt.t - (lt.achieved - lt.target)           # the grid instants (release times)
+    assert not np.any((rel >= 1.0) & (rel < 2.0))
+    after = rel >= 2.0
+    assert sent(lt)[after].min() >= 2.0
+    assert rel[after].min() < 2.0 + TAU + 0.02 + 1e-9
+    assert res.stats["netem"]["obs/0/1"]["fault_dropped"] > 50
