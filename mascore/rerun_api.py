@@ -63,6 +63,14 @@ def log_scalars(rec, t_s: float, values: dict[str, float]) -> None:
         rr.log(path, rr.Scalars(float(v)), recording=rec)
 
 
+def log_text(rec, t_s: float, path: str, text: str, level: str | None = None) -> None:
+    """One text-log entry (an event) at scenario time ``t_s`` on ``path``."""
+    import rerun as rr
+
+    rr.set_time(TIMELINE, duration=t_s, recording=rec)
+    rr.log(path, rr.TextLog(text, level=level), recording=rec)
+
+
 def log_markdown(rec, path: str, text: str) -> None:
     """A static Markdown document at ``path``."""
     import rerun as rr

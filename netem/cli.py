@@ -10,8 +10,9 @@
                  [--shards N] [--budget-p99-ms MS] ...
     netem links SCENARIO            # print the parsed link table (JSON) and exit
     netem admin --run-id ID [--connect EP] [--tls-dir DIR [--identity operator]]
-                get | set_profile LINK PROFILE_JSON | set_link LINK TABLE_JSON
-                                    # query or change a running proxy's links (the operator)
+                get | set_profile LINK PROFILE_JSON | set_link LINK TABLE_JSON | fault FAULT_JSON
+                                    # query or change a running proxy's links, or add a
+                                    # network fault to its schedule (the operator)
 
 ``run`` and ``admin`` take ``--tls-dir DIR`` (the run's certificates, ``agentd
 certs``): TLS with mutual authentication to the router, as identity ``netem``
@@ -43,6 +44,7 @@ from mascore import validators
 from mascore.clock import check_epoch
 from mascore.errors import ConfigError, MasError
 from mascore.stop import StopRequest
+from netem.admin import admin_request
 
 __all__ = ["cli", "NetemRunConfig", "run_main", "links_main", "admin_main", "admin_request"]
 
@@ -260,8 +262,11 @@ def run_main(cfg: NetemRunConfig, out=sys.stdout) -> int:
             except ConfigError:
                 bus.close()
                 raise
+        def announce(text: str) -> None:  # a fault's begin or end, in netem's log
+            print(f"netem: {text}", file=out, flush=True)
+
         with bus, DelayProxy(mine, proxy_cfg, clock=clock, bus=bus, all_links=scn.links,
-                             rerun=rerun) as proxy:
+                             rerun=rerun, faults=scn.faults, announce=announce) as proxy:
             proxy.publish_stats()  # announces the shard (stress and monitors wait for it)
             stop.wait(cfg.duration)
         print(proxy.summary_table(), file=out, flush=True)
@@ -287,30 +292,6 @@ def _connect_list(values: list[str] | None, secure: bool = False) -> tuple[str, 
 
 
 # --------------------------------------------------------------------------- admin
-
-
-def admin_request(op: str, link: str | None = None, value: str | None = None) -> dict:
-    """The admin queryable's JSON request for ``netem admin OP [LINK] [JSON]``.
-
-    Raises
-    ------
-    ConfigError
-        A missing or extra argument, or a value that is not JSON.
-    """
-    if op == "get":
-        if link is not None or value is not None:
-            raise ConfigError("get: takes no LINK or value")
-        return {"op": "get"}
-    if op not in ("set_profile", "set_link"):
-        raise ConfigError(f"OP: expected get, set_profile or set_link, got {op!r}")
-    arg = "profile" if op == "set_profile" else "table"
-    if link is None or value is None:
-        raise ConfigError(f"{op}: expected LINK (e.g. obs/2/4) and a JSON {arg}")
-    try:
-        parsed = json.loads(value)
-    except ValueError as exc:
-        raise ConfigError(f"{op}: the {arg} is not JSON ({exc})") from None
-    return {"op": op, "link": link, arg: parsed}
 
 
 def admin_main(run_id: str, request: dict, *, connect: tuple[str, ...] = DEFAULT_CONNECT,
@@ -403,10 +384,14 @@ def _build_parser() -> argparse.ArgumentParser:
 
     a = sub.add_parser("admin", help="query or change a running proxy's links (the operator)",
                        description="One request to the admin queryable of run ID: get, "
-                                   "set_profile LINK PROFILE_JSON or set_link LINK TABLE_JSON "
-                                   "(docs/netem.md); prints every shard's reply.")
-    a.add_argument("op", metavar="OP", help="get | set_profile | set_link")
-    a.add_argument("link", nargs="?", metavar="LINK", help="e.g. obs/2/4")
+                                   "set_profile LINK PROFILE_JSON, set_link LINK TABLE_JSON or "
+                                   "fault FAULT_JSON (a [[faults]] table, scenario seconds; "
+                                   "docs/netem.md); prints every shard's reply.")
+    a.add_argument("op", metavar="OP", help="get | set_profile | set_link | fault")
+    a.add_argument("link", nargs="?", metavar="LINK",
+                   help="e.g. obs/2/4 (fault: the fault's table as JSON, e.g. "
+                        "'{\"kind\": \"outage\", \"links\": [\"obs/2/3\"], \"start\": 100, "
+                        "\"stop\": 130}')")
     a.add_argument("value", nargs="?", metavar="JSON",
                    help='the profile (set_profile) or table keys (set_link), e.g. '
                         '\'{"loss": {"model": "bernoulli", "p": 0.1}}\'')

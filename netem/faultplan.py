@@ -23,7 +23,8 @@ import numpy as np
 from netem.faults import Fault, fault_label
 from netem.impair import _Block
 
-__all__ = ["NEVER_NS", "to_ns", "inside", "burst_stream", "Boundary", "boundaries"]
+__all__ = ["NEVER_NS", "to_ns", "inside", "burst_stream", "Boundary", "boundaries",
+           "Announcements"]
 
 #: A time no run reaches (scenario ns): the end of a window that never ends.
 NEVER_NS = 2**62
@@ -67,5 +68,51 @@ def boundaries(faults: Iterable[Fault]) -> list[Boundary]:
         out.append(Boundary(f.start, "begins", f))
         if not math.isinf(f.stop):
             out.append(Boundary(f.stop, "ends", f))
-    out.sort(key=lambda b: (b.t, b.edge != "ends", b.fault.index))
+    out.sort(key=_order)
     return out
+
+
+class Announcements:
+    """The fault boundaries still to announce, in time order (the live proxy's; pure).
+
+    Parameters
+    ----------
+    faults : iterable of Fault
+        The faults whose begins and ends are to be told.
+    """
+
+    def __init__(self, faults: Iterable[Fault] = ()) -> None:
+        self._todo: list[Boundary] = boundaries(faults)
+
+    def __len__(self) -> int:
+        return len(self._todo)
+
+    def add(self, fault: Fault, now: float) -> None:
+        """Add a fault's boundaries at or after scenario time ``now``."""
+        self._todo = sorted(self._todo + [b for b in boundaries((fault,)) if b.t >= now],
+                            key=_order)
+
+    def skip_past(self, now: float) -> list[str]:
+        """Drop what is before ``now`` (a netem starting late, or restarted); returns a
+        line for each fault then in effect (begun, not ended)."""
+        past = [b for b in self._todo if b.t < now]
+        self._todo = [b for b in self._todo if b.t >= now]
+        ended = {b.fault.index for b in past if b.edge == "ends"}
+        return [f"fault {b.fault.index} in effect since t = {b.t:g} s: {fault_label(b.fault)}"
+                for b in past if b.edge == "begins" and b.fault.index not in ended]
+
+    def due(self, now_ns: int) -> list[Boundary]:
+        """Pop the boundaries at or before ``now_ns`` (scenario ns)."""
+        k = 0
+        while k < len(self._todo) and to_ns(self._todo[k].t) <= now_ns:
+            k += 1
+        out, self._todo = self._todo[:k], self._todo[k:]
+        return out
+
+    def next_t(self) -> float | None:
+        """The scenario time of the next boundary (None: nothing left)."""
+        return self._todo[0].t if self._todo else None
+
+
+def _order(b: Boundary):
+    return (b.t, b.edge != "ends", b.fault.index)

@@ -71,7 +71,7 @@ from mascore import validators as val
 from netem.profiles import Profile, parse_profile
 
 __all__ = ["Fault", "FAULT_KINDS", "PROCESS_TARGETS", "DEFAULT_DOWN", "parse_faults",
-           "check_faults", "link_cuts", "is_cut", "dropped", "profile_changes",
+           "parse_fault", "check_faults", "check_fault", "link_cuts", "is_cut", "dropped", "profile_changes",
            "process_kills", "fault_label", "network_faults", "with_executed", "EXECUTED_KEYS"]
 
 FAULT_KINDS = ("kill", "outage", "partition", "profile", "loss")
@@ -230,6 +230,12 @@ def parse_faults(tables: Any, *, base_dir: pathlib.Path | None = None,
     return tuple(_parse_one(t, f"{where}[{k}]", k, base_dir) for k, t in enumerate(arr))
 
 
+def parse_fault(table: Any, *, index: int = 0, base_dir: pathlib.Path | None = None,
+                where: str = "fault") -> Fault:
+    """Parse one fault table (as one ``[[faults]]`` entry), errors naming ``where.<key>``."""
+    return _parse_one(table, where, index, base_dir)
+
+
 def check_faults(faults: Iterable[Fault], link_names: Iterable[str], agents: Iterable[int],
                  *, where: str = "faults") -> tuple[Fault, ...]:
     """Check faults against the scenario's links and agents; fill a partition's links.
@@ -239,34 +245,39 @@ def check_faults(faults: Iterable[Fault], link_names: Iterable[str], agents: Ite
     links are within an agent and are not cut.
     """
     names = tuple(link_names)
+    ids = set(agents)
+    return tuple(check_fault(f, names, ids, where=f"{where}[{f.index}]") for f in faults)
+
+
+def check_fault(f: Fault, link_names: Iterable[str], agents: Iterable[int], *,
+                where: str = "fault") -> Fault:
+    """:func:`check_faults` of one fault, errors naming ``where.<key>``."""
+    names = tuple(link_names)
     known = set(names)
     ids = set(agents)
-    out = []
-    for f in faults:
-        w = f"{where}[{f.index}]"
-        if f.kind == "kill" and f.target.startswith("agent"):
-            i = int(f.target[5:])
-            if i not in ids:
-                raise val.fail(f"{w}.target", f"agent {i} is not in the scenario "
-                                              f"(agents {', '.join(map(str, sorted(ids)))})")
-        for k, name in enumerate(f.links):
-            if name not in known:
-                raise val.fail(f"{w}.links[{k}]", f"{name} is not a link of the scenario")
-        if f.kind == "partition":
-            for key, group in (("agents", f.agents), ("others", f.others)):
-                bad = sorted(set(group) - ids)
-                if bad:
-                    raise val.fail(f"{w}.{key}", f"agent(s) {bad} not in the scenario")
-            a = set(f.agents)
-            b = set(f.others) if f.others else ids - a
-            cut = tuple(n for n in names if _obs_between(n, a, b))
-            if not cut:
-                raise val.fail(w, "the partition cuts no link (no obs link between "
-                                  f"{sorted(a)} and {sorted(b)})")
-            f = Fault(f.kind, f.start, f.stop, links=cut, agents=f.agents, others=f.others,
-                      p=1.0, index=f.index)
-        out.append(f)
-    return tuple(out)
+    w = where
+    if f.kind == "kill" and f.target.startswith("agent"):
+        i = int(f.target[5:])
+        if i not in ids:
+            raise val.fail(f"{w}.target", f"agent {i} is not in the scenario "
+                                          f"(agents {', '.join(map(str, sorted(ids)))})")
+    for k, name in enumerate(f.links):
+        if name not in known:
+            raise val.fail(f"{w}.links[{k}]", f"{name} is not a link of the scenario")
+    if f.kind == "partition":
+        for key, group in (("agents", f.agents), ("others", f.others)):
+            bad = sorted(set(group) - ids)
+            if bad:
+                raise val.fail(f"{w}.{key}", f"agent(s) {bad} not in the scenario")
+        a = set(f.agents)
+        b = set(f.others) if f.others else ids - a
+        cut = tuple(n for n in names if _obs_between(n, a, b))
+        if not cut:
+            raise val.fail(w, "the partition cuts no link (no obs link between "
+                              f"{sorted(a)} and {sorted(b)})")
+        f = Fault(f.kind, f.start, f.stop, links=cut, agents=f.agents, others=f.others,
+                  p=1.0, index=f.index)
+    return f
 
 
 def _obs_between(name: str, a: set[int], b: set[int]) -> bool:

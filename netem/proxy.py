@@ -23,8 +23,9 @@ Observability:
 
 * per link stats (:meth:`Scheduler.stats`) published every ``stats_period``
   seconds on ``mas/<run>/netem/stats/<shard>`` as a msgpack map
-  ``{shard, links_total, t, wall_ns, final, links: {name: {...}}, rejected: {...}}``
-  (``final`` is true only in the map published at stop);
+  ``{shard, instance, links_total, t, wall_ns, final, links: {name: {...}}, rejected: {...}}``
+  (``final`` is true only in the map published at stop; ``instance`` names the
+  process, :attr:`DelayProxy.instance`);
 * Rerun (optional): per link ``netem/link/<kind>_<src>_<dst>/target_delay``
   and ``.../achieved_delay`` (scenario seconds, on timeline ``scenario_time``)
   and each counter under ``netem/link/<kind>_<src>_<dst>/<counter>``;
@@ -32,34 +33,25 @@ Observability:
   release (scenario seconds; error in wall-clock ms);
 * :meth:`DelayProxy.summary_table` for the exit summary.
 
-Size: the Rerun sink is :mod:`netem.rerunsink`; what remains (over 400 lines)
-is one object, whose input path, release thread, stats and admin requests
-share one scheduler under one lock, plus its :class:`ProxyConfig`; split
-further, that lock's invariants would be spread over several modules.
+Size: the Rerun sink is :mod:`netem.rerunsink`, the admin requests
+:mod:`netem.admin`, the faults' bookkeeping :mod:`netem.faultplan`; what
+remains (over 400 lines) is one object, whose input path, release thread,
+stats and fault announcements share one scheduler under one lock, plus its
+:class:`ProxyConfig`; split further, that lock's invariants would be spread
+over several modules.
 
-Reconfiguration: a queryable on ``mas/<run>/netem/admin`` answers a JSON
-request (the query payload; none means ``get``)::
+Faults: the proxy applies the scenario's network faults itself
+(:func:`netem.faults.network_faults`; its scheduler does, in scenario time, as
+in the offline simulation) and announces each fault's begin and end once, at
+its scenario time: a line through ``announce`` (netem's log) and a Rerun
+text-log event at ``events/faults``.  A restarted netem re-reads them from
+the scenario and announces only what is still to come (what is in effect is
+logged as such).  Every stats map carries the process' ``instance`` id, so that
+a reader can tell a restarted netem from the one before (whose ``held``
+messages were lost with it).
 
-    {"op": "get"}                                              -> {"ok": true, "shard": "0/1", "links": [table, ...]}
-    {"op": "set_profile", "link": "obs/2/4", "profile": {...}} -> {"ok": true, "shard": "0/1", "link": table}
-    {"op": "set_link", "link": "obs/2/4", "table": {...}}      -> {"ok": true, "shard": "0/1", "link": table}
-                                                               or {"ok": false, "error": "profile.omega: ..."}
-
-``set_profile`` replaces the delay profile, validated exactly as in the
-scenario file.  ``set_link`` replaces any of the link table's keys but
-``kind``, ``src`` and ``dst`` (``profile``, ``ordering``, ``jitter``, ``loss``,
-``duplicate``, ``seed``, ``queue_limit``), each validated exactly as in the
-scenario file (:func:`netem.links.update_link`; errors name the key as
-``table.<key>``, e.g. ``table.loss.p: must be a probability in [0, 1], got
-1.5``).  Keys not given keep their value; ``null`` resets ``ordering``,
-``jitter``, ``loss``, ``duplicate`` or ``queue_limit`` to the file's default
-for an absent key, e.g. ``{"loss": null}`` stops losses.  The new spec
-applies to messages offered from then on (:meth:`Scheduler.replace_link`):
-counters are kept, held messages keep their release times, and the link's
-random streams restart from ``seed`` only when the table gives one.  The
-reply carries the link's whole new table.  On any error nothing changes.
-With several shards, only the shard serving the link answers a ``set_profile``
-or ``set_link`` (a link that is in no shard gets its error from shard 0).
+Reconfiguration: a queryable on ``mas/<run>/netem/admin`` answers JSON
+requests (``get``, ``set_profile``, ``set_link``, ``fault``): :mod:`netem.admin`.
 """
 
 from __future__ import annotations
@@ -80,10 +72,12 @@ from mascore import validators, wire
 from mascore.bus import Bus, Publisher, Subscription
 from mascore.clock import ScenarioClock
 from mascore.errors import ConfigError, WireError
-from netem.links import LinkSpec, update_link
-from netem.profiles import parse_profile
+from netem.admin import handle_admin
+from netem.faultplan import Announcements, to_ns
+from netem.faults import Fault, network_faults
+from netem.links import LinkSpec
 from netem.rerunsink import RERUN_COUNTERS, RerunSink, entity_name  # noqa: F401 (re-exported)
-from netem.scheduler import Scheduler, finish_stats
+from netem.scheduler import FAULT_COUNTERS, Scheduler, finish_stats
 from netem.wiring import build_wiring
 
 __all__ = ["DelayProxy", "ProxyConfig", "RerunSink", "SPIN_NS", "SWITCH_INTERVAL"]
@@ -229,6 +223,11 @@ class DelayProxy:
         Every link of the scenario (to tell "another shard's link" from "no
         such link" in the admin queryable); defaults to ``links``.
     rerun : RerunSink, optional
+    faults : sequence of netem.faults.Fault
+        The scenario's faults (checked); the proxy applies the network ones
+        on its own links and announces them.
+    announce : callable, optional
+        Where a fault's begin or end is told (one line); default the log (INFO).
     """
 
     def __init__(
@@ -240,6 +239,8 @@ class DelayProxy:
         bus: Bus,
         all_links: Sequence[LinkSpec] | None = None,
         rerun: RerunSink | None = None,
+        faults: Sequence[Fault] = (),
+        announce: Callable[[str], None] | None = None,
     ) -> None:
         self.config = config
         self.run_id = run_id = config.run_id
@@ -249,8 +250,19 @@ class DelayProxy:
         self.all_links = {l.name: l for l in (all_links if all_links is not None else links)}
         self.shard = config.shard
         self.shard_name = f"{config.shard[0]}/{config.shard[1]}"
+        mine = {l.name for l in self.links}
+        net = tuple(f for f in network_faults(faults) if mine.intersection(f.links))
         self.sched = Scheduler(self.links, rate_hz=config.rate_hz, horizon=config.horizon,
-                               grid_ns=config.grid_ns, grid_offset_ns=config.grid_offset_ns)
+                               grid_ns=config.grid_ns, grid_offset_ns=config.grid_offset_ns,
+                               faults=net)
+        #: This process (a restarted netem has another): start time ns and pid.
+        self.instance = f"{time.time_ns()}-{os.getpid()}"
+        self.agent_ids = frozenset({0} | {l.src for l in self.all_links.values()}
+                                   | {l.dst for l in self.all_links.values()})
+        self._n_faults = len(tuple(faults))
+        self.announce = announce or (lambda text: log.info("%s", text))
+        self._news = Announcements(net)        # fault begins and ends still to announce
+        self._fault_wake = threading.Event()
         self.rerun = rerun
         self.spin_ns = config.spin_ns
         self.spin_now_ns = config.spin_ns if config.spin_ns is not None else MAX_SPIN_NS
@@ -308,8 +320,10 @@ class DelayProxy:
             self._subs.append(self.bus.subscribe(expr, self._on_raw, channel=channel))
         self._queryable = self.bus.declare_queryable(wire.admin_key(self.run_id),
                                                      self._on_query)
+        self._skip_past_boundaries()
         for target, name in ((self._release_loop, "netem-release"),
-                             (self._stats_loop, "netem-stats")):
+                             (self._stats_loop, "netem-stats"),
+                             (self._fault_loop, "netem-faults")):
             th = threading.Thread(target=target, name=name, daemon=True)
             th.start()
             self._threads.append(th)
@@ -327,6 +341,7 @@ class DelayProxy:
             self._queryable = None
         self._stop.set()
         self._wake.set()
+        self._fault_wake.set()
         for th in self._threads:
             th.join(timeout=5.0)
         self._threads.clear()
@@ -502,6 +517,7 @@ class DelayProxy:
         links = finish_stats(raw)
         return {
             "shard": self.shard_name,
+            "instance": self.instance,
             "t": self.clock.now(),
             "wall_ns": time.time_ns(),
             "links_total": len(self.links),
@@ -558,6 +574,13 @@ class DelayProxy:
                 f"{s['dropped_overflow']:>7}{s['malformed']:>6}{s['duplicated']:>6}"
                 f"{s['reordered']:>7}{s['held']:>6}{ms(e['p50_ns']):>9}{ms(e['p99_ns']):>8}"
                 f"{ms(e['max_ns']):>8}")
+        hit = {name: {k: s[k] for k in FAULT_COUNTERS if s[k]}
+               for name, s in snap["links"].items()}
+        hit = {name: c for name, c in hit.items() if c}
+        if hit:
+            lines.append("faults: " + "; ".join(
+                f"{name} " + ", ".join(f"{k} {v}" for k, v in c.items())
+                for name, c in hit.items()))
         if snap["rejected"] or snap["bad_keys"]:
             rej = ", ".join(f"{k}={v}" for k, v in sorted(snap["rejected"].items()))
             lines.append(f"rejected: {rej or '-'}; bad keys: {snap['bad_keys']}")
@@ -566,7 +589,7 @@ class DelayProxy:
     # ------------------------------------------------------------------ admin
 
     def handle_admin(self, request: bytes | None) -> dict | None:
-        """Answer one admin request (see the module docstring); never raises.
+        """Answer one admin request (:func:`netem.admin.handle_admin`); never raises.
 
         Parameters
         ----------
@@ -576,59 +599,54 @@ class DelayProxy:
         Returns
         -------
         dict or None
-            The JSON reply; None when another shard answers (the link is on
-            another shard, or it is in no shard and this is not shard 0).
+            The JSON reply; None when another shard answers.
         """
-        try:
-            req = json.loads(request) if request else {"op": "get"}
-        except (ValueError, UnicodeDecodeError) as exc:
-            return {"ok": False, "error": f"request: not JSON: {exc}"}
-        if not isinstance(req, dict):
-            return {"ok": False, "error": "request: must be a JSON object"}
-        op = req.get("op", "get")
-        if op == "get":
-            with self._lock:
-                tabs = [s.to_table() for s in self.sched.links.values()]
-            return {"ok": True, "shard": self.shard_name, "links": tabs}
-        if op not in ("set_profile", "set_link"):
-            return {"ok": False, "error": f"op: must be get, set_profile or set_link, got {op!r}"}
-        arg = "profile" if op == "set_profile" else "table"
-        name = req.get("link")
-        if not isinstance(name, str):
-            return {"ok": False, "error": "link: required, e.g. \"obs/2/4\""}
-        for k in req:
-            if k not in ("op", "link", arg):
-                return {"ok": False, "error": f"{k}: unknown key (allowed: op, link, {arg})"}
-        if name not in self.sched.links:
-            if name in self.all_links or self.shard[0] != 0:
-                return None
-            return {"ok": False, "error": f"link: no link {name!r} in this scenario"}
-        if arg not in req:
-            return {"ok": False, "error": f"{arg}: required"}
-        if op == "set_profile":
-            try:
-                prof = parse_profile(req["profile"], base_dir=self.config.base_dir, where="profile")
-            except ConfigError as exc:
-                return {"ok": False, "error": str(exc)}
-            with self._lock:
-                spec = self.sched.set_profile(name, prof)
-            log.info("link %s: profile now %s", name, prof.describe())
-            return {"ok": True, "shard": self.shard_name, "link": spec.to_table()}
-        # set_link: validate outside the lock (a trace profile reads a file), then
-        # swap in only if no other admin request changed the link meanwhile.
+        return handle_admin(self, request)
+
+    # ------------------------------------------------------------------ faults
+
+    def next_fault_index(self) -> int:
+        """The index the next fault added by the admin op gets (after the scenario's)."""
         with self._lock:
-            old = self.sched.link(name)
-        try:
-            spec = update_link(old, req["table"], base_dir=self.config.base_dir, where="table")
-        except ConfigError as exc:
-            return {"ok": False, "error": str(exc)}
+            return self._n_faults
+
+    def add_fault(self, fault: Fault) -> tuple[str, ...]:
+        """Add a checked network fault to the running schedule; its links on this shard."""
         with self._lock:
-            if self.sched.link(name) is not old:
-                return {"ok": False, "error": f"link: {name} was changed by another request "
-                                              "meanwhile; nothing done, send it again"}
-            self.sched.replace_link(spec, reseed="seed" in req["table"])
-        log.info("link %s: now %s", name, json.dumps(spec.to_table()))
-        return {"ok": True, "shard": self.shard_name, "link": spec.to_table()}
+            self._n_faults = max(self._n_faults, fault.index + 1)
+            mine = self.sched.add_fault(fault) if set(fault.links) & set(self.sched.links) \
+                else ()
+            if mine:
+                self._news.add(fault, self.clock.now())
+        if mine:
+            log.info("fault %d added: %s", fault.index, ", ".join(mine))
+            self._fault_wake.set()
+        return mine
+
+    def _skip_past_boundaries(self) -> None:
+        """At start (a restarted netem too): what already began is in effect, not news."""
+        with self._lock:
+            lines = self._news.skip_past(self.clock.now())
+        for line in lines:
+            self.announce(line)
+
+    def _fault_loop(self) -> None:
+        """Announce each fault's begin and end at its scenario time (log and Rerun)."""
+        clock = self.clock
+        while not self._stop.is_set():
+            self._fault_wake.clear()
+            now_ns = clock.now_ns()
+            with self._lock:
+                due = self._news.due(now_ns)
+                nxt = self._news.next_t()
+            for b in due:
+                self.announce(f"{b.text} (t = {b.t:g} s)")
+                if self.rerun is not None:
+                    self.rerun.event(b.t, b.text)
+            if due:
+                continue
+            wait = 1.0 if nxt is None else (clock.wall_of(to_ns(nxt)) - clock.wall_ns()) * 1e-9
+            self._fault_wake.wait(min(max(wait, 0.0), 1.0))
 
     def _on_query(self, payload: bytes) -> bytes | None:
         """The admin queryable's handler (on the bus' thread): JSON in, JSON out."""

@@ -2,7 +2,9 @@
 
 Per link ``netem/link/<kind>_<src>_<dst>/target_delay`` and ``.../achieved_delay``
 (scenario seconds, on timeline ``scenario_time``) and each counter of
-``RERUN_COUNTERS`` under ``netem/link/<kind>_<src>_<dst>/<counter>``.
+``RERUN_COUNTERS`` under ``netem/link/<kind>_<src>_<dst>/<counter>``; each
+fault's begin and end as a text-log event at ``events/faults`` (:data:`FAULT_EVENTS`),
+at the fault's own scenario time.
 """
 
 from __future__ import annotations
@@ -12,17 +14,18 @@ import threading
 
 from mascore import rerun_api
 
-__all__ = ["RerunSink", "RERUN_COUNTERS", "entity_name"]
+__all__ = ["RerunSink", "RERUN_COUNTERS", "FAULT_EVENTS", "entity_name"]
 
 #: Counters logged to Rerun, by stats key.
 RERUN_COUNTERS = ("in", "out", "dropped_loss", "dropped_overflow", "malformed", "duplicated",
-                  "reordered", "held")
+                  "reordered", "held", "fault_dropped", "burst_lost")
+#: The entity of the faults' begin and end events.
+FAULT_EVENTS = "events/faults"
 
 
 def entity_name(link: str) -> str:
     """``obs/2/4`` -> ``obs_2_4`` (one Rerun path chunk per link)."""
     return link.replace("/", "_")
-
 
 
 class RerunSink:
@@ -77,6 +80,13 @@ class RerunSink:
             if e["count"]:
                 values[f"{base}/release_error_p99_ms"] = e["p99_ns"] * 1e-6
         rerun_api.log_scalars(self.rec, t_s, values)
+
+    def event(self, t_s: float, text: str, level: str = "WARN") -> None:
+        """A fault's begin or end (``text``) at scenario time ``t_s``."""
+        try:
+            rerun_api.log_text(self.rec, t_s, FAULT_EVENTS, text, level=level)
+        except Exception:  # the viewer may have gone away; the netem log has it too
+            pass
 
     def close(self) -> None:
         try:

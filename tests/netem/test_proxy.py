@@ -120,7 +120,7 @@ def test_admin_get_and_set_profile():
          "profile.omega: must be a finite number, got 'x'"),
         ({"op": "set_profile", "link": "obs/1/2"}, "profile: required"),
         ({"op": "set_profile", "link": "obs/9/9", "profile": new}, "no link 'obs/9/9'"),
-        ({"op": "explode"}, "op: must be get, set_profile or set_link, got 'explode'"),
+        ({"op": "explode"}, "op: must be get, set_profile, set_link or fault, got 'explode'"),
         ({"op": "set_profile", "link": "obs/1/2", "profile": new, "x": 1}, "x: unknown key"),
     ]:
         r = proxy.handle_admin(json.dumps(req).encode())
