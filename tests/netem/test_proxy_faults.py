@@ -181,3 +181,31 @@ def test_admin_request_fault():
         with pytest.raises(ConfigError) as e:
             admin_request(*bad)
         assert "\n" not in str(e.value) and str(e.value).startswith("fault: ")
+
+
+def test_fault_events_in_the_log_and_in_rerun(tmp_path):
+    """The fault thread (real clock): each begin and end announced once, at its time, and
+    logged to Rerun at events/faults."""
+    import pathlib
+    import subprocess
+    import sys
+    import time
+
+    from netem.rerunsink import RerunSink
+
+    rrd = tmp_path / "netem.rrd"
+    sink = RerunSink("mas", "rec-faults", save=rrd)
+    clock = ScenarioClock(epoch_ns=time.time_ns(), scale=1.0)
+    said = []
+    fs = faults({"kind": "outage", "links": ["obs/1/2"], "start": 0.3, "stop": 0.6})
+    with DelayProxy(links(), ProxyConfig(RUN, stats_period=0.2), clock=clock, bus=MemoryBus(),
+                    rerun=sink, faults=fs,
+                    announce=lambda s: said.append((clock.now(), s))):
+        time.sleep(1.0)
+    assert [s for _, s in said] == ["fault 0 begins: outage obs/1/2 [0.3, 0.6) (t = 0.3 s)",
+                                    "fault 0 ends: outage obs/1/2 [0.3, 0.6) (t = 0.6 s)"]
+    assert 0.3 <= said[0][0] < 0.5 and 0.6 <= said[1][0] < 0.8
+    exe = pathlib.Path(sys.executable).with_name("rerun")
+    out = subprocess.run([str(exe), "rrd", "print", str(rrd)], capture_output=True, text=True,
+                         timeout=60).stdout
+    assert "/events/faults" in out
