@@ -183,6 +183,9 @@ class Monitor:
         self._last_seq: dict[int, int] = {}
         self.netem: dict[str, dict] = {}
         self.netem_bad = 0
+        self.netem_restarts = 0      # a shard's stats came from another netem instance
+        self.netem_lost = 0          # what the instances before held when they went away
+        self._instances: dict[str, set] = {}    # every netem instance seen, per shard
         self.handler_errors = 0      # exceptions of on_tel other than bad input
         self.alive: dict[str, dict] = {}
         self.excess: dict[str, _Excess] = {}
@@ -270,7 +273,13 @@ class Monitor:
                 self._pending.append(env)
 
     def on_stats(self, key: str, payload: bytes) -> None:
-        """Keep one netem stats map; an undecodable one is counted (``undecodable``)."""
+        """Keep one netem stats map; an undecodable one is counted (``undecodable``).
+
+        When a shard's ``instance`` changes, netem was restarted: what the
+        instance before held in its last stats is counted as lost
+        (``lost_in_restart``), and the restart in ``restarts``.  A late map of
+        an instance already replaced is left out.
+        """
         try:
             d = msgpack.unpackb(payload, raw=False, strict_map_key=False)
         except wire.UNPACK_ERRORS:
@@ -279,8 +288,18 @@ class Monitor:
             with self._lock:
                 self.netem_bad += 1
             return
+        shard = key.rsplit("/", 1)[1]
+        inst = _instance(d)
         with self._lock:
-            self.netem[key.rsplit("/", 1)[1]] = d
+            prev = self.netem.get(shard)
+            seen = self._instances.setdefault(shard, set())
+            if prev is not None and inst != _instance(prev):
+                if inst in seen:
+                    return                  # the instance before, late: already counted
+                self.netem_restarts += 1
+                self.netem_lost += _held(prev)
+            seen.add(inst)
+            self.netem[shard] = d
 
     def on_alive(self, key: str, present: bool) -> None:
         agent = key.rsplit("/", 1)[1]
@@ -392,7 +411,8 @@ class Monitor:
         return {
             "telemetry": {"agents": tel, "unknown_keys": other,
                           "handler_errors": self.handler_errors},
-            "netem": {"shards": netem, "undecodable": self.netem_bad},
+            "netem": {"shards": netem, "undecodable": self.netem_bad,
+                      "restarts": self.netem_restarts, "lost_in_restart": self.netem_lost},
             "delay_excess": {name: ex.as_dict() for name, ex in sorted(self.excess.items())},
             "alive": alive,
             "agents": {str(i): dict(c) for i, c in sorted(self.agent_counters.items())},
@@ -404,6 +424,21 @@ class Monitor:
         for name, c in self.counters().items():
             self.sb.set_counters(name, c)
         return self.sb.result()
+
+
+def _instance(stats: dict) -> str | None:
+    v = stats.get("instance")
+    return v if isinstance(v, str) else None
+
+
+def _held(stats: dict) -> int:
+    """The messages a netem stats map says its links hold (bad entries count 0)."""
+    links = stats.get("links")
+    if not isinstance(links, dict):
+        return 0
+    return sum(v["held"] for v in links.values() if isinstance(v, dict)
+               and isinstance(v.get("held"), int) and not isinstance(v["held"], bool)
+               and v["held"] > 0)
 
 
 def _status_line(mon: Monitor) -> str:

@@ -74,3 +74,23 @@ def test_outage_is_a_gap_in_the_links_deliveries_paper(scn_a):
     assert sent(lt)[after].min() >= 2.0
     assert rel[after].min() < 2.0 + TAU + 0.02 + 1e-9
     assert res.stats["netem"]["obs/0/1"]["fault_dropped"] > 50
+
+
+def test_netem_and_router_kills_in_the_simulation(scn_a):
+    """A kill of netem: every link's held messages lost, nothing through while it is down;
+    a kill of the router: every link cut for as long, nothing held lost."""
+    kill = {"kind": "kill", "target": "netem", "at": 1.005, "down": 0.5}
+    res = simulate(with_faults(scn_a, kill), paper_gains_a(), CFG)
+    for name, lt in res.links.items():
+        rel = lt.t - lt.achieved + lt.target           # netem's release times
+        assert not np.any((rel >= 1.005) & (rel < 1.505)), name
+        # the sample sent at 1.0 s was in flight at the kill; 1.02 .. 1.5 s were refused
+        assert not np.any((sent(lt) >= 1.0) & (sent(lt) < 1.505)), name
+        st = res.stats["netem"][name]
+        assert st["down_dropped"] == 25 and st["lost_in_restart"] == 1 and st["out"] > 100
+    router = {"kind": "kill", "target": "router", "at": 1.0, "down": 0.5}
+    res = simulate(with_faults(scn_a, router), paper_gains_a(), CFG)
+    for name, lt in res.links.items():
+        assert not np.any((sent(lt) >= 1.0 - TAU) & (sent(lt) < 1.5)), name
+        st = res.stats["netem"][name]
+        assert st["fault_dropped"] == 25 and st["lost_in_restart"] == 0
