@@ -86,8 +86,9 @@ def check_delays(scenario, *, time_scale: float = 1.0) -> tuple[dl.LinkDelayChec
     """Every link's delays over ``[0, runtime.duration]`` (:mod:`design.delays`).
 
     Act links are compared with the scenario's ``design.tau_bar`` and
-    ``design.tau_hat``; obs links are checked for a finite maximum.  The order
-    is the scenario's link order.
+    ``design.tau_hat``; obs links are checked for a finite maximum.  A link's
+    profile faults (``[[faults]]`` of kind ``profile``) are part of its profile.
+    The order is the scenario's link order.
 
     Parameters
     ----------
@@ -96,11 +97,15 @@ def check_delays(scenario, *, time_scale: float = 1.0) -> tuple[dl.LinkDelayChec
         Scenario seconds per wall-clock second of the run (``agentd``'s
         ``--time-scale``); sets the publish period of the sample-and-hold.
     """
+    from netem.faults import profile_changes
+
     P = publish_period(scenario, time_scale)
     d, T = scenario.design, scenario.runtime.duration
+    faults = getattr(scenario, "faults", ())
     return tuple(dl.check_link(lk, horizon=T, publish_period=P,
                                tau_bar=d.tau_bar if lk.kind == "act" else None,
-                               tau_hat=d.tau_hat if lk.kind == "act" else None)
+                               tau_hat=d.tau_hat if lk.kind == "act" else None,
+                               changes=profile_changes(faults, lk.name))
                  for lk in scenario.links)
 
 

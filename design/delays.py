@@ -7,6 +7,11 @@ checks what the scenario's links actually do over ``[0, runtime.duration]``:
 
 * each ``act`` link's profile ``tau_u_i(t)``: its maximum (and where) against
   ``tau_bar``, the maximum of its derivative (and where) against ``tau_hat``;
+  with the scenario's profile faults on the link (``[[faults]]`` of kind
+  ``profile``) the profile is the piecewise one netem applies
+  (:func:`netem.profiles.with_changes`): a change beyond ``tau_bar``, or a jump
+  up (its slope on the grid is the jump over one step), is a violation, named
+  with its time and the fault's;
 * each ``obs`` link's profile: finite maximum over the horizon (Assumption
   ``assump_communication_delay`` needs no more: the observer's stability does
   not depend on the size of the communication delays);
@@ -48,6 +53,7 @@ import numpy as np
 from mascore import validators as val
 from mascore.errors import ConfigError
 from mascore.jsonio import float_of
+from netem.profiles import with_changes
 
 __all__ = ["GRID", "SEMANTICS", "LinkDelayCheck", "DelayCoverage", "ProfileExtremes",
            "profile_extremes", "hold_period", "check_link", "coverage_status",
@@ -239,7 +245,8 @@ class LinkDelayCheck:
 
 
 def check_link(link, *, horizon: float, publish_period: float, tau_bar: float | None = None,
-               tau_hat: float | None = None, step: float = GRID) -> LinkDelayCheck:
+               tau_hat: float | None = None, step: float = GRID,
+               changes=()) -> LinkDelayCheck:
     """Check one link's profile over ``[0, horizon]``.
 
     Parameters
@@ -254,9 +261,13 @@ def check_link(link, *, horizon: float, publish_period: float, tau_bar: float | 
         The design's bounds (act links).
     step : float
         Evaluation grid.
+    changes : sequence of (float, Profile)
+        The link's profile faults (:func:`netem.faults.profile_changes`): the
+        profile checked is the link's, changed at each ``at``.
     """
     sem = getattr(link, "semantics", "network")
-    ex = profile_extremes(link.profile, horizon, step)
+    changes = tuple(changes)
+    ex = profile_extremes(with_changes(link.profile, changes), horizon, step)
     jit = link.jitter.bound() if getattr(link, "jitter", None) is not None else 0.0
     common = dict(link=link.name, kind=link.kind, semantics=sem, horizon=float(horizon),
                   grid=float(step), max_tau=ex.max_tau, t_max_tau=ex.t_max_tau,
@@ -270,12 +281,19 @@ def check_link(link, *, horizon: float, publish_period: float, tau_bar: float | 
     top = ex.max_tau + jit
     if tau_bar is not None and not top <= tau_bar:
         what = f"max tau_u {_t(ex.max_tau)}" + (f" + jitter {_t(jit)}" if jit else "")
-        bad.append(f"{what} at t = {_t(ex.t_max_tau)} exceeds tau_bar {tau_bar:g}")
+        bad.append(f"{what} at t = {_t(ex.t_max_tau)} exceeds tau_bar {tau_bar:g}"
+                   + _after_change(changes, ex.t_max_tau))
     if tau_hat is not None and not ex.max_rate <= tau_hat:
         bad.append(f"max d tau_u/dt {ex.max_rate:.4g} at t = {_t(ex.t_max_rate)} exceeds "
-                   f"tau_hat {tau_hat:g}")
+                   f"tau_hat {tau_hat:g}" + _after_change(changes, ex.t_max_rate, step))
     return LinkDelayCheck(**common, tau_bar=tau_bar, tau_hat=tau_hat, hold=H,
                           sampled_max=top + H, ok=not bad, violations=tuple(bad))
+
+
+def _after_change(changes, t: float, step: float = 0.0) -> str:
+    """`` (profile fault at t = X s)`` when ``t`` is at or after a change (within a step)."""
+    at = [a for a, _ in changes if a <= t + step]
+    return f" (profile fault at t = {max(at):g} s)" if at else ""
 
 
 @dataclass(frozen=True)
