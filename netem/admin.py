@@ -14,8 +14,8 @@ payload; none means ``get``)::
 scenario file.  ``set_link`` replaces any of the link table's keys but
 ``kind``, ``src`` and ``dst`` (:func:`netem.links.update_link`; errors name the
 key as ``table.<key>``).  Either applies to messages offered from then on
-(:meth:`netem.scheduler.Scheduler.replace_link`, profile faults before now
-superseded); on any error nothing changes.  ``fault`` adds one network fault to
+(:meth:`netem.scheduler.Scheduler.replace_link`; a new profile supersedes the
+link's profile faults before now); on any error nothing changes.  ``fault`` adds one network fault to
 the running schedule: a table of the ``[[faults]]`` format (``outage``,
 ``partition``, ``profile`` or ``loss``, in scenario seconds), validated by
 :mod:`netem.faults` and checked against the scenario's links (errors name the
