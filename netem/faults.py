@@ -42,8 +42,9 @@ a cut link, and what was in flight when the cut began never leaves it.  On a
 ``paper`` link the release instants are the link's grid; a sample sent during
 the outage is never kept, so after the outage the receiver's samples resume
 once ``t - tau(t)`` has passed the outage's end (the link's pipeline refills).
-A loss burst draws per message at its send time (the link's seeded loss
-stream).  A profile change makes the link's delay piecewise: the old profile
+A loss burst draws per message at its send time, from a seeded stream of the
+link apart from its own loss stream (:func:`netem.faultplan.burst_stream`).  A
+profile change makes the link's delay piecewise: the old profile
 before ``at``, the new one from ``at`` on, evaluated where the link's
 semantics evaluates it (send time for ``network``, release time for
 ``paper``).
