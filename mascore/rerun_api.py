@@ -63,8 +63,8 @@ def log_scalars(rec, t_s: float, values: dict[str, float]) -> None:
         rr.log(path, rr.Scalars(float(v)), recording=rec)
 
 
-def log_text(rec, path: str, t_s: float, text: str, level: str = "INFO") -> None:
-    """One line of text (an event) at scenario time ``t_s`` on ``path``."""
+def log_text(rec, t_s: float, path: str, text: str, level: str | None = None) -> None:
+    """One text-log entry (an event) at scenario time ``t_s`` on ``path``."""
     import rerun as rr
 
     rr.set_time(TIMELINE, duration=t_s, recording=rec)
