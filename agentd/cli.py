@@ -82,6 +82,12 @@ def _add_run(sub) -> None:
                    help="run the loop under SCHED_FIFO at this priority (1..99; default 0: off)")
     p.add_argument("--tel-batch", type=int, default=10,
                    help="telemetry rows per message (every row is sent; default 10)")
+    p.add_argument("--checkpoint-dir", metavar="DIR",
+                   help="write DIR/agent<I>.ckpt every runtime.checkpoint_period scenario "
+                        "seconds (atomically, the previous one kept as .ckpt.prev); at start, "
+                        "restore the newest usable checkpoint of this run, epoch and agent, "
+                        "catch up with no messages and print 'agent I: restored checkpoint "
+                        "t=... (scenario s), rejoined at t=...' (default: no checkpoints)")
     p.set_defaults(func=_run_run)
 
 
@@ -103,7 +109,7 @@ def _run_run(a) -> int:
     cfg = RunConfig(
         **_common_net_config(a), agent=a.agent, gains=a.gains, tick_hz=a.tick_hz,
         publish_hz=a.publish_hz, stats=a.stats, rt_priority=a.rt_priority,
-        tel_batch=a.tel_batch)
+        tel_batch=a.tel_batch, checkpoint_dir=a.checkpoint_dir)
     return main(cfg)
 
 
@@ -156,6 +162,12 @@ def _add_simulate(sub) -> None:
                    help="samples per scenario second in the .rrd (default 20)")
     p.add_argument("--no-rrd", action="store_true", help="do not write the .rrd")
     p.add_argument("--no-plots", action="store_true", help="do not write the PNG plots")
+    p.add_argument("--faults-executed", metavar="FILE",
+                   help="JSON list of the faults a live run executed, [{\"index\": 0, "
+                        "\"kind\": \"kill\", \"target\": \"agent3\", \"at\": 120.0, "
+                        "\"back\": 123.4}, ...] (scenario s; back null: never back): each "
+                        "kill runs at its measured time, away for back - at (the supervisor "
+                        "writes it)")
     p.set_defaults(func=_run_simulate)
 
 
@@ -164,7 +176,7 @@ def _run_simulate(a) -> int:
                          seed=a.seed, tick_hz=a.tick_hz, publish_hz=a.publish_hz,
                          time_scale=a.time_scale, transport=a.transport, rrd=not a.no_rrd,
                          rrd_hz=a.rrd_hz, plots=not a.no_plots, least_squares=a.least_squares,
-                         ordering=a.ordering)
+                         ordering=a.ordering, faults_executed=a.faults_executed)
 
 
 def simulate_main(scenario_path, *, gains_path=None, duration: float | None = None, out_dir=None,
@@ -172,11 +184,12 @@ def simulate_main(scenario_path, *, gains_path=None, duration: float | None = No
                   publish_hz: float | None = None, time_scale: float | None = None,
                   transport: str = "direct", rrd: bool = True, rrd_hz: float | None = 20.0,
                   plots: bool = True, least_squares: bool = False, ordering: str | None = None,
-                  quiet: bool = False) -> int:
+                  quiet: bool = False, faults_executed=None) -> int:
     """``agentd simulate``: run a scenario offline and write its outputs.
 
-    Loads the scenario, applies the overrides (:mod:`design.transforms`),
-    loads or designs the gains, runs :func:`agentd.simulate.simulate` and
+    Loads the scenario, applies the overrides (:mod:`design.transforms`) and
+    the executed faults (``faults_executed``, a file:
+    :func:`agentd.recovery.apply_executed`), loads or designs the gains, runs :func:`agentd.simulate.simulate` and
     writes :func:`agentd.simulate.write_outputs` into ``out_dir`` (default
     ``./sim-<scenario name>``); prints a per-agent summary unless ``quiet``.
 
@@ -199,6 +212,11 @@ def simulate_main(scenario_path, *, gains_path=None, duration: float | None = No
         scn = with_seed(scn, seed)
     if ordering is not None:
         scn = with_ordering(scn, ordering)
+    if faults_executed is not None:
+        from agentd.recovery import apply_executed, read_executed
+
+        done = read_executed(faults_executed)
+        scn = scn.replace(faults=apply_executed(scn.faults, done, where=str(faults_executed)))
     cfg = config_from_scenario(scn, duration=duration, tick_hz=tick_hz, publish_hz=publish_hz,
                                time_scale=time_scale, transport=transport, record_links=rrd)
     if gains_path:
@@ -228,6 +246,12 @@ def _print_simulation(res, files: dict[str, str]) -> None:
                         for p in ag["phases"])
         print(f"  agent {i}: rms tracking [{rms}]  final {_three_digits(ag['final_tracking'])}"
               + ("" if ag["finite"] else "  DIVERGED"))
+    for r in res.stats.get("kills", ()):
+        what = (f"away until {r['back']:.3f}, restored from checkpoint t={r['checkpoint_t']:.3f}, "
+                f"{r['lost']} deliveries lost" if r["checkpoint_t"] is not None and
+                not r["skipped"] else ("skipped: already away" if r["skipped"]
+                                       else "after the end of the run"))
+        print(f"  kill agent{r['agent']} @{r['at']:.3f} (fault {r['index']}): {what}")
     for k, v in files.items():
         print(f"  {k}: {v}")
 

@@ -9,6 +9,12 @@ scenario.  This module is the process around the loop: the configuration
 the liveliness token, signals, Rerun and the exit summary (:func:`main`).
 The loop itself, written against :class:`mascore.bus.Bus`, is
 :class:`agentd.runtime.AgentRuntime` (re-exported here).
+
+With ``--checkpoint-dir DIR`` the agent writes ``DIR/agent<i>.ckpt`` every
+``runtime.checkpoint_period`` scenario seconds (:mod:`agentd.checkpoint`), and
+a restarted agent of the same run and epoch restores the newest usable one,
+catches up and prints one line ``agent <i>: restored checkpoint t=<t>
+(scenario s), rejoined at t=<t>`` (``docs/faults-checkpoint.md``).
 """
 
 from __future__ import annotations
@@ -22,7 +28,9 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from agentd import rrlog
+from agentd.checkpoint import CheckpointWriter, Identity, load_checkpoint
 from agentd.model import build_agent
+from agentd.recovery import checkpoint_every
 from agentd.runtime import COUNTER_EVERY, AgentRuntime, percentiles_ms
 from mascore import validators, wire
 from mascore.bus import open_bus
@@ -87,6 +95,8 @@ class RunConfig:
         authentication to the router; None: plain TCP (insecure mode).
     identity : str or None
         The certificate to use from ``tls_dir`` (default ``agent<agent>``).
+    checkpoint_dir : str or None
+        Write checkpoints here and restore from them at start (None: none).
     """
 
     scenario: str
@@ -110,6 +120,7 @@ class RunConfig:
     tel_batch: int = 10
     tls_dir: str | None = None
     identity: str | None = None
+    checkpoint_dir: str | None = None
 
     def __post_init__(self) -> None:
         validators.integer(self.tel_batch, "--tel-batch", minimum=1, maximum=1000)
@@ -127,6 +138,10 @@ class RunConfig:
             raise ConfigError("--rerun-url, --rerun-save: give one of them")
         if validators.integer(self.rt_priority, "--rt-priority") not in range(100):
             raise ConfigError(f"--rt-priority: must be 0 (off) .. 99, got {self.rt_priority}")
+        if self.checkpoint_dir is not None:
+            d = Path(validators.string(self.checkpoint_dir, "--checkpoint-dir"))
+            if d.exists() and not d.is_dir():
+                raise ConfigError(f"--checkpoint-dir: {d} exists and is not a directory")
 
     def security(self) -> "Security | None":
         """This agent's TLS material (None: insecure); ConfigError for a missing file."""
@@ -203,6 +218,24 @@ def summary_line(s: dict) -> str:
     return line
 
 
+def _checkpoints(cfg: RunConfig, scn, model, wiring: Wiring, epoch: int):
+    """The checkpoint writer and the checkpoint to restore (None, None without a directory)."""
+    if cfg.checkpoint_dir is None:
+        return None, None
+    ident = Identity(cfg.run_id, int(epoch), cfg.agent, scn.hash, wiring.grid.dt_ns)
+
+    def warn(line: str) -> None:
+        print(line, file=sys.stderr, flush=True)
+
+    found = load_checkpoint(cfg.checkpoint_dir, ident, model.layout, warn=warn)
+    try:
+        writer = CheckpointWriter(cfg.checkpoint_dir, ident, rotate_first=not found.current_refused,
+                                  warn=warn)
+    except OSError as e:
+        raise ConfigError(f"--checkpoint-dir: {cfg.checkpoint_dir}: {e.strerror or e}") from None
+    return writer, found.checkpoint
+
+
 def main(cfg: RunConfig, out=sys.stdout) -> int:
     """``agentd run``: returns the exit code (2 for refused input)."""
     cfg.check()
@@ -240,7 +273,15 @@ def main(cfg: RunConfig, out=sys.stdout) -> int:
                           flush=True)
                     return 0
             clock = ScenarioClock(epoch, cfg.time_scale)
-            rt = AgentRuntime(model, bus, clock, wiring, logger, tel_batch=cfg.tel_batch)
+            writer, restored = _checkpoints(cfg, scn, model, wiring, epoch)
+            rt = AgentRuntime(model, bus, clock, wiring, logger, tel_batch=cfg.tel_batch,
+                              checkpoints=writer,
+                              checkpoint_every=checkpoint_every(scn.runtime.checkpoint_period, dt))
+            if restored is not None:
+                rt.restore(restored)
+                rt.on_rejoin = lambda t0, t1: print(
+                    f"agent {cfg.agent}: restored checkpoint t={t0:.3f} (scenario s), "
+                    f"rejoined at t={t1:.3f}", file=out, flush=True)
             rt.stop_requested = stop
             try:
                 bus.declare_token(wire.alive_key(cfg.run_id, cfg.agent))
@@ -254,13 +295,15 @@ def main(cfg: RunConfig, out=sys.stdout) -> int:
                 gc.collect()
                 gc.freeze()          # the set-up's objects are never scanned again
                 late = clock.now()
-                if late > 0:
+                if late > 0 and restored is None:
                     print(f"agent {cfg.agent}: started {late:.3f} s (scenario) after the epoch: "
                           f"the model is fast-forwarded open loop from t = 0", file=sys.stderr,
                           flush=True)
                 rt.run_loop(cfg.duration)
             finally:
                 rt.close()
+                if writer is not None:
+                    writer.close()
     finally:
         for s, h in old.items():
             signal.signal(s, h)

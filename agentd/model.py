@@ -211,6 +211,12 @@ class Follower:
         delay semantics: the sample held is the latest *delivered*, also when it
         is older than the one held (``t - tau(t)`` running backwards); on the
         other links it is the freshest by send time.
+    max_age : tuple of float
+        Per in-link, the age (scenario s) past which the held sample is
+        *stale*: flagged ``stale_<src>`` in telemetry and counted in
+        ``state.stale_ticks`` (a link without a sample is stale once ``t``
+        exceeds it).  The sample is still used: the prediction ``e^{A0 age}``
+        is exact for the leader's own motion (``docs/faults-checkpoint.md``).
     """
 
     kind = "follower"
@@ -219,7 +225,8 @@ class Follower:
                  x0: np.ndarray, A0: np.ndarray, K1: np.ndarray, K2: np.ndarray,
                  in_links: Sequence[tuple[int, float]], epsilon: float, dt: float,
                  disturbance=None, publish_every: int = 1,
-                 latest_delivered: Iterable[str | int] = ()) -> None:
+                 latest_delivered: Iterable[str | int] = (),
+                 max_age: Sequence[float] | None = None) -> None:
         self.id = int(agent_id)
         self.dt = dt = _check_dt(dt)
         self.A = np.asarray(A, float)
@@ -244,6 +251,12 @@ class Follower:
         self.dims[("act", self.id)] = self.p
         self._stale_keys = {s: f"obs_{s}" for s in self.in_links}
         self._age_keys = {s: f"age_{s}" for s in self.in_links}
+        self._stale_flag_keys = tuple(f"stale_{s}" for s in self.in_links)
+        ma = [math.inf] * len(self.in_links) if max_age is None else [float(a) for a in max_age]
+        if len(ma) != len(self.in_links) or not all(a > 0 for a in ma):
+            raise ConfigError(f"max_age: expected {len(self.in_links)} positive ages (one per "
+                              f"in-link), got {list(ma)!r}")
+        self.max_age = tuple(ma)
         self.latest_delivered = frozenset(latest_delivered)
         self._latest_obs = frozenset(s for s in self.in_links if s in self.latest_delivered)
         self._latest_act = "act" in self.latest_delivered
@@ -419,7 +432,9 @@ class Follower:
             On publish ticks: ``obs`` (xi), ``act`` (u) and ``tel`` with ``x``
             = the plant state and aux ``x, y, xi, u`` (computed command),
             ``u_applied``, ``age_<src>`` per in-link with a sample and
-            ``age_act`` once a command has arrived (1-vectors, scenario s).
+            ``age_act`` once a command has arrived (1-vectors, scenario s),
+            ``stale_<src>`` per in-link (1-vector, 1.0 when the held sample
+            is older than the link's ``max_age``, else 0.0).
         """
         _check_time(t, state, self.dt)
         if inbox:
@@ -428,6 +443,12 @@ class Follower:
         lay = self.layout
         u = self._K.dot(s[:lay.W_at])            # [K1 K2] [x; xi]
         state.u = u
+        stale = 0                                # bit r: in-link r is stale
+        for r, a in enumerate(self.max_age):
+            ts = state.sample_t_ns[r]
+            if t - (ts * 1e-9 if ts >= 0 else 0.0) > a:
+                state.stale_ticks[r] += 1
+                stale |= 1 << r
         out: list[Outbound] = []
         if state.k % self.publish_every == 0:
             x_c = s[:self.n].copy()
@@ -440,6 +461,7 @@ class Follower:
                 ts = state.sample_t_ns[r]
                 if ts >= 0:
                     aux[self._age_keys[src]] = np.array([t - ts * 1e-9])
+                aux[self._stale_flag_keys[r]] = np.array([float(stale >> r & 1)])
             if state.u_t_ns >= 0:
                 aux["age_act"] = np.array([t - state.u_t_ns * 1e-9])
             out.append(Outbound("tel", x_c, aux))
@@ -520,7 +542,10 @@ def build_agent(scenario, agent_id: int, gains: _GainsLike | None, dt: float,
     g = _agent_gains(gains, agent_id)
     paper = [("act" if lk.kind == "act" else lk.src) for lk in scenario.links
              if lk.dst == agent_id and getattr(lk, "semantics", "network") == "paper"]
+    from agentd.recovery import max_ages
+
     return Follower(
         agent_id, f.A, f.B, f.C, f.x0, L.A, g.K1, g.K2, scenario.in_neighbors(agent_id),
         scenario.observer.epsilon, dt, f.disturbance, every, latest_delivered=paper,
+        max_age=max_ages(scenario, agent_id),
     )

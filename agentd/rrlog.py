@@ -186,6 +186,8 @@ def agent_entries(i: int, aux: Mapping[str, np.ndarray], lateness_ms: float | No
     for key, v in aux.items():
         if key.startswith("age_"):
             out.append((f"{base}/link_age/{key[4:]}", float(np.ravel(v)[0])))
+        elif key.startswith("stale_"):
+            out.append((f"{base}/link_stale/{key[6:]}", float(np.ravel(v)[0])))
     if lateness_ms is not None:
         out.append((f"{base}/tick_lateness_ms", float(lateness_ms)))
     return out
@@ -210,7 +212,7 @@ def write_rrd(result, path, *, rrd_hz: float | None = 20.0,
 
     Entity paths as the live processes log them: ``agent/<i>/{output,state,
     observer,input}/<k>``, ``agent/<i>/link_age/<src>`` (``act`` for the input
-    link), ``monitor/tracking_error/<i>/<k>``, ``monitor/tracking_norm/<i>``,
+    link), ``agent/<i>/link_stale/<src>`` (1 while the link's sample is stale), ``monitor/tracking_error/<i>/<k>``, ``monitor/tracking_norm/<i>``,
     ``monitor/observer_error/<i>`` and, with recorded links,
     ``netem/link/<kind>_<src>_<dst>/{target_delay,achieved_delay}``.
     ``rrd_hz`` thins the series to that many samples per scenario second
@@ -253,6 +255,8 @@ def write_rrd(result, path, *, rrd_hz: float | None = 20.0,
         for key, arr in tr.series.items():
             if key.startswith("age_"):
                 send(f"agent/{i}/link_age/{key[4:]}", t, arr[sel, 0])
+            elif key.startswith("stale_"):
+                send(f"agent/{i}/link_stale/{key[6:]}", t, arr[sel, 0])
         if i in result.tracking:
             e = result.tracking[i][sel]
             for k in range(e.shape[1]):

@@ -23,13 +23,19 @@ message is counted under its reason and dropped, it never reaches the model.
 
 A runtime that starts after the epoch first fast-forwards its model from
 ``t = 0`` (no messages, zero input: the plant has been running open loop
-since the epoch) and then joins the grid.
+since the epoch) and then joins the grid.  With a checkpoint writer it hands
+a copy of its state to the writer's thread every ``checkpoint_every`` ticks
+(before that tick's step); restored from a checkpoint (:meth:`AgentRuntime.restore`),
+it catches up from the checkpoint's tick the same way
+(:func:`agentd.recovery.catch_up`: empty inbox, nothing published) and says so
+once, through ``on_rejoin``.  What arrived before the first live tick's
+interval is dropped (``lost_before_rejoin``): the model was not running then.
 
 The process around it (configuration, Zenoh session, signals, Rerun, the
 exit summary) is :mod:`agentd.daemon`.
 
-Length: a little over the project's ~400-line guide: receiving, the loop and
-its counters share the runtime's lock and state.
+Length: over the project's ~400-line guide: receiving, the loop, its
+counters and their checkpoint share the runtime's lock and state.
 """
 
 from __future__ import annotations
@@ -46,6 +52,7 @@ from typing import Callable
 import numpy as np
 
 from agentd import rrlog
+from agentd.recovery import catch_up
 from mascore import wire
 from mascore.bus import Bus, Subscription
 from mascore.clock import ScenarioClock
@@ -93,11 +100,18 @@ class AgentRuntime:
         Rerun logging (off when None).
     sleep : callable
         ``sleep(seconds)``; injected for tests.
+    tel_batch : int
+        Telemetry rows per message.
+    checkpoints : agentd.checkpoint.CheckpointWriter, optional
+        Where the state goes on the ticks ``k % checkpoint_every == 0``.
+    checkpoint_every : int
+        Ticks between checkpoints (:func:`agentd.recovery.checkpoint_every`).
     """
 
     def __init__(self, model, bus: Bus, clock: ScenarioClock, wiring: Wiring,
                  logger: rrlog.BackgroundLogger | None = None,
-                 sleep: Callable[[float], None] = time.sleep, tel_batch: int = TEL_BATCH) -> None:
+                 sleep: Callable[[float], None] = time.sleep, tel_batch: int = TEL_BATCH,
+                 checkpoints=None, checkpoint_every: int = 1) -> None:
         if wiring.grid is None:
             raise ConfigError("wiring: the agent runtime needs a time grid (build_wiring(grid=...))")
         self.model = model
@@ -135,6 +149,14 @@ class AgentRuntime:
         self.started_wall_ns = 0
         self.cpu0 = os.times()
         self.steal0: tuple[int, int] | None = None      # read at the first tick
+        self.checkpoints = checkpoints
+        self.checkpoint_every = max(1, int(checkpoint_every))
+        self.restores = 0           # restarts from a checkpoint over the run (from the checkpoint)
+        self.restored_from: float | None = None     # scenario t of the checkpoint restored
+        self.rejoined_at: float | None = None       # scenario t of the first live tick after it
+        self.lost_before_rejoin = 0
+        #: ``on_rejoin(t_checkpoint, t_rejoin)``, called once after a restored model caught up
+        self.on_rejoin: Callable[[float, float], None] | None = None
 
     # -- receiving (runs on the transport's threads) -----------------------
 
@@ -153,11 +175,11 @@ class AgentRuntime:
     def subscribe(self) -> None:
         handlers = {}
         for key, kind, src in self.link_keys():
-            counter = wire.RejectCounter()
-            self.counters[f"{kind}_{src}"] = counter
+            counter = self.counters.setdefault(f"{kind}_{src}", wire.RejectCounter())
             handlers[(kind, src)] = h = self._handler(kind, src, counter)
             self._subs.append(self.bus.subscribe(key, h))
-        self.counters["bundle"] = bundle_counter = wire.RejectCounter()
+        self.counters.setdefault("bundle", wire.RejectCounter())
+        bundle_counter = self.counters["bundle"]
         self._subs.append(self.bus.subscribe(wire.in_key(self.run, self.id),
                                              self._bundle_handler(handlers, bundle_counter)))
 
@@ -279,15 +301,60 @@ class AgentRuntime:
                 self.publish_errors += 1
 
     def fast_forward(self) -> None:
-        """Bring a late-started model to the current tick (open loop, nothing published)."""
+        """Bring the model to the current tick: a late start from t = 0 (open loop),
+        a restored one from its checkpoint; empty inbox, nothing published."""
         now = self.clock.now_ns()
-        if now <= 0:
-            return
-        k_now = int(now // self.dt_ns)
-        while self.k < k_now:
-            self.state, _ = self.model.step(self.t_ns(self.k) * 1e-9, self.state, ())
-            self.k += 1
-            self.catch_up_ticks += 1
+        k0 = self.k
+        k_now = max(k0, int(now // self.dt_ns)) if now > 0 else k0
+        self.state, n = catch_up(self.model, self.state, k_now, self.dt_ns)
+        self.k = k_now
+        self.catch_up_ticks += n
+        if n:
+            with self._lock:        # arrived before the rejoin tick's interval: not seen
+                keep = [m for m in self._inbox if m[0] > self.t_ns(k_now - 1)]
+                self.lost_before_rejoin += len(self._inbox) - len(keep)
+                self._inbox = keep
+        if self.restored_from is not None and self.rejoined_at is None:
+            pe = self.model.publish_every   # sequence numbers go on as if it had published
+            skipped = -(-k_now // pe) - -(-k0 // pe)
+            for kind in ("obs", "act", "tel") if self.id else ("obs", "tel"):
+                self.seq[kind] += skipped
+            self.rejoined_at = self.t_ns(k_now) * 1e-9
+            if self.on_rejoin is not None:
+                self.on_rejoin(self.restored_from, self.rejoined_at)
+
+    # -- checkpoints ----------------------------------------------------------
+
+    _COUNTERS = ("overruns", "catch_up_ticks", "held_back", "publish_errors", "handler_errors",
+                 "restores", "lost_before_rejoin")
+
+    def runtime_counters(self) -> dict:
+        """The loop's counters that a restored runtime goes on from."""
+        with self._lock:
+            links = {name: c.as_dict() for name, c in self.counters.items()}
+        return {"seq": dict(self.seq), "wire": links,
+                **{name: getattr(self, name) for name in self._COUNTERS}}
+
+    def restore(self, ck) -> None:
+        """Start from checkpoint ``ck`` (an :class:`agentd.checkpoint.Checkpoint` of
+        this agent): its state and tick, and its counters; :meth:`run_loop` then
+        catches up to the current tick."""
+        self.state = ck.state
+        self.k = ck.state.k
+        rt = ck.runtime
+        for name in self._COUNTERS:
+            v = rt.get(name)
+            if isinstance(v, int) and not isinstance(v, bool):
+                setattr(self, name, v)
+        self.restores += 1
+        for kind, v in (rt.get("seq") or {}).items():
+            if kind in self.seq and isinstance(v, int):
+                self.seq[kind] = v
+        for name, c in (rt.get("wire") or {}).items():
+            counter = self.counters.setdefault(str(name), wire.RejectCounter())
+            counter.accepted = int(c.get("accepted", 0))
+            counter.rejected.update({str(r): int(n) for r, n in c.get("rejected", {}).items()})
+        self.restored_from = ck.t
 
     def counter_aux(self, lateness_ns: int | None) -> dict:
         """Running counters carried in telemetry (``ctr_*``, 1-vectors) for the monitor."""
@@ -306,9 +373,12 @@ class AgentRuntime:
         }
 
     def tick(self, k: int, lateness_ns: int | None = None) -> None:
-        """Step the model at tick ``k`` with the inbox, publish, log."""
+        """Checkpoint (every ``checkpoint_every`` ticks), step the model at tick ``k``
+        with the inbox, publish, log."""
         t_ns = self.t_ns(k)
         t = t_ns * 1e-9              # as the simulation: the grid is integer ns
+        if self.checkpoints is not None and k % self.checkpoint_every == 0:
+            self.checkpoints.submit(self.state, self.runtime_counters())
         inbox = self.take_inbox(t_ns)
         self.state, out = self.model.step(t, self.state, inbox)
         if out:
@@ -397,6 +467,10 @@ class AgentRuntime:
             "ticks": self.k,
             "scenario_time": self.t_ns(self.k) * 1e-9,
             "catch_up_ticks": self.catch_up_ticks,
+            "restored_from": self.restored_from,
+            "rejoined_at": self.rejoined_at,
+            "restores": self.restores,
+            "lost_before_rejoin": self.lost_before_rejoin,
             "overruns": self.overruns,
             "lateness_ms": percentiles_ms(self.lateness_ns),
             "published": dict(self.seq),
@@ -405,7 +479,8 @@ class AgentRuntime:
             "held_back": self.held_back,
             "wire": {"accepted": accepted, "rejected": rejected,
                      "total_rejected": sum(rejected.values()), "links": links},
-            "model": {"stale": dict(st.stale), "unexpected": st.unexpected},
+            "model": {"stale": dict(st.stale), "unexpected": st.unexpected,
+                      "stale_ticks": _stale_ticks(self.model, st)},
             "wall_seconds": wall_s,
             "cpu_seconds": cpu_s,
             "cpu_fraction": cpu_s / wall_s if wall_s else None,
@@ -413,6 +488,8 @@ class AgentRuntime:
             "host_steal_fraction": _finite(steal_fraction(self.steal0, host_steal())),
             "max_rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0,
         }
+        if self.checkpoints is not None:
+            out["checkpoints"] = self.checkpoints.stats()
         if self.logger is not None:
             lg = self.logger.stats()
             lg["loop_us_per_publish_tick"] = (self.log_submit_ns / 1e3 / self.log_submits
@@ -423,3 +500,8 @@ class AgentRuntime:
 
 def _finite(v: float) -> float | None:
     return v if v == v else None
+
+
+def _stale_ticks(model, state) -> dict:
+    """``{"obs_<src>": ticks}``: the ticks each in-link's sample was stale."""
+    return {f"obs_{s}": n for s, n in zip(getattr(model, "in_links", ()), state.stale_ticks)}

@@ -19,6 +19,13 @@ is therefore seen at the first tick at or after its release time, and never at
 the tick it was sent (a zero-delay message is seen one tick later, as by a
 daemon that reads its inbox before it computes).
 
+Kills: every ``kill`` fault of an ``agent<i>`` (:mod:`agentd.recovery`, the
+live agent's rule): the agent runs the ticks before the kill, reverts to its
+last checkpoint (every ``runtime.checkpoint_period``), is away until the
+fault's ``down`` has passed (it publishes nothing, what is delivered to it is
+lost, its telemetry has a gap), then catches up from the checkpoint with an
+empty inbox and runs on.  Kills of netem or the router are netem's.
+
 Transports: ``"direct"`` hands the :class:`mascore.wire.Envelope` objects over;
 ``"wire"`` encodes every message with :func:`mascore.wire.pack` and decodes and
 validates it at the receiver with :func:`mascore.wire.decode`, exactly like the
@@ -47,6 +54,7 @@ from typing import Mapping
 import numpy as np
 
 from agentd.model import build_agent
+from agentd.recovery import Outages, agent_kills, checkpoint_every
 from agentd.summary import SummaryBuilder, tracking_errors
 from mascore import validators
 from mascore.errors import WireError
@@ -136,8 +144,9 @@ class AgentTrace:
     """An agent's telemetry: one row per publish tick.
 
     ``t`` (m,) and ``series[name]`` (m, len) for every telemetry vector
-    (``x, y`` for the leader; ``x, y, xi, u, u_applied, age_<src>, age_act``
-    for followers; an ``age_*`` row is NaN before the link's first sample).
+    (``x, y`` for the leader; ``x, y, xi, u, u_applied, age_<src>, age_act,
+    stale_<src>`` for followers; an ``age_*`` row is NaN before the link's
+    first sample).  An agent away after a kill has no rows for those ticks.
     """
 
     id: int
@@ -240,6 +249,11 @@ def simulate(scenario, gains, config: SimConfig | None = None) -> SimResult:
                 decode, run=cfg.run_id, kinds=("obs", "act"),
                 senders=wiring.senders(a.id), dims=a.dims)
 
+    kills = agent_kills(scenario.faults, dt_ns)
+    outages = Outages(kills, {a.id: a for a in agents},
+                      checkpoint_every(scenario.runtime.checkpoint_period, grid.dt),
+                      dt_ns) if kills else None
+    away = outages.away if outages else set()
     inbox: list[list] = [[] for _ in ids]
     seq: dict[tuple[str, int], int] = {}
     tel_t: list[list[float]] = [[] for _ in ids]
@@ -259,6 +273,8 @@ def simulate(scenario, gains, config: SimConfig | None = None) -> SimResult:
     for k in range(n_ticks):
         t_ns = k * dt_ns
         t = t_ns * 1e-9
+        if outages is not None:
+            outages.begin_tick(k, states, pos)
         if measure:
             c0 = clock()
             rels = due(t_ns)
@@ -268,6 +284,9 @@ def simulate(scenario, gains, config: SimConfig | None = None) -> SimResult:
         if rels:
             for rel in rels:
                 d = dst_of[rel.link]
+                if away and d in away:
+                    outages.lost(d)
+                    continue
                 msg = rel.payload
                 if wire:
                     try:
@@ -281,6 +300,8 @@ def simulate(scenario, gains, config: SimConfig | None = None) -> SimResult:
                     ts = msg.t_ns
                     link_rec[rel.link].append((t_ns, rel.release_ns - ts, t_ns - ts))
         for j, agent in enumerate(agents):
+            if away and agent.id in away:
+                continue
             box = inbox[j]
             if measure:
                 c0 = clock()
@@ -322,7 +343,8 @@ def simulate(scenario, gains, config: SimConfig | None = None) -> SimResult:
               "scheduler_s": sched_s} if measure else {}
 
     traces = {i: _trace(i, tel_t[pos[i]], tel_rows[pos[i]]) for i in ids}
-    return _finish(scenario, cfg, traces, sched, rejects, link_rec, states, agents, wall, timing)
+    return _finish(scenario, cfg, traces, sched, rejects, link_rec, states, agents, wall, timing,
+                   outages.records if outages is not None else None)
 
 
 def _trace(i: int, ts: list[float], rows: list[Mapping]) -> AgentTrace:
@@ -347,7 +369,8 @@ def _trace(i: int, ts: list[float], rows: list[Mapping]) -> AgentTrace:
     return AgentTrace(i, t, series)
 
 
-def _finish(scenario, cfg, traces, sched, rejects, link_rec, states, agents, wall, timing) -> SimResult:
+def _finish(scenario, cfg, traces, sched, rejects, link_rec, states, agents, wall, timing,
+            kills=None) -> SimResult:
     lead = traces[0]
     x_lead = lead.series["x"]
     summary = SummaryBuilder(scenario, source="simulation")
@@ -369,7 +392,9 @@ def _finish(scenario, cfg, traces, sched, rejects, link_rec, states, agents, wal
     for a, s in zip(agents, states):
         if a.id:
             model[str(a.id)] = {"stale": dict(s.stale), "unexpected": s.unexpected,
-                                "off_grid_predictions": a.off_grid_predictions}
+                                "off_grid_predictions": a.off_grid_predictions,
+                                "stale_ticks": {f"obs_{src}": n for src, n in
+                                                zip(a.in_links, s.stale_ticks)}}
     summary.set_counters("model", model)
     ticks = cfg.ticks
     sim = {"ticks": ticks, "agents": len(agents), "dt": cfg.dt, "publish_every": cfg.publish_every,
@@ -382,6 +407,9 @@ def _finish(scenario, cfg, traces, sched, rejects, link_rec, states, agents, wal
         a = np.asarray(rows, dtype=float).reshape(-1, 3)
         links[name] = LinkTrace(name, a[:, 0] * 1e-9, a[:, 1] * 1e-9, a[:, 2] * 1e-9)
     stats = {"netem": netem_stats, "simulation": sim, "model": model}
+    if kills is not None:
+        summary.set_counters("kills", kills)
+        stats["kills"] = kills
     if cfg.transport == "wire":
         stats["wire"] = {str(i): c.as_dict() for i, c in rejects.items()}
     return SimResult(scenario=scenario, config=cfg, agents=traces, tracking=tracking,

@@ -112,14 +112,18 @@ class AgentState:
         ``"obs_<src>"`` / ``"act"`` (older than or as old as the held one).
     unexpected : int
         Received messages that are not for this agent (wrong kind, sender or length).
+    stale_ticks : list of int
+        Per in-link, the ticks at which the held sample was older than the
+        link's ``max_age`` (no sample yet: older than the run), see
+        :func:`agentd.recovery.max_ages`.
     """
 
     __slots__ = ("k", "s", "layout", "aw", "mask", "sample_t_ns", "u_t_ns", "u", "stale",
-                 "unexpected")
+                 "unexpected", "stale_ticks")
 
     def __init__(self, k: int, s: np.ndarray, layout: StateLayout, aw=None, mask: int = 0,
                  sample_t_ns=None, u_t_ns: int = -1, u=None, stale=None,
-                 unexpected: int = 0) -> None:
+                 unexpected: int = 0, stale_ticks=None) -> None:
         self.k = k
         self.s = s
         self.layout = layout
@@ -130,6 +134,7 @@ class AgentState:
         self.u = np.zeros(layout.p) if u is None else u
         self.stale = {} if stale is None else stale
         self.unexpected = unexpected
+        self.stale_ticks = [0] * layout.L if stale_ticks is None else stale_ticks
 
     # views into s
     @property
@@ -175,6 +180,7 @@ class AgentState:
             k=self.k, s=self.s.copy(), layout=self.layout, aw=self.aw.copy(), mask=self.mask,
             sample_t_ns=list(self.sample_t_ns), u_t_ns=self.u_t_ns, u=self.u.copy(),
             stale=dict(self.stale), unexpected=self.unexpected,
+            stale_ticks=list(self.stale_ticks),
         )
 
     def __repr__(self) -> str:

@@ -117,7 +117,8 @@ def test_publishes_on_the_wire_keys(scn):
     e = got[3][1]
     assert e.kind == "obs" and e.src == 2 and e.seq == 1 and e.t_ns == 20_000_000
     tel = got[5][1]
-    assert set(tel.aux) == {"x", "y", "xi", "u", "u_applied"}
+    assert set(tel.aux) == {"x", "y", "xi", "u", "u_applied", "stale_1", "stale_3"}
+    assert tel.aux["stale_1"] == (0.0,)                      # t = 0.02 s: not stale yet
 
 
 def test_telemetry_travels_in_batches_and_nothing_is_lost(scn):
