@@ -73,7 +73,7 @@ class Checkpoint:
     @property
     def t(self) -> float:
         """Scenario seconds of the state."""
-        return self.state.k * self.identity.dt_ns * 1e-9
+        return self.state.k * self.identity.dt_ns / 1e9
 
 
 # --------------------------------------------------------------------------- pure
@@ -389,6 +389,6 @@ class CheckpointWriter:
         w = np.frombuffer(self.write_ns, dtype=np.int64) if len(self.write_ns) else None
         return {"dir": str(self.dir), "written": self.written, "superseded": self.superseded,
                 "errors": self.errors, "bytes": self.size,
-                "last_t": None if self.last_k is None else self.last_k * self.identity.dt_ns * 1e-9,
+                "last_t": None if self.last_k is None else self.last_k * self.identity.dt_ns / 1e9,
                 "write_ms": {"p50": None if w is None else float(np.percentile(w, 50)) / 1e6,
                              "max": None if w is None else float(w.max()) / 1e6}}

@@ -267,8 +267,8 @@ class Outages:
         self._events: dict[int, list[tuple[str, KillWindow, int]]] = {}
         self._now: dict[int, int] = {}                # agent -> index of its current window
         self.records = [{"index": w.index, "agent": w.agent, "at": w.at, "back": w.back,
-                         "skipped": w.skipped, "checkpoint_t": None, "lost": 0,
-                         "caught_up_ticks": 0} for ws in windows.values() for w in ws]
+                         "skipped": w.skipped, "checkpoint_t": None, "rejoined_at": None,
+                         "lost": 0, "caught_up_ticks": 0} for ws in windows.values() for w in ws]
         r = 0
         for ws in windows.values():
             for w in ws:
@@ -291,10 +291,11 @@ class Outages:
                 states[j] = ck.copy()
                 self.away.add(i)
                 self._now[i] = r
-                self.records[r]["checkpoint_t"] = ck.k * self.dt_ns * 1e-9
+                self.records[r]["checkpoint_t"] = ck.k * self.dt_ns / 1e9
             else:
                 states[j], n = catch_up(self.models[i], states[j], k, self.dt_ns)
                 self.records[r]["caught_up_ticks"] = n
+                self.records[r]["rejoined_at"] = k * self.dt_ns / 1e9
                 self.away.discard(i)
         if k % self.every == 0:
             for i in self.windows:

@@ -155,6 +155,7 @@ class AgentRuntime:
         self.restored_from: float | None = None     # scenario t of the checkpoint restored
         self.rejoined_at: float | None = None       # scenario t of the first live tick after it
         self.lost_before_rejoin = 0
+        self.seq_skipped: dict[str, int] = {}      # sequence numbers of the ticks away
         #: ``on_rejoin(t_checkpoint, t_rejoin)``, called once after a restored model caught up
         self.on_rejoin: Callable[[float, float], None] | None = None
 
@@ -319,7 +320,8 @@ class AgentRuntime:
             skipped = -(-k_now // pe) - -(-k0 // pe)
             for kind in ("obs", "act", "tel") if self.id else ("obs", "tel"):
                 self.seq[kind] += skipped
-            self.rejoined_at = self.t_ns(k_now) * 1e-9
+                self.seq_skipped[kind] = self.seq_skipped.get(kind, 0) + skipped
+            self.rejoined_at = self.t_ns(k_now) / 1e9
             if self.on_rejoin is not None:
                 self.on_rejoin(self.restored_from, self.rejoined_at)
 
@@ -332,7 +334,7 @@ class AgentRuntime:
         """The loop's counters that a restored runtime goes on from."""
         with self._lock:
             links = {name: c.as_dict() for name, c in self.counters.items()}
-        return {"seq": dict(self.seq), "wire": links,
+        return {"seq": dict(self.seq), "seq_skipped": dict(self.seq_skipped), "wire": links,
                 **{name: getattr(self, name) for name in self._COUNTERS}}
 
     def restore(self, ck) -> None:
@@ -350,6 +352,7 @@ class AgentRuntime:
         for kind, v in (rt.get("seq") or {}).items():
             if kind in self.seq and isinstance(v, int):
                 self.seq[kind] = v
+        self.seq_skipped = {str(k): int(v) for k, v in (rt.get("seq_skipped") or {}).items()}
         for name, c in (rt.get("wire") or {}).items():
             counter = self.counters.setdefault(str(name), wire.RejectCounter())
             counter.accepted = int(c.get("accepted", 0))
@@ -473,7 +476,10 @@ class AgentRuntime:
             "lost_before_rejoin": self.lost_before_rejoin,
             "overruns": self.overruns,
             "lateness_ms": percentiles_ms(self.lateness_ns),
+            # sequence numbers used; a restored agent's go on as if it had published
+            # while away (those are seq_skipped)
             "published": dict(self.seq),
+            "seq_skipped": dict(self.seq_skipped),
             "publish_errors": self.publish_errors,
             "handler_errors": self.handler_errors,
             "held_back": self.held_back,

@@ -1,0 +1,106 @@
+"""A real ``agentd run`` follower over a real Zenoh router on loopback: it checkpoints,
+is killed with SIGKILL, is started again with the same run and epoch, restores its
+checkpoint, catches up and says so in one line, then runs to the end."""
+
+from __future__ import annotations
+
+import json
+import os
+import re
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+from agentd.checkpoint import decode
+from agentd_testlib import PAPER_A, paper_gains_record
+from design.scenario import load_scenario
+
+AGENTD = str(Path(sys.executable).with_name("agentd"))
+REJOIN = re.compile(r"^agent 3: restored checkpoint t=(\d+\.\d{3}) \(scenario s\), "
+                    r"rejoined at t=(\d+\.\d{3})$")
+SCALE = 20.0            # dt = 20 / 200 = 0.1 scenario s per tick
+
+
+@pytest.fixture()
+def router():
+    from mascore.bus import open_router
+
+    ep = f"tcp/127.0.0.1:{20000 + (os.getpid() * 7 + 13) % 20000}"
+    r = open_router([ep])
+    yield ep
+    r.close()
+
+
+def _agentd(*args):
+    env = dict(os.environ, OPENBLAS_NUM_THREADS="1", PYTHONFAULTHANDLER="1")
+    return subprocess.Popen([AGENTD, *args], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                            text=True, env=env)
+
+
+def _stop(p) -> None:
+    if p.poll() is None:
+        p.kill()
+        p.wait()
+
+
+@pytest.mark.multiprocess
+@pytest.mark.slow
+def test_a_killed_follower_restores_its_checkpoint_and_rejoins(router, tmp_path):
+    from design.gains import save_gains
+
+    scn = load_scenario(PAPER_A)
+    gains = tmp_path / "gains.json"
+    save_gains(paper_gains_record(scn), gains)
+    ckdir, epoch_file, stats = tmp_path / "ck", tmp_path / "epoch", tmp_path / "stats.json"
+    args = ["run", str(PAPER_A), "--agent", "3", "--gains", str(gains), "--run-id",
+            f"k{os.getpid()}", "--epoch-file", str(epoch_file), "--time-scale", str(SCALE),
+            "--connect", router, "--checkpoint-dir", str(ckdir), "--stats", str(stats),
+            "--duration", "120"]
+    first = _agentd(*args)
+    try:
+        assert "ready, waiting for the epoch" in first.stdout.readline()
+        epoch = time.time_ns() + 200_000_000
+        (tmp_path / "e.tmp").write_text(f"{epoch}\n")
+        os.replace(tmp_path / "e.tmp", epoch_file)
+        ck = ckdir / "agent3.ckpt"
+        deadline = time.time() + 30
+        while time.time() < deadline:           # scenario t >= 10 s in the checkpoint
+            if ck.exists() and decode(ck.read_bytes()).t >= 10.0:
+                break
+            time.sleep(0.02)
+        t_kill = (time.time_ns() - epoch) * SCALE / 1e9
+        first.send_signal(signal.SIGKILL)
+        out1, _ = first.communicate(timeout=10)
+    finally:
+        _stop(first)
+    assert first.returncode == -signal.SIGKILL
+    assert not any(REJOIN.match(line) for line in out1.splitlines())
+    t_file = decode(ck.read_bytes()).t
+    assert 10.0 <= t_file <= t_kill
+    time.sleep(0.3)                             # 6 s scenario away (plus the restart)
+    second = _agentd(*args)
+    try:
+        out, err = second.communicate(timeout=60)
+    finally:
+        _stop(second)
+    assert second.returncode == 0, err
+    lines = [m for m in map(REJOIN.match, out.splitlines()) if m]
+    assert len(lines) == 1, out
+    t_ck, t_back = float(lines[0][1]), float(lines[0][2])
+    assert t_ck == pytest.approx(t_file, abs=1e-3) and t_back > t_kill + 6.0, (t_ck, t_back)
+    assert "refused" not in err and "after the epoch" not in err, err
+    s = json.loads(stats.read_text())
+    assert s["restored_from"] == pytest.approx(t_ck, abs=1e-3)
+    assert s["rejoined_at"] == pytest.approx(t_back, abs=1e-3)
+    assert s["ticks"] == 1200 and s["restores"] == 1
+    # publish every 2 ticks: the sequence numbers of the ticks away are skipped
+    assert abs(s["seq_skipped"]["obs"] - s["catch_up_ticks"] / 2) <= 1
+    assert s["catch_up_ticks"] == round((t_back - t_ck) * 10)
+    assert s["checkpoints"]["written"] > 0 and s["checkpoints"]["errors"] == 0
+    assert s["checkpoints"]["write_ms"]["p50"] < 50.0
+    # the second process went on writing checkpoints: the file is from near its end
+    assert decode(ck.read_bytes()).t >= 110.0
