@@ -104,8 +104,8 @@ def _agent(scenario: str, run: str, ep: str, i: int, ready, go, stop, counts) ->
         out = {"obs": np.zeros(n0), "act": np.zeros(p)}
         tel = {"x": np.zeros(f.n), "y": np.zeros(f.C.shape[0]), "xi": np.zeros(n0),
                "u": np.zeros(p), "u_applied": np.zeros(p)}
-        tel.update({f"age_{lk.src}": np.zeros(1) for lk in scn.links
-                    if lk.dst == i and lk.kind == "obs"})
+        tel.update({f"{key}_{lk.src}": np.zeros(1) for lk in scn.links
+                    if lk.dst == i and lk.kind == "obs" for key in ("age", "stale")})
         tel["age_act"] = np.zeros(1)
     with ZenohBus((ep,)) as bus:
         keys = {k: bus.declare_publisher(wire.raw_key(run, k, i)) for k in out}

@@ -54,12 +54,13 @@ def test_scalar_batch_groups_by_path():
 
 def test_agent_entries_paths():
     aux = {"x": np.zeros(3), "y": np.zeros(2), "xi": np.zeros(2), "u": np.zeros(1),
-           "u_applied": np.zeros(1), "age_0": np.array([6.2]), "age_act": np.array([0.5])}
+           "u_applied": np.zeros(1), "age_0": np.array([6.2]), "age_act": np.array([0.5]),
+           "stale_0": np.array([1.0])}
     paths = [p for p, _ in rrlog.agent_entries(4, aux, 0.12)]
     assert paths == ["agent/4/output/0", "agent/4/output/1", "agent/4/state/0", "agent/4/state/1",
                      "agent/4/state/2", "agent/4/observer/0", "agent/4/observer/1",
                      "agent/4/input/0", "agent/4/applied_input/0", "agent/4/link_age/0",
-                     "agent/4/link_age/act", "agent/4/tick_lateness_ms"]
+                     "agent/4/link_age/act", "agent/4/link_stale/0", "agent/4/tick_lateness_ms"]
 
 
 @pytest.mark.slow
@@ -99,12 +100,12 @@ def test_daemon_and_monitor_write_one_recording(tmp_path):
     rec_m.flush()
     st = rt.stats()
     assert st["rerun"]["records"] == 20 and st["rerun"]["dropped"] == 0
-    assert st["rerun"]["samples"] == 20 * 12          # 10 state/io scalars, 2 ages, per record
+    assert st["rerun"]["samples"] == 20 * 14    # 10 state/io scalars, 2 ages, 2 stale flags
     ents, ids = _entities(tmp_path / "agent1.rrd")
     want = {f"/agent/1/{p}" for p in ("output/0", "output/1", "state/0", "state/1", "state/2",
                                        "observer/0", "observer/1", "input/0",
                                        "applied_input/0", "link_age/0", "link_age/act",
-                                       "tick_lateness_ms")}
+                                       "link_stale/0", "link_stale/4", "tick_lateness_ms")}
     assert want <= ents and ids == {"run-42"}
     ents, ids = _entities(tmp_path / "monitor.rrd")
     assert {"/monitor/tracking_error/1/0", "/monitor/tracking_error/1/1",
