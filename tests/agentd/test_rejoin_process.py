@@ -69,8 +69,11 @@ def test_a_killed_follower_restores_its_checkpoint_and_rejoins(router, tmp_path)
         ck = ckdir / "agent3.ckpt"
         deadline = time.time() + 30
         while time.time() < deadline:           # scenario t >= 10 s in the checkpoint
-            if ck.exists() and decode(ck.read_bytes()).t >= 10.0:
-                break
+            try:
+                if decode(ck.read_bytes()).t >= 10.0:
+                    break
+            except FileNotFoundError:           # not yet, or between the two renames
+                pass
             time.sleep(0.02)
         t_kill = (time.time_ns() - epoch) * SCALE / 1e9
         first.send_signal(signal.SIGKILL)
@@ -80,7 +83,7 @@ def test_a_killed_follower_restores_its_checkpoint_and_rejoins(router, tmp_path)
     assert first.returncode == -signal.SIGKILL
     assert not any(REJOIN.match(line) for line in out1.splitlines())
     t_file = decode(ck.read_bytes()).t
-    assert 10.0 <= t_file <= t_kill
+    assert 10.0 <= t_file <= t_kill + 0.1       # (a tick may start between the two)
     time.sleep(0.3)                             # 6 s scenario away (plus the restart)
     second = _agentd(*args)
     try:
