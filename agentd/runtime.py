@@ -34,8 +34,10 @@ interval is dropped (``lost_before_rejoin``): the model was not running then.
 The process around it (configuration, Zenoh session, signals, Rerun, the
 exit summary) is :mod:`agentd.daemon`.
 
-Length: over the project's ~400-line guide: receiving, the loop, its
-counters and their checkpoint share the runtime's lock and state.
+The final counters are read by :func:`agentd.runtime_stats.runtime_stats`.
+
+Length: a little over the project's ~400-line guide: receiving, the loop,
+its counters and their checkpoint share the runtime's lock and state.
 """
 
 from __future__ import annotations
@@ -43,7 +45,6 @@ from __future__ import annotations
 import functools
 import logging
 import os
-import resource
 import threading
 import time
 from array import array
@@ -53,11 +54,12 @@ import numpy as np
 
 from agentd import rrlog
 from agentd.recovery import catch_up
+from agentd.runtime_stats import percentiles_ms, runtime_stats
 from mascore import wire
 from mascore.bus import Bus, Subscription
 from mascore.clock import ScenarioClock
 from mascore.errors import ConfigError, WireError
-from mascore.host import host_steal, steal_fraction
+from mascore.host import host_steal
 from netem.wiring import Wiring
 
 __all__ = ["AgentRuntime", "percentiles_ms", "COUNTER_EVERY"]
@@ -70,15 +72,6 @@ COUNTER_EVERY = 100
 #: tick), but they travel ``TEL_BATCH`` to a message, as a bundle of envelopes
 #: (:func:`mascore.wire.pack_bundle`), a tenth of the messages at the default.
 TEL_BATCH = 10
-
-
-def percentiles_ms(values_ns) -> dict:
-    """p50/p99/max (ms) of a sequence of ns values."""
-    a = np.frombuffer(values_ns, dtype=np.int64) if isinstance(values_ns, array) else np.asarray(values_ns)
-    if a.size == 0:
-        return {"p50": None, "p99": None, "max": None, "n": 0}
-    return {"p50": float(np.percentile(a, 50)) / 1e6, "p99": float(np.percentile(a, 99)) / 1e6,
-            "max": float(a.max()) / 1e6, "n": int(a.size)}
 
 
 class AgentRuntime:
@@ -452,62 +445,5 @@ class AgentRuntime:
     # -- reporting ----------------------------------------------------------
 
     def stats(self) -> dict:
-        t1 = os.times()
-        wall_s = max(1e-9, (self.clock.wall_ns() - self.started_wall_ns) * 1e-9) \
-            if self.started_wall_ns else 0.0
-        cpu_s = (t1.user - self.cpu0.user) + (t1.system - self.cpu0.system)
-        with self._lock:
-            links = {name: c.as_dict() for name, c in self.counters.items()}
-        accepted = sum(c["accepted"] for c in links.values())
-        rejected: dict[str, int] = {}
-        for c in links.values():
-            for r, n in c["rejected"].items():
-                rejected[r] = rejected.get(r, 0) + n
-        st = self.state
-        out = {
-            "agent": self.id,
-            "run": self.run,
-            "ticks": self.k,
-            "scenario_time": self.t_ns(self.k) * 1e-9,
-            "catch_up_ticks": self.catch_up_ticks,
-            "restored_from": self.restored_from,
-            "rejoined_at": self.rejoined_at,
-            "restores": self.restores,
-            "lost_before_rejoin": self.lost_before_rejoin,
-            "overruns": self.overruns,
-            "lateness_ms": percentiles_ms(self.lateness_ns),
-            # sequence numbers used; a restored agent's go on as if it had published
-            # while away (those are seq_skipped)
-            "published": dict(self.seq),
-            "seq_skipped": dict(self.seq_skipped),
-            "publish_errors": self.publish_errors,
-            "handler_errors": self.handler_errors,
-            "held_back": self.held_back,
-            "wire": {"accepted": accepted, "rejected": rejected,
-                     "total_rejected": sum(rejected.values()), "links": links},
-            "model": {"stale": dict(st.stale), "unexpected": st.unexpected,
-                      "stale_ticks": _stale_ticks(self.model, st)},
-            "wall_seconds": wall_s,
-            "cpu_seconds": cpu_s,
-            "cpu_fraction": cpu_s / wall_s if wall_s else None,
-            # CPU the hypervisor stole from the whole host while the loop ran (None: unknown)
-            "host_steal_fraction": _finite(steal_fraction(self.steal0, host_steal())),
-            "max_rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0,
-        }
-        if self.checkpoints is not None:
-            out["checkpoints"] = self.checkpoints.stats()
-        if self.logger is not None:
-            lg = self.logger.stats()
-            lg["loop_us_per_publish_tick"] = (self.log_submit_ns / 1e3 / self.log_submits
-                                              if self.log_submits else 0.0)
-            out["rerun"] = lg
-        return out
-
-
-def _finite(v: float) -> float | None:
-    return v if v == v else None
-
-
-def _stale_ticks(model, state) -> dict:
-    """``{"obs_<src>": ticks}``: the ticks each in-link's sample was stale."""
-    return {f"obs_{s}": n for s, n in zip(getattr(model, "in_links", ()), state.stale_ticks)}
+        """The final counters (:func:`agentd.runtime_stats.runtime_stats`)."""
+        return runtime_stats(self)
