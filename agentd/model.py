@@ -176,6 +176,16 @@ class Leader:
         return state, out
 
 
+def _flag(v: float) -> np.ndarray:
+    a = np.array([v])
+    a.flags.writeable = False          # shared by every telemetry row: read-only
+    return a
+
+
+#: The ``stale_<src>`` telemetry vectors, 0.0 and 1.0.
+_FLAG = (_flag(0.0), _flag(1.0))
+
+
 def _check_every(every) -> int:
     if isinstance(every, bool) or not isinstance(every, (int, np.integer)) or every < 1:
         raise ConfigError(f"publish_every: must be a positive integer, got {every!r}")
@@ -444,11 +454,12 @@ class Follower:
         u = self._K.dot(s[:lay.W_at])            # [K1 K2] [x; xi]
         state.u = u
         stale = 0                                # bit r: in-link r is stale
-        for r, a in enumerate(self.max_age):
-            ts = state.sample_t_ns[r]
-            if t - (ts * 1e-9 if ts >= 0 else 0.0) > a:
+        r = 0
+        for ts, a in zip(state.sample_t_ns, self.max_age):
+            if (t - ts * 1e-9 if ts >= 0 else t) > a:
                 state.stale_ticks[r] += 1
                 stale |= 1 << r
+            r += 1
         out: list[Outbound] = []
         if state.k % self.publish_every == 0:
             x_c = s[:self.n].copy()
@@ -461,7 +472,7 @@ class Follower:
                 ts = state.sample_t_ns[r]
                 if ts >= 0:
                     aux[self._age_keys[src]] = np.array([t - ts * 1e-9])
-                aux[self._stale_flag_keys[r]] = np.array([float(stale >> r & 1)])
+                aux[self._stale_flag_keys[r]] = _FLAG[stale >> r & 1]
             if state.u_t_ns >= 0:
                 aux["age_act"] = np.array([t - state.u_t_ns * 1e-9])
             out.append(Outbound("tel", x_c, aux))
