@@ -248,7 +248,8 @@ class Loaded:
 
 
 def load_checkpoint(directory, want: Identity, layout: StateLayout | None = None,
-                    warn: Callable[[str], None] | None = None) -> Loaded:
+                    warn: Callable[[str], None] | None = None,
+                    now_ns: int | None = None) -> Loaded:
     """The newest usable checkpoint of ``want.agent`` in ``directory``.
 
     Tries ``agent<i>.ckpt``, then ``agent<i>.ckpt.prev``.  Each file that is
@@ -256,7 +257,8 @@ def load_checkpoint(directory, want: Identity, layout: StateLayout | None = None
     refused with one line to ``warn``, e.g. ``agent 3: checkpoint
     DIR/agent3.ckpt refused: truncated (412 of 980 bytes)``; when files were
     there and none is usable, one more line says the agent starts fresh.  No
-    file at all (a first start) says nothing.
+    file at all (a first start) says nothing.  Given ``now_ns`` (the current
+    scenario time), a checkpoint more than a tick later is refused too.
     """
     say = warn or (lambda s: None)
     refused = []
@@ -271,6 +273,10 @@ def load_checkpoint(directory, want: Identity, layout: StateLayout | None = None
             try:
                 ck = decode(data)
                 check_identity(ck, want, layout)
+                t_ns = ck.state.k * want.dt_ns
+                if now_ns is not None and t_ns > now_ns + want.dt_ns:
+                    raise CheckpointError(f"its time t={t_ns / 1e9:.3f} is after the run's "
+                                          f"current t={now_ns / 1e9:.3f}")
             except CheckpointError as e:
                 why = str(e)
             else:

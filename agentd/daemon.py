@@ -218,7 +218,7 @@ def summary_line(s: dict) -> str:
     return line
 
 
-def _checkpoints(cfg: RunConfig, scn, model, wiring: Wiring, epoch: int):
+def _checkpoints(cfg: RunConfig, scn, model, wiring: Wiring, epoch: int, now_ns: int):
     """The checkpoint writer and the checkpoint to restore (None, None without a directory)."""
     if cfg.checkpoint_dir is None:
         return None, None
@@ -227,7 +227,7 @@ def _checkpoints(cfg: RunConfig, scn, model, wiring: Wiring, epoch: int):
     def warn(line: str) -> None:
         print(line, file=sys.stderr, flush=True)
 
-    found = load_checkpoint(cfg.checkpoint_dir, ident, model.layout, warn=warn)
+    found = load_checkpoint(cfg.checkpoint_dir, ident, model.layout, warn=warn, now_ns=now_ns)
     try:
         writer = CheckpointWriter(cfg.checkpoint_dir, ident, rotate_first=not found.current_refused,
                                   warn=warn)
@@ -273,7 +273,7 @@ def main(cfg: RunConfig, out=sys.stdout) -> int:
                           flush=True)
                     return 0
             clock = ScenarioClock(epoch, cfg.time_scale)
-            writer, restored = _checkpoints(cfg, scn, model, wiring, epoch)
+            writer, restored = _checkpoints(cfg, scn, model, wiring, epoch, clock.now_ns())
             rt = AgentRuntime(model, bus, clock, wiring, logger, tel_batch=cfg.tel_batch,
                               checkpoints=writer,
                               checkpoint_every=checkpoint_every(scn.runtime.checkpoint_period, dt))

@@ -128,6 +128,33 @@ def test_a_valid_frame_around_a_bad_payload_is_refused(scn, model):
             decode(data)
 
 
+def test_mutated_payloads_are_refused_never_crash(scn, model):
+    """Bytes of the payload flipped, dropped or inserted, re-framed with a valid length
+    and checksum: decode either refuses with CheckpointError or returns a checkpoint."""
+    import hashlib
+
+    payload = encode(ident(scn), fed(model, 12), {"seq": {"obs": 3}})[ckp._HEAD.size:]
+    rng = np.random.default_rng(7)
+    refused = 0
+    for _ in range(400):
+        b = bytearray(payload)
+        for _ in range(rng.integers(1, 4)):
+            at = int(rng.integers(0, len(b)))
+            op = rng.integers(0, 3)
+            if op == 0:
+                b[at] = int(rng.integers(0, 256))
+            elif op == 1:
+                del b[at]
+            else:
+                b.insert(at, int(rng.integers(0, 256)))
+        data = ckp._HEAD.pack(ckp.MAGIC, 1, len(b), hashlib.sha256(b).digest()) + bytes(b)
+        try:
+            decode(data)
+        except CheckpointError:
+            refused += 1
+    assert refused > 200
+
+
 @pytest.mark.parametrize("field, value, msg", [
     ("run", "r2", "run id 'r2', expected 'r1'"),
     ("epoch_ns", EPOCH + 1, f"epoch {EPOCH + 1}, expected {EPOCH}"),
@@ -196,6 +223,14 @@ def test_another_run_is_refused_and_the_agent_starts_fresh(tmp_path, scn, model)
     lines.clear()
     assert load_checkpoint(tmp_path / "none", ident(scn), warn=lines.append).checkpoint is None
     assert lines == []
+
+
+def test_a_checkpoint_from_after_now_is_refused(tmp_path, scn, model):
+    two_checkpoints(tmp_path, scn, model)             # ticks 10 (.prev) and 20, dt 0.05 s
+    lines = []
+    got = load_checkpoint(tmp_path, ident(scn), warn=lines.append, now_ns=15 * DT_NS)
+    assert got.checkpoint.state.k == 10 and len(lines) == 1
+    assert lines[0].endswith("refused: its time t=1.000 is after the run's current t=0.750")
 
 
 def test_a_write_that_dies_leaves_the_final_name_whole(tmp_path, scn, model, monkeypatch):
