@@ -194,7 +194,7 @@ def simulate_main(scenario_path, *, gains_path=None, duration: float | None = No
 
     Loads the scenario, applies the overrides (:mod:`design.transforms`) and
     the executed faults (``faults_executed``, a file:
-    :func:`agentd.recovery.apply_executed`), loads or designs the gains, runs :func:`agentd.simulate.simulate` and
+    :func:`agentd.recovery.read_executed`), loads or designs the gains, runs :func:`agentd.simulate.simulate` and
     writes :func:`agentd.simulate.write_outputs` into ``out_dir`` (default
     ``./sim-<scenario name>``); prints a per-agent summary unless ``quiet``.
 
@@ -218,10 +218,9 @@ def simulate_main(scenario_path, *, gains_path=None, duration: float | None = No
     if ordering is not None:
         scn = with_ordering(scn, ordering)
     if faults_executed is not None:
-        from agentd.recovery import apply_executed, read_executed
+        from agentd.recovery import read_executed
 
-        done = read_executed(faults_executed)
-        scn = scn.replace(faults=apply_executed(scn.faults, done, where=str(faults_executed)))
+        scn = scn.replace(faults=read_executed(faults_executed, scn.faults))
     cfg = config_from_scenario(scn, duration=duration, tick_hz=tick_hz, publish_hz=publish_hz,
                                time_scale=time_scale, transport=transport, record_links=rrd)
     if gains_path:

@@ -9,7 +9,8 @@ observer error ``|xi_i - x_0|``:
 - the *network error* ``e(b)``: per bin, the largest over the followers of
   their RMS error in that bin;
 - the *pre-fault level* ``L``: the RMS of ``e`` over ``[start - PRE, start)``;
-- the *peak*: the largest ``e`` from ``start`` on;
+- the *peak*: the largest ``e`` from ``start`` to the re-convergence (to the
+  end of the data when it never re-converges);
 - the *re-convergence time*: from ``stop`` to the first bin from which ``e``
   stays within ``2 L`` for :data:`HOLD` seconds (or to the end of the data,
   when less is left); ``None`` (``reconverged = false``) when that never
@@ -104,7 +105,8 @@ def _one(t: np.ndarray, e: np.ndarray, start: float, stop: float) -> dict:
         if ok[k] and bad_after[k] >= tail_t[k] + HOLD - 1e-9:
             at = float(tail_t[k])
             out.update(reconverged=True, reconverged_at=at,
-                       reconvergence_time=max(0.0, at - stop))
+                       reconvergence_time=max(0.0, at - stop),
+                       peak=float(np.max(e[(t >= start) & (t <= max(at, stop))])))
             break
     return out
 
@@ -143,23 +145,12 @@ def fault_records(agent_bins: Mapping[int, ErrorBins], windows: Iterable[Mapping
     return out
 
 
-def fault_windows(faults, executed: Iterable[Mapping] = ()) -> list[dict]:
-    """The windows of a scenario's faults (:class:`netem.faults.Fault` records).
-
-    ``executed`` (a live run's ``faults.json``: ``{"index", "at", "back"}``)
-    replaces a kill's scheduled window by the measured one, from the kill to
-    the process's return (``back`` None: it never came back).
-    """
+def fault_windows(faults) -> list[dict]:
+    """The windows of a scenario's faults (:class:`netem.faults.Fault` records), for
+    :func:`fault_records`; a kill's window is from the kill to the process's return
+    (the measured one once :func:`agentd.recovery.read_executed` applied a live run's)."""
     from netem.faults import fault_label
 
-    done = {int(e["index"]): e for e in executed}
-    out = []
-    for f in faults:
-        w = {"index": f.index, "label": fault_label(f), "kind": f.kind,
-             "start": f.start, "stop": f.stop}
-        e = done.get(f.index)
-        if f.kind == "kill" and e is not None:
-            w["start"] = float(e["at"])
-            w["stop"] = None if e.get("back") is None else float(e["back"])
-        out.append(w)
-    return out
+    return [{"index": f.index, "label": fault_label(f), "kind": f.kind, "start": f.start,
+             "stop": None if f.kind == "kill" and math.isinf(f.stop) else f.stop}
+            for f in faults]

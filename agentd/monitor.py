@@ -52,7 +52,8 @@ from pathlib import Path
 import msgpack
 
 from agentd import rrlog
-from agentd.events import EventLog, read_executed
+from agentd.events import EventLog
+from agentd.recovery import read_executed
 from agentd.faultsummary import fault_windows
 from agentd.summary import SummaryBuilder
 from mascore import rerun_api, validators, wire
@@ -204,7 +205,7 @@ class Monitor:
         self.excess: dict[str, _Excess] = {}
         self.events: list[dict] = []                # the supervisor's (agentd.events)
         self.event_log = None
-        self.executed: list[dict] = []              # kill faults as executed
+        self.faults = scenario.faults                # the kills as executed, once known
         # every agent's series (agent/<i>/...) are logged here, once, from the telemetry
         self.log_agents = log_agents and rec is not None
         self._log_every = 1.0 / validators.positive(log_hz, "log_hz")
@@ -431,9 +432,10 @@ class Monitor:
             except Exception:        # a logging failure never stops the monitor
                 pass
 
-    def set_executed(self, executed: list[dict]) -> None:
-        """The run's kill faults as executed: the summary's fault windows use them."""
-        self.executed = list(executed)
+    def set_faults(self, faults) -> None:
+        """The run's faults with the kills as executed (:func:`agentd.recovery.read_executed`):
+        the summary's fault windows."""
+        self.faults = tuple(faults)
 
     def counters(self) -> dict:
         with self._lock:
@@ -455,7 +457,7 @@ class Monitor:
         }
 
     def result(self) -> dict:
-        self.sb.set_faults(fault_windows(self.scenario.faults, self.executed))
+        self.sb.set_faults(fault_windows(self.faults))
         self.process()
         self.flush_rerun()
         for name, c in self.counters().items():
@@ -531,7 +533,8 @@ def main(cfg: MonitorConfig, out=sys.stdout) -> int:
             if events is not None:
                 mon.on_events(events.poll())
             try:
-                mon.set_executed(read_executed(cfg.faults_executed))
+                if cfg.faults_executed and Path(cfg.faults_executed).exists():
+                    mon.set_faults(read_executed(cfg.faults_executed, scn.faults))
             except ConfigError as exc:   # the summary is still written, with the schedule
                 print(f"monitor: --faults-executed: {exc}; using the scheduled fault times",
                       file=out, flush=True)

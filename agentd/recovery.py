@@ -17,7 +17,7 @@ One rule for both drivers (``docs/faults-checkpoint.md``):
   checkpoint and runs on.  ``k_kill = ceil(t_kill / dt)``, ``k_back =
   ceil(t_back / dt)`` (scenario time rounded to ns first).
 * **Executed faults.**  A live run's supervisor records when each kill
-  really happened and when the agent was back; :func:`apply_executed` puts
+  really happened and when the agent was back; :func:`read_executed` puts
   those times into the scenario's faults, so that ``agentd simulate`` predicts
   the run with the measured outage.
 """
@@ -32,11 +32,10 @@ from typing import Any, Iterable, Mapping
 from mascore import validators as val
 from mascore.errors import ConfigError
 from mascore.files import read_document
-from netem.faults import Fault, process_kills, profile_changes
+from netem.faults import Fault, process_kills, profile_changes, with_executed
 
 __all__ = ["STALE_MARGIN", "max_ages", "checkpoint_every", "catch_up", "tick_at",
-           "KillWindow", "agent_kills", "Outages", "ExecutedFault", "parse_executed", "read_executed",
-           "apply_executed"]
+           "KillWindow", "agent_kills", "Outages", "read_executed"]
 
 #: Scenario seconds added to a link's largest delay for its default ``max_age``.
 STALE_MARGIN = 1.0
@@ -155,83 +154,16 @@ def agent_kills(faults: Iterable[Fault], dt_ns: int) -> dict[int, tuple[KillWind
 # --------------------------------------------------------------------------- executed faults
 
 
-@dataclass(frozen=True)
-class ExecutedFault:
-    """A fault as a live run executed it: index, kind, target, ``at``, ``back``
-    (scenario s; ``back`` inf: not back by the end of the run)."""
+def read_executed(path: str | pathlib.Path, faults: Iterable[Fault]) -> tuple[Fault, ...]:
+    """The scenario's ``faults`` with the kills as a live run executed them.
 
-    index: int
-    kind: str
-    target: str = ""
-    at: float = math.nan
-    back: float = math.nan
-
-
-def parse_executed(doc: Any, where: str) -> tuple[ExecutedFault, ...]:
-    """The executed-faults list (JSON ``[{"index", "kind", "target", "at", "back"}, ...]``).
-
-    ``kind`` and ``index`` are required; a ``kill`` also needs ``target``,
-    ``at`` and ``back`` (``null``: never back).  Other keys are the
-    supervisor's own and are ignored.  One-line :class:`ConfigError` naming
-    the entry and field.
+    ``path`` is the supervisor's ``faults.json`` (``--faults-executed``), checked
+    and applied by :func:`netem.faults.with_executed`: each kill gets its measured
+    ``at`` and ``down = back - at``.  One-line :class:`ConfigError` naming the
+    file, the entry and the field.
     """
-    arr = val.array(doc, where, what="a JSON list of executed faults")
-    out, seen = [], set()
-    for k, e in enumerate(arr):
-        w = val.join(where, k)
-        e = val.table(e, w, required=("index", "kind"))
-        idx = val.integer(e["index"], f"{w}.index", minimum=0)
-        if idx in seen:
-            raise val.fail(f"{w}.index", f"fault {idx} is listed twice")
-        seen.add(idx)
-        kind = val.string(e["kind"], f"{w}.kind")
-        if kind != "kill":
-            out.append(ExecutedFault(idx, kind))
-            continue
-        val.table(e, w, required=("index", "kind", "target", "at", "back"))
-        target = val.string(e["target"], f"{w}.target")
-        at = val.nonnegative(e["at"], f"{w}.at")
-        back = math.inf if e["back"] is None else val.nonnegative(e["back"], f"{w}.back")
-        if back < at:
-            raise val.fail(f"{w}.back", f"must be >= at ({at:g}), got {back:g}")
-        out.append(ExecutedFault(idx, kind, target, at, back))
-    return tuple(out)
-
-
-def read_executed(path: str | pathlib.Path) -> tuple[ExecutedFault, ...]:
-    """:func:`parse_executed` of a JSON file (``--faults-executed``)."""
     doc = read_document(path, "json", "executed faults")
-    return parse_executed(doc, str(path))
-
-
-def apply_executed(faults: Iterable[Fault], executed: Iterable[ExecutedFault],
-                   where: str = "--faults-executed") -> tuple[Fault, ...]:
-    """The scenario's faults with each executed kill's measured ``at`` and ``down =
-    back - at`` (every kill target: agents, netem and the router).
-
-    Each entry must name a fault of the scenario of the same kind (and target,
-    for a kill); non-kill entries are checked and change nothing (network
-    faults run on their schedule).
-    """
-    faults = tuple(faults)
-    by_index: Mapping[int, Fault] = {f.index: f for f in faults}
-    new = dict(by_index)
-    for k, e in enumerate(executed):
-        w = val.join(where, k)
-        f = by_index.get(e.index)
-        if f is None:
-            known = ", ".join(map(str, sorted(by_index))) or "none"
-            raise ConfigError(f"{w}.index: {e.index} is not a fault of the scenario "
-                              f"(faults {known})")
-        if f.kind != e.kind:
-            raise ConfigError(f"{w}.kind: fault {e.index} is a {f.kind}, got {e.kind!r}")
-        if e.kind != "kill":
-            continue
-        if f.target != e.target:
-            raise ConfigError(f"{w}.target: fault {e.index} kills {f.target}, got {e.target!r}")
-        down = e.back - e.at
-        new[e.index] = replace(f, start=e.at, stop=e.back, down=down)
-    return tuple(new[f.index] for f in faults)
+    return with_executed(faults, doc, where=str(path))
 
 
 class Outages:

@@ -257,6 +257,8 @@ def simulate(scenario, gains, config: SimConfig | None = None) -> SimResult:
                       checkpoint_every(scenario.runtime.checkpoint_period, grid.dt),
                       dt_ns) if kills else None
     away = outages.away if outages else set()
+    # while the router is down the monitor receives no telemetry either: none is recorded
+    blind = [f.router_window for f in scenario.faults if f.router_window is not None]
     inbox: list[list] = [[] for _ in ids]
     seq: dict[tuple[str, int], int] = {}
     tel_t: list[list[float]] = [[] for _ in ids]
@@ -320,6 +322,8 @@ def simulate(scenario, gains, config: SimConfig | None = None) -> SimResult:
             for ob in outbox:
                 kind = ob.kind
                 if kind == "tel":
+                    if blind and any(a <= t < b for a, b in blind):
+                        continue
                     tel_t[j].append(t)
                     tel_rows[j].append(ob.aux)
                     continue

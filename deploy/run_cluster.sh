@@ -593,6 +593,8 @@ echo "Ctrl-C stops everything."
 # kill faults are executed on time.
 end_ns=$((epoch_ns + $(awk -v d="$duration" -v s="$time_scale" 'BEGIN { printf "%.0f", d / s * 1e9 }')))
 deadline_ns=$((end_ns + 60 * 1000000000))
+# a router kill's return is when its port accepts again (not in namespaces: no probe there)
+if [ -z "$netns_plan" ]; then sv_probe_host="$router_addr" sv_probe_port="$router_port"; fi
 sv_kill_faults "$kill_faults"
 has_agents=0
 for idx in "${!PIDS[@]}"; do [[ "${ROLES[$idx]}" == agent* ]] && has_agents=1; done
@@ -636,14 +638,8 @@ while :; do
     [ "$(now_ns)" -lt $((end_ns + 5000000000)) ] || break
   fi
   [ "$(now_ns)" -lt "$deadline_ns" ] || fail "the run has not finished 60 s after its end"
-  # sleep 0.25 s, or up to the next scheduled kill
-  sv_now
-  nap=250
-  nk=$(sv_next_kill_ns)
-  if [ -n "$nk" ]; then
-    d=$(( (nk - SV_NOW) / 1000000 ))
-    [ "$d" -ge "$nap" ] || nap=$(( d > 1 ? d : 1 ))
-  fi
+  # sleep 0.25 s, or less before a kill or a restart is due (deploy/supervise.sh)
+  nap=$(sv_nap_ms)
   printf -v nap_s '0.%03d' "$nap"
   sleep "$nap_s"
 done

@@ -145,14 +145,18 @@ KF_STATE=()   # pending | skipped | done | back
 KF_T=()
 KF_BACK=()
 KF_ROLE=()
+KF_HOSTS=()   # the roles the killed process carries (netem is the router on one host)
+KF_RBACK=()   # a kill that takes the router down: when its port accepts connections again
 
 sv_kill_faults() { # sv_kill_faults LINES: schedule the kills (needs epoch_ns)
-  local index target at down role ns
+  local index target at down role ns hosts
   while read -r index target at down; do
     [ -n "$index" ] || continue
     role="$target"
-    if [ "$target" = router ] && ! sv_has_role router && sv_has_role netem; then
-      role=netem   # netem is the run's router here: killing the router kills netem
+    hosts=""
+    if [ "${netem_router:-0}" = 1 ] && { [ "$target" = router ] || [ "$target" = netem ]; }; then
+      role=netem   # netem is the run's router here: killing either kills both
+      hosts='["netem", "router"]'
     fi
     ns=$(awk -v e="$epoch_ns" -v a="$at" -v s="$time_scale" 'BEGIN { printf "%.0f", e + a / s * 1e9 }')
     KF_INDEX+=("$index")
@@ -162,6 +166,8 @@ sv_kill_faults() { # sv_kill_faults LINES: schedule the kills (needs epoch_ns)
     KF_T+=("")
     KF_BACK+=("")
     KF_ROLE+=("$role")
+    KF_HOSTS+=("$hosts")
+    KF_RBACK+=("")
     if sv_has_role "$role"; then KF_STATE+=(pending)
     else
       KF_STATE+=(skipped)
@@ -175,13 +181,25 @@ sv_has_role() { local r; for r in "${ROLES[@]}"; do [ "$r" = "$1" ] && return 0;
 
 sv_idx_of() { local i; for i in "${!ROLES[@]}"; do [ "${ROLES[$i]}" = "$1" ] && { echo "$i"; return 0; }; done; return 1; }
 
-sv_next_kill_ns() { # the wall ns of the next pending kill (empty: none)
-  local k best=""
+sv_nap_ms() { # how long the loop may sleep: 250 ms, less before a kill or a restart is
+  # due, 20 ms while a killed process is awaited back (its return time is measured)
+  local k idx nap=250 d
+  sv_now
   for k in "${!KF_INDEX[@]}"; do
-    [ "${KF_STATE[$k]}" = pending ] || continue
-    if [ -z "$best" ] || [ "${KF_NS[$k]}" -lt "$best" ]; then best="${KF_NS[$k]}"; fi
+    case "${KF_STATE[$k]}" in
+      done) nap=20 ;;
+      pending)
+        d=$(( (KF_NS[k] - SV_NOW) / 1000000 ))
+        [ "$d" -ge "$nap" ] || nap=$d ;;
+    esac
   done
-  echo "$best"
+  for idx in "${!NEXT[@]}"; do
+    [ -n "${NEXT[$idx]}" ] || continue
+    d=$(( (NEXT[idx] - SV_NOW) / 1000000 ))
+    [ "$d" -ge "$nap" ] || nap=$d
+  done
+  [ "$nap" -ge 1 ] || nap=1
+  echo "$nap"
 }
 
 sv_do_kills() { # SIGKILL the targets whose time has come
@@ -193,10 +211,16 @@ sv_do_kills() { # SIGKILL the targets whose time has come
     pid="${PIDS[$idx]}"
     kill -KILL -- "-$pid" 2>/dev/null || kill -KILL "$pid" 2>/dev/null || true
     KF_T[$k]=$(sv_t "$SV_NOW")
+    local n=0   # it dies within milliseconds: notice it now, not a loop later
+    while kill -0 "$pid" 2>/dev/null && [ "$n" -lt 50 ]; do sleep 0.002; n=$((n + 1)); done
     KF_STATE[$k]=done
     sv_event fault "${KF_ROLE[$k]}" kind=kill index="${KF_INDEX[$k]}" target="${KF_TARGET[$k]}" pid="$pid"
     mas_note "fault ${KF_INDEX[$k]}: kill -9 ${KF_TARGET[$k]} (pid $pid) at t=${KF_T[$k]}"
   done
+}
+
+sv_router_up() { # does the router's port accept connections (sv_probe_host:sv_probe_port)?
+  [ -n "${sv_probe_port:-}" ] && ( exec 3<>"/dev/tcp/$sv_probe_host/$sv_probe_port" ) 2>/dev/null
 }
 
 sv_check_back() { # note when a killed process is back (its rejoin line in the new log)
@@ -206,16 +230,31 @@ sv_check_back() { # note when a killed process is back (its rejoin line in the n
     role="${KF_ROLE[$k]}"
     idx=$(sv_idx_of "$role")
     [ "${RESTARTS[$idx]}" -gt 0 ] && [ -z "${NEXT[$idx]}" ] || continue
+    # the router's part: its port accepts again (sessions reconnect within 0.1 s)
+    if [ -z "${KF_RBACK[$k]}" ] && { [ "$role" = router ] || [ -n "${KF_HOSTS[$k]}" ]; } \
+       && sv_router_up; then
+      sv_now
+      KF_RBACK[$k]=$(sv_t "$SV_NOW")
+    fi
     log="$run_dir/logs/$role.log"
     case "$role" in
       agent*)
         line=$(tail -c +$((LOGOFF[idx] + 1)) "$log" | grep -m1 -o 'rejoined at t=[0-9.]*' || true)
         [ -n "$line" ] || continue
         KF_BACK[$k]="${line#rejoined at t=}" ;;
-      *)
-        tail -c +$((LOGOFF[idx] + 1)) "$log" | grep -q -m1 -E '^(netem: router listening|netem: scenario|router: .*listening)' || continue
-        sv_now
-        KF_BACK[$k]=$(sv_t "$SV_NOW") ;;
+      netem)   # serving: its session, subscriptions and release thread are up
+        line=$(tail -c +$((LOGOFF[idx] + 1)) "$log" | grep -m1 -o '^netem: serving at t=[0-9.]*' || true)
+        [ -n "$line" ] || continue
+        KF_BACK[$k]="${line#netem: serving at t=}" ;;
+      *)       # the router: its port accepts (the loop polls every 20 ms while it waits)
+        if [ -n "${KF_RBACK[$k]}" ]; then
+          KF_BACK[$k]="${KF_RBACK[$k]}"
+        else
+          tail -c +$((LOGOFF[idx] + 1)) "$log" | grep -q -m1 -E '^router: .*listening' || continue
+          sv_now
+          KF_BACK[$k]=$(sv_t "$SV_NOW")
+          KF_RBACK[$k]="${KF_BACK[$k]}"
+        fi ;;
     esac
     KF_STATE[$k]=back
     sv_event back "$role" index="${KF_INDEX[$k]}" back="${KF_BACK[$k]}"
@@ -228,7 +267,10 @@ sv_write_faults() { # RUN_DIR/faults.json: the kill faults as executed (atomic r
   local k sep="" out="["
   for k in "${!KF_INDEX[@]}"; do
     case "${KF_STATE[$k]}" in done | back) ;; *) continue ;; esac
-    out+="$sep{\"index\": ${KF_INDEX[$k]}, \"kind\": \"kill\", \"target\": \"${KF_TARGET[$k]}\", \"at\": ${KF_T[$k]}, \"back\": ${KF_BACK[$k]:-null}}"
+    out+="$sep{\"index\": ${KF_INDEX[$k]}, \"kind\": \"kill\", \"target\": \"${KF_TARGET[$k]}\", \"at\": ${KF_T[$k]}, \"back\": ${KF_BACK[$k]:-null}"
+    [ -z "${KF_HOSTS[$k]}" ] || out+=", \"hosts\": ${KF_HOSTS[$k]}"
+    [ -z "${KF_RBACK[$k]}" ] || [ -z "${KF_BACK[$k]}" ] || out+=", \"router_back\": ${KF_RBACK[$k]}"
+    out+="}"
     sep=", "
   done
   printf '%s]\n' "$out" >"$run_dir/faults.json.tmp" && mv -f "$run_dir/faults.json.tmp" "$run_dir/faults.json"

@@ -284,7 +284,7 @@ def _check_secure_endpoints(endpoints: Sequence[str], option: str) -> None:
 
 
 #: Zenoh's ``connect/retry``: reconnection to a router that went away (docs/faults.md).
-CONNECT_RETRY = {"period_init_ms": 250, "period_max_ms": 1000, "period_increase_factor": 2}
+CONNECT_RETRY = {"period_init_ms": 50, "period_max_ms": 100, "period_increase_factor": 1.5}
 
 
 def zenoh_config(
@@ -334,8 +334,8 @@ def zenoh_config(
         conf.insert_json5("scouting/gossip/enabled", "false")
     conf.insert_json5("transport/link/tx/queue/size/real_time", str(TX_QUEUE_REAL_TIME))
     # A session whose router goes away keeps retrying (Zenoh's default for an
-    # established client session); retry every 0.25 s, backing off to 1 s, so
-    # that a restarted router is found within about a second (docs/faults.md).
+    # established client session); retry after 50 ms, backing off to 0.1 s, so
+    # that a restarted router is found within 0.1 s (docs/faults.md).
     conf.insert_json5("connect/retry", json.dumps(CONNECT_RETRY))
     if security is not None:
         _check_secure_endpoints(connect, "--connect")

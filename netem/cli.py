@@ -268,6 +268,8 @@ def run_main(cfg: NetemRunConfig, out=sys.stdout) -> int:
         with bus, DelayProxy(mine, proxy_cfg, clock=clock, bus=bus, all_links=scn.links,
                              rerun=rerun, faults=scn.faults, announce=announce) as proxy:
             proxy.publish_stats()  # announces the shard (stress and monitors wait for it)
+            # the supervisor's "back" time of a restarted netem (docs/faults.md)
+            print(f"netem: serving at t={clock.now():.3f} (scenario s)", file=out, flush=True)
             stop.wait(cfg.duration)
         print(proxy.summary_table(), file=out, flush=True)
     finally:

@@ -118,6 +118,15 @@ class Fault:
         ``kill`` only: scenario seconds the simulation assumes it is away.
     index : int
         Position in the scenario's ``[[faults]]`` (stable name: ``fault_label``).
+    hosts : tuple of str
+        ``kill`` of ``netem`` or ``router`` only: the roles the killed process
+        carried, when more than its target (on one host netem is the run's
+        Zenoh router: ``("netem", "router")``, from the executed record).
+        Empty: just the target (:attr:`roles`).
+    router_stop : float or None
+        A kill that takes the router down: when the router accepted sessions
+        again (the executed record's ``router_back``), which ends the cut of
+        every link and the monitor's blindness; None: ``stop``.
     """
 
     kind: str
@@ -131,6 +140,20 @@ class Fault:
     p: float = 0.0
     down: float = 0.0
     index: int = 0
+    hosts: tuple[str, ...] = ()
+    router_stop: float | None = None
+
+    @property
+    def router_window(self) -> tuple[float, float] | None:
+        """``(start, stop)`` of the router's absence, for a kill that takes it down."""
+        if self.kind != "kill" or "router" not in self.roles:
+            return None
+        return (self.start, self.stop if self.router_stop is None else self.router_stop)
+
+    @property
+    def roles(self) -> tuple[str, ...]:
+        """What the kill takes down: ``hosts``, or the target alone."""
+        return self.hosts or (self.target,)
 
     @property
     def at(self) -> float:
@@ -332,7 +355,8 @@ def network_faults(faults: Iterable[Fault]) -> tuple[Fault, ...]:
     return tuple(f for f in faults if f.kind != "kill")
 
 
-#: The keys of one record of :func:`with_executed` (all required).
+#: The keys of one record of :func:`with_executed` (all required; optional: ``hosts``,
+#: ``router_back``).
 EXECUTED_KEYS = ("index", "kind", "target", "at", "back")
 
 
@@ -372,7 +396,7 @@ def with_executed(faults: Iterable[Fault], executed: Any, *,
     done: dict[int, Fault] = {}
     for k, rec in enumerate(arr):
         w = f"{where}[{k}]"
-        val.table(rec, w, EXECUTED_KEYS, EXECUTED_KEYS)
+        val.table(rec, w, EXECUTED_KEYS + ("hosts", "router_back"), EXECUTED_KEYS)
         i = val.integer(rec["index"], f"{w}.index", minimum=0)
         f = by_index.get(i)
         if f is None:
@@ -395,5 +419,28 @@ def with_executed(faults: Iterable[Fault], executed: Any, *,
             if not back > at:
                 raise val.fail(f"{w}.back", f"must be > at ({at:g}) or null, got {back:g}")
             down = back - at
-        done[i] = Fault(f.kind, at, at + down, target=f.target, down=down, index=i)
+        hosts = _hosts(rec, f, w) if "hosts" in rec else f.hosts
+        router_stop = None
+        if rec.get("router_back") is not None:
+            if "router" not in (hosts or (f.target,)):
+                raise val.fail(f"{w}.router_back", f"fault {i} does not take the router down")
+            router_stop = val.number(rec["router_back"], f"{w}.router_back")
+            if not at < router_stop <= at + down:
+                raise val.fail(f"{w}.router_back", f"must be in (at, back], got {router_stop:g}")
+        done[i] = Fault(f.kind, at, at + down, target=f.target, down=down, index=i, hosts=hosts,
+                        router_stop=router_stop)
     return tuple(done.get(f.index, f) for f in fs)
+
+
+def _hosts(rec: Mapping, f: Fault, where: str) -> tuple[str, ...]:
+    w = f"{where}.hosts"
+    arr = val.array(rec["hosts"], w, what="a list of the roles the process carried")
+    hosts = tuple(arr)
+    if f.target not in PROCESS_TARGETS:
+        raise val.fail(w, f"only for a kill of netem or the router (fault {f.index} kills "
+                          f"{f.target})")
+    if f.target not in hosts or not set(hosts) <= set(PROCESS_TARGETS) or \
+            len(set(hosts)) != len(hosts):
+        raise val.fail(w, f"expected {f.target} and optionally the other of "
+                          f"{', '.join(PROCESS_TARGETS)}, got {val.shown(list(hosts))}")
+    return hosts

@@ -301,15 +301,17 @@ class Scheduler:
         """
         self.faults.append(fault)
         if fault.kind == "kill":
-            if fault.target == "router":
+            roles = fault.roles
+            if "router" in roles:
+                a, b = fault.router_window
                 for st in self._links.values():
-                    self._add_cut(st, to_ns(fault.start), to_ns(fault.stop))
-            elif fault.target == "netem":
+                    self._add_cut(st, to_ns(a), to_ns(b))
+            if "netem" in roles:
                 for t, down in ((fault.start, True), (fault.stop, False)):
                     if not math.isinf(t):
                         insort(self._events, (to_ns(t), len(self.faults) * 2 + (not down), down))
                 self._ev_ns = self._events[0][0]
-            else:
+            if not {"router", "netem"} & set(roles):
                 return ()
             return tuple(self._links)
         mine = tuple(n for n in fault.links if n in self._links)

@@ -2,15 +2,12 @@
 
 from __future__ import annotations
 
-import json
-
 import numpy as np
 import pytest
 
-from agentd.events import EventLog, read_executed
+from agentd.events import EventLog
 from agentd.faultsummary import BIN, HOLD, ErrorBins, fault_records, fault_windows
-from mascore.errors import ConfigError
-from netem.faults import check_faults, parse_faults
+from netem.faults import check_faults, parse_faults, with_executed
 
 
 def _bins(t, e):
@@ -64,12 +61,18 @@ def test_never_reconverged_and_no_data_before_the_fault():
 def test_fault_windows_take_the_executed_kill_times():
     faults = check_faults(parse_faults([
         {"kind": "kill", "target": "agent3", "at": 120.0},
-        {"kind": "outage", "links": ["obs/2/3"], "start": 10.0, "stop": 20.0}]),
+        {"kind": "outage", "links": ["obs/2/3"], "start": 10.0, "stop": 20.0},
+        {"kind": "kill", "target": "agent2", "at": 200.0}]),
         ["obs/2/3", "act/3/3"], [0, 2, 3])
-    w = fault_windows(faults, [{"index": 0, "kind": "kill", "at": 121.5, "back": 140.25}])
+    done = with_executed(faults, [{"index": 0, "kind": "kill", "target": "agent3", "at": 121.5,
+                                   "back": 140.25},
+                                  {"index": 2, "kind": "kill", "target": "agent2", "at": 201.0,
+                                   "back": None}])
+    w = fault_windows(done)
     assert (w[0]["start"], w[0]["stop"]) == (121.5, 140.25)
     assert (w[1]["start"], w[1]["stop"]) == (10.0, 20.0)
-    assert w[0]["label"] == "kill agent3 @120"
+    assert w[2]["stop"] is None
+    assert w[0]["label"] == "kill agent3 @121.5"
     assert fault_windows(faults)[0]["stop"] == 120.0 + faults[0].down
 
 
@@ -84,16 +87,3 @@ def test_event_log_reads_complete_lines_and_counts_bad_ones(tmp_path):
         fh.write('ent": "exit"}\n[1]\n')
     assert [e["event"] for e in log.poll()] == ["exit"]
     assert log.bad == 2
-
-
-@pytest.mark.parametrize("text, field", [
-    ("{", "not JSON"), ('{"a": 1}', "expected a list"), ('[{"index": -1, "at": 1}]', "index"),
-    ('[{"index": 0, "at": "x"}]', ".at"), ('[{"index": 0, "at": 1, "back": true}]', ".back")])
-def test_read_executed_refuses_bad_files_in_one_line(tmp_path, text, field):
-    p = tmp_path / "faults.json"
-    p.write_text(text)
-    with pytest.raises(ConfigError, match=field) as exc:
-        read_executed(p)
-    assert "\n" not in str(exc.value)
-    p.write_text(json.dumps([{"index": 0, "kind": "kill", "at": 1.0, "back": None}]))
-    assert read_executed(p)[0]["back"] is None

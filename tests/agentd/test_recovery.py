@@ -12,8 +12,7 @@ import pytest
 
 from agentd.cli import cli
 from agentd.model import build_agent
-from agentd.recovery import (agent_kills, apply_executed, checkpoint_every, max_ages,
-                             parse_executed, tick_at)
+from agentd.recovery import agent_kills, checkpoint_every, max_ages, read_executed, tick_at
 from agentd.simulate import SimConfig, simulate
 from agentd_testlib import PAPER_A, env, paper_gains_a, paper_gains_record
 from design.scenario import load_scenario
@@ -150,36 +149,43 @@ def test_kill_windows_on_the_grid():
 # ---------------------------------------------------------------- executed faults
 
 
-def test_executed_kills_replace_the_scheduled_times(scn):
+def test_executed_kills_replace_the_scheduled_times(scn, tmp_path):
     faults = (kill("agent3", 50.0, 2.0), kill("netem", 70.0, 1.0, 1),
               Fault("outage", 80.0, 90.0, links=("obs/2/3",), p=1.0, index=2))
-    done = parse_executed([{"index": 0, "kind": "kill", "target": "agent3", "at": 55.0,
-                            "back": 58.5, "pid": 123},
-                           {"index": 1, "kind": "kill", "target": "netem", "at": 71.0,
-                            "back": None},
-                           {"index": 2, "kind": "outage"}], "f.json")
-    new = apply_executed(faults, done)
+    f = tmp_path / "f.json"
+    f.write_text(json.dumps([
+        {"index": 0, "kind": "kill", "target": "agent3", "at": 55.0, "back": 58.5},
+        {"index": 1, "kind": "kill", "target": "netem", "at": 71.0, "back": None,
+         "hosts": ["netem", "router"]}]))
+    new = read_executed(f, faults)
     assert (new[0].start, new[0].down, new[0].stop) == (55.0, 3.5, 58.5)
     assert new[1].start == 71.0 and new[1].down == math.inf
+    assert new[1].roles == ("netem", "router") and new[0].roles == ("agent3",)
     assert new[2] == faults[2]
 
 
 @pytest.mark.parametrize("doc, msg", [
-    ({"index": 0}, "f.json: must be a JSON list of executed faults"),
+    ({"index": 0}, "f.json: must be a list"),
     ([{"index": 0, "kind": "kill", "target": "agent3", "at": 5.0}], "f.json[0].back: required"),
     ([{"index": 0, "kind": "kill", "target": "agent3", "at": 5.0, "back": 4.0}],
-     "f.json[0].back: must be >= at (5), got 4"),
-    ([{"index": -1, "kind": "kill"}], "f.json[0].index: must be >= 0"),
+     "f.json[0].back: must be > at (5)"),
+    ([{"index": -1, "kind": "kill", "target": "agent3", "at": 1.0, "back": 2.0}],
+     "f.json[0].index"),
     ([{"index": 9, "kind": "kill", "target": "agent3", "at": 1.0, "back": 2.0}],
-     "f.json[0].index: 9 is not a fault of the scenario (faults 0)"),
+     "f.json[0].index: no fault 9"),
     ([{"index": 0, "kind": "kill", "target": "agent2", "at": 1.0, "back": 2.0}],
-     "f.json[0].target: fault 0 kills agent3, got 'agent2'"),
-    ([{"index": 0, "kind": "outage"}], "f.json[0].kind: fault 0 is a kill, got 'outage'"),
+     "f.json[0].target: fault 0 is a kill of agent3"),
+    ([{"index": 0, "kind": "kill", "target": "agent3", "at": 1.0, "back": 2.0,
+       "hosts": ["router"]}], "f.json[0].hosts: only for a kill of netem or the router"),
+    ("{", "f.json"),
 ])
-def test_bad_executed_faults_name_the_entry(doc, msg):
+def test_bad_executed_faults_name_the_entry(doc, msg, tmp_path):
+    f = tmp_path / "f.json"
+    f.write_text(doc if isinstance(doc, str) else json.dumps(doc))
     with pytest.raises(ConfigError) as e:
-        apply_executed((kill("agent3", 50.0, 2.0),), parse_executed(doc, "f.json"), "f.json")
-    assert str(e.value).startswith(msg), str(e.value)
+        read_executed(f, (kill("agent3", 50.0, 2.0),))
+    text = str(e.value).replace(str(tmp_path) + "/", "")
+    assert msg in text and "\n" not in text, text
 
 
 @pytest.fixture()
