@@ -107,3 +107,54 @@ def test_a_killed_follower_restores_its_checkpoint_and_rejoins(router, tmp_path)
     assert s["checkpoints"]["write_ms"]["p50"] < 50.0
     # the second process went on writing checkpoints: the file is from near its end
     assert decode(ck.read_bytes()).t >= 110.0
+
+
+@pytest.mark.multiprocess
+@pytest.mark.slow
+@pytest.mark.parametrize("spoil", ["truncated", "garbage"])
+def test_a_spoilt_checkpoint_leaves_the_restarted_agent_on_the_previous_one(router, tmp_path,
+                                                                            spoil):
+    """The real process killed, its newest checkpoint truncated or overwritten with
+    garbage: the restarted agent says so in one line and restores ``.prev``."""
+    from design.gains import save_gains
+
+    scn = load_scenario(PAPER_A)
+    gains = tmp_path / "gains.json"
+    save_gains(paper_gains_record(scn), gains)
+    ckdir, epoch_file = tmp_path / "ck", tmp_path / "epoch"
+    args = ["run", str(PAPER_A), "--agent", "3", "--gains", str(gains), "--run-id",
+            f"s{os.getpid()}", "--epoch-file", str(epoch_file), "--time-scale", str(SCALE),
+            "--connect", router, "--checkpoint-dir", str(ckdir), "--duration", "60"]
+    first = _agentd(*args)
+    ck, prev = ckdir / "agent3.ckpt", ckdir / "agent3.ckpt.prev"
+    try:
+        assert "ready, waiting for the epoch" in first.stdout.readline()
+        epoch = time.time_ns() + 200_000_000
+        (tmp_path / "e.tmp").write_text(f"{epoch}\n")
+        os.replace(tmp_path / "e.tmp", epoch_file)
+        deadline = time.time() + 30
+        while time.time() < deadline:
+            try:
+                if decode(prev.read_bytes()).t >= 5.0:
+                    break
+            except (FileNotFoundError, ValueError):
+                pass
+            time.sleep(0.02)
+        first.send_signal(signal.SIGKILL)
+        first.communicate(timeout=10)
+    finally:
+        _stop(first)
+    t_prev = decode(prev.read_bytes()).t
+    data = ck.read_bytes()
+    ck.write_bytes(data[: len(data) // 2] if spoil == "truncated" else os.urandom(len(data)))
+    second = _agentd(*args)
+    try:
+        out, err = second.communicate(timeout=60)
+    finally:
+        _stop(second)
+    assert second.returncode == 0, err
+    refused = [ln for ln in (out + err).splitlines() if "refused" in ln]
+    assert len(refused) == 1 and str(ck) in refused[0], out + err
+    lines = [m for m in map(REJOIN.match, out.splitlines()) if m]
+    assert len(lines) == 1, out
+    assert float(lines[0][1]) == pytest.approx(t_prev, abs=1e-3)
