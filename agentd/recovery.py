@@ -29,8 +29,6 @@ import pathlib
 from dataclasses import dataclass, replace
 from typing import Any, Iterable, Mapping
 
-from mascore import validators as val
-from mascore.errors import ConfigError
 from mascore.files import read_document
 from netem.faults import Fault, process_kills, profile_changes, with_executed
 
