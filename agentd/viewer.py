@@ -79,7 +79,8 @@ def blueprint(scenario: "Scenario", duration: float | None = None):
     tracking error per component, observer error), *Delays* (per link:
     netem's target and achieved delay and the receiver's measured age),
     *Network* (netem's counters per link, tick lateness per agent), *Agents*
-    (per follower: input and state) and *Run* (the run's parameters).
+    (per follower: input and state), *Faults* (the supervisor's and netem's events, the
+    stale in-links) and *Run* (the run's parameters).
 
     Every plot's time axis spans the run, ``[0, duration]`` scenario seconds
     (default the scenario's ``runtime.duration``): a live run fills it from
@@ -146,9 +147,16 @@ def blueprint(scenario: "Scenario", duration: float | None = None):
         agent_views.append(plot(f"agent {i}: state x_i", f"agent/{i}/state/**"))
     agents = rrb.Grid(*agent_views, grid_columns=2, name="Agents")
     run = rrb.TextDocumentView(origin="run/info", name="Run")
+    # the supervisor's events (starts, exits, restarts, kills) and netem's fault windows,
+    # beside each follower's stale in-links (1 past max_age) -- docs/faults.md
+    faults = rrb.Vertical(
+        rrb.TextLogView(origin="events", name="events: supervisor and netem"),
+        plot("stale in-links (1: the held sample is older than max_age)",
+             [f"agent/{i}/link_stale/**" for i in fids]),
+        row_shares=[1, 1], name="Faults")
 
     return rrb.Blueprint(
-        rrb.Tabs(consensus, errors, delays, network, agents, run, active_tab=0),
+        rrb.Tabs(consensus, errors, delays, network, agents, faults, run, active_tab=0),
         rrb.BlueprintPanel(state="collapsed"),
         rrb.SelectionPanel(state="collapsed"),
         rerun_api.time_panel(state="collapsed", timeline=TIMELINE, follow=True),
