@@ -62,6 +62,13 @@ class ErrorBins:
             self.tr[key] = self.tr.get(key, 0.0) + float(s_tr[k])
             self.ob[key] = self.ob.get(key, 0.0) + float(s_ob[k])
 
+    def add_one(self, t: float, tr2: float, ob2: float) -> None:
+        """One finite sample (the monitor's path), in scalar arithmetic."""
+        key = math.floor(t / BIN)
+        self.n[key] = self.n.get(key, 0) + 1
+        self.tr[key] = self.tr.get(key, 0.0) + tr2
+        self.ob[key] = self.ob.get(key, 0.0) + ob2
+
     def rms(self, which: str) -> dict[int, float]:
         s = self.tr if which == "tracking" else self.ob
         return {k: math.sqrt(s[k] / n) for k, n in self.n.items() if n}

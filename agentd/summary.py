@@ -46,6 +46,7 @@ file's validator describe one format and are kept in one place.
 from __future__ import annotations
 
 import math
+from bisect import bisect_right
 from dataclasses import dataclass
 from typing import Mapping
 
@@ -234,6 +235,7 @@ class _Agent:
         self.final_obs: np.ndarray | None = None
         self.ages: dict[str, list[float]] = {}  # src -> [n, sum, max]
         self.bins = ErrorBins()                  # for the faults' re-convergence
+        self._bounds_list = [float(v) for v in phases]
 
     def add(self, t: np.ndarray, tr: np.ndarray, ob: np.ndarray) -> None:
         with np.errstate(all="ignore"):
@@ -260,6 +262,47 @@ class _Agent:
             self.final_t = float(t[last])
             self.final_tr = np.array(tr[last], dtype=float)
             self.final_obs = np.array(ob[last], dtype=float)
+
+    def add_one(self, t: float, tr: np.ndarray, ob: np.ndarray) -> None:
+        """One sample (the monitor's path): as :meth:`add`, in scalar arithmetic."""
+        tr2 = sum(v * v for v in tr.tolist())     # Python floats: inf, never a warning
+        ob2 = sum(v * v for v in ob.tolist())
+        if not (math.isfinite(tr2) and math.isfinite(ob2)) or tr2 > DIVERGED**2 \
+                or ob2 > DIVERGED**2:
+            self.add(np.array([t]), tr[None, :], ob[None, :])
+            return
+        self.samples += 1
+        self.bins.add_one(t, tr2, ob2)
+        b = self.bounds
+        if b.size >= 2:
+            j = bisect_right(self._bounds_list, t) - 1
+            if t == self._bounds_list[-1]:
+                j = b.size - 2
+            if 0 <= j < len(self.phases):
+                ph = self.phases[j]
+                ph.n += 1
+                ph.ss_tr += tr2
+                ph.ss_obs += ob2
+                if tr2 > ph.max_tr:
+                    ph.max_tr = tr2
+                if ob2 > ph.max_obs:
+                    ph.max_obs = ob2
+        if t >= self.final_t:
+            self.final_t = t
+            self.final_tr = np.array(tr, dtype=float)
+            self.final_obs = np.array(ob, dtype=float)
+
+    def add_age(self, src: str, age: float) -> None:
+        """One age (the monitor's path), in scalar arithmetic."""
+        if not math.isfinite(age):
+            return
+        acc = self.ages.get(src)
+        if acc is None:
+            acc = self.ages[src] = [0, 0.0, -math.inf]
+        acc[0] += 1
+        acc[1] += age
+        if age > acc[2]:
+            acc[2] = age
 
     def add_ages(self, src: str, ages: np.ndarray) -> None:
         ages = np.asarray(ages, dtype=float).ravel()
@@ -389,7 +432,7 @@ class SummaryBuilder:
         self._t_max = max(self._t_max, t)
         if ages:
             for src, a in ages.items():
-                ag.add_ages(str(src), np.asarray([a], dtype=float))
+                ag.add_age(str(src), float(a))
         if self._leader_latest is None:
             ag.unreferenced += 1
             return None
@@ -404,7 +447,7 @@ class SummaryBuilder:
         with np.errstate(all="ignore"):
             tr = y - self._C0 @ x0
             ob = xi - x0
-        ag.add(np.array([t]), tr[None, :], ob[None, :])
+        ag.add_one(t, tr, ob)
         return SampleErrors(t, tr, ob)
 
     def add_follower_series(self, i: int, t, y, xi, ages: Mapping | None = None) -> None:

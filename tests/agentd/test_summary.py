@@ -107,7 +107,14 @@ def test_series_equal_online(scn):
     eob = np.array([offset(t)[1] for t in t_follow])
     se.add_follower_series(3, t_follow, x0 @ scn.leader.C.T + etr, x0 + eob,
                            ages={0: 6.0 + 0.1 * np.sin(t_follow), 4: np.full(t_follow.size, 5.0)})
-    a, b = on.result()["agents"]["3"], se.result()["agents"]["3"]
+    window = [{"index": 0, "label": "w", "kind": "outage", "start": 20.0, "stop": 25.0}]
+    on.set_faults(window)
+    se.set_faults(window)
+    ra, rb = on.result(), se.result()
+    for fa, fb in zip(ra["faults"], rb["faults"]):            # the same error bins
+        for which in ("tracking", "observer"):
+            assert fa[which] == pytest.approx(fb[which]), which
+    a, b = ra["agents"]["3"], rb["agents"]["3"]
     for pa, pb in zip(a["phases"], b["phases"]):
         for k in ("samples", "rms_tracking", "max_tracking", "rms_observer", "max_observer"):
             if pa[k] is None or pb[k] is None:
