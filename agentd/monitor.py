@@ -516,11 +516,13 @@ def main(cfg: MonitorConfig, out=sys.stdout) -> int:
                   f"{list(mon.ids)})", file=out, flush=True)
             end_wall = None
             last_status = time.monotonic()
+            next_events = 0.0
             while not stop.is_set():
                 stop.wait(0.1)
                 mon.process()
-                if events is not None:
-                    mon.on_events(events.poll())
+                if events is not None and time.monotonic() >= next_events:
+                    mon.on_events(events.poll())        # once a second
+                    next_events = time.monotonic() + 1.0
                 if time.monotonic() - last_status > 5.0:
                     print(_status_line(mon), file=out, flush=True)
                     last_status = time.monotonic()
