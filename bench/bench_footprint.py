@@ -267,6 +267,11 @@ def main(argv: list[str] | None = None) -> int:
     print(f"release error at the receiver ({d['count']} messages): p50 {d['p50_ms']:.2f} ms, "
           f"p99 {d['p99_ms']:.2f} ms, max {d['max_ms']:.2f} ms; early {d['early']}, "
           f"not the due sample {d['wrong']}")
+    fl = (floor or {}).get("delivery_floor", {})
+    if fl.get("count"):
+        print(f"  its floor, the bare transport's bundles sent exactly on the grid "
+              f"({fl['count']} messages): p50 {fl['p50_ms']:.2f} ms, p99 {fl['p99_ms']:.2f} ms, "
+              f"max {fl['max_ms']:.2f} ms; ratio p99 {d['p99_ms'] / fl['p99_ms']:.2f}")
     ok = {
         "total CPU <= 80 % of one core": live["total"] <= 80.0,
         "tick lateness p99 <= 2 ms": live["lateness_p99_ms"] <= 2.0,

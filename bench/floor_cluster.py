@@ -10,13 +10,19 @@ the run's router as netem is, the leader and every follower, the monitor), each 
   publishes the messages the runtime publishes (keys and payload sizes from
   :func:`netem.wiring.build_wiring` and the agent's real dimensions), and receives its
   in-links (counted, not decoded);
-- the forwarder receives every raw message and, every publication period, sends each
-  receiver one bundle of the latest sample of each of its in-links (what netem sends
-  on paper-semantics links; no scheduling, no validation);
-- the monitor receives the telemetry (counted).
+- the forwarder receives every raw message and, at every instant of the release grid
+  (the publication period, wall clock, timed as netem's release thread times it: a
+  sleep, then a short spin), sends each receiver one bundle of the latest sample of
+  each of its in-links (what netem sends on paper-semantics links; no scheduling, no
+  validation);
+- the monitor receives the telemetry (counted);
+- a probe subscribed to the bundles records each one's arrival minus the grid instant
+  it was sent for: the **floor of the delivered-delay error** (what the bare transport
+  and the host add to a release that is exactly on time), beside which the bench
+  judges netem's.
 
 It prints one JSON line: CPU % of one core per role (whole process tree, from
-``/proc``), the total, steal, and the message counts.
+``/proc``), the total, steal, the message counts and the probe's percentiles.
 """
 
 from __future__ import annotations
@@ -69,10 +75,15 @@ def _forwarder(scenario: str, run: str, ep: str, ready, stop, counts) -> None:
 
         bus.subscribe(wire.raw_expr(run), on)
         ready.set()
-        nxt = time.monotonic()
+        p_ns = int(round(period * 1e9))
+        nxt = (time.time_ns() // p_ns + 1) * p_ns        # wall-clock grid instants
         while not stop.is_set():
-            nxt += period
-            time.sleep(max(0.0, nxt - time.monotonic()))
+            nxt += p_ns
+            left = nxt - time.time_ns()
+            if left > SPIN_NS:
+                time.sleep((left - SPIN_NS) * 1e-9)
+            while time.time_ns() < nxt:                 # as netem: spin the last bit
+                time.sleep(0)
             with lock:
                 snap = dict(latest)
             for d in dsts:
@@ -80,6 +91,40 @@ def _forwarder(scenario: str, run: str, ep: str, ready, stop, counts) -> None:
                 if items:
                     pubs[d].put(wire.pack_bundle(items))
         counts["forwarder"] = n[0]
+
+
+#: How long before a grid instant the forwarder stops sleeping and spins (netem adapts
+#: its window between 20 and 100 us).
+SPIN_NS = 100_000
+
+
+def _probe(scenario: str, run: str, ep: str, ready, stop, out) -> None:
+    """Arrival of every bundle minus the grid instant it was sent for (wall ms)."""
+    import numpy as np
+
+    from design.scenario import load_scenario
+    from mascore import wire
+    from mascore.bus import ZenohBus
+
+    scn = load_scenario(scenario)
+    p_ns = int(round(1e9 / scn.runtime.publish_hz))
+    lat: list[float] = []
+    measuring = [False]
+
+    def on(key: str, payload: bytes) -> None:
+        now = time.time_ns()
+        if measuring[0]:
+            lat.append((now % p_ns) * 1e-6)       # since the latest grid instant
+    with ZenohBus(connect=(ep,)) as bus:
+        bus.subscribe(wire.link_expr(run), on)
+        ready.set()
+        while not stop.wait(0.05):
+            if not measuring[0] and out.get("measure"):
+                measuring[0] = True
+        a = np.asarray(lat, dtype=float)
+        out["probe"] = ({"count": int(a.size), "p50_ms": float(np.percentile(a, 50)),
+                         "p99_ms": float(np.percentile(a, 99)), "max_ms": float(a.max())}
+                        if a.size else {"count": 0})
 
 
 def _agent(scenario: str, run: str, ep: str, i: int, ready, go, stop, counts) -> None:
@@ -167,6 +212,10 @@ def main(argv: list[str] | None = None) -> int:
     ev = ctx.Event()
     readies.append(ev)
     procs["monitor"] = ctx.Process(target=_monitor, args=(run, ep, ev, stop, counts), daemon=True)
+    ev = ctx.Event()
+    readies.append(ev)
+    probe = ctx.Process(target=_probe, args=(args.scenario, run, ep, ev, stop, counts),
+                        daemon=True)
     for i in (0, *scn.ids):
         ev = ctx.Event()
         readies.append(ev)
@@ -179,21 +228,26 @@ def main(argv: list[str] | None = None) -> int:
     for r, p in procs.items():
         if r != "netem":
             p.start()
+    probe.start()
     for ev in readies:
         if not ev.wait(120):
             raise SystemExit("floor_cluster: a process did not get ready")
     go.set()
     time.sleep(args.warmup)
+    counts["measure"] = True
     sampler = CpuSampler({r: p.pid for r, p in procs.items()})
     sampler.start()
     time.sleep(args.seconds)
     out = sampler.stop()
     stop.set()
-    for p in procs.values():
+    for p in (*procs.values(), probe):
         p.join(10)
         if p.is_alive():
             p.kill()
-    out["received"] = dict(counts)
+    got = dict(counts)
+    out["delivery_floor"] = got.pop("probe", {"count": 0})
+    got.pop("measure", None)
+    out["received"] = got
     print(json.dumps(out))
     return 0
 
