@@ -129,3 +129,16 @@ def agent_wiring(scenario, run: str, dt: float, time_scale: float = 1.0):
 
     tick_hz = time_scale / dt
     return build_wiring(run, scenario.links, time_grid(tick_hz, tick_hz, time_scale))
+
+
+class FakeWall:
+    """A wall clock that only moves when slept on or when a tick 'costs' time."""
+
+    def __init__(self, ns: int) -> None:
+        self.ns = ns
+
+    def __call__(self) -> int:
+        return self.ns
+
+    def sleep(self, s: float) -> None:
+        self.ns += int(round(s * 1e9))

@@ -19,7 +19,7 @@ from agentd.checkpoint import (CheckpointError, CheckpointWriter, Identity, chec
 from agentd.model import build_agent
 from agentd.recovery import catch_up
 from agentd.runtime import AgentRuntime
-from agentd_testlib import PAPER_A, agent_wiring, env, paper_gains_a
+from agentd_testlib import PAPER_A, FakeWall, agent_wiring, env, paper_gains_a
 from design.scenario import load_scenario
 from mascore.bus import MemoryBus
 from mascore.clock import ScenarioClock
@@ -319,16 +319,6 @@ def test_after_a_refused_current_file_the_first_write_keeps_prev(tmp_path, scn, 
 
 # ---------------------------------------------------------------- the runtime
 
-
-class FakeWall:
-    def __init__(self, ns: int) -> None:
-        self.ns = ns
-
-    def __call__(self) -> int:
-        return self.ns
-
-    def sleep(self, s: float) -> None:
-        self.ns += int(round(s * 1e9))
 
 
 def test_the_runtime_checkpoints_restores_catches_up_and_says_so_once(tmp_path, scn):

@@ -17,7 +17,7 @@ import pytest
 
 from agentd.daemon import AgentRuntime
 from agentd.model import build_agent
-from agentd_testlib import PAPER_A, agent_wiring, paper_gains_a
+from agentd_testlib import PAPER_A, FakeWall, agent_wiring, paper_gains_a
 from design.scenario import load_scenario
 from mascore import wire
 from mascore.bus import MemoryBus
@@ -26,18 +26,6 @@ from mascore.clock import ScenarioClock
 EPOCH = 5_000_000_000_000
 AGENTD = str(Path(sys.executable).with_name("agentd"))
 
-
-class FakeWall:
-    """A wall clock that only moves when slept on or when a tick 'costs' time."""
-
-    def __init__(self, ns: int) -> None:
-        self.ns = ns
-
-    def __call__(self) -> int:
-        return self.ns
-
-    def sleep(self, s: float) -> None:
-        self.ns += int(round(s * 1e9))
 
 
 class CostlyModel:

@@ -47,6 +47,32 @@ def _stop(p) -> None:
         p.wait()
 
 
+def _run_then_kill(args, tmp_path: Path, epoch_file: Path, watch: Path, t_min: float):
+    """Start the agent, give it the epoch, SIGKILL it once ``watch`` holds a checkpoint
+    of scenario time >= ``t_min``; returns (epoch ns, scenario time of the kill, stdout)."""
+    first = _agentd(*args)
+    try:
+        assert "ready, waiting for the epoch" in first.stdout.readline()
+        epoch = time.time_ns() + 200_000_000
+        (tmp_path / "e.tmp").write_text(f"{epoch}\n")
+        os.replace(tmp_path / "e.tmp", epoch_file)
+        deadline = time.time() + 30
+        while time.time() < deadline:
+            try:
+                if decode(watch.read_bytes()).t >= t_min:
+                    break
+            except (FileNotFoundError, ValueError):   # not yet, or between the renames
+                pass
+            time.sleep(0.02)
+        t_kill = (time.time_ns() - epoch) * SCALE / 1e9
+        first.send_signal(signal.SIGKILL)
+        out, _ = first.communicate(timeout=10)
+    finally:
+        _stop(first)
+    assert first.returncode == -signal.SIGKILL
+    return epoch, t_kill, out
+
+
 @pytest.mark.multiprocess
 @pytest.mark.slow
 def test_a_killed_follower_restores_its_checkpoint_and_rejoins(router, tmp_path):
@@ -60,27 +86,8 @@ def test_a_killed_follower_restores_its_checkpoint_and_rejoins(router, tmp_path)
             f"k{os.getpid()}", "--epoch-file", str(epoch_file), "--time-scale", str(SCALE),
             "--connect", router, "--checkpoint-dir", str(ckdir), "--stats", str(stats),
             "--duration", "120"]
-    first = _agentd(*args)
-    try:
-        assert "ready, waiting for the epoch" in first.stdout.readline()
-        epoch = time.time_ns() + 200_000_000
-        (tmp_path / "e.tmp").write_text(f"{epoch}\n")
-        os.replace(tmp_path / "e.tmp", epoch_file)
-        ck = ckdir / "agent3.ckpt"
-        deadline = time.time() + 30
-        while time.time() < deadline:           # scenario t >= 10 s in the checkpoint
-            try:
-                if decode(ck.read_bytes()).t >= 10.0:
-                    break
-            except FileNotFoundError:           # not yet, or between the two renames
-                pass
-            time.sleep(0.02)
-        t_kill = (time.time_ns() - epoch) * SCALE / 1e9
-        first.send_signal(signal.SIGKILL)
-        out1, _ = first.communicate(timeout=10)
-    finally:
-        _stop(first)
-    assert first.returncode == -signal.SIGKILL
+    ck = ckdir / "agent3.ckpt"
+    epoch, t_kill, out1 = _run_then_kill(args, tmp_path, epoch_file, ck, 10.0)
     assert not any(REJOIN.match(line) for line in out1.splitlines())
     t_file = decode(ck.read_bytes()).t
     assert 10.0 <= t_file <= t_kill + 0.1       # (a tick may start between the two)
@@ -125,25 +132,8 @@ def test_a_spoilt_checkpoint_leaves_the_restarted_agent_on_the_previous_one(rout
     args = ["run", str(PAPER_A), "--agent", "3", "--gains", str(gains), "--run-id",
             f"s{os.getpid()}", "--epoch-file", str(epoch_file), "--time-scale", str(SCALE),
             "--connect", router, "--checkpoint-dir", str(ckdir), "--duration", "60"]
-    first = _agentd(*args)
     ck, prev = ckdir / "agent3.ckpt", ckdir / "agent3.ckpt.prev"
-    try:
-        assert "ready, waiting for the epoch" in first.stdout.readline()
-        epoch = time.time_ns() + 200_000_000
-        (tmp_path / "e.tmp").write_text(f"{epoch}\n")
-        os.replace(tmp_path / "e.tmp", epoch_file)
-        deadline = time.time() + 30
-        while time.time() < deadline:
-            try:
-                if decode(prev.read_bytes()).t >= 5.0:
-                    break
-            except (FileNotFoundError, ValueError):
-                pass
-            time.sleep(0.02)
-        first.send_signal(signal.SIGKILL)
-        first.communicate(timeout=10)
-    finally:
-        _stop(first)
+    _run_then_kill(args, tmp_path, epoch_file, prev, 5.0)
     t_prev = decode(prev.read_bytes()).t
     data = ck.read_bytes()
     ck.write_bytes(data[: len(data) // 2] if spoil == "truncated" else os.urandom(len(data)))
