@@ -7,7 +7,8 @@
               [--recording-id ID] [--stats-period S]
     netem stress [--links N] [--rate HZ] [--payload BYTES] [--profile SPEC] [--duration S]
                  [--jitter JSON] [--loss JSON] [--duplicate P] [--ordering exact|fifo]
-                 [--shards N] [--budget-p99-ms MS] ...
+                 [--shards N] [--budget-p99-ms MS] [--no-floor] [--budget-ratio R]
+                 [--ceiling [--ceiling-from HZ] [--ceiling-p99-ms MS]] ...
     netem links SCENARIO            # print the parsed link table (JSON) and exit
     netem admin --run-id ID [--connect EP] [--tls-dir DIR [--identity operator]]
                 get | set_profile LINK PROFILE_JSON | set_link LINK TABLE_JSON | fault FAULT_JSON
@@ -446,7 +447,20 @@ def _add_stress_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--budget-p99-ms", type=float, default=1.0)
     p.add_argument("--budget-p50-ms", type=float, default=None)
     p.add_argument("--direct", action="store_true",
-                   help="no proxy: measure plain Zenoh pub/sub latency")
+                   help="no proxy: measure plain Zenoh pub/sub latency (the floor alone)")
+    p.add_argument("--no-floor", action="store_true",
+                   help="skip the floor (by default the bare transport runs first at the same "
+                        "rate, links, payload and duration, and the ratio is reported)")
+    p.add_argument("--budget-ratio", type=float, default=None, metavar="R",
+                   help="exit 1 when the proxy's p99 is above R times the floor's "
+                        "(default: not judged)")
+    p.add_argument("--ceiling", action="store_true",
+                   help="ramp the rate with one shard (doubling from --ceiling-from, then "
+                        "bisecting) and report the highest rate sustained and why it stopped")
+    p.add_argument("--ceiling-from", type=float, default=1000.0, metavar="HZ",
+                   help="the ceiling search's first rate (default 1000)")
+    p.add_argument("--ceiling-p99-ms", type=float, default=20.0, metavar="MS",
+                   help="a sustained rate's largest p99 (default 20 ms: a backlog)")
     p.add_argument("--port", type=int, default=None, help="router port (default: a free one)")
     p.add_argument("--rt-priority", type=int, default=0, metavar="P",
                    help="SCHED_FIFO priority P for the proxies, router, publisher, receiver")
@@ -460,32 +474,10 @@ def _add_stress_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def _stress_main(args: argparse.Namespace) -> int:
-    """``netem stress``: one run, its report, the verdict against the budgets (exit 0 or 1)."""
-    from netem.stress import StressConfig, run_stress
+    """``netem stress`` (:func:`netem.stress.command.stress_main`)."""
+    from netem.stress.command import stress_main
 
-    cfg = StressConfig.from_options(
-        links=args.links, rate=args.rate, payload=args.payload, profile=args.profile,
-        duration=args.duration, shards=args.shards, warmup=args.warmup, direct=args.direct,
-        port=args.port, rt_priority=args.rt_priority, spin_us=args.spin_us,
-        receive=args.receive, nice=args.nice, jitter=args.jitter, loss=args.loss,
-        duplicate=args.duplicate, ordering=args.ordering, verbose=args.verbose)
-    res = run_stress(cfg)
-    print(res.report())
-    for shard, d in sorted(res.proxy_stats.items()):
-        tot = {k: sum(s[k] for s in d["links"].values())
-               for k in ("in", "out", "dropped_loss", "duplicated", "dropped_overflow",
-                         "reordered", "malformed")}
-        print(f"  proxy {shard}: " + ", ".join(f"{k} {v}" for k, v in tot.items()))
-    if args.json:
-        d = {k: v for k, v in res.__dict__.items() if k != "proxy_stats"}
-        d["missing_copies"] = res.missing_copies
-        print(json.dumps(d))
-    ok = res.ok(args.budget_p99_ms, args.budget_p50_ms)
-    verdict = "within" if ok else "BROKEN:"
-    print(f"budget p99 <= {args.budget_p99_ms:g} ms"
-          + (f", p50 <= {args.budget_p50_ms:g} ms" if args.budget_p50_ms is not None else "")
-          + f", no unexpected loss: {verdict} {'ok' if ok else 'see above'}")
-    return 0 if ok else 1
+    return stress_main(args)
 
 
 # --------------------------------------------------------------------------- entry point

@@ -37,6 +37,9 @@ class RunReadings:
         The host's load averages at the end.
     steal : float
         Fraction of the host's CPU stolen by the hypervisor while traffic ran (NaN: unknown).
+    cpu_share : float
+        CPU of the busiest process carrying the traffic (a proxy; the router of a
+        direct run) while traffic ran, as a fraction of one core (NaN: unknown).
     """
 
     epoch_ns: int = 0
@@ -45,6 +48,7 @@ class RunReadings:
     cpu_s: float | None = None
     load: tuple[float, float, float] = (0.0, 0.0, 0.0)
     steal: float = math.nan
+    cpu_share: float = math.nan
 
 
 def analyse(arrivals: list[tuple[int, bytes]], pub_result: dict, proxy_stats: dict[str, dict],
@@ -151,4 +155,5 @@ def analyse(arrivals: list[tuple[int, bytes]], pub_result: dict, proxy_stats: di
         loss_configured=impairments.loss.mean_rate if impairments.loss is not None else 0.0,
         proxy_in=tot["in"], dropped_loss=tot["dropped_loss"],
         proxy_duplicated=tot["duplicated"], error_source=error_source, steal=readings.steal,
+        topology=config.topology, hops=config.hops, cpu_share=readings.cpu_share,
     )

@@ -62,6 +62,12 @@ class StressResult:
     steal: float = math.nan
     #: The smallest release error (negative: a message arrived before its target), ms.
     min_ms: float = math.nan
+    #: :attr:`netem.stress.StressConfig.topology` and its Zenoh hops, publisher to receiver.
+    topology: str = "proxy-router"
+    hops: int = 2
+    #: CPU of the busiest process carrying the traffic (a proxy; the router of a direct
+    #: run) while traffic ran, fraction of one core (NaN: unknown).
+    cpu_share: float = math.nan
 
     @property
     def stats_final(self) -> bool:
@@ -89,12 +95,22 @@ class StressResult:
             return False
         return budget_p50_ms is None or self.p50_ms <= budget_p50_ms
 
+    @property
+    def path(self) -> str:
+        """The route of a message, e.g. ``publisher -> proxy (the router) -> receiver``."""
+        if self.topology == "direct":
+            return "publisher -> router -> receiver"
+        if self.topology == "proxy-router":
+            return "publisher -> proxy (the router) -> receiver"
+        return f"publisher -> router -> {self.shards} proxies -> router -> receiver"
+
     def report(self) -> str:
         mode = "direct Zenoh pub/sub (no proxy)" if self.direct else f"{self.shards} shard(s)"
         imp = self.impairments
         lines = [
             f"stress: {self.links} links, {self.rate:g} msg/s total, {self.duration:g} s, "
             f"{self.payload_bytes} B payload, {mode}",
+            f"  path: {self.path} ({self.hops} Zenoh hops)",
         ]
         if imp:
             lines.append(f"  impairments on every link: {describe_table(imp)}")
@@ -147,6 +163,10 @@ class StressResult:
         if self.cpu_us_per_msg == self.cpu_us_per_msg:
             lines.append(f"  proxy CPU per message: {self.cpu_us_per_msg:.1f} us "
                          f"(one core saturates near {1e6 / self.cpu_us_per_msg:.0f} msg/s)")
+        if self.cpu_share == self.cpu_share:
+            who = "the router" if self.direct else "the busiest proxy"
+            lines.append(f"  CPU of {who} while traffic ran: {100 * self.cpu_share:.0f} % of "
+                         "one core")
         if self.rss_peak_kb:
             lines.append("  proxy peak RSS: " + ", ".join(f"{k / 1024:.1f} MiB"
                                                          for k in self.rss_peak_kb))

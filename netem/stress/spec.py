@@ -281,6 +281,18 @@ class StressConfig:
         return cls(impairments=imp, **fields)
 
     @property
+    def topology(self) -> str:
+        """``direct`` (publisher -> router -> receiver), ``proxy-router`` (one shard:
+        publisher -> proxy -> receiver, the proxy being the run's router) or
+        ``sharded`` (publisher -> router -> proxies -> router -> receiver)."""
+        return "direct" if self.direct else "proxy-router" if self.shards == 1 else "sharded"
+
+    @property
+    def hops(self) -> int:
+        """Zenoh hops (TCP connections crossed) from the publisher to the receiver."""
+        return 4 if self.topology == "sharded" else 2
+
+    @property
     def n_floats(self) -> int:
         """Length of the published vector that gives about ``payload`` bytes."""
         return max(1, (self.payload - 40) // 9)

@@ -1,0 +1,142 @@
+"""The proxy beside its floor, and the ceiling search, on synthetic results (no processes)."""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import pytest
+
+from mascore.errors import ConfigError
+from netem.stress import StressConfig, parse_impairments
+from netem.stress.ceiling import Criteria, failures, next_rate, search_ceiling
+from netem.stress.paired import Paired, check_ratio_options, floor_config, run_with_floor
+from netem.stress.report import StressResult
+
+
+def result(rate=5000.0, p50=0.5, p99=2.0, lost=0, throughput=None, cpu=0.5, direct=False,
+           source="receiver", measured=1000) -> StressResult:
+    return StressResult(
+        links=10, rate=rate, shards=0 if direct else 1, duration=3.0, direct=direct,
+        payload_bytes=91, sent=int(3 * rate), received=int(3 * rate) - lost, lost=lost,
+        duplicates=0, reordered=0, throughput=rate if throughput is None else throughput,
+        p50_ms=p50, p99_ms=p99, max_ms=2 * p99, mean_ms=p50, measured=measured,
+        error_source=source, topology="direct" if direct else "proxy-router", cpu_share=cpu)
+
+
+def test_the_floor_is_the_same_run_without_the_proxy():
+    cfg = StressConfig.from_options(links=7, rate=1234.0, payload=200, duration=2.5, warmup=0.4,
+                                    profile="constant:0.05", spin_us=20.0, receive="channel",
+                                    loss='{"model": "bernoulli", "p": 0.1}')
+    f = floor_config(cfg)
+    assert f.direct and f.impairments.to_table() == {} and f.topology == "direct"
+    assert (f.links, f.rate, f.payload_bytes, f.duration, f.warmup) == (7, 1234.0,
+                                                                        cfg.payload_bytes, 2.5, 0.4)
+    assert f.spin_us is None and f.receive is None
+    # Both paths cross two Zenoh hops; several shards need a router between them.
+    assert cfg.topology == "proxy-router" and cfg.hops == f.hops == 2
+    assert dataclasses.replace(cfg, shards=2).hops == 4
+
+
+def test_ratio_compares_receiver_errors_and_the_verdict():
+    pair = Paired(floor=result(p50=0.4, p99=2.0, direct=True), proxy=result(p50=0.6, p99=2.8))
+    assert pair.comparable
+    assert pair.ratio_p99 == pytest.approx(1.4) and pair.ratio_p50 == pytest.approx(1.5)
+    assert pair.within_ratio(1.5) and not pair.within_ratio(1.3)
+    text = pair.summary()
+    assert "floor (publisher -> router -> receiver" in text
+    assert "proxy (publisher -> proxy (the router) -> receiver)" in text
+    assert "p50 1.50x, p99 1.40x" in text
+    d = pair.to_json()
+    assert d["p99_ms"] == 2.8 and d["floor"]["p99_ms"] == 2.0
+    assert d["ratio_p99"] == pytest.approx(1.4)
+    assert d["floor"]["direct"] and "proxy_stats" not in d["floor"]
+    # A floor that lost messages is no floor to be within.
+    assert not Paired(result(p99=2.0, lost=3, direct=True), result(p99=2.0)).within_ratio(10.0)
+    # With jitter the proxy's error is its own: no ratio, never within.
+    jit = Paired(result(direct=True), result(source="proxy"))
+    assert not jit.comparable and math.isnan(jit.ratio_p99) and not jit.within_ratio(100.0)
+    assert "not formed" in jit.summary()
+
+
+@pytest.mark.parametrize("kw, floor, ratio, msg", [
+    ({}, True, 0.0, "--budget-ratio: must be a number > 0, got 0.0"),
+    ({}, True, math.inf, "--budget-ratio: must be a number > 0, got inf"),
+    ({"direct": True}, False, 1.5, "--budget-ratio: compares the proxy with its floor; not "
+                                   "with --direct"),
+    ({}, False, 1.5, "--budget-ratio: needs the floor; not with --no-floor"),
+    ({"jitter": '{"dist": "normal", "scale": 0.002}'}, True, 1.5,
+     "--budget-ratio: with --jitter the proxy's error is its own"),
+])
+def test_bad_ratio_options_name_the_option(kw, floor, ratio, msg):
+    cfg = StressConfig.from_options(**kw)
+    with pytest.raises(ConfigError) as ei:
+        check_ratio_options(cfg, floor=floor, budget_ratio=ratio)
+    assert str(ei.value).startswith(msg) and "\n" not in str(ei.value)
+    check_ratio_options(cfg, floor=floor, budget_ratio=None)     # no budget: nothing to refuse
+
+
+def test_run_with_floor_runs_the_floor_first_with_the_same_options():
+    seen = []
+
+    def fake(cfg):
+        seen.append(cfg)
+        return result(rate=cfg.rate, direct=cfg.direct)
+
+    cfg = StressConfig(rate=3000.0, links=4, duration=2.0)
+    pair = run_with_floor(cfg, run=fake)
+    assert [c.direct for c in seen] == [True, False] and seen[1] is cfg
+    assert pair.floor.direct and not pair.proxy.direct
+
+
+def test_failures_name_each_reason():
+    crit = Criteria(p99_ms=20.0, budget_ratio=1.5)
+    floor = result(p99=2.0, direct=True)
+    assert failures(result(p99=2.9), floor, crit) == ()
+    got = failures(result(p99=25.0, lost=2, throughput=4000.0, cpu=0.97), floor, crit)
+    assert got == ("lost 2, copies missing 0",
+                   "throughput 4000 msg/s below 97 % of the rate (a backlog)",
+                   "p99 25.000 ms above 20 ms", "proxy CPU 97 % of one core",
+                   "p99 ratio to the floor 12.50x above 1.5x")
+    host = failures(result(), result(throughput=3000.0, direct=True), Criteria())
+    assert host[0].startswith("the bare transport itself lost 0 and carried 3000 msg/s")
+    assert failures(result(p99=float("nan")), None, Criteria()) == (
+        "p99 nan ms above 20 ms",)
+
+
+def test_next_rate_doubles_then_bisects():
+    assert next_rate(1000, 0, None) == 1000
+    assert next_rate(1000, 4000, None) == 8000
+    assert next_rate(1000, 0, 1000) is None                  # the first rate failed
+    assert next_rate(1000, 4000, 8000) == 6000
+    assert next_rate(1000, 6000, 8000) == 7000
+    assert next_rate(1000, 7000, 8000) == 7500
+    assert next_rate(1000, 7500, 8000) is None                # within 10 %
+
+
+def test_search_stops_at_the_first_rate_the_proxy_cannot_keep_up_with():
+    def fake(cfg):   # the proxy keeps up to 6,500 msg/s; the floor always does
+        if cfg.direct:
+            return result(rate=cfg.rate, p99=1.0, direct=True)
+        return result(rate=cfg.rate, p99=1.2 if cfg.rate <= 6500 else 80.0,
+                      cpu=min(1.0, cfg.rate / 7000))
+
+    lines = []
+    c = search_ceiling(StressConfig(shards=2), Criteria(), run=fake, on_step=lines.append)
+    assert [s.rate for s in c.steps] == [1000, 2000, 4000, 8000, 6000, 7000, 6500]
+    assert c.sustained == 6500
+    assert c.reason.startswith("at 7000 msg/s: p99 80.000 ms above 20 ms; proxy CPU 100 %")
+    assert all(s.proxy.shards == 1 for s in c.steps) and len(lines) == 7
+    assert "NOT sustained" in c.steps[3].line() and c.steps[0].line().endswith("sustained")
+    assert c.report().startswith("ceiling, one proxy process: 6500 msg/s sustained")
+
+    def host(cfg):   # the bare transport itself cannot carry 4,000 msg/s
+        return result(rate=cfg.rate, throughput=min(cfg.rate, 3000.0), direct=cfg.direct)
+
+    c = search_ceiling(StressConfig(), run=host)
+    assert [s.rate for s in c.steps] == [1000, 2000, 4000] and c.sustained == 2000
+    assert "the bare transport itself failed: the host's limit" in c.reason
+    with pytest.raises(ConfigError, match=r"^--ceiling-from: must be a rate > 0, got 0$"):
+        search_ceiling(StressConfig(), start=0, run=host)
+    with pytest.raises(ConfigError, match=r"^--ceiling-p99-ms: must be a number > 0"):
+        Criteria(p99_ms=-1.0)
