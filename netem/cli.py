@@ -32,6 +32,7 @@ record; the commands' work is in their modules.
 from __future__ import annotations
 
 import argparse
+import gc
 import json
 import logging
 import os
@@ -268,6 +269,10 @@ def run_main(cfg: NetemRunConfig, out=sys.stdout) -> int:
 
         with bus, DelayProxy(mine, proxy_cfg, clock=clock, bus=bus, all_links=scn.links,
                              rerun=rerun, faults=scn.faults, announce=announce) as proxy:
+            # The set-up's objects (modules, Zenoh, the scenario) are never scanned again:
+            # a full collection of them held the GIL for ~6 ms, a late release each time.
+            gc.collect()
+            gc.freeze()
             proxy.publish_stats()  # announces the shard (stress and monitors wait for it)
             # the supervisor's "back" time of a restarted netem (docs/faults.md)
             print(f"netem: serving at t={clock.now():.3f} (scenario s)", file=out, flush=True)
@@ -373,7 +378,7 @@ def _build_parser() -> argparse.ArgumentParser:
     r.add_argument("--nice", type=int, default=0, metavar="N",
                    help="nice value of the proxy's threads (negative needs CAP_SYS_NICE)")
     r.add_argument("--spin-us", type=float, default=None, metavar="US",
-                   help="spin this long before each release (default: adaptive, 50..100)")
+                   help="spin this long before each release (default: adaptive, 20..50)")
     r.add_argument("--receive", choices=("channel", "callback"), default="callback",
                    help="Zenoh receive path: callbacks (default) or a FIFO channel drained by "
                         "a thread")
@@ -451,6 +456,9 @@ def _add_stress_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--no-floor", action="store_true",
                    help="skip the floor (by default the bare transport runs first at the same "
                         "rate, links, payload and duration, and the ratio is reported)")
+    p.add_argument("--segment", type=float, default=0.5, metavar="S",
+                   help="with the floor, the publisher alternates between the floor and the "
+                        "proxy in segments of about S seconds (default 0.5)")
     p.add_argument("--budget-ratio", type=float, default=None, metavar="R",
                    help="exit 1 when the proxy's p99 is above R times the floor's "
                         "(default: not judged)")

@@ -9,17 +9,24 @@ from __future__ import annotations
 
 import math
 
+import numpy as np
+
 __all__ = ["ErrorStats", "finish_stats"]
 
 
 class ErrorStats:
     """Release error (actual minus target, ns): count, mean, max, and recent percentiles.
 
-    Percentiles are over the last ``window`` releases (a ring buffer), so they
-    follow the current load; count, mean, min and max are over the whole run.
+    Percentiles are over the last ``window`` releases (a ring buffer of int64),
+    so they follow the current load; count, mean, min and max are over the
+    whole run.  A copy (:meth:`copy`) is one array copy, and both percentiles
+    of :meth:`as_dict` come from one ``numpy.partition`` (O(window)): the
+    proxy's stats thread once sorted each ring twice per publication in
+    Python (1 ms a sort of 8192, the GIL held throughout), which showed in the
+    release error every stats period.
     """
 
-    __slots__ = ("count", "total", "min", "max", "_ring", "_i", "window")
+    __slots__ = ("count", "total", "min", "max", "_ring", "_n", "_i", "window")
 
     def __init__(self, window: int = 8192) -> None:
         self.window = window
@@ -27,8 +34,9 @@ class ErrorStats:
         self.total = 0
         self.min = 0
         self.max = 0
-        self._ring: list[int] = []
-        self._i = 0
+        self._ring = np.zeros(window, dtype=np.int64)
+        self._n = 0          # filled slots
+        self._i = 0          # the next slot to write
 
     def add(self, err_ns: int) -> None:
         if self.count == 0:
@@ -39,38 +47,47 @@ class ErrorStats:
             self.min = err_ns
         self.count += 1
         self.total += err_ns
-        ring = self._ring
-        if len(ring) < self.window:
-            ring.append(err_ns)
-        else:
-            ring[self._i] = err_ns
-            self._i = (self._i + 1) % self.window
+        i = self._i
+        self._ring[i] = err_ns
+        self._i = i + 1 if i + 1 < self.window else 0
+        if self._n < self.window:
+            self._n += 1
+
+    def percentiles(self, qs: tuple[float, ...]) -> tuple[float, ...]:
+        """The ``qs``-th percentiles (0..100) of the recent errors, ns (nan if none).
+
+        The nearest-rank percentile: the ``ceil(q / 100 * n)``-th smallest.
+        """
+        n = self._n
+        if not n:
+            return tuple(math.nan for _ in qs)
+        ks = [min(n - 1, max(0, int(math.ceil(q / 100.0 * n)) - 1)) for q in qs]
+        part = np.partition(self._ring[:n], sorted(set(ks)))
+        return tuple(float(part[k]) for k in ks)
 
     def percentile(self, q: float) -> float:
         """The ``q``-th percentile (0..100) of the recent errors, ns (nan if none)."""
-        if not self._ring:
-            return math.nan
-        s = sorted(self._ring)
-        k = min(len(s) - 1, max(0, int(math.ceil(q / 100.0 * len(s))) - 1))
-        return float(s[k])
+        return self.percentiles((q,))[0]
 
     def copy(self) -> "ErrorStats":
-        """A snapshot (the ring is copied, which is cheap; sorting it is not)."""
-        c = ErrorStats(self.window)
-        c.count, c.total, c.min, c.max = self.count, self.total, self.min, self.max
-        c._ring = list(self._ring)
-        c._i = self._i
+        """A snapshot (one array copy; the partition is left to the reader)."""
+        c = ErrorStats.__new__(ErrorStats)
+        c.window, c.count, c.total, c.min, c.max = (self.window, self.count, self.total,
+                                                    self.min, self.max)
+        c._ring = self._ring.copy()
+        c._n, c._i = self._n, self._i
         return c
 
     def as_dict(self) -> dict:
         n = self.count
+        p50, p99 = self.percentiles((50, 99))
         return {
             "count": n,
             "mean_ns": (self.total / n) if n else math.nan,
             "min_ns": self.min if n else math.nan,
             "max_ns": self.max if n else math.nan,
-            "p50_ns": self.percentile(50),
-            "p99_ns": self.percentile(99),
+            "p50_ns": p50,
+            "p99_ns": p99,
         }
 
 

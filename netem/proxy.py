@@ -10,11 +10,12 @@ time carried in the message (scenario ns).  A rejected payload is counted (per
 link and per reason) and dropped; the proxy keeps running.
 
 Timing: one release thread sleeps until a spin window before the next
-release, then spins on the wall clock and publishes everything that is due.
-The window adapts to the host: twice the 80th percentile of the last 64
-oversleeps, between 50 and 100 us (``--spin-us`` fixes it); the thread's timer slack is
-set to 1 us.  A message whose release is earlier than the one being waited for wakes
-the thread.  The process' GIL switch interval is lowered (``SWITCH_INTERVAL``)
+release, then spins on the wall clock (holding the GIL: a window is shorter
+than the switch interval) and publishes everything that is due.  The window
+adapts to the host: the 80th percentile of the last 64 oversleeps, between 20
+and 50 us (``--spin-us`` fixes it); the thread's timer slack is set to 1 us.
+A message whose release is earlier than the one being waited for wakes the
+thread.  The process' GIL switch interval is lowered (``SWITCH_INTERVAL``)
 so that Zenoh's callback threads cannot hold the release thread off for the
 default 5 ms.  The release error recorded in the stats is wall-clock
 ``publish time - target`` (ns).
@@ -85,13 +86,15 @@ __all__ = ["DelayProxy", "ProxyConfig", "RerunSink", "SPIN_NS", "SWITCH_INTERVAL
 log = logging.getLogger("netem.proxy")
 
 #: The release thread sleeps until a spin window before a release, then spins on the
-#: wall clock.  By default the window adapts: twice the 80th percentile of the
-#: last 64 oversleeps, between these bounds.  With a 1 us timer slack an idle host
+#: wall clock.  By default the window adapts: the 80th percentile of the last 64
+#: oversleeps, between these bounds.  With a 1 us timer slack an idle host
 #: oversleeps by tens of microseconds; a loaded host oversleeps by milliseconds
 #: whatever the window, and a 1 ms window there made the thread spin without a
 #: pause above 1,000 releases/s (a whole core, taken from Zenoh's own threads).
-MIN_SPIN_NS = 50_000
-MAX_SPIN_NS = 100_000
+#: Twice the percentile, between 50 and 100 us, cost 10-12 % of a core more at
+#: 5,000 releases/s for the same release error (docs/netem.md, "Release timing").
+MIN_SPIN_NS = 20_000
+MAX_SPIN_NS = 50_000
 SPIN_NS = None
 #: GIL switch interval set while a proxy runs (seconds; CPython's default is 0.005).
 SWITCH_INTERVAL = 0.0002
@@ -290,6 +293,7 @@ class DelayProxy:
         self._old_switch = None
         self.started_wall_ns: int | None = None
         self._put: dict[str, Callable[[bytes], Any]] = {}
+        self._put_in: dict[int, Callable[[bytes], Any]] = {}
         self._publishers: list[Publisher] = []
         self._overflow_logged: dict[str, int] = {}
 
@@ -307,6 +311,9 @@ class DelayProxy:
             pub = self.bus.declare_publisher(key, block=True)
             self._publishers.append(pub)
             self._put[key] = pub.put
+        if self.config.bundle:   # by receiver, for the release thread
+            self._put_in = {r.dst: self._put[wire.in_key(self.run_id, r.dst)]
+                            for r in self.wiring.routes}
 
     def start(self) -> "DelayProxy":
         self._old_switch = sys.getswitchinterval()
@@ -430,7 +437,6 @@ class DelayProxy:
         sched = self.sched
         fixed = self.spin_ns is not None
         spin = self.spin_ns if fixed else MAX_SPIN_NS
-        yield_gil = time.sleep
         late = [0] * 64  # recent oversleeps (ns), for the adaptive spin window
         k = 0
         while not self._stop.is_set():
@@ -447,16 +453,19 @@ class DelayProxy:
                 until = target_wall - spin
                 woken = self._wake.wait((until - now) * 1e-9)
                 if not woken and not fixed:
-                    # Spin for twice the 80th percentile of recent oversleeps.  On a
-                    # loaded host they are bimodal (tens of us, or ms when preempted);
-                    # no window rescues the preempted ones, so they are not chased.
+                    # Spin for the 80th percentile of recent oversleeps.  On a loaded
+                    # host they are bimodal (tens of us, or ms when preempted); no
+                    # window rescues the preempted ones, so they are not chased.
                     late[k] = max(0, wall() - until)
                     k = (k + 1) & 63
-                    spin = min(MAX_SPIN_NS, max(MIN_SPIN_NS, 2 * sorted(late)[51]))
+                    spin = min(MAX_SPIN_NS, max(MIN_SPIN_NS, sorted(late)[51]))
                     self.spin_now_ns = spin
                 continue  # re-read: an earlier message may have arrived
             while wall() < target_wall:
-                yield_gil(0)  # spin, but let Zenoh's callbacks take the GIL meanwhile
+                # Spin holding the GIL: the window (<= 50 us) is shorter than the switch
+                # interval, and a sleep(0) per turn cost a system call and a GIL hand-off
+                # each (a quarter of a core in the kernel at 5,000 releases/s).
+                pass
             with self._lock:
                 due = sched.due(max(clock.now_ns(), nxt))
             try:
@@ -474,12 +483,12 @@ class DelayProxy:
             bundles: dict[int, list] = {}
             for _, _, (payload, _, _, _, kind, src, dst) in due:
                 bundles.setdefault(dst, []).append((kind, src, payload))
+            put_in = self._put_in
             for dst, items in bundles.items():
-                key = wire.in_key(self.run_id, dst)
                 try:
-                    put[key](wire.pack_bundle(items))
+                    put_in[dst](wire.pack_bundle(items))
                 except Exception as exc:  # session closing; count as released, log once
-                    log.warning("publish on %s failed: %s", key, exc)
+                    log.warning("publish on %s failed: %s", wire.in_key(self.run_id, dst), exc)
         for rel, name, (payload, out_key, seq, send_ns, _, _, _) in due:
             if not self.config.bundle:
                 try:

@@ -40,6 +40,13 @@ class RunReadings:
     cpu_share : float
         CPU of the busiest process carrying the traffic (a proxy; the router of a
         direct run) while traffic ran, as a fraction of one core (NaN: unknown).
+    traffic_s : float
+        Seconds this path sent (its segments together; 0: unknown, the
+        throughput is then over the arrivals' span).
+    due_by_ns : int
+        Wall clock by which the path's last message was due at the receiver (its
+        last segment's end plus the largest delay); arrivals after it stretch the
+        time the path needed, i.e. lower its throughput (a backlog).
     """
 
     epoch_ns: int = 0
@@ -49,6 +56,8 @@ class RunReadings:
     load: tuple[float, float, float] = (0.0, 0.0, 0.0)
     steal: float = math.nan
     cpu_share: float = math.nan
+    traffic_s: float = 0.0
+    due_by_ns: int = 0
 
 
 def analyse(arrivals: list[tuple[int, bytes]], pub_result: dict, proxy_stats: dict[str, dict],
@@ -139,7 +148,10 @@ def analyse(arrivals: list[tuple[int, bytes]], pub_result: dict, proxy_stats: di
                     for q in range(n) if (src, q) not in seen)
     dups = sum(v - 1 for v in seen.values())
     sent = pub_result["sent"]
-    span = ((last - first) * 1e-9) if received > 1 else math.nan
+    if readings.traffic_s > 0:
+        span = readings.traffic_s + (max(0, last - readings.due_by_ns) * 1e-9 if received else 0)
+    else:
+        span = ((last - first) * 1e-9) if received > 1 else math.nan
     return StressResult(
         links=config.links, rate=config.rate, shards=0 if direct else config.shards,
         duration=config.duration, direct=direct, payload_bytes=config.payload_bytes, sent=sent,

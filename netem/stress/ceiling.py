@@ -4,8 +4,8 @@ The rate doubles from ``--ceiling-from`` (default 1,000 msg/s) until a run is
 not sustained, then bisects between the highest sustained rate and the
 lowest failed one until they are within 10 % (rates rounded to 100 msg/s).
 Every step is a whole ``netem stress`` run with one shard, with its floor
-(the bare transport at the same rate, :mod:`netem.stress.paired`) unless
-``--no-floor``.  A rate is sustained when (:func:`failures`):
+(the bare transport at the same rate, interleaved: :mod:`netem.stress.paired`)
+unless ``--no-floor``.  A rate is sustained when (:func:`failures`):
 
 * nothing is lost unexpectedly and every copy arrives;
 * the receiver's throughput is at least 97 % of the rate (no growing backlog);
@@ -27,7 +27,7 @@ from dataclasses import dataclass
 from typing import Callable
 
 from mascore.errors import ConfigError
-from netem.stress.paired import Paired, floor_config, result_json
+from netem.stress.paired import Paired, result_json
 from netem.stress.report import StressResult
 from netem.stress.spec import StressConfig
 
@@ -160,9 +160,25 @@ def next_rate(start: float, lo: float, hi: float | None, *, rel_tol: float = 0.1
     return None if mid <= lo or mid >= hi else mid
 
 
+Measure = Callable[[StressConfig], "tuple[StressResult, StressResult | None]"]
+
+
+def _measure(with_floor: bool) -> Measure:
+    """``cfg -> (proxy, floor)``: one run with its floor, or the proxy alone."""
+    from netem.stress.orchestrate import run_paired, run_stress
+
+    def measure(cfg: StressConfig):
+        if with_floor:
+            pair = run_paired(cfg)
+            return pair.proxy, pair.floor
+        return run_stress(cfg), None
+
+    return measure
+
+
 def search_ceiling(config: StressConfig, criteria: Criteria = Criteria(), *,
                    start: float = 1000.0, with_floor: bool = True, max_runs: int = 10,
-                   run: Callable[[StressConfig], StressResult] | None = None,
+                   measure: Measure | None = None,
                    on_step: Callable[[Step], None] | None = None) -> Ceiling:
     """Ramp ``config``'s rate with one shard (see the module docstring).
 
@@ -177,13 +193,15 @@ def search_ceiling(config: StressConfig, criteria: Criteria = Criteria(), *,
         Run the floor at every rate.
     max_runs : int
         At most this many rates.
-    run : callable, optional
-        :func:`netem.stress.run_stress` (tests pass a fake).
+    measure : callable, optional
+        ``config -> (proxy result, floor result or None)``; by default
+        :func:`netem.stress.orchestrate.run_paired` (or ``run_stress`` without
+        the floor).  Tests pass a fake.
     on_step : callable, optional
         Called with each :class:`Step` as it is measured (the command prints it).
     """
-    if run is None:
-        from netem.stress.orchestrate import run_stress as run
+    if measure is None:
+        measure = _measure(with_floor)
     if not (isinstance(start, (int, float)) and math.isfinite(start) and start > 0):
         raise ConfigError(f"--ceiling-from: must be a rate > 0, got {start!r}")
     steps: list[Step] = []
@@ -191,8 +209,7 @@ def search_ceiling(config: StressConfig, criteria: Criteria = Criteria(), *,
     rate = next_rate(start, lo, hi)
     while rate is not None and len(steps) < max_runs:
         cfg = dataclasses.replace(config, rate=float(rate), shards=1)
-        floor = run(floor_config(cfg)) if with_floor else None
-        proxy = run(cfg)
+        proxy, floor = measure(cfg)
         step = Step(rate=float(rate), proxy=proxy, floor=floor,
                     failed=failures(proxy, floor, criteria))
         steps.append(step)

@@ -13,8 +13,8 @@ import json
 
 from mascore.errors import ConfigError
 from netem.stress.ceiling import Criteria, search_ceiling
-from netem.stress.orchestrate import run_stress
-from netem.stress.paired import Paired, check_ratio_options, result_json, run_with_floor
+from netem.stress.orchestrate import run_paired, run_stress
+from netem.stress.paired import Paired, check_ratio_options, result_json
 from netem.stress.report import StressResult
 from netem.stress.spec import StressConfig
 
@@ -28,7 +28,8 @@ def config_from_args(args: argparse.Namespace) -> StressConfig:
         duration=args.duration, shards=args.shards, warmup=args.warmup, direct=args.direct,
         port=args.port, rt_priority=args.rt_priority, spin_us=args.spin_us,
         receive=args.receive, nice=args.nice, jitter=args.jitter, loss=args.loss,
-        duplicate=args.duplicate, ordering=args.ordering, verbose=args.verbose)
+        duplicate=args.duplicate, ordering=args.ordering, segment=args.segment,
+        verbose=args.verbose)
 
 
 def _shard_totals(res: StressResult) -> list[str]:
@@ -64,9 +65,7 @@ def stress_main(args: argparse.Namespace) -> int:
         return _ceiling_main(args, cfg, floor)
     pair: Paired | None = None
     if floor:
-        print("floor: the bare transport first, at the same rate, links, payload and duration",
-              flush=True)
-        pair = run_with_floor(cfg)
+        pair = run_paired(cfg)
         print(pair.floor.report(), flush=True)
         res = pair.proxy
     else:

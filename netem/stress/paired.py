@@ -1,11 +1,13 @@
-"""The proxy beside its floor: both runs of one ``netem stress`` invocation, and their ratio.
+"""The proxy beside its floor, measured in the same run, and their ratio.
 
 The floor is the bare transport at the same rate, links, payload, duration
 and warmup: the publisher's raw messages through a standalone router process
 (:mod:`netem.stress.router`) to the same receiver, no proxy work
 (:func:`floor_config`).  With one shard the proxy is the router
 (``publisher -> proxy -> receiver``), so both paths cross two Zenoh hops
-between the same kinds of processes.
+between the same kinds of processes.  The publisher alternates between the
+two paths in short segments (:mod:`netem.stress.schedule`;
+:func:`netem.stress.orchestrate.run_paired`), so that both meet the same host.
 
 Both errors are taken at the receiver in the same way: the arrival time,
 read first thing in the Zenoh callback, minus the time the message was due
@@ -20,13 +22,12 @@ from __future__ import annotations
 import dataclasses
 import math
 from dataclasses import dataclass
-from typing import Callable
 
 from mascore.errors import ConfigError
 from netem.stress.report import StressResult
 from netem.stress.spec import Impairments, StressConfig
 
-__all__ = ["Paired", "floor_config", "run_with_floor", "check_ratio_options"]
+__all__ = ["Paired", "floor_config", "check_ratio_options", "result_json"]
 
 
 def floor_config(config: StressConfig) -> StressConfig:
@@ -130,13 +131,6 @@ def result_json(res: StressResult) -> dict:
     """A result as ``--json`` prints it (without the proxies' raw stats)."""
     d = {k: v for k, v in res.__dict__.items() if k != "proxy_stats"}
     d["missing_copies"] = res.missing_copies
+    own = res.proxy_release_error()
+    d["own_p50_ms"], d["own_p99_ms"] = own if own is not None else (math.nan, math.nan)
     return d
-
-
-def run_with_floor(config: StressConfig,
-                   run: Callable[[StressConfig], StressResult] | None = None) -> Paired:
-    """The floor first, then the proxy, with the same options (``run``: :func:`run_stress`)."""
-    if run is None:
-        from netem.stress.orchestrate import run_stress as run
-    floor = run(floor_config(config))
-    return Paired(floor=floor, proxy=run(config))

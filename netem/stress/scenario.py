@@ -37,8 +37,11 @@ def scenario_toml(links: int, profile: Profile, rate_per_link: float, duration: 
     the link table keys ``impair`` (``Impairments.to_table()``)."""
     prof = _toml_value(_absolute_traces(profile))
     extra = [f"{k} = {_toml_value(v)}" for k, v in (impair or {}).items()]
+    hz = max(rate_per_link, 1.0)
+    # No agents tick here: the tick rate only has to admit the publication rate
+    # (the release grid it sets is for paper links; these are network links).
     out = ['name = "stress"', "seed = 1", "",
-           "[runtime]", f"publish_hz = {max(rate_per_link, 1.0)!r}",
+           "[runtime]", f"publish_hz = {hz!r}", f"tick_hz = {max(hz, 200.0)!r}",
            f"duration = {max(duration, 1.0)!r}", ""]
     for k in range(links):
         out += ["[[links]]", 'kind = "obs"', f"src = {k}", f"dst = {k + 1}",

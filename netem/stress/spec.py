@@ -200,6 +200,9 @@ class StressConfig:
         The proxies' ``--receive`` (``channel`` or ``callback``; None: default).
     impairments : Impairments
         Put on every generated link.
+    segment : float
+        With the floor, the publisher alternates between the floor and the proxy
+        in segments of about this many seconds (:mod:`netem.stress.schedule`).
     verbose : bool
         Print the proxies' logs at the end.
     """
@@ -219,6 +222,7 @@ class StressConfig:
     spin_us: float | None = None
     receive: str | None = None
     impairments: Impairments = field(default_factory=Impairments)
+    segment: float = 0.5
     verbose: bool = False
 
     def __post_init__(self) -> None:
@@ -248,6 +252,8 @@ class StressConfig:
         if self.receive is not None and self.receive not in RECEIVE_PATHS:
             raise ConfigError(f"--receive: must be one of {', '.join(RECEIVE_PATHS)}, "
                               f"got {self.receive!r}")
+        if not _is_number(self.segment) or not self.segment > 0:
+            raise ConfigError(f"--segment: must be > 0 seconds, got {self.segment!r}")
         if not isinstance(self.impairments, Impairments):
             raise ConfigError(f"impairments: expected an Impairments, got "
                               f"{type(self.impairments).__name__}")

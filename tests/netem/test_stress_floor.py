@@ -10,7 +10,7 @@ import pytest
 from mascore.errors import ConfigError
 from netem.stress import StressConfig, parse_impairments
 from netem.stress.ceiling import Criteria, failures, next_rate, search_ceiling
-from netem.stress.paired import Paired, check_ratio_options, floor_config, run_with_floor
+from netem.stress.paired import Paired, check_ratio_options, floor_config
 from netem.stress.report import StressResult
 
 
@@ -76,17 +76,28 @@ def test_bad_ratio_options_name_the_option(kw, floor, ratio, msg):
     check_ratio_options(cfg, floor=floor, budget_ratio=None)     # no budget: nothing to refuse
 
 
-def test_run_with_floor_runs_the_floor_first_with_the_same_options():
-    seen = []
+def test_the_schedule_alternates_the_paths_and_waits_out_the_proxys_delays():
+    from netem.stress.schedule import SETTLE, segments, warm_offset
 
-    def fake(cfg):
-        seen.append(cfg)
-        return result(rate=cfg.rate, direct=cfg.direct)
-
-    cfg = StressConfig(rate=3000.0, links=4, duration=2.0)
-    pair = run_with_floor(cfg, run=fake)
-    assert [c.direct for c in seen] == [True, False] and seen[1] is cfg
-    assert pair.floor.direct and not pair.proxy.direct
+    s = segments(("floor", "proxy"), 5.0, 0.5, 0.07)
+    assert [x.path for x in s] == ["floor", "proxy"] * 10
+    assert sum(x.length for x in s if x.path == "proxy") == pytest.approx(5.0)
+    assert sum(x.length for x in s if x.path == "floor") == pytest.approx(5.0)
+    for a, b in zip(s, s[1:]):    # the proxy's last releases are out before the floor sends
+        gap = b.start - a.end
+        assert gap == pytest.approx(SETTLE + (0.07 if a.path == "proxy" else 0.0))
+    # Each path leaves out its own first second of traffic.
+    assert warm_offset(s, "floor", 1.0) == pytest.approx(s[2].end)
+    assert warm_offset(s, "proxy", 1.0) == pytest.approx(s[3].end)
+    assert warm_offset(s, "proxy", 0.2) == pytest.approx(s[1].start + 0.2)
+    # Long delays: one segment each, the floor first.
+    s = segments(("floor", "proxy"), 5.0, 0.5, 6.0)
+    assert [(x.path, round(x.length, 6)) for x in s] == [("floor", 5.0), ("proxy", 5.0)]
+    # One path alone: one segment.
+    assert segments(("proxy",), 3.0, 0.5, 0.07) == (segments(("proxy",), 3.0, 0.5, 0.07)[0],)
+    assert segments(("proxy",), 3.0, 0.5, 0.07)[0].length == 3.0
+    with pytest.raises(ConfigError, match=r"^--segment: must be > 0 seconds, got 0$"):
+        StressConfig(segment=0)
 
 
 def test_failures_name_each_reason():
@@ -116,13 +127,12 @@ def test_next_rate_doubles_then_bisects():
 
 def test_search_stops_at_the_first_rate_the_proxy_cannot_keep_up_with():
     def fake(cfg):   # the proxy keeps up to 6,500 msg/s; the floor always does
-        if cfg.direct:
-            return result(rate=cfg.rate, p99=1.0, direct=True)
-        return result(rate=cfg.rate, p99=1.2 if cfg.rate <= 6500 else 80.0,
-                      cpu=min(1.0, cfg.rate / 7000))
+        return (result(rate=cfg.rate, p99=1.2 if cfg.rate <= 6500 else 80.0,
+                       cpu=min(1.0, cfg.rate / 7000)),
+                result(rate=cfg.rate, p99=1.0, direct=True))
 
     lines = []
-    c = search_ceiling(StressConfig(shards=2), Criteria(), run=fake, on_step=lines.append)
+    c = search_ceiling(StressConfig(shards=2), Criteria(), measure=fake, on_step=lines.append)
     assert [s.rate for s in c.steps] == [1000, 2000, 4000, 8000, 6000, 7000, 6500]
     assert c.sustained == 6500
     assert c.reason.startswith("at 7000 msg/s: p99 80.000 ms above 20 ms; proxy CPU 100 %")
@@ -131,12 +141,28 @@ def test_search_stops_at_the_first_rate_the_proxy_cannot_keep_up_with():
     assert c.report().startswith("ceiling, one proxy process: 6500 msg/s sustained")
 
     def host(cfg):   # the bare transport itself cannot carry 4,000 msg/s
-        return result(rate=cfg.rate, throughput=min(cfg.rate, 3000.0), direct=cfg.direct)
+        return (result(rate=cfg.rate, throughput=min(cfg.rate, 3000.0)),
+                result(rate=cfg.rate, throughput=min(cfg.rate, 3000.0), direct=True))
 
-    c = search_ceiling(StressConfig(), run=host)
+    c = search_ceiling(StressConfig(), measure=host)
     assert [s.rate for s in c.steps] == [1000, 2000, 4000] and c.sustained == 2000
     assert "the bare transport itself failed: the host's limit" in c.reason
     with pytest.raises(ConfigError, match=r"^--ceiling-from: must be a rate > 0, got 0$"):
-        search_ceiling(StressConfig(), start=0, run=host)
+        search_ceiling(StressConfig(), start=0, measure=host)
     with pytest.raises(ConfigError, match=r"^--ceiling-p99-ms: must be a number > 0"):
         Criteria(p99_ms=-1.0)
+
+
+def test_generated_scenario_admits_the_rate_per_link():
+    """5,000 msg/s on 10 links is 500 Hz a link, above the default 200 Hz tick rate."""
+    import tomllib
+
+    from netem.config import parse_config
+    from netem.profiles import Constant
+    from netem.stress import scenario_toml
+    from netem.wiring import time_grid
+
+    for per_link in (0.5, 100.0, 500.0, 3333.3):
+        cfg = parse_config(tomllib.loads(scenario_toml(10, Constant(0.05), per_link, 5.0)))
+        assert cfg.publish_hz == max(per_link, 1.0)
+        time_grid(cfg.tick_hz, cfg.publish_hz)          # what netem run checks
