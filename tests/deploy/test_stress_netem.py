@@ -1,13 +1,24 @@
-"""deploy/stress_netem.sh runs `netem stress` in the project's venv with its defaults.
+"""deploy/stress_netem.sh runs `netem stress` in the project's venv, the proxy beside its floor.
 
-The short run is gated on what a broken proxy would violate, against the
-direct-transport floor measured in the same test: no unexpected loss, no
-message before its target (a scheduler that ignores the delay releases them
-``DELAY`` early), and p50 / p99 release errors within a bound that stays below
-one ``DELAY`` above the floor (a scheduler that adds the delay twice, or holds
-messages a period too long, is ``DELAY`` late).  The bounds are generous for a
-loaded 2-core host (p99 of a few ms observed at load 8), not tight targets:
-timing quality is measured by bench/bench_netem.py.
+Every run here measures the floor in the same invocation (the bare transport
+at the same rate, links, payload and duration, the publisher alternating
+between the two paths), and is judged against it:
+
+* the short run is gated on what a broken proxy would violate: no unexpected
+  loss, no message before its target (a scheduler that ignores the delay
+  releases them ``DELAY`` early), and p50 / p99 within a bound that stays below
+  one ``DELAY`` above the floor (a scheduler that adds the delay twice, or
+  holds messages a period too long, is ``DELAY`` late);
+* the ratio run is the issue's target: at 5,000 msg/s on 10 links the proxy's
+  p99 at most 1.5 times the floor's p99, and its p50 at most twice the
+  floor's.  The host's load comes in bursts (a shared machine's other work),
+  so the run is tried up to three times (about 15 s each) and passes when one
+  attempt is within both; a proxy that adds latency of its own fails every
+  attempt.  Checked by breaking the proxy, then reverting: a release loop
+  slowed by 1 ms a batch gave p99 ratios 5.6x, 2.9x, 3.7x; one slowed by
+  0.3 ms a batch can pass the p99 ratio (0.97x and 2.0x seen) but not the p50
+  ratio (2.9x, 3.0x); a scheduler that adds the delay twice gave 96x-154x (and
+  fails the short run).
 """
 
 from __future__ import annotations
@@ -23,38 +34,60 @@ REPO = pathlib.Path(__file__).resolve().parents[2]
 pytestmark = pytest.mark.multiprocess
 
 DELAY_MS = 50.0
-COMMON = ["--links", "3", "--rate", "300", "--duration", "1.5", "--warmup", "0.3", "--json"]
 
 
-def _stress(*args: str) -> tuple[subprocess.CompletedProcess, dict]:
-    r = subprocess.run([str(REPO / "deploy" / "stress_netem.sh"), *COMMON, *args],
-                       capture_output=True, text=True, timeout=180, cwd=REPO)
+def _stress(*args: str, timeout: float = 180) -> tuple[subprocess.CompletedProcess, dict]:
+    r = subprocess.run([str(REPO / "deploy" / "stress_netem.sh"), *args, "--json"],
+                       capture_output=True, text=True, timeout=timeout, cwd=REPO)
     rows = [ln for ln in r.stdout.splitlines() if ln.startswith("{")]
     assert rows, r.stdout + r.stderr
     return r, json.loads(rows[-1])
 
 
-def test_stress_script_short_run():
-    floor_run, floor = _stress("--direct", "--budget-p99-ms", "1000")
-    assert floor_run.returncode == 0, floor_run.stdout + floor_run.stderr
-    assert floor["direct"] and floor["lost"] == 0 and floor["measured"] > 0
-    assert floor["min_ms"] >= 0.0, floor      # receiver after sender: one host clock
-
-    # The p99 budget the script itself enforces (exit 1 above it), from the floor.
-    budget_p99 = floor["p99_ms"] + 0.6 * DELAY_MS
-    r, res = _stress("--profile", f"constant:{DELAY_MS / 1000:g}",
-                     "--budget-p99-ms", f"{budget_p99:.3f}")
+def test_stress_script_short_run_beside_its_floor():
+    budget_p99 = 0.6 * DELAY_MS         # above the floor's p99 (checked below)
+    r, res = _stress("--links", "3", "--rate", "300", "--duration", "1.5", "--warmup", "0.3",
+                     "--profile", f"constant:{DELAY_MS / 1000:g}",
+                     "--budget-p99-ms", f"{budget_p99:g}")
     out = r.stdout + r.stderr
-    assert "stress: 3 links, 300 msg/s total" in r.stdout
+    floor = res["floor"]
     assert r.returncode == 0, out
-    assert "within ok" in r.stdout
+    assert "stress: 3 links, 300 msg/s total" in r.stdout and "within ok" in r.stdout
+    assert "path: publisher -> proxy (the router) -> receiver (2 Zenoh hops)" in r.stdout
+    assert "floor (publisher -> router -> receiver" in r.stdout
+    assert floor["direct"] and floor["lost"] == 0 and floor["sent"] == 450, out
+    assert floor["min_ms"] >= 0.0, out          # receiver after sender: one host clock
+    assert res["topology"] == "proxy-router" and res["hops"] == floor["hops"] == 2
     assert res["sent"] == 450 and res["received"] == res["sent"] and res["lost"] == 0, out
     assert res["duplicates"] == 0 and res["missing_copies"] == 0, out
     assert res["error_source"] == "receiver" and res["measured"] >= 300, out
     # Never before the target (1 ms of tolerance for the proxy's clock reads).
     assert res["min_ms"] >= -1.0, out
     assert res["p50_ms"] <= floor["p50_ms"] + 0.2 * DELAY_MS, out
-    assert res["p99_ms"] <= budget_p99, out
+    assert res["p99_ms"] <= floor["p99_ms"] + 0.6 * DELAY_MS, out
+    assert res["ratio_p99"] == pytest.approx(res["p99_ms"] / floor["p99_ms"])
+
+
+def test_stress_ratio_to_the_floor_at_5000_msg_s():
+    tries = []
+    for _ in range(3):
+        r, res = _stress("--links", "10", "--rate", "5000", "--duration", "4",
+                         "--warmup", "0.5", "--budget-p99-ms", "1000", "--budget-ratio", "1.5")
+        out = r.stdout + r.stderr
+        assert res["lost"] == 0 and res["floor"]["lost"] == 0, out
+        assert res["received"] == res["sent"] == 20000, out
+        tries.append((r.returncode, round(res["ratio_p99"], 2), res["p99_ms"],
+                      res["floor"]["p99_ms"], res["steal"], res["load"][0]))
+        if r.returncode == 0:
+            assert "budget ratio p99 <= 1.5x the floor's: within ok" in r.stdout
+            assert res["ratio_p99"] <= 1.5
+            # The median is steadier than the tail: a proxy whose release loop is
+            # 0.3 ms slow a batch shows a p50 ratio near 3 even when its p99 passes.
+            assert res["ratio_p50"] <= 2.0, out
+            break
+        assert r.returncode == 1, out
+        assert "budget ratio p99 <= 1.5x the floor's: BROKEN: the proxy's p99" in r.stdout
+    assert tries[-1][0] == 0, f"(exit, ratio, proxy p99, floor p99, steal, load) per try: {tries}"
 
 
 def test_stress_script_bad_option_exits_2():
@@ -62,3 +95,8 @@ def test_stress_script_bad_option_exits_2():
                        capture_output=True, text=True, timeout=120, cwd=REPO)
     assert r.returncode == 2
     assert r.stderr.strip().splitlines()[-1] == "netem: --links: must be >= 1, got 0"
+    r = subprocess.run([str(REPO / "deploy" / "stress_netem.sh"), "--budget-ratio", "1.5",
+                        "--no-floor"], capture_output=True, text=True, timeout=120, cwd=REPO)
+    assert r.returncode == 2
+    assert r.stderr.strip().splitlines()[-1] == ("netem: --budget-ratio: needs the floor; "
+                                                 "not with --no-floor")
