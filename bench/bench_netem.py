@@ -1,6 +1,6 @@
 """Benchmark of the delay proxy; prints its figures (recorded in docs/netem.md).
 
-    .venv/bin/python bench/bench_netem.py                 # everything (~4 minutes)
+    .venv/bin/python bench/bench_netem.py                 # everything (~6 minutes)
     .venv/bin/python bench/bench_netem.py --scheduler-only
     .venv/bin/python bench/bench_netem.py --skip-ceiling  # no ceiling search
 
@@ -9,17 +9,20 @@ Figures:
 1. the scheduler alone: the paper's 400 s run at 100 Hz on its ten links
    (400k messages) in virtual time;
 2. end-to-end release error (receiver time minus target) at 5,000 msg/s over
-   real Zenoh, one proxy process (targets p50 <= 0.3 ms, p99 <= 1 ms);
-3. the throughput ceiling of one proxy process, and of two shards: the highest
-   rate of the ladder at which p99 <= 1 ms with no loss, and the highest rate
-   the proxy keeps up with (no loss, >= 97% throughput, p50 < 20 ms); the
-   proxy's CPU time per message is printed with each run;
-4. added latency at zero delay: the proxy with ``constant:0`` against a direct
-   Zenoh pub/sub (both through the same router), alternating runs, medians;
-5. peak memory (VmHWM) of a proxy holding 11 s of traffic at the ceiling rate.
+   real Zenoh, one proxy process (the run's router), beside its floor (the
+   bare transport at the same rate in the same run, the publisher alternating
+   between the two paths): p50 / p99 of both and the ratio proxy / floor
+   (target p99 ratio <= 1.5), median of ``--pairs`` runs;
+3. added latency at zero delay: the same at 1,000 msg/s with ``constant:0``;
+4. the ceiling of one proxy process (:func:`netem.stress.search_ceiling`,
+   what ``netem stress --ceiling`` runs): the highest rate sustained (no
+   loss, >= 97 % throughput, p99 <= 20 ms, proxy CPU < 95 % of one core)
+   and why it stopped;
+5. peak memory (VmHWM) of a proxy holding 11 s of traffic at 5,000 msg/s.
 
-Every Zenoh figure comes from :func:`netem.stress.run_stress`, i.e. the same
-processes as ``netem stress``.  The host's load average is printed with each.
+Every Zenoh figure comes from :func:`netem.stress.run_paired` or
+:func:`netem.stress.run_stress`, i.e. the same processes as ``netem stress``.
+The host's load average and the hypervisor's steal are printed with each.
 """
 
 from __future__ import annotations
@@ -35,7 +38,7 @@ sys.path.insert(0, str(pathlib.Path(__file__).resolve().parents[1]))
 
 from netem.links import parse_links  # noqa: E402
 from netem.scheduler import Scheduler  # noqa: E402
-from netem.stress import StressConfig, run_stress  # noqa: E402
+from netem.stress import StressConfig, run_paired, run_stress, search_ceiling  # noqa: E402
 
 REPO = pathlib.Path(__file__).resolve().parents[1]
 
@@ -109,43 +112,36 @@ def bench_oversleep(n: int = 2000, wait_s: float = 0.0007) -> None:
 
 
 def line(tag: str, r) -> None:
-    cpu = (f", proxy CPU {r.cpu_us_per_msg:.0f} us/msg" if r.cpu_us_per_msg == r.cpu_us_per_msg
-           else "")
-    print(f"[{tag}] rate {r.rate:g} msg/s, {r.links} links, shards {r.shards}: "
+    cpu = (f", proxy CPU {r.cpu_us_per_msg:.0f} us/msg, {100 * r.cpu_share:.0f} % of a core"
+           if r.cpu_us_per_msg == r.cpu_us_per_msg else
+           f", router CPU {100 * r.cpu_share:.0f} % of a core")
+    print(f"[{tag}] rate {r.rate:g} msg/s, {r.links} links, {r.path}: "
           f"received {r.received}/{r.sent} (lost {r.lost}), throughput {r.throughput:.0f} msg/s, "
           f"error p50 {r.p50_ms:.3f} ms, p99 {r.p99_ms:.3f} ms, max {r.max_ms:.3f} ms{cpu}"
           + (f", peak RSS {max(r.rss_peak_kb) / 1024:.1f} MiB" if r.rss_peak_kb else "")
           + f"; load {r.load[0]:.2f}, steal {100 * r.steal:.1f} %", flush=True)
 
 
-def keeps_up(r) -> bool:
-    """The proxy forwards everything at the offered rate without a growing backlog."""
-    return r.lost == 0 and r.throughput >= 0.97 * r.rate and r.p50_ms < 20.0
-
-
-def ceiling(shards: int, ladder: list[float], duration: float, links: int) -> tuple[float, float]:
-    """Highest rate with p99 <= 1 ms, and highest rate the proxy keeps up with."""
-    best_p99 = best_cap = 0.0
-    for rate in ladder:
-        r = run_stress(StressConfig(links=links, rate=rate, duration=duration, shards=shards,
-                                    profile="sin:0.05,0.02,3"))
-        line(f"ceiling/{shards}", r)
-        if r.ok(1.0):
-            best_p99 = rate
-        if keeps_up(r):
-            best_cap = rate
-        else:
-            break
-    n = f"{shards} proxy process{'es' if shards > 1 else ''}"
-    print(f"[ceiling/{shards}] {n}: highest rate with p99 <= 1 ms and no loss: {best_p99:g} "
-          f"msg/s; highest rate kept up with (no loss, >= 97% throughput, p50 < 20 ms): "
-          f"{best_cap:g} msg/s", flush=True)
-    return best_p99, best_cap
-
-
 def median(xs: list[float]) -> float:
     xs = sorted(xs)
     return xs[len(xs) // 2]
+
+
+def paired(tag: str, pairs: int, **kw) -> None:
+    """``pairs`` runs of the proxy beside its floor; each run's lines, then the medians."""
+    rows = []
+    for _ in range(pairs):
+        pr = run_paired(StressConfig(**kw))
+        line(f"{tag}/floor", pr.floor)
+        line(f"{tag}/proxy", pr.proxy)
+        print(f"[{tag}] ratio proxy / floor: p50 {pr.ratio_p50:.2f}x, p99 {pr.ratio_p99:.2f}x",
+              flush=True)
+        rows.append((pr.floor.p50_ms, pr.floor.p99_ms, pr.proxy.p50_ms, pr.proxy.p99_ms,
+                     pr.ratio_p50, pr.ratio_p99))
+    m = [median([r[i] for r in rows]) for i in range(6)]
+    print(f"[{tag}] median of {pairs}: floor p50 {m[0]:.3f} ms, p99 {m[1]:.3f} ms; proxy p50 "
+          f"{m[2]:.3f} ms, p99 {m[3]:.3f} ms; ratio p50 {m[4]:.2f}x, p99 {m[5]:.2f}x "
+          f"(runs: {', '.join(f'{r[5]:.2f}x' for r in rows)})", flush=True)
 
 
 def main() -> int:
@@ -155,9 +151,9 @@ def main() -> int:
     ap.add_argument("--duration", type=float, default=10.0, help="seconds per stress run")
     ap.add_argument("--links", type=int, default=10)
     ap.add_argument("--pairs", type=int, default=3,
-                    help="alternating direct / netem runs for the zero-delay ratio")
-    ap.add_argument("--ladder", default="2000,5000,8000,11000,14000,17000,20000",
-                    help="rates tried for the ceilings (msg/s)")
+                    help="runs of the proxy beside its floor per figure (medians)")
+    ap.add_argument("--ceiling-duration", type=float, default=3.0,
+                    help="seconds of traffic per path at each rate of the ceiling search")
     args = ap.parse_args()
     print(f"# bench_netem on {os.cpu_count()} cores, load average at start "
           f"{' '.join(f'{v:.2f}' for v in os.getloadavg())}", flush=True)
@@ -166,42 +162,15 @@ def main() -> int:
     bench_oversleep()
     if args.scheduler_only:
         return 0
-    p50s, p99s, d50s, d99s = [], [], [], []
-    for _ in range(args.pairs):  # alternate with the bare transport at the same rate
-        r = run_stress(StressConfig(links=args.links, rate=5000.0, duration=args.duration,
-                                    profile="sin:0.05,0.02,3"))
-        line("5k", r)
-        d = run_stress(StressConfig(links=args.links, rate=5000.0, duration=args.duration,
-                                    direct=True))
-        line("5k/direct", d)
-        p50s.append(r.p50_ms), p99s.append(r.p99_ms), d50s.append(d.p50_ms), d99s.append(d.p99_ms)
-    p50, p99 = median(p50s), median(p99s)
-    print(f"[5k] median of {args.pairs}: netem p50 {p50:.3f} ms, p99 {p99:.3f} ms; the bare "
-          f"transport (publisher -> router -> subscriber, no proxy) at the same rate: p50 "
-          f"{median(d50s):.3f} ms, p99 {median(d99s):.3f} ms", flush=True)
-    print(f"[5k] targets p50 <= 0.3 ms: {'met' if p50 <= 0.3 else 'MISSED'}, "
-          f"p99 <= 1 ms: {'met' if p99 <= 1.0 else 'MISSED'}", flush=True)
-
-    dp50, dp99, zp50, zp99 = [], [], [], []
-    for _ in range(args.pairs):  # alternate, so both see the same (changing) load
-        d = run_stress(StressConfig(links=args.links, rate=1000.0, duration=args.duration,
-                                    direct=True))
-        line("zero/direct", d)
-        z = run_stress(StressConfig(links=args.links, rate=1000.0, duration=args.duration,
-                                    profile="constant:0"))
-        line("zero/netem", z)
-        dp50.append(d.p50_ms), dp99.append(d.p99_ms), zp50.append(z.p50_ms), zp99.append(z.p99_ms)
-    print(f"[zero] latency at zero delay (median of {args.pairs} alternating runs), netem / "
-          f"direct Zenoh pub/sub: p50 {median(zp50) / median(dp50):.2f}x "
-          f"({median(zp50):.3f} / {median(dp50):.3f} ms), p99 {median(zp99) / median(dp99):.2f}x "
-          f"({median(zp99):.3f} / {median(dp99):.3f} ms)", flush=True)
-
-    cap1 = 0.0
+    paired("5k", args.pairs, links=args.links, rate=5000.0, duration=args.duration,
+           profile="sin:0.05,0.02,3")
+    paired("zero", args.pairs, links=args.links, rate=1000.0, duration=args.duration,
+           profile="constant:0")
     if not args.skip_ceiling:
-        ladder = [float(v) for v in args.ladder.split(",")]
-        _, cap1 = ceiling(1, ladder, args.duration, args.links)
-        ceiling(2, ladder, args.duration, args.links)
-    rate = cap1 or 5000.0
+        found = search_ceiling(StressConfig(links=args.links, duration=args.ceiling_duration),
+                               on_step=lambda st: print(st.line(), flush=True))
+        print(f"[ceiling] {found.report()}", flush=True)
+    rate = 5000.0
     m = run_stress(StressConfig(links=args.links, rate=rate, duration=max(args.duration, 15.0),
                                 profile="constant:11"))
     line("memory", m)

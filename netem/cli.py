@@ -454,8 +454,9 @@ def _add_stress_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--direct", action="store_true",
                    help="no proxy: measure plain Zenoh pub/sub latency (the floor alone)")
     p.add_argument("--no-floor", action="store_true",
-                   help="skip the floor (by default the bare transport runs first at the same "
-                        "rate, links, payload and duration, and the ratio is reported)")
+                   help="skip the floor (by default the bare transport at the same rate, links, "
+                        "payload and duration is measured in the same run, the publisher "
+                        "alternating between the two, and the ratio is reported)")
     p.add_argument("--segment", type=float, default=0.5, metavar="S",
                    help="with the floor, the publisher alternates between the floor and the "
                         "proxy in segments of about S seconds (default 0.5)")
@@ -469,7 +470,8 @@ def _add_stress_arguments(p: argparse.ArgumentParser) -> None:
                    help="the ceiling search's first rate (default 1000)")
     p.add_argument("--ceiling-p99-ms", type=float, default=20.0, metavar="MS",
                    help="a sustained rate's largest p99 (default 20 ms: a backlog)")
-    p.add_argument("--port", type=int, default=None, help="router port (default: a free one)")
+    p.add_argument("--port", type=int, default=None,
+                   help="the proxy's router port (default: a free one)")
     p.add_argument("--rt-priority", type=int, default=0, metavar="P",
                    help="SCHED_FIFO priority P for the proxies, router, publisher, receiver")
     p.add_argument("--nice", type=int, default=0, metavar="N",
