@@ -166,3 +166,28 @@ def test_generated_scenario_admits_the_rate_per_link():
         cfg = parse_config(tomllib.loads(scenario_toml(10, Constant(0.05), per_link, 5.0)))
         assert cfg.publish_hz == max(per_link, 1.0)
         time_grid(cfg.tick_hz, cfg.publish_hz)          # what netem run checks
+
+
+def test_throughput_is_over_the_paths_own_traffic_and_a_backlog_lowers_it():
+    from mascore import wire
+    from netem.stress import RunReadings, analyse
+    from netem.stress.orchestrate import _deliveries
+
+    ms = 1_000_000
+    cfg = StressConfig(links=1, rate=100.0, duration=1.0, direct=True)
+    sent = [wire.pack("r", "obs", 0, q, q * 10 * ms, [0.5]) for q in range(100)]
+
+    def run(late_ns):
+        arr = [(q * 10 * ms + late_ns(q), "mas/r/raw/obs/0", p) for q, p in enumerate(sent)]
+        return analyse(_deliveries(arr), {"sent": 100, "per_src": {0: 100}}, {}, cfg,
+                       RunReadings(traffic_s=1.0, due_by_ns=1000 * ms))
+
+    # Sent over 1 s (however long the other path's segments between): 100 msg/s.
+    assert run(lambda q: ms).throughput == pytest.approx(100.0)
+    # A backlog: the last arrivals half a second after they were due.
+    r = run(lambda q: ms + q * 5 * ms)
+    assert r.throughput == pytest.approx(100 / 1.486)    # last at 1.486 s, due by 1 s
+    # A bundle's items are each an arrival, with the bundle's time.
+    items = [("obs", 0, sent[0]), ("obs", 0, sent[1])]
+    got = _deliveries([(7, "mas/r/link/in/1", wire.pack_bundle(items))])
+    assert got == [(7, sent[0]), (7, sent[1])]
