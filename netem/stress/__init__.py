@@ -19,9 +19,10 @@ The floor (default; ``--no-floor`` skips it) is measured in the same run:
 the bare transport at the same rate, links, payload, duration and warmup,
 ``publisher -> router -> receiver`` through a standalone router process, no
 proxy work (:mod:`netem.stress.paired`), the publisher alternating between the
-two paths in short segments, the floor first (:mod:`netem.stress.schedule`).  The report sets the
-proxy's p50 / p99 beside the floor's with their ratios; ``--budget-ratio R``
-fails the run when the proxy's p99 exceeds R times the floor's.
+two paths in short segments, the floor first (:mod:`netem.stress.schedule`).
+The report sets the proxy's p50 / p99 beside the floor's with their ratios;
+``--budget-ratio R`` fails the run when the proxy's p99 exceeds R times the
+floor's.
 ``--ceiling`` ramps the rate instead (:mod:`netem.stress.ceiling`).
 
 Impairments: ``--jitter``, ``--loss``, ``--duplicate`` and ``--ordering`` put
