@@ -72,7 +72,7 @@ from mascore import validators as val
 from netem.profiles import Profile, parse_profile
 
 __all__ = ["Fault", "FAULT_KINDS", "PROCESS_TARGETS", "DEFAULT_DOWN", "parse_faults",
-           "parse_fault", "check_faults", "check_fault", "link_cuts", "is_cut", "dropped", "profile_changes",
+           "parse_fault", "check_faults", "check_fault", "link_cuts", "dropped", "profile_changes",
            "process_kills", "fault_label", "network_faults", "with_executed", "EXECUTED_KEYS"]
 
 FAULT_KINDS = ("kill", "outage", "partition", "profile", "loss")
@@ -317,11 +317,6 @@ def link_cuts(faults: Iterable[Fault], link: str) -> tuple[tuple[float, float, f
     """``(start, stop, p)`` of every outage, partition and loss burst on ``link``."""
     return tuple((f.start, f.stop, f.p) for f in faults
                  if f.kind in ("outage", "partition", "loss") and link in f.links)
-
-
-def is_cut(cuts: Iterable[tuple[float, float, float]], t: float) -> bool:
-    """Is the link fully cut (p = 1) at scenario time ``t``?"""
-    return any(a <= t < b and p >= 1.0 for a, b, p in cuts)
 
 
 def dropped(cuts: Iterable[tuple[float, float, float]], t_send: float, t_release: float,

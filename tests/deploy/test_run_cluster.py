@@ -49,6 +49,8 @@ def test_bad_input_one_line_exit_2(tmp_path):
         (["--bogus"], "--bogus"),
         (["--rt-priority", "120"], "--rt-priority"),
         (["--rt-priority", "high"], "--rt-priority"),
+        (["--restart", "sometimes"], "--restart"),
+        (["--restart-limit", "-1"], "--restart-limit"),
         (["--insecure", "--tls-dir", str(tmp_path)], "--tls-dir"),
         (["--tls-dir", str(tmp_path / "none")], "--tls-dir"),
         (["--tls-dir", str(tmp_path)], "run_id"),
