@@ -315,6 +315,36 @@ def _run_router(a) -> int:
                 tls_dir=a.tls_dir, identity=a.identity, access_control=a.access_control)
 
 
+# --------------------------------------------------------------------------- probe
+
+
+def _add_probe(sub) -> None:
+    p = sub.add_parser("probe", help="measure a router's transport and choose a time scale",
+                       description="Publish the run's message pattern through the router for "
+                                   "a few seconds, time every hop, and print the largest time "
+                                   "scale the host holds (the last line of stdout; the figures "
+                                   "on stderr).  deploy/run_cluster.sh --time-scale auto runs it.")
+    p.add_argument("scenario", help="scenario TOML file")
+    p.add_argument("--run-id", required=True, help="the run's id (a key chunk)")
+    p.add_argument("--connect", action="append",
+                   help="the router, repeatable (default tcp/127.0.0.1:7447, "
+                        "tls/127.0.0.1:7447 with --tls-dir)")
+    p.add_argument("--seconds", type=_positive, default=2.0,
+                   help="how long to probe, wall seconds (default 2)")
+    _add_tls(p, "prober")
+    p.set_defaults(func=_run_probe)
+
+
+def _run_probe(a) -> int:
+    from agentd.probe import main
+    from mascore import validators
+    from mascore.security import default_connect
+
+    validators.run_id(a.run_id, "--run-id")
+    return main(a.scenario, a.run_id, default_connect(a.connect, a.tls_dir is not None),
+                tls_dir=a.tls_dir, identity=a.identity, seconds=a.seconds)
+
+
 # --------------------------------------------------------------------------- certs
 
 
@@ -425,6 +455,7 @@ def build_parser() -> argparse.ArgumentParser:
     _add_simulate(sub)
     _add_compare(sub)
     _add_router(sub)
+    _add_probe(sub)
     _add_certs(sub)
     _add_viewer(sub)
     return parser

@@ -3,7 +3,15 @@
 ``agentd compare A.json B.json [--json] [--rtol R] [--atol A]`` reads two
 mas-summary files (:mod:`agentd.summary`) and reports, for every follower and
 every phase both have, each metric of A, of B, the difference ``B - A`` and
-the relative difference ``|B - A| / max(|A|, |B|, atol)``.  With ``--rtol``
+the relative difference ``|B - A| / max(|A|, |B|, atol)``.  A phase is compared
+only when both runs reached it (each run's ``duration`` passes the phase's
+start): a run that ends on a phase boundary, as a simulation of ``--duration
+200`` does with one sample at ``t = 200``, leaves ``[200, 400)`` out on both
+sides, listed under ``not_compared``; a phase only one run reached is listed
+under ``only_a`` / ``only_b``.  A metric that one side has and the other has
+not (it diverged: the summary stores non-finite values as null) gets no
+relative difference but ``missing`` (``"a"`` or ``"b"``), which
+:func:`missing_metrics` lists; no figure is ever infinite.  With ``--rtol``
 the command exits 1 when any relative difference of an RMS tracking or
 observer error exceeds it (a gate for scripts: 0 agree, 1 differ, 2 bad input).
 """
@@ -43,8 +51,14 @@ def _diff(a: Any, b: Any, atol: float) -> dict:
         scale = max(abs(float(a)), abs(float(b)), atol)
         out["rel"] = abs(d) / scale if scale > 0 else 0.0
     elif (a is None) != (b is None):
-        out["rel"] = math.inf  # one side has a number, the other diverged or is empty
+        out["missing"] = "a" if a is None else "b"  # that side diverged or is empty
     return out
+
+
+def _reached(summary: dict, start: float) -> bool:
+    """Did the run of ``summary`` get past ``start`` (scenario s)?  Without a duration: yes."""
+    d = summary.get("duration")
+    return not isinstance(d, (int, float)) or d > start + 1e-9
 
 
 def compare(a: dict, b: dict, atol: float = 1e-6) -> dict:
@@ -60,6 +74,7 @@ def compare(a: dict, b: dict, atol: float = 1e-6) -> dict:
         "agents": {},
         "only_a": [],
         "only_b": [],
+        "not_compared": [],
     }
     ids_a, ids_b = set(a["agents"]), set(b["agents"])
     out["only_a"] += [f"agent {i}" for i in sorted(ids_a - ids_b, key=_int_key)]
@@ -70,6 +85,16 @@ def compare(a: dict, b: dict, atol: float = 1e-6) -> dict:
         pb = {(p["start"], p["stop"]): p for p in bb["phases"]}
         phases = []
         for key in [k for k in pa if k in pb]:
+            ra, rb = _reached(a, key[0]), _reached(b, key[0])
+            if not (ra and rb):
+                span = f"agent {i} phase {key[0]:g}-{key[1]:g}"
+                if ra:
+                    out["only_a"].append(f"{span} (B ended at {b.get('duration'):g} s)")
+                elif rb:
+                    out["only_b"].append(f"{span} (A ended at {a.get('duration'):g} s)")
+                else:
+                    out["not_compared"].append(span)
+                continue
             row = {"start": key[0], "stop": key[1],
                    "samples": _diff(pa[key].get("samples"), pb[key].get("samples"), 1.0)}
             for m in PHASE_METRICS:
@@ -103,12 +128,24 @@ def worst_relative(cmp: dict, metrics: tuple[str, ...] = GATED) -> float:
     return worst
 
 
+def missing_metrics(cmp: dict, metrics: tuple[str, ...] = GATED) -> list[str]:
+    """``agent i metric [start, stop): missing in A|B`` for every compared phase where one
+    side has no value of ``metrics`` (it diverged or is empty) and the other has one."""
+    out = []
+    for i, ag in cmp["agents"].items():
+        for ph in ag["phases"]:
+            for m in metrics:
+                side = ph[m].get("missing")
+                if side:
+                    out.append(f"agent {i} {m} [{ph['start']:g}, {ph['stop']:g}): "
+                               f"missing in {side.upper()}")
+    return out
+
+
 def _fmt(v) -> str:
     if v is None:
         return "-"
     if isinstance(v, float):
-        if math.isinf(v):
-            return "inf"
         return f"{v:.4g}"
     return str(v)
 
@@ -139,7 +176,13 @@ def format_table(cmp: dict) -> str:
     for side in ("only_a", "only_b"):
         if cmp[side]:
             lines.append(f"only in {side[-1].upper()}: " + ", ".join(cmp[side]))
-    lines.append(f"worst relative difference of RMS errors: {_fmt(worst_relative(cmp))}")
+    if cmp.get("not_compared"):
+        lines.append("reached by neither run (not compared): " + ", ".join(cmp["not_compared"]))
+    missing = missing_metrics(cmp)
+    if missing:
+        lines.append("no value on one side (diverged or empty): " + "; ".join(missing))
+    lines.append(f"worst relative difference of RMS errors: {_fmt(worst_relative(cmp))}"
+                 + (" (over the values both runs have)" if missing else ""))
     return "\n".join(lines)
 
 
@@ -157,13 +200,14 @@ def main(a_path: str | Path, b_path: str | Path, *, as_json: bool = False,
     cmp = compare(a, b, atol=atol)
     worst = worst_relative(cmp)
     cmp["worst_relative"] = worst
+    cmp["missing"] = missing_metrics(cmp)
     if rtol is not None:
         cmp["rtol"] = rtol
-        cmp["agree"] = worst <= rtol
+        cmp["agree"] = worst <= rtol and not cmp["missing"]
     if as_json:
         out.write(dumps(cmp, indent=1) + "\n")
     else:
         out.write(format_table(cmp) + "\n")
         if rtol is not None:
-            out.write(("agree" if worst <= rtol else "DIFFER") + f" (rtol {rtol:g})\n")
-    return 0 if rtol is None or worst <= rtol else 1
+            out.write(("agree" if cmp["agree"] else "DIFFER") + f" (rtol {rtol:g})\n")
+    return 0 if rtol is None or cmp["agree"] else 1

@@ -368,6 +368,8 @@ class Monitor:
             ctr = {k[4:]: v[0] for k, v in aux.items() if k.startswith("ctr_") and v}
             if ctr:
                 self.agent_counters[i] = {"t": t, **ctr}
+                if self.rec is not None and "missed" in ctr:
+                    self._batch.add_entries(t, [(f"agent/{i}/missed_deliveries", ctr["missed"])])
             ages = {}
             for k, v in aux.items():
                 if k.startswith("age_") and v:

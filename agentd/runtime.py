@@ -135,6 +135,11 @@ class AgentRuntime:
         self.publish_errors = 0
         self.handler_errors = 0     # exceptions of the receive path other than bad input
         self.held_back = 0          # message-ticks held for a later tick (arrived after t_k)
+        #: per in-link ``kind_src``: [stamped deliveries, missed their tick, scenario ns
+        #: those waited beyond it, the largest wait]; netem's bundles carry their
+        #: release instant, whose tick is the first at or after it
+        self.deliveries: dict[str, list[int]] = {}
+        self.delivery_wall_ns = array("q")  # release -> arrival, wall ns (netem -> agent)
         self._publications = 0
         self.stop_requested = threading.Event()
         self._subs: list[Subscription] = []
@@ -185,7 +190,7 @@ class AgentRuntime:
         def on_bundle(key: str, payload: bytes) -> None:
             try:
                 try:
-                    items = wire.unpack_bundle(payload)
+                    release, items = wire.unpack_bundle_at(payload)
                 except WireError as err:
                     with self._lock:
                         counter.reject(err)
@@ -196,7 +201,7 @@ class AgentRuntime:
                         with self._lock:
                             counter.reject(WireError("bad_sender", f"{kind}/{src}"))
                         continue
-                    h(key, item)
+                    h(key, item, release)
             except Exception:
                 self._handler_failed(key)
 
@@ -217,8 +222,11 @@ class AgentRuntime:
         kinds = (kind,)
         senders = {src: 1}
         dims = self.model.dims
+        dt = self.dt_ns
+        ontime = self.deliveries.setdefault(f"{kind}_{src}", [0, 0, 0, 0])
+        hop = self.delivery_wall_ns
 
-        def on_message(key: str, payload: bytes) -> None:
+        def on_message(key: str, payload: bytes, release_ns: int | None = None) -> None:
             try:
                 arrived = self.clock.now_ns()
                 try:
@@ -231,6 +239,17 @@ class AgentRuntime:
                 with self._lock:
                     counter.accepted += 1
                     self._inbox.append((arrived, env))
+                    if release_ns is not None:
+                        # the tick that should use it: the first at or after its release
+                        due = -(-release_ns // dt) * dt
+                        ontime[0] += 1
+                        hop.append(int((arrived - release_ns) / self.clock.scale))
+                        if arrived > due:
+                            waited = -(-arrived // dt) * dt - due
+                            ontime[1] += 1
+                            ontime[2] += waited
+                            if waited > ontime[3]:
+                                ontime[3] = waited
             except Exception:
                 self._handler_failed(key)
 
@@ -365,6 +384,7 @@ class AgentRuntime:
             "ctr_rejected": np.array([float(rej)]),
             "ctr_stale": np.array([float(sum(st.stale.values()))]),
             "ctr_held_back": np.array([float(self.held_back)]),
+            "ctr_missed": np.array([float(sum(d[1] for d in self.deliveries.values()))]),
             "ctr_lateness_ms": np.array([0.0 if lateness_ns is None else lateness_ns / 1e6]),
         }
 

@@ -15,7 +15,7 @@ import numpy as np
 
 from mascore.host import host_steal, steal_fraction
 
-__all__ = ["percentiles_ms", "runtime_stats"]
+__all__ = ["percentiles_ms", "runtime_stats", "delivery_stats"]
 
 
 def percentiles_ms(values_ns) -> dict:
@@ -60,6 +60,7 @@ def runtime_stats(rt) -> dict:
         "publish_errors": rt.publish_errors,
         "handler_errors": rt.handler_errors,
         "held_back": rt.held_back,
+        "deliveries": delivery_stats(rt),
         "wire": {"accepted": accepted, "rejected": rejected,
                  "total_rejected": sum(rejected.values()), "links": links},
         "model": {"stale": dict(st.stale), "unexpected": st.unexpected,
@@ -79,6 +80,27 @@ def runtime_stats(rt) -> dict:
                                           if rt.log_submits else 0.0)
         out["rerun"] = lg
     return out
+
+
+def delivery_stats(rt) -> dict:
+    """Did netem's deliveries reach this agent by the tick that should use them?
+
+    ``links``: per in-link (``kind_src``) the deliveries stamped with their release
+    instant (netem's bundles), how many arrived after the first tick at or after
+    it (``missed``: they wait for a later tick), the scenario seconds they waited
+    beyond it in all (``added_s``) and the longest (``max_added_s``);
+    ``wall_ms``: percentiles of release -> arrival in wall ms (the netem -> agent
+    hop, the release loop's own error included), against a slack of half a tick.
+    """
+    with rt._lock:
+        links = {name: list(v) for name, v in rt.deliveries.items()}
+        hop = array("q", rt.delivery_wall_ns)
+    return {
+        "links": {name: {"n": n, "missed": m, "added_s": a * 1e-9, "max_added_s": mx * 1e-9}
+                  for name, (n, m, a, mx) in links.items()},
+        "wall_ms": percentiles_ms(hop),
+        "slack_ms": rt.dt_ns / rt.clock.scale / 2e6,
+    }
 
 
 def _finite(v: float) -> float | None:

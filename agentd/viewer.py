@@ -137,8 +137,10 @@ def blueprint(scenario: "Scenario", duration: float | None = None):
     delays = rrb.Grid(*delay_views, grid_columns=cols, name="Delays")
     lateness = plot("tick lateness (ms, wall clock)",
                     [f"agent/{i}/tick_lateness_ms" for i in ids])
-    network = rrb.Vertical(rrb.Grid(*counter_views, grid_columns=cols), lateness,
-                           row_shares=[3, 1], name="Network")
+    missed = plot("deliveries that missed their tick (count, per receiver)",
+                  [f"agent/{i}/missed_deliveries" for i in fids])
+    network = rrb.Vertical(rrb.Grid(*counter_views, grid_columns=cols),
+                           rrb.Horizontal(lateness, missed), row_shares=[3, 1], name="Network")
 
     agent_views = []
     for i in fids:

@@ -24,13 +24,18 @@ usage() {
 usage: deploy/run_cluster.sh [SCENARIO] [options]
 
   SCENARIO              scenario file (default deploy/scenarios/paper_a.toml)
-  --time-scale S        scenario seconds per wall second, >= 1 (default 1)
+  --time-scale S        scenario seconds per wall second, >= 1 (default 1); auto: the
+                        largest the host holds, measured first by a 2 s probe of a router
+                        configured as the run's (agentd probe; at most 20)
   --duration T          scenario seconds to run (default: the scenario's runtime.duration)
   --viewer MODE         native | web | none (default native with a display, else none);
                         every mode records RUN_DIR/recording.rrd
-  --run-dir DIR         where logs, recording and summaries go (default runs/<time>)
-  --gains FILE          gains file (default runs/gains/<scenario>.json; computed with
-                        `design gains` when missing or stale)
+  --run-dir DIR         where logs, recording and summaries go (default runs/<time>);
+                        a directory that holds a run already is refused
+  --overwrite           replace the run in --run-dir
+  --gains FILE          gains file: used as it is, refused (exit 2) when missing, corrupt
+                        or computed for another scenario; default runs/gains/<scenario>.json,
+                        a cache computed with `design gains` when missing or stale
   --listen ADDR         address the router, the Rerun gRPC server and the web viewer bind
                         (default 127.0.0.1: nothing listens beyond loopback)
   --router-port P       Zenoh router port (default 7447)
@@ -47,9 +52,11 @@ usage: deploy/run_cluster.sh [SCENARIO] [options]
                         the epoch set once every process is ready)
   --no-compare          skip the offline simulation and the comparison at the end
   --tolerance R         the verdict: the live run matches the prediction when the worst
-                        relative difference of its RMS errors is <= R (default 0.05) and
-                        the host kept up; otherwise the last line says so and the script
-                        exits 3 (start-up and process failures exit 1, bad options 2)
+                        relative difference of its RMS errors is <= R (default 0.05);
+                        otherwise the last line says why and the script exits 4 when the
+                        host did not keep up (deliveries that missed their tick; the line
+                        names the time scale that would hold) or 3 when it did
+                        (start-up and process failures exit 1, bad options 2)
   --keep-viewer         after the run, keep the viewer serving until Ctrl-C
                         (default when the viewer is native or web and stdin is a terminal)
   --netns-plan FILE     start every process in its network namespace (deploy/netns/up.sh)
@@ -95,6 +102,8 @@ secure=1
 opt_tls_dir=""
 opt_restart=""
 opt_restart_limit=""
+overwrite=0
+user_gains=0
 
 need_arg() { [ $# -ge 2 ] && [ -n "$2" ] || mas_die "$1: missing value"; }
 while [ $# -gt 0 ]; do
@@ -104,7 +113,8 @@ while [ $# -gt 0 ]; do
     --duration) need_arg "$@"; duration="$2"; shift 2 ;;
     --viewer) need_arg "$@"; viewer="$2"; shift 2 ;;
     --run-dir) need_arg "$@"; run_dir="$2"; shift 2 ;;
-    --gains) need_arg "$@"; gains="$2"; shift 2 ;;
+    --gains) need_arg "$@"; gains="$2"; user_gains=1; shift 2 ;;
+    --overwrite) overwrite=1; shift ;;
     --listen) need_arg "$@"; listen="$2"; shift 2 ;;
     --router-port) need_arg "$@"; router_port="$2"; shift 2 ;;
     --grpc-port) need_arg "$@"; grpc_port="$2"; shift 2 ;;
@@ -135,8 +145,8 @@ is_number() { awk -v x="$1" 'BEGIN { exit !(x == x + 0 && x ~ /^[0-9.eE+-]+$/) }
 is_port() { [[ "$1" =~ ^[0-9]+$ ]] && [ "$1" -ge 1 ] && [ "$1" -le 65535 ]; }
 is_number "$tolerance" && awk -v r="$tolerance" 'BEGIN { exit !(r >= 0) }' \
   || mas_die "--tolerance: expected a number >= 0, got '$tolerance'"
-is_number "$time_scale" && awk -v s="$time_scale" 'BEGIN { exit !(s >= 1) }' \
-  || mas_die "--time-scale: expected a number >= 1, got '$time_scale'"
+[ "$time_scale" = auto ] || { is_number "$time_scale" && awk -v s="$time_scale" 'BEGIN { exit !(s >= 1) }'; } \
+  || mas_die "--time-scale: expected a number >= 1 or auto, got '$time_scale'"
 [ -z "$duration" ] || { is_number "$duration" && awk -v d="$duration" 'BEGIN { exit !(d > 0) }'; } \
   || mas_die "--duration: expected a positive number of scenario seconds, got '$duration'"
 [ "$start_delay" = auto ] || { is_number "$start_delay" && awk -v d="$start_delay" 'BEGIN { exit !(d >= 0.5) }'; } \
@@ -172,6 +182,10 @@ fi
   || mas_die "--epoch-ns: expected wall-clock nanoseconds (date +%s%N), got '$opt_epoch_ns'"
 [ -z "$opt_rerun_url" ] || [[ "$opt_rerun_url" =~ ^rerun\+https?://.+/proxy$ ]] \
   || mas_die "--rerun-url: expected rerun+http://HOST:PORT/proxy, got '$opt_rerun_url'"
+if [ "$user_gains" = 1 ]; then
+  [ -f "$gains" ] || mas_die "--gains: $gains: no such file (compute it with: design gains SCENARIO -o $gains)"
+  gains="$(cd "$(dirname "$gains")" && pwd)/$(basename "$gains")"
+fi
 case "$opt_restart" in '' | never | on-failure | always) ;;
   *) mas_die "--restart: expected never, on-failure or always, got '$opt_restart'" ;; esac
 [ -z "$opt_restart_limit" ] || [[ "$opt_restart_limit" =~ ^[0-9]+$ ]] \
@@ -236,6 +250,20 @@ stamp="$(date -u +%Y%m%dT%H%M%SZ)"
 if [ -z "$run_dir" ]; then
   run_dir="$MAS_ROOT/runs/$stamp"
   [ ! -e "$run_dir" ] || run_dir="$run_dir-$$"
+fi
+# a finished (or running) run is never written over without --overwrite
+held=()
+for f in summary.json recording.rrd events.jsonl pids run.env comparison.txt simulation stats; do
+  [ ! -e "$run_dir/$f" ] || held+=("$f")
+done
+[ -z "$(ls -A "$run_dir/logs" 2>/dev/null)" ] || held+=(logs/)
+if [ ${#held[@]} -gt 0 ]; then
+  [ "$overwrite" = 1 ] || mas_die "--run-dir: $run_dir already holds a run (${held[*]}); pick another directory or pass --overwrite to replace it"
+  for f in summary.json summary.json.tmp recording.rrd events.jsonl pids run.env run.md \
+           comparison.txt comparison.json faults.json epoch gains.json simulation stats \
+           checkpoints logs tls; do
+    rm -rf "${run_dir:?}/$f"
+  done
 fi
 mkdir -p "$run_dir/logs" || mas_die "--run-dir: cannot create $run_dir"
 run_dir="$(cd "$run_dir" && pwd)"
@@ -320,6 +348,10 @@ except GainsError as e:
     sys.exit(1)
 EOF
 }
+if wants_followers && [ "$user_gains" = 1 ] && ! gains_ok; then
+  # a file the user named is input: refused, never written over
+  mas_die "--gains: $gains: $(head -n 1 "$run_dir/logs/gains-check.log" | cut -c1-300) (recompute it with design gains, or leave --gains out for the cache)"
+fi
 if wants_followers && ! gains_ok; then
   if [ -f "$gains" ]; then
     mas_note "gains $gains are stale ($(head -c 200 "$run_dir/logs/gains-check.log")); recomputing"
@@ -335,6 +367,39 @@ if wants_followers && ! gains_ok; then
   mv -f "$gains.$$.tmp" "$gains"
 fi
 [ ! -f "$gains" ] || cp "$gains" "$run_dir/gains.json"
+
+# -- --time-scale auto: a router configured as the run's (security, access control) on a
+# free port of the same address, the transport probed through it, then stopped
+if [ "$time_scale" = auto ]; then
+  wants router && [ -z "$netns_plan" ] \
+    || mas_die "--time-scale auto: needs this machine to start the run's router (not with --connect, --roles without router or --netns-plan); give a number"
+  probe_port="$("$MAS_PY" -c 'import socket, sys
+s = socket.socket(socket.AF_INET6 if ":" in sys.argv[1] else socket.AF_INET)
+s.bind((sys.argv[1], 0)); print(s.getsockname()[1])' "$router_addr")"
+  probe_ep="$proto/$(bracket "$router_addr"):$probe_port"
+  "$bin/agentd" router --listen "$probe_ep" ${router_tls_args[@]+"${router_tls_args[@]}"} \
+    >"$run_dir/logs/probe-router.log" 2>&1 &
+  probe_pid=$!
+  probe_ok=0
+  for _ in $(seq 1 200); do
+    grep -q 'listening' "$run_dir/logs/probe-router.log" 2>/dev/null && { probe_ok=1; break; }
+    kill -0 "$probe_pid" 2>/dev/null || break
+    sleep 0.1
+  done
+  probe_args=("$scenario" --run-id "$run_id" --connect "$probe_ep")
+  [ "$secure" = 0 ] || probe_args+=(--tls-dir "$tls_dir")
+  if [ "$probe_ok" = 1 ] && time_scale="$("$bin/agentd" probe "${probe_args[@]}" 2>"$run_dir/logs/probe.log" | tail -n 1)" \
+      && is_number "$time_scale"; then
+    kill "$probe_pid" 2>/dev/null || true
+    wait "$probe_pid" 2>/dev/null || true
+    sed -n 's/^time scale auto: /time scale auto: /p' "$run_dir/logs/probe.log"
+  else
+    kill "$probe_pid" 2>/dev/null || true
+    wait "$probe_pid" 2>/dev/null || true
+    cat "$run_dir/logs/probe-router.log" "$run_dir/logs/probe.log" >&2 2>/dev/null || true
+    mas_die "--time-scale auto: the transport probe failed (logs: $run_dir/logs/probe.log, probe-router.log)"
+  fi
+fi
 
 # -- process supervision (deploy/supervise.sh): every child in its own process group
 # (set -m), killed as a group; with setpriv, a child also gets SIGTERM if this script dies
@@ -661,16 +726,6 @@ if [ -n "$late" ]; then
   echo "$late" | sed 's/^/    /' >&2
 fi
 
-# Did the host keep up?  Median tick lateness (wall ms) times the time scale
-# is scenario time added to every delay.
-worst=$(grep -h -o 'lateness ms p50 [0-9.]*' "$run_dir"/logs/agent*.log 2>/dev/null \
-  | awk '{ if ($4 > m) m = $4 } END { printf "%.1f", m + 0 }')
-kept_up=1
-if awk -v l="$worst" -v s="$time_scale" 'BEGIN { exit !(l * s > 50) }'; then
-  kept_up=0
-  mas_note "the host did not keep up: median tick lateness up to $worst ms wall, i.e. $(awk -v l="$worst" -v s="$time_scale" 'BEGIN { printf "%.2f", l * s / 1000 }') s of scenario time added to delays at time scale $time_scale; results will differ from the prediction (lower --time-scale)"
-fi
-
 status=0
 if wants monitor; then
   [ -f "$run_dir/summary.json" ] || fail "the monitor exited without writing $run_dir/summary.json"
@@ -707,7 +762,7 @@ EOF
       # The verdict: one line, in the summary too; exit 3 when the run does not match.
       verdict_rc=0
       verdict="$("$MAS_PY" "$MAS_ROOT/deploy/verdict.py" "$run_dir/comparison.json" \
-        "$run_dir/summary.json" "$tolerance" "$kept_up" "$worst")" || verdict_rc=$?
+        "$run_dir/summary.json" "$tolerance" "$time_scale" "$run_dir/stats")" || verdict_rc=$?
     else
       tail -n 15 "$run_dir/logs/simulate.log" >&2
       mas_note "agentd simulate failed (log: $run_dir/logs/simulate.log)"
@@ -720,7 +775,7 @@ echo
 echo "run $run_id finished: $run_dir"
 if [ -n "${verdict:-}" ]; then
   echo "$verdict"
-  [ "${verdict_rc:-0}" = 0 ] || [ "$status" != 0 ] || status=3
+  [ "${verdict_rc:-0}" = 0 ] || [ "$status" != 0 ] || status="$verdict_rc"
 fi
 if [ "$keep_viewer" = 1 ] && wants viewer && [ "$viewer" != none ]; then
   finished="$status"

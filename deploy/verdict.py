@@ -1,13 +1,15 @@
-"""run_cluster.sh's verdict: does the live run match its offline prediction?
+"""run_cluster.sh's verdict: does the live run match its offline prediction, and did the
+host keep up?
 
-    python deploy/verdict.py COMPARISON.json SUMMARY.json TOLERANCE KEPT_UP LATENESS_MS
+    python deploy/verdict.py COMPARISON.json SUMMARY.json TOLERANCE TIME_SCALE STATS_DIR
 
-Reads ``agentd compare --json`` of the simulation against the live summary, takes the
-worst relative difference of the RMS tracking and observer errors over the phases both
-runs covered (a phase that only one reached, as at a duration that ends on a phase
-boundary, is listed, not judged), writes the verdict into the summary (``verdict``) and
-prints one line.  Exit 0: the run matches (worst <= TOLERANCE and the host kept up);
-3: it does not; 2: unreadable input.
+Reads ``agentd compare --json`` of the simulation (A) against the live summary (B),
+the agents' stats (``STATS_DIR/agent<i>.json``: tick lateness, deliveries that missed
+their tick) and netem's counters in the summary (samples that reached netem late),
+judges them (:mod:`agentd.verdict`), writes the verdict into the summary (``verdict``)
+and prints one line.  Exit 0: the run matches; 3: it does not, although the host kept
+up; 4: it does not and the host did not keep up (the line names the figures and the
+time scale that would hold); 2: unreadable input.
 """
 
 from __future__ import annotations
@@ -15,47 +17,35 @@ from __future__ import annotations
 import json
 import os
 import sys
+from pathlib import Path
+
+from agentd.verdict import host_report, judge
 
 
 def main(argv: list[str]) -> int:
     try:
-        cmp_path, summary_path, tol, kept_up, lateness = argv
-        cmp = json.load(open(cmp_path))
-        summary = json.load(open(summary_path))
-        tol, kept_up, lateness = float(tol), kept_up == "1", float(lateness)
+        cmp_path, summary_path, tol, scale, stats_dir = argv
+        cmp = json.loads(Path(cmp_path).read_text())
+        summary = json.loads(Path(summary_path).read_text())
+        tol, scale = float(tol), float(scale)
+        stats = {}
+        for f in sorted(Path(stats_dir).glob("agent*.json")):
+            try:
+                stats[int(f.stem[5:])] = json.loads(f.read_text())
+            except (ValueError, OSError):
+                continue        # an agent killed before it wrote its stats: nothing counted
     except (ValueError, OSError) as exc:
         print(f"verdict: {exc}", file=sys.stderr)
         return 2
-    worst, where, partial = 0.0, "", []
-    for i, ag in cmp["agents"].items():
-        for ph in ag["phases"]:
-            for m in ("rms_tracking", "rms_observer"):
-                d = ph[m]
-                if d["a"] is None or d["b"] is None:
-                    partial.append(f"{i}:{ph['start']:g}-{ph['stop']:g}")
-                    continue
-                r = d["rel"]
-                if r is not None and r > worst:
-                    worst, where = r, f"agent {i} {m} [{ph['start']:g}, {ph['stop']:g})"
-    reasons = []
-    if worst > tol:
-        reasons.append(f"worst relative difference {100 * worst:.1f} % ({where}) > "
-                       f"{100 * tol:g} %")
-    if not kept_up:
-        reasons.append(f"the host did not keep up (median tick lateness {lateness:g} ms wall)")
-    summary["verdict"] = {"match": not reasons, "worst_relative": worst, "where": where,
-                          "tolerance": tol, "host_kept_up": kept_up, "reasons": reasons,
-                          "phases_not_compared": sorted(set(partial))}
+    host = host_report(summary, stats, scale)
+    v = judge(cmp, tol, host)
+    summary["verdict"] = v.record
     tmp = summary_path + ".tmp"
     with open(tmp, "w") as f:
         json.dump(summary, f, indent=1)
     os.replace(tmp, summary_path)
-    if reasons:
-        print("live run does NOT match the prediction: " + "; ".join(reasons))
-        return 3
-    print(f"live run matches the prediction: worst relative difference {100 * worst:.2f} % "
-          f"<= {100 * tol:g} %")
-    return 0
+    print(v.line)
+    return v.code
 
 
 if __name__ == "__main__":

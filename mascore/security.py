@@ -50,7 +50,7 @@ from mascore import wire
 from mascore.errors import ConfigError
 
 __all__ = [
-    "Security", "ROUTER", "NETEM", "MONITOR", "VIEWER", "OPERATOR", "agent_identity",
+    "Security", "ROUTER", "NETEM", "MONITOR", "VIEWER", "OPERATOR", "PROBE", "agent_identity",
     "run_identities", "make_run_pki", "load_identity", "router_access_control",
     "write_private", "write_access_control", "read_access_control", "DEFAULT_ROUTER_HOSTS",
     "security_options", "default_connect", "DEFAULT_CONNECT", "DEFAULT_TLS_CONNECT",
@@ -61,6 +61,8 @@ NETEM = "netem"
 MONITOR = "monitor"
 VIEWER = "viewer"
 OPERATOR = "operator"
+#: The transport probe's identity (``agentd probe``): its own keys only, both ways.
+PROBE = "prober"
 CA_FILE = "ca.crt"
 #: Names the router's certificate carries by default (loopback runs).
 DEFAULT_ROUTER_HOSTS = ("127.0.0.1", "::1", "localhost")
@@ -76,7 +78,7 @@ def agent_identity(agent: int) -> str:
 def run_identities(agent_ids: Iterable[int]) -> tuple[str, ...]:
     """Every identity of a run with these agents (router first, operator last)."""
     return (ROUTER, *(agent_identity(i) for i in sorted(set(agent_ids))), NETEM, MONITOR,
-            VIEWER, OPERATOR)
+            VIEWER, PROBE, OPERATOR)
 
 
 @dataclass(frozen=True)
@@ -289,6 +291,7 @@ def router_access_control(run_id: str, agent_ids: Iterable[int], *,
                           observers: Sequence[str] = (MONITOR, VIEWER),
                           operators: Sequence[str] = (OPERATOR,),
                           probes: Sequence[str] = (),
+                          transport_probes: Sequence[str] = (PROBE,),
                           routers: Sequence[str] = (ROUTER,)) -> dict:
     """The router's ``access_control`` object for a run: deny by default, and per identity
     exactly what its process does.
@@ -304,6 +307,8 @@ def router_access_control(run_id: str, agent_ids: Iterable[int], *,
     ``tel``, ``stats`` and the ``alive`` tokens.  Operators: query ``admin`` and
     receive the replies.  Probes (none by default; benches' independent
     subscribers): subscribe to and receive every ``link`` key, nothing else.
+    Transport probes (``prober``, ``agentd probe``): put, subscribe to and receive
+    ``probe/*``, nothing else.
     Routers (one per site, connected to each other): everything of the run, both
     ways; each router enforces the rules on its own clients, and a router's
     link carries the traffic of all of them.  Nobody else may do anything.
@@ -314,7 +319,7 @@ def router_access_control(run_id: str, agent_ids: Iterable[int], *,
         The run (every key expression is under ``mas/<run>/``).
     agent_ids : iterable of int
         Every agent of the scenario, the leader (0) included.
-    netem, observers, operators, probes, routers : sequence of str
+    netem, observers, operators, probes, transport_probes, routers : sequence of str
         The common names of each role (several netem shards may share ``netem``).
 
     Returns
@@ -378,6 +383,11 @@ def router_access_control(run_id: str, agent_ids: Iterable[int], *,
     grant(list(probes), "probes", [
         _rule("probes-sub", "ingress", ["declare_subscriber"], [links]),
         _rule("probes-recv", "egress", ["put"], [links]),
+    ])
+    pk = wire.probe_expr(run)
+    grant(list(transport_probes), "transport-probe", [
+        _rule("transport-probe-put", "ingress", ["put", "declare_subscriber"], [pk]),
+        _rule("transport-probe-recv", "egress", ["put", "declare_subscriber"], [pk]),
     ])
     grant(list(routers), "routers", [
         _rule("routers-in", "ingress", list(_ALL_MESSAGES), [wire.run_expr(run)]),

@@ -10,6 +10,7 @@ Key layout (``<run>`` is the run id, agents are integers, 0 is the leader)::
     mas/<run>/netem/stats/<shard>       netem's per-link counters (periodic)
     mas/<run>/netem/admin               netem's queryable (links, reconfigure)
     mas/<run>/alive/<agent>             liveliness token of a running agent
+    mas/<run>/probe/<n>                 the transport probe (before the run)
 
 Every key, and every key expression subscribed to (``raw_expr``, ``link_expr``,
 ``tel_expr``, ``stats_expr``, ``alive_expr``, ``tree_expr``, ``run_expr``), is built by a
@@ -134,6 +135,17 @@ def alive_expr(run: str) -> str:
     return f"mas/{run}/alive/*"
 
 
+def probe_key(run: str, n: int) -> str:
+    """The transport probe's key ``n`` (``agentd probe``: the run's router measured
+    before the run, ``--time-scale auto``)."""
+    return f"mas/{run}/probe/{int(n)}"
+
+
+def probe_expr(run: str) -> str:
+    """Every key of the transport probe."""
+    return f"mas/{run}/probe/*"
+
+
 def tree_expr(run: str, part: str) -> str:
     """Everything under ``mas/<run>/<part>`` (``raw``, ``tel``, ``link``...), e.g. for access rules."""
     return f"mas/{run}/{part}/**"
@@ -214,9 +226,18 @@ def _floats(values, reason_dim_ok=True) -> tuple[float, ...]:
     return tuple(out)
 
 
-def pack_bundle(items) -> bytes:
-    """netem's per-receiver bundle: ``[[kind, src, payload], ...]`` (payloads unchanged)."""
-    return msgpack.packb([[k, s, p] for k, s, p in items], use_bin_type=True)
+def pack_bundle(items, release_ns: int | None = None) -> bytes:
+    """A bundle of envelopes: ``[[kind, src, payload], ...]`` (payloads unchanged).
+
+    netem's per-receiver bundle carries its release instant first,
+    ``[release_ns, [kind, src, payload], ...]`` (scenario ns): the receiver
+    judges from it whether the delivery reached it by the tick that should use
+    it (:func:`unpack_bundle_at`).  Telemetry bundles carry none.
+    """
+    body = [[k, s, p] for k, s, p in items]
+    if release_ns is not None:
+        body.insert(0, int(release_ns))
+    return msgpack.packb(body, use_bin_type=True)
 
 
 def unpack_bundle(payload: bytes, max_bytes: int = MAX_PAYLOAD,
@@ -224,15 +245,29 @@ def unpack_bundle(payload: bytes, max_bytes: int = MAX_PAYLOAD,
     """The ``(kind, src, payload)`` items of a bundle; :class:`WireError` ``bad_bundle``
     (or ``oversize``) when it is not one.  Each item's payload is still to be
     validated by :func:`decode` (and its kind and sender checked against the item's)."""
+    return unpack_bundle_at(payload, max_bytes, max_items)[1]
+
+
+def unpack_bundle_at(payload: bytes, max_bytes: int = MAX_PAYLOAD,
+                     max_items: int = MAX_BUNDLE) -> tuple[int | None, list[tuple[str, int, bytes]]]:
+    """``(release_ns, items)`` of a bundle: its release instant (scenario ns; None when it
+    carries none) and its items, as :func:`unpack_bundle`."""
     if len(payload) > max_bytes * 4:
         raise WireError("oversize", f"{len(payload)} bytes > {max_bytes * 4}")
     try:
         d = msgpack.unpackb(payload, raw=False, strict_map_key=False)
     except UNPACK_ERRORS as exc:
         raise WireError("bad_bundle", type(exc).__name__) from None
-    if not isinstance(d, list) or len(d) > max_items:
+    if not isinstance(d, list) or len(d) > max_items + 1:
         raise WireError("bad_bundle", "not a list of at most "
                         f"{max_items} items" if isinstance(d, list) else type(d).__name__)
+    release = None
+    if d and isinstance(d[0], int) and not isinstance(d[0], bool):
+        release = d.pop(0)
+        if not 0 <= release < 2**63:
+            raise WireError("bad_bundle", "release instant out of range")
+    elif len(d) > max_items:
+        raise WireError("bad_bundle", f"not a list of at most {max_items} items")
     out = []
     for item in d:
         if not (isinstance(item, list) and len(item) == 3 and isinstance(item[0], str)
@@ -240,7 +275,7 @@ def unpack_bundle(payload: bytes, max_bytes: int = MAX_PAYLOAD,
                 and isinstance(item[2], bytes)):
             raise WireError("bad_bundle", "an item is not [kind, src, payload]")
         out.append((item[0], item[1], item[2]))
-    return out
+    return release, out
 
 
 def deliveries(key: str, payload: bytes) -> list[tuple[str, int, int, bytes]]:

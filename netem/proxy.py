@@ -480,13 +480,15 @@ class DelayProxy:
         trace = self._trace
         notes = []
         if self.config.bundle:
-            bundles: dict[int, list] = {}
-            for _, _, (payload, _, _, _, kind, src, dst) in due:
-                bundles.setdefault(dst, []).append((kind, src, payload))
+            # one bundle per receiver and release instant, stamped with it (a late
+            # release loop may pop several instants at once)
+            bundles: dict[tuple[int, int], list] = {}
+            for rel, _, (payload, _, _, _, kind, src, dst) in due:
+                bundles.setdefault((dst, rel), []).append((kind, src, payload))
             put_in = self._put_in
-            for dst, items in bundles.items():
+            for (dst, rel), items in bundles.items():
                 try:
-                    put_in[dst](wire.pack_bundle(items))
+                    put_in[dst](wire.pack_bundle(items, rel))
                 except Exception as exc:  # session closing; count as released, log once
                     log.warning("publish on %s failed: %s", wire.in_key(self.run_id, dst), exc)
         for rel, name, (payload, out_key, seq, send_ns, _, _, _) in due:

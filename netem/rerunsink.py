@@ -18,7 +18,7 @@ __all__ = ["RerunSink", "RERUN_COUNTERS", "FAULT_EVENTS", "entity_name"]
 
 #: Counters logged to Rerun, by stats key.
 RERUN_COUNTERS = ("in", "out", "dropped_loss", "dropped_overflow", "malformed", "duplicated",
-                  "reordered", "held", "fault_dropped", "burst_lost")
+                  "reordered", "held", "fault_dropped", "burst_lost", "late_in")
 #: The entity of the faults' begin and end events.
 FAULT_EVENTS = "events/faults"
 

@@ -154,7 +154,8 @@ class LinkState:
                  "malformed_by_reason", "duplicated", "reordered", "error",
                  "paper", "hist_t", "hist_p", "last_sent", "keep_ns", "backwards",
                  "faulty", "cuts", "bursts", "burst_u", "changes", "fault_dropped",
-                 "burst_lost", "lost_in_restart", "down_dropped")
+                 "burst_lost", "lost_in_restart", "down_dropped",
+                 "last_target", "late_in", "late_in_ns", "late_in_max_ns")
 
     def __init__(self, spec: LinkSpec, limit: int) -> None:
         self.spec = spec
@@ -191,6 +192,18 @@ class LinkState:
         self.burst_lost = 0
         self.lost_in_restart = 0
         self.down_dropped = 0
+        # arrivals after the release instant that should have carried them
+        self.last_target = -(2**62)         # paper: g - tau(g) at the last grid instant
+        self.late_in = 0
+        self.late_in_ns = 0                 # the delay they added (scenario ns)
+        self.late_in_max_ns = 0
+
+    def note_late(self, added_ns: int) -> None:
+        """One message that arrived after the instant that should have released it."""
+        self.late_in += 1
+        self.late_in_ns += added_ns
+        if added_ns > self.late_in_max_ns:
+            self.late_in_max_ns = added_ns
 
     def counters(self) -> dict:
         return {
@@ -201,6 +214,8 @@ class LinkState:
             "backwards": self.backwards, "held": self.held, "queue_limit": self.limit,
             "fault_dropped": self.fault_dropped, "burst_lost": self.burst_lost,
             "lost_in_restart": self.lost_in_restart, "down_dropped": self.down_dropped,
+            "late_in": self.late_in, "late_in_added_s": self.late_in_ns * 1e-9,
+            "late_in_max_ms": self.late_in_max_ns * 1e-6,
         }
 
     def as_dict(self) -> dict:
@@ -381,7 +396,7 @@ class Scheduler:
                         st.imp = Impairment(st.spec)
                         if st.burst_u is not None:
                             st.burst_u = burst_stream(st.spec.seed)
-                        st.last_release = st.last_sent = -(2**62)
+                        st.last_release = st.last_sent = st.last_target = -(2**62)
         self._ev_ns = ev[0][0] if ev else NEVER_NS
 
     # ------------------------------------------------------------------ core
@@ -406,6 +421,8 @@ class Scheduler:
                 return []
             d = st.profile_tau(send_t_ns * 1e-9)
             rel = send_t_ns + int(d * 1e9)
+            if rel < now_ns:
+                st.note_late(now_ns - rel)
             last = st.last_release
             if rel < last:
                 if st.fifo:
@@ -430,6 +447,8 @@ class Scheduler:
                 break
             d = tau + imp.jitter()
             rel = send_t_ns + (int(d * 1e9) if d > 0.0 else 0)
+            if rel < now_ns and c == 0:
+                st.note_late(now_ns - rel)
             last = st.last_release
             if rel < last:
                 if st.fifo:
@@ -467,10 +486,27 @@ class Scheduler:
             del ts[0], st.hist_p[0]
             st.dropped_overflow += 1
         st.held = len(ts)
+        if st.last_sent < send_t_ns <= st.last_target:
+            self._late_paper(st, send_t_ns)
         if self._grid_next is None:          # the first grid instant at or after now
             g, off = self.grid_ns, self.grid_offset_ns
             self._grid_next = off + -(-(now_ns - off) // g) * g
         return []
+
+    def _late_paper(self, st: LinkState, send_t_ns: int) -> None:
+        """A paper sample that arrived after a grid instant that would have released it
+        (newer than what that instant released, and old enough for it): the grid
+        instants it missed, each a publication period of staleness, count as late."""
+        step = self.grid_ns
+        g = (self._grid_next or 0) - step          # the last grid instant processed
+        missed = 1
+        # walk back to the first instant that could have taken it (a few at most)
+        while missed < 64:
+            h = g - missed * step
+            if h - int(st.profile_tau(h * 1e-9) * 1e9) < send_t_ns:
+                break
+            missed += 1
+        st.note_late(missed * step)
 
     def _grid(self, g: int, out: list) -> None:
         """The releases of every paper link at grid instant ``g``."""
@@ -480,6 +516,7 @@ class Scheduler:
             if not ts:
                 continue
             target = g - int(st.profile_tau(t) * 1e9)
+            st.last_target = target
             k = bisect_right(ts, target) - 1
             if k >= 0:
                 sent = ts[k]

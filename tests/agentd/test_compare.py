@@ -62,14 +62,41 @@ def test_differences_per_agent_and_phase(tmp_path):
     assert d["worst_relative"] == pytest.approx(0.01 / 0.11)
 
 
-def test_divergence_on_one_side_is_an_infinite_difference(tmp_path):
+def test_divergence_on_one_side_is_named_missing_and_fails_the_gate(tmp_path):
     a, b = summary(0.1), summary(0.1, diverge=True)
     cmp = compare(a, b)
-    assert cmp["agents"]["3"]["phases"][-1]["rms_tracking"]["rel"] == float("inf")
+    d = cmp["agents"]["3"]["phases"][-1]["rms_tracking"]
+    assert d["rel"] is None and d["missing"] == "b"
     out = io.StringIO()
     assert main(write(tmp_path, "a.json", a), write(tmp_path, "b.json", b), as_json=True,
                 rtol=1.0, out=out) == 1
-    assert json.loads(out.getvalue())["worst_relative"] == "inf"
+    got = json.loads(out.getvalue())
+    assert got["agree"] is False
+    assert got["missing"] == ["agent 3 rms_tracking [200, 400): missing in B"]
+    out = io.StringIO()
+    main(write(tmp_path, "a.json", a), write(tmp_path, "b.json", b), out=out)
+    assert "inf" not in out.getvalue() and "missing in B" in out.getvalue()
+
+
+def test_a_run_that_ends_on_a_phase_boundary_is_compared_over_what_both_reached(tmp_path):
+    """A simulation of --duration 200 has one sample at t = 200 in [200, 400), the live
+    run none: that phase is reached by neither run and compared on neither side."""
+    a, b = summary(0.1), summary(0.1, "live")
+    for s_, d in ((a, 200.0), (b, 199.9)):
+        s_["duration"] = d
+        s_["agents"]["2"]["phases"][-1].update(rms_tracking=None if s_ is b else 0.3)
+    cmp = compare(a, b)
+    assert all(len(ag["phases"]) == 2 for ag in cmp["agents"].values())
+    assert "agent 2 phase 200-400" in cmp["not_compared"]
+    out = io.StringIO()
+    assert main(write(tmp_path, "a.json", a), write(tmp_path, "b.json", b), rtol=0.01,
+                out=out) == 0
+    text = out.getvalue()
+    assert "inf" not in text and "reached by neither run" in text
+    # one run stopped early: the phase only the other reached is listed, not a figure
+    b["duration"] = 90.0
+    cmp = compare(a, b)
+    assert any(x.startswith("agent 2 phase 100-200") for x in cmp["only_a"])
 
 
 def test_mismatched_agents_and_phases_are_listed():

@@ -141,7 +141,11 @@ def test_the_rules_of_paper_a():
     cns = {s["id"]: s["cert_common_names"] for s in acl["subjects"]}
     assert cns == {**{f"agent{i}": [f"agent{i}"] for i in AGENTS}, "netem": ["netem"],
                    "observers": ["monitor", "viewer"], "operators": ["operator"],
-                   "routers": ["router"]}
+                   "transport-probe": ["prober"], "routers": ["router"]}
+    # the transport probe: its own keys, nothing of the run's traffic
+    probe = {(r["flows"][0], m, k) for r in _rules_of(acl, "transport-probe")
+             for m in r["messages"] for k in r["key_exprs"]}
+    assert {k for _, _, k in probe} == {f"mas/{RUN}/probe/*"}
     got = {(r["flows"][0], m, k) for r in _rules_of(acl, "agent3")
            for m in r["messages"] for k in r["key_exprs"]}
     m = f"mas/{RUN}"
