@@ -140,6 +140,7 @@ class AgentRuntime:
         #: release instant, whose tick is the first at or after it
         self.deliveries: dict[str, list[int]] = {}
         self.delivery_wall_ns = array("q")  # release -> arrival, wall ns (netem -> agent)
+        self.missed_at: list[float] = []    # scenario s of the first misses (diagnosis)
         self._publications = 0
         self.stop_requested = threading.Event()
         self._subs: list[Subscription] = []
@@ -248,6 +249,8 @@ class AgentRuntime:
                             waited = -(-arrived // dt) * dt - due
                             ontime[1] += 1
                             ontime[2] += waited
+                            if len(self.missed_at) < 20:
+                                self.missed_at.append(round(arrived * 1e-9, 3))
                             if waited > ontime[3]:
                                 ontime[3] = waited
             except Exception:

@@ -90,7 +90,8 @@ def delivery_stats(rt) -> dict:
     it (``missed``: they wait for a later tick), the scenario seconds they waited
     beyond it in all (``added_s``) and the longest (``max_added_s``);
     ``wall_ms``: percentiles of release -> arrival in wall ms (the netem -> agent
-    hop, the release loop's own error included), against a slack of half a tick.
+    hop, the release loop's own error included), against a slack of half a tick;
+    ``first_missed_t``: the scenario times of the first 20 misses.
     """
     with rt._lock:
         links = {name: list(v) for name, v in rt.deliveries.items()}
@@ -100,6 +101,7 @@ def delivery_stats(rt) -> dict:
                   for name, (n, m, a, mx) in links.items()},
         "wall_ms": percentiles_ms(hop),
         "slack_ms": rt.dt_ns / rt.clock.scale / 2e6,
+        "first_missed_t": list(rt.missed_at),
     }
 
 

@@ -256,7 +256,6 @@ held=()
 for f in summary.json recording.rrd events.jsonl pids run.env comparison.txt simulation stats; do
   [ ! -e "$run_dir/$f" ] || held+=("$f")
 done
-[ -z "$(ls -A "$run_dir/logs" 2>/dev/null)" ] || held+=(logs/)
 if [ ${#held[@]} -gt 0 ]; then
   [ "$overwrite" = 1 ] || mas_die "--run-dir: $run_dir already holds a run (${held[*]}); pick another directory or pass --overwrite to replace it"
   for f in summary.json summary.json.tmp recording.rrd events.jsonl pids run.env run.md \
@@ -350,7 +349,7 @@ EOF
 }
 if wants_followers && [ "$user_gains" = 1 ] && ! gains_ok; then
   # a file the user named is input: refused, never written over
-  mas_die "--gains: $gains: $(head -n 1 "$run_dir/logs/gains-check.log" | cut -c1-300) (recompute it with design gains, or leave --gains out for the cache)"
+  mas_die "--gains: $(head -n 1 "$run_dir/logs/gains-check.log" | cut -c1-300) (recompute it with design gains, or leave --gains out for the cache)"
 fi
 if wants_followers && ! gains_ok; then
   if [ -f "$gains" ]; then

@@ -30,6 +30,7 @@ import sys
 import time
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from agentd_testlib import PAPER_A, stop_all
@@ -225,8 +226,19 @@ def test_measured_delays_match_the_profiles(cluster):
             # tick; tests/netem/test_zenoh_integration.py checks this link's age
             continue
         # a sample is never used before netem's release time (up to the release error,
-        # here a few wall ms = a few 0.01 s of scenario time)
-        assert e["min"] > -0.1, (name, e)
+        # here a few wall ms = a few 0.01 s of scenario time).  The excess is taken against
+        # the last grid instant g; a delivery that missed its tick leaves the agent holding
+        # the sample of an earlier instant g', whose excess is lower by up to
+        # (g - g') (max d tau/dt - 1) where tau rises faster than time: g - g' is at most
+        # the longest wait the receiver measured (its stats) plus a period.
+        kind, src, dst = name.split("/")
+        st = json.loads((cluster["dir"] / f"stats{dst}.json").read_text())
+        waited = st["deliveries"]["links"][f"{kind}_{src}"]["max_added_s"]
+        prof = next(ln.profile for ln in cluster["scn"].links if ln.name == name)
+        t = np.linspace(0.0, DURATION, 20001)
+        rate = float(np.max(np.diff([prof.tau(x) for x in t]) / np.diff(t)))
+        bound = 0.1 + (waited + SCALE / 100.0) * max(0.0, rate - 1.0)
+        assert e["min"] > -bound, (name, e, waited, rate)
         # paper semantics: the delivered sample is at most one publication period P older
         # than g - tau(g), and a delivery at g reaches the agent after its tick at g (one
         # more P), up to the release error (a few wall ms, times the time scale)

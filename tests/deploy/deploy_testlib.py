@@ -129,42 +129,58 @@ def load_json(path: Path) -> dict:
     return json.loads(path.read_text())
 
 
-#: Relative agreement of the live run's RMS errors with the simulation's in the
-#: phases without disturbance ([0, 100) and [100, 200) of scenario (a)).  Both
-#: run the same agent model on the same ticks (dt = time scale / tick rate);
-#: the live run differs only by real message timing: publish and release
-#: instants jittered by the host's scheduling (p99 tick lateness of tens to
-#: hundreds of ms wall, i.e. up to seconds of scenario time at time scale 20,
-#: on a loaded 2-core host), and a sample arriving a tick earlier or later.
-#: Measured differences are 1-8 % (docs/deploy.md); 25 % leaves room for a
-#: loaded CI host while a broken path (late start, lost links, wrong delays:
-#: differences of 80 % and more) fails.
-PHASE_RTOL = 0.25
-#: Phase [100, 200): the residual of the transient, whose decay rate depends on
-#: the effective delays; each ms of median tick lateness adds 20 ms of scenario
-#: time to them at time scale 20.  Measured 2-8 % on a moderately loaded host,
-#: 30-40 % with a median lateness of 4-7 ms (other work starving the agents).
-PHASE1_RTOL = 0.6
+#: The verdict's tolerance (run_cluster.sh --tolerance, default 5 %): the live run's RMS
+#: errors against the simulation's, in every phase both runs reached.  The tests re-check
+#: it from the two summaries, independently of deploy/verdict.py.
+VERDICT_RTOL = 0.05
 #: The observers converge: the final observer error is below this (it starts at
 #: |x0| = 1.8; the simulation ends near 0.005).
 OBSERVER_FINAL = 0.05
-#: In the disturbance phase [200, 400] the follower's own loop is pushed hardest
-#: (10 and 20 rad/s disturbances, sampled at dt = 0.1 s at time scale 20), and
-#: it is the phase most sensitive to the actuation delay, which a live run at
-#: time scale s lengthens by s times the wall-clock latency of the path
-#: agent -> router -> netem -> router -> agent (measured mean age 1.1-1.2 s
-#: live against 0.6 s offline on a loaded host, beyond the certified bound
-#: 0.9 s; docs/deploy.md).  The live tracking error there is larger (2-5x on
-#: a moderately loaded host, up to ~80x when other work starves the agents);
-#: the check is that it stays bounded (a divergence grows without limit and
-#: ends non-finite), and that the observers, which the plant loop does not
-#: feed, stay within a factor 2 of the prediction.
-DISTURBED_FACTOR = 200.0
-DISTURBED_OBSERVER_RTOL = 1.0
+#: run_cluster.sh's exit code when the host did not keep up (agentd.verdict.EXIT_HOST).
+EXIT_HOST = 4
 
 
-def check_against_simulation(live: dict, sim: dict) -> list[str]:
-    """Every way the live summary fails to match the simulation's (empty: it matches)."""
+def hold_scale_of(out: str) -> float | None:
+    """The time scale a "host did not keep up" verdict proposes (None: none)."""
+    lines = out.strip().splitlines()
+    m = re.search(r"--time-scale ([0-9.]+) would hold", lines[-1]) if lines else None
+    return float(m.group(1)) if m else None
+
+
+def run_judged(args_at, run_dir: Path, log: Path, *, scale: float = 20.0,
+               duration: float = 400.0, env: dict | None = None, overhead: float = 300.0):
+    """Run ``run_cluster.sh`` with ``args_at(scale, run_dir)`` and wait for its verdict.
+
+    When the verdict is "the host did not keep up" (exit 4), the run is repeated once,
+    at the time scale the verdict names, into ``<run_dir>-s<scale>``: a slower host is
+    given the scale it holds, never a pass for a mismatch (exit 3 is returned as it is).
+    Returns ``(rc, run_dir, out, scale)`` of the last run; every attempt is printed.
+    """
+    tries = 0
+    while True:
+        t0 = time.monotonic()
+        p = start_cluster(args_at(scale, run_dir), log, env=env)
+        try:
+            rc = p.wait(timeout=overhead + 2.5 * duration / scale)
+        finally:
+            kill_leftovers(run_dir, p)
+        out = log.read_text()
+        last = out.strip().splitlines()[-1] if out.strip() else ""
+        print(f"run at time scale {scale:g}: exit {rc} in {time.monotonic() - t0:.0f} s: {last}")
+        hold = hold_scale_of(out) if rc == EXIT_HOST else None
+        tries += 1
+        if hold is None or hold >= scale or tries > 1:
+            return rc, run_dir, out, scale
+        scale = hold
+        run_dir = run_dir.parent / f"{run_dir.name}-s{scale:g}"
+        log = log.parent / f"{log.stem}-s{scale:g}{log.suffix}"
+
+
+def check_against_simulation(live: dict, sim: dict, rtol: float = VERDICT_RTOL) -> list[str]:
+    """Every way the live summary fails to match the simulation's (empty: it matches):
+    the whole run covered, every follower finite, the observers converged, the tracking
+    error decaying before the disturbance, and each phase's RMS errors within ``rtol``
+    (``|a - b| / max(a, b)``, the verdict's rule) of the simulation's."""
     bad = []
     if live.get("duration", 0) < 0.98 * sim.get("duration", 0):
         bad.append(f"live run covers {live.get('duration')} s, simulation {sim.get('duration')} s")
@@ -176,18 +192,14 @@ def check_against_simulation(live: dict, sim: dict) -> list[str]:
         if not (l_ag["final_observer"] or 1e9) < OBSERVER_FINAL:
             bad.append(f"agent {i}: final observer error {l_ag['final_observer']}")
         lp, sp = l_ag["phases"], s_ag["phases"]
-        for k, rtol in ((0, PHASE_RTOL), (1, PHASE1_RTOL)):
+        for k in range(len(sp)):
             for key in ("rms_tracking", "rms_observer"):
                 a, b = lp[k][key], sp[k][key]
-                if a is None or abs(a - b) > rtol * b:
+                if b is None:
+                    continue
+                if a is None or abs(a - b) > rtol * max(abs(a), abs(b)):
                     bad.append(f"agent {i} phase {k} {key}: live {a} vs simulation {b}")
         if not lp[1]["rms_tracking"] < 0.4 * lp[0]["rms_tracking"]:
             bad.append(f"agent {i}: tracking error not decaying before the disturbance "
                        f"({lp[0]['rms_tracking']} -> {lp[1]['rms_tracking']})")
-        a, b = lp[2]["rms_tracking"], sp[2]["rms_tracking"]
-        if a is None or a > DISTURBED_FACTOR * b:
-            bad.append(f"agent {i} disturbance phase rms_tracking: live {a} vs simulation {b}")
-        a, b = lp[2]["rms_observer"], sp[2]["rms_observer"]
-        if a is None or abs(a - b) > DISTURBED_OBSERVER_RTOL * b:
-            bad.append(f"agent {i} disturbance phase rms_observer: live {a} vs simulation {b}")
     return bad

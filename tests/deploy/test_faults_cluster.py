@@ -11,13 +11,12 @@ from __future__ import annotations
 
 import random
 import re
-import time
 from pathlib import Path
 
 import pytest
 
 from deploy_testlib import (SCENARIO, grep, kill_leftovers, load_json, mentioning, pgid_members,
-                            ports, read_pids, start_cluster)
+                            ports, read_pids, run_judged, start_cluster)
 
 pytestmark = [pytest.mark.multiprocess, pytest.mark.slow]
 
@@ -34,21 +33,34 @@ def _scenario(tmp_path: Path, faults: str, name: str = "faults.toml") -> Path:
 
 
 def _run(tmp_path: Path, scenario: Path, slot: int, env: dict | None = None,
-         extra: tuple[str, ...] = ()):
-    run_dir = tmp_path / "run"
+         extra: tuple[str, ...] = (), judged: bool = True):
+    """The run at time scale 20; judged (the default): repeated once at the scale the
+    verdict names when the host did not keep up (deploy_testlib.run_judged)."""
     rp, gp, wp = ports(slot)
-    log = tmp_path / "run_cluster.out"
-    t0 = time.monotonic()
-    p = start_cluster([str(scenario), "--time-scale", "20", "--viewer", "none",
-                       "--run-dir", str(run_dir), "--router-port", str(rp),
-                       "--grpc-port", str(gp), "--web-port", str(wp), *extra], log, env=env)
+
+    def args(scale, run_dir):
+        return [str(scenario), "--time-scale", f"{scale:g}", "--viewer", "none",
+                "--run-dir", str(run_dir), "--router-port", str(rp),
+                "--grpc-port", str(gp), "--web-port", str(wp), *extra]
+
+    if judged:
+        rc, run_dir, out, _ = run_judged(args, tmp_path / "run", tmp_path / "run_cluster.out",
+                                         env=env)
+        return rc, run_dir, out
+    run_dir, log = tmp_path / "run", tmp_path / "run_cluster.out"
+    p = start_cluster(args(20.0, run_dir), log, env=env)
     try:
         rc = p.wait(timeout=600)
     finally:
         kill_leftovers(run_dir, p)
-    print(f"run: {time.monotonic() - t0:.1f} s wall")
-    out = log.read_text()
-    return rc, run_dir, out
+    return rc, run_dir, log.read_text()
+
+
+def _matched(rc: int, out: str) -> None:
+    """The run matched its prediction: exit 0 and the verdict's line (never exit 3)."""
+    assert rc == 0, out[-4000:]
+    assert out.strip().splitlines()[-1].startswith("live run matches the prediction: "), \
+        out[-1500:]
 
 
 def _assert_nothing_orphaned(run_dir: Path) -> None:
@@ -99,7 +111,7 @@ target = "netem"
 at = {t_netem}
 """)
     rc, run_dir, out = _run(tmp_path, scn, 0)
-    assert rc == 0, out[-4000:]
+    _matched(rc, out)
     _assert_nothing_orphaned(run_dir)
     ev = _events(run_dir)
     for role in ("agent3", "agent0"):
@@ -168,7 +180,7 @@ target = "router"
 at = {t_router}
 """)
     rc, run_dir, out = _run(tmp_path, scn, 1, env={"MAS_SEPARATE_ROUTER": "1"})
-    assert rc in (0, 3), out[-4000:]     # the run completes (3: it does not match, said so)
+    _matched(rc, out)
     _assert_nothing_orphaned(run_dir)
     ev = _events(run_dir)
     for role in ("netem", "router"):
@@ -187,7 +199,6 @@ at = {t_router}
         print(f"{f['label']}: outage {f['duration']:.1f} s; tracking level "
               f"{f['tracking']['pre_level']:.3g}, peak {f['tracking']['peak']:.3g}, "
               f"re-converged {f['tracking']['reconvergence_time']:.1f} s after")
-    assert re.search(r"live run (does NOT match|matches)", out.strip().splitlines()[-1])
 
 
 def test_partition_of_3_and_4_from_2_stays_bounded_and_reconverges_as_simulated(tmp_path):
@@ -200,7 +211,7 @@ start = 120.0
 stop = 150.0
 """)
     rc, run_dir, out = _run(tmp_path, scn, 2)
-    assert rc in (0, 3), out[-4000:]     # completed (the verdict is printed below)
+    _matched(rc, out)
     live = load_json(run_dir / "summary.json")
     sim = load_json(run_dir / "simulation" / "paper-a.summary.json")
     f_live, f_sim = _fault(live, 0), _fault(sim, 0)
@@ -225,7 +236,8 @@ kind = "kill"
 target = "agent2"
 at = 30.0
 """)
-    rc, run_dir, out = _run(tmp_path, scn, 3, extra=("--restart", "never", "--no-compare"))
+    rc, run_dir, out = _run(tmp_path, scn, 3, extra=("--restart", "never", "--no-compare"),
+                            judged=False)
     assert rc == 1, out[-3000:]
     assert re.search(r"agent2 .*exited with signal KILL \(restart policy never\)", out), out[-3000:]
     _assert_nothing_orphaned(run_dir)

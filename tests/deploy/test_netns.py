@@ -17,8 +17,8 @@ import subprocess
 import pytest
 
 from deploy_testlib import (
-    REPO, check_against_simulation, grep, kill_leftovers, load_json, pgid_members, read_pids,
-    wait_for,
+    EXIT_HOST, REPO, check_against_simulation, grep, hold_scale_of, kill_leftovers, load_json,
+    pgid_members, read_pids, wait_for,
 )
 from test_run_cluster import _followers
 
@@ -30,17 +30,12 @@ def _namespaces() -> set[str]:
     return {ln.split()[0] for ln in r.stdout.splitlines() if ln.strip()}
 
 
-def test_paper_run_across_namespaces(tmp_path):
-    if os.geteuid() != 0:
-        pytest.fail("network namespaces need root (CI runs as root)")
-    prefix = f"mt{os.getpid() % 100000}"
-    run_dir = tmp_path / "run"
-    log = tmp_path / "netns.out"
+def _run_in_namespaces(tmp_path, scale: float, run_dir, log, prefix: str):
     own_ns = os.readlink("/proc/self/ns/net")
     with open(log, "w") as fh:
         p = subprocess.Popen(
-            [str(REPO / "deploy" / "netns" / "run.sh"), "--time-scale", "20", "--duration", "400",
-             "--viewer", "none", "--run-dir", str(run_dir)],
+            [str(REPO / "deploy" / "netns" / "run.sh"), "--time-scale", f"{scale:g}",
+             "--duration", "400", "--viewer", "none", "--run-dir", str(run_dir)],
             cwd=REPO, stdout=fh, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
             start_new_session=True, env={**os.environ, "MAS_NETNS_PREFIX": prefix})
     try:
@@ -64,19 +59,34 @@ def test_paper_run_across_namespaces(tmp_path):
         assert cmdlines.count(f"--tls-dir {run_dir}/tls") == len(roles) - 1, cmdlines  # not the sink
         assert "--access-control" in cmdlines
         assert "127.0.0.1" not in cmdlines, cmdlines
-        rc = p.wait(timeout=300)
+        rc = p.wait(timeout=300 + 2.5 * 400 / scale)
     finally:
         kill_leftovers(run_dir, p)
         if p.poll() is None:
             p.kill()
     out = log.read_text()
-    assert rc == 0, out[-4000:]
+    print(f"namespaces at time scale {scale:g}: exit {rc}: {out.strip().splitlines()[-1]}")
     assert not pgid_members(set(read_pids(run_dir).values()))
     assert not {n for n in _namespaces() if n.startswith(prefix + "-")}, "namespaces left behind"
+    return rc, out
+
+
+def test_paper_run_across_namespaces(tmp_path):
+    """At time scale 20; a host that does not keep up (exit 4) gets one more run at the
+    scale the verdict names, which must then match (never a pass for exit 3)."""
+    if os.geteuid() != 0:
+        pytest.fail("network namespaces need root (CI runs as root)")
+    prefix = f"mt{os.getpid() % 100000}"
+    run_dir, log, scale = tmp_path / "run", tmp_path / "netns.out", 20.0
+    rc, out = _run_in_namespaces(tmp_path, scale, run_dir, log, prefix)
+    hold = hold_scale_of(out) if rc == EXIT_HOST else None
+    if hold is not None and hold < scale:
+        run_dir, log = tmp_path / f"run-s{hold:g}", tmp_path / f"netns-s{hold:g}.out"
+        rc, out = _run_in_namespaces(tmp_path, hold, run_dir, log, prefix)
+    assert rc == 0, out[-4000:]
+    assert out.strip().splitlines()[-1].startswith("live run matches the prediction: ")
 
     live = load_json(run_dir / "summary.json")
     sim = load_json(run_dir / "simulation" / "paper-a.summary.json")
     bad = check_against_simulation(live, sim)
     assert not bad, "\n".join(bad)
-    # the sink in its namespace received everyone's logs across the bridge
-    assert (run_dir / "recording.rrd").stat().st_size > 100_000

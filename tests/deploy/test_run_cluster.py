@@ -17,7 +17,7 @@ import pytest
 
 from deploy_testlib import (
     BIN, REPO, RUN_CLUSTER, SCENARIO, check_against_simulation, grep, kill_leftovers, load_json, mentioning, pgid_members,
-    ports, read_pids, start_cluster, wait_for,
+    ports, read_pids, run_judged, start_cluster, wait_for,
 )
 
 pytestmark = [pytest.mark.multiprocess, pytest.mark.slow]
@@ -69,26 +69,27 @@ def test_bad_input_one_line_exit_2(tmp_path):
 
 def test_paper_run_converges_and_matches_simulation(tmp_path):
     """The README's command at time scale 20 over the full 400 s of scenario (a), in the
-    default secure mode (TLS with mutual authentication, router access control)."""
-    run_dir = tmp_path / "run"
+    default secure mode (TLS with mutual authentication, router access control).  On a
+    host that does not keep up at 20 the verdict says so (exit 4) and names the scale
+    that would hold; the run is repeated once at that scale and must then match."""
     rp, gp, wp = ports(0)
-    log = tmp_path / "run_cluster.out"
     t0 = time.monotonic()
-    p = start_cluster(["--time-scale", "20", "--duration", "400", "--viewer", "none",
-                       "--run-dir", str(run_dir), "--router-port", str(rp), "--grpc-port", str(gp),
-                       "--web-port", str(wp)], log)
-    try:
-        rc = p.wait(timeout=400)
-    finally:
-        kill_leftovers(run_dir, p)
-    out = log.read_text()
+
+    def args(scale, run_dir):
+        return ["--time-scale", f"{scale:g}", "--duration", "400", "--viewer", "none",
+                "--run-dir", str(run_dir), "--router-port", str(rp), "--grpc-port", str(gp),
+                "--web-port", str(wp)]
+
+    rc, run_dir, out, scale = run_judged(args, tmp_path / "run", tmp_path / "run_cluster.out")
     assert rc == 0, out[-4000:]
     wall = time.monotonic() - t0
     _assert_all_gone(run_dir)
     # the verdict: the last line, and in the summary
     assert out.strip().splitlines()[-1].startswith("live run matches the prediction: "), out[-500:]
     verdict = load_json(run_dir / "summary.json")["verdict"]
-    assert verdict["match"] and verdict["worst_relative"] <= 0.05 and verdict["host_kept_up"]
+    assert verdict["match"] and verdict["worst_relative"] <= 0.05 and verdict["exit"] == 0
+    host = verdict["host"]
+    assert host["links"] and all(r["deliveries"] > 0 for r in host["links"].values()), host
 
     # what the user is told, and what is kept
     assert "recording" in out and str(run_dir) in out
@@ -117,7 +118,8 @@ def test_paper_run_converges_and_matches_simulation(tmp_path):
     assert not bad, "\n".join(bad)
     # the comparison the user was shown (agentd compare)
     assert "worst relative difference" in (run_dir / "comparison.txt").read_text()
-    print(f"full 400 s run at time scale 20: {wall:.1f} s wall including gains, simulation, compare")
+    print(f"full 400 s run at time scale {scale:g}: {wall:.1f} s wall including gains, "
+          "simulation, compare")
 
 
 def _start_and_wait_running(tmp_path, slot: int, extra: tuple[str, ...] = ()):
@@ -203,56 +205,89 @@ def test_a_killed_script_leaves_nothing(tmp_path):
         kill_leftovers(run_dir, p)
 
 
-def test_stale_gains_are_recomputed(tmp_path):
-    """A gains file of another scenario content is replaced (the file stores the scenario hash)."""
+def _short(scenario, run_dir, slot, *extra):
+    rp, gp, wp = ports(slot)
+    return subprocess.run(
+        [str(RUN_CLUSTER), str(scenario), "--roles", "router,viewer,1", "--time-scale", "20",
+         "--duration", "10", "--viewer", "none", "--run-dir", str(run_dir),
+         "--router-port", str(rp), "--grpc-port", str(gp), "--web-port", str(wp), *extra],
+        cwd=REPO, capture_output=True, text=True, timeout=300)
+
+
+def test_a_named_gains_file_is_input_and_only_the_cache_is_recomputed(tmp_path):
+    """--gains FILE that is stale (another scenario's hash), corrupt or missing is refused
+    with one line (exit 2) and never written over; the default cache
+    (runs/gains/<scenario>.json) is recomputed when stale (the file stores the hash)."""
     import json
 
     from design.scenario import load_scenario
 
-    changed = tmp_path / "paper_a_eps.toml"
+    stem = f"paper_a_eps{os.getpid()}"
+    changed = tmp_path / f"{stem}.toml"
     changed.write_text(SCENARIO.read_text().replace("epsilon = 0.3 ", "epsilon = 0.31 "))
     assert load_scenario(changed).hash != load_scenario(SCENARIO).hash
     gains = tmp_path / "gains.json"
     subprocess.run([str(BIN / "design"), "gains", str(SCENARIO), "-o",
                     str(gains)], check=True, capture_output=True, timeout=300)
-    old = json.loads(gains.read_text())["scenario"]["hash"]
-    run_dir = tmp_path / "run"
-    rp, gp, wp = ports(4)
-    r = subprocess.run(
-        [str(RUN_CLUSTER), str(changed), "--gains", str(gains), "--roles", "router,viewer,1",
-         "--time-scale", "20", "--duration", "10", "--viewer", "none", "--run-dir", str(run_dir),
-         "--router-port", str(rp), "--grpc-port", str(gp), "--web-port", str(wp)],
-        cwd=REPO, capture_output=True, text=True, timeout=300)
-    assert r.returncode == 0, r.stdout[-2000:] + r.stderr[-2000:]
-    assert "stale" in r.stderr, r.stderr
-    new = json.loads(gains.read_text())["scenario"]["hash"]
-    assert new == load_scenario(changed).hash != old
-    # the run used the fresh file, and a second run reuses it without recomputing
-    assert json.loads((run_dir / "gains.json").read_text())["scenario"]["hash"] == new
-    r = subprocess.run(
-        [str(RUN_CLUSTER), str(changed), "--gains", str(gains), "--roles", "router,viewer,1",
-         "--time-scale", "20", "--duration", "10", "--viewer", "none", "--run-dir",
-         str(tmp_path / "run2"), "--router-port", str(rp), "--grpc-port", str(gp),
-         "--web-port", str(wp)],
-        cwd=REPO, capture_output=True, text=True, timeout=300)
-    assert r.returncode == 0, r.stderr[-2000:]
-    assert "gains" not in r.stderr, r.stderr
+    before = gains.read_bytes()
+    r = _short(changed, tmp_path / "r1", 4, "--gains", str(gains))
+    lines = [ln for ln in r.stderr.splitlines() if ln.strip()]
+    assert r.returncode == 2, r.stdout[-2000:] + r.stderr[-2000:]
+    assert lines[-1].startswith("run_cluster.sh: --gains: " + str(gains)), lines
+    assert "does not match" in lines[-1], lines
+    assert gains.read_bytes() == before
+    bad = tmp_path / "bad.json"
+    bad.write_text('{"bad": 1')
+    r = _short(changed, tmp_path / "r2", 4, "--gains", str(bad))
+    assert r.returncode == 2 and "--gains: " + str(bad) in r.stderr.splitlines()[-1], r.stderr
+    assert bad.read_text() == '{"bad": 1'
+    r = _short(changed, tmp_path / "r3", 4, "--gains", str(tmp_path / "none.json"))
+    assert r.returncode == 2 and "no such file" in r.stderr.splitlines()[-1], r.stderr
+
+    cache = REPO / "runs" / "gains" / f"{stem}.json"
+    cache.parent.mkdir(parents=True, exist_ok=True)
+    cache.write_bytes(before)                      # a stale cache: another scenario's gains
+    try:
+        run_dir = tmp_path / "run"
+        r = _short(changed, run_dir, 4)
+        assert r.returncode == 0, r.stdout[-2000:] + r.stderr[-2000:]
+        assert "stale" in r.stderr, r.stderr
+        new = json.loads(cache.read_text())["scenario"]["hash"]
+        assert new == load_scenario(changed).hash
+        # the run used the fresh file, and a second run reuses it without recomputing
+        assert json.loads((run_dir / "gains.json").read_text())["scenario"]["hash"] == new
+        r = _short(changed, tmp_path / "run2", 4)
+        assert r.returncode == 0, r.stderr[-2000:]
+        assert "gains" not in r.stderr, r.stderr
+        # an earlier run directory is never written over: refused, one line, untouched
+        kept = {f: f.stat().st_mtime_ns for f in run_dir.rglob("*") if f.is_file()}
+        r = _short(changed, run_dir, 4)
+        assert r.returncode == 2, r.stderr
+        last = r.stderr.strip().splitlines()[-1]
+        assert last.startswith(f"run_cluster.sh: --run-dir: {run_dir} already holds a run ("), last
+        assert "--overwrite" in last and "pids" in last
+        assert {f: f.stat().st_mtime_ns for f in run_dir.rglob("*") if f.is_file()} == kept
+        # unless asked: --overwrite replaces it
+        r = _short(changed, run_dir, 4, "--overwrite")
+        assert r.returncode == 0, r.stderr[-2000:]
+        assert (run_dir / "pids").stat().st_mtime_ns > kept[run_dir / "pids"]
+    finally:
+        cache.unlink(missing_ok=True)
 
 
 def test_a_run_that_does_not_match_says_so_and_exits_3(tmp_path):
     """A tolerance no live run can meet: the last line says so, the summary carries the
     verdict, and the exit code (3) is not the start-up errors' (1, 2)."""
-    run_dir = tmp_path / "run"
     rp, gp, wp = ports(5)
-    log = tmp_path / "run_cluster.out"
-    p = start_cluster(["--time-scale", "20", "--duration", "60", "--viewer", "none",
-                       "--tolerance", "0", "--run-dir", str(run_dir), "--router-port", str(rp),
-                       "--grpc-port", str(gp), "--web-port", str(wp)], log)
-    try:
-        rc = p.wait(timeout=300)
-    finally:
-        kill_leftovers(run_dir, p)
-    out = log.read_text()
+
+    def args(scale, run_dir):
+        return ["--time-scale", f"{scale:g}", "--duration", "60", "--viewer", "none",
+                "--tolerance", "0", "--run-dir", str(run_dir), "--router-port", str(rp),
+                "--grpc-port", str(gp), "--web-port", str(wp)]
+
+    # a host that did not keep up is named instead (exit 4): then once more at its scale
+    rc, run_dir, out, _ = run_judged(args, tmp_path / "run", tmp_path / "run_cluster.out",
+                                     duration=60.0)
     assert rc == 3, out[-3000:]
     last = out.strip().splitlines()[-1]
     assert last.startswith("live run does NOT match the prediction: worst relative difference"), last
