@@ -70,8 +70,9 @@ def model_cost(ticks: int = 20000) -> dict:
 
 def agent_work(seconds: float = 10.0) -> dict:
     """CPU of one agent's own work per second of run, transport excluded: the
-    ticks, packing what it publishes, decoding and validating what it receives
-    (two in-links and its command at 100 Hz), the inbox hand-over.  In-process,
+    ticks, packing what it publishes, unbundling, decoding and validating what it
+    receives (netem's bundle of its in-links and its command at 100 Hz), the inbox
+    hand-over.  In-process,
     single thread, a fake clock; the bus is a no-op."""
     from agentd.daemon import AgentRuntime
     from agentd.model import build_agent
@@ -108,22 +109,25 @@ def agent_work(seconds: float = 10.0) -> dict:
         rt = AgentRuntime(model, NullBus(), clock, agent_wiring(scn, "w", dt))
         rt.subscribe()
         ticks = int(seconds / dt)
+        # netem bundles per receiver: one message on link/in/<i> per release, carrying
+        # every in-link's sample (decoded and validated item by item on arrival)
+        in_key = wire.in_key("w", i)
+        on_bundle = handlers[in_key]
         msgs = []
         for k in range(0, ticks, 2):
             t = k * int(dt * 1e9)
-            batch = []
-            for key, cb in handlers.items():
-                kind, src = key.split("/")[3], int(key.split("/")[4])
-                age = 6_000_000_000 if kind == "obs" else 500_000_000
-                n = model.dims[(kind, src)]
-                batch.append((cb, key, wire.pack("w", kind, src, k, max(0, t - age), [0.1] * n)))
-            msgs.append(batch)
+            items = []
+            for r in rt.wiring.in_links(i):
+                age = 6_000_000_000 if r.kind == "obs" else 500_000_000
+                n = model.dims[(r.kind, r.src)]
+                items.append((r.kind, r.src,
+                              wire.pack("w", r.kind, r.src, k, max(0, t - age), [0.1] * n)))
+            msgs.append(wire.pack_bundle(items))
         c0 = time.process_time()
         for k in range(ticks):
             w.ns = clock.epoch_ns + k * int(dt * 1e9) + 1000
             if k % 2 == 0:
-                for cb, key, payload in msgs[k // 2]:
-                    cb(key, payload)
+                on_bundle(in_key, msgs[k // 2])
             rt.tick(k, 1000)
         out[i] = (time.process_time() - c0) / seconds
     return out
