@@ -1,7 +1,7 @@
 #!/usr/bin/env python3
 """Benchmark of the design toolchain; prints its figures (copy them into docs/design.md).
 
-    .venv/bin/python bench/bench_design.py [--repeat 3] [--skip-bound]
+    .venv/bin/python bench/bench_design.py [--repeat 3] [--skip-bound] [--followers 1000]
     .venv/bin/python bench/bench_design.py --alg2-study
 
 Measures:
@@ -12,7 +12,8 @@ Measures:
    (target < 3 s wall, imports included);
 4. ``design bound deploy/scenarios/paper_a.toml`` as a subprocess (target < 20 s);
 5. 1,000 followers of 10 plant types, designed in process (showing 10 LMI solves)
-   and with ``design gains`` as a subprocess on a generated TOML (target < 15 s).
+   and with ``design gains`` as a subprocess on a generated TOML (target < 15 s);
+   ``--followers N`` sizes it (the targets are for 1,000; a small N is a quick check).
 """
 
 from __future__ import annotations
@@ -137,7 +138,7 @@ def alg2_study() -> int:
     return 0
 
 
-def main(repeat: int = 3, skip_bound: bool = False) -> int:
+def main(repeat: int = 3, skip_bound: bool = False, followers: int = 1000) -> int:
     print(f"design benchmark  ({os.cpu_count()} cores; load average "
           f"{' '.join(f'{x:.2f}' for x in os.getloadavg())} at start)")
     print("\n1. import times (fresh interpreter, best of %d)" % repeat)
@@ -176,9 +177,10 @@ def main(repeat: int = 3, skip_bound: bool = False) -> int:
             print(f"   wall: best {best:.2f} s, median {med:.2f} s (target < 20 s); "
                   f"CPU {cpu:.2f} s; exit {rc}")
 
-        print("\n5. 1,000 followers of 10 plant types")
+        types = min(10, followers)
+        print(f"\n5. {followers:,} followers of {types} plant types")
         toml = Path(td) / "big.toml"
-        toml.write_text(big_scenario_toml())
+        toml.write_text(big_scenario_toml(followers, types))
         from design.api import design_scenario
         from design.scenario import load_scenario
 
@@ -206,7 +208,11 @@ if __name__ == "__main__":
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--repeat", type=int, default=3)
     ap.add_argument("--skip-bound", action="store_true")
+    ap.add_argument("--followers", type=int, default=1000,
+                    help="followers of step 5's generated scenario (default 1000)")
     ap.add_argument("--alg2-study", action="store_true",
                     help="print the Algorithm 1 vs 2 table (certified / best effort / margin)")
     a = ap.parse_args()
-    sys.exit(alg2_study() if a.alg2_study else main(a.repeat, a.skip_bound))
+    if a.followers < 1:
+        ap.error(f"--followers: must be >= 1, got {a.followers}")
+    sys.exit(alg2_study() if a.alg2_study else main(a.repeat, a.skip_bound, a.followers))
