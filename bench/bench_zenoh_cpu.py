@@ -86,6 +86,7 @@ def _agent(ep: str, seconds: float, go, q) -> None:
         go.set()
         time.sleep(0.5)
         th0, t0, w0 = _threads(), os.times(), time.monotonic()
+        n0 = got[0]        # what arrived before the window is not the window's
         k = 0
         while True:
             k += 1
@@ -97,7 +98,7 @@ def _agent(ep: str, seconds: float, go, q) -> None:
                 for key in keys:
                     bus.publish(key, PAYLOAD)
         t1, th1, w1 = os.times(), _threads(), time.monotonic()
-        n = got[0]
+        n = got[0] - n0
     cpu = (t1.user - t0.user + t1.system - t0.system) / (w1 - w0)
     threads = {name: (th1[name] - th0.get(name, 0.0)) / (w1 - w0) for name in th1}
     q.put((100.0 * cpu, n / (w1 - w0), {k: 100.0 * v for k, v in threads.items()}))
