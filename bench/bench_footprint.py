@@ -252,8 +252,8 @@ def main(argv: list[str] | None = None) -> int:
 
     roles = sorted(live["cpu"], key=lambda r: (not r.startswith("agent"), r))
     print(f"footprint: {pathlib.Path(args.scenario).name}, {args.seconds:g} s window after "
-          f"{args.warmup:g} s, steal {live['steal']:.1f} % (floor run: "
-          f"{floor['steal']:.1f} %)" if floor else "")
+          f"{args.warmup:g} s, steal {live['steal']:.1f} %"
+          + (f" (floor run: {floor['steal']:.1f} %)" if floor else ""))
     print(f"{'process':10} {'cluster %':>10} {'floor %':>9}")
     for r in roles:
         f = floor["cpu"].get(r) if floor else None
