@@ -36,6 +36,7 @@ BIN = Path(sys.executable).parent
 SCENARIO = ROOT / "deploy" / "scenarios" / "paper_a.toml"
 
 from mascore.host import host_steal, steal_fraction  # noqa: E402
+from netem.stress import free_port  # noqa: E402
 
 
 def model_cost(ticks: int = 20000) -> dict:
@@ -254,16 +255,15 @@ def main() -> int:
     print("agent's own work, transport excluded (fraction of a core): "
           + ", ".join(f"agent {i} {100 * v:.2f} %" for i, v in aw.items()))
     out["agent_work_fraction"] = aw
-    port = 30000 + os.getpid() % 20000
     with tempfile.TemporaryDirectory() as d:
-        res = cluster(a.seconds, False, port, Path(d), a.rt_priority, a.start_delay)
+        res = cluster(a.seconds, False, free_port(), Path(d), a.rt_priority, a.start_delay)
     rt = f", --rt-priority {a.rt_priority}" if a.rt_priority else ""
     print(_fmt(res, f"\ndaemons at the defaults (200 Hz, 100 Hz publication, time scale 1{rt}), "
                     f"{a.seconds:g} s, no Rerun:"))
     out["no_rerun"] = res
     if not a.no_rerun:
         with tempfile.TemporaryDirectory() as d:
-            res = cluster(a.seconds, True, port + 1, Path(d), a.rt_priority, a.start_delay)
+            res = cluster(a.seconds, True, free_port(), Path(d), a.rt_priority, a.start_delay)
         print(_fmt(res, "\nthe same with Rerun logging (each agent saving an .rrd):"))
         out["rerun"] = res
     load = os.getloadavg()

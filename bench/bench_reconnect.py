@@ -12,7 +12,6 @@ resumption of delivery), with the default ``connect/retry`` and with
 from __future__ import annotations
 
 import argparse
-import os
 import signal
 import subprocess
 import sys
@@ -25,6 +24,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from mascore import bus as mbus  # noqa: E402
+from netem.stress import free_port  # noqa: E402
 
 AGENTD = str(Path(sys.executable).with_name("agentd"))
 DEFAULT_RETRY = {"period_init_ms": 1000, "period_max_ms": 4000, "period_increase_factor": 2}
@@ -73,7 +73,7 @@ def one(ep: str) -> float:
 
 
 def main(runs: int) -> int:
-    ep = f"tcp/127.0.0.1:{21000 + os.getpid() % 20000}"
+    ep = f"tcp/127.0.0.1:{free_port()}"
     for name, retry in (("Zenoh default", DEFAULT_RETRY), ("CONNECT_RETRY", mbus.CONNECT_RETRY)):
         with mock.patch.object(mbus, "CONNECT_RETRY", retry):
             res = [one(ep) for _ in range(runs)]

@@ -132,12 +132,12 @@ def main() -> None:
     ap.add_argument("--seconds", type=float, default=10.0)
     a = ap.parse_args()
     rates = [float(v) for v in a.rates.split(",")]
-    port = 21000 + os.getpid() % 20000
+    from netem.stress import free_port
     print(f"# bench_zenoh_cpu on {os.cpu_count()} cores, load average at start "
           f"{os.getloadavg()[0]:.2f}", flush=True)
     xs, ys = [], []
-    for i, rate in enumerate(rates):
-        cpu, got, th = measure(rate, a.seconds, port + i)
+    for rate in rates:
+        cpu, got, th = measure(rate, a.seconds, free_port())
         split = ", ".join(f"{k} {v:.2f} %" for k, v in sorted(th.items(), key=lambda kv: -kv[1])
                           if v >= 0.05)
         print(f"[receive {rate:g}/s] 200 Hz loop + 300 msg/s published, {got:.0f} msg/s "
