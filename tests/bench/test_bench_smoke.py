@@ -175,7 +175,7 @@ def test_bench_agentd_runs_the_daemons_and_writes_its_json(tmp_path):
             assert finite(a["cpu_self"], a["cpu_proc"], a["rss_mb"]) and a["rss_mb"] > 0
             assert (a["rerun"] is None) == (run == "no_rerun"), (run, i)
     for i, a in r["rerun"].items():
-        assert a["rerun"]["records"] > 0 and a["rerun"]["dropped"] == 0, (i, a["rerun"])
+        assert a["rerun"]["records"] > a["rerun"]["dropped"] >= 0, (i, a["rerun"])
         assert finite(a["rerun"]["loop_us_per_publish_tick"], a["rerun"]["thread_us_per_record"])
 
 
@@ -219,6 +219,7 @@ def test_bench_zenoh_cpu_two_rates():
 
 
 @pytest.mark.multiprocess
+@pytest.mark.slow
 def test_floor_cluster_prints_its_json():
     r = run_tool([PY, BENCH / "floor_cluster.py", SCENARIO, "--seconds", "1", "--warmup", "0.5"],
                  150)

@@ -22,6 +22,7 @@ def _ordered(res: dict) -> bool:
             and 0 <= res["p50_ms"] <= res["p99_ms"] <= res["max_ms"])
 
 
+@pytest.mark.slow      # 5-7 s
 def test_stress_direct_is_the_floor_alone():
     port = free_port()
     # a loose budget: the host's load is not what is checked here
@@ -40,6 +41,7 @@ def test_stress_direct_is_the_floor_alone():
     assert res["proxy_in"] == 0                                   # no proxy on the path
 
 
+@pytest.mark.slow      # 5-7 s
 def test_stress_two_shards_beside_the_floor():
     r = run_tool([NETEM, "stress", "--shards", "2", "--links", "4", "--rate", "400",
                   "--budget-p99-ms", "1000", *TINY], 150)
@@ -64,6 +66,7 @@ def test_stress_two_shards_beside_the_floor():
     assert finite(res["ratio_p99"]) and res["ratio_p99"] > 0
 
 
+@pytest.mark.slow      # 5-7 s
 def test_stress_ceiling_search_reports_its_steps():
     # A p99 criterion no run can meet: the search stops after its first rate, which keeps
     # it to one run (of the proxy and its floor) while going through the whole command.
