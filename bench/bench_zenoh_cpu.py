@@ -86,6 +86,7 @@ def _agent(ep: str, seconds: float, go, q) -> None:
         go.set()
         time.sleep(0.5)
         th0, t0, w0 = _threads(), os.times(), time.monotonic()
+        n0 = got[0]        # what arrived before the window is not the window's
         k = 0
         while True:
             k += 1
@@ -97,7 +98,7 @@ def _agent(ep: str, seconds: float, go, q) -> None:
                 for key in keys:
                     bus.publish(key, PAYLOAD)
         t1, th1, w1 = os.times(), _threads(), time.monotonic()
-        n = got[0]
+        n = got[0] - n0
     cpu = (t1.user - t0.user + t1.system - t0.system) / (w1 - w0)
     threads = {name: (th1[name] - th0.get(name, 0.0)) / (w1 - w0) for name in th1}
     q.put((100.0 * cpu, n / (w1 - w0), {k: 100.0 * v for k, v in threads.items()}))
@@ -131,12 +132,12 @@ def main() -> None:
     ap.add_argument("--seconds", type=float, default=10.0)
     a = ap.parse_args()
     rates = [float(v) for v in a.rates.split(",")]
-    port = 21000 + os.getpid() % 20000
+    from netem.stress import free_port
     print(f"# bench_zenoh_cpu on {os.cpu_count()} cores, load average at start "
           f"{os.getloadavg()[0]:.2f}", flush=True)
     xs, ys = [], []
-    for i, rate in enumerate(rates):
-        cpu, got, th = measure(rate, a.seconds, port + i)
+    for rate in rates:
+        cpu, got, th = measure(rate, a.seconds, free_port())
         split = ", ".join(f"{k} {v:.2f} %" for k, v in sorted(th.items(), key=lambda kv: -kv[1])
                           if v >= 0.05)
         print(f"[receive {rate:g}/s] 200 Hz loop + 300 msg/s published, {got:.0f} msg/s "
