@@ -37,8 +37,13 @@ def main(argv: list[str]) -> int:
     except (ValueError, OSError) as exc:
         print(f"verdict: {exc}", file=sys.stderr)
         return 2
-    host = host_report(summary, stats, scale)
-    v = judge(cmp, tol, host)
+    try:
+        host = host_report(summary, stats, scale)
+        v = judge(cmp, tol, host)
+    except (KeyError, TypeError, AttributeError, ValueError) as exc:
+        print(f"verdict: {cmp_path}, {summary_path}: not a comparison and a summary "
+              f"({type(exc).__name__}: {exc})", file=sys.stderr)
+        return 2
     summary["verdict"] = v.record
     tmp = summary_path + ".tmp"
     with open(tmp, "w") as f:

@@ -1,6 +1,6 @@
 """Smoke runs of the maintainers' tools of deploy/, for real and offline:
 
-* ``deploy/verdict.py`` on comparison and summary files written here: exit 0 / 3 / 2,
+* ``deploy/verdict.py`` on comparison, summary and stats files written here: exit 0 / 3 / 4 / 2,
   its one line, and the verdict it writes into the summary;
 * ``deploy/check_deps.sh --venv`` on this venv (no registry: nothing resolved or
   installed) with one test file;
@@ -67,37 +67,57 @@ def _verdict(*args):
     return _run([sys.executable, REPO / "deploy" / "verdict.py", *args], 60)
 
 
-def test_verdict_match(verdict_inputs):
+def _stats_dir(tmp_path, p50: float, missed: int) -> Path:
+    d = tmp_path / "stats"
+    d.mkdir(exist_ok=True)
+    (d / "agent1.json").write_text(json.dumps({
+        "lateness_ms": {"p50": p50},
+        "deliveries": {"links": {"obs_0": {"n": 100, "missed": missed, "added_s": missed * 0.1,
+                                           "max_added_s": 0.1}},
+                       "wall_ms": {"p99": 1.0}, "slack_ms": 2.5}}))
+    return d
+
+
+def test_verdict_match(verdict_inputs, tmp_path):
     c, s = verdict_inputs
-    r = _verdict(c, s, "0.05", "1", "0.3")
+    r = _verdict(c, s, "0.05", "20", _stats_dir(tmp_path, 0.3, 0))
     assert r.returncode == 0, r.stderr
     assert r.stdout == ("live run matches the prediction: worst relative difference 2.00 % "
                         "<= 5 %\n")
     v = json.loads(s.read_text())["verdict"]
     assert json.loads(s.read_text())["run_id"] == "smoke"          # the rest kept
     assert v["match"] is True and v["worst_relative"] == pytest.approx(0.02)
-    assert v["where"] == "agent 1 rms_tracking [0, 100)" and v["reasons"] == []
-    assert v["phases_not_compared"] == ["1:100-200"] and v["host_kept_up"] is True
+    assert v["where"] == "agent 1 rms_tracking [0, 100)" and v["exit"] == 0
+    assert v["host_kept_up"] is True
 
 
-def test_verdict_no_match_exit_3(verdict_inputs):
+def test_verdict_no_match_exit_3_and_a_late_host_exit_4(verdict_inputs, tmp_path):
     c, s = verdict_inputs
-    r = _verdict(c, s, "0.01", "0", "3.5")
+    r = _verdict(c, s, "0.01", "20", _stats_dir(tmp_path, 0.3, 0))
     assert r.returncode == 3, r.stderr
     assert r.stdout == ("live run does NOT match the prediction: worst relative difference "
-                        "2.0 % (agent 1 rms_tracking [0, 100)) > 1 %; the host did not keep up "
-                        "(median tick lateness 3.5 ms wall)\n")
+                        "2.0 % (agent 1 rms_tracking [0, 100)) > 1 %\n")
     v = json.loads(s.read_text())["verdict"]
-    assert v["match"] is False and len(v["reasons"]) == 2 and v["host_kept_up"] is False
+    assert v["match"] is False and v["host_kept_up"] is True
+    # the same mismatch on a host whose median tick lateness adds 70 ms at time scale 20
+    r = _verdict(c, s, "0.01", "20", _stats_dir(tmp_path, 3.5, 0))
+    assert r.returncode == 4, r.stderr
+    assert r.stdout.startswith("the host did not keep up at time scale 20: median tick "
+                               "lateness 3.50 ms wall"), r.stdout
+    assert "--time-scale 11.4 would hold" in r.stdout
 
 
 def test_verdict_unreadable_input_exit_2(verdict_inputs, tmp_path):
     c, s = verdict_inputs
+    st = _stats_dir(tmp_path, 0.3, 0)
     bad = tmp_path / "bad.json"
     bad.write_text("{not json")
-    for args in ((tmp_path / "missing.json", s, "0.05", "1", "0.3"),
-                 (bad, s, "0.05", "1", "0.3"),
-                 (c, s, "five percent", "1", "0.3"),
+    keys = tmp_path / "keys.json"
+    keys.write_text(json.dumps({"agents": {"1": {"phases": [{"start": 0}]}}}))
+    for args in ((tmp_path / "missing.json", s, "0.05", "20", st),
+                 (bad, s, "0.05", "20", st),
+                 (keys, s, "0.05", "20", st),
+                 (c, s, "five percent", "20", st),
                  (c, s, "0.05")):
         r = _verdict(*args)
         assert r.returncode == 2, (args, r.stdout, r.stderr)
