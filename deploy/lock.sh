@@ -14,12 +14,6 @@ set -euo pipefail
 here="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
 caller="$PWD"
 cd "$here"
-UV_VERSION=0.13.15
-tools="$here/.venv-tools"
-if [ ! -x "$tools/bin/uv" ] || [ "$("$tools/bin/uv" --version | awk '{print $2}')" != "$UV_VERSION" ]; then
-  python3 -m venv "$tools"
-  "$tools/bin/python" -m pip install -q "uv==$UV_VERSION"
-fi
 out=deploy/requirements.lock
 args=(--upgrade) pass=()
 while [ $# -gt 0 ]; do
@@ -34,6 +28,13 @@ while [ $# -gt 0 ]; do
   shift
 done
 [ "$out" = deploy/requirements.lock ] || case "$out" in /*) ;; *) out="$caller/$out" ;; esac
+# the options are read first: a bad one is refused before anything is installed
+UV_VERSION=0.13.15
+tools="$here/.venv-tools"
+if [ ! -x "$tools/bin/uv" ] || [ "$("$tools/bin/uv" --version | awk '{print $2}')" != "$UV_VERSION" ]; then
+  python3 -m venv "$tools"
+  "$tools/bin/python" -m pip install -q "uv==$UV_VERSION"
+fi
 exec "$tools/bin/uv" pip compile pyproject.toml deploy/lock.in --extra test \
   --universal --fork-strategy fewest --python-version 3.11 --generate-hashes --no-header --quiet \
   --custom-compile-command deploy/lock.sh "${args[@]}" "${pass[@]}" -o "$out"

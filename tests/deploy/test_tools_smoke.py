@@ -221,7 +221,6 @@ def test_lock_resolves_offline_into_a_file_of_its_own(tmp_path):
 
 
 def test_lock_option_errors_exit_2_before_resolving(tmp_path):
-    if not (REPO / ".venv-tools" / "bin" / "uv").exists():
-        pytest.skip("the pinned uv is not in .venv-tools (lock.sh installs it)")
+    """Options are read before uv is installed: this needs neither uv nor a registry."""
     r = _run([REPO / "deploy" / "lock.sh", "-o"], 60)
     assert r.returncode == 2 and r.stderr == "lock.sh: -o needs a file\n"
