@@ -141,6 +141,8 @@ class AgentRuntime:
         self.deliveries: dict[str, list[int]] = {}
         self.delivery_wall_ns = array("q")  # release -> arrival, wall ns (netem -> agent)
         self.missed_at: list[float] = []    # scenario s of the first misses (diagnosis)
+        #: per in-link: the largest |x_k| of the samples accepted (what reached the model)
+        self.peaks: dict[str, list[float]] = {}
         self._publications = 0
         self.stop_requested = threading.Event()
         self._subs: list[Subscription] = []
@@ -225,6 +227,7 @@ class AgentRuntime:
         dims = self.model.dims
         dt = self.dt_ns
         ontime = self.deliveries.setdefault(f"{kind}_{src}", [0, 0, 0, 0])
+        peaks = self.peaks.setdefault(f"{kind}_{src}", [0.0])
         hop = self.delivery_wall_ns
 
         def on_message(key: str, payload: bytes, release_ns: int | None = None) -> None:
@@ -237,9 +240,12 @@ class AgentRuntime:
                     with self._lock:
                         counter.reject(err)
                     return
+                peak = max(map(abs, env.x), default=0.0)
                 with self._lock:
                     counter.accepted += 1
                     self._inbox.append((arrived, env))
+                    if peak > peaks[0]:
+                        peaks[0] = peak
                     if release_ns is not None:
                         # the tick that should use it: the first at or after its release
                         due = -(-release_ns // dt) * dt

@@ -35,6 +35,9 @@ def runtime_stats(rt) -> dict:
     cpu_s = (t1.user - rt.cpu0.user) + (t1.system - rt.cpu0.system)
     with rt._lock:
         links = {name: c.as_dict() for name, c in rt.counters.items()}
+        for name, (peak,) in rt.peaks.items():
+            if name in links:           # the largest |x_k| accepted on the link
+                links[name]["max_abs"] = peak
     accepted = sum(c["accepted"] for c in links.values())
     rejected: dict[str, int] = {}
     for c in links.values():

@@ -22,7 +22,7 @@ time grid leaves it:
 Both cost scenario time in proportion to the time scale: the same wall-clock
 misses add ``s`` times more delay at time scale ``s``.  The host **kept up**
 when, on every link, the delay the misses added is at most
-:data:`DELIVERY_BUDGET` of the link's mean measured delay (a relative change
+:data:`DELIVERY_BUDGET` of the link's mean delay (its profile's mean over the run) (a relative change
 of the delay of that size moves the RMS errors of the paper's scenarios by
 well under the 5 % tolerance), and when the agents' median tick lateness
 adds at most :data:`LATENESS_BUDGET_S` of scenario time.
@@ -44,6 +44,7 @@ import math
 from dataclasses import dataclass, field
 
 __all__ = ["DELIVERY_BUDGET", "LATENESS_BUDGET_S", "HostReport", "Verdict", "host_report",
+           "nominal_delays",
            "hold_scale", "judge", "EXIT_MATCH", "EXIT_MISMATCH", "EXIT_HOST"]
 
 #: Largest delay the missed deliveries may add to a link, relative to its mean delay.
@@ -120,7 +121,7 @@ def _num(v) -> float | None:
 
 
 def host_report(summary: dict, agent_stats: dict, time_scale: float, *,
-                budget: float = DELIVERY_BUDGET,
+                nominal: dict | None = None, budget: float = DELIVERY_BUDGET,
                 lateness_budget_s: float = LATENESS_BUDGET_S) -> HostReport:
     """Judge the host from the agents' stats and netem's counters in the live summary.
 
@@ -133,6 +134,11 @@ def host_report(summary: dict, agent_stats: dict, time_scale: float, *,
         ``agent id -> stats`` (``agentd run --stats``); missing agents count nothing.
     time_scale : float
         The run's time scale.
+    nominal : dict, optional
+        ``link -> mean delay`` of its profile over the run (:func:`nominal_delays`): the
+        delay the misses are measured against.  Without it, the receiver's mean measured
+        age, which an outage inflates (a killed netem leaves the agents holding ever older
+        samples), so that the same misses would look smaller on a run with faults.
     """
     links: dict[str, dict] = {}
 
@@ -175,7 +181,9 @@ def host_report(summary: dict, agent_stats: dict, time_scale: float, *,
     for name, rec in links.items():
         kind, src, dst = name.split("/")
         ages = (agents.get(dst) or {}).get("delays") or {}
-        mean = _num((ages.get("act" if kind == "act" else src) or {}).get("mean"))
+        mean = _num((nominal or {}).get(name))
+        if mean is None:
+            mean = _num((ages.get("act" if kind == "act" else src) or {}).get("mean"))
         rec["mean_delay_s"] = mean
         rec["relative"] = rec["added_s"] / mean if mean else None   # no age measured
         if rec["relative"] is not None and rec["relative"] > worst:
@@ -206,6 +214,16 @@ def host_report(summary: dict, agent_stats: dict, time_scale: float, *,
                                         lateness_budget_s=lateness_budget_s)
     return HostReport(time_scale, links, frac, worst_link, worst, p99, slack, late, kept,
                       reasons, hold)
+
+
+def nominal_delays(links, duration: float, points: int = 2001) -> dict:
+    """``link name -> mean of its delay profile over [0, duration]`` (scenario s)."""
+    out = {}
+    for lk in links:
+        f = lk.profile.compile()
+        n = max(2, points)
+        out[lk.name] = sum(f(duration * k / (n - 1)) for k in range(n)) / n
+    return out
 
 
 def hold_scale(time_scale: float, worst_relative: float, lateness_p50_ms: float, *,

@@ -761,7 +761,8 @@ EOF
       # The verdict: one line, in the summary too; exit 3 when the run does not match.
       verdict_rc=0
       verdict="$("$MAS_PY" "$MAS_ROOT/deploy/verdict.py" "$run_dir/comparison.json" \
-        "$run_dir/summary.json" "$tolerance" "$time_scale" "$run_dir/stats")" || verdict_rc=$?
+        "$run_dir/summary.json" "$tolerance" "$time_scale" "$run_dir/stats" "$scenario")" \
+        || verdict_rc=$?
     else
       tail -n 15 "$run_dir/logs/simulate.log" >&2
       mas_note "agentd simulate failed (log: $run_dir/logs/simulate.log)"

@@ -137,3 +137,26 @@ def test_the_verdict_command_reads_the_run_directory(tmp_path):
     assert r.returncode == EXIT_MATCH
     r = subprocess.run(cmd[:-1], capture_output=True, text=True, timeout=60)
     assert r.returncode == 2 and r.stderr.startswith("verdict: ")
+
+
+def test_misses_are_measured_against_the_nominal_delay_not_an_outage_inflated_age():
+    """A killed netem leaves the receivers holding ever older samples: their mean measured
+    age grows (3.2 s on 0.5 s act links in a run with a 48 s netem outage), and the same
+    misses would look 6x smaller against it.  The profile's mean is the yardstick."""
+    inflated = _summary(mean_act=3.2)
+    stats = _stats(30, 3.0)                    # +0.03 s per delivery
+    assert host_report(inflated, stats, 20.0).kept_up           # 0.9 % of 3.2 s
+    host = host_report(inflated, stats, 20.0, nominal={"act/1/1": 0.5, "obs/0/1": 6.0})
+    assert not host.kept_up and host.worst_relative == pytest.approx(0.06)
+    assert host.links["act/1/1"]["mean_delay_s"] == 0.5
+
+
+def test_nominal_delays_are_the_profiles_means():
+    from agentd.verdict import nominal_delays
+    from design.scenario import load_scenario
+
+    scn = load_scenario(REPO / "deploy" / "scenarios" / "paper_a.toml")
+    nom = nominal_delays(scn.links, 400.0)
+    assert set(nom) == {lk.name for lk in scn.links}
+    assert nom["obs/0/1"] == pytest.approx(6.0, abs=0.01)     # 6 + sin(0.5 t) over 400 s
+    assert nom["act/3/3"] == pytest.approx(0.5, abs=0.01)      # 0.5 + 0.3 cos(0.1 t)

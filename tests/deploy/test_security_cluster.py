@@ -9,7 +9,11 @@ publisher floods every in-key and raw key at 5,000 msg/s, once in secure mode
 (its own valid certificate, no rights: nothing reaches anyone) and once in
 insecure mode (the agents count and drop what fails validation; the forged
 leader messages among them are accepted, which is why the secure mode
-exists); no process may crash in either.  The flood's CPU and lateness cost is
+exists); no process may crash in either.  Each follower's stats carry the largest
+``|x|`` it accepted per in-link (``max_abs``): the forged state, ``[5, 5]``, never
+reaches a model in secure mode and does in insecure mode.  Checked by breaking the
+router's access control (the secure runs with ``--insecure``'s open router): the
+secure assertions fail on ``max_abs == 5.0``.  The flood's CPU and lateness cost is
 printed (``pytest -s``) and recorded in docs/security.md.
 """
 
@@ -30,6 +34,10 @@ from deploy_testlib import BIN, REPO, SCENARIO, grep, kill_leftovers, load_json,
 pytestmark = [pytest.mark.multiprocess, pytest.mark.slow]
 
 ROGUE = REPO / "bench" / "rogue_publisher.py"
+#: The forged leader state bench/rogue_publisher.py publishes (--forge-as 0), and a bound
+#: of the real leader's |x| in scenario (a) (x0 = [1, 0.8]; x1 -> 1.8, x2 -> 0).
+FORGED_ABS = 5.0
+LEADER_MAX_ABS = 1.81
 HZ = os.sysconf("SC_CLK_TCK")
 
 
@@ -137,8 +145,12 @@ def test_secure_run_refuses_strangers_spoofers_and_agents_admin(tmp_path):
     sent0 = st[0]["published"]["obs"]
     for i in _followers_fed_by(0):
         got = st[i]["wire"]["links"]["obs_0"]
-        # everything accepted came from the leader (the forged were more than it sent)
+        # nothing forged reached a follower's model: the forged state is [5, 5], the
+        # leader's never leaves |x| <= 1.8 (x0 = [1, 0.8], x' = [x2, -x2]); a count alone
+        # cannot tell (a paper link releases one sample per grid instant, so a forged
+        # sample that got through would replace a real one, not add to the count)
         assert 0 < got["accepted"] <= sent0, (i, got["accepted"], sent0, forged)
+        assert 0.5 < got["max_abs"] <= LEADER_MAX_ABS, (i, got)
         assert st[i]["wire"]["total_rejected"] == 0, st[i]["wire"]
 
 
@@ -227,7 +239,8 @@ def test_rogue_flood_is_denied_in_secure_mode_and_counted_in_insecure_mode(tmp_p
         assert s["handler_errors"] == 0
     sent0 = sec["stats"][0]["published"]["obs"]
     for i in _followers_fed_by(0):
-        assert sec["stats"][i]["wire"]["links"]["obs_0"]["accepted"] <= sent0
+        got = sec["stats"][i]["wire"]["links"]["obs_0"]
+        assert got["accepted"] <= sent0 and got["max_abs"] <= LEADER_MAX_ABS, (i, got)
 
     ins = _flood(tmp_path / "insecure", 17, secure=False)
     _report("insecure mode (rogue without certificate, forging the leader too)", ins)
@@ -244,6 +257,10 @@ def test_rogue_flood_is_denied_in_secure_mode_and_counted_in_insecure_mode(tmp_p
                > sec["stats"][i]["wire"]["links"]["obs_0"]["accepted"] + 100 for i in fed), \
         {i: (ins["stats"][i]["wire"]["links"]["obs_0"],
              sec["stats"][i]["wire"]["links"]["obs_0"]["accepted"]) for i in fed}
+    # and the forged state itself reached the followers' models (the same check as the
+    # secure run's, which it must fail here)
+    assert all(ins["stats"][i]["wire"]["links"]["obs_0"]["max_abs"] == FORGED_ABS
+               for i in fed), {i: ins["stats"][i]["wire"]["links"]["obs_0"] for i in fed}
     # both runs went to the end: every process exited 0 (run_cluster.sh exit 0), summaries whole
     for res in (sec, ins):
         assert res["summary"]["duration"] >= 395.0
