@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+import time
 
 import pytest
 
@@ -31,10 +32,20 @@ def test_fraction_between_two_readings():
 
 
 def test_this_host_gives_a_reading_that_advances():
+    """Two readings of this host's /proc/stat with CPU time spent between them: the
+    total strictly grows, steal never goes back, and the fraction is a real number in
+    [0, 1] (not NaN, which is what no time passing gives).  Checked by breaking
+    host_steal to return the same total every time: it fails."""
     a = host_steal()                    # the runtime targets Linux (netns, SCHED_FIFO, /proc)
     assert a is not None
-    sum(range(200_000))
+    # Burn CPU until the host's jiffies move (10 ms a jiffy at 100 Hz); the 30 s is a
+    # guard against a hang only, never a speed limit.
+    end = time.monotonic() + 30.0
     b = host_steal()
-    assert b[1] >= a[1] and b[0] >= a[0]
+    while b[1] == a[1] and time.monotonic() < end:
+        sum(range(200_000))
+        b = host_steal()
+    assert b[1] > a[1], (a, b)
+    assert b[0] >= a[0], (a, b)
     f = steal_fraction(a, b)
-    assert math.isnan(f) or 0.0 <= f <= 1.0
+    assert not math.isnan(f) and 0.0 <= f <= 1.0, f
