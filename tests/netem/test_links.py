@@ -43,8 +43,11 @@ def test_paper_scenario_links():
 
 
 def test_derive_seed_is_stable():
-    # A fixed value: changing the derivation would silently change every run.
-    assert derive_seed(1, "obs/2/4") == derive_seed(1, "obs/2/4")
+    """A fixed value: changing the derivation would silently change every run.
+    Checked by breaking derive_seed to hash "{seed}/{name}" instead of "{seed}:{name}":
+    it fails."""
+    assert derive_seed(1, "obs/2/4") == 5683233892510717639
+    assert derive_seed(20240601, "obs/0/1") == 7033270666919990333
     assert derive_seed(1, "obs/2/4") != derive_seed(2, "obs/2/4")
     assert 0 <= derive_seed(20240601, "obs/0/1") < 2**63
     import hashlib
