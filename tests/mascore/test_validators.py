@@ -164,9 +164,16 @@ def test_to_json_rule():
     assert out == {"1": None, "inf": "inf", "ninf": "-inf", "arr": [0.0, 1.0, 2.0],
                    "t": [2, True], "rec": {"a": 0.5, "b": [None, "s"]}, "obj": "(1+2j)"}
     assert type(out["t"][0]) is int and type(out["t"][1]) is bool
-    json.loads(dumps(doc))  # strict JSON (allow_nan=False)
-    with pytest.raises(ValueError):
-        json.dumps({"x": math.nan}, allow_nan=False)
+    # dumps writes strict JSON: no NaN / Infinity tokens (which json.loads would accept),
+    # the same document as to_json.  Checked by breaking dumps to json.dumps(v,
+    # default=str) without to_json: it fails.
+    text = dumps(doc)
+
+    def no_constants(name):
+        raise AssertionError(f"non-standard JSON constant {name} in {text}")
+
+    assert json.loads(text, parse_constant=no_constants) == out
+    assert dumps({"x": math.nan, "y": [np.inf, -math.inf]}) == '{"x": null, "y": ["inf", "-inf"]}'
 
 
 def test_float_of_inverse():
