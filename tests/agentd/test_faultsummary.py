@@ -55,7 +55,20 @@ def test_never_reconverged_and_no_data_before_the_fault():
     assert recs[0]["tracking"]["reconvergence_time"] is None
     assert recs[1]["tracking"]["pre_level"] is None
     assert recs[2]["duration"] is None and recs[2]["stop"] is None
-    assert BIN > 0
+    assert recs[2]["tracking"]["pre_level"] == pytest.approx(1.0)     # over [50, 60)
+
+
+def test_errors_are_binned_per_bin_seconds():
+    """100 s of samples every 10 ms: one bin per BIN seconds, each with its share of the
+    samples and the RMS of its own samples.  Checked by breaking ErrorBins.add to bin
+    by 2 * BIN: it fails."""
+    t = np.arange(0.0, 100.0, 0.01)
+    b = _bins(t, np.where(t < 40, 0.1, 1.0))
+    assert sorted(b.n) == list(range(round(100.0 / BIN)))
+    assert set(b.n.values()) == {round(BIN / 0.01)}
+    rms = b.rms("tracking")
+    assert rms[round(40.0 / BIN) - 1] == pytest.approx(0.1)
+    assert rms[round(40.0 / BIN)] == pytest.approx(1.0)
 
 
 def test_fault_windows_take_the_executed_kill_times():
