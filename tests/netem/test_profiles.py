@@ -89,12 +89,18 @@ def test_trace_interpolates_and_holds(tmp_path):
 
 @pytest.mark.parametrize("text, msg", [
     ("1,2\n1,3\n", "increase strictly"),
-    ("0,1\n1,-2\n2,1\n", r"^profile: goes negative \(from t = 0\.000|-2\.000 s at t = 1\.000 s"),
+    # the whole message, both forms (a single negative row; a run of them, from its start)
+    ("0,1\n1,-2\n2,1\n", r"^profile: goes negative \(-2\.000 s at t = 1\.000 s\); "
+                          r"set clip = true to clip it to 0 on purpose$"),
+    ("0,1\n1,-1\n2,-3\n3,1\n", r"^profile: goes negative \(from t = 1\.000 s, -3\.000 s at "
+                               r"t = 2\.000 s\); set clip = true to clip it to 0 on purpose$"),
     ("1;2\n", "expected 't,tau'"),
     ("t,tau\n", "no 't,tau' rows"),
     ("1,2\nx,y\n", "not numbers"),
 ])
 def test_trace_rejects_bad_files(tmp_path, text, msg):
+    """Checked by breaking negative_message to say "dips below zero" for "goes negative":
+    the negative-trace cases fail."""
     (tmp_path / "d.csv").write_text(text)
     with pytest.raises(ConfigError, match=msg):
         parse_profile({"kind": "trace", "file": "d.csv"}, base_dir=tmp_path)
