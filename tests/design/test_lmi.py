@@ -7,7 +7,7 @@ import dataclasses
 import numpy as np
 import pytest
 
-from design.exceptions import InfeasibleError
+from design.exceptions import InfeasibleError, SolverError
 from design.lmi import (CERTIFIED, UNCERTIFIED, LmiParams, SolverOptions, certify,
                         phi2_matrix, solve_lmi)
 from design.margin import delay_margin
@@ -79,11 +79,51 @@ def test_certificate_is_recomputed(alg1):
 
 
 def test_infeasible_raises_with_status():
+    """The solver's proof of infeasibility, and its status, reach the error: Clarabel
+    reports this problem ``AlmostPrimalInfeasible`` (``infeasible_inaccurate``), never an
+    inaccurate optimum.  Checked by breaking solve_lmi to raise the infeasible case with
+    status "optimal_inaccurate": it fails."""
     A, B = plant_1()
     with pytest.raises(InfeasibleError) as ei:
         solve_lmi(A, B, dataclasses.replace(PAPER, tau_bar=3.0))
-    assert ei.value.status in ("infeasible", "infeasible_inaccurate", "optimal_inaccurate")
-    assert "tau_bar = 3" in str(ei.value)
+    assert ei.value.status in ("infeasible", "infeasible_inaccurate")
+    assert str(ei.value) == (f"LMIs infeasible at tau_bar = 3 (algorithm 1; CLARABEL reports "
+                             f"{ei.value.status})")
+
+
+@pytest.mark.parametrize("statuses, error, status, text", [
+    # a proof of infeasibility from the first solver: raised at once, the fallback unused
+    (["infeasible"], InfeasibleError, "infeasible", "CLARABEL reports infeasible"),
+    (["infeasible_inaccurate"], InfeasibleError, "infeasible_inaccurate",
+     "CLARABEL reports infeasible_inaccurate"),
+    (["solver_error (x)", "infeasible"], InfeasibleError, "infeasible", "SCS reports infeasible"),
+    # inaccurate optima only: not certifiable, a status of its own
+    (["optimal_inaccurate", "optimal_inaccurate"], InfeasibleError, "optimal_inaccurate",
+     "LMIs not certifiable at tau_bar = 0.9"),
+    # nothing usable: not an infeasibility at all
+    (["solver_error (x)", "unbounded"], SolverError, None, "no usable solution"),
+])
+def test_solver_statuses_map_to_the_errors(monkeypatch, statuses, error, status, text):
+    """solve_lmi's mapping of the conic solvers' statuses (design.sdp) to its errors.
+    Checked by breaking solve_lmi to raise the infeasible case with status
+    "optimal_inaccurate": it fails."""
+    import design.sdp
+
+    asked = []
+
+    def fake(prob, solver):
+        asked.append(solver)
+        return statuses[len(asked) - 1], None
+
+    monkeypatch.setattr(design.sdp, "solve_affine", fake)
+    A, B = plant_1()
+    with pytest.raises(error) as ei:
+        solve_lmi(A, B, PAPER)
+    assert type(ei.value) is error
+    assert asked == ["CLARABEL", "SCS"][:len(statuses)]
+    if status is not None:
+        assert ei.value.status == status
+    assert text in str(ei.value)
 
 
 def test_best_effort_flags_uncertified():
