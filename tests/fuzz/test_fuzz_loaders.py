@@ -102,17 +102,40 @@ def test_truncated_files(tmp_path_factory, scenario, gains_doc, frac, which):
         _expect_clean(load_gains, p, scenario)
 
 
+def _refused(fn, *args) -> str:
+    with pytest.raises(ConfigError) as ei:
+        fn(*args)
+    assert one_line(ei.value), str(ei.value)
+    return str(ei.value)
+
+
 def test_huge_values(scenario, gains_doc):
+    """Huge inputs: an invalid one is refused in one line naming its field, a valid one
+    (a long name, a huge seed) is kept as given.  Checked by breaking parse_scenario to
+    skip the size check of leader.x0: it fails."""
     from design.gains import gains_from_dict
     from design.scenario import parse_scenario
 
-    for path, value in ((("leader", "x0"), [0.0] * 100_000), (("leader", "A"), [[1.0] * 300] * 300),
-                        (("name",), "x" * 200_000), (("seed",), 10**400)):
+    def with_value(path, value):
         doc = json.loads(json.dumps(SCENARIO_DOC))
         node = doc
         for p in path[:-1]:
             node = node[p]
         node[path[-1]] = value
-        _expect_clean(parse_scenario, doc, PAPER_A.parent)
+        return doc
+
+    msg = _refused(parse_scenario, with_value(("leader", "x0"), [0.0] * 100_000), PAPER_A.parent)
+    assert msg == "leader.x0: expected 2 entries (the size of leader.A), got 100000"
+    # a 300 x 300 leader.A is a matrix; the leader.C of paper_a (2 columns) no longer fits it
+    msg = _refused(parse_scenario, with_value(("leader", "A"), [[1.0] * 300] * 300),
+                   PAPER_A.parent)
+    assert msg == "leader.C: expected 300 columns (the size of leader.A), got 2"
+    # no limit on a name's length or a seed's size: both valid, both kept
+    s = parse_scenario(with_value(("name",), "x" * 200_000), PAPER_A.parent)
+    assert s.name == "x" * 200_000
+    s = parse_scenario(with_value(("seed",), 10**400), PAPER_A.parent)
+    assert s.seed == 10**400 and all(0 <= lk.seed < 2**63 for lk in s.links)
     big = dict(gains_doc, agents=gains_doc["agents"] * 2000)
-    _expect_clean(gains_from_dict, big, scenario)
+    n = len(gains_doc["agents"])
+    assert _refused(gains_from_dict, big, scenario) == (
+        f"agents[{n}].id: duplicate follower {gains_doc['agents'][0]['id']}")
