@@ -96,6 +96,8 @@ def test_phase_statistics_match_the_known_error(scn):
 
 
 def test_series_equal_online(scn):
+    """The series path and the online path give the same phases and fault records.
+    Checked by breaking SummaryBuilder.set_faults to keep no window: it fails."""
     t_leader = np.arange(0.0, 50.0, 0.05)
     t_follow = np.arange(0.0, 50.0, 0.05)
     on = SummaryBuilder(scn)
@@ -111,10 +113,14 @@ def test_series_equal_online(scn):
     on.set_faults(window)
     se.set_faults(window)
     ra, rb = on.result(), se.result()
+    # one record each for the one window (a zip over two empty lists would pass anything)
+    assert [f["index"] for f in ra["faults"]] == [f["index"] for f in rb["faults"]] == [0]
+    assert ra["faults"][0]["tracking"]["pre_level"] is not None
     for fa, fb in zip(ra["faults"], rb["faults"]):            # the same error bins
         for which in ("tracking", "observer"):
             assert fa[which] == pytest.approx(fb[which]), which
     a, b = ra["agents"]["3"], rb["agents"]["3"]
+    assert len(a["phases"]) == len(b["phases"]) == len(scn.runtime.phases) - 1
     for pa, pb in zip(a["phases"], b["phases"]):
         for k in ("samples", "rms_tracking", "max_tracking", "rms_observer", "max_observer"):
             if pa[k] is None or pb[k] is None:
