@@ -98,10 +98,12 @@ def test_paper_semantics_delivers_on_the_grid(scn_a):
     """Paper semantics, constant tau: at each grid instant g (every publication period,
     half a tick after the publication ticks) the sample sent at or before g - tau is
     delivered and seen at the next tick; so the age the receiver measures is never below
-    tau and at most two periods and half a tick above it."""
+    tau and at most two periods and half a tick above it.  Checked by breaking
+    simulate to ignore record_links (no link traces): it fails."""
     scn = constant_links(scn_a, 0.0123, semantics="paper")
     cfg = SimConfig(duration=2.0, tick_hz=100.0, publish_hz=50.0, record_links=True)
     res = simulate(scn, paper_gains_a(), cfg)
+    assert sorted(res.links) == sorted(lk.name for lk in scn.links)   # every link, no loop on {}
     for name, lt in res.links.items():
         assert lt.t.size > 0, name
         # sent at 0, due at the grid instant 0.025 (0.005 + 0.02 >= 0.0123), seen at 0.03
@@ -112,16 +114,20 @@ def test_paper_semantics_delivers_on_the_grid(scn_a):
 
 
 def test_messages_are_seen_at_the_first_tick_at_or_after_release(scn_a):
+    """Checked by breaking simulate to ignore record_links (no link traces): it fails."""
     scn = constant_links(scn_a, 0.0123)
     cfg = SimConfig(duration=2.0, tick_hz=100.0, publish_hz=50.0, record_links=True)
     res = simulate(scn, paper_gains_a(), cfg)
+    assert sorted(res.links) == sorted(lk.name for lk in scn.links)   # every link, no loop on {}
     for name, lt in res.links.items():
         assert lt.t.size > 0, name
         np.testing.assert_allclose(lt.target, 0.0123, atol=1e-9)
         np.testing.assert_allclose(lt.achieved, 0.02, atol=1e-9)   # ceil(0.0123 / 0.01) ticks
     # zero delay: seen one tick later, never in the tick it was sent
     res0 = simulate(constant_links(scn_a, 0.0), paper_gains_a(), cfg)
+    assert sorted(res0.links) == sorted(res.links)
     for lt in res0.links.values():
+        assert lt.t.size > 0, lt.name
         np.testing.assert_allclose(lt.achieved, 0.01, atol=1e-9)
     # the model measured the ages the scheduler produced
     age = res.agents[1]["age_0"][:, 0]

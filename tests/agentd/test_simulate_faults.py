@@ -78,9 +78,11 @@ def test_outage_is_a_gap_in_the_links_deliveries_paper(scn_a):
 
 def test_netem_and_router_kills_in_the_simulation(scn_a):
     """A kill of netem: every link's held messages lost, nothing through while it is down;
-    a kill of the router: every link cut for as long, nothing held lost."""
+    a kill of the router: every link cut for as long, nothing held lost.  Checked by
+    breaking simulate to ignore record_links (no link traces): it fails."""
     kill = {"kind": "kill", "target": "netem", "at": 1.005, "down": 0.5}
     res = simulate(with_faults(scn_a, kill), paper_gains_a(), CFG)
+    assert sorted(res.links) == sorted(lk.name for lk in scn_a.links)   # no loop on {}
     for name, lt in res.links.items():
         rel = lt.t - lt.achieved + lt.target           # netem's release times
         assert not np.any((rel >= 1.005) & (rel < 1.505)), name
@@ -90,6 +92,7 @@ def test_netem_and_router_kills_in_the_simulation(scn_a):
         assert st["down_dropped"] == 25 and st["lost_in_restart"] == 1 and st["out"] > 100
     router = {"kind": "kill", "target": "router", "at": 1.0, "down": 0.5}
     res = simulate(with_faults(scn_a, router), paper_gains_a(), CFG)
+    assert sorted(res.links) == sorted(lk.name for lk in scn_a.links)
     for name, lt in res.links.items():
         assert not np.any((sent(lt) >= 1.0 - TAU) & (sent(lt) < 1.5)), name
         st = res.stats["netem"][name]
