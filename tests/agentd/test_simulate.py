@@ -232,19 +232,45 @@ def test_outputs_are_written(scn_a, tmp_path):
 
 
 def test_convergence_verdict(scn_a):
+    """The verdict against outcomes known without it: with zero delays the error
+    dynamics are Hurwitz (the closed form's eigenvalues, leader aside), so the tracking
+    error decays and every follower converges; with tau_u = 3.5 s, past the printed
+    gains' exact constant-delay margin (about 2.3 s), the error grows and no follower
+    converges, however loose the threshold.  Checked by breaking converged to drop its
+    growth test (late <= early): it fails."""
     res = simulate(without_disturbances(scn_a), paper_gains_a(),
                    SimConfig(duration=40.0, tick_hz=20.0, publish_hz=10.0))
     t, e = res.agents[1].t, res.tracking_norm(1)
-    late, early, first = e[t >= 30].max(), e[(t >= 20) & (t < 30)].max(), e[t <= 10].max()
+    late, early = e[t >= 30].max(), e[(t >= 20) & (t < 30)].max()
     v = converged(res, 1, ConvergenceCriterion(window=20.0, threshold=1e-9))
     assert (v.late, v.early, v.finite) == (late, early, True)
-    assert not v.converged
-    loose = converged(res, 1, ConvergenceCriterion(window=20.0, threshold=100.0))
-    assert loose.converged == (late <= early)
-    rel = ConvergenceCriterion(window=20.0, threshold=0.999 * late / first, relative=True)
-    assert not converged(res, 1, rel).converged
-    rel = ConvergenceCriterion(window=20.0, threshold=1.001 * late / first, relative=True)
-    assert converged(res, 1, rel).converged == (late <= early)
+    assert not v.converged                       # the error is far above 1e-9 at the end
+
+    # converges: zero delays
+    gains = paper_gains_a()
+    calm = without_disturbances(constant_links(scn_a, 0.0))
+    A, _, _, _ = closed_loop(calm, gains)
+    n0 = calm.leader.n
+    assert np.max(np.linalg.eigvals(A[n0:, n0:]).real) < 0     # the errors' dynamics
+    res = simulate(calm, gains, SimConfig(duration=40.0, tick_hz=20.0, publish_hz=10.0))
+    for i in calm.ids:
+        t, e = res.agents[i].t, res.tracking_norm(i)
+        first = e[t <= 10].max()
+        loose = converged(res, i, ConvergenceCriterion(window=20.0, threshold=100.0))
+        assert loose.converged and loose.late < loose.early, (i, loose)
+        # relative: the end against the first window/2, just above and just below the ratio
+        ratio = loose.late / first
+        assert converged(res, i, ConvergenceCriterion(window=20.0, threshold=1.001 * ratio,
+                                                      relative=True)).converged, i
+        assert not converged(res, i, ConvergenceCriterion(window=20.0, threshold=0.999 * ratio,
+                                                          relative=True)).converged, i
+
+    # diverges: an input delay past the margin; not converged even with no threshold at all
+    unstable = with_input_delay(without_disturbances(scn_a), 3.5)
+    res = simulate(unstable, gains, SimConfig(duration=200.0, tick_hz=20.0, publish_hz=10.0))
+    for i in unstable.ids:
+        v = converged(res, i, ConvergenceCriterion(window=20.0, threshold=math.inf))
+        assert v.finite and not v.converged and v.late > v.early, (i, v)
 
 
 # ---------------------------------------------------------------------------
