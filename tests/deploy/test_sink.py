@@ -29,16 +29,91 @@ def _listening(port: int) -> list[str]:
     return [ln.split()[3] for ln in r.stdout.splitlines() if ln.strip()]
 
 
-def test_blueprint_covers_every_scenario():
-    import rerun.blueprint as rrb
+def _tabs(bp) -> dict[str, list[tuple[str, list[str]]]]:
+    """``{tab name: [(view name, its entity-path expressions), ...]}`` of a blueprint."""
+    def views(node):
+        if hasattr(node, "origin"):                 # a view
+            c = node.contents
+            yield node.name, [c] if isinstance(c, str) else list(c or [])
+        else:                                       # a container
+            for child in node.contents:
+                yield from views(child)
 
+    return {tab.name: list(views(tab)) for tab in bp.root_container.contents}
+
+
+def test_blueprint_covers_every_scenario():
+    """For every scenario shipped: a view per output component naming every agent, per
+    follower (errors, input and state), per link (delays and netem's counters), each at
+    the entity paths that the loggers write (netem's per-link entity, the agents'
+    telemetry entries); together they name every agent and every link of the scenario.
+    Checked by breaking blueprint to lay out (delays and counters) every link but the
+    first: it fails."""
+    import numpy as np
+
+    from agentd.rrlog import agent_entries
     from agentd.viewer import blueprint, link_entity
     from design.scenario import load_scenario
+    from netem.rerunsink import entity_name
 
-    for path in sorted((REPO / "deploy" / "scenarios").glob("*.toml")):
+    paths = sorted((REPO / "deploy" / "scenarios").glob("*.toml"))
+    assert len(paths) >= 4, paths
+    for path in paths:
         s = load_scenario(path)
-        bp = blueprint(s)
-        assert isinstance(bp, rrb.Blueprint), path
+        ids, fids, q = (0, *s.ids), s.ids, s.leader.C.shape[0]
+        tabs = _tabs(blueprint(s))
+        assert list(tabs) == ["Consensus", "Errors", "Delays", "Network", "Agents", "Faults",
+                              "Run"], path
+        # Consensus: one plot per output component, every agent's output in each, at the
+        # agents' own telemetry paths; then the two error norms
+        outputs = {n: c for n, c in tabs["Consensus"] if n.startswith("output y[")}
+        assert len(outputs) == q, path
+        for k in range(q):
+            got = outputs[f"output y[{k}]: leader (0) and followers"]
+            assert got == [f"agent/{i}/output/{k}" for i in ids], (path, got)
+            for i, e in zip(ids, got):
+                assert e in dict(agent_entries(i, {"y": np.zeros(q)})), (path, e)
+        # Errors and Agents: two views per follower each
+        err = dict(tabs["Errors"])
+        assert len(err) == 2 * len(fids), path
+        agents = dict(tabs["Agents"])
+        assert len(agents) == 2 * len(fids), path
+        for i in fids:
+            assert err[f"agent {i}: tracking error y_i - y_0"] == [f"monitor/tracking_error/{i}/**"]
+            assert err[f"agent {i}: observer error |xi_i - x_0|"] == [f"monitor/observer_error/{i}"]
+            assert agents[f"agent {i}: state x_i"] == [f"agent/{i}/state/**"]
+            assert agents[f"agent {i}: input u_i (computed) and applied (delayed)"] == [
+                f"agent/{i}/input/**", f"agent/{i}/applied_input/**"]
+        # Delays and Network: one view each per link, at netem's entity for the link and
+        # at the receiver's measured age of it
+        delays = dict(tabs["Delays"])
+        counters = {n: c for n, c in tabs["Network"] if n.endswith("netem counters")}
+        assert len(delays) == len(counters) == len(s.links), path
+        for lk in s.links:
+            ent = link_entity(lk.kind, lk.src, lk.dst)
+            assert ent == "netem/link/" + entity_name(lk.name)
+            src = "act" if lk.kind == "act" else str(lk.src)
+            age = f"agent/{lk.dst}/link_age/{src}"
+            assert age in dict(agent_entries(lk.dst, {f"age_{src}": np.zeros(1)}))
+            here = f"{lk.kind} {lk.src}->{lk.dst}"
+            assert delays[f"{here}: target vs measured delay"] == [
+                f"{ent}/target_delay", f"{ent}/achieved_delay", age], (path, here)
+            assert counters[f"{here}: netem counters"] == [
+                f"+ {ent}/**", f"- {ent}/target_delay", f"- {ent}/achieved_delay"]
+        network = dict(tabs["Network"])
+        assert network["tick lateness (ms, wall clock)"] == [
+            f"agent/{i}/tick_lateness_ms" for i in ids]
+        assert network["deliveries that missed their tick (count, per receiver)"] == [
+            f"agent/{i}/missed_deliveries" for i in fids]
+        faults = dict(tabs["Faults"])
+        assert faults["stale in-links (1: the held sample is older than max_age)"] == [
+            f"agent/{i}/link_stale/**" for i in fids]
+        # together: every agent and every link of the scenario, and nothing else
+        every = [e for views in tabs.values() for _, c in views for e in c]
+        named_agents = {int(e.split("/")[1]) for e in every if e.startswith("agent/")}
+        named_links = {e.lstrip("+- ").split("/")[2] for e in every if "netem/link/" in e}
+        assert named_agents == set(ids), path
+        assert named_links == {entity_name(lk.name) for lk in s.links}, path
     assert link_entity("obs", 2, 4) == "netem/link/obs_2_4"
 
 
