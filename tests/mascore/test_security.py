@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import json
 import os
+import re
 import socket
 import stat
 import threading
@@ -215,21 +216,37 @@ def run(pki):
 
 
 class Inbox:
+    """What a subscriber received: ``(key, payload)`` in order of arrival (payloads too:
+    a forged message on a real message's key must be told apart from the real one)."""
+
     def __init__(self) -> None:
-        self.keys: list[str] = []
+        self.got: list[tuple[str, bytes]] = []
         self.lock = threading.Lock()
 
     def __call__(self, key: str, payload: bytes) -> None:
         with self.lock:
-            self.keys.append(key)
+            self.got.append((key, bytes(payload)))
 
-    def wait(self, n: int, timeout: float = 3.0) -> list[str]:
+    def wait(self, n: int, timeout: float = 3.0) -> list[tuple[str, bytes]]:
         end = time.monotonic() + timeout
-        while time.monotonic() < end and len(self.keys) < n:
+        while time.monotonic() < end and len(self.got) < n:
             time.sleep(0.02)
         time.sleep(0.3)         # and nothing more arrives
         with self.lock:
-            return list(self.keys)
+            return list(self.got)
+
+    def until(self, item: tuple[str, bytes], send, timeout: float = 10.0) -> bool:
+        """Call ``send()`` every 0.1 s until ``item`` arrives (the first messages of a new
+        publisher may be lost while its route is set up); False after ``timeout`` (a
+        guard against a hang only)."""
+        end = time.monotonic() + timeout
+        while time.monotonic() < end:
+            send()
+            time.sleep(0.1)
+            with self.lock:
+                if item in self.got:
+                    return True
+        return False
 
 
 def _raw_zenoh_client(ep: str, tls: dict):
@@ -247,16 +264,40 @@ def _raw_zenoh_client(ep: str, tls: dict):
 
 @pytest.mark.multiprocess
 def test_no_certificate_no_session(run, pki, tmp_path):
+    """Only a client that shows a certificate of the run gets a session.  Positive
+    controls first: our bus with agent 1's certificate, and the hand-built client
+    with it, each connect and deliver a message; the same hand-built client without
+    the certificate is refused at the connect.  Checked by breaking zenoh_config so
+    that the router does not ask for client certificates (enable_mtls false on
+    routers): it fails."""
+    import zenoh
+
     d, ids = pki
-    ok = run.bus("agent1")          # positive control: a certificate of the run connects
-    assert ok is not None
+    netem = run.bus("netem")
+    seen = Inbox()
+    netem.subscribe(wire.raw_expr(RUN, "obs"), seen)
+    key = wire.raw_key(RUN, "obs", 1)
+    # positive control: a certificate of the run connects, and its messages arrive
+    ours = run.bus("agent1")
+    assert seen.until((key, b"bus"), lambda: ours.publish(key, b"bus")), seen.got
+    # positive control of the hand-built client: the run's CA, mTLS, agent 1's certificate
+    ca = {"root_ca_certificate": str(d / "ca.crt")}
+    cert = {"enable_mtls": True, "connect_certificate": str(ids["agent1"].cert),
+            "connect_private_key": str(ids["agent1"].key)}
+    raw = _raw_zenoh_client(run.ep, {**ca, **cert})
+    try:
+        assert seen.until((key, b"raw"), lambda: raw.put(key, b"raw")), seen.got
+    finally:
+        raw.close()
+    # the same client showing no client certificate (mTLS asked for, or not): no session
+    refused = rf"^Unable to connect to any of \[Single\({re.escape(run.ep)}\)\]"
+    for tls in (ca, {**ca, "enable_mtls": True}):
+        with pytest.raises(zenoh.ZError, match=refused):
+            _raw_zenoh_client(run.ep, tls).close()
     port = run.ep.rsplit(":", 1)[1]
     # plain TCP to the TLS port
     with pytest.raises(ConfigError, match="cannot open a Zenoh client session"):
         open_bus([f"tcp/127.0.0.1:{port}"])
-    # TLS that trusts the run's CA but shows no client certificate
-    with pytest.raises(Exception):
-        _raw_zenoh_client(run.ep, {"root_ca_certificate": str(d / "ca.crt")}).close()
     # a certificate of another CA (another run's)
     other = sec.make_run_pki(tmp_path / "other", ["agent1"])
     with pytest.raises(ConfigError, match="cannot open a Zenoh client session"):
@@ -269,6 +310,8 @@ def test_no_certificate_no_session(run, pki, tmp_path):
 
 @pytest.mark.multiprocess
 def test_a_follower_cannot_publish_as_the_leader(run):
+    """Checked by breaking router_access_control to let an agent put on every sender's
+    raw key (raw/*/* for raw/*/i): it fails."""
     netem = run.bus("netem")
     seen = Inbox()
     netem.subscribe(wire.raw_expr(RUN, "obs"), seen)
@@ -280,15 +323,24 @@ def test_a_follower_cannot_publish_as_the_leader(run):
         leader.publish(wire.raw_key(RUN, "obs", 0), wire.pack(RUN, "obs", 0, k, 0, [1.0, 1.0]))
         f3.publish(wire.raw_key(RUN, "obs", 3), wire.pack(RUN, "obs", 3, k, 0, [1.0, 1.0]))
         time.sleep(0.01)
-    keys = seen.wait(40)
+    got = seen.wait(40)
     # the leader's 20 and follower 3's own 20 arrive (the first few of each new publisher
-    # may be lost while its route is set up); the 20 forged ones never
-    assert keys.count(wire.raw_key(RUN, "obs", 3)) >= 15, keys
-    assert 15 <= keys.count(wire.raw_key(RUN, "obs", 0)) <= 20, keys
+    # may be lost while its route is set up); not one of the 20 forged ones: told apart
+    # by payload, since a forgery shares the leader's key
+    forged = {wire.pack(RUN, "obs", 0, k, 0, [0.0, 0.0]) for k in range(20)}
+    real = {wire.raw_key(RUN, "obs", i): {wire.pack(RUN, "obs", i, k, 0, [1.0, 1.0])
+                                          for k in range(20)} for i in (0, 3)}
+    assert not forged & {p for _, p in got}, got
+    assert {k for k, _ in got} == set(real), got
+    for key, want in real.items():
+        mine = [p for k, p in got if k == key]
+        assert set(mine) <= want and len(mine) == len(set(mine)) >= 15, (key, got)
 
 
 @pytest.mark.multiprocess
 def test_only_netem_feeds_an_agents_links(run):
+    """Checked by breaking router_access_control to let an agent put on every link key:
+    it fails."""
     f3 = run.bus("agent3")
     got = Inbox()
     f3.subscribe(wire.link_key(RUN, "obs", 2, 3), got)
@@ -300,7 +352,9 @@ def test_only_netem_feeds_an_agents_links(run):
         b.publish(wire.in_key(RUN, 3), b"forged")
     netem.publish(wire.link_key(RUN, "obs", 2, 3), b"ok")
     netem.publish(wire.in_key(RUN, 3), b"ok")
-    assert sorted(got.wait(2)) == sorted([wire.link_key(RUN, "obs", 2, 3), wire.in_key(RUN, 3)])
+    # netem's two, by payload too: a forgery on the same key would not pass for them
+    assert sorted(got.wait(2)) == sorted([(wire.link_key(RUN, "obs", 2, 3), b"ok"),
+                                          (wire.in_key(RUN, 3), b"ok")])
     # another agent may not even subscribe to agent 3's links
     spy = Inbox()
     f1.subscribe(wire.link_key(RUN, "obs", 2, 3), spy)
@@ -308,7 +362,7 @@ def test_only_netem_feeds_an_agents_links(run):
     time.sleep(0.5)
     netem.publish(wire.link_key(RUN, "obs", 2, 3), b"ok")
     assert spy.wait(1, timeout=1.0) == []
-    assert len(got.wait(3)) == 3
+    assert got.wait(3)[2:] == [(wire.link_key(RUN, "obs", 2, 3), b"ok")]
 
 
 @pytest.mark.multiprocess
@@ -338,7 +392,7 @@ def test_the_monitor_sees_telemetry_and_tokens_but_no_one_else_does(run):
     time.sleep(0.5)
     a1.publish(wire.tel_key(RUN, 1), b"t")
     a1.publish(wire.tel_key(RUN, 4), b"t")         # not its own: denied
-    assert tel.wait(1) == [wire.tel_key(RUN, 1)]
+    assert tel.wait(1) == [(wire.tel_key(RUN, 1), b"t")]
     assert alive == [(wire.alive_key(RUN, 1), True)]
     assert spied.wait(1, timeout=0.5) == []
 
@@ -346,7 +400,9 @@ def test_the_monitor_sees_telemetry_and_tokens_but_no_one_else_does(run):
 @pytest.mark.multiprocess
 def test_two_sites_two_routers_each_enforcing_its_clients(pki):
     """Site B's router connects to site A's with the router certificate; agents of
-    site B reach netem on site A, and a forgery on site B dies at site B's router."""
+    site B reach netem on site A, and a forgery on site B dies at site B's router.
+    Checked by breaking router_access_control to let an agent put on every sender's raw
+    key (raw/*/* for raw/*/i): it fails."""
     _, ids = pki
     acl = sec.router_access_control(RUN, AGENTS)
     ep_a, ep_b = (f"tls/127.0.0.1:{_free_port()}" for _ in range(2))
@@ -362,11 +418,17 @@ def test_two_sites_two_routers_each_enforcing_its_clients(pki):
         buses += [leader, f3]
         time.sleep(1.0)
         for k in range(10):
-            leader.publish(wire.raw_key(RUN, "obs", 0), b"real")
-            f3.publish(wire.raw_key(RUN, "obs", 0), b"forged")
+            leader.publish(wire.raw_key(RUN, "obs", 0), b"real %d" % k)
+            f3.publish(wire.raw_key(RUN, "obs", 0), b"forged %d" % k)
             time.sleep(0.01)
-        keys = seen.wait(10)
-        assert 5 <= len(keys) <= 10 and set(keys) == {wire.raw_key(RUN, "obs", 0)}, keys
+        got = seen.wait(10)
+        # the leader's (a few may be lost while the routes are set up), each once, and not
+        # one forgery: told apart by payload, since a forgery shares the leader's key
+        real = {b"real %d" % k for k in range(10)}
+        assert {k for k, _ in got} == {wire.raw_key(RUN, "obs", 0)}, got
+        assert not [p for _, p in got if p.startswith(b"forged")], got
+        pay = [p for _, p in got]
+        assert set(pay) <= real and len(pay) == len(set(pay)) >= 5, got
     finally:
         for b in buses:
             b.close()
