@@ -39,15 +39,42 @@ print("done", n_sig[0])
 """
 
 
+def _timed(fn) -> float:
+    t0 = time.monotonic()
+    fn()
+    return time.monotonic() - t0
+
+
 def test_wait_returns_on_timeout_and_on_set():
-    stop = StopRequest(slice_s=0.01)
-    t0 = time.monotonic()
-    assert stop.wait(0.05) is False and time.monotonic() - t0 >= 0.05
+    """wait(T) takes T (never less), and a set() is seen within one slice; both judged
+    against what this host's plain sleeps take in the same test, not against fixed wall
+    times (the best of three of each: a loaded host's stray delays do not decide).
+    Checked by breaking wait to sleep 10 slices at a time: it fails."""
+    slice_s = 0.01
+    stop = StopRequest(slice_s=slice_s)
+    took, ref = [], []
+    for _ in range(3):
+        ref.append(_timed(lambda: time.sleep(0.05)))
+        t0 = time.monotonic()
+        assert stop.wait(0.05) is False
+        took.append(time.monotonic() - t0)
+    assert min(took) >= 0.05                        # never early
+    assert min(took) < 1.5 * min(ref), (took, ref)  # about a plain sleep, not slices more
     assert not stop.is_set()
-    threading.Timer(0.05, stop.set).start()
-    t0 = time.monotonic()
-    assert stop.wait(5.0) is True and time.monotonic() - t0 < 1.0
-    assert stop.is_set() and stop.wait(0) is True
+    # set() from another thread while wait(60) sleeps: seen within one slice of the set,
+    # i.e. about what one plain sleep of a slice takes here (60 s: a hang guard only)
+    late, one_slice = [], []
+    for _ in range(3):
+        stop = StopRequest(slice_s=slice_s)
+        one_slice.append(_timed(lambda: time.sleep(slice_s)))
+        at = []
+        timer = threading.Timer(0.05, lambda: (at.append(time.monotonic()), stop.set()))
+        timer.start()
+        assert stop.wait(60.0) is True
+        late.append(time.monotonic() - at[0])
+        timer.join()
+        assert stop.is_set() and stop.wait(0) is True
+    assert min(late) < 2 * min(one_slice), (late, one_slice)
 
 
 def test_handler_records_the_signal():
