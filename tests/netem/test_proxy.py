@@ -42,14 +42,40 @@ class Receiver:
                 self.got.append((wire.link_key(RUN, kind, src, dst), t, p))
 
 
+class PlainSleeper(threading.Thread):
+    """The floor: how late a plain thread of this process wakes for a wall-clock
+    target, measured while the proxy runs (the same host, the same moments)."""
+
+    def __init__(self, n: int = 60, period_s: float = 0.005, lead_s: float = 0.04) -> None:
+        super().__init__(daemon=True)
+        self.n, self.period_ns, self.lead_ns = n, int(period_s * 1e9), int(lead_s * 1e9)
+        self.late: list[int] = []
+
+    def run(self) -> None:
+        start = time.time_ns() + self.lead_ns
+        for k in range(self.n):
+            target = start + k * self.period_ns
+            dt = target - time.time_ns()
+            if dt > 0:
+                time.sleep(dt * 1e-9)
+            self.late.append(time.time_ns() - target)
+
+    def median_ns(self) -> int:
+        return sorted(self.late)[len(self.late) // 2]
+
+
 def test_delays_fanout_and_malformed_input():
+    """Checked by breaking the release loop to sleep 8 ms before each release: it fails
+    (the median lateness against the plain sleeper's)."""
     bus = MemoryBus()
     clock = ScenarioClock(epoch_ns=time.time_ns(), scale=1.0)
     links = mk_links()
     rx = Receiver(bus, clock)
     stats = []
+    floor = PlainSleeper()
     bus.subscribe(wire.stats_key(RUN, 0), lambda k, p: stats.append(msgpack.unpackb(p)))
     with DelayProxy(links, ProxyConfig(RUN, stats_period=0.2), clock=clock, bus=bus) as proxy:
+        floor.start()
         sent = []
         for k in range(30):
             t = clock.now_ns()
@@ -68,6 +94,8 @@ def test_delays_fanout_and_malformed_input():
         bus.publish(wire.raw_key(RUN, "obs", 1), b"\x00" * (wire.MAX_PAYLOAD + 1))
         time.sleep(0.4)
         summary = proxy.summary_table()
+    floor.join(10.0)
+    assert len(floor.late) == floor.n
     by_key = {}
     for key, t, p in rx.got:
         by_key.setdefault(key, []).append((t, p))
@@ -82,8 +110,13 @@ def test_delays_fanout_and_malformed_input():
         assert p == sent[env.seq][2]                    # bytes unchanged
         assert t_recv >= target                          # never early
         late.append(t_recv - target)
-    # On time to the host's scheduling (loose: a loaded 2-core host; the amplitude is 40 ms).
-    assert sorted(late)[len(late) // 2] < 20_000_000 and max(late) < 1_000_000_000
+    # On time to the host's scheduling: the median lateness within 10 times a plain
+    # thread's wake-up lateness measured meanwhile (taken as at least 0.5 ms, so that a
+    # quiet host's microseconds do not make the bound finer than the proxy's own work).
+    # The 1 s on the worst is a guard against a stuck release only.
+    p50, ref = sorted(late)[len(late) // 2], max(floor.median_ns(), 500_000)
+    assert p50 < 10 * ref, (p50, floor.median_ns())
+    assert max(late) < 1_000_000_000
     st = proxy.snapshot()
     rej = st["rejected"]
     assert rej["not_msgpack"] == 30 and rej["wrong_run"] == 30 and rej["bad_sender"] == 30
