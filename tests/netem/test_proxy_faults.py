@@ -185,13 +185,17 @@ def test_admin_request_fault():
 
 def test_fault_events_in_the_log_and_in_rerun(tmp_path):
     """The fault thread (real clock): each begin and end announced once, at its time, and
-    logged to Rerun at events/faults."""
+    logged to Rerun at events/faults.  "At its time": never before it, and late by no
+    more than 10 times what a plain thread's wake-up for a wall-clock target is late
+    meanwhile (taken as at least 1 ms).  Checked by breaking the fault thread to wait
+    50 ms past each boundary: it fails."""
     import pathlib
     import subprocess
     import sys
     import time
 
     from netem.rerunsink import RerunSink
+    from test_proxy import PlainSleeper
 
     rrd = tmp_path / "netem.rrd"
     sink = RerunSink("mas", "rec-faults", save=rrd)
@@ -201,10 +205,16 @@ def test_fault_events_in_the_log_and_in_rerun(tmp_path):
     with DelayProxy(links(), ProxyConfig(RUN, stats_period=0.2), clock=clock, bus=MemoryBus(),
                     rerun=sink, faults=fs,
                     announce=lambda s: said.append((clock.now(), s))):
+        floor = PlainSleeper(n=40, period_s=0.025, lead_s=0.05)   # 0.05 .. 1.025 s
+        floor.start()
         time.sleep(1.0)
+        floor.join(10.0)
     assert [s for _, s in said] == ["fault 0 begins: outage obs/1/2 [0.3, 0.6) (t = 0.3 s)",
                                     "fault 0 ends: outage obs/1/2 [0.3, 0.6) (t = 0.6 s)"]
-    assert 0.3 <= said[0][0] < 0.5 and 0.6 <= said[1][0] < 0.8
+    assert len(floor.late) == floor.n
+    bound = 10 * max(floor.median_ns(), 1_000_000) * 1e-9
+    late = (said[0][0] - 0.3, said[1][0] - 0.6)
+    assert min(late) >= 0.0 and max(late) < bound, (late, floor.median_ns())
     exe = pathlib.Path(sys.executable).with_name("rerun")
     out = subprocess.run([str(exe), "rrd", "print", str(rrd)], capture_output=True, text=True,
                          timeout=60).stdout
