@@ -73,10 +73,28 @@ class Net:
         self.stats = {}
         self.got = []
         self.lock = threading.Lock()
+        # The floor of the release lateness: this router's bare one-way latency, from the
+        # test's session to a second one, sampled while a series runs (publish_series).
+        self.bare = zenoh.open(zenoh_config("client", connect=(self.ep,)))
+        self.bare_key = f"mas/{self.run}/bare"
+        self.bare_ns: list[int] = []
+        self.probes: list[threading.Thread] = []
         self._subs = [
             self.sess.declare_subscriber(wire.link_expr(self.run), self._on_link),
             self.sess.declare_subscriber(wire.stats_expr(self.run), self._on_stats),
+            self.bare.declare_subscriber(self.bare_key, self._on_bare),
         ]
+
+    def _on_bare(self, sample):
+        t = time.time_ns()
+        with self.lock:
+            self.bare_ns.append(t - int(sample.payload.to_bytes()))
+
+    def bare_p50_ms(self) -> float:
+        with self.lock:
+            lat = sorted(self.bare_ns)
+        assert len(lat) >= 20, f"only {len(lat)} bare samples"
+        return lat[len(lat) // 2] * 1e-6
 
     def _on_link(self, sample):
         t = time.time_ns()
@@ -116,8 +134,12 @@ class Net:
             if p.poll() is None:
                 p.kill()
                 p.communicate()
+        for probe in self.probes:
+            probe.finish(0.0)
+            probe.join(10.0)
         for s in self._subs:
             s.undeclare()
+        self.bare.close()
         self.sess.close()
         self.router.close()
 
@@ -131,7 +153,31 @@ def net(tmp_path):
         n.close()
 
 
+class BareProbe(threading.Thread):
+    """Puts the send time on ``net.bare_key`` every 5 ms, from the start of a series
+    to 0.6 s (the largest delay, 0.5 s, and some) after its last message: the bare
+    transport's latency over the same router, at the same moments as netem's releases."""
+
+    def __init__(self, net, period=0.005):
+        super().__init__(daemon=True)
+        self.net, self.period = net, period
+        self.stop_at = float("inf")
+
+    def run(self):
+        pub = self.net.sess.declare_publisher(self.net.bare_key)
+        while time.monotonic() < self.stop_at:
+            pub.put(str(time.time_ns()).encode())
+            time.sleep(self.period)
+        pub.undeclare()
+
+    def finish(self, after_s=0.6):
+        self.stop_at = time.monotonic() + after_s
+
+
 def publish_series(net, n=200, period=0.005, garbage=True):
+    probe = BareProbe(net)
+    net.probes.append(probe)
+    probe.start()
     pub_obs = net.sess.declare_publisher(wire.raw_key(net.run, "obs", 1))
     pub_act = net.sess.declare_publisher(wire.raw_key(net.run, "act", 2))
     time.sleep(0.3)
@@ -146,6 +192,7 @@ def publish_series(net, n=200, period=0.005, garbage=True):
         time.sleep(period)
     pub_obs.undeclare()
     pub_act.undeclare()
+    probe.finish()
 
 
 def check_delays(net, name, expect_n, fifo=False):
@@ -153,8 +200,11 @@ def check_delays(net, name, expect_n, fifo=False):
 
     Timing precision is measured by bench/bench_netem.py; here the bounds hold
     on a loaded 2-core host and still tell the profile apart from a wrong one:
-    the median lateness must be small against the 200 ms amplitude, and the
-    measured delays must follow the expected ones with slope ~1.
+    the median lateness must be within 10 times the bare transport's median
+    latency over the same router, measured meanwhile (taken as at least 0.5 ms),
+    and the measured delays must follow the expected ones with slope ~1.
+    Checked by breaking the release loop to sleep 8 ms before each release: it
+    fails.
     """
     spec = net.links[name]
     key = wire.link_key(net.run, spec.kind, spec.src, spec.dst)
@@ -177,8 +227,14 @@ def check_delays(net, name, expect_n, fifo=False):
             recs[i] = (q, t_recv, prev, sent)
     errs = sorted((t_recv - target) * 1e-6 for _, t_recv, target, _ in recs)
     assert errs[0] >= -0.05, f"{name}: released {errs[0]:.3f} ms early"
-    p50 = errs[len(errs) // 2]
-    assert p50 < 25.0, f"{name}: median lateness {p50:.2f} ms"
+    # The median lateness, on a fifo link of the messages that went on their own time
+    # (due after the previous one arrived): one late release, a preempted netem, would
+    # otherwise count again for each message queued behind it.
+    late = sorted((t_recv - target) * 1e-6 for i, (_, t_recv, target, _) in enumerate(recs)
+                  if not fifo or i == 0 or target > recs[i - 1][1])
+    assert len(late) >= min(expect_n, 10), f"{name}: {len(late)} messages on their own time"
+    p50, bare = late[len(late) // 2], net.bare_p50_ms()
+    assert p50 < 10 * max(bare, 0.5), f"{name}: median lateness {p50:.2f} ms, bare {bare:.2f} ms"
     want = np.array([(target - sent) * 1e-9 for _, _, target, sent in recs])
     got = np.array([(t_recv - sent) * 1e-9 for _, t_recv, _, sent in recs])
     if want.std() > 0.01:
