@@ -60,11 +60,16 @@ def delivered(net, name):
 def test_outage_in_scenario_time_drops_exactly_its_messages(net):
     """Sent in [6, 6.5) or due in [6, 6.5) (send time + tau(send time), netem's own
     arithmetic in scenario ns): dropped, whatever the wall clock did; obs/1/3, the same
-    messages' other link, loses none; netem says when the fault begins and ends, once."""
+    messages' other link, loses none; netem says when the fault begins and ends, once.
+    netem is given the epoch once it is ready, so that a slow start-up does not eat the
+    time before the outage; what is left, from the epoch to its first stats, must fit
+    in the 5 s before the outage's last second, a guard against a hang only.  Checked
+    by breaking netem run to sleep 6 s after the epoch before it starts the proxy: it
+    fails."""
     net.scn.write_text(SCENARIO + OUTAGE)
-    p = net.start_netem()
+    p = net.start_netem(wait_epoch=True)
     up = net.now_ns() * 1e-9
-    assert up < START - 1.0, f"netem took until t = {up:.1f} s to start"
+    assert up < START - 1.0, f"netem took until t = {up:.1f} s after the epoch to serve"
     sent = publish(net, max(up, START - 1.0), STOP + 1.0)
     time.sleep(0.8)                                    # the largest delay is 0.5 s
     spec = net.links["obs/1/2"]

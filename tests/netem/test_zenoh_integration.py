@@ -66,6 +66,7 @@ class Net:
         self.run = f"it{os.getpid()}"
         self.epoch = time.time_ns()
         self.scn = tmp_path / "it.toml"
+        self.epoch_file = tmp_path / "epoch"
         self.scn.write_text(SCENARIO)
         data = __import__("tomllib").loads(SCENARIO)
         self.links = {l.name: l for l in parse_links(data["links"], base_dir=None, seed=11)}
@@ -108,12 +109,35 @@ class Net:
         with self.lock:
             self.stats[d["shard"]] = d
 
-    def start_netem(self, shard="0/1", *extra):
+    def start_netem(self, shard="0/1", *extra, wait_epoch=False):
+        """A netem process, once it announced its shard.  ``wait_epoch``: it is started
+        with ``--epoch-file`` and given the epoch (now, which becomes ``self.epoch``)
+        only once it says it is ready, so that its start-up (Python, Zenoh, the
+        connection) happens before scenario time 0, however slow the host."""
+        when = (["--epoch-file", str(self.epoch_file)] if wait_epoch
+                else ["--epoch-ns", str(self.epoch)])
         cmd = [sys.executable, "-m", "netem.cli", "run", str(self.scn), "--run-id", self.run,
-               "--epoch-ns", str(self.epoch), "--time-scale", "1", "--connect", self.ep,
+               *when, "--time-scale", "1", "--connect", self.ep,
                "--shard", shard, "--stats-period", "0.2", *extra]
         p = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
         self.procs.append(p)
+        if wait_epoch:
+            said = []
+
+            def until_ready():
+                for line in p.stdout:
+                    said.append(line)
+                    if "ready, waiting for the epoch" in line:
+                        return
+
+            reader = threading.Thread(target=until_ready, daemon=True)
+            reader.start()
+            reader.join(30)        # a guard against a hang only
+            assert said and "ready" in said[-1], ("netem never got ready", said, p.poll())
+            self.epoch = time.time_ns()
+            tmp = self.epoch_file.with_suffix(".tmp")
+            tmp.write_text(f"{self.epoch}\n")
+            os.replace(tmp, self.epoch_file)
         deadline = time.monotonic() + 30
         while shard not in self.stats:
             assert p.poll() is None, p.communicate()
