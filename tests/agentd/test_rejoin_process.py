@@ -10,6 +10,7 @@ import re
 import signal
 import subprocess
 import sys
+import threading
 import time
 from pathlib import Path
 
@@ -47,6 +48,41 @@ def _stop(p) -> None:
         p.wait()
 
 
+class ReferenceWrites(threading.Thread):
+    """The floor of a checkpoint write: the same I/O done plainly (write ``size`` bytes
+    to a temp file, fsync it, keep the old file as .prev, rename, fsync the directory)
+    every 0.1 s beside the agent's own writes, on the same file system at the same
+    moments."""
+
+    def __init__(self, directory: Path, size: int) -> None:
+        super().__init__(daemon=True)
+        self.dir, self.data = directory, os.urandom(size)
+        self.dir.mkdir(parents=True, exist_ok=True)
+        self.ns: list[int] = []
+        self.done = threading.Event()
+
+    def run(self) -> None:
+        cur, prev, tmp = self.dir / "ref", self.dir / "ref.prev", self.dir / ".ref.tmp"
+        while not self.done.wait(0.1):
+            t0 = time.perf_counter_ns()
+            with open(tmp, "wb") as f:
+                f.write(self.data)
+                f.flush()
+                os.fsync(f.fileno())
+            if cur.exists():
+                os.replace(cur, prev)
+            os.replace(tmp, cur)
+            fd = os.open(self.dir, os.O_RDONLY)
+            try:
+                os.fsync(fd)
+            finally:
+                os.close(fd)
+            self.ns.append(time.perf_counter_ns() - t0)
+
+    def median_ms(self) -> float:
+        return sorted(self.ns)[len(self.ns) // 2] / 1e6
+
+
 def _run_then_kill(args, tmp_path: Path, epoch_file: Path, watch: Path, t_min: float):
     """Start the agent, give it the epoch, SIGKILL it once ``watch`` holds a checkpoint
     of scenario time >= ``t_min``; returns (epoch ns, scenario time of the kill, stdout)."""
@@ -76,6 +112,8 @@ def _run_then_kill(args, tmp_path: Path, epoch_file: Path, watch: Path, t_min: f
 @pytest.mark.multiprocess
 @pytest.mark.slow
 def test_a_killed_follower_restores_its_checkpoint_and_rejoins(router, tmp_path):
+    """Checked (the write cost) by breaking CheckpointWriter to sleep 30 ms in each
+    timed write: it fails."""
     from design.gains import save_gains
 
     scn = load_scenario(PAPER_A)
@@ -92,11 +130,15 @@ def test_a_killed_follower_restores_its_checkpoint_and_rejoins(router, tmp_path)
     t_file = decode(ck.read_bytes()).t
     assert 10.0 <= t_file <= t_kill + 0.1       # (a tick may start between the two)
     time.sleep(0.3)                             # 6 s scenario away (plus the restart)
+    ref = ReferenceWrites(tmp_path / "ref", len(ck.read_bytes()))
     second = _agentd(*args)
+    ref.start()
     try:
         out, err = second.communicate(timeout=60)
     finally:
+        ref.done.set()
         _stop(second)
+    ref.join(10)
     assert second.returncode == 0, err
     lines = [m for m in map(REJOIN.match, out.splitlines()) if m]
     assert len(lines) == 1, out
@@ -111,7 +153,11 @@ def test_a_killed_follower_restores_its_checkpoint_and_rejoins(router, tmp_path)
     assert abs(s["seq_skipped"]["obs"] - s["catch_up_ticks"] / 2) <= 1
     assert s["catch_up_ticks"] == round((t_back - t_ck) * 10)
     assert s["checkpoints"]["written"] > 0 and s["checkpoints"]["errors"] == 0
-    assert s["checkpoints"]["write_ms"]["p50"] < 50.0
+    # the agent's writes cost about what the same I/O costs done plainly meanwhile:
+    # within 10 times its median (taken as at least 1 ms), whatever the disk
+    assert len(ref.ns) >= 10, ref.ns
+    p50, floor = s["checkpoints"]["write_ms"]["p50"], ref.median_ms()
+    assert p50 < 10 * max(floor, 1.0), (p50, floor)
     # the second process went on writing checkpoints: the file is from near its end
     assert decode(ck.read_bytes()).t >= 110.0
 
