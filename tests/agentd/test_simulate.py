@@ -98,10 +98,12 @@ def test_paper_semantics_delivers_on_the_grid(scn_a):
     """Paper semantics, constant tau: at each grid instant g (every publication period,
     half a tick after the publication ticks) the sample sent at or before g - tau is
     delivered and seen at the next tick; so the age the receiver measures is never below
-    tau and at most two periods and half a tick above it."""
+    tau and at most two periods and half a tick above it.  Checked by breaking
+    simulate to ignore record_links (no link traces): it fails."""
     scn = constant_links(scn_a, 0.0123, semantics="paper")
     cfg = SimConfig(duration=2.0, tick_hz=100.0, publish_hz=50.0, record_links=True)
     res = simulate(scn, paper_gains_a(), cfg)
+    assert sorted(res.links) == sorted(lk.name for lk in scn.links)   # every link, no loop on {}
     for name, lt in res.links.items():
         assert lt.t.size > 0, name
         # sent at 0, due at the grid instant 0.025 (0.005 + 0.02 >= 0.0123), seen at 0.03
@@ -112,16 +114,20 @@ def test_paper_semantics_delivers_on_the_grid(scn_a):
 
 
 def test_messages_are_seen_at_the_first_tick_at_or_after_release(scn_a):
+    """Checked by breaking simulate to ignore record_links (no link traces): it fails."""
     scn = constant_links(scn_a, 0.0123)
     cfg = SimConfig(duration=2.0, tick_hz=100.0, publish_hz=50.0, record_links=True)
     res = simulate(scn, paper_gains_a(), cfg)
+    assert sorted(res.links) == sorted(lk.name for lk in scn.links)   # every link, no loop on {}
     for name, lt in res.links.items():
         assert lt.t.size > 0, name
         np.testing.assert_allclose(lt.target, 0.0123, atol=1e-9)
         np.testing.assert_allclose(lt.achieved, 0.02, atol=1e-9)   # ceil(0.0123 / 0.01) ticks
     # zero delay: seen one tick later, never in the tick it was sent
     res0 = simulate(constant_links(scn_a, 0.0), paper_gains_a(), cfg)
+    assert sorted(res0.links) == sorted(res.links)
     for lt in res0.links.values():
+        assert lt.t.size > 0, lt.name
         np.testing.assert_allclose(lt.achieved, 0.01, atol=1e-9)
     # the model measured the ages the scheduler produced
     age = res.agents[1]["age_0"][:, 0]
@@ -226,19 +232,45 @@ def test_outputs_are_written(scn_a, tmp_path):
 
 
 def test_convergence_verdict(scn_a):
+    """The verdict against outcomes known without it: with zero delays the error
+    dynamics are Hurwitz (the closed form's eigenvalues, leader aside), so the tracking
+    error decays and every follower converges; with tau_u = 3.5 s, past the printed
+    gains' exact constant-delay margin (about 2.3 s), the error grows and no follower
+    converges, however loose the threshold.  Checked by breaking converged to drop its
+    growth test (late <= early): it fails."""
     res = simulate(without_disturbances(scn_a), paper_gains_a(),
                    SimConfig(duration=40.0, tick_hz=20.0, publish_hz=10.0))
     t, e = res.agents[1].t, res.tracking_norm(1)
-    late, early, first = e[t >= 30].max(), e[(t >= 20) & (t < 30)].max(), e[t <= 10].max()
+    late, early = e[t >= 30].max(), e[(t >= 20) & (t < 30)].max()
     v = converged(res, 1, ConvergenceCriterion(window=20.0, threshold=1e-9))
     assert (v.late, v.early, v.finite) == (late, early, True)
-    assert not v.converged
-    loose = converged(res, 1, ConvergenceCriterion(window=20.0, threshold=100.0))
-    assert loose.converged == (late <= early)
-    rel = ConvergenceCriterion(window=20.0, threshold=0.999 * late / first, relative=True)
-    assert not converged(res, 1, rel).converged
-    rel = ConvergenceCriterion(window=20.0, threshold=1.001 * late / first, relative=True)
-    assert converged(res, 1, rel).converged == (late <= early)
+    assert not v.converged                       # the error is far above 1e-9 at the end
+
+    # converges: zero delays
+    gains = paper_gains_a()
+    calm = without_disturbances(constant_links(scn_a, 0.0))
+    A, _, _, _ = closed_loop(calm, gains)
+    n0 = calm.leader.n
+    assert np.max(np.linalg.eigvals(A[n0:, n0:]).real) < 0     # the errors' dynamics
+    res = simulate(calm, gains, SimConfig(duration=40.0, tick_hz=20.0, publish_hz=10.0))
+    for i in calm.ids:
+        t, e = res.agents[i].t, res.tracking_norm(i)
+        first = e[t <= 10].max()
+        loose = converged(res, i, ConvergenceCriterion(window=20.0, threshold=100.0))
+        assert loose.converged and loose.late < loose.early, (i, loose)
+        # relative: the end against the first window/2, just above and just below the ratio
+        ratio = loose.late / first
+        assert converged(res, i, ConvergenceCriterion(window=20.0, threshold=1.001 * ratio,
+                                                      relative=True)).converged, i
+        assert not converged(res, i, ConvergenceCriterion(window=20.0, threshold=0.999 * ratio,
+                                                          relative=True)).converged, i
+
+    # diverges: an input delay past the margin; not converged even with no threshold at all
+    unstable = with_input_delay(without_disturbances(scn_a), 3.5)
+    res = simulate(unstable, gains, SimConfig(duration=200.0, tick_hz=20.0, publish_hz=10.0))
+    for i in unstable.ids:
+        v = converged(res, i, ConvergenceCriterion(window=20.0, threshold=math.inf))
+        assert v.finite and not v.converged and v.late > v.early, (i, v)
 
 
 # ---------------------------------------------------------------------------
