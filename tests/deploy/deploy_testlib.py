@@ -148,13 +148,17 @@ def hold_scale_of(out: str) -> float | None:
 
 
 def run_judged(args_at, run_dir: Path, log: Path, *, scale: float = 20.0,
-               duration: float = 400.0, env: dict | None = None, overhead: float = 300.0):
+               duration: float = 400.0, env: dict | None = None, overhead: float = 300.0,
+               attempts: int = 3):
     """Run ``run_cluster.sh`` with ``args_at(scale, run_dir)`` and wait for its verdict.
 
-    When the verdict is "the host did not keep up" (exit 4), the run is repeated once,
-    at the time scale the verdict names, into ``<run_dir>-s<scale>``: a slower host is
-    given the scale it holds, never a pass for a mismatch (exit 3 is returned as it is).
-    Returns ``(rc, run_dir, out, scale)`` of the last run; every attempt is printed.
+    When the verdict is "the host did not keep up" (exit 4), the run is repeated at the
+    time scale the verdict names, into ``<run_dir>-s<scale>``, up to ``attempts`` runs in
+    all: a slower host is given the scale it holds, never a pass for a mismatch (exit 3 is
+    returned as it is).  More than one repeat, because a hypervisor's steal comes and goes:
+    a repeat at 13.6 met 12.6 % steal where the run at 20 had met none, and its verdict
+    named 1.9.  Returns ``(rc, run_dir, out, scale)`` of the last run; every attempt is
+    printed.
     """
     tries = 0
     while True:
@@ -169,7 +173,7 @@ def run_judged(args_at, run_dir: Path, log: Path, *, scale: float = 20.0,
         print(f"run at time scale {scale:g}: exit {rc} in {time.monotonic() - t0:.0f} s: {last}")
         hold = hold_scale_of(out) if rc == EXIT_HOST else None
         tries += 1
-        if hold is None or hold >= scale or tries > 1:
+        if hold is None or hold >= scale or tries >= attempts:
             return rc, run_dir, out, scale
         scale = hold
         run_dir = run_dir.parent / f"{run_dir.name}-s{scale:g}"

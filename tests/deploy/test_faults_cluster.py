@@ -135,16 +135,24 @@ at = {t_netem}
     live = load_json(run_dir / "summary.json")
     sim = load_json(run_dir / "simulation" / "paper-a.summary.json")
     for k in (0, 1, 2):
-        f = _fault(live, k)
+        f, g = _fault(live, k), _fault(sim, k)
         assert f["duration"] is not None and f["duration"] > 0, f
-        assert f["tracking"]["reconverged"], f
-        assert f["observer"]["reconverged"], f
-        g = _fault(sim, k)
+        # each outage re-converges as its prediction (the simulation of the measured
+        # outage) says: a netem that takes longer to restart on a slower host comes back
+        # after t = 200, into the disturbance (10-20 rad/s), where neither run returns to
+        # the level before the kill; the follower and the leader always do
+        for which in ("tracking", "observer"):
+            assert f[which]["reconverged"] == g[which]["reconverged"], (which, f, g)
+            # bounded by the prediction, as the partition's (a maximum is noisier than the
+            # RMS the verdict judges: 0.45 live against 0.50 predicted seen under a CPU thief)
+            assert f[which]["peak"] <= 1.25 * g[which]["peak"] + 1e-4, (which, f, g)
+        if k < 2:
+            assert f["tracking"]["reconverged"] and f["observer"]["reconverged"], f
         print(f"{f['label']}: outage {f['duration']:.1f} s; tracking level "
               f"{f['tracking']['pre_level']:.3g}, peak {f['tracking']['peak']:.3g} live / "
               f"{g['tracking']['peak']:.3g} simulated, re-converged "
-              f"{f['tracking']['reconvergence_time']:.1f} / "
-              f"{g['tracking']['reconvergence_time']:.1f} s after")
+              f"{f['tracking']['reconvergence_time']} / "
+              f"{g['tracking']['reconvergence_time']} s after")
     # the prediction took the measured outages
     for k, e in enumerate(executed):
         assert _fault(sim, k)["start"] == pytest.approx(e["at"]), (_fault(sim, k), e)
@@ -193,12 +201,16 @@ at = {t_router}
     netem = live["counters"]["netem"]
     assert netem.get("restarts", 0) >= 1, netem
     assert netem.get("lost_in_restart", 0) > 0, netem
+    sim = load_json(run_dir / "simulation" / "paper-a.summary.json")
     for k in (0, 1):
-        f = _fault(live, k)
-        assert f["tracking"]["reconverged"], f
+        f, g = _fault(live, k), _fault(sim, k)
+        # as predicted for the measured outage (a return after t = 200 meets the
+        # disturbance, where neither run returns to the level before the kill)
+        assert f["tracking"]["reconverged"] == g["tracking"]["reconverged"], (f, g)
+        assert k == 1 or f["tracking"]["reconverged"], f
         print(f"{f['label']}: outage {f['duration']:.1f} s; tracking level "
               f"{f['tracking']['pre_level']:.3g}, peak {f['tracking']['peak']:.3g}, "
-              f"re-converged {f['tracking']['reconvergence_time']:.1f} s after")
+              f"re-converged {f['tracking']['reconvergence_time']} s after")
 
 
 def test_partition_of_3_and_4_from_2_stays_bounded_and_reconverges_as_simulated(tmp_path):

@@ -9,6 +9,7 @@ command (400 s of scenario at time scale 1), so it takes about 7 minutes.
 
 from __future__ import annotations
 
+import os
 import subprocess
 import sys
 import time
@@ -21,15 +22,16 @@ pytestmark = [pytest.mark.multiprocess, pytest.mark.slow]
 
 
 def _cpu_seconds(pid: int) -> float:
-    import os
-
     with open(f"/proc/{pid}/stat") as fh:
         fields = fh.read().rsplit(")", 1)[1].split()
     return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
 
 
 def test_default_run_with_a_core_taken_still_matches(tmp_path):
-    spinner = subprocess.Popen([sys.executable, "-c", "while True: pass"])
+    # above normal priority (we are root in CI): the spinner takes its core even on a host
+    # that other work loads as well, so the run has one core less whatever else runs
+    spinner = subprocess.Popen([sys.executable, "-c", "while True: pass"],
+                               preexec_fn=lambda: os.nice(-5) if os.geteuid() == 0 else None)
     run_dir = tmp_path / "run"
     rp, gp, wp = ports(6)
     log = tmp_path / "run_cluster.out"

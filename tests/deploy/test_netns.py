@@ -72,15 +72,19 @@ def _run_in_namespaces(tmp_path, scale: float, run_dir, log, prefix: str):
 
 
 def test_paper_run_across_namespaces(tmp_path):
-    """At time scale 20; a host that does not keep up (exit 4) gets one more run at the
-    scale the verdict names, which must then match (never a pass for exit 3)."""
+    """At time scale 20; a host that does not keep up (exit 4) gets another run at the
+    scale the verdict names (up to 3 in all), which must then match (never a pass for
+    exit 3)."""
     if os.geteuid() != 0:
         pytest.fail("network namespaces need root (CI runs as root)")
     prefix = f"mt{os.getpid() % 100000}"
     run_dir, log, scale = tmp_path / "run", tmp_path / "netns.out", 20.0
     rc, out = _run_in_namespaces(tmp_path, scale, run_dir, log, prefix)
-    hold = hold_scale_of(out) if rc == EXIT_HOST else None
-    if hold is not None and hold < scale:
+    for _ in range(2):                  # as deploy_testlib.run_judged: up to 3 runs in all
+        hold = hold_scale_of(out) if rc == EXIT_HOST else None
+        if hold is None or hold >= scale:
+            break
+        scale = hold
         run_dir, log = tmp_path / f"run-s{hold:g}", tmp_path / f"netns-s{hold:g}.out"
         rc, out = _run_in_namespaces(tmp_path, hold, run_dir, log, prefix)
     assert rc == 0, out[-4000:]
