@@ -12,8 +12,9 @@ leader messages among them are accepted, which is why the secure mode
 exists); no process may crash in either.  Each follower's stats carry the largest
 ``|x|`` it accepted per in-link (``max_abs``): the forged state, ``[5, 5]``, never
 reaches a model in secure mode and does in insecure mode.  Checked by breaking the
-router's access control (the secure runs with ``--insecure``'s open router): the
-secure assertions fail on ``max_abs == 5.0``.  The flood's CPU and lateness cost is
+router's access control (agent ``i`` allowed to put ``raw/*/*``, not only ``raw/*/i``):
+the first test then fails on follower 1's ``max_abs == 5.0``, while its count check
+(1285 accepted, fewer than the leader sent) still passed.  The flood's CPU and lateness cost is
 printed (``pytest -s``) and recorded in docs/security.md.
 """
 
