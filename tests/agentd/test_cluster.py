@@ -160,6 +160,8 @@ def test_agents_kept_time_and_nothing_was_rejected(cluster):
         # cores, 8 processes of this test and whatever else runs); what must hold is that
         # every tick ran and the loop never fell behind for good (absolute deadlines).
         assert s["ticks"] == int(DURATION / (SCALE / 200.0)), s
+        # a guard against a loop stuck behind its deadlines, not a timing budget: a median
+        # 10 ticks late (the budget itself, p99 <= 2 ms, is bench_scale's, beside its floor)
         assert s["lateness_ms"]["p50"] < 50.0, s["lateness_ms"]
         if i:
             links = dict(s["wire"]["links"])
