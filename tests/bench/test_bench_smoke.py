@@ -331,7 +331,10 @@ def test_bench_scale_one_small_size(tmp_path):
     res = json.loads(out.strip().splitlines()[-1])
     assert res["conditions"]["sizes"] == [2] and res["budgets"] == benchlib_scale.BUDGETS
     (row,) = res["sizes"]
-    assert row["N"] == 2 and row["secure"] is True and row["run_rc"] in (0, 3)
+    # the bench measures cost, not the verdict of its 6 s run; what it reports of that
+    # verdict must be the run's own: exit 0 exactly when the run matched
+    assert row["N"] == 2 and row["secure"] is True and row["run_rc"] in (0, 3, 4)
+    assert (row["run_rc"] == 0) == bool(row["match"]), row
     assert finite(row["total"], row["lateness_p99_ms"], row["overrun_pct"], row["live_vs_sim"],
                   row["msgs"]["total"], row["release"]["p99_ms"], row["rss_max"])
     assert row["total"] > 0 and row["ticks"] > 0 and row["release"]["count"] > 0
