@@ -243,6 +243,8 @@ done
 [ -z "$connect" ] || unset 'WANT[router]'
 [ -z "$opt_rerun_url" ] || unset 'WANT[viewer]'
 wants() { [ -n "${WANT[$1]:-}" ]; }
+[ "$time_scale" != auto ] || { wants router && [ -z "$netns_plan" ]; } \
+  || mas_die "--time-scale auto: needs this machine to start the run's router (not with --connect, --roles without router or --netns-plan); give a number"
 wants_followers() { local i; for i in $follower_ids; do wants "agent$i" && return 0; done; return 1; }
 
 # -- run directory, ids
@@ -370,8 +372,6 @@ fi
 # -- --time-scale auto: a router configured as the run's (security, access control) on a
 # free port of the same address, the transport probed through it, then stopped
 if [ "$time_scale" = auto ]; then
-  wants router && [ -z "$netns_plan" ] \
-    || mas_die "--time-scale auto: needs this machine to start the run's router (not with --connect, --roles without router or --netns-plan); give a number"
   probe_port="$("$MAS_PY" -c 'import socket, sys
 s = socket.socket(socket.AF_INET6 if ":" in sys.argv[1] else socket.AF_INET)
 s.bind((sys.argv[1], 0)); print(s.getsockname()[1])' "$router_addr")"

@@ -56,6 +56,9 @@ def test_bad_input_one_line_exit_2(tmp_path):
         (["--tls-dir", str(tmp_path)], "run_id"),
         (["--roles", "1,2", "--connect", "tls/127.0.0.1:1"], "--tls-dir"),
         ([str(tmp_path / "nope.toml")], "nope.toml"),
+        (["--time-scale", "fast"], "--time-scale"),
+        (["--time-scale", "auto", "--insecure", "--connect", "tcp/127.0.0.1:1"],
+         "--time-scale auto"),
         ([str(bad)], "tick_hz"),
     ]
     for args, field in cases:
@@ -273,6 +276,36 @@ def test_a_named_gains_file_is_input_and_only_the_cache_is_recomputed(tmp_path):
         assert (run_dir / "pids").stat().st_mtime_ns > kept[run_dir / "pids"]
     finally:
         cache.unlink(missing_ok=True)
+
+
+def test_time_scale_auto_probes_the_transport_and_runs_at_its_scale(tmp_path):
+    """--time-scale auto: agentd probe through a router configured as the run's (its
+    own port, the run's certificates and access control), then the run at that scale."""
+    run_dir = tmp_path / "run"
+    r = _short_auto(run_dir)
+    out = r.stdout + r.stderr
+    assert r.returncode == 0, out[-3000:]
+    m = re.search(r"^time scale auto: ([0-9.]+) \(one hop p99 ([0-9.]+) ms wall, .*limits: max 20",
+                  r.stdout, re.M)
+    assert m, out[-2000:]
+    scale = float(m.group(1))
+    assert 1 <= scale <= 20 and float(m.group(2)) > 0
+    env = dict(ln.split("=", 1) for ln in (run_dir / "run.env").read_text().splitlines())
+    assert float(env["time_scale"]) == scale
+    assert f"at time scale {m.group(1)} " in r.stdout
+    probe = (run_dir / "logs" / "probe.log").read_text()
+    assert re.search(r"^probe: (\d+) of \1 messages through the router", probe, re.M), probe
+    assert "listening on tls/" in (run_dir / "logs" / "probe-router.log").read_text()
+    assert not mentioning(str(run_dir))          # the probe's router is gone too
+
+
+def _short_auto(run_dir):
+    rp, gp, wp = ports(7)
+    return subprocess.run(
+        [str(RUN_CLUSTER), "--time-scale", "auto", "--duration", "20", "--no-compare",
+         "--viewer", "none", "--run-dir", str(run_dir), "--router-port", str(rp),
+         "--grpc-port", str(gp), "--web-port", str(wp)],
+        cwd=REPO, capture_output=True, text=True, timeout=600)
 
 
 def test_a_run_that_does_not_match_says_so_and_exits_3(tmp_path):
