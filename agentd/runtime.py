@@ -66,6 +66,8 @@ __all__ = ["AgentRuntime", "percentiles_ms", "COUNTER_EVERY"]
 
 log = logging.getLogger("agentd.runtime")
 
+#: Release -> arrival figures kept for the percentiles (the newest; 8 bytes each).
+HOP_KEEP = 1 << 17
 #: Telemetry carries the running counters (``ctr_*``) every this many publications.
 COUNTER_EVERY = 100
 #: Telemetry rows per message: every row is kept (the monitor sees every publication
@@ -139,7 +141,8 @@ class AgentRuntime:
         #: those waited beyond it, the largest wait]; netem's bundles carry their
         #: release instant, whose tick is the first at or after it
         self.deliveries: dict[str, list[int]] = {}
-        self.delivery_wall_ns = array("q")  # release -> arrival, wall ns (netem -> agent)
+        self.delivery_wall_ns = array("q")  # release -> arrival, wall ns (the newest HOP_KEEP)
+        self._hop_n = 0
         self.missed_at: list[float] = []    # scenario s of the first misses (diagnosis)
         #: per in-link: the largest |x_k| of the samples accepted (what reached the model)
         self.peaks: dict[str, list[float]] = {}
@@ -250,7 +253,12 @@ class AgentRuntime:
                         # the tick that should use it: the first at or after its release
                         due = -(-release_ns // dt) * dt
                         ontime[0] += 1
-                        hop.append(int((arrived - release_ns) / self.clock.scale))
+                        w = int((arrived - release_ns) / self.clock.scale)
+                        if len(hop) < HOP_KEEP:
+                            hop.append(w)
+                        else:                   # a ring: the newest HOP_KEEP of all links
+                            hop[self._hop_n % HOP_KEEP] = w
+                        self._hop_n += 1
                         if arrived > due:
                             waited = -(-arrived // dt) * dt - due
                             ontime[1] += 1

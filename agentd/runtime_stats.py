@@ -93,7 +93,8 @@ def delivery_stats(rt) -> dict:
     it (``missed``: they wait for a later tick), the scenario seconds they waited
     beyond it in all (``added_s``) and the longest (``max_added_s``);
     ``wall_ms``: percentiles of release -> arrival in wall ms (the netem -> agent
-    hop, the release loop's own error included), against a slack of half a tick;
+    hop, the release loop's own error included; over the newest
+    :data:`agentd.runtime.HOP_KEEP` deliveries), against a slack of half a tick;
     ``first_missed_t``: the scenario times of the first 20 misses.
     """
     with rt._lock:

@@ -247,7 +247,7 @@ def hold_scale(time_scale: float, worst_relative: float, lateness_p50_ms: float,
 
 def judge(cmp: dict, tolerance: float, host: HostReport) -> Verdict:
     """The verdict from ``agentd compare --json`` (simulation A, live B) and the host report."""
-    worst, where, partial = 0.0, "", []
+    worst, where = 0.0, ""
     for i, ag in cmp["agents"].items():
         for ph in ag["phases"]:
             for m in ("rms_tracking", "rms_observer"):

@@ -143,3 +143,19 @@ def test_the_offline_simulation_is_never_late():
     netem = res.stats["netem"]
     assert len(netem) == len(scn.links) and all(c["out"] > 0 for c in netem.values())
     assert all(c["late_in"] == 0 for c in netem.values())
+
+
+def test_the_release_to_arrival_figures_are_a_bounded_ring(agent, monkeypatch):
+    import agentd.runtime as runtime
+
+    rt, wall = agent
+    monkeypatch.setattr(runtime, "HOP_KEEP", 4)
+    rt2 = AgentRuntime(rt.model, MemoryBus(), rt.clock, rt.wiring)
+    rt2.subscribe()
+    dt = rt2.dt_ns
+    for k in range(10):
+        g = (100 + 2 * k) * dt + dt // 2
+        _deliver(rt2, wall, g, g + (k + 1) * 10_000)    # k + 1 us of wall clock at scale 10
+    assert len(rt2.delivery_wall_ns) == 4
+    assert sorted(rt2.delivery_wall_ns) == [7_000, 8_000, 9_000, 10_000]   # the newest four
+    assert delivery_stats(rt2)["links"]["obs_0"]["n"] == 10
