@@ -274,8 +274,12 @@ def run_main(cfg: NetemRunConfig, out=sys.stdout) -> int:
             gc.collect()
             gc.freeze()
             proxy.publish_stats()  # announces the shard (stress and monitors wait for it)
-            # the supervisor's "back" time of a restarted netem (docs/faults.md)
-            print(f"netem: serving at t={clock.now():.3f} (scenario s)", file=out, flush=True)
+            # the supervisor's "back" time of a restarted netem (docs/faults.md): when its
+            # subscriptions were declared, before the collection above (which took up to
+            # hundreds of ms of wall clock on a loaded host: seconds of scenario time that
+            # the prediction counted as an outage while netem was already keeping samples)
+            print(f"netem: serving at t={proxy.serving_ns * 1e-9:.3f} (scenario s)", file=out,
+                  flush=True)
             stop.wait(cfg.duration)
         print(proxy.summary_table(), file=out, flush=True)
     finally:

@@ -248,6 +248,7 @@ class DelayProxy:
         self.config = config
         self.run_id = run_id = config.run_id
         self.clock = clock
+        self.serving_ns: int | None = None   # scenario ns its subscriptions were up
         self.bus = bus
         self.links = tuple(links)
         self.all_links = {l.name: l for l in (all_links if all_links is not None else links)}
@@ -325,6 +326,8 @@ class DelayProxy:
         channel = RX_CAPACITY if self.config.receive == "channel" else None
         for expr in self.wiring.raw_subscriptions(every_sender=self.shard[1] == 1):
             self._subs.append(self.bus.subscribe(expr, self._on_raw, channel=channel))
+        # from here on it keeps what it receives: a restarted netem's return (its "back")
+        self.serving_ns = self.clock.now_ns()
         self._queryable = self.bus.declare_queryable(wire.admin_key(self.run_id),
                                                      self._on_query)
         self._skip_past_boundaries()
