@@ -39,7 +39,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from agentd.verdict import DELIVERY_BUDGET
+from agentd.verdict import DELIVERY_BUDGET, delay_stats
 
 __all__ = ["ProbeResult", "ScaleChoice", "choose_time_scale", "link_delays", "run_probe",
            "AUTO_MAX_SCALE"]
@@ -90,14 +90,9 @@ class ScaleChoice:
 
 def link_delays(links, duration: float, points: int = 4001) -> tuple[float, float]:
     """``(smallest delay, smallest mean delay)`` over the links' profiles on ``[0, duration]``."""
-    t = np.linspace(0.0, max(duration, 1e-3), points)
-    tau_min, mean_min = math.inf, math.inf
-    for lk in links:
-        f = lk.profile.compile()
-        v = np.array([f(float(x)) for x in t])
-        tau_min = min(tau_min, float(v.min()))
-        mean_min = min(mean_min, float(v.mean()))
-    return max(tau_min, 0.0), max(mean_min, 0.0)
+    st = delay_stats(links, max(duration, 1e-3), points).values()
+    return (max(min((lo for lo, _ in st), default=0.0), 0.0),
+            max(min((m for _, m in st), default=0.0), 0.0))
 
 
 def choose_time_scale(latency_ms: np.ndarray, tick_hz: float, tau_min_s: float,

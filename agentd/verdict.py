@@ -44,7 +44,7 @@ import math
 from dataclasses import dataclass, field
 
 __all__ = ["DELIVERY_BUDGET", "LATENESS_BUDGET_S", "HostReport", "Verdict", "host_report",
-           "nominal_delays",
+           "nominal_delays", "delay_stats",
            "hold_scale", "judge", "EXIT_MATCH", "EXIT_MISMATCH", "EXIT_HOST"]
 
 #: Largest delay the missed deliveries may add to a link, relative to its mean delay.
@@ -216,14 +216,20 @@ def host_report(summary: dict, agent_stats: dict, time_scale: float, *,
                       reasons, hold)
 
 
-def nominal_delays(links, duration: float, points: int = 2001) -> dict:
-    """``link name -> mean of its delay profile over [0, duration]`` (scenario s)."""
+def delay_stats(links, duration: float, points: int = 2001) -> dict:
+    """``link name -> (smallest, mean)`` of its delay profile over [0, duration] (scenario s)."""
+    n = max(2, points)
     out = {}
     for lk in links:
         f = lk.profile.compile()
-        n = max(2, points)
-        out[lk.name] = sum(f(duration * k / (n - 1)) for k in range(n)) / n
+        v = [f(duration * k / (n - 1)) for k in range(n)]
+        out[lk.name] = (min(v), sum(v) / n)
     return out
+
+
+def nominal_delays(links, duration: float, points: int = 2001) -> dict:
+    """``link name -> mean of its delay profile over [0, duration]`` (scenario s)."""
+    return {name: mean for name, (_, mean) in delay_stats(links, duration, points).items()}
 
 
 def hold_scale(time_scale: float, worst_relative: float, lateness_p50_ms: float, *,
