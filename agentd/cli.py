@@ -54,6 +54,13 @@ def _add_common_net(p) -> None:
     p.add_argument("--rerun-url", help="Rerun gRPC url, e.g. rerun+http://127.0.0.1:9876/proxy")
     p.add_argument("--recording-id", help="the run's Rerun recording id (default: the run id)")
     _add_tls(p, "agent<I> for run, monitor for monitor")
+    _add_status(p)
+
+
+def _add_status(p) -> None:
+    from mascore.status import STATUS_HELP
+
+    p.add_argument("--status", metavar="FILE", help=STATUS_HELP)
 
 
 def _add_tls(p, default_identity: str) -> None:
@@ -100,7 +107,7 @@ def _common_net_config(a) -> dict:
                 connect=default_connect(a.connect, a.tls_dir is not None), mode=a.mode,
                 listen=tuple(a.listen), duration=a.duration, rerun_url=a.rerun_url,
                 rerun_save=a.rerun_save, recording_id=a.recording_id, tls_dir=a.tls_dir,
-                identity=a.identity)
+                identity=a.identity, status=a.status)
 
 
 def _run_run(a) -> int:
@@ -304,6 +311,7 @@ def _add_router(sub) -> None:
     p.add_argument("--access-control", metavar="FILE",
                    help="the run's access-control rules (JSON, agentd certs writes it); "
                         "needs --tls-dir")
+    _add_status(p)
     p.set_defaults(func=_run_router)
 
 
@@ -312,7 +320,8 @@ def _run_router(a) -> int:
     from mascore.security import default_connect
 
     return main(listen=default_connect(a.listen, a.tls_dir is not None), connect=a.connect,
-                tls_dir=a.tls_dir, identity=a.identity, access_control=a.access_control)
+                tls_dir=a.tls_dir, identity=a.identity, access_control=a.access_control,
+                status=a.status)
 
 
 # --------------------------------------------------------------------------- probe
@@ -422,6 +431,7 @@ def _add_viewer(sub) -> None:
     p.add_argument("--run-info", help="markdown file shown in the Run tab")
     p.add_argument("--duration", type=float,
                    help="scenario seconds the plots span (default: the scenario's)")
+    _add_status(p)
     p.set_defaults(func=_run_viewer)
 
 
@@ -440,8 +450,130 @@ def _run_viewer(a) -> int:
             raise ConfigError(f"--run-info: {e}") from None
     cfg = ViewerConfig(mode=a.mode, recording_id=a.recording_id, save=Path(a.save), host=a.host,
                        grpc_port=a.grpc_port, web_port=a.web_port, run_info=info,
-                       duration=a.duration)
+                       duration=a.duration, status=a.status)
     return main(a.scenario, cfg)
+
+
+# --------------------------------------------------------------------------- launch
+
+_LAUNCH_EPILOG = """\
+examples:
+  %(prog)s                                   the paper's run (a), 400 s at time scale 1
+  %(prog)s --time-scale 20 --viewer web      20x faster, the web viewer on port 9090
+  %(prog)s deploy/scenarios/paper_b.toml --plan     print the run plan, start nothing
+
+exit codes: 0 the run matches its offline prediction (or --no-compare); 1 a start-up or
+process failure; 2 bad options or input; 3 no match although the host kept up; 4 no match
+and the host did not keep up (the last line names the time scale that would hold);
+130 interrupted (Ctrl-C)."""
+
+
+def _add_launch(sub) -> None:
+    import os
+
+    p = sub.add_parser(
+        "launch", help="one command to a live run: every process, supervised, then the verdict",
+        prog=os.environ.get("MAS_LAUNCH_PROG", "agentd launch"),
+        formatter_class=argparse.RawDescriptionHelpFormatter, epilog=_LAUNCH_EPILOG,
+        description="Router, netem, leader, followers, monitor and the Rerun sink from one "
+                    "declared plan, supervised (restarts, scheduled kills, a watchdog), then "
+                    "the monitor's summary, the offline prediction with every fault the run "
+                    "met, and the verdict.  Every run writes into its run directory: "
+                    "logs/<process>.log, recording.rrd, summary.json, simulation/, "
+                    "comparison.txt, events.jsonl, faults.json, plan.json.")
+    p.add_argument("scenario", nargs="?", default=None,
+                   help="scenario file (default deploy/scenarios/paper_a.toml)")
+    p.add_argument("--time-scale", default="1", metavar="S",
+                   help="scenario seconds per wall second, >= 1 (default 1); auto: the largest "
+                        "the host holds, measured first by a 2 s probe of a router configured "
+                        "as the run's (agentd probe; at most 20)")
+    p.add_argument("--duration", type=float, metavar="T",
+                   help="scenario seconds to run (default: the scenario's runtime.duration)")
+    p.add_argument("--viewer", metavar="MODE",
+                   help="native | web | none (default native with a display, else none); every "
+                        "mode records RUN_DIR/recording.rrd")
+    p.add_argument("--run-dir", metavar="DIR",
+                   help="where logs, recording and summaries go (default runs/<time>); a "
+                        "directory that holds a run already is refused")
+    p.add_argument("--overwrite", action="store_true", help="replace the run in --run-dir")
+    p.add_argument("--gains", metavar="FILE",
+                   help="gains file: used as it is, refused (exit 2) when missing, corrupt or "
+                        "computed for another scenario; default runs/gains/<scenario>.json, a "
+                        "cache computed with `design gains` when missing or stale")
+    p.add_argument("--listen", default="127.0.0.1", metavar="ADDR",
+                   help="address the router, the Rerun gRPC server and the web viewer bind "
+                        "(default 127.0.0.1: nothing listens beyond loopback)")
+    p.add_argument("--router-port", type=int, default=7447, metavar="P",
+                   help="Zenoh router port (default 7447)")
+    p.add_argument("--grpc-port", type=int, default=9876, metavar="P",
+                   help="Rerun gRPC port (default 9876)")
+    p.add_argument("--web-port", type=int, default=9090, metavar="P",
+                   help="Rerun web viewer port (default 9090)")
+    p.add_argument("--connect", metavar="EP",
+                   help="use this Zenoh router (e.g. tcp/10.0.0.5:7447) instead of starting one")
+    p.add_argument("--roles", default="all", metavar="LIST",
+                   help="start only these processes (several machines, docs/deploy.md): "
+                        "comma-separated from router, viewer, netem, monitor, agents, or agent "
+                        "ids (0 = leader); default all")
+    p.add_argument("--run-id", metavar="ID",
+                   help="the run's id (default: generated; give the same on every machine)")
+    p.add_argument("--epoch-ns", type=int, metavar="NS",
+                   help="the run's epoch, wall-clock ns (default: now + --start-delay)")
+    p.add_argument("--rerun-url", metavar="URL",
+                   help="log to this Rerun gRPC server instead of starting one")
+    p.add_argument("--start-delay", type=float, metavar="S",
+                   help="fix the epoch S wall seconds after launch (default: a start barrier, "
+                        "the epoch set once every process is ready)")
+    p.add_argument("--no-compare", dest="compare", action="store_false",
+                   help="skip the offline simulation and the comparison at the end")
+    p.add_argument("--tolerance", type=float, default=0.05, metavar="R",
+                   help="the verdict: the live run matches the prediction when the worst "
+                        "relative difference of its RMS errors is <= R (default 0.05)")
+    p.add_argument("--keep-viewer", action="store_true",
+                   help="after the run, keep the viewer serving until Ctrl-C (default when the "
+                        "viewer is native or web and stdin is a terminal)")
+    p.add_argument("--netns-plan", metavar="FILE",
+                   help="start every process in its network namespace (deploy/netns/up.sh)")
+    p.add_argument("--rt-priority", type=int, default=0, metavar="P",
+                   help="run netem and the agents under SCHED_FIFO at priority P (1..99; needs "
+                        "root or CAP_SYS_NICE; default 0: normal priority)")
+    p.add_argument("--tls-dir", metavar="DIR",
+                   help="the run's certificates, made beforehand by `agentd certs` (several "
+                        "machines: the same files on each, docs/security.md); default: a new "
+                        "CA and certificates in RUN_DIR/tls")
+    p.add_argument("--insecure", action="store_true",
+                   help="no TLS, no authentication, no access control (plain TCP); default: "
+                        "secure mode")
+    p.add_argument("--restart", metavar="POLICY",
+                   help="restart policy of every process: never | on-failure | always "
+                        "(default: the scenario's [runtime.supervision]; docs/faults.md)")
+    p.add_argument("--restart-limit", type=int, metavar="N",
+                   help="restarts per process before the run gives up (default: the "
+                        "scenario's, 5)")
+    p.add_argument("--watchdog", type=float, metavar="S",
+                   help="wall seconds without a heartbeat before a running process is declared "
+                        "hung, killed and restarted (default: the scenario's, 1; 0: off)")
+    p.add_argument("--plan", action="store_true",
+                   help="print the run plan (JSON: every process, its command, restart policy, "
+                        "readiness, stop order and watchdog; the ports and paths) and start "
+                        "nothing")
+    p.set_defaults(func=_run_launch)
+
+
+def _run_launch(a) -> int:
+    from agentd.control.launch import DEFAULT_SCENARIO, LaunchOptions, main
+
+    opts = LaunchOptions(
+        scenario=a.scenario or str(DEFAULT_SCENARIO), time_scale=a.time_scale,
+        duration=a.duration, viewer=a.viewer, run_dir=a.run_dir, overwrite=a.overwrite,
+        gains=a.gains, listen=a.listen, router_port=a.router_port, grpc_port=a.grpc_port,
+        web_port=a.web_port, connect=a.connect, roles=a.roles, run_id=a.run_id,
+        epoch_ns=a.epoch_ns, rerun_url=a.rerun_url, start_delay=a.start_delay,
+        compare=a.compare, tolerance=a.tolerance, keep_viewer=a.keep_viewer,
+        netns_plan=a.netns_plan, rt_priority=a.rt_priority, tls_dir=a.tls_dir,
+        insecure=a.insecure, restart=a.restart, restart_limit=a.restart_limit,
+        watchdog=a.watchdog, plan=a.plan)
+    return main(opts)
 
 
 # --------------------------------------------------------------------------- entry point
@@ -458,6 +590,7 @@ def build_parser() -> argparse.ArgumentParser:
     _add_probe(sub)
     _add_certs(sub)
     _add_viewer(sub)
+    _add_launch(sub)
     return parser
 
 

@@ -35,6 +35,7 @@ from agentd.runtime import COUNTER_EVERY, AgentRuntime, percentiles_ms
 from mascore import validators, wire
 from mascore.bus import open_bus
 from mascore.security import Security, agent_identity, security_options
+from mascore.status import check_status_path, open_status
 from mascore.clock import ScenarioClock, check_epoch, wait_for_epoch
 from mascore.errors import ConfigError
 from mascore.stop import StopRequest
@@ -97,6 +98,10 @@ class RunConfig:
         The certificate to use from ``tls_dir`` (default ``agent<agent>``).
     checkpoint_dir : str or None
         Write checkpoints here and restore from them at start (None: none).
+    status : str or None
+        The status file for the supervisor (:mod:`mascore.status`): the phases
+        ``config``, ``ready``, ``running`` (again with ``back`` after a restore)
+        and ``done``, and ``FILE.beat``, advanced once per tick (None: none).
     """
 
     scenario: str
@@ -121,9 +126,11 @@ class RunConfig:
     tls_dir: str | None = None
     identity: str | None = None
     checkpoint_dir: str | None = None
+    status: str | None = None
 
     def __post_init__(self) -> None:
         validators.integer(self.tel_batch, "--tel-batch", minimum=1, maximum=1000)
+        check_status_path(self.status)
         validators.run_id(self.run_id, "--run-id")
         self.security()
         validators.time_scale(self.time_scale, "--time-scale")
@@ -240,6 +247,16 @@ def main(cfg: RunConfig, out=sys.stdout) -> int:
     """``agentd run``: returns the exit code (2 for refused input)."""
     cfg.check()
     scn, model, wiring = load_agent(cfg)
+    status = open_status(cfg.status, f"agent{cfg.agent}")
+    try:
+        return _main(cfg, scn, model, wiring, status, out)
+    finally:
+        status.close()
+
+
+def _main(cfg: RunConfig, scn, model, wiring: Wiring, status, out) -> int:
+    """:func:`main` once the scenario is loaded: ``status`` is the node's status file."""
+    status.phase("config")
     dt = wiring.grid.dt
     # Zenoh's callback threads must not hold the loop off for CPython's default 5 ms.
     sys.setswitchinterval(SWITCH_INTERVAL)
@@ -265,13 +282,17 @@ def main(cfg: RunConfig, out=sys.stdout) -> int:
         with open_bus(cfg.connect, cfg.mode, cfg.listen, security=cfg.security()) as bus:
             epoch = cfg.epoch_ns
             if epoch is None:
+                status.phase("ready")
                 print(f"agent {cfg.agent}: ready, waiting for the epoch in {cfg.epoch_file}",
                       file=out, flush=True)
-                epoch = wait_for_epoch(cfg.epoch_file, stop)
+                epoch = wait_for_epoch(cfg.epoch_file, stop, beat=status.beat)
                 if epoch is None:
                     print(f"agent {cfg.agent}: stopped before the epoch was given", file=out,
                           flush=True)
+                    status.phase("done")
                     return 0
+            else:
+                status.phase("ready")
             clock = ScenarioClock(epoch, cfg.time_scale)
             writer, restored = _checkpoints(cfg, scn, model, wiring, epoch, clock.now_ns())
             rt = AgentRuntime(model, bus, clock, wiring, logger, tel_batch=cfg.tel_batch,
@@ -279,10 +300,15 @@ def main(cfg: RunConfig, out=sys.stdout) -> int:
                               checkpoint_every=checkpoint_every(scn.runtime.checkpoint_period, dt))
             if restored is not None:
                 rt.restore(restored)
-                rt.on_rejoin = lambda t0, t1: print(
-                    f"agent {cfg.agent}: restored checkpoint t={t0:.3f} (scenario s), "
-                    f"rejoined at t={t1:.3f}", file=out, flush=True)
+
+                def on_rejoin(t0: float, t1: float) -> None:
+                    status.phase("running", back=float(t1), restored=float(t0))
+                    print(f"agent {cfg.agent}: restored checkpoint t={t0:.3f} (scenario s), "
+                          f"rejoined at t={t1:.3f}", file=out, flush=True)
+
+                rt.on_rejoin = on_rejoin
             rt.stop_requested = stop
+            rt.beat = status.beat
             try:
                 bus.declare_token(wire.alive_key(cfg.run_id, cfg.agent))
                 rt.declare_publishers()
@@ -299,6 +325,9 @@ def main(cfg: RunConfig, out=sys.stdout) -> int:
                     print(f"agent {cfg.agent}: started {late:.3f} s (scenario) after the epoch: "
                           f"the model is fast-forwarded open loop from t = 0", file=sys.stderr,
                           flush=True)
+                    status.phase("running", late=float(late))
+                else:
+                    status.phase("running")
                 rt.run_loop(cfg.duration)
             finally:
                 rt.close()
@@ -313,4 +342,5 @@ def main(cfg: RunConfig, out=sys.stdout) -> int:
     print(summary_line(stats), file=out, flush=True)
     if cfg.stats:
         Path(cfg.stats).write_text(json.dumps(stats, indent=1) + "\n")
+    status.phase("done")
     return 0

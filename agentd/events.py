@@ -1,14 +1,15 @@
 """The supervisor's event log, followed by the monitor.
 
-``deploy/supervise.sh`` appends one JSON object per line to
-``RUN_DIR/events.jsonl`` for every start, exit, scheduled restart, restart,
-give-up, fault and return of a process::
+The supervisor (:mod:`agentd.control.supervisor`, run by ``agentd launch``)
+appends one JSON object per line to ``RUN_DIR/events.jsonl`` for every start,
+exit, scheduled restart, restart, give-up, fault (a scheduled kill, or a crash
+nobody planned), hang, watchdog kill and return of a process::
 
     {"t": 41.25, "wall_ns": 1765..., "event": "exit", "role": "agent3", "pid": 4242,
      "how": "signal KILL", "rc": 137}
 
 (``t`` is scenario seconds, ``null`` before the epoch was fixed).  It also keeps
-``RUN_DIR/faults.json``, the kill faults as executed, which
+``RUN_DIR/faults.json``, every outage of a process as executed, which
 :func:`agentd.recovery.read_executed` reads.  A line that is not a JSON
 object is counted and skipped; a half-written last line is read once it is
 complete.

@@ -59,6 +59,7 @@ from agentd.summary import SummaryBuilder
 from mascore import rerun_api, validators, wire
 from mascore.bus import Bus, Subscription, open_bus
 from mascore.security import MONITOR, Security, security_options
+from mascore.status import check_status_path, open_status
 from mascore.clock import ScenarioClock, check_epoch
 from mascore.errors import ConfigError, WireError
 from mascore.stop import StopRequest
@@ -93,6 +94,10 @@ class MonitorConfig:
     faults_executed : str or None
         The kill faults as executed (``faults.json``), read for the summary's
         fault windows (:func:`agentd.faultsummary.fault_windows`).
+    status : str or None
+        The status file for the supervisor (:mod:`mascore.status`): phases
+        ``config``, ``ready``, ``running``, ``done``, and ``FILE.beat``, advanced
+        once per pass of the main loop (None: none).
     """
 
     scenario: str
@@ -113,9 +118,11 @@ class MonitorConfig:
     identity: str | None = None
     events: str | None = None
     faults_executed: str | None = None
+    status: str | None = None
 
     def __post_init__(self) -> None:
         validators.run_id(self.run_id, "--run-id")
+        check_status_path(self.status)
         for opt, v in (("--events", self.events), ("--faults-executed", self.faults_executed)):
             if v is not None and not Path(v).resolve().parent.is_dir():
                 raise ConfigError(f"{opt}: directory {Path(v).resolve().parent} does not exist")
@@ -495,6 +502,16 @@ def main(cfg: MonitorConfig, out=sys.stdout) -> int:
     from design.scenario import load_scenario
 
     scn = load_scenario(cfg.scenario)
+    status = open_status(cfg.status, "monitor")
+    try:
+        return _main(cfg, scn, status, out)
+    finally:
+        status.close()
+
+
+def _main(cfg: MonitorConfig, scn, status, out) -> int:
+    """:func:`main` once the scenario is loaded: ``status`` is the node's status file."""
+    status.phase("config")
     rec = rrlog.open_recording(cfg.recording_id or cfg.run_id, cfg.rerun_url, cfg.rerun_save)
     stop = StopRequest()       # not threading.Event: see mascore.stop
     old = {s: signal.signal(s, stop.handler) for s in (signal.SIGINT, signal.SIGTERM)}
@@ -504,12 +521,16 @@ def main(cfg: MonitorConfig, out=sys.stdout) -> int:
             if epoch is None:
                 from mascore.clock import wait_for_epoch
 
+                status.phase("ready")
                 print(f"monitor: ready, waiting for the epoch in {cfg.epoch_file}", file=out,
                       flush=True)
-                epoch = wait_for_epoch(cfg.epoch_file, stop)
+                epoch = wait_for_epoch(cfg.epoch_file, stop, beat=status.beat)
                 if epoch is None:
                     print("monitor: stopped before the epoch was given", file=out, flush=True)
+                    status.phase("done")
                     return 0
+            else:
+                status.phase("ready")
             clock = ScenarioClock(epoch, cfg.time_scale)
             mon = Monitor(scn, cfg.run_id, clock, rec)
             events = mon.event_log = EventLog(cfg.events) if cfg.events else None
@@ -519,7 +540,10 @@ def main(cfg: MonitorConfig, out=sys.stdout) -> int:
             end_wall = None
             last_status = time.monotonic()
             next_events = 0.0
+            status.phase("running")
+            beat = status.beat
             while not stop.is_set():
+                beat()
                 stop.wait(0.1)
                 mon.process()
                 if events is not None and time.monotonic() >= next_events:
@@ -558,4 +582,5 @@ def main(cfg: MonitorConfig, out=sys.stdout) -> int:
     rej = sum(sum(v["rejected"].values()) for v in tel.values())
     print(f"monitor: {acc} telemetry samples, {rej} rejected, summary -> {cfg.summary}",
           file=out, flush=True)
+    status.phase("done")
     return 0

@@ -78,19 +78,22 @@ def tick_at(t: float, dt_ns: int) -> int:
     return -(-t_ns // int(dt_ns))
 
 
-def catch_up(model, state, k_target: int, dt_ns: int):
+def catch_up(model, state, k_target: int, dt_ns: int, beat=None):
     """Step ``state`` with an empty inbox up to tick ``k_target``, publishing nothing.
 
     The state is advanced in place (``model.step``'s rule) and returned, with
     the number of ticks stepped.  Tick ``k`` is at ``k * dt_ns * 1e-9``
     scenario seconds, as in both drivers, so the result is bit-identical to an
-    agent that ran those ticks with nothing arriving.
+    agent that ran those ticks with nothing arriving.  ``beat()``, when given, is
+    called once per step (the process' heartbeat, :mod:`mascore.status`).
     """
     n = 0
     step = model.step
     while state.k < k_target:
         state, _ = step(state.k * dt_ns * 1e-9, state, ())
         n += 1
+        if beat is not None:
+            beat()
     return state, n
 
 

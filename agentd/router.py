@@ -24,6 +24,7 @@ from typing import Sequence
 from mascore.bus import open_router
 from mascore.errors import ConfigError
 from mascore.security import ROUTER, read_access_control, security_options
+from mascore.status import NodeStatus, open_status
 from mascore.stop import StopRequest
 
 DEFAULT_LISTEN = ("tcp/127.0.0.1:7447",)
@@ -59,6 +60,7 @@ def main(
     tls_dir: str | None = None,
     identity: str | None = None,
     access_control: str | None = None,
+    status: str | None = None,
 ) -> int:
     """Run a Zenoh router until SIGINT/SIGTERM (or until ``stop`` is set).
 
@@ -75,6 +77,10 @@ def main(
         ``router``): TLS with mutual authentication on every link.
     access_control : str, optional
         The access-control JSON (``agentd certs`` writes it); needs ``tls_dir``.
+    status : str, optional
+        The status file for the supervisor (:mod:`mascore.status`): phases
+        ``config``, ``listening``, ``done``, and ``FILE.beat``, advanced by the
+        main thread's wait every 0.1 s.
 
     Returns
     -------
@@ -88,6 +94,16 @@ def main(
         raise ConfigError("--access-control: needs --tls-dir (the rules' subjects are "
                           "certificate common names)")
     acl = read_access_control(access_control) if access_control is not None else None
+    node = open_status(status, "router")
+    try:
+        return _serve(listen, connect, stop, security, acl, access_control, node)
+    finally:
+        node.close()
+
+
+def _serve(listen, connect, stop, security, acl, access_control, node: NodeStatus) -> int:
+    """:func:`main` once its options are read: run the router, ``node`` its status file."""
+    node.phase("config")
     # Signals set a StopRequest, never an Event (Event.set deadlocks in a handler
     # that interrupts Event.wait: see mascore.stop); ``stop`` is polled beside it.
     own = StopRequest(slice_s=0.1)
@@ -105,14 +121,17 @@ def main(
         else:
             mode = (f"TLS, mutual authentication as {security.identity}, access control "
                     f"{access_control} ({len(acl['rules'])} rules, default deny)")
+        node.phase("listening")
         print(f"router: zid {router.zid} listening on {', '.join(listen)}"
               + (f", connected to {', '.join(connect)}" if connect else "") + f"; {mode}",
               flush=True)
-        while not (own.wait(0.5) or (stop is not None and stop.is_set())):
-            pass
+        beat = node.beat
+        while not (own.wait(0.1) or (stop is not None and stop.is_set())):
+            beat()
     finally:
         router.close()
     print("router: stopped", flush=True)
+    node.phase("done")
     return 0
 
 

@@ -76,6 +76,10 @@ COUNTER_EVERY = 100
 TEL_BATCH = 10
 
 
+def _no_beat() -> None:
+    """The heartbeat of a runtime whose process keeps none."""
+
+
 class AgentRuntime:
     """The loop of one agent, written against :class:`mascore.bus.Bus`.
 
@@ -162,6 +166,10 @@ class AgentRuntime:
         self.seq_skipped: dict[str, int] = {}      # sequence numbers of the ticks away
         #: ``on_rejoin(t_checkpoint, t_rejoin)``, called once after a restored model caught up
         self.on_rejoin: Callable[[float, float], None] | None = None
+        #: the process' heartbeat (:meth:`mascore.status.NodeStatus.beat`, set by
+        #: ``agentd run``): called once per tick of :meth:`run_loop` and once per step of
+        #: the catch-up, from the loop itself, so a stopped or stuck loop stops beating
+        self.beat: Callable[[], None] = _no_beat
 
     # -- receiving (runs on the transport's threads) -----------------------
 
@@ -336,7 +344,7 @@ class AgentRuntime:
         now = self.clock.now_ns()
         k0 = self.k
         k_now = max(k0, int(now // self.dt_ns)) if now > 0 else k0
-        self.state, n = catch_up(self.model, self.state, k_now, self.dt_ns)
+        self.state, n = catch_up(self.model, self.state, k_now, self.dt_ns, self.beat)
         self.k = k_now
         self.catch_up_ticks += n
         if n:
@@ -437,6 +445,7 @@ class AgentRuntime:
         self.started_wall_ns = wall()
         self.cpu0 = os.times()
         self.fast_forward()
+        beat = self.beat
         ticks = 0
         while not self.stop_requested.is_set():
             k = self.k
@@ -458,6 +467,7 @@ class AgentRuntime:
                 self.steal0 = host_steal()
             late = now - deadline
             self.lateness_ns.append(late)
+            beat()
             self.tick(k, late)
             self.k = k + 1
             ticks += 1

@@ -44,6 +44,7 @@ from typing import TYPE_CHECKING
 from mascore import rerun_api
 from mascore.envcheck import warn_if_untested
 from mascore.errors import ConfigError
+from mascore.status import NodeStatus, check_status_path, open_status
 from mascore.stop import StopRequest
 
 if TYPE_CHECKING:  # pragma: no cover
@@ -188,6 +189,10 @@ class ViewerConfig:
         Ports of the gRPC server (SDKs log into it) and of the web viewer.
     run_info : str
         Markdown logged static at ``run/info``.
+    status : str or None
+        The status file for the supervisor (:mod:`mascore.status`): phases
+        ``config``, ``ready``, ``done``, and ``FILE.beat``, advanced by the main
+        thread's wait every 0.1 s (None: none).
     """
 
     mode: str
@@ -198,8 +203,10 @@ class ViewerConfig:
     web_port: int = 9090
     run_info: str = ""
     duration: float | None = None
+    status: str | None = None
 
     def __post_init__(self) -> None:
+        check_status_path(self.status)
         if self.mode not in MODES:
             raise ConfigError(f"--mode: expected one of {', '.join(MODES)}, got {self.mode!r}")
         if self.duration is not None and not self.duration > 0:
@@ -326,6 +333,17 @@ def main(
     from design.scenario import load_scenario
 
     scenario = load_scenario(scenario_path)
+    node = open_status(config.status, "viewer")
+    try:
+        return _serve(scenario, config, stop, log, node)
+    finally:
+        node.close()
+
+
+def _serve(scenario: "Scenario", config: ViewerConfig, stop: threading.Event | None, log,
+           node: NodeStatus) -> int:
+    """:func:`main` once the scenario is loaded: ``node`` is the sink's status file."""
+    node.phase("config")
     warn_if_untested({"rerun-sdk"})
     bp = blueprint(scenario, config.duration)
     # Signals set a StopRequest, never an Event (Event.set deadlocks in a handler
@@ -378,9 +396,12 @@ def main(
             else:
                 log("viewer: no display (DISPLAY/WAYLAND_DISPLAY unset): recording only; "
                     f"open it later with `rerun {save}`", flush=True)
+        node.phase("ready")
         log("viewer: ready", flush=True)
 
-        while not (own.wait(0.25) or (stop is not None and stop.is_set())):
+        beat = node.beat
+        while not (own.wait(0.1) or (stop is not None and stop.is_set())):
+            beat()
             for name, p in procs:
                 if p.poll() is not None:
                     if name == "rerun native viewer":  # the user closed the window
@@ -401,4 +422,6 @@ def main(
         for _, p in reversed(procs):
             _stop(p)
     log(f"viewer: stopped; recording in {save}", flush=True)
+    if code == 0:
+        node.phase("done")
     return code

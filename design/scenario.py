@@ -324,7 +324,7 @@ def parse_scenario(data: Mapping, base_dir: Path | None = None,
 def _supervision(v: Any) -> Supervision:
     w = "runtime.supervision"
     sv = _table(v, w, {"agents", "netem", "router", "monitor", "limit", "backoff",
-                       "backoff_max"})
+                       "backoff_max", "window", "watchdog", "startup_timeout"})
     base = Supervision()
     pol = {k: val.choice(sv.get(k, getattr(base, k)), f"{w}.{k}", RESTART_POLICIES,
                          error=ScenarioError)
@@ -335,4 +335,10 @@ def _supervision(v: Any) -> Supervision:
                       positive=True))
     if bmax < backoff:
         raise _err(f"{w}.backoff_max", f"must be >= backoff ({backoff:g}), got {bmax:g}")
-    return Supervision(**pol, limit=limit, backoff=backoff, backoff_max=bmax)
+    window = (float(_num(sv["window"], f"{w}.window", positive=True)) if "window" in sv
+              else base.window)
+    watchdog = float(_num(sv.get("watchdog", base.watchdog), f"{w}.watchdog", nonneg=True))
+    startup = float(_num(sv.get("startup_timeout", base.startup_timeout),
+                         f"{w}.startup_timeout", positive=True))
+    return Supervision(**pol, limit=limit, backoff=backoff, backoff_max=bmax, window=window,
+                       watchdog=watchdog, startup_timeout=startup)

@@ -122,7 +122,13 @@ class Supervision:
     ``agents``, ``netem``, ``router``, ``monitor``: a policy of
     :data:`RESTART_POLICIES`; ``limit`` restarts per process before the run
     gives up; the first restart waits ``backoff`` wall seconds, each next one
-    twice as long, at most ``backoff_max``.
+    twice as long, at most ``backoff_max``; restarts older than ``window``
+    wall seconds no longer count towards ``limit`` (OTP's intensity and period;
+    ``inf``: every restart counts).  ``watchdog``: wall seconds without a
+    heartbeat of a running process before it is declared hung, SIGKILLed and
+    restarted per its policy (0: off); ``startup_timeout``: wall seconds a
+    restarted process has to reach its running phase (a slow cold start is not
+    a hang).
     """
 
     agents: str = "on-failure"
@@ -132,6 +138,9 @@ class Supervision:
     limit: int = 5
     backoff: float = 0.5
     backoff_max: float = 8.0
+    window: float = float("inf")
+    watchdog: float = 1.0
+    startup_timeout: float = 120.0
 
 
 @dataclass(frozen=True)

@@ -55,10 +55,16 @@ def check_epoch(epoch_ns: int | None, epoch_file: str | None) -> None:
         raise ConfigError(f"--epoch-file: directory of {epoch_file} does not exist")
 
 
-def wait_for_epoch(path: str, stop, poll: float = 0.02) -> int | None:
-    """Wait until ``path`` holds an epoch (integer wall ns); None if ``stop`` is set first."""
+def wait_for_epoch(path: str, stop, poll: float = 0.02,
+                   beat: Callable[[], None] | None = None) -> int | None:
+    """Wait until ``path`` holds an epoch (integer wall ns); None if ``stop`` is set first.
+
+    ``beat`` (e.g. :meth:`mascore.status.NodeStatus.beat`) is called on every poll.
+    """
     p = Path(path)
     while not stop.is_set():
+        if beat is not None:
+            beat()
         try:
             text = p.read_text().strip()
         except OSError:

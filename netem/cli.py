@@ -45,6 +45,7 @@ from dataclasses import dataclass
 from mascore import validators
 from mascore.clock import check_epoch
 from mascore.errors import ConfigError, MasError
+from mascore.status import STATUS_HELP, check_status_path, open_status
 from mascore.stop import StopRequest
 from netem.admin import admin_request
 
@@ -88,6 +89,11 @@ class NetemRunConfig:
     tls_dir, identity : str, optional
         The run's certificates and whose (default ``netem``): TLS with mutual
         authentication; None: plain TCP (insecure).
+    status : str, optional
+        The status file for the supervisor (:mod:`mascore.status`): phases
+        ``config``, ``listening`` (with ``listen``), ``ready``, ``running`` (with
+        ``back``, scenario s) and ``done``; ``FILE.beat`` is advanced by the release
+        thread, at least every 0.1 s.
 
     Raises
     ------
@@ -117,9 +123,11 @@ class NetemRunConfig:
     listen: tuple[str, ...] = ()
     access_control: str | None = None
     epoch_file: str | None = None
+    status: str | None = None
 
     def __post_init__(self) -> None:
         validators.run_id(self.run_id, "--run-id")
+        check_status_path(self.status)
         if self.access_control is not None and not self.listen:
             raise ConfigError("--access-control: only for a netem that is the router (--listen)")
         if self.listen and self.shard != "0/1":
@@ -166,7 +174,7 @@ class NetemRunConfig:
             rt_priority=args.rt_priority, nice=args.nice, spin_us=args.spin_us,
             receive=args.receive, tls_dir=args.tls_dir, identity=args.identity,
             listen=tuple(args.listen or ()), access_control=args.access_control,
-            epoch_file=args.epoch_file)
+            epoch_file=args.epoch_file, status=args.status)
 
 
 def _release_grid(scn, time_scale: float) -> tuple[int, int]:
@@ -188,13 +196,24 @@ def _rerun_sink(cfg: NetemRunConfig, sink_type):
 
 def run_main(cfg: NetemRunConfig, out=sys.stdout) -> int:
     """Run the proxy until SIGINT/SIGTERM (or ``cfg.duration`` wall seconds); print a summary."""
-    from mascore.bus import open_bus
-    from mascore.clock import ScenarioClock, wait_for_epoch
-    from netem.config import load_config, parse_shard, shard_links
-    from netem.proxy import DelayProxy, ProxyConfig, RerunSink
+    from netem.config import load_config, parse_shard
 
     scn = load_config(cfg.scenario)
     k_n = parse_shard(cfg.shard)
+    status = open_status(cfg.status, "netem" if k_n[1] == 1 else f"netem{k_n[0]}")
+    try:
+        return _run(cfg, scn, k_n, status, out)
+    finally:
+        status.close()
+
+
+def _run(cfg: NetemRunConfig, scn, k_n, status, out) -> int:
+    """:func:`run_main` once the scenario is loaded: ``status`` is the node's status file."""
+    from mascore.bus import open_bus
+    from mascore.clock import ScenarioClock, wait_for_epoch
+    from netem.config import shard_links
+    from netem.proxy import DelayProxy, ProxyConfig, RerunSink
+
     proxy_cfg = ProxyConfig(
         run_id=cfg.run_id, shard=k_n, rate_hz=scn.publish_hz, horizon=scn.duration,
         stats_period=cfg.stats_period, trace_path=cfg.trace,
@@ -203,6 +222,7 @@ def run_main(cfg: NetemRunConfig, out=sys.stdout) -> int:
         grid_ns=_release_grid(scn, cfg.time_scale)[0],
         grid_offset_ns=_release_grid(scn, cfg.time_scale)[1])
     mine = shard_links(scn.links, k_n)
+    status.phase("config")
     # not threading.Event (see mascore.stop); a 0.1 s slice: the main thread only waits
     stop = StopRequest(slice_s=0.1)
     old = {s: signal.signal(s, stop.handler) for s in (signal.SIGINT, signal.SIGTERM)}
@@ -241,6 +261,7 @@ def run_main(cfg: NetemRunConfig, out=sys.stdout) -> int:
                        if cfg.access_control is not None else None)
                 bus = open_bus((), mode="router", listen=cfg.listen,
                                security=cfg.security(), access_control=acl)
+                status.phase("listening")
                 print(f"netem: router listening on {', '.join(cfg.listen)}"
                       + (f", access control {cfg.access_control} ({len(acl['rules'])} rules, "
                          "default deny)" if acl else ""), file=out, flush=True)
@@ -251,12 +272,16 @@ def run_main(cfg: NetemRunConfig, out=sys.stdout) -> int:
             return 1
         epoch_ns = int(cfg.epoch_ns)
         if cfg.epoch_file is not None:
+            status.phase("ready")
             print("netem: ready, waiting for the epoch", file=out, flush=True)
-            got = wait_for_epoch(cfg.epoch_file, stop)
+            got = wait_for_epoch(cfg.epoch_file, stop, beat=status.beat)
             if got is None:           # stopped before the run began
                 bus.close()
+                status.phase("done")
                 return 0
             epoch_ns = got
+        else:
+            status.phase("ready")
         clock = ScenarioClock(epoch_ns=epoch_ns, scale=float(cfg.time_scale))
         if rerun is None and (cfg.rerun_url or cfg.rerun_save):
             try:
@@ -268,7 +293,8 @@ def run_main(cfg: NetemRunConfig, out=sys.stdout) -> int:
             print(f"netem: {text}", file=out, flush=True)
 
         with bus, DelayProxy(mine, proxy_cfg, clock=clock, bus=bus, all_links=scn.links,
-                             rerun=rerun, faults=scn.faults, announce=announce) as proxy:
+                             rerun=rerun, faults=scn.faults, announce=announce,
+                             beat=status.beat) as proxy:
             # The set-up's objects (modules, Zenoh, the scenario) are never scanned again:
             # a full collection of them held the GIL for ~6 ms, a late release each time.
             gc.collect()
@@ -278,13 +304,15 @@ def run_main(cfg: NetemRunConfig, out=sys.stdout) -> int:
             # subscriptions were declared, before the collection above (which took up to
             # hundreds of ms of wall clock on a loaded host: seconds of scenario time that
             # the prediction counted as an outage while netem was already keeping samples)
+            status.phase("running", back=proxy.serving_ns * 1e-9)
             print(f"netem: serving at t={proxy.serving_ns * 1e-9:.3f} (scenario s)", file=out,
                   flush=True)
-            stop.wait(cfg.duration)
+            stop.wait(cfg.duration)   # the main thread only waits: the release thread beats
         print(proxy.summary_table(), file=out, flush=True)
     finally:
         for s, h in old.items():
             signal.signal(s, h)
+    status.phase("done")
     return 0
 
 
@@ -393,6 +421,7 @@ def _build_parser() -> argparse.ArgumentParser:
                    help="the run's certificates: TLS with mutual authentication (default "
                         "identity netem); without it, plain TCP (insecure)")
     r.add_argument("--identity", metavar="NAME", help="whose certificate in --tls-dir")
+    r.add_argument("--status", metavar="FILE", help=STATUS_HELP)
 
     a = sub.add_parser("admin", help="query or change a running proxy's links (the operator)",
                        description="One request to the admin queryable of run ID: get, "

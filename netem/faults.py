@@ -127,6 +127,10 @@ class Fault:
         A kill that takes the router down: when the router accepted sessions
         again (the executed record's ``router_back``), which ends the cut of
         every link and the monitor's blindness; None: ``stop``.
+    cause : str
+        ``""`` for the scenario's own faults; ``crash`` or ``hang`` for an
+        outage of a process that nobody planned, which the supervisor saw and
+        recorded (:func:`with_executed`): it is replayed as a kill.
     """
 
     kind: str
@@ -142,6 +146,7 @@ class Fault:
     index: int = 0
     hosts: tuple[str, ...] = ()
     router_stop: float | None = None
+    cause: str = ""
 
     @property
     def router_window(self) -> tuple[float, float] | None:
@@ -182,7 +187,7 @@ class Fault:
 def fault_label(f: Fault) -> str:
     """A short name, e.g. ``kill agent3 @120`` or ``outage obs/2/3 [100, 130)``."""
     if f.kind == "kill":
-        return f"kill {f.target} @{f.start:g}"
+        return f"{f.cause or 'kill'} {f.target} @{f.start:g}"
     if f.kind == "profile":
         return f"profile {','.join(f.links)} @{f.start:g}"
     what = (",".join(map(str, f.agents)) if f.kind == "partition" else ",".join(f.links))
@@ -351,8 +356,10 @@ def network_faults(faults: Iterable[Fault]) -> tuple[Fault, ...]:
 
 
 #: The keys of one record of :func:`with_executed` (all required; optional: ``hosts``,
-#: ``router_back``).
+#: ``router_back``, and ``cause`` for an unplanned outage, whose ``index`` is null).
 EXECUTED_KEYS = ("index", "kind", "target", "at", "back")
+#: The causes of an unplanned outage of a process (the supervisor's record).
+UNPLANNED_CAUSES = ("crash", "hang")
 
 
 def with_executed(faults: Iterable[Fault], executed: Any, *,
@@ -368,7 +375,10 @@ def with_executed(faults: Iterable[Fault], executed: Any, *,
         "back"}``: the fault's index, kind (``kill``) and target as in the
         scenario (checked, so that a record of another scenario is refused),
         the scenario time it was killed (``at``) and the scenario time it was
-        back (``back``; null: it never came back).
+        back (``back``; null: it never came back).  A record with ``"index":
+        null`` and a ``cause`` (``crash`` or ``hang``) is an outage nobody
+        planned: it is added as one more kill of its target (index after the
+        scenario's faults, :attr:`Fault.cause` set).
     where : str
         The field path in errors (e.g. the file name).
 
@@ -389,9 +399,15 @@ def with_executed(faults: Iterable[Fault], executed: Any, *,
     by_index = {f.index: f for f in fs}
     arr = val.array(executed, where, what="a list of {index, kind, target, at, back} records")
     done: dict[int, Fault] = {}
+    extra: list[Fault] = []
     for k, rec in enumerate(arr):
         w = f"{where}[{k}]"
-        val.table(rec, w, EXECUTED_KEYS + ("hosts", "router_back"), EXECUTED_KEYS)
+        val.table(rec, w, EXECUTED_KEYS + ("hosts", "router_back", "cause"), EXECUTED_KEYS)
+        if rec["index"] is None:
+            extra.append(_unplanned(rec, w, len(fs) + len(extra)))
+            continue
+        if "cause" in rec:
+            raise val.fail(f"{w}.cause", "only for an unplanned outage (index null)")
         i = val.integer(rec["index"], f"{w}.index", minimum=0)
         f = by_index.get(i)
         if f is None:
@@ -406,25 +422,45 @@ def with_executed(faults: Iterable[Fault], executed: Any, *,
         if rec["target"] != f.target:
             raise val.fail(f"{w}.target", f"fault {i} is a kill of {f.target}, got "
                                           f"{val.shown(rec['target'])}")
-        at = val.nonnegative(rec["at"], f"{w}.at")
-        if rec["back"] is None:
-            down = math.inf
-        else:
-            back = val.number(rec["back"], f"{w}.back")
-            if not back > at:
-                raise val.fail(f"{w}.back", f"must be > at ({at:g}) or null, got {back:g}")
-            down = back - at
-        hosts = _hosts(rec, f, w) if "hosts" in rec else f.hosts
-        router_stop = None
-        if rec.get("router_back") is not None:
-            if "router" not in (hosts or (f.target,)):
-                raise val.fail(f"{w}.router_back", f"fault {i} does not take the router down")
-            router_stop = val.number(rec["router_back"], f"{w}.router_back")
-            if not at < router_stop <= at + down:
-                raise val.fail(f"{w}.router_back", f"must be in (at, back], got {router_stop:g}")
-        done[i] = Fault(f.kind, at, at + down, target=f.target, down=down, index=i, hosts=hosts,
-                        router_stop=router_stop)
-    return tuple(done.get(f.index, f) for f in fs)
+        done[i] = _executed(rec, w, f, f"fault {i}")
+    return tuple(done.get(f.index, f) for f in fs) + tuple(extra)
+
+
+def _unplanned(rec: Mapping, w: str, index: int) -> Fault:
+    """An outage nobody planned (``index`` null), as one more kill of its target."""
+    cause = val.choice(rec.get("cause"), f"{w}.cause", UNPLANNED_CAUSES)
+    if rec["kind"] != "kill":
+        raise val.fail(f"{w}.kind", f"an unplanned outage is a kill, got {val.shown(rec['kind'])}")
+    target = rec["target"]
+    if not isinstance(target, str) or not (_AGENT.fullmatch(target) or
+                                           target in PROCESS_TARGETS):
+        raise val.fail(f"{w}.target", f"expected agent<i>, netem or router, got "
+                                      f"{val.shown(target)}")
+    kill = Fault("kill", 0.0, 0.0, target=target, index=index, cause=cause)
+    return _executed(rec, w, kill, "this outage")
+
+
+def _executed(rec: Mapping, w: str, f: Fault, what: str) -> Fault:
+    """The kill ``f`` with the measured window of its record (``at``, ``back``, ``hosts``,
+    ``router_back``)."""
+    at = val.nonnegative(rec["at"], f"{w}.at")
+    if rec["back"] is None:
+        down = math.inf
+    else:
+        back = val.number(rec["back"], f"{w}.back")
+        if not back > at:
+            raise val.fail(f"{w}.back", f"must be > at ({at:g}) or null, got {back:g}")
+        down = back - at
+    hosts = _hosts(rec, f, w) if "hosts" in rec else f.hosts
+    router_stop = None
+    if rec.get("router_back") is not None:
+        if "router" not in (hosts or (f.target,)):
+            raise val.fail(f"{w}.router_back", f"{what} does not take the router down")
+        router_stop = val.number(rec["router_back"], f"{w}.router_back")
+        if not at < router_stop <= at + down:
+            raise val.fail(f"{w}.router_back", f"must be in (at, back], got {router_stop:g}")
+    return Fault("kill", at, at + down, target=f.target, down=down, index=f.index, hosts=hosts,
+                 router_stop=router_stop, cause=f.cause)
 
 
 def _hosts(rec: Mapping, f: Fault, where: str) -> tuple[str, ...]:

@@ -102,6 +102,9 @@ SWITCH_INTERVAL = 0.0002
 RX_CAPACITY = 1 << 16
 #: How raw messages reach the proxy (:attr:`ProxyConfig.receive`).
 RECEIVE_MODES = ("callback", "channel")
+#: The release thread's longest sleep (wall ns): it advances the process' heartbeat
+#: (:attr:`DelayProxy.beat`) at least this often, with or without traffic.
+BEAT_NS = 100_000_000
 
 
 def _set_timer_slack(ns: int) -> None:
@@ -231,6 +234,10 @@ class DelayProxy:
         on its own links and announces them.
     announce : callable, optional
         Where a fault's begin or end is told (one line); default the log (INFO).
+    beat : callable, optional
+        The process' heartbeat (:meth:`mascore.status.NodeStatus.beat`): the
+        release thread calls it on every pass of its loop, at least every
+        ``BEAT_NS`` of wall clock (a stopped or stuck release thread stops it).
     """
 
     def __init__(
@@ -244,8 +251,10 @@ class DelayProxy:
         rerun: RerunSink | None = None,
         faults: Sequence[Fault] = (),
         announce: Callable[[str], None] | None = None,
+        beat: Callable[[], None] | None = None,
     ) -> None:
         self.config = config
+        self.beat: Callable[[], None] = beat or (lambda: None)
         self.run_id = run_id = config.run_id
         self.clock = clock
         self.serving_ns: int | None = None   # scenario ns its subscriptions were up
@@ -442,7 +451,9 @@ class DelayProxy:
         spin = self.spin_ns if fixed else MAX_SPIN_NS
         late = [0] * 64  # recent oversleeps (ns), for the adaptive spin window
         k = 0
+        beat = self.beat
         while not self._stop.is_set():
+            beat()
             self._wake.clear()
             with self._lock:
                 nxt = sched.next_release_ns()
@@ -454,6 +465,9 @@ class DelayProxy:
             dt = target_wall - now
             if dt > spin:
                 until = target_wall - spin
+                if until - now > BEAT_NS:  # a far release: wake on the way, for the beat
+                    self._wake.wait(BEAT_NS * 1e-9)
+                    continue
                 woken = self._wake.wait((until - now) * 1e-9)
                 if not woken and not fixed:
                     # Spin for the 80th percentile of recent oversleeps.  On a loaded

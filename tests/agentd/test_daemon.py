@@ -61,8 +61,12 @@ def test_absolute_deadlines_overruns_and_catch_up(scn):
     rt = AgentRuntime(model, MemoryBus(), ScenarioClock(EPOCH, scale, wall),
                       agent_wiring(scn, "dl", dt, scale),
                       sleep=wall.sleep)
+    beats: list[int] = []                      # the wall clock at each heartbeat
+    rt.beat = lambda: beats.append(wall.ns)
     rt.run_loop(duration=20 * dt)
     assert rt.k == 20 and rt.catch_up_ticks == 0
+    # one beat per tick, from the loop itself: just before the tick's step
+    assert beats == model.starts
     starts = np.array(model.starts) - EPOCH
     deadlines = np.arange(20) * period_ns
     late = starts - deadlines
@@ -75,14 +79,22 @@ def test_absolute_deadlines_overruns_and_catch_up(scn):
     assert list(rt.lateness_ns) == list(late)
 
 
-def test_late_start_fast_forwards_open_loop(scn):
+def test_late_start_fast_forwards_open_loop(scn, tmp_path):
+    from mascore.status import NodeStatus, read_beat
+
     dt = 0.05
     wall = FakeWall(EPOCH + 1_230_000_000)                   # 1.23 s (scale 1) after the epoch
     model = build_agent(scn, 3, paper_gains_a(), dt)
     rt = AgentRuntime(model, MemoryBus(), ScenarioClock(EPOCH, 1.0, wall), agent_wiring(scn, "ff", dt),
                       sleep=wall.sleep)
-    rt.run_loop(max_ticks=1)
-    assert rt.catch_up_ticks == 24 and rt.k == 25
+    status = NodeStatus(tmp_path / "agent3.json", "agent3")
+    rt.beat = status.beat
+    try:
+        rt.run_loop(max_ticks=1)
+        assert read_beat(tmp_path / "agent3.json")[:2] == (os.getpid(), 25)
+    finally:
+        status.close()
+    assert rt.catch_up_ticks == 24 and rt.k == 25            # a beat per step caught up, + 1
     ref = model.initial_state()
     for k in range(25):
         ref, _ = model.step(k * dt, ref, [])
@@ -344,16 +356,23 @@ def test_leader_process_telemetry_liveliness_and_sigterm(router, tmp_path):
 @pytest.mark.multiprocess
 @pytest.mark.slow
 def test_epoch_file_is_a_start_barrier(router, tmp_path):
+    from mascore.status import read_beat, read_status
+
     epoch_file = tmp_path / "epoch"
     stats = tmp_path / "stats.json"
+    status = tmp_path / "agent0.json"
     proc = _agentd("run", str(PAPER_A), "--agent", "0", "--run-id", f"e{os.getpid()}",
                    "--epoch-file", str(epoch_file), "--time-scale", "10", "--connect", router,
-                   "--duration", "2", "--stats", str(stats))
+                   "--duration", "2", "--stats", str(stats), "--status", str(status))
     try:
         line = proc.stdout.readline()
         assert "ready, waiting for the epoch" in line, line + proc.stderr.read()
+        doc = read_status(status)                 # written before the line is printed
+        assert doc["phase"] == "ready" and doc["pid"] == proc.pid and doc["role"] == "agent0"
+        c0 = read_beat(status)[1]
         time.sleep(0.3)
         assert proc.poll() is None and not stats.exists()
+        assert read_beat(status)[1] > c0          # the wait for the epoch beats too
         epoch = time.time_ns() + 200_000_000
         (tmp_path / "e.tmp").write_text(f"{epoch}\n")
         os.replace(tmp_path / "e.tmp", epoch_file)
@@ -366,6 +385,10 @@ def test_epoch_file_is_a_start_barrier(router, tmp_path):
     assert "agent 0: up" in out and "after the epoch" not in err
     s = json.loads(stats.read_text())
     assert s["ticks"] == 40 and s["catch_up_ticks"] == 0
+    doc = read_status(status)
+    assert doc["phase"] == "done" and "late" not in doc and "back" not in doc
+    pid, count, _ = read_beat(status)
+    assert pid == proc.pid and count >= 40 + 4, count     # a beat per tick, one per phase
 
 
 @pytest.mark.multiprocess

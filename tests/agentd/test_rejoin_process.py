@@ -17,6 +17,7 @@ from pathlib import Path
 import pytest
 
 from agentd.checkpoint import decode
+from mascore.status import read_beat, read_status
 from agentd_testlib import PAPER_A, paper_gains_record
 from design.scenario import load_scenario
 
@@ -120,10 +121,11 @@ def test_a_killed_follower_restores_its_checkpoint_and_rejoins(router, tmp_path)
     gains = tmp_path / "gains.json"
     save_gains(paper_gains_record(scn), gains)
     ckdir, epoch_file, stats = tmp_path / "ck", tmp_path / "epoch", tmp_path / "stats.json"
+    status = tmp_path / "agent3.json"
     args = ["run", str(PAPER_A), "--agent", "3", "--gains", str(gains), "--run-id",
             f"k{os.getpid()}", "--epoch-file", str(epoch_file), "--time-scale", str(SCALE),
             "--connect", router, "--checkpoint-dir", str(ckdir), "--stats", str(stats),
-            "--duration", "120"]
+            "--duration", "120", "--status", str(status)]
     ck = ckdir / "agent3.ckpt"
     epoch, t_kill, out1 = _run_then_kill(args, tmp_path, epoch_file, ck, 10.0)
     assert not any(REJOIN.match(line) for line in out1.splitlines())
@@ -160,6 +162,14 @@ def test_a_killed_follower_restores_its_checkpoint_and_rejoins(router, tmp_path)
     assert p50 < 10 * max(floor, 1.0), (p50, floor)
     # the second process went on writing checkpoints: the file is from near its end
     assert decode(ck.read_bytes()).t >= 110.0
+    # its status (mascore.status): back and restored as in the line, a beat per tick
+    # stepped (caught up or live) from its own pid
+    doc = read_status(status)
+    assert doc["phase"] == "done" and doc["pid"] == second.pid, doc
+    assert doc["back"] == pytest.approx(t_back, abs=1e-3)
+    assert doc["restored"] == pytest.approx(t_ck, abs=1e-3)
+    pid, count, _ = read_beat(status)
+    assert pid == second.pid and count >= 1200 - round(t_ck * 10), count
 
 
 @pytest.mark.multiprocess

@@ -97,3 +97,27 @@ def test_netem_and_router_kills_in_the_simulation(scn_a):
         assert not np.any((sent(lt) >= 1.0 - TAU) & (sent(lt) < 1.5)), name
         st = res.stats["netem"][name]
         assert st["fault_dropped"] == 25 and st["lost_in_restart"] == 0
+
+
+@pytest.mark.parametrize("target", ["agent2", "netem"])
+def test_an_unplanned_outage_replays_as_the_kill_it_was(scn_a, target):
+    """A crash nobody planned (the supervisor's record, ``index`` null) is replayed exactly
+    as a scheduled kill of the same process over the same window, and differs from a run
+    without it (so the record is not ignored)."""
+    from netem.faults import with_executed
+
+    planned = with_faults(scn_a, {"kind": "kill", "target": target, "at": 1.0, "down": 1.0})
+    planned = planned.replace(faults=with_executed(planned.faults, [
+        {"index": 0, "kind": "kill", "target": target, "at": 1.2, "back": 2.05}]))
+    clean = with_faults(scn_a)
+    unplanned = clean.replace(faults=with_executed(clean.faults, [
+        {"index": None, "kind": "kill", "cause": "crash", "target": target, "at": 1.2,
+         "back": 2.05}]))
+    assert [f.cause for f in unplanned.faults] == ["crash"]
+    a = simulate(planned, paper_gains_a(), CFG)
+    b = simulate(unplanned, paper_gains_a(), CFG)
+    c = simulate(clean, paper_gains_a(), CFG)
+    ya, yb, yc = (np.asarray(r.summary["agents"]["2"]["final_tracking"]) for r in (a, b, c))
+    assert ya == yb and ya != yc
+    for name in a.links:
+        np.testing.assert_array_equal(a.links[name].t, b.links[name].t)

@@ -161,18 +161,27 @@ def test_router_bad_endpoint_is_one_line_exit_2():
 
 
 def test_viewer_records_what_other_processes_send(tmp_path):
-    """The sink's gRPC server takes other processes' logs and records them all."""
+    """The sink's gRPC server takes other processes' logs and records them all; its
+    status file (mascore.status) says ready and its main thread beats."""
+    from mascore.status import read_beat, read_status
+
     _, gp, wp = ports(13)
     rec = tmp_path / "recording.rrd"
     log = tmp_path / "viewer.log"
+    status = tmp_path / "viewer.json"
     with open(log, "w") as fh:
         p = subprocess.Popen(
             [str(BIN / "agentd"), "viewer", str(SCENARIO), "--mode", "none", "--recording-id",
-             "rid-test", "--save", str(rec), "--grpc-port", str(gp), "--web-port", str(wp)],
+             "rid-test", "--save", str(rec), "--grpc-port", str(gp), "--web-port", str(wp),
+             "--status", str(status)],
             stdout=fh, stderr=subprocess.STDOUT, start_new_session=True)
     try:
         wait_for(lambda: p.poll() is not None or grep(log, r"^viewer: ready"), 60, "the sink")
         assert p.poll() is None, log.read_text()
+        doc = read_status(status)                 # written before the line is printed
+        assert doc["phase"] == "ready" and doc["pid"] == p.pid and doc["role"] == "viewer"
+        c0 = read_beat(status)[1]
+        wait_for(lambda: read_beat(status)[1] >= c0 + 3, 10, "the sink's heartbeat")
         assert _listening(gp) == [f"127.0.0.1:{gp}"]
         assert not _listening(wp), "web viewer served in mode none"
         client = (
@@ -188,6 +197,7 @@ def test_viewer_records_what_other_processes_send(tmp_path):
     finally:
         assert _stop(p) == 0
     assert grep(log, r"^viewer: stopped")
+    assert read_status(status)["phase"] == "done"
     assert not mentioning(str(rec)), "a rerun server outlived the sink"
     r = subprocess.run([str(BIN / "rerun"), "rrd", "stats", str(rec)], capture_output=True,
                        text=True, timeout=60)

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+import re
 from pathlib import Path
 
 import pytest
@@ -78,3 +79,33 @@ def test_the_scenario_carries_its_checked_faults(tmp_path):
     p.write_text(base.replace("[runtime]", "[runtime.supervision]\nagents = \"sometimes\"\n\n[runtime]"))
     with pytest.raises(ScenarioError, match="runtime.supervision.agents"):
         load_scenario(p)
+
+
+def test_executed_unplanned_outages():
+    """The supervisor's records of outages nobody planned (index null, a cause)."""
+    import math
+
+    from netem.faults import fault_label, with_executed
+
+    base = ()
+    out = with_executed(base, [
+        {"index": None, "kind": "kill", "cause": "hang", "target": "agent3", "at": 10.0,
+         "back": 12.5},
+        {"index": None, "kind": "kill", "cause": "crash", "target": "netem", "at": 20.0,
+         "back": None, "hosts": ["netem", "router"]}])
+    assert [(f.cause, f.target, f.start, f.down, f.index) for f in out] == [
+        ("hang", "agent3", 10.0, 2.5, 0), ("crash", "netem", 20.0, math.inf, 1)]
+    assert out[1].roles == ("netem", "router") and fault_label(out[0]) == "hang agent3 @10"
+    bad = [
+        ({"index": None, "kind": "kill", "cause": "boom", "target": "agent3", "at": 1,
+          "back": 2}, "executed[0].cause"),
+        ({"index": None, "kind": "kill", "cause": "crash", "target": "viewer", "at": 1,
+          "back": 2}, "executed[0].target"),
+        ({"index": None, "kind": "kill", "cause": "crash", "target": "agent1", "at": 3,
+          "back": 2}, "executed[0].back"),
+        ({"index": None, "kind": "kill", "target": "agent1", "at": 3, "back": 4},
+         "executed[0].cause"),
+    ]
+    for rec, field in bad:
+        with pytest.raises(ConfigError, match=re.escape(field)):
+            with_executed(base, [rec])

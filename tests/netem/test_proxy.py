@@ -200,6 +200,43 @@ def test_time_scale_shrinks_wall_delay():
     assert 0.049 <= (got[0] - t_wall) * 1e-9 < 0.3  # 50 ms, not 500 ms; loose above (load)
 
 
+def test_the_release_thread_beats_every_tenth_of_a_second_idle_or_waiting(tmp_path):
+    """The heartbeat (mascore.status) comes from the release thread, at least every
+    BEAT_NS: with no traffic, and while it waits for a release 0.6 s away; the
+    release is still on time (the wait is cut into slices, not lengthened)."""
+    from mascore.status import NodeStatus, read_beat
+
+    bus = MemoryBus()
+    clock = ScenarioClock(epoch_ns=time.time_ns(), scale=1.0)
+    links = parse_links([{"kind": "obs", "src": 1, "dst": 2,
+                          "profile": {"kind": "constant", "value": 0.6}}], base_dir=None, seed=1)
+    got = []
+    bus.subscribe(wire.link_expr(RUN), lambda k, p: got.append(time.time_ns()))
+    status = NodeStatus(tmp_path / "netem.json", "netem")
+    beats: list[tuple[int, str]] = []
+
+    def beat():
+        status.beat()
+        beats.append((time.monotonic_ns(), threading.current_thread().name))
+
+    try:
+        with DelayProxy(links, ProxyConfig(RUN), clock=clock, bus=bus, beat=beat):
+            time.sleep(0.35)                                  # idle: nothing scheduled
+            idle = len(beats)
+            t_wall = time.time_ns()
+            bus.publish(wire.raw_key(RUN, "obs", 1),
+                        wire.pack(RUN, "obs", 1, 0, clock.now_ns(), [0.]))
+            time.sleep(0.8)
+        assert read_beat(tmp_path / "netem.json")[1] == status.count == len(beats)
+    finally:
+        status.close()
+    assert {name for _, name in beats} == {"netem-release"}
+    assert idle >= 3
+    gaps = [(b - a) * 1e-9 for (a, _), (b, _) in zip(beats, beats[1:])]
+    # 0.1 s at most on an idle host; loose above for a loaded one, far below the 0.6 s wait
+    assert max(gaps) < 0.3, max(gaps)
+    assert len(got) == 1 and 0.599 <= (got[0] - t_wall) * 1e-9 < 0.7
+
 def test_rerun_recording(tmp_path):
     """Target and achieved delay per link, and counters, land in a Rerun .rrd file."""
     import pathlib

@@ -1,0 +1,178 @@
+"""Faults nobody planned, in real runs: kill -9 and SIGSTOP from outside, at times the
+scenario does not announce.
+
+The supervisor (agentd launch) sees each crash, and its watchdog each hang (a process
+whose main loop stopped beating), kills what hangs, restarts it per its policy, puts
+every outage into faults.json, and the offline prediction replays them: the run must
+end ``live run matches the prediction`` (exit 0) with each fault named in the verdict.
+The chaos times are drawn from a seeded generator (printed).  Real processes, real
+Zenoh sessions over loopback, real signals.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import random
+import signal
+import threading
+import time
+from pathlib import Path
+
+import pytest
+
+from deploy_testlib import (EXIT_HOST, SCENARIO, hold_scale_of, kill_leftovers, mentioning,
+                            pgid_members, ports, start_cluster)
+
+pytestmark = [pytest.mark.multiprocess, pytest.mark.slow]
+
+SEED = 20261221
+#: The watchdog's budget: a SIGSTOPped process is detected within watchdog + 0.5 s.
+WATCHDOG = 1.0
+
+
+def _pid_of(run_dir: Path, role: str) -> int | None:
+    pid = None
+    try:
+        for line in (run_dir / "pids").read_text().splitlines():
+            parts = line.split()
+            if len(parts) >= 2 and parts[0] == role:
+                pid = int(parts[1])          # the newest start of the role
+    except OSError:
+        return None
+    return pid
+
+
+def _epoch(run_dir: Path) -> int | None:
+    try:
+        for line in (run_dir / "run.env").read_text().splitlines():
+            if line.startswith("epoch_ns="):
+                return int(line.split("=", 1)[1])
+    except (OSError, ValueError):
+        return None
+    return None
+
+
+class Chaos(threading.Thread):
+    """Sends ``(t, role, signal)`` at scenario time t, from outside the run."""
+
+    def __init__(self, run_dir: Path, scale: float, actions) -> None:
+        super().__init__(daemon=True)
+        self.run_dir, self.scale, self.actions = run_dir, scale, sorted(actions)
+        self.sent: list[tuple[float, str, int, int, int]] = []   # (t, role, sig, pid, wall_ns)
+        self.stop = threading.Event()
+
+    def run(self) -> None:
+        epoch = None
+        while epoch is None and not self.stop.wait(0.05):
+            epoch = _epoch(self.run_dir)
+        for t, role, sig in self.actions:
+            due = epoch + t / self.scale * 1e9
+            while time.time_ns() < due:
+                if self.stop.wait(min(0.01, max(0.0, (due - time.time_ns()) * 1e-9))):
+                    return
+            pid = _pid_of(self.run_dir, role)
+            if pid is None:
+                continue
+            try:
+                os.kill(pid, sig)
+            except ProcessLookupError:
+                continue
+            self.sent.append((t, role, int(sig), pid, time.time_ns()))
+
+
+def _run(tmp_path: Path, slot: int, actions, *, scale: float = 20.0, duration: float = 400.0,
+         env: dict | None = None, attempts: int = 3):
+    """The run with its chaos; repeated at the time scale a "host did not keep up" verdict
+    names (exit 4), as deploy_testlib.run_judged does."""
+    rp, gp, wp = ports(slot)
+    for k in range(attempts):
+        run_dir = tmp_path / f"run{k}"
+        log = tmp_path / f"run{k}.out"
+        args = [str(SCENARIO), "--time-scale", f"{scale:g}", "--duration", f"{duration:g}",
+                "--viewer", "none", "--run-dir", str(run_dir), "--router-port", str(rp),
+                "--grpc-port", str(gp), "--web-port", str(wp), "--watchdog", f"{WATCHDOG:g}"]
+        p = start_cluster(args, log, env=env)
+        chaos = Chaos(run_dir, scale, actions)
+        chaos.start()
+        try:
+            rc = p.wait(timeout=300 + 2.5 * duration / scale)
+        finally:
+            chaos.stop.set()
+            kill_leftovers(run_dir, p)
+        out = log.read_text()
+        print(f"run at time scale {scale:g}: exit {rc}: {out.strip().splitlines()[-1:]}")
+        hold = hold_scale_of(out) if rc == EXIT_HOST else None
+        if hold is None or hold >= scale:
+            break
+        scale = hold
+    return rc, run_dir, out, chaos
+
+
+def _events(run_dir: Path) -> list[dict]:
+    return [json.loads(line) for line in (run_dir / "events.jsonl").read_text().splitlines()]
+
+
+def _check(rc, run_dir: Path, out: str, chaos: Chaos, expect) -> list[dict]:
+    """Exit 0 with the verdict naming every fault; each in faults.json with its return; no
+    process left behind; every SIGSTOP detected within the watchdog's budget."""
+    assert rc == 0, out[-5000:]
+    last = out.strip().splitlines()[-1]
+    assert last.startswith("live run matches the prediction: "), out[-2000:]
+    assert len(chaos.sent) == len(expect), chaos.sent
+    faults = json.loads((run_dir / "faults.json").read_text())
+    unplanned = [f for f in faults if f["index"] is None]
+    assert [(f["target"], f["cause"]) for f in unplanned] == expect, faults
+    ev = _events(run_dir)
+    for (t, role, sig, pid, wall), f in zip(chaos.sent, unplanned):
+        assert f["back"] is not None and f["back"] > f["at"], f
+        assert abs(f["at"] - t) < 0.05 * 20 + 1.0, (t, f)
+        word = "crashed" if f["cause"] == "crash" else "hung"
+        assert f"{role} {word} at t={f['at']:.1f}, back at t={f['back']:.1f} (in the prediction)" \
+            in last, last
+        if sig == signal.SIGSTOP:
+            hung = [e for e in ev if e["event"] == "hung" and e["role"] == role and e["pid"] == pid]
+            assert hung, ev
+            detect = (hung[0]["wall_ns"] - wall) * 1e-9
+            print(f"{role} SIGSTOPped: detected after {detect:.2f} s of wall clock")
+            assert detect <= WATCHDOG + 0.5, detect
+    summary = json.loads((run_dir / "summary.json").read_text())
+    labels = [f["label"] for f in summary["faults"]]
+    assert len(labels) == len(expect), labels
+    pids = {int(line.split()[1]) for line in (run_dir / "pids").read_text().splitlines()}
+    assert not pgid_members(pids), pgid_members(pids)
+    assert not mentioning(str(run_dir)), mentioning(str(run_dir))
+    return unplanned
+
+
+def test_kill9_and_sigstop_of_agents_and_netem_in_the_prediction(tmp_path):
+    """The default layout (netem is the run's router): a follower killed, another
+    SIGSTOPped and never continued, the leader killed, netem killed."""
+    rnd = random.Random(SEED)
+    acts = [(round(rnd.uniform(60, 90), 1), "agent2", signal.SIGKILL),
+            (round(rnd.uniform(130, 160), 1), "agent3", signal.SIGSTOP),
+            (round(rnd.uniform(200, 230), 1), "agent0", signal.SIGKILL),
+            (round(rnd.uniform(270, 300), 1), "netem", signal.SIGKILL)]
+    print(f"chaos (seed {SEED}): {acts}")
+    rc, run_dir, out, chaos = _run(tmp_path, 0, acts)
+    _check(rc, run_dir, out, chaos, [("agent2", "crash"), ("agent3", "hang"),
+                                     ("agent0", "crash"), ("netem", "crash")])
+
+
+def test_kill9_of_the_router_and_sigstop_of_netem_in_the_prediction(tmp_path):
+    """A separate router (MAS_SEPARATE_ROUTER=1): the router killed; netem SIGSTOPped."""
+    rnd = random.Random(SEED + 1)
+    acts = [(round(rnd.uniform(110, 140), 1), "router", signal.SIGKILL),
+            (round(rnd.uniform(220, 260), 1), "netem", signal.SIGSTOP)]
+    print(f"chaos (seed {SEED + 1}): {acts}")
+    rc, run_dir, out, chaos = _run(tmp_path, 1, acts, env={"MAS_SEPARATE_ROUTER": "1"})
+    _check(rc, run_dir, out, chaos, [("router", "crash"), ("netem", "hang")])
+
+
+def test_sigstop_of_a_follower_at_time_scale_1(tmp_path):
+    """Real time: a follower SIGSTOPped at an unannounced time, killed by the watchdog,
+    restored from its checkpoint, in the prediction."""
+    t = round(random.Random(SEED + 2).uniform(25, 35), 1)
+    rc, run_dir, out, chaos = _run(tmp_path, 2, [(t, "agent1", signal.SIGSTOP)], scale=1.0,
+                                   duration=60.0, attempts=1)
+    _check(rc, run_dir, out, chaos, [("agent1", "hang")])
