@@ -17,6 +17,7 @@ import os
 os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 
 import argparse  # noqa: E402
+import re  # noqa: E402
 import sys  # noqa: E402
 
 from mascore.errors import MasError  # noqa: E402
@@ -487,7 +488,7 @@ def _add_launch(sub) -> None:
                    help="scenario seconds per wall second, >= 1 (default 1); auto: the largest "
                         "the host holds, measured first by a 2 s probe of a router configured "
                         "as the run's (agentd probe; at most 20)")
-    p.add_argument("--duration", type=float, metavar="T",
+    p.add_argument("--duration", metavar="T",
                    help="scenario seconds to run (default: the scenario's runtime.duration)")
     p.add_argument("--viewer", metavar="MODE",
                    help="native | web | none (default native with a display, else none); every "
@@ -503,11 +504,11 @@ def _add_launch(sub) -> None:
     p.add_argument("--listen", default="127.0.0.1", metavar="ADDR",
                    help="address the router, the Rerun gRPC server and the web viewer bind "
                         "(default 127.0.0.1: nothing listens beyond loopback)")
-    p.add_argument("--router-port", type=int, default=7447, metavar="P",
+    p.add_argument("--router-port", default="7447", metavar="P",
                    help="Zenoh router port (default 7447)")
-    p.add_argument("--grpc-port", type=int, default=9876, metavar="P",
+    p.add_argument("--grpc-port", default="9876", metavar="P",
                    help="Rerun gRPC port (default 9876)")
-    p.add_argument("--web-port", type=int, default=9090, metavar="P",
+    p.add_argument("--web-port", default="9090", metavar="P",
                    help="Rerun web viewer port (default 9090)")
     p.add_argument("--connect", metavar="EP",
                    help="use this Zenoh router (e.g. tcp/10.0.0.5:7447) instead of starting one")
@@ -517,16 +518,16 @@ def _add_launch(sub) -> None:
                         "ids (0 = leader); default all")
     p.add_argument("--run-id", metavar="ID",
                    help="the run's id (default: generated; give the same on every machine)")
-    p.add_argument("--epoch-ns", type=int, metavar="NS",
+    p.add_argument("--epoch-ns", metavar="NS",
                    help="the run's epoch, wall-clock ns (default: now + --start-delay)")
     p.add_argument("--rerun-url", metavar="URL",
                    help="log to this Rerun gRPC server instead of starting one")
-    p.add_argument("--start-delay", type=float, metavar="S",
+    p.add_argument("--start-delay", metavar="S",
                    help="fix the epoch S wall seconds after launch (default: a start barrier, "
                         "the epoch set once every process is ready)")
     p.add_argument("--no-compare", dest="compare", action="store_false",
                    help="skip the offline simulation and the comparison at the end")
-    p.add_argument("--tolerance", type=float, default=0.05, metavar="R",
+    p.add_argument("--tolerance", default="0.05", metavar="R",
                    help="the verdict: the live run matches the prediction when the worst "
                         "relative difference of its RMS errors is <= R (default 0.05)")
     p.add_argument("--keep-viewer", action="store_true",
@@ -534,7 +535,7 @@ def _add_launch(sub) -> None:
                         "viewer is native or web and stdin is a terminal)")
     p.add_argument("--netns-plan", metavar="FILE",
                    help="start every process in its network namespace (deploy/netns/up.sh)")
-    p.add_argument("--rt-priority", type=int, default=0, metavar="P",
+    p.add_argument("--rt-priority", default="0", metavar="P",
                    help="run netem and the agents under SCHED_FIFO at priority P (1..99; needs "
                         "root or CAP_SYS_NICE; default 0: normal priority)")
     p.add_argument("--tls-dir", metavar="DIR",
@@ -547,32 +548,48 @@ def _add_launch(sub) -> None:
     p.add_argument("--restart", metavar="POLICY",
                    help="restart policy of every process: never | on-failure | always "
                         "(default: the scenario's [runtime.supervision]; docs/faults.md)")
-    p.add_argument("--restart-limit", type=int, metavar="N",
+    p.add_argument("--restart-limit", metavar="N",
                    help="restarts per process before the run gives up (default: the "
                         "scenario's, 5)")
-    p.add_argument("--watchdog", type=float, metavar="S",
+    p.add_argument("--watchdog", metavar="S",
                    help="wall seconds without a heartbeat before a running process is declared "
                         "hung, killed and restarted (default: the scenario's, 1; 0: off)")
     p.add_argument("--plan", action="store_true",
                    help="print the run plan (JSON: every process, its command, restart policy, "
                         "readiness, stop order and watchdog; the ports and paths) and start "
                         "nothing")
-    p.set_defaults(func=_run_launch)
+    p.error = lambda msg: _one_line_error(p, msg)
+    p.set_defaults(func=_run_launch, parser=p)
+
+
+def _one_line_error(p, msg: str):
+    """A bad option: one line naming it, exit 2 (no usage dump)."""
+    m = re.match(r"unrecognized arguments: (\S+)", msg)
+    if m:
+        msg = f"{m.group(1)}: unknown option (see --help)"
+    m = re.match(r"argument (\S+?)(/\S+)?: expected one argument", msg)
+    if m:
+        msg = f"{m.group(1)}: missing value"
+    print(f"{p.prog}: {msg}", file=sys.stderr)
+    sys.exit(2)
 
 
 def _run_launch(a) -> int:
-    from agentd.control.launch import DEFAULT_SCENARIO, LaunchOptions, main
+    from agentd.control.launch import DEFAULT_SCENARIO, main, options
 
-    opts = LaunchOptions(
-        scenario=a.scenario or str(DEFAULT_SCENARIO), time_scale=a.time_scale,
-        duration=a.duration, viewer=a.viewer, run_dir=a.run_dir, overwrite=a.overwrite,
-        gains=a.gains, listen=a.listen, router_port=a.router_port, grpc_port=a.grpc_port,
-        web_port=a.web_port, connect=a.connect, roles=a.roles, run_id=a.run_id,
-        epoch_ns=a.epoch_ns, rerun_url=a.rerun_url, start_delay=a.start_delay,
-        compare=a.compare, tolerance=a.tolerance, keep_viewer=a.keep_viewer,
-        netns_plan=a.netns_plan, rt_priority=a.rt_priority, tls_dir=a.tls_dir,
-        insecure=a.insecure, restart=a.restart, restart_limit=a.restart_limit,
-        watchdog=a.watchdog, plan=a.plan)
+    try:
+        opts = options(
+            scenario=a.scenario or str(DEFAULT_SCENARIO), time_scale=a.time_scale,
+            duration=a.duration, viewer=a.viewer, run_dir=a.run_dir, overwrite=a.overwrite,
+            gains=a.gains, listen=a.listen, router_port=a.router_port, grpc_port=a.grpc_port,
+            web_port=a.web_port, connect=a.connect, roles=a.roles, run_id=a.run_id,
+            epoch_ns=a.epoch_ns, rerun_url=a.rerun_url, start_delay=a.start_delay,
+            compare=a.compare, tolerance=a.tolerance, keep_viewer=a.keep_viewer,
+            netns_plan=a.netns_plan, rt_priority=a.rt_priority, tls_dir=a.tls_dir,
+            insecure=a.insecure, restart=a.restart, restart_limit=a.restart_limit,
+            watchdog=a.watchdog, plan=a.plan)
+    except MasError as exc:
+        _one_line_error(a.parser, str(exc))
     return main(opts)
 
 
@@ -596,7 +613,10 @@ def build_parser() -> argparse.ArgumentParser:
 
 def cli(argv: list[str] | None = None) -> int:
     """Console entry point ``agentd``."""
-    args = build_parser().parse_args(argv)
+    parser = build_parser()
+    args, extra = parser.parse_known_args(argv)
+    if extra:   # reported by the subcommand's parser (launch: one line)
+        getattr(args, "parser", parser).error(f"unrecognized arguments: {' '.join(extra)}")
     try:
         return int(args.func(args) or 0)
     except MasError as exc:

@@ -32,7 +32,7 @@ from agentd.control.supervisor import FileStatus, PosixSpawner, RunFailed, Super
     SystemClock
 from mascore.errors import ConfigError
 
-__all__ = ["LaunchOptions", "build_plan", "main"]
+__all__ = ["LaunchOptions", "options", "build_plan", "main"]
 
 ROOT = Path(__file__).resolve().parents[2]
 DEFAULT_SCENARIO = ROOT / "deploy" / "scenarios" / "paper_a.toml"
@@ -90,25 +90,11 @@ class LaunchOptions:
         """The options, checked and made absolute; ConfigError (one line) otherwise."""
         ts = self.time_scale
         if ts != "auto":
-            try:
-                ok = float(ts) >= 1
-            except ValueError:
-                ok = False
-            if not ok:
-                raise ConfigError(f"--time-scale: expected a number >= 1 or auto, got '{ts}'")
-        if not self.tolerance >= 0:
-            raise ConfigError(f"--tolerance: expected a number >= 0, got '{self.tolerance}'")
-        if self.duration is not None and not self.duration > 0:
-            raise ConfigError("--duration: expected a positive number of scenario seconds, "
-                              f"got '{self.duration:g}'")
-        if self.start_delay is not None and not self.start_delay >= 0.5:
-            raise ConfigError(f"--start-delay: expected a number >= 0.5, got '{self.start_delay:g}'")
-        if not 0 <= self.rt_priority <= 99:
-            raise ConfigError(f"--rt-priority: expected 0 (off) .. 99, got '{self.rt_priority}'")
-        for name in ("router_port", "grpc_port", "web_port"):
+            _numeric("time_scale", ts)
+        for name in _NUMERIC:
             v = getattr(self, name)
-            if not 1 <= v <= 65535:
-                raise ConfigError(f"--{name.replace('_', '-')}: expected a port 1..65535, got '{v}'")
+            if v is not None and name != "time_scale":
+                _numeric(name, v)
         try:
             socket.inet_pton(socket.AF_INET6 if ":" in self.listen else socket.AF_INET, self.listen)
         except OSError:
@@ -144,9 +130,6 @@ class LaunchOptions:
                 raise ConfigError(f"--run-id: {run_id}, but the certificates of --tls-dir are "
                                   f"for run {tls_run}")
             run_id, tls_dir = tls_run, str(d)
-        if self.epoch_ns is not None and not 10 ** 15 <= self.epoch_ns < 10 ** 20:
-            raise ConfigError("--epoch-ns: expected wall-clock nanoseconds (date +%s%N), got "
-                              f"'{self.epoch_ns}'")
         if self.rerun_url is not None and not re.fullmatch(r"rerun\+https?://.+/proxy",
                                                            self.rerun_url):
             raise ConfigError("--rerun-url: expected rerun+http://HOST:PORT/proxy, got "
@@ -160,14 +143,54 @@ class LaunchOptions:
         if self.restart not in (None, "never", "on-failure", "always"):
             raise ConfigError(f"--restart: expected never, on-failure or always, got "
                               f"'{self.restart}'")
-        if self.restart_limit is not None and self.restart_limit < 0:
-            raise ConfigError("--restart-limit: expected a number of restarts >= 0, got "
-                              f"'{self.restart_limit}'")
-        if self.watchdog is not None and not self.watchdog >= 0:
-            raise ConfigError(f"--watchdog: expected wall seconds >= 0 (0: off), got "
-                              f"'{self.watchdog:g}'")
         return replace(self, scenario=str(scn.resolve()), viewer=viewer, run_id=run_id,
                        tls_dir=tls_dir, gains=gains)
+
+
+_NUMBER = re.compile(r"[0-9.eE+-]+")
+
+#: The numeric options: (type, rule, what a good value is).
+_NUMERIC = {
+    "time_scale": (float, lambda v: v >= 1, "a number >= 1 or auto"),
+    "duration": (float, lambda v: v > 0, "a positive number of scenario seconds"),
+    "tolerance": (float, lambda v: v >= 0, "a number >= 0"),
+    "start_delay": (float, lambda v: v >= 0.5, "a number >= 0.5"),
+    "rt_priority": (int, lambda v: 0 <= v <= 99, "0 (off) .. 99"),
+    "router_port": (int, lambda v: 1 <= v <= 65535, "a port 1..65535"),
+    "grpc_port": (int, lambda v: 1 <= v <= 65535, "a port 1..65535"),
+    "web_port": (int, lambda v: 1 <= v <= 65535, "a port 1..65535"),
+    "epoch_ns": (int, lambda v: 10 ** 15 <= v < 10 ** 20,
+                 "wall-clock nanoseconds (date +%s%N)"),
+    "restart_limit": (int, lambda v: v >= 0, "a number of restarts >= 0"),
+    "watchdog": (float, lambda v: v >= 0, "wall seconds >= 0 (0: off)"),
+}
+
+
+def _numeric(name: str, raw) -> float | int:
+    """The option ``name``'s value from its text (or number); one-line ConfigError."""
+    kind, rule, what = _NUMERIC[name]
+    text = str(raw).strip()
+    try:
+        if not _NUMBER.fullmatch(text):
+            raise ValueError
+        v = kind(text) if kind is float else int(text, 10)
+        if kind is float and not math.isfinite(v):
+            raise ValueError
+        ok = rule(v)
+    except ValueError:
+        ok = False
+    if not ok:
+        raise ConfigError(f"--{name.replace('_', '-')}: expected {what}, got '{raw}'")
+    return v
+
+
+def options(**raw) -> LaunchOptions:
+    """:class:`LaunchOptions` from the command line's text values (checked, one line each)."""
+    for name in _NUMERIC:
+        if name == "time_scale" or raw.get(name) is None:
+            continue
+        raw[name] = _numeric(name, raw[name])
+    return LaunchOptions(**raw)
 
 
 # --------------------------------------------------------------------------- the plan
