@@ -37,6 +37,9 @@ __all__ = ["STALE_MARGIN", "max_ages", "checkpoint_every", "catch_up", "tick_at"
 
 #: Scenario seconds added to a link's largest delay for its default ``max_age``.
 STALE_MARGIN = 1.0
+#: Checkpoints the offline driver keeps per agent with kills, so that a kill replays from
+#: the (older) checkpoint the live agent restored.
+KEEP_CHECKPOINTS = 32
 
 
 def max_ages(scenario, agent_id: int, duration: float | None = None) -> tuple[float, ...]:
@@ -118,6 +121,10 @@ class KillWindow:
     skipped : bool
         The kill falls while the agent is still away from an earlier kill
         (a dead process cannot be killed): it does nothing.
+    k_ckpt : int or None
+        The tick of the checkpoint the live agent restored (measured: its
+        checkpoint writer may lag behind the schedule on a loaded host); None:
+        its last checkpoint before ``k_kill``.
     """
 
     index: int
@@ -127,6 +134,7 @@ class KillWindow:
     k_kill: int
     k_back: int | None
     skipped: bool = False
+    k_ckpt: int | None = None
 
     def away(self, k: int) -> bool:
         return not self.skipped and self.k_kill <= k and (self.k_back is None or k < self.k_back)
@@ -142,7 +150,8 @@ def agent_kills(faults: Iterable[Fault], dt_ns: int) -> dict[int, tuple[KillWind
         i = int(f.target[5:])
         back = f.start + f.down
         kb = tick_at(back, dt_ns) if math.isfinite(back) else None
-        w = KillWindow(f.index, i, f.start, back, tick_at(f.start, dt_ns), kb)
+        kc = tick_at(f.restored, dt_ns) if f.restored is not None else None
+        w = KillWindow(f.index, i, f.start, back, tick_at(f.start, dt_ns), kb, k_ckpt=kc)
         prev = [p for p in out.get(i, ()) if not p.skipped]
         if prev and (prev[-1].k_back is None or w.k_kill < prev[-1].k_back):
             w = replace(w, skipped=True)
@@ -197,6 +206,7 @@ class Outages:
         self.dt_ns = int(dt_ns)
         self.away: set[int] = set()
         self._ckpt: dict[int, Any] = {}
+        self._older: dict[int, list] = {}             # agent -> its recent checkpoints
         self._events: dict[int, list[tuple[str, KillWindow, int]]] = {}
         self._now: dict[int, int] = {}                # agent -> index of its current window
         self.records = [{"index": w.index, "agent": w.agent, "at": w.at, "back": w.back,
@@ -221,6 +231,9 @@ class Outages:
             j = i if index is None else index[i]
             if what == "kill":
                 ck = self._ckpt.get(i, states[j])      # killed before its first tick
+                if w.k_ckpt is not None:               # the one the live agent restored
+                    ck = next((c for c in reversed(self._older.get(i, ())) if c.k <= w.k_ckpt),
+                              ck)
                 states[j] = ck.copy()
                 self.away.add(i)
                 self._now[i] = r
@@ -233,7 +246,11 @@ class Outages:
         if k % self.every == 0:
             for i in self.windows:
                 if i not in self.away:
-                    self._ckpt[i] = states[i if index is None else index[i]].copy()
+                    c = states[i if index is None else index[i]].copy()
+                    self._ckpt[i] = c
+                    older = self._older.setdefault(i, [])
+                    older.append(c)
+                    del older[:-KEEP_CHECKPOINTS]
 
     def lost(self, i: int) -> None:
         """A message delivered to agent ``i`` while it is away."""

@@ -127,6 +127,10 @@ class Fault:
         A kill that takes the router down: when the router accepted sessions
         again (the executed record's ``router_back``), which ends the cut of
         every link and the monitor's blindness; None: ``stop``.
+    restored : float or None
+        A kill of an agent: the scenario time of the checkpoint the restarted
+        agent restored (the executed record's ``restored``); None: its last
+        checkpoint before ``start``, the rule when nothing was measured.
     cause : str
         ``""`` for the scenario's own faults; ``crash`` or ``hang`` for an
         outage of a process that nobody planned, which the supervisor saw and
@@ -147,6 +151,7 @@ class Fault:
     hosts: tuple[str, ...] = ()
     router_stop: float | None = None
     cause: str = ""
+    restored: float | None = None
 
     @property
     def router_window(self) -> tuple[float, float] | None:
@@ -356,7 +361,8 @@ def network_faults(faults: Iterable[Fault]) -> tuple[Fault, ...]:
 
 
 #: The keys of one record of :func:`with_executed` (all required; optional: ``hosts``,
-#: ``router_back``, and ``cause`` for an unplanned outage, whose ``index`` is null).
+#: ``router_back``, ``restored`` for an agent's restored checkpoint, and ``cause`` for an
+#: unplanned outage, whose ``index`` is null).
 EXECUTED_KEYS = ("index", "kind", "target", "at", "back")
 #: The causes of an unplanned outage of a process (the supervisor's record).
 UNPLANNED_CAUSES = ("crash", "hang")
@@ -375,7 +381,8 @@ def with_executed(faults: Iterable[Fault], executed: Any, *,
         "back"}``: the fault's index, kind (``kill``) and target as in the
         scenario (checked, so that a record of another scenario is refused),
         the scenario time it was killed (``at``) and the scenario time it was
-        back (``back``; null: it never came back).  A record with ``"index":
+        back (``back``; null: it never came back); optionally, for an agent, the
+        time of the checkpoint it restored (``restored``).  A record with ``"index":
         null`` and a ``cause`` (``crash`` or ``hang``) is an outage nobody
         planned: it is added as one more kill of its target (index after the
         scenario's faults, :attr:`Fault.cause` set).
@@ -402,7 +409,8 @@ def with_executed(faults: Iterable[Fault], executed: Any, *,
     extra: list[Fault] = []
     for k, rec in enumerate(arr):
         w = f"{where}[{k}]"
-        val.table(rec, w, EXECUTED_KEYS + ("hosts", "router_back", "cause"), EXECUTED_KEYS)
+        val.table(rec, w, EXECUTED_KEYS + ("hosts", "router_back", "cause", "restored"),
+                  EXECUTED_KEYS)
         if rec["index"] is None:
             extra.append(_unplanned(rec, w, len(fs) + len(extra)))
             continue
@@ -459,8 +467,16 @@ def _executed(rec: Mapping, w: str, f: Fault, what: str) -> Fault:
         router_stop = val.number(rec["router_back"], f"{w}.router_back")
         if not at < router_stop <= at + down:
             raise val.fail(f"{w}.router_back", f"must be in (at, back], got {router_stop:g}")
+    restored = None
+    if rec.get("restored") is not None:
+        if not _AGENT.fullmatch(f.target):
+            raise val.fail(f"{w}.restored", f"only for a kill of an agent, not {f.target}")
+        restored = val.nonnegative(rec["restored"], f"{w}.restored")
+        if not restored <= at:
+            raise val.fail(f"{w}.restored", f"must be <= at ({at:g}): a checkpoint from before "
+                                            f"the outage, got {restored:g}")
     return Fault("kill", at, at + down, target=f.target, down=down, index=f.index, hosts=hosts,
-                 router_stop=router_stop, cause=f.cause)
+                 router_stop=router_stop, cause=f.cause, restored=restored)
 
 
 def _hosts(rec: Mapping, f: Fault, where: str) -> tuple[str, ...]:

@@ -327,13 +327,14 @@ def build_plan(scn, c: _Ctx) -> RunPlan:
     elif "router" in want:
         add("router", [b / "agentd", "router", "--listen", router_ep, *router_tls,
                        *st("router")], "router", ready="listening", ready_timeout=20.0,
-            restart=policy(sv.router), stop_group=2)
+            restart=policy(sv.router), stop_group=2, serving="listening")
     if "viewer" in want:
         add("viewer", [b / "agentd", "viewer", o.scenario, "--mode", o.viewer, "--recording-id",
                        c.run_id, "--save", rd / "recording.rrd", "--host", viewer_addr,
                        "--grpc-port", o.grpc_port, "--web-port", o.web_port, "--run-info",
                        rd / "run.md", "--duration", dur, *st("viewer")],
             "sink", ready="ready", ready_timeout=40.0, restart=RestartPolicy("never"),
+            serving="ready",
             stop_group=1, stop_ladder=(("TERM", 10.0), ("KILL", 2.0)))
     sink_dep = ("viewer",) if "viewer" in want else ()
     router_dep = (("netem",) if netem_router else ("router",) if "router" in want else ())

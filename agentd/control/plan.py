@@ -116,6 +116,10 @@ class ProcessSpec:
         the stages give; checked when the plan is built).
     netns : str or None
         The network namespace it runs in (``ip netns exec``).
+    serving : str
+        The status phase in which it does its job: the watchdog watches it from
+        then on, and a restarted process is back once it reaches it (``running``;
+        a router: ``listening``; the sink: ``ready``).
     """
 
     role: str
@@ -132,6 +136,7 @@ class ProcessSpec:
     exit_ok: str = "never"
     depends_on: tuple[str, ...] = ()
     netns: str | None = None
+    serving: str = "running"
 
     def __post_init__(self) -> None:
         if self.stage not in STAGES:

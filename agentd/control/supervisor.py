@@ -159,6 +159,7 @@ class _Outage:
     target: str = ""
     back: float | None = None
     router_back: float | None = None
+    restored: float | None = None    # an agent: the checkpoint it restored
 
     def record(self) -> dict:
         rec = {"index": self.index, "kind": "kill", "target": self.target or self.role,
@@ -169,6 +170,8 @@ class _Outage:
             rec["hosts"] = list(self.carries)
         if self.router_back is not None and self.back is not None:
             rec["router_back"] = self.router_back
+        if self.restored is not None and self.back is not None:
+            rec["restored"] = self.restored
         return rec
 
 
@@ -398,7 +401,7 @@ class Supervisor:
         now = self.clock.wall_ns()
         b = self.status.beat(spec.role)
         st = self.phase(spec.role)
-        running = st is not None and "running" in st.get("phases", {})
+        running = st is not None and spec.serving in st.get("phases", {})
         if b is not None and b[0] == p.handle.pid and b[1] != p.beat[0]:
             p.beat = (b[1], now)
             return
@@ -440,10 +443,14 @@ class Supervisor:
             phases = st.get("phases", {})
             if ROUTER in o.carries and o.router_back is None and "listening" in phases:
                 o.router_back = self.t(phases["listening"])
-            if "running" not in phases:
+            serving = p.spec.serving
+            if serving not in phases:
                 continue
             back = st.get("back")
-            o.back = float(back) if isinstance(back, (int, float)) else self.t(phases["running"])
+            o.back = float(back) if isinstance(back, (int, float)) else self.t(phases[serving])
+            restored = st.get("restored")
+            if isinstance(restored, (int, float)) and o.at is not None:
+                o.restored = min(float(restored), o.at)
             if o.router_back is None and ROUTER in o.carries:
                 o.router_back = o.back
             if o.at is not None and o.back <= o.at:

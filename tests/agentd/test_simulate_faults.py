@@ -3,6 +3,8 @@ deliveries, exactly where netem.faults' rule puts it, and nowhere else."""
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 import pytest
 
@@ -121,3 +123,24 @@ def test_an_unplanned_outage_replays_as_the_kill_it_was(scn_a, target):
     assert ya == yb and ya != yc
     for name in a.links:
         np.testing.assert_array_equal(a.links[name].t, b.links[name].t)
+
+
+def test_a_kill_replays_from_the_checkpoint_the_agent_restored(scn_a):
+    """The executed record's ``restored``: the newest checkpoint before the kill replays as
+    the rule does; an older one (a checkpoint writer that lagged) replays differently."""
+    from netem.faults import with_executed
+
+    scn = with_faults(scn_a, {"kind": "kill", "target": "agent2", "at": 2.0, "down": 0.5})
+    scn = scn.replace(runtime=dataclasses.replace(scn.runtime, checkpoint_period=0.25))
+
+    def run(restored):
+        rec = {"index": 0, "kind": "kill", "target": "agent2", "at": 2.03, "back": 2.6}
+        if restored is not None:
+            rec["restored"] = restored
+        s = scn.replace(faults=with_executed(scn.faults, [rec]))
+        r = simulate(s, paper_gains_a(), CFG)
+        return r.summary["agents"]["2"]["final_tracking"], r.stats["kills"][0]["checkpoint_t"]
+
+    rule, newest, older = run(None), run(2.0), run(1.5)
+    assert rule == newest and rule[1] == 2.0
+    assert older[1] == 1.5 and older[0] != rule[0]

@@ -351,7 +351,7 @@ def test_with_executed_replaces_at_and_down_of_the_kills():
     ({"index": 0, "kind": "kill", "target": "netem", "at": 1.0},
      "executed[0].back: required"),
     ({"index": 0, "kind": "kill", "target": "netem", "at": 1.0, "back": 2.0, "x": 1},
-     "executed[0].x: unknown key (allowed: index, kind, target, at, back, hosts, router_back, cause)"),
+     "executed[0].x: unknown key (allowed: index, kind, target, at, back, hosts, router_back, cause, restored)"),
     ("kill", "executed[0]: must be a table, got 'kill'"),
 ])
 def test_with_executed_errors_are_one_line(rec, msg):

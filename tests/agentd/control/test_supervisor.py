@@ -274,9 +274,10 @@ def test_scheduled_kill_on_time_and_its_return():
     assert len(rig.spawner.by_role["agent2"]) == 2
     assert rig.records[-1] == [{"index": 0, "kind": "kill", "target": "agent2",
                                 "at": pytest.approx(kill_at, abs=1e-3), "back": None}]
-    rig.running("agent2", back=108.25)
+    rig.running("agent2", back=108.25, restored=99.0)
     rig.sup.step()
     assert rig.records[-1][0]["back"] == 108.25
+    assert rig.records[-1][0]["restored"] == 99.0      # the checkpoint it really restored
     back = [e for e in rig.events if e["event"] == "back"]
     assert back and back[0]["index"] == 0 and back[0]["back"] == 108.25
 
@@ -421,3 +422,20 @@ def test_plan_checks_its_order_and_roles():
     assert d["processes"][0]["restart"]["window"] is None
     assert RestartPolicy("always", backoff=1, backoff_max=3).delay(5) == 3
     assert not math.isfinite(RestartPolicy().window)
+
+
+def test_a_router_is_back_when_it_listens_and_is_watched_from_then():
+    rig = started(spec("router", serving="listening", watchdog=1.0), scale=20.0)
+    p = rig.spawner.last("router")
+    rig.status.enter("router", p.pid, "listening", rig.clock.now)
+    rig.run_for(2.0, beat=["router"])
+    p.signal(signal.SIGKILL)
+    rig.run_for(0.6)
+    q = rig.spawner.last("router")
+    assert q is not p
+    rig.status.enter("router", q.pid, "listening", rig.clock.now)
+    t_back = rig.sup.t(rig.clock.now)
+    rig.sup.step()
+    assert rig.records[-1][0]["back"] == t_back
+    rig.run_for(1.5)                          # listening, but no more beats: hung
+    assert rig.kinds("router").count("hung") == 1
