@@ -212,7 +212,9 @@ def summary_line(s: dict) -> str:
             f"max {f(lat['max'])}; published obs {s['published']['obs']} act "
             f"{s['published']['act']} tel {s['published']['tel']}; accepted "
             f"{s['wire']['accepted']}, rejected {s['wire']['total_rejected']} ({rej}); "
-            f"stale {sum(s['model']['stale'].values())}; cpu {100 * (s['cpu_fraction'] or 0):.2f} %; "
+            f"out-of-order samples dropped {sum(s['model']['stale'].values())}; stale ticks "
+            f"{sum(s['model'].get('stale_ticks', {}).values())}; "
+            f"cpu {100 * (s['cpu_fraction'] or 0):.2f} %; "
             f"rss {s['max_rss_mb']:.0f} MB")
     if s.get("handler_errors"):
         line += f"; {s['handler_errors']} handler errors (see the log)"

@@ -550,7 +550,9 @@ def _main(cfg: MonitorConfig, scn, status, out) -> int:
                     mon.on_events(events.poll())        # once a second
                     next_events = time.monotonic() + 1.0
                 if time.monotonic() - last_status > 5.0:
-                    print(_status_line(mon), file=out, flush=True)
+                    line = _status_line(mon)
+                    print(line, file=out, flush=True)
+                    status.phase("running", progress=line)   # the launcher's progress line
                     last_status = time.monotonic()
                 if cfg.duration is not None and end_wall is None and clock.now() >= cfg.duration:
                     end_wall = time.monotonic() + cfg.grace

@@ -75,7 +75,7 @@ __all__ = ["Fault", "FAULT_KINDS", "PROCESS_TARGETS", "DEFAULT_DOWN", "parse_fau
            "parse_fault", "check_faults", "check_fault", "link_cuts", "dropped", "profile_changes",
            "process_kills", "fault_label", "network_faults", "with_executed", "EXECUTED_KEYS"]
 
-FAULT_KINDS = ("kill", "outage", "partition", "profile", "loss")
+FAULT_KINDS = ("kill", "hang", "outage", "partition", "profile", "loss")
 PROCESS_TARGETS = ("netem", "router")
 #: Scenario seconds a killed process is assumed to be away in `agentd simulate`
 #: when its fault gives no ``down`` (a live run measures the real outage).
@@ -83,6 +83,7 @@ DEFAULT_DOWN = 2.0
 
 _KEYS = {
     "kill": ({"kind", "target", "at", "down"}, {"target", "at"}),
+    "hang": ({"kind", "target", "at", "down"}, {"target", "at"}),
     "outage": ({"kind", "links", "start", "stop"}, {"links", "start", "stop"}),
     "partition": ({"kind", "agents", "others", "start", "stop"}, {"agents", "start", "stop"}),
     "profile": ({"kind", "links", "at", "profile"}, {"links", "at", "profile"}),
@@ -132,9 +133,11 @@ class Fault:
         agent restored (the executed record's ``restored``); None: its last
         checkpoint before ``start``, the rule when nothing was measured.
     cause : str
-        ``""`` for the scenario's own faults; ``crash`` or ``hang`` for an
+        ``""`` for the scenario's own kills; ``hang`` for its ``hang`` faults
+        (kind ``kill``: SIGSTOP at ``start``, ended by the watchdog's kill);
+        ``crash`` or ``hang`` with ``index`` past the scenario's faults for an
         outage of a process that nobody planned, which the supervisor saw and
-        recorded (:func:`with_executed`): it is replayed as a kill.
+        recorded (:func:`with_executed`): all are replayed as a kill.
     """
 
     kind: str
@@ -173,7 +176,7 @@ class Fault:
         return self.start <= t < self.stop
 
     def to_table(self) -> dict:
-        d: dict[str, Any] = {"kind": self.kind}
+        d: dict[str, Any] = {"kind": "hang" if self.cause == "hang" else self.kind}
         if self.kind == "kill":
             d.update(target=self.target, at=self.start, down=self.down)
         elif self.kind == "profile":
@@ -230,7 +233,9 @@ def _parse_one(t: Any, where: str, index: int, base_dir: pathlib.Path | None) ->
     kind = val.key(t, "kind", where, val.choice, FAULT_KINDS)
     allowed, required = _KEYS[kind]
     val.table(t, where, sorted(allowed), sorted(required))
-    if kind == "kill":
+    if kind in ("kill", "hang"):
+        # a hang (SIGSTOP, never continued) ends as a kill: the supervisor's watchdog kills
+        # the process and it is restarted; offline both are the same outage of the process
         target = t["target"]
         if not isinstance(target, str) or not (
                 target in PROCESS_TARGETS or _AGENT.fullmatch(target)):
@@ -238,7 +243,8 @@ def _parse_one(t: Any, where: str, index: int, base_dir: pathlib.Path | None) ->
                                               f"{val.shown(target)}")
         at = _time(t, "at", where)
         down = float(val.key(t, "down", where, val.positive, default=DEFAULT_DOWN))
-        return Fault(kind, at, at + down, target=target, down=down, index=index)
+        return Fault("kill", at, at + down, target=target, down=down, index=index,
+                     cause="hang" if kind == "hang" else "")
     if kind == "profile":
         at = _time(t, "at", where)
         prof = parse_profile(t["profile"], base_dir=base_dir, where=f"{where}.profile")

@@ -362,15 +362,14 @@ def build_plan(scn, c: _Ctx) -> RunPlan:
             "epoch" if barrier else "together", ready="config" if barrier else None,
             ready_timeout=60.0, restart=policy(sv.netem), depends_on=router_dep)
     kills = []
-    carries = {p.role: p.carries for p in procs}
     for f in scn.faults:
         if f.kind != "kill":
             continue
         role = f.target
         if netem_router and f.target in ("router", "netem"):
             role = "netem"
-        kills.append(ScheduledFault(f.index, "kill", f.target, float(f.start), role))
-    del carries
+        kills.append(ScheduledFault(f.index, "hang" if f.cause == "hang" else "kill", f.target,
+                                    float(f.start), role))
     return RunPlan(
         run_id=c.run_id, scenario=o.scenario, run_dir=str(rd), time_scale=c.time_scale,
         duration=c.duration, processes=tuple(procs), faults=tuple(kills),
@@ -809,8 +808,14 @@ class _Launch:
         roles = plan.roles
         agents = [r for r in roles if r.startswith("agent")]
         finish_ns = None
+        wall_s = plan.duration / plan.time_scale
+        every = min(30.0, max(5.0, wall_s / 10))      # progress lines: about ten per run
+        next_progress = time.monotonic() + every
         while True:
             sup.step()
+            if time.monotonic() >= next_progress and time.time_ns() < end_ns:
+                self._progress(plan, sup, epoch_ns)
+                next_progress += every
             if "monitor" in sup.finished and finish_ns is None:
                 finish_ns = time.time_ns()
             pending = any(r not in sup.finished for r in agents)
@@ -827,6 +832,18 @@ class _Launch:
                 raise RunFailed("the run has not finished 60 s after its end")
             time.sleep(sup.nap())
         return self._finish(plan, scn, sup)
+
+    def _progress(self, plan, sup: Supervisor, epoch_ns: int) -> None:
+        """One line: scenario time, share done, wall clock left, the monitor's errors."""
+        t = max(0.0, (time.time_ns() - epoch_ns) * 1e-9 * plan.time_scale)
+        left = max(0.0, (plan.duration - t) / plan.time_scale)
+        restarts = sum(p.restarts for p in sup.procs.values())
+        mon = (sup.phase("monitor") or {}).get("progress", "")
+        mon = mon.split(": ", 1)[1] if ": " in mon else mon
+        line = (f"  t = {t:5.0f} s of {plan.duration:g} ({100 * t / plan.duration:3.0f} %), "
+                f"{left:.0f} s left" + (f", {restarts} restarts" if restarts else "")
+                + (f"; {mon}" if mon else ""))
+        self.say(line)
 
     def _banner(self, plan, scn, security, epoch_ns, epoch_note) -> None:
         o, rd = self.opts, self.run_dir

@@ -160,7 +160,8 @@ class ProcessSpec:
 
 @dataclass(frozen=True)
 class ScheduledFault:
-    """A process fault the supervisor executes: a scenario ``kill`` (SIGKILL at ``at``)."""
+    """A process fault the supervisor executes: a scenario ``kill`` (SIGKILL at ``at``) or
+    ``hang`` (SIGSTOP at ``at``, never continued: the watchdog kills it)."""
 
     index: int
     kind: str

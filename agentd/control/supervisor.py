@@ -316,14 +316,16 @@ class Supervisor:
             if p.handle is None or p.done is not None or p.outage is not None:
                 self.note(f"fault {f.index}: {f.role} is not running at t={self.t(now)}; skipped")
                 continue
-            p.handle.signal(signal.SIGKILL)
-            o = _Outage(f.role, self.t(now), "kill", p.spec.carries, index=f.index,
+            # a kill: SIGKILL; a hang: SIGSTOP, never continued (the watchdog resolves it)
+            p.handle.signal(signal.SIGSTOP if f.kind == "hang" else signal.SIGKILL)
+            o = _Outage(f.role, self.t(now), f.kind, p.spec.carries, index=f.index,
                         target=f.target)
             p.outage = o
             self.outages.append(o)
-            self.emit("fault", f.role, now, kind="kill", index=f.index, target=f.target,
+            self.emit("fault", f.role, now, kind=f.kind, index=f.index, target=f.target,
                       pid=p.handle.pid)
-            self.note(f"fault {f.index}: kill -9 {f.target} (pid {p.handle.pid}) at t={o.at}")
+            what = "kill -STOP" if f.kind == "hang" else "kill -9"
+            self.note(f"fault {f.index}: {what} {f.target} (pid {p.handle.pid}) at t={o.at}")
             self.on_faults(self.faults_record())
 
     # -- one pass -----------------------------------------------------------

@@ -353,3 +353,13 @@ def test_every_shipped_bench_has_a_smoke_run():
     text = "".join(p.read_text() for p in here)
     tools = sorted(p.name for p in BENCH.glob("*.py") if not p.name.startswith("benchlib_"))
     assert tools and [t for t in tools if f'"{t}"' not in text] == []
+
+
+@pytest.mark.multiprocess
+@pytest.mark.slow
+def test_bench_launch_prints_its_table():
+    out = _ok(run_tool([PY, BENCH / "bench_launch.py", "--runs", "1", "--", "--insecure"], 300))
+    rows = [ln for ln in out.splitlines() if ln.startswith("| this checkout |")]
+    assert len(rows) == 1, out
+    e_med, e_max, b_med, b_max = numbers(rows[0])
+    assert 0 < e_med <= e_max < 120 and 0 < b_med <= b_max < 120

@@ -5,8 +5,12 @@ The supervisor (agentd launch) sees each crash, and its watchdog each hang (a pr
 whose main loop stopped beating), kills what hangs, restarts it per its policy, puts
 every outage into faults.json, and the offline prediction replays them: the run must
 end ``live run matches the prediction`` (exit 0) with each fault named in the verdict.
-The chaos times are drawn from a seeded generator (printed).  Real processes, real
-Zenoh sessions over loopback, real signals.
+The chaos times are drawn from a seeded generator (printed); the outages of netem and
+the router fall before the disturbance phase [200, 400), as in test_faults_cluster.py: in
+it, the followers' errors grow to 50-130 during a 20-40 s cut of every link, and the
+prediction's RMS is then too sensitive to the outage's exact timing for a 5 % verdict
+(docs/faults.md, "Every fault in the prediction").  Real processes, real Zenoh sessions
+over loopback, real signals.
 """
 
 from __future__ import annotations
@@ -82,14 +86,19 @@ class Chaos(threading.Thread):
 
 
 def _run(tmp_path: Path, slot: int, actions, *, scale: float = 20.0, duration: float = 400.0,
-         env: dict | None = None, attempts: int = 3):
-    """The run with its chaos; repeated at the time scale a "host did not keep up" verdict
-    names (exit 4), as deploy_testlib.run_judged does."""
+         env: dict | None = None, attempts: int = 3, faults: str = ""):
+    """The run with its chaos (and the scheduled ``faults``, TOML appended to the scenario);
+    repeated at the time scale a "host did not keep up" verdict names (exit 4), as
+    deploy_testlib.run_judged does."""
     rp, gp, wp = ports(slot)
+    scenario = SCENARIO
+    if faults:
+        scenario = tmp_path / "faults.toml"
+        scenario.write_text(SCENARIO.read_text() + "\n" + faults)
     for k in range(attempts):
         run_dir = tmp_path / f"run{k}"
         log = tmp_path / f"run{k}.out"
-        args = [str(SCENARIO), "--time-scale", f"{scale:g}", "--duration", f"{duration:g}",
+        args = [str(scenario), "--time-scale", f"{scale:g}", "--duration", f"{duration:g}",
                 "--viewer", "none", "--run-dir", str(run_dir), "--router-port", str(rp),
                 "--grpc-port", str(gp), "--web-port", str(wp), "--watchdog", f"{WATCHDOG:g}"]
         p = start_cluster(args, log, env=env)
@@ -113,7 +122,7 @@ def _events(run_dir: Path) -> list[dict]:
     return [json.loads(line) for line in (run_dir / "events.jsonl").read_text().splitlines()]
 
 
-def _check(rc, run_dir: Path, out: str, chaos: Chaos, expect) -> list[dict]:
+def _check(rc, run_dir: Path, out: str, chaos: Chaos, expect, planned: int = 0) -> list[dict]:
     """Exit 0 with the verdict naming every fault; each in faults.json with its return; no
     process left behind; every SIGSTOP detected within the watchdog's budget."""
     assert rc == 0, out[-5000:]
@@ -138,7 +147,7 @@ def _check(rc, run_dir: Path, out: str, chaos: Chaos, expect) -> list[dict]:
             assert detect <= WATCHDOG + 0.5, detect
     summary = json.loads((run_dir / "summary.json").read_text())
     labels = [f["label"] for f in summary["faults"]]
-    assert len(labels) == len(expect), labels
+    assert len(labels) == len(expect) + planned, labels
     pids = {int(line.split()[1]) for line in (run_dir / "pids").read_text().splitlines()}
     assert not pgid_members(pids), pgid_members(pids)
     assert not mentioning(str(run_dir)), mentioning(str(run_dir))
@@ -149,24 +158,37 @@ def test_kill9_and_sigstop_of_agents_and_netem_in_the_prediction(tmp_path):
     """The default layout (netem is the run's router): a follower killed, another
     SIGSTOPped and never continued, the leader killed, netem killed."""
     rnd = random.Random(SEED)
-    acts = [(round(rnd.uniform(60, 90), 1), "agent2", signal.SIGKILL),
-            (round(rnd.uniform(130, 160), 1), "agent3", signal.SIGSTOP),
-            (round(rnd.uniform(200, 230), 1), "agent0", signal.SIGKILL),
-            (round(rnd.uniform(270, 300), 1), "netem", signal.SIGKILL)]
+    acts = [(round(rnd.uniform(45, 70), 1), "agent2", signal.SIGKILL),
+            (round(rnd.uniform(95, 115), 1), "agent3", signal.SIGSTOP),
+            (round(rnd.uniform(140, 160), 1), "netem", signal.SIGKILL),
+            (round(rnd.uniform(220, 240), 1), "agent0", signal.SIGKILL)]
     print(f"chaos (seed {SEED}): {acts}")
     rc, run_dir, out, chaos = _run(tmp_path, 0, acts)
     _check(rc, run_dir, out, chaos, [("agent2", "crash"), ("agent3", "hang"),
-                                     ("agent0", "crash"), ("netem", "crash")])
+                                     ("netem", "crash"), ("agent0", "crash")])
 
 
 def test_kill9_of_the_router_and_sigstop_of_netem_in_the_prediction(tmp_path):
-    """A separate router (MAS_SEPARATE_ROUTER=1): the router killed; netem SIGSTOPped."""
+    """A separate router (MAS_SEPARATE_ROUTER=1): the router killed; netem SIGSTOPped; and
+    the scenario's own ``hang`` of a follower (SIGSTOP by the supervisor, resolved by its
+    watchdog)."""
     rnd = random.Random(SEED + 1)
-    acts = [(round(rnd.uniform(110, 140), 1), "router", signal.SIGKILL),
-            (round(rnd.uniform(220, 260), 1), "netem", signal.SIGSTOP)]
+    acts = [(round(rnd.uniform(90, 120), 1), "router", signal.SIGKILL),
+            (round(rnd.uniform(150, 180), 1), "netem", signal.SIGSTOP)]
     print(f"chaos (seed {SEED + 1}): {acts}")
-    rc, run_dir, out, chaos = _run(tmp_path, 1, acts, env={"MAS_SEPARATE_ROUTER": "1"})
-    _check(rc, run_dir, out, chaos, [("router", "crash"), ("netem", "hang")])
+    rc, run_dir, out, chaos = _run(tmp_path, 1, acts, env={"MAS_SEPARATE_ROUTER": "1"},
+                                   faults='[[faults]]\nkind = "hang"\ntarget = "agent4"\n'
+                                          'at = 60.0\n')
+    _check(rc, run_dir, out, chaos, [("router", "crash"), ("netem", "hang")], planned=1)
+    ev = _events(run_dir)
+    stop = [e for e in ev if e["event"] == "fault" and e["role"] == "agent4"]
+    hung = [e for e in ev if e["event"] == "hung" and e["role"] == "agent4"]
+    assert stop and stop[0]["kind"] == "hang" and hung, ev
+    detect = (hung[0]["wall_ns"] - stop[0]["wall_ns"]) * 1e-9
+    print(f"agent4's scheduled hang: detected after {detect:.2f} s of wall clock")
+    assert detect <= WATCHDOG + 0.5, detect
+    rec = [f for f in json.loads((run_dir / "faults.json").read_text()) if f["index"] == 0]
+    assert rec and rec[0]["back"] is not None and rec[0]["restored"] <= rec[0]["at"], rec
 
 
 def test_sigstop_of_a_follower_at_time_scale_1(tmp_path):

@@ -109,3 +109,14 @@ def test_executed_unplanned_outages():
     for rec, field in bad:
         with pytest.raises(ConfigError, match=re.escape(field)):
             with_executed(base, [rec])
+
+
+def test_a_hang_is_a_kill_ended_by_the_watchdog():
+    from netem.faults import fault_label, process_kills
+
+    (f,) = parse_faults([{"kind": "hang", "target": "agent2", "at": 50.0}])
+    assert (f.kind, f.cause, f.start, f.down) == ("kill", "hang", 50.0, 2.0)
+    assert process_kills([f]) == (f,) and fault_label(f) == "hang agent2 @50"
+    assert f.to_table() == {"kind": "hang", "target": "agent2", "at": 50.0, "down": 2.0}
+    with pytest.raises(ConfigError, match=r"faults\[0\]\.target"):
+        parse_faults([{"kind": "hang", "target": "viewer", "at": 5.0}])

@@ -439,3 +439,19 @@ def test_a_router_is_back_when_it_listens_and_is_watched_from_then():
     assert rig.records[-1][0]["back"] == t_back
     rig.run_for(1.5)                          # listening, but no more beats: hung
     assert rig.kinds("router").count("hung") == 1
+
+
+def test_a_scheduled_hang_is_stopped_then_killed_by_the_watchdog():
+    rig = started(spec("agent1", watchdog=1.0), scale=20.0)
+    rig.running("agent1")
+    rig.sup.schedule([ScheduledFault(2, "hang", "agent1", 40.0, "agent1")])
+    p = rig.spawner.last("agent1")
+    rig.run_for(2.0, beat=["agent1"])
+    rig.sup.step()                             # t = 40: SIGSTOP (and no more beats)
+    assert p.signals and p.signals[0][0] == signal.SIGSTOP and p.code is None
+    t_stop = p.signals[0][1]
+    rig.run_for(1.3)
+    assert [s for s, _ in p.signals] == [signal.SIGSTOP, signal.SIGKILL]
+    assert 1.0 <= (p.signals[1][1] - t_stop) / S <= 1.2
+    rec = rig.records[-1]
+    assert len(rec) == 1 and rec[0]["index"] == 2 and "cause" not in rec[0]
