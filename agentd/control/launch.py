@@ -384,9 +384,9 @@ def build_plan(scn, c: _Ctx) -> RunPlan:
 # --------------------------------------------------------------------------- helpers
 
 
-def _port_in_use(host: str, port: int) -> bool:
+def _port_in_use(host: str, port: int, timeout: float = 0.5) -> bool:
     try:
-        with socket.create_connection((host, port), timeout=0.5):
+        with socket.create_connection((host, port), timeout=timeout):
             return True
     except OSError:
         return False
@@ -690,10 +690,17 @@ class _Launch:
         def on_faults(rec):
             _write_atomic(rd / "faults.json", json.dumps(rec) + "\n")
 
+        accepts = None
+        if not o.netns_plan:       # in namespaces the router's address is not this host's
+            host, port = plan.paths["router_address"], o.router_port
+
+            def accepts() -> bool:
+                return _port_in_use(host, port, timeout=0.05)
+
         sup = Supervisor(plan.processes, PosixSpawner(), SystemClock(),
                          FileStatus(plan.paths["status"]),
                          log_path=lambda r: str(logs / f"{r}.log"), emit=events, note=note,
-                         on_faults=on_faults, on_spawn=on_spawn)
+                         on_faults=on_faults, on_spawn=on_spawn, router_accepts=accepts)
         self.sup = sup
         old = {s: signal.signal(s, self._on_signal) for s in (signal.SIGINT, signal.SIGTERM,
                                                                signal.SIGHUP)}

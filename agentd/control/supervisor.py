@@ -214,7 +214,8 @@ class Supervisor:
                  log_path: Callable[[str], str], emit: Callable[..., None],
                  note: Callable[[str], None] = lambda s: None,
                  on_faults: Callable[[list], None] = lambda r: None,
-                 on_spawn: Callable[[str, int, list], None] = lambda r, p, a: None) -> None:
+                 on_spawn: Callable[[str, int, list], None] = lambda r, p, a: None,
+                 router_accepts: Callable[[], bool] | None = None) -> None:
         self.procs: dict[str, _Proc] = {s.role: _Proc(s) for s in specs}
         self.spawner = spawner
         self.clock = clock
@@ -224,6 +225,11 @@ class Supervisor:
         self.note = note
         self.on_faults = on_faults
         self.on_spawn = on_spawn
+        # does the run's router accept connections (a TCP connect to its port)?  A restarted
+        # router binds its port before its Zenoh session is open and its status says
+        # listening; the clients reconnect as soon as the port accepts (0.45 s earlier on a
+        # loaded host: 9 s of scenario at time scale 20)
+        self.router_accepts = router_accepts
         self.epoch_ns: int | None = None
         self.end_ns: int | None = None
         self.time_scale = 1.0
@@ -439,6 +445,9 @@ class Supervisor:
             o = p.outage
             if o is None or p.next_ns is not None or p.restarts == 0 or p.done is not None:
                 continue
+            if ROUTER in o.carries and o.router_back is None and self.router_accepts is not None \
+                    and p.handle.poll() is None and self.router_accepts():
+                o.router_back = self.t(self.clock.wall_ns())
             st = self.phase(p.spec.role)
             if st is None:
                 continue
@@ -450,6 +459,8 @@ class Supervisor:
                 continue
             back = st.get("back")
             o.back = float(back) if isinstance(back, (int, float)) else self.t(phases[serving])
+            if p.spec.role == ROUTER and o.router_back is not None:
+                o.back = min(o.back, o.router_back)     # a router is back when it accepts
             restored = st.get("restored")
             if isinstance(restored, (int, float)) and o.at is not None:
                 o.restored = min(float(restored), o.at)

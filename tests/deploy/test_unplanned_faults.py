@@ -85,7 +85,16 @@ class Chaos(threading.Thread):
             self.sent.append((t, role, int(sig), pid, time.time_ns()))
 
 
-def _run(tmp_path: Path, slot: int, actions, *, scale: float = 20.0, duration: float = 400.0,
+#: The chaos runs' time scale.  At 20, a restart's 1.5-2 s of wall clock is a 30-40 s cut of
+#: every link in scenario time; the followers' errors grow to 15 and more, and the verdict's
+#: 5 % on the next phase's RMS then measures the prediction's sensitivity to tens of
+#: milliseconds of restart timing (8.7 % once, for a 43 s netem outage whose tail reached
+#: into the disturbance phase) rather than its model of the faults.  At 10 the same restarts
+#: are half as long in scenario time.
+SCALE = 10.0
+
+
+def _run(tmp_path: Path, slot: int, actions, *, scale: float = SCALE, duration: float = 400.0,
          env: dict | None = None, attempts: int = 3, faults: str = ""):
     """The run with its chaos (and the scheduled ``faults``, TOML appended to the scenario);
     repeated at the time scale a "host did not keep up" verdict names (exit 4), as
@@ -135,7 +144,7 @@ def _check(rc, run_dir: Path, out: str, chaos: Chaos, expect, planned: int = 0) 
     ev = _events(run_dir)
     for (t, role, sig, pid, wall), f in zip(chaos.sent, unplanned):
         assert f["back"] is not None and f["back"] > f["at"], f
-        assert abs(f["at"] - t) < 0.05 * 20 + 1.0, (t, f)
+        assert abs(f["at"] - t) < 0.05 * SCALE + 1.0, (t, f)
         word = "crashed" if f["cause"] == "crash" else "hung"
         assert f"{role} {word} at t={f['at']:.1f}, back at t={f['back']:.1f} (in the prediction)" \
             in last, last

@@ -110,7 +110,7 @@ class FakeStatus:
 class Rig:
     """A supervisor over fakes, with its events, notes and faults records."""
 
-    def __init__(self, *specs: ProcessSpec) -> None:
+    def __init__(self, *specs: ProcessSpec, accepts=None) -> None:
         self.clock = FakeClock()
         self.spawner = FakeSpawner(self.clock)
         self.status = FakeStatus()
@@ -119,7 +119,8 @@ class Rig:
         self.records: list[list] = []
         self.sup = Supervisor(specs, self.spawner, self.clock, self.status,
                               log_path=lambda r: "/dev/null", emit=self._emit,
-                              note=self.notes.append, on_faults=self.records.append)
+                              note=self.notes.append, on_faults=self.records.append,
+                              router_accepts=accepts)
 
     def _emit(self, event, role, t, wall_ns, **fields):
         self.events.append({"event": event, "role": role, "t": t, "wall_ns": wall_ns, **fields})
@@ -455,3 +456,24 @@ def test_a_scheduled_hang_is_stopped_then_killed_by_the_watchdog():
     assert 1.0 <= (p.signals[1][1] - t_stop) / S <= 1.2
     rec = rig.records[-1]
     assert len(rec) == 1 and rec[0]["index"] == 2 and "cause" not in rec[0]
+
+
+def test_a_router_is_back_when_its_port_accepts():
+    """Before its Zenoh session is open and its status says listening: the clients reconnect
+    as soon as the port accepts."""
+    port_open = []
+    rig = Rig(spec("router", serving="listening"), accepts=lambda: bool(port_open))
+    rig.sup.set_epoch(T0, 20.0, 400.0)
+    rig.sup.start("router")
+    rig.clock.advance(3.0)
+    rig.spawner.last("router").signal(signal.SIGKILL)
+    rig.run_for(0.7)                           # restarted, its port not yet bound
+    port_open.append(1)
+    t_accept = rig.sup.t(rig.clock.now)
+    rig.sup.step()
+    rig.clock.advance(0.45)                    # its session opens later
+    q = rig.spawner.last("router")
+    rig.status.enter("router", q.pid, "listening", rig.clock.now)
+    rig.sup.step()
+    rec = rig.records[-1][0]
+    assert rec["router_back"] == t_accept and rec["back"] == t_accept
