@@ -112,7 +112,7 @@ def test_admin_fault_adds_to_the_running_schedule():
     ({"fault": {"kind": "outage", "links": ["obs/1/2"], "start": 2, "stop": 1}},
      "fault.stop: must be > start (2), got 1"),
     ({"fault": {"kind": "blackout"}},
-     "fault.kind: must be one of kill, outage, partition, profile, loss, got 'blackout'"),
+     "fault.kind: must be one of kill, hang, outage, partition, profile, loss, got 'blackout'"),
     ({"fault": {"kind": "loss", "links": ["obs/1/2"], "start": 1, "stop": 2, "p": 2}},
      "fault.p: must be a probability in [0, 1], got 2.0"),
     ({"fault": {"kind": "kill", "target": "netem", "at": 5}},
