@@ -158,7 +158,7 @@ def handle_admin(proxy: Any, request: bytes | None) -> dict | None:
 
 def _fault(proxy: Any, req: dict) -> dict | None:
     """The ``fault`` op: validate the table, add the fault to this shard's schedule."""
-    from netem.faults import check_fault, fault_label, parse_fault
+    from netem.faults import KINDS, check_fault, fault_label, kind_of, parse_fault
 
     def refuse(error: str) -> dict | None:     # every shard sees the same error: one answers
         return {"ok": False, "error": error} if proxy.shard[0] == 0 else None
@@ -171,9 +171,11 @@ def _fault(proxy: Any, req: dict) -> dict | None:
     index = proxy.next_fault_index()
     try:
         f = parse_fault(req["fault"], index=index, base_dir=proxy.config.base_dir)
-        if f.kind == "kill":
-            return refuse("fault.kind: a kill is the supervisor's (a process fault); "
-                          "netem takes outage, partition, profile or loss")
+        if kind_of(f).applies != "netem":
+            ours = [k for k, v in KINDS.items() if v.applies == "netem"]
+            ours = ", ".join(ours[:-1]) + f" or {ours[-1]}"
+            return refuse(f"fault.kind: a {kind_of(f).name} is the supervisor's (a process "
+                          f"fault); netem takes {ours}")
         f = check_fault(f, proxy.all_links, proxy.agent_ids)
     except ConfigError as exc:
         return refuse(str(exc))

@@ -71,24 +71,15 @@ from typing import Any, Iterable, Mapping
 from mascore import validators as val
 from netem.profiles import Profile, parse_profile
 
-__all__ = ["Fault", "FAULT_KINDS", "PROCESS_TARGETS", "DEFAULT_DOWN", "parse_faults",
+__all__ = ["Fault", "FaultKind", "KINDS", "kind_of", "FAULT_KINDS", "PROCESS_TARGETS", "DEFAULT_DOWN", "parse_faults",
            "parse_fault", "check_faults", "check_fault", "link_cuts", "dropped", "profile_changes",
            "process_kills", "fault_label", "network_faults", "with_executed", "EXECUTED_KEYS"]
 
-FAULT_KINDS = ("kill", "hang", "outage", "partition", "profile", "loss")
 PROCESS_TARGETS = ("netem", "router")
 #: Scenario seconds a killed process is assumed to be away in `agentd simulate`
 #: when its fault gives no ``down`` (a live run measures the real outage).
 DEFAULT_DOWN = 2.0
 
-_KEYS = {
-    "kill": ({"kind", "target", "at", "down"}, {"target", "at"}),
-    "hang": ({"kind", "target", "at", "down"}, {"target", "at"}),
-    "outage": ({"kind", "links", "start", "stop"}, {"links", "start", "stop"}),
-    "partition": ({"kind", "agents", "others", "start", "stop"}, {"agents", "start", "stop"}),
-    "profile": ({"kind", "links", "at", "profile"}, {"links", "at", "profile"}),
-    "loss": ({"kind", "links", "start", "stop", "p"}, {"links", "start", "stop", "p"}),
-}
 _AGENT = re.compile(r"agent(0|[1-9][0-9]*)")
 _LINK = re.compile(r"(obs|act)/(0|[1-9][0-9]*)/(0|[1-9][0-9]*)")
 
@@ -176,30 +167,13 @@ class Fault:
         return self.start <= t < self.stop
 
     def to_table(self) -> dict:
-        d: dict[str, Any] = {"kind": "hang" if self.cause == "hang" else self.kind}
-        if self.kind == "kill":
-            d.update(target=self.target, at=self.start, down=self.down)
-        elif self.kind == "profile":
-            d.update(links=list(self.links), at=self.start, profile=self.profile.to_table())
-        elif self.kind == "partition":
-            d.update(agents=list(self.agents), start=self.start, stop=self.stop)
-            if self.others:
-                d["others"] = list(self.others)
-        else:
-            d.update(links=list(self.links), start=self.start, stop=self.stop)
-            if self.kind == "loss":
-                d["p"] = self.p
-        return d
+        """The fault as a ``[[faults]]`` table (its kind's :meth:`FaultKind.table`)."""
+        return kind_of(self).table(self)
 
 
 def fault_label(f: Fault) -> str:
     """A short name, e.g. ``kill agent3 @120`` or ``outage obs/2/3 [100, 130)``."""
-    if f.kind == "kill":
-        return f"{f.cause or 'kill'} {f.target} @{f.start:g}"
-    if f.kind == "profile":
-        return f"profile {','.join(f.links)} @{f.start:g}"
-    what = (",".join(map(str, f.agents)) if f.kind == "partition" else ",".join(f.links))
-    return f"{f.kind} {what} [{f.start:g}, {f.stop:g})"
+    return kind_of(f).label(f)
 
 
 def _time(t: Mapping, key: str, where: str) -> float:
@@ -228,14 +202,65 @@ def _agents(t: Mapping, key: str, where: str) -> tuple[int, ...]:
     return ids
 
 
-def _parse_one(t: Any, where: str, index: int, base_dir: pathlib.Path | None) -> Fault:
-    t = val.table(t, where)
-    kind = val.key(t, "kind", where, val.choice, FAULT_KINDS)
-    allowed, required = _KEYS[kind]
-    val.table(t, where, sorted(allowed), sorted(required))
-    if kind in ("kill", "hang"):
-        # a hang (SIGSTOP, never continued) ends as a kill: the supervisor's watchdog kills
-        # the process and it is restarted; offline both are the same outage of the process
+# --------------------------------------------------------------------------- the kinds
+
+
+class FaultKind:
+    """One kind of fault: its keys, parsing, table, label and check, and who applies it.
+
+    A new kind is one subclass registered in :data:`KINDS`: the scenario parser, the
+    checks, the labels, netem's admin, its scheduler (``applies == "netem"``), the
+    supervisor (``applies == "supervisor"``, with its ``signal``) and the simulation all
+    take it from here.
+    """
+
+    name = ""
+    keys: frozenset = frozenset()
+    required: frozenset = frozenset()
+    #: ``netem`` (applied by netem's scheduler, live and offline) or ``supervisor`` (a
+    #: process fault: the supervisor signals the target; the simulation replays a kill)
+    applies = "netem"
+    #: the supervisor's signal (process faults)
+    signal = ""
+    #: netem drops what crosses its links in ``[start, stop)`` (with probability ``p``)
+    cuts = False
+
+    def parse(self, t: Mapping, where: str, index: int, base_dir) -> Fault:
+        raise NotImplementedError
+
+    def table(self, f: Fault) -> dict:
+        d: dict[str, Any] = {"kind": self.name, "links": list(f.links), "start": f.start,
+                             "stop": f.stop}
+        return d
+
+    def label(self, f: Fault) -> str:
+        return f"{self.name} {','.join(f.links)} [{f.start:g}, {f.stop:g})"
+
+    def check(self, f: Fault, names: tuple, ids: set, where: str) -> Fault:
+        known = set(names)
+        for k, name in enumerate(f.links):
+            if name not in known:
+                raise val.fail(f"{where}.links[{k}]", f"{name} is not a link of the scenario")
+        return f
+
+    def _window(self, t: Mapping, where: str) -> tuple[float, float]:
+        start, stop = _time(t, "start", where), _time(t, "stop", where)
+        if stop <= start:
+            raise val.fail(f"{where}.stop", f"must be > start ({start:g}), got {stop:g}")
+        return start, stop
+
+
+class KillKind(FaultKind):
+    """``kill``: SIGKILL the target's process group at ``at``; it is restarted per its policy."""
+
+    name = "kill"
+    keys = frozenset({"kind", "target", "at", "down"})
+    required = frozenset({"target", "at"})
+    applies = "supervisor"
+    signal = "KILL"
+    cause = ""
+
+    def parse(self, t, where, index, base_dir):
         target = t["target"]
         if not isinstance(target, str) or not (
                 target in PROCESS_TARGETS or _AGENT.fullmatch(target)):
@@ -244,23 +269,140 @@ def _parse_one(t: Any, where: str, index: int, base_dir: pathlib.Path | None) ->
         at = _time(t, "at", where)
         down = float(val.key(t, "down", where, val.positive, default=DEFAULT_DOWN))
         return Fault("kill", at, at + down, target=target, down=down, index=index,
-                     cause="hang" if kind == "hang" else "")
-    if kind == "profile":
-        at = _time(t, "at", where)
-        prof = parse_profile(t["profile"], base_dir=base_dir, where=f"{where}.profile")
-        return Fault(kind, at, math.inf, links=_links(t, where), profile=prof, index=index)
-    start, stop = _time(t, "start", where), _time(t, "stop", where)
-    if stop <= start:
-        raise val.fail(f"{where}.stop", f"must be > start ({start:g}), got {stop:g}")
-    if kind == "partition":
+                     cause=self.cause)
+
+    def table(self, f):
+        return {"kind": self.name, "target": f.target, "at": f.start, "down": f.down}
+
+    def label(self, f):
+        return f"{f.cause or self.name} {f.target} @{f.start:g}"
+
+    def check(self, f, names, ids, where):
+        if f.target.startswith("agent"):
+            i = int(f.target[5:])
+            if i not in ids:
+                raise val.fail(f"{where}.target", f"agent {i} is not in the scenario "
+                                                  f"(agents {', '.join(map(str, sorted(ids)))})")
+        return f
+
+
+class HangKind(KillKind):
+    """``hang``: SIGSTOP at ``at``, never continued: the supervisor's watchdog kills the
+    process and it is restarted; offline (and in the faults record) it is a kill with
+    :attr:`Fault.cause` ``hang``."""
+
+    name = "hang"
+    signal = "STOP"
+    cause = "hang"
+
+
+class OutageKind(FaultKind):
+    """``outage``: everything on the links is dropped for ``[start, stop)``."""
+
+    name = "outage"
+    cuts = True
+    keys = frozenset({"kind", "links", "start", "stop"})
+    required = frozenset({"links", "start", "stop"})
+
+    def parse(self, t, where, index, base_dir):
+        start, stop = self._window(t, where)
+        return Fault(self.name, start, stop, links=_links(t, where), p=1.0, index=index)
+
+
+class LossKind(FaultKind):
+    """``loss``: a burst, each message on the links lost with probability ``p``."""
+
+    name = "loss"
+    cuts = True
+    keys = frozenset({"kind", "links", "start", "stop", "p"})
+    required = frozenset({"links", "start", "stop", "p"})
+
+    def parse(self, t, where, index, base_dir):
+        start, stop = self._window(t, where)
+        p = float(val.key(t, "p", where, val.probability))
+        return Fault(self.name, start, stop, links=_links(t, where), p=p, index=index)
+
+    def table(self, f):
+        return {**super().table(f), "p": f.p}
+
+
+class PartitionKind(FaultKind):
+    """``partition``: every obs link between ``agents`` and ``others`` is cut."""
+
+    name = "partition"
+    cuts = True
+    keys = frozenset({"kind", "agents", "others", "start", "stop"})
+    required = frozenset({"agents", "start", "stop"})
+
+    def parse(self, t, where, index, base_dir):
+        start, stop = self._window(t, where)
         agents = _agents(t, "agents", where)
         others = _agents(t, "others", where) if "others" in t else ()
         both = sorted(set(agents) & set(others))
         if both:
             raise val.fail(f"{where}.others", f"agent(s) {both} also in agents")
-        return Fault(kind, start, stop, agents=agents, others=others, index=index)
-    p = 1.0 if kind == "outage" else float(val.key(t, "p", where, val.probability))
-    return Fault(kind, start, stop, links=_links(t, where), p=p, index=index)
+        return Fault(self.name, start, stop, agents=agents, others=others, index=index)
+
+    def table(self, f):
+        d = {"kind": self.name, "agents": list(f.agents), "start": f.start, "stop": f.stop}
+        if f.others:
+            d["others"] = list(f.others)
+        return d
+
+    def label(self, f):
+        return f"{self.name} {','.join(map(str, f.agents))} [{f.start:g}, {f.stop:g})"
+
+    def check(self, f, names, ids, where):
+        for key, group in (("agents", f.agents), ("others", f.others)):
+            bad = sorted(set(group) - ids)
+            if bad:
+                raise val.fail(f"{where}.{key}", f"agent(s) {bad} not in the scenario")
+        a = set(f.agents)
+        b = set(f.others) if f.others else ids - a
+        cut = tuple(n for n in names if _obs_between(n, a, b))
+        if not cut:
+            raise val.fail(where, "the partition cuts no link (no obs link between "
+                                  f"{sorted(a)} and {sorted(b)})")
+        return Fault(f.kind, f.start, f.stop, links=cut, agents=f.agents, others=f.others,
+                     p=1.0, index=f.index)
+
+
+class ProfileKind(FaultKind):
+    """``profile``: the links' delay becomes ``profile`` from ``at`` on."""
+
+    name = "profile"
+    keys = frozenset({"kind", "links", "at", "profile"})
+    required = frozenset({"links", "at", "profile"})
+
+    def parse(self, t, where, index, base_dir):
+        at = _time(t, "at", where)
+        prof = parse_profile(t["profile"], base_dir=base_dir, where=f"{where}.profile")
+        return Fault(self.name, at, math.inf, links=_links(t, where), profile=prof, index=index)
+
+    def table(self, f):
+        return {"kind": self.name, "links": list(f.links), "at": f.start,
+                "profile": f.profile.to_table()}
+
+    def label(self, f):
+        return f"{self.name} {','.join(f.links)} @{f.start:g}"
+
+
+#: Every fault kind, by the name a scenario gives it.
+KINDS: dict[str, FaultKind] = {k.name: k for k in (
+    KillKind(), HangKind(), OutageKind(), PartitionKind(), ProfileKind(), LossKind())}
+FAULT_KINDS = tuple(KINDS)
+
+
+def kind_of(f: Fault) -> FaultKind:
+    """The kind of a parsed fault (a ``hang`` is kind ``kill`` with cause ``hang``)."""
+    return KINDS["hang"] if f.kind == "kill" and f.cause == "hang" else KINDS[f.kind]
+
+
+def _parse_one(t: Any, where: str, index: int, base_dir: pathlib.Path | None) -> Fault:
+    t = val.table(t, where)
+    kind = KINDS[val.key(t, "kind", where, val.choice, tuple(KINDS))]
+    val.table(t, where, sorted(kind.keys), sorted(kind.required))
+    return kind.parse(t, where, index, base_dir)
 
 
 def parse_faults(tables: Any, *, base_dir: pathlib.Path | None = None,
@@ -292,32 +434,7 @@ def check_faults(faults: Iterable[Fault], link_names: Iterable[str], agents: Ite
 def check_fault(f: Fault, link_names: Iterable[str], agents: Iterable[int], *,
                 where: str = "fault") -> Fault:
     """:func:`check_faults` of one fault, errors naming ``where.<key>``."""
-    names = tuple(link_names)
-    known = set(names)
-    ids = set(agents)
-    w = where
-    if f.kind == "kill" and f.target.startswith("agent"):
-        i = int(f.target[5:])
-        if i not in ids:
-            raise val.fail(f"{w}.target", f"agent {i} is not in the scenario "
-                                          f"(agents {', '.join(map(str, sorted(ids)))})")
-    for k, name in enumerate(f.links):
-        if name not in known:
-            raise val.fail(f"{w}.links[{k}]", f"{name} is not a link of the scenario")
-    if f.kind == "partition":
-        for key, group in (("agents", f.agents), ("others", f.others)):
-            bad = sorted(set(group) - ids)
-            if bad:
-                raise val.fail(f"{w}.{key}", f"agent(s) {bad} not in the scenario")
-        a = set(f.agents)
-        b = set(f.others) if f.others else ids - a
-        cut = tuple(n for n in names if _obs_between(n, a, b))
-        if not cut:
-            raise val.fail(w, "the partition cuts no link (no obs link between "
-                              f"{sorted(a)} and {sorted(b)})")
-        f = Fault(f.kind, f.start, f.stop, links=cut, agents=f.agents, others=f.others,
-                  p=1.0, index=f.index)
-    return f
+    return kind_of(f).check(f, tuple(link_names), set(agents), where)
 
 
 def _obs_between(name: str, a: set[int], b: set[int]) -> bool:
@@ -332,7 +449,7 @@ def _obs_between(name: str, a: set[int], b: set[int]) -> bool:
 def link_cuts(faults: Iterable[Fault], link: str) -> tuple[tuple[float, float, float], ...]:
     """``(start, stop, p)`` of every outage, partition and loss burst on ``link``."""
     return tuple((f.start, f.stop, f.p) for f in faults
-                 if f.kind in ("outage", "partition", "loss") and link in f.links)
+                 if kind_of(f).cuts and link in f.links)
 
 
 def dropped(cuts: Iterable[tuple[float, float, float]], t_send: float, t_release: float,
@@ -353,17 +470,18 @@ def dropped(cuts: Iterable[tuple[float, float, float]], t_send: float, t_release
 def profile_changes(faults: Iterable[Fault], link: str) -> tuple[tuple[float, Profile], ...]:
     """``(at, profile)`` of the link's profile changes, in time order."""
     return tuple(sorted(((f.start, f.profile) for f in faults
-                         if f.kind == "profile" and link in f.links), key=lambda c: c[0]))
+                         if f.profile is not None and link in f.links), key=lambda c: c[0]))
 
 
 def process_kills(faults: Iterable[Fault]) -> tuple[Fault, ...]:
-    """The ``kill`` faults in time order."""
-    return tuple(sorted((f for f in faults if f.kind == "kill"), key=lambda f: f.start))
+    """The process faults (kills and hangs: outages of a process) in time order."""
+    return tuple(sorted((f for f in faults if kind_of(f).applies == "supervisor"),
+                        key=lambda f: f.start))
 
 
 def network_faults(faults: Iterable[Fault]) -> tuple[Fault, ...]:
-    """The faults netem applies itself in a live run (all but the ``kill`` faults)."""
-    return tuple(f for f in faults if f.kind != "kill")
+    """The faults netem applies itself in a live run (all but the process faults)."""
+    return tuple(f for f in faults if kind_of(f).applies == "netem")
 
 
 #: The keys of one record of :func:`with_executed` (all required; optional: ``hosts``,

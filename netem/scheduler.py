@@ -124,7 +124,7 @@ from typing import Any, Iterable, NamedTuple
 
 from netem.errorstats import ErrorStats, finish_stats
 from netem.faultplan import NEVER_NS, burst_stream, inside, to_ns
-from netem.faults import Fault, link_cuts
+from netem.faults import Fault, kind_of, link_cuts
 from netem.impair import Impairment
 from netem.links import DEFAULT_RATE_HZ, LinkSpec
 from netem.profiles import Profile, with_changes
@@ -315,7 +315,7 @@ class Scheduler:
             a kill of netem or the router, none for an agent's).
         """
         self.faults.append(fault)
-        if fault.kind == "kill":
+        if kind_of(fault).applies == "supervisor":    # a process fault: netem, router down
             roles = fault.roles
             if "router" in roles:
                 a, b = fault.router_window

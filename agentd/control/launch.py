@@ -31,6 +31,7 @@ from agentd.control.plan import ProcessSpec, RestartPolicy, RunPlan, ScheduledFa
 from agentd.control.supervisor import FileStatus, PosixSpawner, RunFailed, Supervisor, \
     SystemClock
 from mascore.errors import ConfigError
+from netem.faults import kind_of
 
 __all__ = ["LaunchOptions", "options", "build_plan", "main"]
 
@@ -363,13 +364,13 @@ def build_plan(scn, c: _Ctx) -> RunPlan:
             ready_timeout=60.0, restart=policy(sv.netem), depends_on=router_dep)
     kills = []
     for f in scn.faults:
-        if f.kind != "kill":
+        kind = kind_of(f)
+        if kind.applies != "supervisor":
             continue
         role = f.target
         if netem_router and f.target in ("router", "netem"):
             role = "netem"
-        kills.append(ScheduledFault(f.index, "hang" if f.cause == "hang" else "kill", f.target,
-                                    float(f.start), role))
+        kills.append(ScheduledFault(f.index, kind.name, f.target, float(f.start), role))
     return RunPlan(
         run_id=c.run_id, scenario=o.scenario, run_dir=str(rd), time_scale=c.time_scale,
         duration=c.duration, processes=tuple(procs), faults=tuple(kills),

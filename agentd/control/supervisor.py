@@ -31,6 +31,7 @@ from typing import Callable, Protocol
 
 from agentd.control.plan import ProcessSpec, ScheduledFault
 from mascore.status import read_beat, read_status
+from netem.faults import KINDS
 
 __all__ = ["Clock", "SystemClock", "Handle", "Spawner", "PosixSpawner", "StatusReader",
            "FileStatus", "Supervisor", "RunFailed", "why"]
@@ -322,8 +323,9 @@ class Supervisor:
             if p.handle is None or p.done is not None or p.outage is not None:
                 self.note(f"fault {f.index}: {f.role} is not running at t={self.t(now)}; skipped")
                 continue
-            # a kill: SIGKILL; a hang: SIGSTOP, never continued (the watchdog resolves it)
-            p.handle.signal(signal.SIGSTOP if f.kind == "hang" else signal.SIGKILL)
+            # the kind's signal: a kill SIGKILL; a hang SIGSTOP, never continued (the
+            # watchdog resolves it)
+            p.handle.signal(getattr(signal, f"SIG{KINDS[f.kind].signal}"))
             o = _Outage(f.role, self.t(now), f.kind, p.spec.carries, index=f.index,
                         target=f.target)
             p.outage = o

@@ -120,3 +120,45 @@ def test_a_hang_is_a_kill_ended_by_the_watchdog():
     assert f.to_table() == {"kind": "hang", "target": "agent2", "at": 50.0, "down": 2.0}
     with pytest.raises(ConfigError, match=r"faults\[0\]\.target"):
         parse_faults([{"kind": "hang", "target": "viewer", "at": 5.0}])
+
+
+def test_a_new_fault_kind_is_one_class(monkeypatch):
+    """The registry: a kind registered in KINDS is parsed, checked, labelled, tabled and
+    routed (netem's or the supervisor's) with no other change."""
+    from netem.faults import KINDS, Fault, FaultKind, OutageKind, fault_label, network_faults, \
+        process_kills
+
+    class Blackout(OutageKind):
+        name = "blackout"
+
+        def label(self, f):
+            return f"blackout of {len(f.links)} links"
+
+    class Freeze(FaultKind):          # a process fault of a new kind
+        name = "freeze"
+        keys = frozenset({"kind", "target", "at"})
+        required = frozenset({"target", "at"})
+        applies = "supervisor"
+        signal = "STOP"
+
+        def parse(self, t, where, index, base_dir):
+            return Fault("freeze", t["at"], math.inf, target=t["target"], index=index)
+
+        def table(self, f):
+            return {"kind": "freeze", "target": f.target, "at": f.start}
+
+        def label(self, f):
+            return f"freeze {f.target}"
+
+    monkeypatch.setitem(KINDS, "blackout", Blackout())
+    monkeypatch.setitem(KINDS, "freeze", Freeze())
+    b, z = parse_faults([{"kind": "blackout", "links": ["obs/0/1"], "start": 1, "stop": 2},
+                         {"kind": "freeze", "target": "agent1", "at": 3.0}])
+    assert fault_label(b) == "blackout of 1 links" and b.to_table()["kind"] == "blackout"
+    assert network_faults([b, z]) == (b,) and process_kills([b, z]) == (z,)
+    assert link_cuts([b, z], "obs/0/1") == ((1.0, 2.0, 1.0),)      # netem applies it
+    with pytest.raises(ConfigError, match=r"faults\[0\]\.links\[0\]: obs/9/9 is not a link"):
+        check_faults(parse_faults([{"kind": "blackout", "links": ["obs/9/9"], "start": 1,
+                                    "stop": 2}]), ["obs/0/1"], [0, 1])
+    with pytest.raises(ConfigError, match="must be one of kill, hang, outage"):
+        parse_faults([{"kind": "nope"}])
