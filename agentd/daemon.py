@@ -19,10 +19,8 @@ catches up and prints one line ``agent <i>: restored checkpoint t=<t>
 
 from __future__ import annotations
 
-import gc
 import json
 import os
-import signal
 import sys
 from dataclasses import dataclass
 from pathlib import Path
@@ -36,9 +34,9 @@ from mascore import validators, wire
 from mascore.bus import open_bus
 from mascore.security import Security, agent_identity, security_options
 from mascore.status import check_status_path, open_status
-from mascore.clock import ScenarioClock, check_epoch, wait_for_epoch
+from mascore.clock import ScenarioClock, check_epoch
 from mascore.errors import ConfigError
-from mascore.stop import StopRequest
+from mascore.node import Node
 from netem.wiring import Wiring, build_wiring, time_grid
 
 __all__ = ["RunConfig", "AgentRuntime", "COUNTER_EVERY", "load_agent", "main",
@@ -258,88 +256,73 @@ def main(cfg: RunConfig, out=sys.stdout) -> int:
 
 def _main(cfg: RunConfig, scn, model, wiring: Wiring, status, out) -> int:
     """:func:`main` once the scenario is loaded: ``status`` is the node's status file."""
-    status.phase("config")
     dt = wiring.grid.dt
     # Zenoh's callback threads must not hold the loop off for CPython's default 5 ms.
     sys.setswitchinterval(SWITCH_INTERVAL)
-
+    node = Node(f"agent {cfg.agent}", status, out)
     if cfg.rt_priority:
         # Before the session opens: Zenoh's threads inherit the policy, so a thread
         # holding the GIL is not preempted by the host's load while the loop waits for
         # it (priority inversion).  The Rerun thread lowers itself back (rrlog).
         err = set_realtime(cfg.rt_priority)
         if err:
-            print(f"agent {cfg.agent}: --rt-priority {cfg.rt_priority}: not applied ({err}); "
-                  "running at normal priority", file=sys.stderr, flush=True)
-    stop = StopRequest()       # not threading.Event: see mascore.stop
-    old = {s: signal.signal(s, stop.handler) for s in (signal.SIGINT, signal.SIGTERM)}
+            node.say(f"--rt-priority {cfg.rt_priority}: not applied ({err}); running at normal "
+                     "priority", err=True)
     rec = None
     logger = None
     rt = None
-    try:
-        if cfg.rerun_url or cfg.rerun_save:
-            rec = rrlog.open_recording(cfg.recording_id or cfg.run_id, cfg.rerun_url,
-                                       cfg.rerun_save)
-            logger = rrlog.BackgroundLogger(rec)
-        with open_bus(cfg.connect, cfg.mode, cfg.listen, security=cfg.security()) as bus:
-            epoch = cfg.epoch_ns
-            if epoch is None:
-                status.phase("ready")
-                print(f"agent {cfg.agent}: ready, waiting for the epoch in {cfg.epoch_file}",
-                      file=out, flush=True)
-                epoch = wait_for_epoch(cfg.epoch_file, stop, beat=status.beat)
+    with node:
+        try:
+            if cfg.rerun_url or cfg.rerun_save:
+                rec = rrlog.open_recording(cfg.recording_id or cfg.run_id, cfg.rerun_url,
+                                           cfg.rerun_save)
+                logger = rrlog.BackgroundLogger(rec)
+            with open_bus(cfg.connect, cfg.mode, cfg.listen, security=cfg.security()) as bus:
+                epoch = node.epoch(cfg.epoch_ns, cfg.epoch_file)
                 if epoch is None:
-                    print(f"agent {cfg.agent}: stopped before the epoch was given", file=out,
-                          flush=True)
-                    status.phase("done")
                     return 0
-            else:
-                status.phase("ready")
-            clock = ScenarioClock(epoch, cfg.time_scale)
-            writer, restored = _checkpoints(cfg, scn, model, wiring, epoch, clock.now_ns())
-            rt = AgentRuntime(model, bus, clock, wiring, logger, tel_batch=cfg.tel_batch,
-                              checkpoints=writer,
-                              checkpoint_every=checkpoint_every(scn.runtime.checkpoint_period, dt))
-            if restored is not None:
-                rt.restore(restored)
+                clock = ScenarioClock(epoch, cfg.time_scale)
+                writer, restored = _checkpoints(cfg, scn, model, wiring, epoch, clock.now_ns())
+                rt = AgentRuntime(model, bus, clock, wiring, logger, tel_batch=cfg.tel_batch,
+                                  checkpoints=writer,
+                                  checkpoint_every=checkpoint_every(scn.runtime.checkpoint_period,
+                                                                    dt))
+                if restored is not None:
+                    rt.restore(restored)
 
-                def on_rejoin(t0: float, t1: float) -> None:
-                    status.phase("running", back=float(t1), restored=float(t0))
-                    print(f"agent {cfg.agent}: restored checkpoint t={t0:.3f} (scenario s), "
-                          f"rejoined at t={t1:.3f}", file=out, flush=True)
+                    def on_rejoin(t0: float, t1: float) -> None:
+                        node.running(back=float(t1), restored=float(t0))
+                        node.say(f"restored checkpoint t={t0:.3f} (scenario s), rejoined at "
+                                 f"t={t1:.3f}")
 
-                rt.on_rejoin = on_rejoin
-            rt.stop_requested = stop
-            rt.beat = status.beat
-            try:
-                bus.declare_token(wire.alive_key(cfg.run_id, cfg.agent))
-                rt.declare_publishers()
-                rt.subscribe()
-                kind = "leader" if cfg.agent == 0 else "follower"
-                print(f"agent {cfg.agent}: up ({kind} of {scn.name!r}, run {cfg.run_id}, "
-                      f"tick {1 / (dt / cfg.time_scale):g} Hz, dt {dt:g} s scenario, publish "
-                      f"every {model.publish_every} ticks, in-links {list(model.in_links)})",
-                      file=out, flush=True)
-                gc.collect()
-                gc.freeze()          # the set-up's objects are never scanned again
-                late = clock.now()
-                if late > 0 and restored is None:
-                    print(f"agent {cfg.agent}: started {late:.3f} s (scenario) after the epoch: "
-                          f"the model is fast-forwarded open loop from t = 0", file=sys.stderr,
-                          flush=True)
-                    status.phase("running", late=float(late))
-                else:
-                    status.phase("running")
-                rt.run_loop(cfg.duration)
-            finally:
-                rt.close()
-                if writer is not None:
-                    writer.close()
-    finally:
-        for s, h in old.items():
-            signal.signal(s, h)
-        if logger is not None:
-            logger.close()
+                    rt.on_rejoin = on_rejoin
+                rt.stop_requested = node.stop
+                rt.beat = status.beat
+                try:
+                    bus.declare_token(wire.alive_key(cfg.run_id, cfg.agent))
+                    rt.declare_publishers()
+                    rt.subscribe()
+                    kind = "leader" if cfg.agent == 0 else "follower"
+                    node.say(f"up ({kind} of {scn.name!r}, run {cfg.run_id}, tick "
+                             f"{1 / (dt / cfg.time_scale):g} Hz, dt {dt:g} s scenario, publish "
+                             f"every {model.publish_every} ticks, in-links "
+                             f"{list(model.in_links)})")
+                    node.freeze()
+                    late = clock.now()
+                    if late > 0 and restored is None:
+                        node.say(f"started {late:.3f} s (scenario) after the epoch: the model "
+                                 "is fast-forwarded open loop from t = 0", err=True)
+                        node.running(late=float(late))
+                    else:
+                        node.running()
+                    rt.run_loop(cfg.duration)
+                finally:
+                    rt.close()
+                    if writer is not None:
+                        writer.close()
+        finally:
+            if logger is not None:
+                logger.close()
     stats = rt.stats()
     print(summary_line(stats), file=out, flush=True)
     if cfg.stats:

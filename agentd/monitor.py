@@ -42,7 +42,6 @@ from __future__ import annotations
 import json
 import logging
 import math
-import signal
 import sys
 import threading
 import time
@@ -62,7 +61,7 @@ from mascore.security import MONITOR, Security, security_options
 from mascore.status import check_status_path, open_status
 from mascore.clock import ScenarioClock, check_epoch
 from mascore.errors import ConfigError, WireError
-from mascore.stop import StopRequest
+from mascore.node import Node
 from netem.wiring import time_grid
 
 __all__ = ["MonitorConfig", "Monitor", "main"]
@@ -511,36 +510,23 @@ def main(cfg: MonitorConfig, out=sys.stdout) -> int:
 
 def _main(cfg: MonitorConfig, scn, status, out) -> int:
     """:func:`main` once the scenario is loaded: ``status`` is the node's status file."""
-    status.phase("config")
-    rec = rrlog.open_recording(cfg.recording_id or cfg.run_id, cfg.rerun_url, cfg.rerun_save)
-    stop = StopRequest()       # not threading.Event: see mascore.stop
-    old = {s: signal.signal(s, stop.handler) for s in (signal.SIGINT, signal.SIGTERM)}
-    try:
+    node = Node("monitor", status, out)
+    with node:
+        stop = node.stop
+        rec = rrlog.open_recording(cfg.recording_id or cfg.run_id, cfg.rerun_url, cfg.rerun_save)
         with open_bus(cfg.connect, cfg.mode, cfg.listen, security=cfg.security()) as bus:
-            epoch = cfg.epoch_ns
+            epoch = node.epoch(cfg.epoch_ns, cfg.epoch_file)
             if epoch is None:
-                from mascore.clock import wait_for_epoch
-
-                status.phase("ready")
-                print(f"monitor: ready, waiting for the epoch in {cfg.epoch_file}", file=out,
-                      flush=True)
-                epoch = wait_for_epoch(cfg.epoch_file, stop, beat=status.beat)
-                if epoch is None:
-                    print("monitor: stopped before the epoch was given", file=out, flush=True)
-                    status.phase("done")
-                    return 0
-            else:
-                status.phase("ready")
+                return 0
             clock = ScenarioClock(epoch, cfg.time_scale)
             mon = Monitor(scn, cfg.run_id, clock, rec)
             events = mon.event_log = EventLog(cfg.events) if cfg.events else None
             subs = mon.attach(bus)
-            print(f"monitor: up (scenario {scn.name!r}, run {cfg.run_id}, agents "
-                  f"{list(mon.ids)})", file=out, flush=True)
+            node.say(f"up (scenario {scn.name!r}, run {cfg.run_id}, agents {list(mon.ids)})")
             end_wall = None
             last_status = time.monotonic()
             next_events = 0.0
-            status.phase("running")
+            node.running()
             beat = status.beat
             while not stop.is_set():
                 beat()
@@ -552,7 +538,7 @@ def _main(cfg: MonitorConfig, scn, status, out) -> int:
                 if time.monotonic() - last_status > 5.0:
                     line = _status_line(mon)
                     print(line, file=out, flush=True)
-                    status.phase("running", progress=line)   # the launcher's progress line
+                    node.running(progress=line)       # the launcher's progress line
                     last_status = time.monotonic()
                 if cfg.duration is not None and end_wall is None and clock.now() >= cfg.duration:
                     end_wall = time.monotonic() + cfg.grace
@@ -569,9 +555,6 @@ def _main(cfg: MonitorConfig, scn, status, out) -> int:
                 print(f"monitor: --faults-executed: {exc}; using the scheduled fault times",
                       file=out, flush=True)
             summary = mon.result()
-    finally:
-        for s, h in old.items():
-            signal.signal(s, h)
     if rec is not None:
         try:
             rec.flush(timeout_sec=5.0)

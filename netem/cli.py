@@ -32,12 +32,10 @@ record; the commands' work is in their modules.
 from __future__ import annotations
 
 import argparse
-import gc
 import json
 import logging
 import os
 import pathlib
-import signal
 import sys
 import time
 from dataclasses import dataclass
@@ -46,7 +44,6 @@ from mascore import validators
 from mascore.clock import check_epoch
 from mascore.errors import ConfigError, MasError
 from mascore.status import STATUS_HELP, check_status_path, open_status
-from mascore.stop import StopRequest
 from netem.admin import admin_request
 
 __all__ = ["cli", "NetemRunConfig", "run_main", "links_main", "admin_main", "admin_request"]
@@ -210,7 +207,8 @@ def run_main(cfg: NetemRunConfig, out=sys.stdout) -> int:
 def _run(cfg: NetemRunConfig, scn, k_n, status, out) -> int:
     """:func:`run_main` once the scenario is loaded: ``status`` is the node's status file."""
     from mascore.bus import open_bus
-    from mascore.clock import ScenarioClock, wait_for_epoch
+    from mascore.clock import ScenarioClock
+    from mascore.node import Node
     from netem.config import shard_links
     from netem.proxy import DelayProxy, ProxyConfig, RerunSink
 
@@ -222,12 +220,11 @@ def _run(cfg: NetemRunConfig, scn, k_n, status, out) -> int:
         grid_ns=_release_grid(scn, cfg.time_scale)[0],
         grid_offset_ns=_release_grid(scn, cfg.time_scale)[1])
     mine = shard_links(scn.links, k_n)
-    status.phase("config")
-    # not threading.Event (see mascore.stop); a 0.1 s slice: the main thread only waits
-    stop = StopRequest(slice_s=0.1)
-    old = {s: signal.signal(s, stop.handler) for s in (signal.SIGINT, signal.SIGTERM)}
+    # a 0.1 s slice of the stop request: the main thread only waits
+    node = Node("netem", status, out, stop_slice=0.1)
+    stop = node.stop
     rerun = None
-    try:
+    with node:
         # A sink now, so that a bad --rerun-url is refused at once; a netem that waits
         # for the epoch (the router of run_cluster.sh) connects once the run begins,
         # when the viewer is surely up.
@@ -270,18 +267,11 @@ def _run(cfg: NetemRunConfig, scn, k_n, status, out) -> int:
         except ConfigError as exc:  # no router there, or the address is taken
             print(f"netem: {exc}", file=sys.stderr, flush=True)
             return 1
-        epoch_ns = int(cfg.epoch_ns)
-        if cfg.epoch_file is not None:
-            status.phase("ready")
-            print("netem: ready, waiting for the epoch", file=out, flush=True)
-            got = wait_for_epoch(cfg.epoch_file, stop, beat=status.beat)
-            if got is None:           # stopped before the run began
-                bus.close()
-                status.phase("done")
-                return 0
-            epoch_ns = got
-        else:
-            status.phase("ready")
+        epoch_ns = node.epoch(None if cfg.epoch_file else int(cfg.epoch_ns), cfg.epoch_file,
+                              name_file=False)
+        if epoch_ns is None:          # stopped before the run began
+            bus.close()
+            return 0
         clock = ScenarioClock(epoch_ns=epoch_ns, scale=float(cfg.time_scale))
         if rerun is None and (cfg.rerun_url or cfg.rerun_save):
             try:
@@ -295,23 +285,16 @@ def _run(cfg: NetemRunConfig, scn, k_n, status, out) -> int:
         with bus, DelayProxy(mine, proxy_cfg, clock=clock, bus=bus, all_links=scn.links,
                              rerun=rerun, faults=scn.faults, announce=announce,
                              beat=status.beat) as proxy:
-            # The set-up's objects (modules, Zenoh, the scenario) are never scanned again:
-            # a full collection of them held the GIL for ~6 ms, a late release each time.
-            gc.collect()
-            gc.freeze()
+            node.freeze()
             proxy.publish_stats()  # announces the shard (stress and monitors wait for it)
             # the supervisor's "back" time of a restarted netem (docs/faults.md): when its
             # subscriptions were declared, before the collection above (which took up to
             # hundreds of ms of wall clock on a loaded host: seconds of scenario time that
             # the prediction counted as an outage while netem was already keeping samples)
-            status.phase("running", back=proxy.serving_ns * 1e-9)
-            print(f"netem: serving at t={proxy.serving_ns * 1e-9:.3f} (scenario s)", file=out,
-                  flush=True)
+            node.running(back=proxy.serving_ns * 1e-9)
+            node.say(f"serving at t={proxy.serving_ns * 1e-9:.3f} (scenario s)")
             stop.wait(cfg.duration)   # the main thread only waits: the release thread beats
         print(proxy.summary_table(), file=out, flush=True)
-    finally:
-        for s, h in old.items():
-            signal.signal(s, h)
     status.phase("done")
     return 0
 

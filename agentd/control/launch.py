@@ -817,7 +817,7 @@ class _Launch:
         agents = [r for r in roles if r.startswith("agent")]
         finish_ns = None
         wall_s = plan.duration / plan.time_scale
-        every = min(30.0, max(5.0, wall_s / 10))      # progress lines: about ten per run
+        every = min(10.0, max(5.0, wall_s / 10))      # progress: at least every 10 s of wall
         next_progress = time.monotonic() + every
         while True:
             sup.step()
@@ -851,7 +851,7 @@ class _Launch:
         line = (f"  t = {t:5.0f} s of {plan.duration:g} ({100 * t / plan.duration:3.0f} %), "
                 f"{left:.0f} s left" + (f", {restarts} restarts" if restarts else "")
                 + (f"; {mon}" if mon else ""))
-        self.say(line)
+        print(line, file=sys.stderr, flush=True)     # progress: stderr, the report stdout
 
     def _banner(self, plan, scn, security, epoch_ns, epoch_note) -> None:
         o, rd = self.opts, self.run_dir
