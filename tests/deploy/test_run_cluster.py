@@ -94,8 +94,12 @@ def test_paper_run_converges_and_matches_simulation(tmp_path):
     host = verdict["host"]
     assert host["links"] and all(r["deliveries"] > 0 for r in host["links"].values()), host
 
-    # what the user is told, and what is kept
+    # what the user is told, and what is kept: progress while it runs (every 5-10 s of wall
+    # clock, on stderr), then the report
+    progress = re.findall(r"^  t = +\d+ s of 400 \( *\d+ %\), \d+ s left", out, re.M)
+    assert len(progress) >= 2, out[:3000]
     assert "recording" in out and str(run_dir) in out
+    assert (run_dir / "plan.json").exists() and (run_dir / "status" / "agent1.json").exists()
     # netem is the router on one host: no router process
     assert not (run_dir / "logs" / "router.log").exists()
     for role in ["viewer", "netem", "monitor", "agent0", *(f"agent{i}" for i in _followers())]:
