@@ -201,6 +201,9 @@ class Monitor:
         self.unusable = {i: 0 for i in self.ids}    # valid envelopes without y/xi of the right size
         self.agent_counters: dict[int, dict] = {}   # latest ctr_* an agent reported
         self._last_seq: dict[int, int] = {}
+        self._last_t: dict[int, float] = {}
+        #: per agent, the scenario-time intervals without telemetry longer than SILENT_S
+        self.silent: dict[int, list[tuple[float, float]]] = {}
         self.netem: dict[str, dict] = {}
         self.netem_bad = 0
         self.netem_restarts = 0      # a shard's stats came from another netem instance
@@ -352,6 +355,11 @@ class Monitor:
             if last is None or env.seq > last:
                 self._last_seq[i] = env.seq
             t = env.t
+            lt = self._last_t.get(i)
+            if lt is None or t > lt:
+                if lt is not None and t - lt > SILENT_S:   # dead, hung, or cut off: silent
+                    self.silent.setdefault(i, []).append((round(lt, 3), round(t, 3)))
+                self._last_t[i] = t
             aux = env.aux
             # Rerun gets every agent's series at log_hz per agent (scenario time); the
             # summary below uses every row
@@ -448,7 +456,9 @@ class Monitor:
     def counters(self) -> dict:
         with self._lock:
             tel = {str(i): {**c.as_dict(), "sequence_gaps": self.gaps[i],
-                            "unusable": self.unusable[i]} for i, c in self.tel.items()}
+                            "unusable": self.unusable[i],
+                            "silent": [list(w) for w in self.silent.get(i, ())]}
+                   for i, c in self.tel.items()}
             other = self.other.as_dict()
             netem = dict(self.netem)
             alive = {k: dict(v) for k, v in self.alive.items()}
@@ -486,6 +496,12 @@ def _held(stats: dict) -> int:
     return sum(v["held"] for v in links.values() if isinstance(v, dict)
                and isinstance(v.get("held"), int) and not isinstance(v["held"], bool)
                and v["held"] > 0)
+
+
+#: Scenario seconds between two telemetry rows of an agent past which it was silent (its
+#: rows come at the publish rate, 100 Hz in scenario time): the summary lists each such
+#: interval (``counters.telemetry.agents.<i>.silent``), a crash's, a hang's or a cut's.
+SILENT_S = 0.5
 
 
 def _status_line(mon: Monitor) -> str:

@@ -129,6 +129,21 @@ def test_sequence_gaps(setup):
     assert mon.gaps[0] == 1            # seq 2 never came; 3 arriving after 4 is not a gap
 
 
+def test_silent_intervals(setup):
+    """An agent's telemetry stops for longer than SILENT_S: the interval is in the summary."""
+    from agentd.monitor import SILENT_S
+
+    scn, wall, mon = setup
+    wall.ns = EPOCH + 10_000_000_000      # telemetry from the future is refused
+    x0 = scn.leader.x0
+    times = [0.01 * k for k in range(10)] + [3.0 + 0.01 * k for k in range(5)] + [3.02 + SILENT_S]
+    for seq, t in enumerate(times):
+        mon.on_tel(wire.tel_key(RUN, 0), _tel(0, seq, t, x0, {"x": x0, "y": x0}))
+    mon.process()
+    silent = mon.counters()["telemetry"]["agents"]["0"]["silent"]
+    assert silent == [[0.09, 3.0]]      # 3.04 -> 3.52 is not longer than SILENT_S
+
+
 def test_monitor_of_model_telemetry(setup):
     """Telemetry as the daemon publishes it: the errors are the model's own y - y0."""
     scn, wall, mon = setup
