@@ -598,6 +598,9 @@ def _run_launch(a) -> int:
 
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="agentd", description=__doc__.splitlines()[0])
+    from mascore.version import version_action
+
+    parser.add_argument("--version", action=version_action("agentd"))
     sub = parser.add_subparsers(dest="command", required=True)
     _add_run(sub)
     _add_monitor(sub)

@@ -297,6 +297,9 @@ _TS_HELP = ("scenario seconds per wall-clock second of the run (agentd --time-sc
 
 def _parser() -> argparse.ArgumentParser:
     ap = _Parser(prog="design", description=__doc__.split("\n\n")[0])
+    from mascore.version import version_action
+
+    ap.add_argument("--version", action=version_action("design"))
     sub = ap.add_subparsers(dest="cmd", required=True)
     c = sub.add_parser("check", help="check the paper's assumptions for a scenario")
     c.add_argument("scenario")

@@ -358,6 +358,9 @@ def admin_main(run_id: str, request: dict, *, connect: tuple[str, ...] = DEFAULT
 
 def _build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="netem", description=__doc__.split("\n\n")[0])
+    from mascore.version import version_action
+
+    p.add_argument("--version", action=version_action("netem"))
     p.add_argument("-v", "--verbose", action="store_true", help="log at INFO level")
     sub = p.add_subparsers(dest="cmd", required=True)
 
