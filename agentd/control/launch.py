@@ -42,7 +42,7 @@ RUN_FILES = ("summary.json", "recording.rrd", "events.jsonl", "pids", "run.env",
 REPLACED = ("summary.json", "summary.json.tmp", "recording.rrd", "events.jsonl", "pids",
             "run.env", "run.md", "comparison.txt", "comparison.json", "faults.json", "epoch",
             "gains.json", "simulation", "stats", "checkpoints", "logs", "tls", "status",
-            "plan.json")
+            "plan.json", "scenario.toml")
 _RUN_ID = re.compile(r"[A-Za-z0-9_-]+")
 
 
@@ -519,6 +519,8 @@ class _Launch:
                                   "pick another directory or pass --overwrite to replace it")
             for f in REPLACED:
                 p = run_dir / f
+                if p.resolve() == Path(o.scenario):
+                    continue                     # re-running the run directory's own scenario
                 if p.is_dir() and not p.is_symlink():
                     shutil.rmtree(p, ignore_errors=True)
                 elif p.exists() or p.is_symlink():
@@ -575,6 +577,8 @@ class _Launch:
             plan = build_plan(scn, ctx)
         self.plan = plan
         _write_atomic(run_dir / "plan.json", plan.to_json() + "\n")
+        if (run_dir / "scenario.toml").resolve() != Path(o.scenario):
+            shutil.copyfile(o.scenario, run_dir / "scenario.toml")   # the run directory re-runs
         return self._execute(plan, scn, ctx, security)
 
     def _logged(self, cmd: list[str], log: Path) -> int:

@@ -100,6 +100,7 @@ def test_paper_run_converges_and_matches_simulation(tmp_path):
     assert len(progress) >= 2, out[:3000]
     assert "recording" in out and str(run_dir) in out
     assert (run_dir / "plan.json").exists() and (run_dir / "status" / "agent1.json").exists()
+    assert (run_dir / "scenario.toml").read_text() == SCENARIO.read_text()
     # netem is the router on one host: no router process
     assert not (run_dir / "logs" / "router.log").exists()
     for role in ["viewer", "netem", "monitor", "agent0", *(f"agent{i}" for i in _followers())]:
