@@ -64,6 +64,45 @@ def link_entity(kind: str, src: int, dst: int) -> str:
     return f"netem/link/{kind}_{src}_{dst}"
 
 
+#: One colour per agent, in every panel and tab: the leader dark grey, the followers the
+#: Tableau 10 palette (matplotlib's default cycle, so the PNG figures agree), cycled.
+LEADER_RGB = (64, 64, 64)
+FOLLOWER_RGB = ((31, 119, 180), (255, 127, 14), (44, 160, 44), (214, 39, 40), (148, 103, 189),
+                (140, 86, 75), (227, 119, 194), (127, 127, 127), (188, 189, 34), (23, 190, 207))
+
+
+def agent_color(i: int) -> tuple[int, int, int]:
+    """The colour of agent ``i`` (0: the leader)."""
+    return LEADER_RGB if i == 0 else FOLLOWER_RGB[(i - 1) % len(FOLLOWER_RGB)]
+
+
+def agent_name(i: int) -> str:
+    return "leader" if i == 0 else f"follower {i}"
+
+
+def series_styles(scenario: "Scenario") -> list[tuple[str, str, tuple[int, int, int]]]:
+    """``(entity path, legend name, colour)`` of every line series the blueprint plots: the
+    legends name agents, not entity paths, and an agent has one colour everywhere."""
+    ids = agent_ids(scenario)
+    q = scenario.leader.C.shape[0]
+    out = []
+    for i in ids:
+        c, n = agent_color(i), agent_name(i)
+        out += [(f"agent/{i}/output/{k}", n, c) for k in range(q)]
+        out += [(f"agent/{i}/tick_lateness_ms", n, c), (f"agent/{i}/missed_deliveries", n, c)]
+        if i:
+            out += [(f"monitor/tracking_norm/{i}", n, c), (f"monitor/observer_error/{i}", n, c)]
+            out += [(f"monitor/tracking_error/{i}/{k}", f"{n}: y[{k}] - y0[{k}]", c)
+                    for k in range(q)]
+    for lk in scenario.links:
+        ent = link_entity(lk.kind, lk.src, lk.dst)
+        out += [(f"{ent}/target_delay", "target delay (profile)", LEADER_RGB),
+                (f"{ent}/achieved_delay", "delay netem achieved", agent_color(lk.dst)),
+                (f"agent/{lk.dst}/link_age/{'act' if lk.kind == 'act' else lk.src}",
+                 f"age measured by {agent_name(lk.dst)}", FOLLOWER_RGB[-1])]
+    return out
+
+
 def agent_ids(scenario: "Scenario") -> tuple[int, ...]:
     return (0, *scenario.ids)
 
@@ -378,6 +417,8 @@ def _serve(scenario: "Scenario", config: ViewerConfig, stop: threading.Event | N
         rec.send_blueprint(bp, make_active=True, make_default=True)
         if config.run_info:
             rerun_api.log_markdown(rec, "run/info", config.run_info)
+        for path, name, rgb in series_styles(scenario):
+            rerun_api.style_series(rec, path, name, rgb)
         rec.flush()
 
         if config.mode == "web":

@@ -71,6 +71,14 @@ def log_text(rec, t_s: float, path: str, text: str, level: str | None = None) ->
     rr.log(path, rr.TextLog(text, level=level), recording=rec)
 
 
+def style_series(rec, path: str, name: str, rgb: Sequence[int]) -> None:
+    """The legend name and colour of the line series at ``path`` (static)."""
+    import rerun as rr
+
+    rec.log(path, rr.SeriesLines(colors=[tuple(int(c) for c in rgb)], names=[name]),
+            static=True)
+
+
 def log_markdown(rec, path: str, text: str) -> None:
     """A static Markdown document at ``path``."""
     import rerun as rr
