@@ -175,6 +175,9 @@ def _add_simulate(sub) -> None:
                    help="samples per scenario second in the .rrd (default 20)")
     p.add_argument("--no-rrd", action="store_true", help="do not write the .rrd")
     p.add_argument("--no-plots", action="store_true", help="do not write the PNG plots")
+    p.add_argument("--no-progress", action="store_true",
+                   help="no progress bar on stderr (default: a bar on a terminal, else a line "
+                        "every 10 s)")
     p.add_argument("--faults-executed", metavar="FILE",
                    help="JSON list of the faults a live run executed, [{\"index\": 0, "
                         "\"kind\": \"kill\", \"target\": \"agent3\", \"at\": 120.0, "
@@ -189,7 +192,8 @@ def _run_simulate(a) -> int:
                          seed=a.seed, tick_hz=a.tick_hz, publish_hz=a.publish_hz,
                          time_scale=a.time_scale, transport=a.transport, rrd=not a.no_rrd,
                          rrd_hz=a.rrd_hz, plots=not a.no_plots, least_squares=a.least_squares,
-                         ordering=a.ordering, faults_executed=a.faults_executed)
+                         ordering=a.ordering, faults_executed=a.faults_executed,
+                         progress=not a.no_progress)
 
 
 def simulate_main(scenario_path, *, gains_path=None, duration: float | None = None, out_dir=None,
@@ -197,7 +201,7 @@ def simulate_main(scenario_path, *, gains_path=None, duration: float | None = No
                   publish_hz: float | None = None, time_scale: float | None = None,
                   transport: str = "direct", rrd: bool = True, rrd_hz: float | None = 20.0,
                   plots: bool = True, least_squares: bool = False, ordering: str | None = None,
-                  quiet: bool = False, faults_executed=None) -> int:
+                  quiet: bool = False, faults_executed=None, progress: bool = True) -> int:
     """``agentd simulate``: run a scenario offline and write its outputs.
 
     Loads the scenario, applies the overrides (:mod:`design.transforms`) and
@@ -239,7 +243,16 @@ def simulate_main(scenario_path, *, gains_path=None, duration: float | None = No
         from design.api import design_scenario
 
         gains = design_scenario(scn)
-    res = simulate(scn, gains, cfg)
+    from mascore.progress import Progress
+
+    bar = Progress(f"simulate {scn.name}", 1, quiet=quiet or not progress)
+
+    def tick(done: int, total: int) -> None:
+        bar.total = max(1, total)
+        bar.update(done)
+
+    res = simulate(scn, gains, cfg, progress=tick)
+    bar.done()
     out = Path(out_dir) if out_dir else Path("sim-" + scn.name)
     files = write_outputs(res, out, rrd=rrd, plots=plots, rrd_hz=rrd_hz)
     if not quiet:

@@ -49,7 +49,7 @@ from __future__ import annotations
 import functools
 import time
 from dataclasses import dataclass, field
-from typing import Mapping
+from typing import Callable, Mapping
 
 import numpy as np
 
@@ -209,7 +209,8 @@ class SimResult:
 # The driver
 
 
-def simulate(scenario, gains, config: SimConfig | None = None) -> SimResult:
+def simulate(scenario, gains, config: SimConfig | None = None, *,
+             progress: Callable[[int, int], None] | None = None) -> SimResult:
     """Run ``scenario`` with ``gains`` in virtual time.
 
     Parameters
@@ -219,6 +220,9 @@ def simulate(scenario, gains, config: SimConfig | None = None) -> SimResult:
         ``gains.agent(i)`` gives ``K1, K2`` of follower ``i``.
     config : SimConfig, optional
         Default: the scenario's runtime section.
+    progress : callable, optional
+        ``progress(ticks_done, ticks)``, called about a hundred times and at the end (a
+        progress bar; the simulation itself does no I/O).
 
     Returns
     -------
@@ -275,7 +279,10 @@ def simulate(scenario, gains, config: SimConfig | None = None) -> SimResult:
     sched_s = 0.0
     t0 = time.perf_counter()
     n_ticks = grid.ticks(cfg.duration)
+    report = max(1, n_ticks // 100) if progress is not None else 0
     for k in range(n_ticks):
+        if report and k % report == 0:
+            progress(k, n_ticks)
         t_ns = k * dt_ns
         t = t_ns * 1e-9
         if outages is not None:
@@ -346,6 +353,8 @@ def simulate(scenario, gains, config: SimConfig | None = None) -> SimResult:
                     for name in names:
                         offer(name, msg, t_ns, t_ns)
     wall = time.perf_counter() - t0
+    if progress is not None:
+        progress(n_ticks, n_ticks)
     timing = {"model_s": sum(model_s), "model_s_per_agent": {str(i): m for i, m in zip(ids, model_s)},
               "scheduler_s": sched_s} if measure else {}
 

@@ -373,3 +373,20 @@ def test_an_unstable_loop_is_not_converged(scn_a):
     for i in scn.ids:
         v = converged(res, i, ConvergenceCriterion(window=100.0, threshold=math.inf))
         assert not v.converged and v.late > v.early, (i, v)
+
+
+def test_simulate_cli_reports_its_progress(tmp_path):
+    """`agentd simulate` tells on stderr how far it is (a bar on a terminal, plain lines in a
+    log, the last at 100 %); --no-progress silences it."""
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    agentd = Path(sys.executable).parent / "agentd"
+    args = [str(agentd), "simulate", str(PAPER_A), "--duration", "10", "--no-rrd", "--no-plots",
+            "--out", str(tmp_path / "sim")]
+    r = subprocess.run(args, capture_output=True, text=True, timeout=300)
+    assert r.returncode == 0, r.stderr
+    assert r.stderr.strip().splitlines()[-1].startswith("simulate paper-a: 100 % ("), r.stderr
+    r = subprocess.run(args + ["--no-progress"], capture_output=True, text=True, timeout=300)
+    assert r.returncode == 0 and "simulate paper-a" not in r.stderr, r.stderr
