@@ -610,7 +610,18 @@ def _run_launch(a) -> int:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="agentd", description=__doc__.splitlines()[0])
+    parser = argparse.ArgumentParser(
+        prog="agentd", description="The agents of a run, its monitor, simulation, comparison, "
+        "router, certificates, viewer and launcher.",
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+        epilog="examples:\n"
+               "  agentd launch --time-scale 20          a live run (what deploy/run_cluster.sh "
+               "runs)\n"
+               "  agentd simulate deploy/scenarios/paper_a.toml\n"
+               "  agentd compare A.summary.json B.summary.json\n\n"
+               "exit codes: 0 ok; 1 a gate failed (compare --rtol) or a run failed; 2 bad input; "
+               "3 the design cannot proceed, or (launch) the run does not match its prediction; "
+               "4 (launch) no match and the host did not keep up; 130 interrupted")
     from mascore.version import version_action
 
     parser.add_argument("--version", action=version_action("agentd"))

@@ -296,7 +296,15 @@ _TS_HELP = ("scenario seconds per wall-clock second of the run (agentd --time-sc
 
 
 def _parser() -> argparse.ArgumentParser:
-    ap = _Parser(prog="design", description=__doc__.split("\n\n")[0])
+    ap = _Parser(prog="design", description="Check a scenario, compute certified gains, "
+                 "bounds and delay margins.", formatter_class=argparse.RawDescriptionHelpFormatter,
+                 epilog="examples:\n"
+                        "  design check deploy/scenarios/paper_a.toml\n"
+                        "  design gains deploy/scenarios/paper_a.toml -o gains.json\n"
+                        "  design bound deploy/scenarios/paper_a.toml --search-varepsilon\n"
+                        "  design generate --followers 16 -o swarm.toml\n\n"
+                        "exit codes: 0 ok, 2 bad input (scenario, gains file, arguments), 3 an "
+                        "infeasible design or a failed assumption")
     from mascore.version import version_action
 
     ap.add_argument("--version", action=version_action("design"))

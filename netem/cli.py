@@ -357,7 +357,15 @@ def admin_main(run_id: str, request: dict, *, connect: tuple[str, ...] = DEFAULT
 
 
 def _build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="netem", description=__doc__.split("\n\n")[0])
+    p = argparse.ArgumentParser(
+        prog="netem", description="Run the delay proxy for a scenario, or stress-test it on "
+        "its own.", formatter_class=argparse.RawDescriptionHelpFormatter,
+        epilog="examples:\n"
+               "  netem links deploy/scenarios/paper_a.toml\n"
+               "  netem stress --links 10 --rate 500 --duration 10\n"
+               "  netem admin --run-id ID --connect tls/127.0.0.1:7447 --tls-dir RUN/tls get\n\n"
+               "exit codes: 0 ok; 1 a stress budget broken, a runtime failure, or (admin) no "
+               "reply or a refused request; 2 bad input")
     from mascore.version import version_action
 
     p.add_argument("--version", action=version_action("netem"))
@@ -464,7 +472,8 @@ def _add_stress_arguments(p: argparse.ArgumentParser) -> None:
                    help="probability that a message is released twice (every link)")
     p.add_argument("--ordering", default=None, metavar="exact|fifo",
                    help="the links' ordering (default exact)")
-    p.add_argument("--duration", type=float, default=10.0, help="seconds of traffic")
+    p.add_argument("--duration", type=float, default=10.0,
+                   help="wall seconds of traffic (default 10)")
     p.add_argument("--shards", type=int, default=1, help="proxy processes (split by receiver)")
     p.add_argument("--warmup", type=float, default=1.0,
                    help="seconds left out of the error percentiles")
