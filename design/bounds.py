@@ -15,6 +15,7 @@ progress through a callback (the CLI prints it on stderr).
 from __future__ import annotations
 
 import math
+import time
 from collections.abc import Callable
 from dataclasses import dataclass, replace
 
@@ -196,6 +197,8 @@ def search_varepsilon(A: np.ndarray, B: np.ndarray, *, tau_hat: float, delta: fl
         raise ValueError(f"eps_range must satisfy 0 < lo < hi, got {eps_range}")
     cache: dict[float, TauBound] = {}
     best_tb = [0.5]
+    steps = grid + 2 + refine          # at most: the grid, the two golden points, the steps
+    t_start = time.monotonic()
 
     def f(le: float) -> float:
         eps = float(math.exp(le))
@@ -207,8 +210,12 @@ def search_varepsilon(A: np.ndarray, B: np.ndarray, *, tau_hat: float, delta: fl
             cache[key] = b
             best_tb[0] = max(best_tb[0], b.tau_bar)
             if progress:
-                progress(f"{label}varepsilon={eps:.4g}: certified tau_bar = {b.tau_bar:.4f} "
-                         f"({b.evaluations} solves; best so far {best_tb[0]:.4f})")
+                k = len(cache)
+                el = time.monotonic() - t_start
+                eta = f", ETA {el / k * (steps - k):.0f} s" if k < steps else ""
+                progress(f"{label}step {k} of at most {steps}{eta}: varepsilon={eps:.4g}: "
+                         f"certified tau_bar = {b.tau_bar:.4f} ({b.evaluations} solves; best "
+                         f"so far {best_tb[0]:.4f})")
         return cache[key].tau_bar
 
     xs = np.linspace(math.log(lo_e), math.log(hi_e), grid)

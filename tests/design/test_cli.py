@@ -132,6 +132,8 @@ def test_bound_with_search_reports_progress(design_bin, env):
                      "--search-varepsilon", "--json", timeout=300)
     assert rc == 0, se
     assert "bisection on tau_bar" in se and "varepsilon=" in se
+    steps = [ln for ln in se.splitlines() if "step " in ln and " of at most 16" in ln]
+    assert steps and "step 1 of at most 16, ETA " in steps[0], se
     doc = json.loads(so)
     (p,) = doc["plants"]
     assert p["followers"] == [1, 2, 3, 4]
