@@ -66,22 +66,37 @@ def plot_tracking(result, path: str | Path, agents: Sequence[int] | None = None,
     """
     plt = _plt()
     ids = list(agents or result.scenario.ids)
-    fig, axes = plt.subplots(len(ids), 1, figsize=(8, 2.2 * len(ids) + 0.6), sharex=True,
-                             squeeze=False)
-    for ax, i in zip(axes[:, 0], ids):
+    # one column up to 8 followers, then as many columns as keep the figure readable (16: 2
+    # columns of 8, 32: 4 of 8), at most 8 rows
+    ncols = max(1, math.ceil(len(ids) / 8))
+    nrows = math.ceil(len(ids) / ncols)
+    fig, axes = plt.subplots(nrows, ncols, figsize=(8 * min(ncols, 2) if ncols < 3 else 4 * ncols,
+                                                     2.0 * nrows + 1.0),
+                             sharex=True, squeeze=False)
+    for ax in axes.ravel()[len(ids):]:
+        ax.set_visible(False)
+    for ax, i in zip(axes.T.ravel(), ids):
         t = result.agents[i].t
         e = result.tracking[i]
-        _draw_error(ax, t, e, i, shade, legend_size=8)
-        ax.set_ylabel(f"agent {i}")
-    axes[-1, 0].set_xlabel("t (s)")
-    return _save(plt, fig, path, title)
+        _draw_error(ax, t, e, i, shade, legend_size=7, output_labels=True)
+        ax.set_ylabel(f"follower {i}\n(units of y)", fontsize=8)
+    for ax in axes[-1, :]:
+        ax.set_xlabel("t (scenario s)")
+    if shade:
+        fig.text(0.01, 0.005, "shaded: the disturbance acts (scenario's disturbance window)",
+                 fontsize=7, color="0.4")
+    return _save(plt, fig, path, title or r"tracking error $y_i - y_0$ per output component "
+                 r"(the paper's $\tilde x_{ik}$)")
 
 
-def _draw_error(ax, t, e, agent, shade, legend_size) -> None:
-    """One panel of tracking-error components, in the style of the paper's figures."""
+def _draw_error(ax, t, e, agent, shade, legend_size, output_labels: bool = False) -> None:
+    """One panel of tracking-error components, in the style of the paper's figures
+    (``output_labels``: the legend says ``y_i[k] - y_0[k]``, else the paper's symbol)."""
     td, ed = _decimate(t, e)
     for k in range(e.shape[1]):
-        ax.plot(td, ed[:, k], lw=0.8, label=rf"$\tilde x_{{{agent}{k + 1}}}$")
+        lab = (rf"$y_{{{agent}}}[{k}] - y_0[{k}]$" if output_labels
+               else rf"$\tilde x_{{{agent}{k + 1}}}$")
+        ax.plot(td, ed[:, k], lw=0.8, label=lab)
     for a, b in shade:
         ax.axvspan(a, b, color="0.9", zorder=0)
     ax.axhline(0.0, color="0.5", lw=0.5)
@@ -93,7 +108,12 @@ def _draw_error(ax, t, e, agent, shade, legend_size) -> None:
 def _save(plt, fig, path, title) -> Path:
     if title:
         fig.suptitle(title, fontsize=10)
-    fig.tight_layout()
+        # leave the title its own band, whatever the number of rows (it overlapped the
+        # first panel at 16 followers)
+        top = 1.0 - 0.45 / fig.get_size_inches()[1]
+        fig.tight_layout(rect=(0, 0.02, 1, top))
+    else:
+        fig.tight_layout()
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(path, dpi=110)
