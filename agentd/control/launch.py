@@ -721,7 +721,13 @@ class _Launch:
             sup.stop()
             return 130
         except RunFailed as exc:
-            note(str(exc))
+            if exc.exited:
+                log = self.run_dir / "logs" / f"{exc.exited}.log"
+                note(f"{exc}; the end of its log ({log}):")
+                print(_tail(log), file=sys.stderr)
+                note(f"stopping the run because {exc.exited} exited")
+            else:
+                note(str(exc))
             sup.stop()
             return 1
         finally:

@@ -41,7 +41,13 @@ ROUTER = "router"
 
 
 class RunFailed(RuntimeError):
-    """The run cannot go on: a process exited that its policy does not bring back."""
+    """The run cannot go on: a process exited that its policy does not bring back.
+
+    ``exited``: the role of that process (None: another reason)."""
+
+    def __init__(self, message: str, exited: str | None = None) -> None:
+        super().__init__(message)
+        self.exited = exited
 
 
 class Clock(Protocol):
@@ -374,7 +380,7 @@ class Supervisor:
         if not again:
             p.done = code
             raise RunFailed(f"{role} (pid {p.handle.pid}) exited with {why(code)} (restart "
-                            f"policy {pol.mode})")
+                            f"policy {pol.mode})", exited=role)
         p.restart_times = [x for x in p.restart_times if now - x < pol.window * 1e9]
         n = len(p.restart_times) + 1
         if n > pol.limit:
@@ -382,7 +388,7 @@ class Supervisor:
             self.emit("give-up", role, restarts=n - 1, how=why(code))
             within = "" if math.isinf(pol.window) else f" within {pol.window:g} s"
             raise RunFailed(f"{role} exited with {why(code)} and its restart policy "
-                            f"({pol.mode}) gave up after {n - 1} restarts{within}")
+                            f"({pol.mode}) gave up after {n - 1} restarts{within}", exited=role)
         if p.outage is None and self.epoch_ns is not None and now >= self.epoch_ns:
             # nobody planned this one: it goes into the record as a crash, at its last
             # heartbeat (it made progress until then; the poll that saw it is later)
