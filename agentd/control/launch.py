@@ -386,11 +386,9 @@ def build_plan(scn, c: _Ctx) -> RunPlan:
 
 
 def _port_in_use(host: str, port: int, timeout: float = 0.5) -> bool:
-    try:
-        with socket.create_connection((host, port), timeout=timeout):
-            return True
-    except OSError:
-        return False
+    from agentd.viewer import port_open
+
+    return port_open(host, port, timeout=timeout)
 
 
 def _free_port(host: str) -> int:
