@@ -252,7 +252,6 @@ class _Ctx:
     duration: float
     gains: str
     tls_dir: str | None
-    epoch_ns: int | None
     bin: Path
 
 
@@ -500,10 +499,9 @@ class _Launch:
                               "give the run's certificates, made once with agentd certs and "
                               "copied (docs/security.md), or --insecure")
         gains = o.gains or str(ROOT / "runs" / "gains" / f"{stem}.json")
-        tls_dir = o.tls_dir if o.insecure is False and o.tls_dir else (
-            None if o.insecure else str(run_dir.resolve() / "tls"))
+        tls_dir = None if o.insecure else o.tls_dir or str(run_dir.resolve() / "tls")
         ctx = _Ctx(o, run_dir.resolve(), run_id, 1.0 if o.time_scale == "auto"
-                   else float(o.time_scale), float(duration), gains, tls_dir, o.epoch_ns, bin_dir)
+                   else float(o.time_scale), float(duration), gains, tls_dir, bin_dir)
         plan = build_plan(scn, ctx)
         if o.plan:
             self.say(plan.to_json())
@@ -736,7 +734,7 @@ class _Launch:
     def _on_signal(self, signum, frame):
         raise _Interrupted()
 
-    def _fail(self, sup, role: str, what: str):
+    def _fail(self, role: str, what: str):
         log = self.run_dir / "logs" / f"{role}.log"
         print(f"{prog()}: {role}: its log ({log}):\n{_tail(log, 20)}", file=sys.stderr)
         raise RunFailed(what)
@@ -748,7 +746,7 @@ class _Launch:
             sup.wait_ready(spec.role, spec.ready, spec.ready_timeout)
         except RunFailed as exc:
             note(str(exc))
-            self._fail(sup, spec.role, failure)
+            self._fail(spec.role, failure)
 
     def _supervise(self, plan: RunPlan, scn, ctx: _Ctx, security: str, sup: Supervisor,
                    epoch_file: Path) -> int:

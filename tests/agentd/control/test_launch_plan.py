@@ -25,7 +25,7 @@ def scn():
 def plan_of(scn, tmp_path, monkeypatch=None, **kw):
     o = LaunchOptions(scenario=str(PAPER_A), viewer="none", **kw).check()
     ctx = _Ctx(o, tmp_path, "rtest", 20.0, 400.0, str(tmp_path / "gains.json"),
-               None if o.insecure else str(tmp_path / "tls"), o.epoch_ns, Path("/bin"))
+               None if o.insecure else str(tmp_path / "tls"), Path("/bin"))
     return build_plan(scn, ctx)
 
 
