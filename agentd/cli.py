@@ -219,7 +219,7 @@ def simulate_main(scenario_path, *, gains_path=None, duration: float | None = No
     from pathlib import Path
 
     from agentd.simulate import config_from_scenario, simulate, write_outputs
-    from design.scenario import load_scenario
+    from scenario import load_scenario
     from design.transforms import with_ordering, with_seed
 
     scn = load_scenario(scenario_path)
@@ -398,7 +398,7 @@ def _add_certs(sub) -> None:
 def _run_certs(a) -> int:
     from pathlib import Path
 
-    from design.scenario import load_scenario
+    from scenario import load_scenario
     from mascore import security as sec
     from mascore.validators import run_id
 

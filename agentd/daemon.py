@@ -174,7 +174,7 @@ def load_agent(cfg: RunConfig) -> tuple[object, object, Wiring]:
     (scenario, model, wiring)
         The wiring carries the tick grid (integer ns per tick) the model was built with.
     """
-    from design.scenario import load_scenario
+    from scenario import load_scenario
 
     scn = load_scenario(cfg.scenario)
     tick_hz = cfg.tick_hz or scn.runtime.tick_hz

@@ -153,10 +153,10 @@ def fault_records(agent_bins: Mapping[int, ErrorBins], windows: Iterable[Mapping
 
 
 def fault_windows(faults) -> list[dict]:
-    """The windows of a scenario's faults (:class:`netem.faults.Fault` records), for
+    """The windows of a scenario's faults (:class:`scenario.faults.Fault` records), for
     :func:`fault_records`; a kill's window is from the kill to the process's return
     (the measured one once :func:`agentd.recovery.read_executed` applied a live run's)."""
-    from netem.faults import fault_label
+    from scenario.faults import fault_label
 
     return [{"index": f.index, "label": fault_label(f), "kind": f.kind, "start": f.start,
              "stop": None if f.kind == "kill" and math.isinf(f.stop) else f.stop}

@@ -519,7 +519,7 @@ def build_agent(scenario, agent_id: int, gains: _GainsLike | None, dt: float,
 
     Parameters
     ----------
-    scenario : design.scenario.Scenario
+    scenario : scenario.Scenario
         The run's scenario.
     agent_id : int
         0 for the leader, else a follower id.

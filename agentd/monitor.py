@@ -169,7 +169,7 @@ class Monitor:
 
     Parameters
     ----------
-    scenario : design.scenario.Scenario
+    scenario : scenario.Scenario
         The run's scenario.
     run_id : str
         Run id (other runs' messages are rejected).
@@ -514,7 +514,7 @@ def _status_line(mon: Monitor) -> str:
 def main(cfg: MonitorConfig, out=sys.stdout) -> int:
     """``agentd monitor``: returns the exit code."""
     cfg.check()
-    from design.scenario import load_scenario
+    from scenario import load_scenario
 
     scn = load_scenario(cfg.scenario)
     status = open_status(cfg.status, "monitor")

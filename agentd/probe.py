@@ -166,7 +166,7 @@ def main(scenario: str, run_id: str, connect, *, tls_dir: str | None = None,
     """Probe the router at ``connect`` and print the chosen scale (last line: the number)."""
     import sys
 
-    from design.scenario import load_scenario
+    from scenario import load_scenario
     from mascore.bus import open_bus
     from mascore.errors import ConfigError
     from mascore.security import PROBE, security_options

@@ -30,7 +30,7 @@ from dataclasses import dataclass, replace
 from typing import Any, Iterable, Mapping
 
 from mascore.files import read_document
-from netem.faults import Fault, process_kills, profile_changes, with_executed
+from scenario.faults import Fault, process_kills, profile_changes, with_executed
 
 __all__ = ["STALE_MARGIN", "max_ages", "checkpoint_every", "catch_up", "tick_at",
            "KillWindow", "agent_kills", "Outages", "read_executed"]
@@ -168,7 +168,7 @@ def read_executed(path: str | pathlib.Path, faults: Iterable[Fault]) -> tuple[Fa
     """The scenario's ``faults`` with the kills as a live run executed them.
 
     ``path`` is the supervisor's ``faults.json`` (``--faults-executed``), checked
-    and applied by :func:`netem.faults.with_executed`: each kill gets its measured
+    and applied by :func:`scenario.faults.with_executed`: each kill gets its measured
     ``at`` and ``down = back - at``.  One-line :class:`ConfigError` naming the
     file, the entry and the field.
     """

@@ -174,7 +174,7 @@ class SimResult:
 
     Attributes
     ----------
-    scenario : design.scenario.Scenario
+    scenario : scenario.Scenario
     config : SimConfig
     agents : dict of int to AgentTrace
         0 is the leader.
@@ -215,7 +215,7 @@ def simulate(scenario, gains, config: SimConfig | None = None, *,
 
     Parameters
     ----------
-    scenario : design.scenario.Scenario
+    scenario : scenario.Scenario
     gains : design.gains.Gains
         ``gains.agent(i)`` gives ``K1, K2`` of follower ``i``.
     config : SimConfig, optional

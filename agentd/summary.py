@@ -152,7 +152,7 @@ def tracking_errors(
 
     Parameters
     ----------
-    scenario : design.scenario.Scenario
+    scenario : scenario.Scenario
         Gives ``A_0`` and ``C_0``.
     agent : int
         Follower id (only used in error messages).
@@ -347,7 +347,7 @@ class SummaryBuilder:
 
     Parameters
     ----------
-    scenario : design.scenario.Scenario
+    scenario : scenario.Scenario
         The run's scenario (leader matrices, followers, runtime phases).
     source : str
         ``"live"`` or ``"simulation"``.

@@ -109,7 +109,7 @@ def input_delay_margins(scenario, gains, config: SimConfig, *, lo: float = 0.0, 
 
     Parameters
     ----------
-    scenario : design.scenario.Scenario
+    scenario : scenario.Scenario
         Its act profiles keep their amplitude and frequency; the offset is
         bisected (see :func:`with_input_delay`).
     gains : design.gains.Gains

@@ -48,7 +48,7 @@ from mascore.status import NodeStatus, check_status_path, open_status
 from mascore.stop import StopRequest
 
 if TYPE_CHECKING:  # pragma: no cover
-    from design.scenario import Scenario
+    from scenario import Scenario
 
 MODES = ("native", "web", "none")
 APPLICATION_ID = "mas"
@@ -369,7 +369,7 @@ def main(
 
     Returns 0 after a clean stop, 1 when a server process died under it.
     """
-    from design.scenario import load_scenario
+    from scenario import load_scenario
 
     scenario = load_scenario(scenario_path)
     node = open_status(config.status, "viewer")

@@ -42,7 +42,7 @@ from netem.stress import free_port  # noqa: E402
 def model_cost(ticks: int = 20000) -> dict:
     from agentd.model import build_agent
     from agentd_testlib import paper_gains_a
-    from design.scenario import load_scenario
+    from scenario import load_scenario
     from mascore.wire import Envelope
 
     scn = load_scenario(SCENARIO)
@@ -78,7 +78,7 @@ def agent_work(seconds: float = 10.0) -> dict:
     from agentd.daemon import AgentRuntime
     from agentd.model import build_agent
     from agentd_testlib import agent_wiring, paper_gains_a
-    from design.scenario import load_scenario
+    from scenario import load_scenario
     from mascore import wire
     from mascore.clock import ScenarioClock
 
@@ -149,7 +149,7 @@ def _proc_rss_mb(pid: int) -> float:
 def cluster(seconds: float, rerun: bool, port: int, tmp: Path, rt: int = 0,
             start_delay: float = 5.0) -> dict:
     from design.gains import save_gains
-    from design.scenario import load_scenario
+    from scenario import load_scenario
     from agentd_testlib import paper_gains_record, stop_all
     from mascore.bus import open_router
 

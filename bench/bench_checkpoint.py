@@ -38,7 +38,7 @@ from agentd.checkpoint import CheckpointWriter, Identity, decode, encode, write_
 from agentd.model import build_agent  # noqa: E402
 from agentd.runtime import AgentRuntime  # noqa: E402
 from agentd_testlib import PAPER_A, agent_wiring, paper_gains_a  # noqa: E402
-from design.scenario import load_scenario  # noqa: E402
+from scenario import load_scenario  # noqa: E402
 from mascore.bus import MemoryBus  # noqa: E402
 from mascore.clock import ScenarioClock  # noqa: E402
 

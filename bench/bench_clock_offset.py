@@ -26,7 +26,7 @@ from pathlib import Path
 import numpy as np
 from scipy.linalg import expm
 
-from design.scenario import load_scenario
+from scenario import load_scenario
 
 REPO = Path(__file__).resolve().parents[1]
 OFFSETS = (1e-3, 1e-2, 1e-1, 1.0)

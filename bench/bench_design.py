@@ -182,7 +182,7 @@ def main(repeat: int = 3, skip_bound: bool = False, followers: int = 1000) -> in
         toml = Path(td) / "big.toml"
         toml.write_text(big_scenario_toml(followers, types))
         from design.api import design_scenario
-        from design.scenario import load_scenario
+        from scenario import load_scenario
 
         t0 = time.perf_counter()
         scn = load_scenario(toml)

@@ -36,7 +36,7 @@ import tomllib
 
 sys.path.insert(0, str(pathlib.Path(__file__).resolve().parents[1]))
 
-from netem.links import parse_links  # noqa: E402
+from scenario.links import parse_links  # noqa: E402
 from netem.scheduler import Scheduler  # noqa: E402
 from netem.stress import StressConfig, run_paired, run_stress, search_ceiling  # noqa: E402
 
@@ -72,7 +72,7 @@ def bench_fifo_2_4() -> None:
     """What fifo does to the paper's link 2 -> 4 (6 + 4 sin 2t) at 100 Hz over 400 s."""
     import numpy as np
 
-    from netem.links import parse_link
+    from scenario.links import parse_link
 
     for ordering in ("exact", "fifo"):
         spec = parse_link({"kind": "obs", "src": 2, "dst": 4, "ordering": ordering,

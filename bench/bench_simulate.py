@@ -37,7 +37,7 @@ from agentd.model import build_agent  # noqa: E402
 from reproduce import AgentLaw, Laws, PRINTED_K, printed_gains  # noqa: E402  (bench/reproduce.py)
 from agentd.simulate import SimConfig, simulate  # noqa: E402
 from design.regulator import solve_regulator  # noqa: E402
-from design.scenario import load_scenario, parse_scenario  # noqa: E402
+from scenario import load_scenario, parse_scenario  # noqa: E402
 from mascore.wire import Envelope  # noqa: E402
 
 PAPER_A = ROOT / "deploy" / "scenarios" / "paper_a.toml"

@@ -152,7 +152,7 @@ def main() -> None:
     us = slope / 100.0 * 1e6
     print(f"[fit] CPU = {base:.2f} % + {us:.0f} us per received message", flush=True)
 
-    from design.scenario import load_scenario
+    from scenario import load_scenario
 
     scn = load_scenario(ROOT / "deploy" / "scenarios" / "paper_a.toml")
     hz = scn.runtime.publish_hz

@@ -25,7 +25,7 @@ class DelaySubscriber:
 
     def __init__(self, scenario_path: str, run_id: str, epoch_ns: int, scale: float,
                  connect: str, security=None) -> None:
-        from design.scenario import load_scenario
+        from scenario import load_scenario
         from mascore import wire
         from mascore.bus import ZenohBus
 

@@ -47,7 +47,7 @@ def free_port() -> int:
 
 
 def _forwarder(scenario: str, run: str, ep: str, ready, stop, counts) -> None:
-    from design.scenario import load_scenario
+    from scenario import load_scenario
     from mascore import wire
     from mascore.bus import ZenohBus
     from netem.wiring import build_wiring
@@ -102,7 +102,7 @@ def _probe(scenario: str, run: str, ep: str, ready, stop, out) -> None:
     """Arrival of every bundle minus the grid instant it was sent for (wall ms)."""
     import numpy as np
 
-    from design.scenario import load_scenario
+    from scenario import load_scenario
     from mascore import wire
     from mascore.bus import ZenohBus
 
@@ -130,7 +130,7 @@ def _probe(scenario: str, run: str, ep: str, ready, stop, out) -> None:
 def _agent(scenario: str, run: str, ep: str, i: int, ready, go, stop, counts) -> None:
     import numpy as np
 
-    from design.scenario import load_scenario
+    from scenario import load_scenario
     from mascore import wire
     from mascore.bus import ZenohBus
     from netem.wiring import build_wiring, time_grid
@@ -189,7 +189,7 @@ def _monitor(run: str, ep: str, ready, stop, counts) -> None:
 
 def main(argv: list[str] | None = None) -> int:
     from bench_footprint import CpuSampler
-    from design.scenario import load_scenario
+    from scenario import load_scenario
 
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("scenario")

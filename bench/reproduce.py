@@ -224,7 +224,7 @@ NOT_GROWING = ConvergenceCriterion(window=100.0, threshold=math.inf)
 
 
 def scenario(case: str):
-    from design.scenario import load_scenario
+    from scenario import load_scenario
 
     return load_scenario(SCENARIOS / f"paper_{case}.toml")
 

@@ -79,7 +79,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--forge-only", action="store_true")
     a = ap.parse_args(argv)
 
-    from design.scenario import load_scenario
+    from scenario import load_scenario
     from mascore import wire
     from mascore.bus import open_bus
     from mascore.errors import ConfigError

@@ -92,12 +92,12 @@ def check_delays(scenario, *, time_scale: float = 1.0) -> tuple[dl.LinkDelayChec
 
     Parameters
     ----------
-    scenario : design.scenario.Scenario
+    scenario : scenario.Scenario
     time_scale : float
         Scenario seconds per wall-clock second of the run (``agentd``'s
         ``--time-scale``); sets the publish period of the sample-and-hold.
     """
-    from netem.faults import profile_changes
+    from scenario.faults import profile_changes
 
     P = publish_period(scenario, time_scale)
     d, T = scenario.design, scenario.runtime.duration
@@ -204,7 +204,7 @@ def design_scenario(scenario, *, least_squares: bool | None = None, best_effort:
 
     Parameters
     ----------
-    scenario : design.scenario.Scenario
+    scenario : scenario.Scenario
     least_squares : bool, optional
         Accept least-squares regulator solutions (flag ``LSQ_APPROX``); default:
         the scenario's ``design.least_squares``.

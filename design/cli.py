@@ -64,7 +64,7 @@ def _dump(doc) -> None:
 
 
 def _load(path: str):
-    from design.scenario import load_scenario
+    from scenario import load_scenario
 
     return load_scenario(path)
 

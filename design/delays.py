@@ -9,7 +9,7 @@ checks what the scenario's links actually do over ``[0, runtime.duration]``:
   ``tau_bar``, the maximum of its derivative (and where) against ``tau_hat``;
   with the scenario's profile faults on the link (``[[faults]]`` of kind
   ``profile``) the profile is the piecewise one netem applies
-  (:func:`netem.profiles.with_changes`): a change beyond ``tau_bar``, or a jump
+  (:func:`scenario.profiles.with_changes`): a change beyond ``tau_bar``, or a jump
   up (its slope on the grid is the jump over one step), is a violation, named
   with its time and the fault's;
 * each ``obs`` link's profile: finite maximum over the horizon (Assumption
@@ -53,7 +53,7 @@ import numpy as np
 from mascore import validators as val
 from mascore.errors import ConfigError
 from mascore.jsonio import float_of
-from netem.profiles import with_changes
+from scenario.profiles import with_changes
 
 __all__ = ["GRID", "SEMANTICS", "LinkDelayCheck", "DelayCoverage", "ProfileExtremes",
            "profile_extremes", "hold_period", "check_link", "coverage_status",
@@ -95,7 +95,7 @@ def profile_extremes(profile, horizon: float, step: float = GRID) -> ProfileExtr
 
     Parameters
     ----------
-    profile : netem.profiles.Profile
+    profile : scenario.profiles.Profile
     horizon : float
         Scenario duration (> 0).
     step : float
@@ -251,7 +251,7 @@ def check_link(link, *, horizon: float, publish_period: float, tau_bar: float | 
 
     Parameters
     ----------
-    link : netem.links.LinkSpec
+    link : scenario.links.LinkSpec
         Its ``semantics`` is read with ``getattr(link, "semantics", "network")``.
     horizon : float
         Scenario duration.
@@ -262,7 +262,7 @@ def check_link(link, *, horizon: float, publish_period: float, tau_bar: float | 
     step : float
         Evaluation grid.
     changes : sequence of (float, Profile)
-        The link's profile faults (:func:`netem.faults.profile_changes`): the
+        The link's profile faults (:func:`scenario.faults.profile_changes`): the
         profile checked is the link's, changed at each ``at``.
     """
     sem = getattr(link, "semantics", "network")

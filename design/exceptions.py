@@ -2,16 +2,12 @@
 
 from __future__ import annotations
 
-from mascore.errors import ConfigError, MasError, WireError
+from mascore.errors import ConfigError, MasError, ScenarioError, WireError
 
 __all__ = [
     "MasError", "ConfigError", "WireError", "ScenarioError", "AssumptionError",
     "RegulatorError", "InfeasibleError", "SolverError", "GainsError",
 ]
-
-
-class ScenarioError(ConfigError):
-    """The scenario file is invalid (exit 2); the message names the field."""
 
 
 class GainsError(ConfigError):

@@ -354,7 +354,7 @@ def load_gains(path: str | Path, scenario=None) -> Gains:
     Parameters
     ----------
     path : path-like
-    scenario : design.scenario.Scenario, optional
+    scenario : scenario.Scenario, optional
         When given, the file must have been made from it (hash), cover every
         follower and have matching dimensions.
 

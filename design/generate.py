@@ -1,7 +1,7 @@
 """Generated scenarios: N followers of the paper's plant types on a random digraph.
 
 :func:`generate` builds the scenario document (the mapping a scenario TOML file
-parses to, :func:`design.scenario.parse_scenario`) and :func:`scenario_toml`
+parses to, :func:`scenario.parse_scenario`) and :func:`scenario_toml`
 writes it; ``design generate`` is the command line.  Everything is drawn from
 one ``numpy`` generator seeded with ``seed``: the same parameters give the same
 file, byte for byte.
@@ -148,7 +148,7 @@ def _r(x: float, digits: int = 3) -> float:
 
 
 def generate(params: GenerateParams) -> dict:
-    """The scenario document (a mapping for :func:`design.scenario.parse_scenario`).
+    """The scenario document (a mapping for :func:`scenario.parse_scenario`).
 
     Raises
     ------

@@ -1,4 +1,4 @@
-"""Scenario transforms: a :class:`design.scenario.Scenario` with one aspect changed (pure).
+"""Scenario transforms: a :class:`scenario.Scenario` with one aspect changed (pure).
 
 Used by the offline simulation's command line, the margin bisection
 (:mod:`agentd.sweep`) and the reproduction (``bench/reproduce.py``).  Each
@@ -13,8 +13,8 @@ import math
 from typing import Mapping
 
 from mascore.errors import ConfigError
-from netem.links import derive_seed
-from netem.profiles import Constant, Sinusoid
+from scenario.links import derive_seed
+from scenario.profiles import Constant, Sinusoid
 
 __all__ = ["with_input_delay", "without_disturbances", "with_ordering", "with_seed"]
 
@@ -30,13 +30,13 @@ def with_input_delay(scenario, tau_u: float | Mapping[int, float]):
 
     Parameters
     ----------
-    scenario : design.scenario.Scenario
+    scenario : scenario.Scenario
     tau_u : float or mapping of int to float
         Scenario seconds, >= 0.
 
     Returns
     -------
-    design.scenario.Scenario
+    scenario.Scenario
 
     Raises
     ------
@@ -72,11 +72,11 @@ def without_disturbances(scenario):
 
     Parameters
     ----------
-    scenario : design.scenario.Scenario
+    scenario : scenario.Scenario
 
     Returns
     -------
-    design.scenario.Scenario
+    scenario.Scenario
     """
     return scenario.replace(followers=tuple(dataclasses.replace(f, disturbance=None)
                                             for f in scenario.followers))
@@ -87,13 +87,13 @@ def with_ordering(scenario, ordering: str):
 
     Parameters
     ----------
-    scenario : design.scenario.Scenario
+    scenario : scenario.Scenario
     ordering : str
         ``exact`` or ``fifo`` (else :class:`mascore.errors.ConfigError`).
 
     Returns
     -------
-    design.scenario.Scenario
+    scenario.Scenario
     """
     if ordering not in ("exact", "fifo"):
         raise ConfigError(f"ordering: must be exact or fifo, got {ordering!r}")
@@ -105,14 +105,14 @@ def with_semantics(scenario, semantics: str):
 
     Parameters
     ----------
-    scenario : design.scenario.Scenario
+    scenario : scenario.Scenario
     semantics : {"paper", "network"}
 
     Returns
     -------
-    design.scenario.Scenario
+    scenario.Scenario
     """
-    from netem.links import SEMANTICS, check_semantics
+    from scenario.links import SEMANTICS, check_semantics
 
     if semantics not in SEMANTICS:
         raise ConfigError(f"semantics: must be one of {', '.join(SEMANTICS)}, got {semantics!r}")
@@ -129,13 +129,13 @@ def with_seed(scenario, seed: int):
 
     Parameters
     ----------
-    scenario : design.scenario.Scenario
+    scenario : scenario.Scenario
     seed : int
         The new scenario seed (else :class:`mascore.errors.ConfigError`).
 
     Returns
     -------
-    design.scenario.Scenario
+    scenario.Scenario
     """
     if isinstance(seed, bool) or not isinstance(seed, int):
         raise ConfigError(f"seed: must be an integer, got {seed!r}")

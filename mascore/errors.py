@@ -29,6 +29,10 @@ class ConfigError(MasError, ValueError):
     exit_code = 2
 
 
+class ScenarioError(ConfigError):
+    """The scenario file is invalid (exit 2); the message names the field by its path."""
+
+
 class WireError(MasError, ValueError):
     """A network message failed validation.  ``reason`` is the counter name."""
 

@@ -12,13 +12,13 @@ payload; none means ``get``)::
 
 ``set_profile`` replaces the delay profile, validated exactly as in the
 scenario file.  ``set_link`` replaces any of the link table's keys but
-``kind``, ``src`` and ``dst`` (:func:`netem.links.update_link`; errors name the
+``kind``, ``src`` and ``dst`` (:func:`scenario.links.update_link`; errors name the
 key as ``table.<key>``).  Either applies to messages offered from then on
 (:meth:`netem.scheduler.Scheduler.replace_link`; a new profile supersedes the
 link's profile faults before now); on any error nothing changes.  ``fault`` adds one network fault to
 the running schedule: a table of the ``[[faults]]`` format (``outage``,
 ``partition``, ``profile`` or ``loss``, in scenario seconds), validated by
-:mod:`netem.faults` and checked against the scenario's links (errors name the
+:mod:`scenario.faults` and checked against the scenario's links (errors name the
 key as ``fault.<key>``); a ``kill`` is the supervisor's and is refused, as is a
 window that is already over.  A restarted netem re-reads the scenario's own
 faults, not those added here.
@@ -97,8 +97,8 @@ def handle_admin(proxy: Any, request: bytes | None) -> dict | None:
     dict or None
         The JSON reply; None when another shard answers.
     """
-    from netem.links import update_link
-    from netem.profiles import parse_profile
+    from scenario.links import update_link
+    from scenario.profiles import parse_profile
 
     try:
         req = json.loads(request) if request else {"op": "get"}
@@ -158,7 +158,7 @@ def handle_admin(proxy: Any, request: bytes | None) -> dict | None:
 
 def _fault(proxy: Any, req: dict) -> dict | None:
     """The ``fault`` op: validate the table, add the fault to this shard's schedule."""
-    from netem.faults import KINDS, check_fault, fault_label, kind_of, parse_fault
+    from scenario.faults import KINDS, check_fault, fault_label, kind_of, parse_fault
 
     def refuse(error: str) -> dict | None:     # every shard sees the same error: one answers
         return {"ok": False, "error": error} if proxy.shard[0] == 0 else None

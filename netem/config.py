@@ -14,8 +14,8 @@ from typing import Any
 from mascore import validators as val
 from mascore.errors import ConfigError
 from mascore.files import read_document
-from netem.faults import Fault, check_faults, parse_faults
-from netem.links import DEFAULT_RATE_HZ, SEMANTICS, LinkSpec, parse_links
+from scenario.faults import Fault, check_faults, parse_faults
+from scenario.links import DEFAULT_RATE_HZ, SEMANTICS, LinkSpec, parse_links
 
 __all__ = ["NetemConfig", "load_config", "parse_config", "parse_shard", "shard_links"]
 
@@ -43,7 +43,7 @@ class NetemConfig:
         (:func:`netem.wiring.time_grid`, as the agents' publication grid).
     duration : float or None
         Scenario seconds (``[runtime].duration``), the horizon of the delay bounds.
-    faults : tuple of netem.faults.Fault
+    faults : tuple of scenario.faults.Fault
         The scenario's ``[[faults]]``, checked against its links (a partition's
         links filled in); netem applies the network ones (docs/faults.md).
     source : pathlib.Path or None

@@ -1,7 +1,7 @@
 """The scheduler's view of a fault schedule: windows in scenario ns, burst draws (pure).
 
-:mod:`netem.faults` defines the faults in scenario seconds and the rule of what
-they do to a message (:func:`netem.faults.dropped`); this module holds what
+:mod:`scenario.faults` defines the faults in scenario seconds and the rule of what
+they do to a message (:func:`scenario.faults.dropped`); this module holds what
 :class:`netem.scheduler.Scheduler` needs to apply them on its hot path: windows
 in integer scenario ns (the scheduler's time), the seeded stream of a link's
 burst draws, and the instants where a fault begins and ends (what the live
@@ -20,7 +20,7 @@ from typing import Iterable, NamedTuple
 
 import numpy as np
 
-from netem.faults import Fault, fault_label
+from scenario.faults import Fault, fault_label
 from netem.impair import _Block
 
 __all__ = ["NEVER_NS", "to_ns", "inside", "burst_stream", "Boundary", "boundaries",

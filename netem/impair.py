@@ -10,7 +10,7 @@ giving exactly the same sequence as drawing them one by one from the block.
 
 Jitter is in scenario seconds and is added to ``tau(send time)`` by the
 scheduler, which clips the total at zero (a message is never released before
-it was sent).  The distributions are those of :class:`netem.links.JitterSpec`:
+it was sent).  The distributions are those of :class:`scenario.links.JitterSpec`:
 uniform ``U(-s, s)``, normal ``N(0, s^2)``, Pareto ``s * Lomax(a)`` and
 lognormal ``s * exp(g Z)`` (both heavy-tailed and non-negative), each
 optionally capped at ``|jitter| <= cap``.
@@ -25,7 +25,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from netem.links import JitterSpec, LinkSpec, LossSpec
+from scenario.links import JitterSpec, LinkSpec, LossSpec
 
 __all__ = ["Impairment", "sample_jitter", "BLOCK"]
 

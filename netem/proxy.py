@@ -42,7 +42,7 @@ stats and fault announcements share one scheduler under one lock, plus its
 over several modules.
 
 Faults: the proxy applies the scenario's network faults itself
-(:func:`netem.faults.network_faults`; its scheduler does, in scenario time, as
+(:func:`scenario.faults.network_faults`; its scheduler does, in scenario time, as
 in the offline simulation) and announces each fault's begin and end once, at
 its scenario time: a line through ``announce`` (netem's log) and a Rerun
 text-log event at ``events/faults``.  A restarted netem re-reads them from
@@ -75,8 +75,8 @@ from mascore.clock import ScenarioClock
 from mascore.errors import ConfigError, WireError
 from netem.admin import handle_admin
 from netem.faultplan import Announcements, to_ns
-from netem.faults import Fault, network_faults
-from netem.links import LinkSpec
+from scenario.faults import Fault, network_faults
+from scenario.links import LinkSpec
 from netem.rerunsink import RERUN_COUNTERS, RerunSink, entity_name  # noqa: F401 (re-exported)
 from netem.scheduler import FAULT_COUNTERS, Scheduler, finish_stats
 from netem.wiring import build_wiring
@@ -229,7 +229,7 @@ class DelayProxy:
         Every link of the scenario (to tell "another shard's link" from "no
         such link" in the admin queryable); defaults to ``links``.
     rerun : RerunSink, optional
-    faults : sequence of netem.faults.Fault
+    faults : sequence of scenario.faults.Fault
         The scenario's faults (checked); the proxy applies the network ones
         on its own links and announces them.
     announce : callable, optional

@@ -9,12 +9,12 @@ offline simulation (``now`` from the simulation loop).
 API
 ---
 ``Scheduler(links, rate_hz=100.0, horizon=None, grid_ns=None, grid_offset_ns=0, faults=())``
-    ``links`` an iterable of :class:`netem.links.LinkSpec`; ``rate_hz`` the
+    ``links`` an iterable of :class:`scenario.links.LinkSpec`; ``rate_hz`` the
     message rate per link, in messages per scenario second, used only to size
     the default queue limits (:meth:`LinkSpec.resolved_queue_limit`);
     ``grid_ns`` the release grid of ``paper`` links (default ``1e9 / rate_hz``),
     its instants ``grid_offset_ns + k grid_ns``; ``faults`` the scenario's
-    fault schedule (:mod:`netem.faults`, checked), applied as below.
+    fault schedule (:mod:`scenario.faults`, checked), applied as below.
 ``add_fault(fault)``
     Add one fault to the schedule while running (the admin op ``fault``).
 ``offer(link, payload, send_t_ns, now_ns) -> list[Release]``
@@ -65,7 +65,7 @@ before), the rest dropped; ``held`` counts them.
 
 Faults
 ------
-The rule of :mod:`netem.faults` (its docstring), in scenario ns as everything
+The rule of :mod:`scenario.faults` (its docstring), in scenario ns as everything
 here.  A full cut (outage, partition, a loss burst with ``p = 1``, a kill of
 the router) drops a message sent inside it (``offer``) and one whose release
 falls inside it (``due``), counted as ``fault_dropped``.  On a ``paper`` link a
@@ -76,7 +76,7 @@ loss burst draws one uniform per message sent inside it from the link's burst
 stream (:func:`netem.faultplan.burst_stream`) and drops it below ``p``
 (``burst_lost``).  A dropped message still takes the link's own loss,
 duplication and jitter draws, so a fault changes only the messages it covers.
-A profile change makes ``tau`` piecewise (:func:`netem.profiles.with_changes`),
+A profile change makes ``tau`` piecewise (:func:`scenario.profiles.with_changes`),
 evaluated where each semantics evaluates it.  A kill of netem (the offline
 simulation's: the live one is a real process): at its instant everything held
 is lost (``lost_in_restart``: the heap and the paper links' samples), every
@@ -124,10 +124,10 @@ from typing import Any, Iterable, NamedTuple
 
 from netem.errorstats import ErrorStats, finish_stats
 from netem.faultplan import NEVER_NS, burst_stream, inside, to_ns
-from netem.faults import Fault, kind_of, link_cuts
+from scenario.faults import Fault, kind_of, link_cuts
 from netem.impair import Impairment
-from netem.links import DEFAULT_RATE_HZ, LinkSpec
-from netem.profiles import Profile, with_changes
+from scenario.links import DEFAULT_RATE_HZ, LinkSpec
+from scenario.profiles import Profile, with_changes
 
 __all__ = ["Scheduler", "Release", "LinkState", "ErrorStats", "finish_stats", "FAULT_COUNTERS"]
 
@@ -296,11 +296,11 @@ class Scheduler:
     # ------------------------------------------------------------------ faults
 
     def add_fault(self, fault: Fault) -> tuple[str, ...]:
-        """Apply one fault of the schedule (checked: :func:`netem.faults.check_faults`).
+        """Apply one fault of the schedule (checked: :func:`scenario.faults.check_faults`).
 
         Outage, partition and loss burst: the windows of the links of this
         scheduler that it names (another shard's links are left to it);
-        profile: the links' delays change at ``at`` (:func:`netem.profiles.with_changes`);
+        profile: the links' delays change at ``at`` (:func:`scenario.profiles.with_changes`);
         ``kill`` of ``router``: every link is cut for ``[at, at + down)``;
         ``kill`` of ``netem``: at ``at`` everything held is lost
         (``lost_in_restart``), offers are dropped until ``at + down``

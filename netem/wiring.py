@@ -14,10 +14,10 @@ proxy) needs the same three things, and each used to build them on its own:
 ``DiagramBuilder`` connects a diagram once before it runs; :class:`Wiring`
 is the frozen result, which the drivers only read.
 
-Why here: the routes are made of the scenario's links (:class:`netem.links.LinkSpec`),
+Why here: the routes are made of the scenario's links (:class:`scenario.links.LinkSpec`),
 and the proxy, which must use them, may not import ``agentd`` (the layering of
 ``tests/test_layers.py``); ``mascore`` may not import ``netem``.  This module
-imports only :mod:`mascore.wire` and :mod:`netem.links` (no I/O, no transport),
+imports only :mod:`mascore.wire` and :mod:`scenario.links` (no I/O, no transport),
 so ``netem``, ``agentd`` and ``design`` can all use it.
 """
 
@@ -194,7 +194,7 @@ def build_wiring(run_id: str, links: Iterable, grid: TimeGrid | None = None) -> 
     ----------
     run_id : str
         The run id.
-    links : iterable of netem.links.LinkSpec
+    links : iterable of scenario.links.LinkSpec
         The links (all of the scenario's, or one proxy shard's); anything with
         ``name``, ``kind``, ``src`` and ``dst``.
     grid : TimeGrid, optional

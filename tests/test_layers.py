@@ -2,12 +2,13 @@
 
 Every import statement counts, the lazy ones inside functions included:
 
-- ``mascore`` (shared plumbing) imports none of the other three;
-- ``netem`` (delays) imports nothing of ``design`` or ``agentd``;
-- ``design`` (the mathematics) imports of ``netem`` only the pure delay
-  description (``netem.profiles``, ``netem.links``, ``netem.faults``) that a scenario's links
-  are written in, and nothing of ``agentd``;
+- ``mascore`` (shared plumbing) imports none of the others;
+- ``scenario`` (the run description) imports only ``mascore``;
+- ``design`` (the mathematics) and ``netem`` (delays at run time) import ``scenario`` and
+  ``mascore``, never each other, and nothing of ``agentd``;
 - no module takes part in an import cycle.
+
+There is no exception: a rule that allowed part of a package would let the layers blur.
 """
 
 from __future__ import annotations
@@ -15,9 +16,7 @@ from __future__ import annotations
 import grimp
 import pytest
 
-PACKAGES = ("mascore", "design", "netem", "agentd")
-#: What design may take from netem: the delay profiles and link specs, pure and I/O-free.
-DESIGN_MAY_USE = {"netem", "netem.profiles", "netem.links", "netem.faults"}
+PACKAGES = ("mascore", "scenario", "design", "netem", "agentd")
 
 
 @pytest.fixture(scope="module")
@@ -40,24 +39,23 @@ def _top(module: str) -> str:
 
 
 @pytest.mark.parametrize("package, forbidden", [
-    ("mascore", {"design", "netem", "agentd"}),
+    ("mascore", {"scenario", "design", "netem", "agentd"}),
+    ("scenario", {"design", "netem", "agentd"}),
     ("netem", {"design", "agentd"}),
-    ("design", {"agentd"}),
+    ("design", {"netem", "agentd"}),
 ])
-def test_no_upward_import(graph, package, forbidden):
+def test_no_upward_or_sideways_import(graph, package, forbidden):
     bad = sorted((m, d) for m, deps in _imports(graph, package).items() for d in deps
                  if _top(d) in forbidden)
-    assert not bad, f"{package} imports upwards: {bad}"
+    assert not bad, f"{package} imports what it may not: {bad}"
 
 
-def test_design_uses_only_the_pure_delay_description(graph):
-    bad = sorted((m, d) for m, deps in _imports(graph, "design").items() for d in deps
-                 if _top(d) == "netem" and d not in DESIGN_MAY_USE)
-    assert not bad, f"design imports netem beyond its delay description: {bad}"
-    for m in DESIGN_MAY_USE - {"netem"}:
-        deps = graph.find_modules_directly_imported_by(m)
-        assert {_top(d) for d in deps} <= {"mascore", "netem"}, (m, deps)
-        assert {d for d in deps if _top(d) == "netem"} <= DESIGN_MAY_USE, (m, deps)
+def test_the_rules_see_every_package(graph):
+    # A package the graph did not find would make its rule vacuous.
+    for p in PACKAGES:
+        assert graph.find_children(p), p
+    assert "scenario" in {_top(d) for deps in _imports(graph, "design").values() for d in deps}
+    assert "scenario" in {_top(d) for deps in _imports(graph, "netem").values() for d in deps}
 
 
 def test_no_import_cycles(graph):
@@ -98,9 +96,9 @@ def test_no_import_cycles(graph):
 
 
 def test_the_checker_sees_lazy_imports(graph):
-    # agentd.viewer imports design.scenario inside main(): a graph that missed
+    # agentd.viewer imports the scenario parser inside main(): a graph that missed
     # function-level imports would make the tests above vacuous.
-    assert "design.scenario" in graph.find_modules_directly_imported_by("agentd.viewer")
+    assert "scenario" in graph.find_modules_directly_imported_by("agentd.viewer")
 
 
 #: The one module that may import ``zenoh``: the transport seam.

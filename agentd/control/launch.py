@@ -31,7 +31,7 @@ from agentd.control.plan import ProcessSpec, RestartPolicy, RunPlan, ScheduledFa
 from agentd.control.supervisor import FileStatus, PosixSpawner, RunFailed, Supervisor, \
     SystemClock
 from mascore.errors import ConfigError
-from netem.faults import kind_of
+from scenario.faults import kind_of
 
 __all__ = ["LaunchOptions", "options", "build_plan", "main"]
 
@@ -471,7 +471,7 @@ class _Launch:
 
     def run(self) -> int:
         o = self.opts
-        from design.scenario import load_scenario
+        from scenario import load_scenario
 
         try:
             scn = load_scenario(o.scenario)

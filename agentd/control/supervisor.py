@@ -15,7 +15,7 @@ The executed-faults record (``faults.json``, :meth:`Supervisor.faults_record`)
 holds one record per outage of a process: the scenario's kills
 (``{"index", "kind": "kill", "target", "at", "back"}``) and the outages nobody
 planned, a crash or a hang (``"index": null, "cause": "crash" | "hang"``).
-:func:`netem.faults.with_executed` turns them into the faults the offline
+:func:`scenario.faults.with_executed` turns them into the faults the offline
 prediction replays (docs/faults.md).
 """
 
@@ -31,7 +31,7 @@ from typing import Callable, Protocol
 
 from agentd.control.plan import ProcessSpec, ScheduledFault
 from mascore.status import read_beat, read_status
-from netem.faults import KINDS
+from scenario.faults import KINDS
 
 __all__ = ["Clock", "SystemClock", "Handle", "Spawner", "PosixSpawner", "StatusReader",
            "FileStatus", "Supervisor", "RunFailed", "why"]

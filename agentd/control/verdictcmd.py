@@ -33,7 +33,7 @@ def main(argv: list[str], out=sys.stdout) -> int:
         cmp_path, summary_path, tol, scale, stats_dir = argv[:5]
         nominal = None
         if len(argv) == 6:
-            from design.scenario import load_scenario
+            from scenario import load_scenario
             from mascore.errors import ConfigError
 
             try:

@@ -21,7 +21,7 @@ prefix="$1" scenario="$2" plan="$3"
 command -v ip >/dev/null 2>&1 || mas_die "ip not found (Debian: apt-get install iproute2)"
 [ -f "$scenario" ] || mas_die "$scenario: no such scenario file"
 ensure_venv
-ids="$("$MAS_PY" -c 'import sys; from design.scenario import load_scenario; print(*load_scenario(sys.argv[1]).ids)' "$scenario")" \
+ids="$("$MAS_PY" -c 'import sys; from scenario import load_scenario; print(*load_scenario(sys.argv[1]).ids)' "$scenario")" \
   || mas_die "$scenario: cannot load the scenario"
 
 subnet=10.77.0

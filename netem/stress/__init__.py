@@ -27,7 +27,7 @@ floor's.
 
 Impairments: ``--jitter``, ``--loss``, ``--duplicate`` and ``--ordering`` put
 the same keys on every generated link, in the forms of the scenario's link
-table (:func:`netem.links.parse_link_field`; JSON where a table is needed),
+table (:func:`scenario.links.parse_link_field`; JSON where a table is needed),
 e.g. ``--loss '{"model": "bernoulli", "p": 0.1}' --duplicate 0.05``.
 
 Accounting: a message the proxy drops for the configured loss is not a

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import json
 
-from netem.profiles import Profile
+from scenario.profiles import Profile
 
 __all__ = ["scenario_toml"]
 
@@ -22,7 +22,7 @@ def _toml_value(v) -> str:
 
 def _absolute_traces(profile: Profile) -> dict:
     """The profile's table with trace files made absolute (the scenario lives elsewhere)."""
-    from netem.profiles import Sum, Trace
+    from scenario.profiles import Sum, Trace
 
     if isinstance(profile, Trace) and profile.path is not None:
         return {"kind": "trace", "file": str(profile.path.resolve())}

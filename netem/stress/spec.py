@@ -14,8 +14,8 @@ from dataclasses import dataclass, field
 
 from mascore import wire
 from mascore.errors import ConfigError
-from netem.links import JitterSpec, LossSpec, impairment_table, parse_link_field
-from netem.profiles import Profile, parse_profile
+from scenario.links import JitterSpec, LossSpec, impairment_table, parse_link_field
+from scenario.profiles import Profile, parse_profile
 
 __all__ = ["parse_profile_spec", "Impairments", "describe_table", "parse_impairments",
            "StressConfig", "RECEIVE_PATHS"]
@@ -176,7 +176,7 @@ class StressConfig:
         Messages per second, all links together.
     payload : int
         Approximate payload size in bytes (1 .. ``mascore.wire.MAX_PAYLOAD``).
-    profile : netem.profiles.Profile
+    profile : scenario.profiles.Profile
         Every link's delay; a string is parsed by :func:`parse_profile_spec`.
     duration : float
         Seconds of traffic.

@@ -20,7 +20,7 @@ from agentd.model import build_agent
 from agentd.recovery import catch_up
 from agentd.runtime import AgentRuntime
 from agentd_testlib import PAPER_A, FakeWall, agent_wiring, env, paper_gains_a
-from design.scenario import load_scenario
+from scenario import load_scenario
 from mascore.bus import MemoryBus
 from mascore.clock import ScenarioClock
 

@@ -36,7 +36,7 @@ import pytest
 from agentd_testlib import PAPER_A, stop_all
 from agentd.summary import validate_summary
 from design.gains import load_gains
-from design.scenario import load_scenario
+from scenario import load_scenario
 
 BIN = Path(sys.executable).parent
 SCALE = 20.0

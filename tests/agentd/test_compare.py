@@ -11,7 +11,7 @@ import pytest
 from agentd.compare import compare, load_summary, main, worst_relative
 from agentd.summary import SummaryBuilder
 from agentd_testlib import PAPER_A
-from design.scenario import load_scenario
+from scenario import load_scenario
 from mascore.errors import ConfigError
 
 

@@ -18,7 +18,7 @@ import pytest
 from agentd.daemon import AgentRuntime
 from agentd.model import build_agent
 from agentd_testlib import PAPER_A, FakeWall, agent_wiring, paper_gains_a
-from design.scenario import load_scenario
+from scenario import load_scenario
 from mascore import wire
 from mascore.bus import MemoryBus
 from mascore.clock import ScenarioClock

@@ -11,13 +11,13 @@ from agentd.daemon import AgentRuntime
 from agentd.model import build_agent
 from agentd.runtime_stats import delivery_stats
 from agentd_testlib import PAPER_A, agent_wiring, paper_gains_a
-from design.scenario import load_scenario
+from scenario import load_scenario
 from mascore import wire
 from mascore.bus import MemoryBus
 from mascore.clock import ScenarioClock
 from mascore.errors import WireError
-from netem.links import LinkSpec
-from netem.profiles import Constant
+from scenario.links import LinkSpec
+from scenario.profiles import Constant
 from netem.scheduler import Scheduler
 
 RUN = "dl"

@@ -7,7 +7,7 @@ import pytest
 
 from agentd.events import EventLog
 from agentd.faultsummary import BIN, HOLD, ErrorBins, fault_records, fault_windows
-from netem.faults import check_faults, parse_faults, with_executed
+from scenario.faults import check_faults, parse_faults, with_executed
 
 
 def _bins(t, e):

@@ -14,7 +14,7 @@ from agentd.model import Follower, build_agent, observer_maps, plant_maps
 from agentd_testlib import (HOMOGENEOUS, K_14, PAPER_A, env, homogeneous_gains,
                             paper_gains_a, run_constant_delay)
 from design.exceptions import GainsError
-from design.scenario import load_scenario
+from scenario import load_scenario
 from mascore.errors import ConfigError
 
 A0_A = np.array([[0.0, 1.0], [0.0, -1.0]])

@@ -19,7 +19,7 @@ from agentd.model import build_agent
 from agentd.monitor import Monitor
 from agentd_testlib import PAPER_A, paper_gains_a
 from agentd.summary import validate_summary
-from design.scenario import load_scenario
+from scenario import load_scenario
 from mascore import wire
 from mascore.clock import ScenarioClock
 

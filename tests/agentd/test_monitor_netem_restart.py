@@ -7,7 +7,7 @@ import pytest
 
 from agentd.monitor import Monitor
 from agentd_testlib import PAPER_A
-from design.scenario import load_scenario
+from scenario import load_scenario
 from mascore import wire
 from mascore.clock import ScenarioClock
 

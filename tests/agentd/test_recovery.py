@@ -15,10 +15,10 @@ from agentd.model import build_agent
 from agentd.recovery import agent_kills, checkpoint_every, max_ages, read_executed, tick_at
 from agentd.simulate import SimConfig, simulate
 from agentd_testlib import PAPER_A, env, paper_gains_a, paper_gains_record
-from design.scenario import load_scenario
+from scenario import load_scenario
 from mascore.errors import ConfigError
-from netem.faults import Fault
-from netem.profiles import parse_profile
+from scenario.faults import Fault
+from scenario.profiles import parse_profile
 
 CFG = SimConfig(duration=200.0, tick_hz=20.0, publish_hz=10.0)      # dt 0.05 s
 

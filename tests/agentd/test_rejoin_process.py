@@ -19,7 +19,7 @@ import pytest
 from agentd.checkpoint import decode
 from mascore.status import read_beat, read_status
 from agentd_testlib import PAPER_A, paper_gains_record
-from design.scenario import load_scenario
+from scenario import load_scenario
 
 AGENTD = str(Path(sys.executable).with_name("agentd"))
 REJOIN = re.compile(r"^agent 3: restored checkpoint t=(\d+\.\d{3}) \(scenario s\), "

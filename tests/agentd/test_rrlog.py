@@ -15,7 +15,7 @@ from agentd.daemon import AgentRuntime
 from agentd.model import build_agent
 from agentd.monitor import Monitor
 from agentd_testlib import PAPER_A, agent_wiring, paper_gains_a
-from design.scenario import load_scenario
+from scenario import load_scenario
 from mascore import wire
 from mascore.bus import MemoryBus
 from mascore.clock import ScenarioClock

@@ -12,11 +12,11 @@ from scipy.linalg import expm
 from agentd.simulate import SimConfig, simulate, write_outputs
 from agentd.sweep import ConvergenceCriterion, converged, input_delay_margins
 from agentd_testlib import PAPER_A, paper_gains_a
-from design.scenario import load_scenario
+from scenario import load_scenario
 from design.transforms import with_input_delay, with_ordering, with_seed, without_disturbances
 from mascore.errors import ConfigError
-from netem.links import JitterSpec, LossSpec
-from netem.profiles import Constant
+from scenario.links import JitterSpec, LossSpec
+from scenario.profiles import Constant
 
 
 @pytest.fixture(scope="module")

@@ -1,5 +1,5 @@
 """`agentd simulate` with network faults: the scenario's outage is a gap in the link's
-deliveries, exactly where netem.faults' rule puts it, and nowhere else."""
+deliveries, exactly where scenario.faults' rule puts it, and nowhere else."""
 
 from __future__ import annotations
 
@@ -10,9 +10,9 @@ import pytest
 
 from agentd.simulate import SimConfig, simulate
 from agentd_testlib import PAPER_A, paper_gains_a
-from design.scenario import load_scenario
-from netem.faults import check_faults, dropped, link_cuts, parse_faults
-from netem.profiles import Constant
+from scenario import load_scenario
+from scenario.faults import check_faults, dropped, link_cuts, parse_faults
+from scenario.profiles import Constant
 
 TAU = 0.0123
 CFG = SimConfig(duration=4.0, tick_hz=100.0, publish_hz=50.0, record_links=True)
@@ -106,7 +106,7 @@ def test_an_unplanned_outage_replays_as_the_kill_it_was(scn_a, target):
     """A crash nobody planned (the supervisor's record, ``index`` null) is replayed exactly
     as a scheduled kill of the same process over the same window, and differs from a run
     without it (so the record is not ignored)."""
-    from netem.faults import with_executed
+    from scenario.faults import with_executed
 
     planned = with_faults(scn_a, {"kind": "kill", "target": target, "at": 1.0, "down": 1.0})
     planned = planned.replace(faults=with_executed(planned.faults, [
@@ -128,7 +128,7 @@ def test_an_unplanned_outage_replays_as_the_kill_it_was(scn_a, target):
 def test_a_kill_replays_from_the_checkpoint_the_agent_restored(scn_a):
     """The executed record's ``restored``: the newest checkpoint before the kill replays as
     the rule does; an older one (a checkpoint writer that lagged) replays differently."""
-    from netem.faults import with_executed
+    from scenario.faults import with_executed
 
     scn = with_faults(scn_a, {"kind": "kill", "target": "agent2", "at": 2.0, "down": 0.5})
     scn = scn.replace(runtime=dataclasses.replace(scn.runtime, checkpoint_period=0.25))

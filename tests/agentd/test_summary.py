@@ -11,7 +11,7 @@ import pytest
 from scipy.linalg import expm
 
 from agentd.summary import FORMAT, SummaryBuilder, tracking_errors, validate_summary
-from design.scenario import load_scenario
+from scenario import load_scenario
 from mascore.errors import ConfigError
 
 ROOT = Path(__file__).resolve().parents[2]

@@ -111,7 +111,7 @@ def test_the_probe_picks_the_largest_scale_its_latencies_hold():
 
 
 def test_link_delays_of_paper_a():
-    from design.scenario import load_scenario
+    from scenario import load_scenario
 
     scn = load_scenario(REPO / "deploy" / "scenarios" / "paper_a.toml")
     tau_min, mean_min = link_delays(scn.links, scn.runtime.duration)
@@ -153,7 +153,7 @@ def test_misses_are_measured_against_the_nominal_delay_not_an_outage_inflated_ag
 
 def test_nominal_delays_are_the_profiles_means():
     from agentd.verdict import nominal_delays
-    from design.scenario import load_scenario
+    from scenario import load_scenario
 
     scn = load_scenario(REPO / "deploy" / "scenarios" / "paper_a.toml")
     nom = nominal_delays(scn.links, 400.0)

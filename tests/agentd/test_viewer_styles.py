@@ -5,7 +5,7 @@ from __future__ import annotations
 
 from agentd.viewer import FOLLOWER_RGB, LEADER_RGB, agent_color, series_styles
 from agentd_testlib import PAPER_A
-from design.scenario import load_scenario
+from scenario import load_scenario
 from mascore import rerun_api
 
 

@@ -34,7 +34,7 @@ def _ok(r) -> str:
 
 
 def test_bench_clock_offset_prints_every_scenario():
-    from design.scenario import load_scenario
+    from scenario import load_scenario
 
     out = _ok(run_tool([PY, BENCH / "bench_clock_offset.py"], 120))
     lines = out.splitlines()
@@ -241,7 +241,7 @@ def test_rogue_publisher_floods_every_key_and_a_refused_session_is_one_line(tmp_
     import subprocess
     import time
 
-    from design.scenario import load_scenario
+    from scenario import load_scenario
     from mascore import wire
     from mascore.bus import open_bus
 

@@ -23,7 +23,7 @@ from deploy_testlib import (
 pytestmark = [pytest.mark.multiprocess, pytest.mark.slow]
 
 def _followers() -> list[str]:
-    from design.scenario import load_scenario
+    from scenario import load_scenario
 
     return [str(i) for i in load_scenario(SCENARIO).ids]
 
@@ -228,7 +228,7 @@ def test_a_named_gains_file_is_input_and_only_the_cache_is_recomputed(tmp_path):
     (runs/gains/<scenario>.json) is recomputed when stale (the file stores the hash)."""
     import json
 
-    from design.scenario import load_scenario
+    from scenario import load_scenario
 
     stem = f"paper_a_eps{os.getpid()}"
     changed = tmp_path / f"{stem}.toml"

@@ -43,7 +43,7 @@ HZ = os.sysconf("SC_CLK_TCK")
 
 
 def _followers_fed_by(src: int) -> list[int]:
-    from design.scenario import load_scenario
+    from scenario import load_scenario
 
     return sorted(lk.dst for lk in load_scenario(SCENARIO).links if lk.kind == "obs" and lk.src == src)
 

@@ -53,7 +53,7 @@ def test_blueprint_covers_every_scenario():
 
     from agentd.rrlog import agent_entries
     from agentd.viewer import blueprint, link_entity
-    from design.scenario import load_scenario
+    from scenario import load_scenario
     from netem.rerunsink import entity_name
 
     paths = sorted((REPO / "deploy" / "scenarios").glob("*.toml"))

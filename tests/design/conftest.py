@@ -11,7 +11,7 @@ from design_paper import DESIGN_BIN, SCEN
 
 @pytest.fixture(scope="session")
 def scenarios():
-    from design.scenario import load_scenario
+    from scenario import load_scenario
 
     return {k: load_scenario(SCEN / f"paper_{k}.toml") for k in "abc"} | {
         "homogeneous": load_scenario(SCEN / "homogeneous.toml")}

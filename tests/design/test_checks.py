@@ -59,7 +59,7 @@ def test_no_spanning_tree_names_unreachable():
 def test_loader_also_refuses_no_spanning_tree(scenarios):
     import dataclasses
 
-    from design.scenario import Edge, spanning_tree_unreached
+    from scenario import Edge, spanning_tree_unreached
 
     s = scenarios["a"]
     edges = tuple(e for e in s.edges if e.src != 0)   # drop the leader's only edge
@@ -105,7 +105,7 @@ def test_observer_condition(scenarios):
 
 def test_loader_refuses_graph_without_spanning_tree(tmp_path):
     from design.exceptions import ScenarioError
-    from design.scenario import load_scenario
+    from scenario import load_scenario
 
     from design_paper import SCEN
 

@@ -178,7 +178,7 @@ def test_input_delay_beyond_tau_bar_reported_and_not_certified_for_scenario(
     rc, so, se = run(design_bin, env, "gains", p, "-o", out)
     assert rc == 0, se
     from design.gains import load_gains
-    from design.scenario import load_scenario
+    from scenario import load_scenario
 
     g = load_gains(out, load_scenario(p))
     a4 = g.agent(4)

@@ -6,9 +6,9 @@ import pytest
 
 from design import delays as dl
 from design.api import check_delays, design_scenario
-from netem.faults import check_faults, parse_faults
-from netem.links import parse_link
-from netem.profiles import Constant
+from scenario.faults import check_faults, parse_faults
+from scenario.links import parse_link
+from scenario.profiles import Constant
 
 
 def act(profile, **kw):

@@ -12,8 +12,8 @@ from design import delays as dl
 from design.api import check_delays, check_scenario, design_scenario
 from design.gains import gains_from_dict, gains_to_dict
 from design_paper import plant_1
-from netem.links import parse_link
-from netem.profiles import Constant, Sinusoid
+from scenario.links import parse_link
+from scenario.profiles import Constant, Sinusoid
 
 
 def act(profile, **kw):

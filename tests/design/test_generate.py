@@ -7,8 +7,8 @@ import pytest
 
 from design.cli import main
 from design.generate import PLANT_TYPES, GenerateParams, generate, random_digraph, scenario_toml
-from design.scenario import load_scenario, parse_scenario, spanning_tree_unreached
-from design.scenario_records import Edge
+from scenario import load_scenario, parse_scenario, spanning_tree_unreached
+from scenario.records import Edge
 
 
 def _write(tmp_path, params, name="gen.toml"):

@@ -23,7 +23,7 @@ SETTINGS = dict(deadline=None, suppress_health_check=[HealthCheck.too_slow,
 
 @pytest.fixture(scope="module")
 def scenario():
-    from design.scenario import load_scenario
+    from scenario import load_scenario
 
     return load_scenario(PAPER_A)
 
@@ -51,7 +51,7 @@ def _expect_clean(fn, *args):
 @settings(max_examples=1500, **SETTINGS)
 @given(mutated(SCENARIO_DOC, rounds=2))
 def test_mutated_scenarios(doc):
-    from design.scenario import Scenario, parse_scenario
+    from scenario import Scenario, parse_scenario
 
     out = _expect_clean(parse_scenario, doc, PAPER_A.parent)
     assert out is None or isinstance(out, Scenario)
@@ -71,7 +71,7 @@ def test_mutated_gains(scenario, gains_doc, data):
 @given(st.binary(max_size=400), st.sampled_from(["scenario", "gains"]))
 def test_random_bytes_files(tmp_path_factory, scenario, blob, which):
     from design.gains import load_gains
-    from design.scenario import load_scenario
+    from scenario import load_scenario
 
     p = tmp_path_factory.mktemp("fuzz") / ("f.toml" if which == "scenario" else "f.json")
     p.write_bytes(blob)
@@ -85,7 +85,7 @@ def test_random_bytes_files(tmp_path_factory, scenario, blob, which):
 @given(st.floats(0.0, 1.0, exclude_max=True), st.sampled_from(["scenario", "gains"]))
 def test_truncated_files(tmp_path_factory, scenario, gains_doc, frac, which):
     from design.gains import load_gains
-    from design.scenario import load_scenario
+    from scenario import load_scenario
 
     d = tmp_path_factory.mktemp("trunc")
     if which == "scenario":
@@ -114,7 +114,7 @@ def test_huge_values(scenario, gains_doc):
     (a long name, a huge seed) is kept as given.  Checked by breaking parse_scenario to
     skip the size check of leader.x0: it fails."""
     from design.gains import gains_from_dict
-    from design.scenario import parse_scenario
+    from scenario import parse_scenario
 
     def with_value(path, value):
         doc = json.loads(json.dumps(SCENARIO_DOC))

@@ -12,7 +12,7 @@ import pytest
 from mascore import wire
 from mascore.bus import MemoryBus
 from mascore.clock import ScenarioClock
-from netem.links import parse_links
+from scenario.links import parse_links
 from netem.proxy import DelayProxy, ProxyConfig
 from netem.scheduler import Scheduler
 

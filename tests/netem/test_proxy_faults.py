@@ -13,8 +13,8 @@ from mascore.clock import ScenarioClock
 from netem.admin import admin_request
 from mascore.errors import ConfigError
 from netem.faultplan import Announcements
-from netem.faults import check_faults, parse_faults
-from netem.links import parse_links
+from scenario.faults import check_faults, parse_faults
+from scenario.links import parse_links
 from netem.proxy import DelayProxy, ProxyConfig
 
 RUN = "tf"

@@ -10,8 +10,8 @@ import numpy as np
 import pytest
 
 from netem.impair import Impairment
-from netem.links import parse_link, parse_links
-from netem.profiles import Constant
+from scenario.links import parse_link, parse_links
+from scenario.profiles import Constant
 from netem.scheduler import Release, Scheduler
 
 NS = 1_000_000_000

@@ -1,5 +1,5 @@
 """The scheduler's faults on an injected clock: cuts, partitions, bursts, profile changes,
-kills of netem and of the router, in both delay semantics (netem.faults' rule)."""
+kills of netem and of the router, in both delay semantics (scenario.faults' rule)."""
 
 from __future__ import annotations
 
@@ -9,9 +9,9 @@ import numpy as np
 import pytest
 
 from mascore.errors import ConfigError
-from netem.faults import check_faults, dropped, link_cuts, parse_faults, with_executed
-from netem.links import parse_link
-from netem.profiles import Constant, Piecewise, Sinusoid, with_changes
+from scenario.faults import check_faults, dropped, link_cuts, parse_faults, with_executed
+from scenario.links import parse_link
+from scenario.profiles import Constant, Piecewise, Sinusoid, with_changes
 from netem.scheduler import Scheduler
 
 NS = 1_000_000_000

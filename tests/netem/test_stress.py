@@ -10,8 +10,8 @@ import pytest
 from mascore import wire
 from netem.config import parse_config
 from mascore.errors import ConfigError
-from netem.links import JitterSpec, LossSpec
-from netem.profiles import Constant, Sinusoid
+from scenario.links import JitterSpec, LossSpec
+from scenario.profiles import Constant, Sinusoid
 from netem.stress import (Impairments, RunReadings, StressConfig, analyse, parse_impairments,
                           scenario_toml)
 

@@ -158,7 +158,7 @@ def test_generated_scenario_admits_the_rate_per_link():
     import tomllib
 
     from netem.config import parse_config
-    from netem.profiles import Constant
+    from scenario.profiles import Constant
     from netem.stress import scenario_toml
     from netem.wiring import time_grid
 

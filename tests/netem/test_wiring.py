@@ -6,7 +6,7 @@ import pytest
 
 from mascore import validators, wire
 from mascore.errors import ConfigError
-from netem.links import parse_links
+from scenario.links import parse_links
 from netem.wiring import build_wiring, publish_every, time_grid
 
 

@@ -11,7 +11,7 @@ import time
 import pytest
 
 from mascore import wire
-from netem.faults import check_faults, dropped, link_cuts, parse_faults
+from scenario.faults import check_faults, dropped, link_cuts, parse_faults
 from test_zenoh_integration import SCENARIO, ask, net, wait_stats  # noqa: F401 (the fixture)
 
 pytestmark = pytest.mark.multiprocess

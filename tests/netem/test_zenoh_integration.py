@@ -20,7 +20,7 @@ import zenoh
 
 from mascore import wire
 from mascore.bus import open_router, zenoh_config
-from netem.links import parse_links
+from scenario.links import parse_links
 from netem.stress import free_port
 
 pytestmark = pytest.mark.multiprocess
@@ -311,7 +311,7 @@ def test_admin_queryable_over_zenoh(net):
     assert r["ok"] and r["link"]["profile"] == {"kind": "constant", "value": 0.02}
     # New messages follow the new profile, measured on the receiver's side.
     net.links["obs/1/2"] = net.links["obs/1/2"].replace(profile=__import__(
-        "netem.profiles", fromlist=["Constant"]).Constant(0.02))
+        "scenario.profiles", fromlist=["Constant"]).Constant(0.02))
     publish_series(net, n=50, garbage=False)
     time.sleep(0.5)
     check_delays(net, "obs/1/2", 50)

@@ -56,7 +56,7 @@ def _gains(scenario):
 
 
 def test_the_reference_has_converged_in_its_step():
-    from design.scenario import load_scenario
+    from scenario import load_scenario
 
     _, gains = _gains(load_scenario(PAPER_A))
     a = integrate(PAPER_A, gains, "network", h=0.005, duration=60.0)
@@ -96,7 +96,7 @@ def _compare(sim, ref, ids, rtol):
 
 @pytest.fixture(scope="module")
 def paper_run():
-    from design.scenario import load_scenario
+    from scenario import load_scenario
 
     scn = load_scenario(PAPER_A)
     g, gains = _gains(scn)

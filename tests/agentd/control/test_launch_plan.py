@@ -10,7 +10,7 @@ from pathlib import Path
 import pytest
 
 from agentd.control.launch import LaunchOptions, _Ctx, build_plan, options
-from design.scenario import load_scenario
+from scenario import load_scenario
 from mascore.errors import ConfigError
 
 REPO = Path(__file__).resolve().parents[3]

@@ -9,10 +9,10 @@ from pathlib import Path
 import pytest
 
 from design.exceptions import ScenarioError
-from design.scenario import load_scenario
+from scenario import load_scenario
 from mascore.errors import ConfigError
-from netem.faults import (check_faults, dropped, fault_label, link_cuts, parse_faults,
-                          process_kills, profile_changes)
+from scenario.faults import (check_faults, dropped, fault_label, link_cuts, parse_faults,
+                             process_kills, profile_changes)
 
 LINKS = ["obs/0/1", "obs/1/2", "obs/3/2", "obs/2/3", "obs/2/4", "obs/4/1",
          "act/1/1", "act/2/2", "act/3/3", "act/4/4"]
@@ -85,7 +85,7 @@ def test_executed_unplanned_outages():
     """The supervisor's records of outages nobody planned (index null, a cause)."""
     import math
 
-    from netem.faults import fault_label, with_executed
+    from scenario.faults import fault_label, with_executed
 
     base = ()
     out = with_executed(base, [
@@ -112,7 +112,7 @@ def test_executed_unplanned_outages():
 
 
 def test_a_hang_is_a_kill_ended_by_the_watchdog():
-    from netem.faults import fault_label, process_kills
+    from scenario.faults import fault_label, process_kills
 
     (f,) = parse_faults([{"kind": "hang", "target": "agent2", "at": 50.0}])
     assert (f.kind, f.cause, f.start, f.down) == ("kill", "hang", 50.0, 2.0)
@@ -125,7 +125,7 @@ def test_a_hang_is_a_kill_ended_by_the_watchdog():
 def test_a_new_fault_kind_is_one_class(monkeypatch):
     """The registry: a kind registered in KINDS is parsed, checked, labelled, tabled and
     routed (netem's or the supervisor's) with no other change."""
-    from netem.faults import KINDS, Fault, FaultKind, OutageKind, fault_label, network_faults, \
+    from scenario.faults import KINDS, Fault, FaultKind, OutageKind, fault_label, network_faults, \
         process_kills
 
     class Blackout(OutageKind):

@@ -26,7 +26,7 @@ A scenario may list faults, each at scenario times (seconds since the epoch)::
     kind = "profile"       # the link's delay becomes `profile` from `at` on
     links = ["obs/0/1"]
     at = 250.0
-    profile = { kind = "constant", value = 8.0 }   # as in [[links]] (netem.profiles)
+    profile = { kind = "constant", value = 8.0 }   # as in [[links]] (scenario.profiles)
 
     [[faults]]
     kind = "loss"          # a loss burst: each message lost with probability p in [start, stop)
@@ -69,7 +69,7 @@ from dataclasses import dataclass
 from typing import Any, Iterable, Mapping
 
 from mascore import validators as val
-from netem.profiles import Profile, parse_profile
+from scenario.profiles import Profile, parse_profile
 
 __all__ = ["Fault", "FaultKind", "KINDS", "kind_of", "FAULT_KINDS", "PROCESS_TARGETS", "DEFAULT_DOWN", "parse_faults",
            "parse_fault", "check_faults", "check_fault", "link_cuts", "dropped", "profile_changes",

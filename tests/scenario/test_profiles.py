@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from mascore.errors import ConfigError
-from netem.profiles import Constant, Sinusoid, Sum, Trace, parse_profile
+from scenario.profiles import Constant, Sinusoid, Sum, Trace, parse_profile
 
 
 def test_constant():

@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 
 from design.exceptions import ScenarioError
-from design.scenario import load_scenario, parse_scenario
+from scenario import load_scenario, parse_scenario
 
 ROOT = Path(__file__).resolve().parents[2]
 SCN = ROOT / "deploy" / "scenarios"

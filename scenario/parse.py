@@ -4,20 +4,20 @@ A scenario (TOML, ``format = "mas-scenario"``, ``version = 1``) holds the
 leader (A0, C0, x0), the followers (A_i, B_i, C_i, x0, disturbance) or, in
 ``mode = "homogeneous"``, one shared ``[plant]`` (A, B), the graph, a delay
 profile for every communication link and every follower's input link
-(parsed by :func:`netem.links.parse_links`), and the design, observer and
+(parsed by :func:`scenario.links.parse_links`), and the design, observer and
 runtime parameters.  ``deploy/scenarios/paper_a.toml`` is the annotated
 example.
 
-Every problem is refused with a :class:`design.exceptions.ScenarioError`
+Every problem is refused with a :class:`mascore.errors.ScenarioError`
 whose one-line message starts with the offending field, e.g.
 ``followers[2].B: expected 6 rows (the size of A), got 5``.  Refused: unknown
 keys, missing keys, wrong dimensions, non-finite numbers, duplicate ids, edges
 to unknown agents, a graph with no spanning tree rooted at the leader, a
 graph edge or follower without a delay profile, a link that is not in the
 graph, a delay profile that goes negative within ``runtime.duration`` without
-``clip = true`` (:func:`netem.profiles.first_negative`).
+``clip = true`` (:func:`scenario.profiles.first_negative`).
 
-The records themselves live in :mod:`design.scenario_records` and are
+The records themselves live in :mod:`scenario.records` and are
 re-exported here.
 """
 
@@ -29,13 +29,13 @@ from typing import Any, Mapping
 
 import numpy as np
 
-from design.exceptions import ScenarioError
-from design.scenario_records import (RESTART_POLICIES, DesignParams, Disturbance, Edge,
-                                     Follower, Leader, ObserverParams, RuntimeParams, Scenario,
-                                     Supervision)
 from mascore import validators as val
-from mascore.errors import ConfigError
+from mascore.errors import ConfigError, ScenarioError
 from mascore.files import read_document
+from scenario.faults import check_faults, parse_faults
+from scenario.links import SEMANTICS, parse_links
+from scenario.records import (RESTART_POLICIES, DesignParams, Disturbance, Edge, Follower, Leader,
+                              ObserverParams, RuntimeParams, Scenario, Supervision)
 
 __all__ = ["load_scenario", "parse_scenario", "spanning_tree_unreached", "FORMAT", "VERSION",
            "MODES", "SOLVERS", "Disturbance", "Leader", "Follower", "Edge", "DesignParams",
@@ -223,15 +223,11 @@ def parse_scenario(data: Mapping, base_dir: Path | None = None,
                    f"follower(s) {', '.join(map(str, unreached))} unreachable from agent 0")
 
     # -- links ---------------------------------------------------------------
-    from netem.links import parse_links
-
     val.array(d["links"], "links", what="an array of tables ([[links]])", error=ScenarioError)
     rt_table = d.get("runtime", {})
     horizon = (rt_table.get("duration", 400.0) if isinstance(rt_table, Mapping) else 400.0)
     horizon = float(_num(horizon, "runtime.duration", positive=True))
     try:
-        from netem.links import SEMANTICS
-
         semantics = val.choice(d.get("semantics", "network"), "semantics", SEMANTICS,
                                error=ScenarioError)
         links = parse_links(d["links"], base_dir=base_dir, seed=seed, where="links",
@@ -305,8 +301,6 @@ def parse_scenario(data: Mapping, base_dir: Path | None = None,
                             _supervision(rt.get("supervision", {})))
 
     # -- faults --------------------------------------------------------------
-    from netem.faults import check_faults, parse_faults
-
     try:
         faults = check_faults(parse_faults(d.get("faults", []), base_dir=base_dir),
                               [lk.name for lk in links], agents)

@@ -37,7 +37,7 @@ Every profile offers
 * ``to_table()`` -- the table it was parsed from (round trip with
   :func:`parse_profile`).
 
-A profile fault (``[[faults]]`` of kind ``profile``, :mod:`netem.faults`) makes
+A profile fault (``[[faults]]`` of kind ``profile``, :mod:`scenario.faults`) makes
 a link's delay piecewise in time: :func:`with_changes` builds a
 :class:`Piecewise` from the link's profile and its changes (not a kind of the
 scenario file: it exists only at run time, and in the certificate's check).
@@ -402,7 +402,7 @@ def with_changes(profile: Profile, changes) -> Profile:
     """``profile`` changed at the given ``(at, profile)`` instants (time order kept).
 
     Returns ``profile`` itself when there are no changes, a :class:`Piecewise`
-    otherwise (``netem.faults.profile_changes`` gives a link's changes).
+    otherwise (``scenario.faults.profile_changes`` gives a link's changes).
     """
     ch = sorted(changes, key=lambda c: c[0])
     if not ch:

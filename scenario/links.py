@@ -6,7 +6,7 @@ A scenario file declares one ``[[links]]`` table per link::
     kind = "obs"                 # obs: j's observer state to i; act: i's actuation to its plant
     src = 2                      # sender (0 = the leader)
     dst = 4                      # receiver (act links: src == dst)
-    profile = { kind = "sin", offset = 6.0, amp = 4.0, omega = 2.0 }   # see netem.profiles
+    profile = { kind = "sin", offset = 6.0, amp = 4.0, omega = 2.0 }   # see scenario.profiles
     semantics = "paper"          # paper | network (default: the scenario's `semantics`)
     ordering = "exact"           # exact (default) | fifo (network semantics only)
     jitter = { dist = "normal", scale = 0.002 }                       # optional, see below
@@ -66,7 +66,7 @@ from typing import Any, Mapping
 
 from mascore import validators as val
 from mascore.errors import ConfigError
-from netem.profiles import Profile, first_negative, negative_message, parse_profile
+from scenario.profiles import Profile, first_negative, negative_message, parse_profile
 
 __all__ = [
     "LinkSpec",
@@ -478,7 +478,7 @@ def parse_links(tables: Any, *, base_dir: pathlib.Path | None = None, seed: int 
 
     ``horizon`` is the scenario's duration: a profile that goes negative on
     ``[0, horizon]`` without ``clip = true`` is refused, naming the time and
-    value (:func:`netem.profiles.first_negative`; a trace's rows are checked
+    value (:func:`scenario.profiles.first_negative`; a trace's rows are checked
     whatever the horizon).  ``default_semantics`` is the semantics of a link
     whose table has none (the scenario's ``semantics``).
     """

@@ -8,10 +8,10 @@ import tomllib
 import pytest
 
 from mascore.errors import ConfigError
-from netem.links import (JitterSpec, LinkSpec, LossSpec, derive_seed, parse_link,
-                         parse_links, update_link)
+from scenario.links import (JitterSpec, LinkSpec, LossSpec, derive_seed, parse_link,
+                            parse_links, update_link)
 
-from netem.profiles import Sinusoid
+from scenario.profiles import Sinusoid
 
 REPO = pathlib.Path(__file__).resolve().parents[2]
 PAPER = REPO / "deploy" / "scenarios" / "paper_a.toml"
@@ -166,7 +166,7 @@ def test_importing_netem_pulls_in_neither_zenoh_nor_rerun():
     import subprocess
     import sys
 
-    code = ("import sys, netem.links, netem.profiles, netem.scheduler, netem.config, "
+    code = ("import sys, scenario.links, scenario.profiles, netem.scheduler, netem.config, "
             "netem.impair, netem.proxy, netem.cli, netem.stress; "
             "print('zenoh' in sys.modules, 'rerun' in sys.modules, 'design' in sys.modules)")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,

@@ -1,6 +1,6 @@
 """The scenario's records: frozen dataclasses, arrays in, no I/O.
 
-:mod:`design.scenario` validates a scenario file into these records (and
+:mod:`scenario` validates a scenario file into these records (and
 re-exports them); everything downstream (checks, LMIs, agents, netem's
 scenario view) reads only the records.  ``Scenario.hash`` identifies the
 design-relevant content: a gains file stores it.
@@ -169,11 +169,11 @@ class Scenario:
     leader: Leader
     followers: tuple[Follower, ...]
     edges: tuple[Edge, ...]
-    links: tuple[Any, ...]  # netem.links.LinkSpec
+    links: tuple[Any, ...]  # scenario.links.LinkSpec
     design: DesignParams = field(default_factory=DesignParams)
     observer: ObserverParams = field(default_factory=ObserverParams)
     runtime: RuntimeParams = field(default_factory=RuntimeParams)
-    faults: tuple[Any, ...] = ()  # netem.faults.Fault, checked against links and agents
+    faults: tuple[Any, ...] = ()  # scenario.faults.Fault, checked against links and agents
     source: Path | None = None
 
     # -- lookup ------------------------------------------------------------
