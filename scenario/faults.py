@@ -69,6 +69,8 @@ from dataclasses import dataclass
 from typing import Any, Iterable, Mapping
 
 from mascore import validators as val
+from mascore.errors import ConfigError
+from scenario import schema as S
 from scenario.profiles import Profile, parse_profile
 
 __all__ = ["Fault", "FaultKind", "KINDS", "kind_of", "FAULT_KINDS", "PROCESS_TARGETS", "DEFAULT_DOWN", "parse_faults",
@@ -208,15 +210,14 @@ def _agents(t: Mapping, key: str, where: str) -> tuple[int, ...]:
 class FaultKind:
     """One kind of fault: its keys, parsing, table, label and check, and who applies it.
 
-    A new kind is one subclass registered in :data:`KINDS`: the scenario parser, the
+    A new kind is one subclass registered in :data:`KINDS`, and its keys in
+    :data:`scenario.schema.FAULT`: the scenario parser, the
     checks, the labels, netem's admin, its scheduler (``applies == "netem"``), the
     supervisor (``applies == "supervisor"``, with its ``signal``) and the simulation all
     take it from here.
     """
 
     name = ""
-    keys: frozenset = frozenset()
-    required: frozenset = frozenset()
     #: ``netem`` (applied by netem's scheduler, live and offline) or ``supervisor`` (a
     #: process fault: the supervisor signals the target; the simulation replays a kill)
     applies = "netem"
@@ -254,8 +255,6 @@ class KillKind(FaultKind):
     """``kill``: SIGKILL the target's process group at ``at``; it is restarted per its policy."""
 
     name = "kill"
-    keys = frozenset({"kind", "target", "at", "down"})
-    required = frozenset({"target", "at"})
     applies = "supervisor"
     signal = "KILL"
     cause = ""
@@ -301,8 +300,6 @@ class OutageKind(FaultKind):
 
     name = "outage"
     cuts = True
-    keys = frozenset({"kind", "links", "start", "stop"})
-    required = frozenset({"links", "start", "stop"})
 
     def parse(self, t, where, index, base_dir):
         start, stop = self._window(t, where)
@@ -314,8 +311,6 @@ class LossKind(FaultKind):
 
     name = "loss"
     cuts = True
-    keys = frozenset({"kind", "links", "start", "stop", "p"})
-    required = frozenset({"links", "start", "stop", "p"})
 
     def parse(self, t, where, index, base_dir):
         start, stop = self._window(t, where)
@@ -331,8 +326,6 @@ class PartitionKind(FaultKind):
 
     name = "partition"
     cuts = True
-    keys = frozenset({"kind", "agents", "others", "start", "stop"})
-    required = frozenset({"agents", "start", "stop"})
 
     def parse(self, t, where, index, base_dir):
         start, stop = self._window(t, where)
@@ -371,8 +364,6 @@ class ProfileKind(FaultKind):
     """``profile``: the links' delay becomes ``profile`` from ``at`` on."""
 
     name = "profile"
-    keys = frozenset({"kind", "links", "at", "profile"})
-    required = frozenset({"links", "at", "profile"})
 
     def parse(self, t, where, index, base_dir):
         at = _time(t, "at", where)
@@ -401,7 +392,7 @@ def kind_of(f: Fault) -> FaultKind:
 def _parse_one(t: Any, where: str, index: int, base_dir: pathlib.Path | None) -> Fault:
     t = val.table(t, where)
     kind = KINDS[val.key(t, "kind", where, val.choice, tuple(KINDS))]
-    val.table(t, where, sorted(kind.keys), sorted(kind.required))
+    S.FAULT.variants[kind.name].keys(t, where, ConfigError)
     return kind.parse(t, where, index, base_dir)
 
 

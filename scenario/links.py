@@ -62,10 +62,11 @@ import hashlib
 import math
 import pathlib
 from dataclasses import dataclass, replace
-from typing import Any, Mapping
+from typing import Any
 
 from mascore import validators as val
 from mascore.errors import ConfigError
+from scenario import schema as S
 from scenario.profiles import Profile, first_negative, negative_message, parse_profile
 
 __all__ = [
@@ -86,17 +87,16 @@ __all__ = [
     "DEFAULT_RATE_HZ",
 ]
 
-LINK_KINDS = ("obs", "act")
-ORDERINGS = ("exact", "fifo")
-SEMANTICS = ("paper", "network")
-JITTER_DISTS = ("uniform", "normal", "pareto", "lognormal")
-LOSS_MODELS = ("bernoulli", "gilbert")
+LINK_KINDS = S.LINK.fields["kind"].values
+ORDERINGS = S.LINK.fields["ordering"].values
+SEMANTICS = S.LINK.fields["semantics"].values
+JITTER_DISTS = tuple(S.JITTER.variants)
+LOSS_MODELS = tuple(S.LOSS.variants)
 #: Message rate assumed for the default queue limit when none is known (the paper's 100 Hz).
 DEFAULT_RATE_HZ = 100.0
 #: Smallest default queue limit, whatever the delay.
 MIN_QUEUE_LIMIT = 1024
-_LINK_KEYS = ("kind", "src", "dst", "profile", "semantics", "ordering", "jitter", "loss",
-              "duplicate", "seed", "queue_limit")
+_LINK_KEYS = tuple(S.LINK.fields)
 
 
 def link_name(kind: str, src: int, dst: int) -> str:
@@ -111,14 +111,6 @@ def derive_seed(scenario_seed: int, name: str) -> int:
     """
     h = hashlib.sha256(f"{int(scenario_seed)}:{name}".encode()).digest()
     return int.from_bytes(h[:8], "big") >> 1
-
-
-# --------------------------------------------------------------------------- field helpers
-
-
-def _num(table: Mapping[str, Any], key: str, where: str, default: float | None = val.REQUIRED,
-         rule=val.number) -> float:
-    return val.key(table, key, where, rule, default=default)
 
 
 # --------------------------------------------------------------------------- records
@@ -291,29 +283,16 @@ def impairment_table(jitter: JitterSpec | None, loss: LossSpec | None,
 
 
 def _parse_jitter(v: Any, where: str) -> JitterSpec:
-    t = val.table(v, where)
-    dist = val.key(t, "dist", where, val.choice, JITTER_DISTS)
-    heavy = dist in ("pareto", "lognormal")
-    val.table(t, where, ("dist", "scale", "shape", "cap") if heavy else ("dist", "scale", "cap"))
-    return JitterSpec(dist=dist, scale=_num(t, "scale", where, rule=val.nonnegative),
-                      shape=_num(t, "shape", where, rule=val.positive) if heavy else None,
-                      cap=_num(t, "cap", where, None, rule=val.nonnegative))
+    dist, keys = S.JITTER.variant(v, where, ConfigError)
+    t = keys.read(v, where, ConfigError)
+    return JitterSpec(dist=dist, scale=t["scale"], shape=t.get("shape"), cap=t["cap"])
 
 
 def _parse_loss(v: Any, where: str) -> LossSpec:
-    t = val.table(v, where)
-    model = val.key(t, "model", where, val.choice, LOSS_MODELS)
-    if model == "bernoulli":
-        val.table(t, where, ("model", "p"))
-        return LossSpec(model="bernoulli", p=_num(t, "p", where, rule=val.probability))
-    val.table(t, where, ("model", "p_gb", "p_bg", "loss_good", "loss_bad"))
-    return LossSpec(
-        model="gilbert",
-        p_gb=_num(t, "p_gb", where, rule=val.probability),
-        p_bg=_num(t, "p_bg", where, rule=val.probability),
-        loss_good=_num(t, "loss_good", where, 0.0, rule=val.probability),
-        loss_bad=_num(t, "loss_bad", where, 1.0, rule=val.probability),
-    )
+    model, keys = S.LOSS.variant(v, where, ConfigError)
+    t = keys.read(v, where, ConfigError)
+    del t["model"]
+    return LossSpec(model=model, **t)
 
 
 #: The link table's keys other than kind/src/dst, each with its validator
@@ -321,13 +300,10 @@ def _parse_loss(v: Any, where: str) -> LossSpec:
 #: :func:`parse_link_field` and :func:`update_link`.
 _FIELD_PARSERS: dict[str, Any] = {
     "profile": lambda v, f, b: parse_profile(v, base_dir=b, where=f),
-    "semantics": lambda v, f, b: val.choice(v, f, SEMANTICS),
-    "ordering": lambda v, f, b: val.choice(v, f, ORDERINGS),
     "jitter": lambda v, f, b: _parse_jitter(v, f),
     "loss": lambda v, f, b: _parse_loss(v, f),
-    "duplicate": lambda v, f, b: val.probability(v, f),
-    "seed": lambda v, f, b: val.integer(v, f, minimum=0),
-    "queue_limit": lambda v, f, b: val.integer(v, f, minimum=1),
+    **{k: (lambda node: lambda v, f, b: node.check(v, f, ConfigError))(S.LINK.fields[k])
+       for k in ("semantics", "ordering", "duplicate", "seed", "queue_limit")},
 }
 #: Keys of :data:`_FIELD_PARSERS` that may be reset to their absent-key default
 #: with ``null`` in :func:`update_link` (``profile`` is required; a link's
@@ -441,9 +417,8 @@ def parse_link(table: Any, *, base_dir: pathlib.Path | None = None, seed: int = 
         The semantics of a link whose table has no ``semantics`` key.
     """
     t = val.table(table, where, _LINK_KEYS)
-    kind = val.key(t, "kind", where, val.choice, LINK_KINDS)
-    src = val.key(t, "src", where, val.integer, minimum=0)
-    dst = val.key(t, "dst", where, val.integer, minimum=0)
+    kind, src, dst = (val.key(t, k, where, S.LINK.fields[k].check, error=ConfigError)
+                      for k in ("kind", "src", "dst"))
     if kind == "act" and src != dst:
         raise ConfigError(f"{where}.dst: an act link goes back to its own plant (src == dst), "
                           f"got src={src}, dst={dst}")

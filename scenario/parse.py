@@ -23,7 +23,6 @@ re-exported here.
 
 from __future__ import annotations
 
-import math
 from pathlib import Path
 from typing import Any, Mapping
 
@@ -32,10 +31,11 @@ import numpy as np
 from mascore import validators as val
 from mascore.errors import ConfigError, ScenarioError
 from mascore.files import read_document
+from scenario import schema as S
 from scenario.faults import check_faults, parse_faults
-from scenario.links import SEMANTICS, parse_links
-from scenario.records import (RESTART_POLICIES, DesignParams, Disturbance, Edge, Follower, Leader,
-                              ObserverParams, RuntimeParams, Scenario, Supervision)
+from scenario.links import parse_links
+from scenario.records import (DesignParams, Disturbance, Edge, Follower, Leader, ObserverParams,
+                              RuntimeParams, Scenario, Supervision)
 
 __all__ = ["load_scenario", "parse_scenario", "spanning_tree_unreached", "FORMAT", "VERSION",
            "MODES", "SOLVERS", "Disturbance", "Leader", "Follower", "Edge", "DesignParams",
@@ -48,23 +48,12 @@ SOLVERS = ("CLARABEL", "SCS")
 
 
 # --------------------------------------------------------------------------
-# Strict parsing helpers
+# Strict parsing helpers: the key sets, scalar rules and defaults come from the schema
+# (scenario.schema); what follows is what a schema cannot say.
 
 
 def _err(where: str, msg: str) -> ScenarioError:
     return val.fail(where, msg, ScenarioError)
-
-
-def _table(d: Any, where: str, allowed: set[str], required: set[str] = frozenset()) -> Mapping:
-    return val.table(d, where, sorted(allowed), sorted(required), error=ScenarioError)
-
-
-def _num(v: Any, where: str, *, positive=False, nonneg=False, integer=False) -> float:
-    if integer:
-        return val.integer(v, where, minimum=1 if positive else 0 if nonneg else None,
-                           error=ScenarioError)
-    rule = val.positive if positive else val.nonnegative if nonneg else val.number
-    return rule(v, where, error=ScenarioError)
 
 
 def _matrix(v: Any, where: str, rows: int | None = None, cols: int | None = None,
@@ -80,21 +69,24 @@ def _square(v: Any, where: str) -> np.ndarray:
     return val.matrix(v, where, square=True, error=ScenarioError)
 
 
+def _list(node: S.Array, v: Any, where: str, what: str) -> list:
+    return val.array(v, where, nonempty=node.nonempty, what=what, error=ScenarioError)
+
+
 def _disturbance(d: Any, where: str, n: int) -> Disturbance:
-    d = _table(d, where, {"start", "stop", "terms"}, {"terms"})
-    start = _num(d.get("start", 0.0), f"{where}.start", nonneg=True)
-    stop = _num(d["stop"], f"{where}.stop") if "stop" in d else math.inf
+    d = S.DISTURBANCE.read(d, where)
+    start, stop = d["start"], d["stop"]
     if stop <= start:
         raise _err(f"{where}.stop", f"must be > start ({start}), got {stop}")
-    terms = val.array(d["terms"], f"{where}.terms", nonempty=True,
-                      what="a non-empty list of tables", error=ScenarioError)
+    terms_node = S.DISTURBANCE.fields["terms"]
+    terms = _list(terms_node, d["terms"], f"{where}.terms", "a non-empty list of tables")
     vecs, oms, phs = [], [], []
     for k, t in enumerate(terms):
         w = f"{where}.terms[{k}]"
-        t = _table(t, w, {"vector", "omega", "phase"}, {"vector", "omega"})
+        t = terms_node.item.read(t, w)
         vecs.append(_vector(t["vector"], f"{w}.vector", n, " (the follower's state size)"))
-        oms.append(_num(t["omega"], f"{w}.omega", nonneg=True))
-        phs.append(_num(t.get("phase", 0.0), f"{w}.phase"))
+        oms.append(t["omega"])
+        phs.append(t["phase"])
     return Disturbance(start, stop, np.array(vecs), np.array(oms), np.array(phs))
 
 
@@ -116,10 +108,6 @@ def spanning_tree_unreached(n_followers_ids: tuple[int, ...], edges: tuple[Edge,
 # --------------------------------------------------------------------------
 # Loading
 
-_TOP = {"format", "version", "name", "mode", "seed", "semantics", "leader", "plant",
-        "followers", "graph", "links", "design", "observer", "runtime", "faults"}
-
-
 def load_scenario(path: str | Path) -> Scenario:
     """Load and validate a scenario TOML file.
 
@@ -138,47 +126,42 @@ def parse_scenario(data: Mapping, base_dir: Path | None = None,
     """Validate a scenario given as a parsed TOML mapping (see :func:`load_scenario`)."""
     if not isinstance(data, Mapping):
         raise _err("scenario", f"must be a table, got {val.shown(data)}")
-    d = _table(dict(data), "", _TOP, {"format", "version", "name", "leader", "followers",
-                                       "graph", "links"})
+    data = dict(data)
+    mode = val.choice(data.get("mode", "heterogeneous"), "mode", MODES, error=ScenarioError)
+    if mode == "heterogeneous" and "plant" in data:
+        raise _err("plant", "only allowed with mode = \"homogeneous\"")
+    if mode == "homogeneous" and "plant" not in data:
+        raise _err("plant", "missing (a homogeneous scenario has one [plant] A, B)")
+    top = S.SCENARIO.variants[mode]
+    d = top.read(data, "")
     if d["format"] != FORMAT:
         raise _err("format", f"must be {FORMAT!r}, got {d['format']!r}")
     if d["version"] != VERSION:
         raise _err("version", f"unsupported version {d['version']!r} (this reader: {VERSION})")
-    name = val.string(d["name"], "name", forbidden="/*", error=ScenarioError)
-    mode = val.choice(d.get("mode", "heterogeneous"), "mode", MODES, error=ScenarioError)
-    seed = int(_num(d.get("seed", 0), "seed", integer=True, nonneg=True))
+    name, seed = d["name"], d["seed"]
 
     # -- leader and plants -------------------------------------------------
+    ld = top.fields["leader"].read(d["leader"], "leader")
     if mode == "homogeneous":
-        if "plant" not in d:
-            raise _err("plant", "missing (a homogeneous scenario has one [plant] A, B)")
-        pl = _table(d["plant"], "plant", {"A", "B"}, {"A", "B"})
+        pl = top.fields["plant"].read(d["plant"], "plant")
         A = _square(pl["A"], "plant.A")
         B = _matrix(pl["B"], "plant.B", rows=A.shape[0], why=" (the size of A)")
-        ld = _table(d["leader"], "leader", {"x0"}, {"x0"})
         leader = Leader(A=A, C=np.eye(A.shape[0]),
                         x0=_vector(ld["x0"], "leader.x0", A.shape[0], " (the size of A)"))
     else:
-        if "plant" in d:
-            raise _err("plant", "only allowed with mode = \"homogeneous\"")
-        ld = _table(d["leader"], "leader", {"A", "C", "x0"}, {"A", "C", "x0"})
         A0 = _square(ld["A"], "leader.A")
         C0 = _matrix(ld["C"], "leader.C", cols=A0.shape[0], why=" (the size of leader.A)")
         leader = Leader(A=A0, C=C0,
                         x0=_vector(ld["x0"], "leader.x0", A0.shape[0], " (the size of leader.A)"))
 
-    fl = val.array(d["followers"], "followers", nonempty=True,
-                   what="a non-empty array of tables ([[followers]])", error=ScenarioError)
+    fnode = top.fields["followers"]
+    fl = _list(fnode, d["followers"], "followers", "a non-empty array of tables ([[followers]])")
     followers: list[Follower] = []
     seen_ids: set[int] = set()
     for k, f in enumerate(fl):
         w = f"followers[{k}]"
-        if mode == "homogeneous":
-            f = _table(f, w, {"id", "x0", "disturbance"}, {"id", "x0"})
-        else:
-            f = _table(f, w, {"id", "A", "B", "C", "x0", "disturbance"},
-                       {"id", "A", "B", "C", "x0"})
-        fid = int(_num(f["id"], f"{w}.id", integer=True, positive=True))
+        f = fnode.item.read(f, w)
+        fid = f["id"]
         if fid in seen_ids:
             raise _err(f"{w}.id", f"duplicate follower id {fid}")
         seen_ids.add(fid)
@@ -191,22 +174,20 @@ def parse_scenario(data: Mapping, base_dir: Path | None = None,
                          why=" (leader.C's rows by the size of A)")
         x0 = _vector(f["x0"], f"{w}.x0", Ai.shape[0], " (the size of A)")
         dist = (_disturbance(f["disturbance"], f"{w}.disturbance", Ai.shape[0])
-                if "disturbance" in f else None)
+                if f["disturbance"] is not None else None)
         followers.append(Follower(fid, Ai, Bi, Ci, x0, dist))
 
     # -- graph -------------------------------------------------------------
-    g = _table(d["graph"], "graph", {"edges"}, {"edges"})
-    val.array(g["edges"], "graph.edges", nonempty=True,
-              what="a non-empty list of {src, dst, weight}", error=ScenarioError)
+    g = top.fields["graph"].read(d["graph"], "graph")
+    enode = top.fields["graph"].fields["edges"]
     agents = {0} | seen_ids
     edges: list[Edge] = []
     seen_edges: set[tuple[int, int]] = set()
-    for k, e in enumerate(g["edges"]):
+    for k, e in enumerate(_list(enode, g["edges"], "graph.edges",
+                                "a non-empty list of {src, dst, weight}")):
         w = f"graph.edges[{k}]"
-        e = _table(e, w, {"src", "dst", "weight"}, {"src", "dst"})
-        src = int(_num(e["src"], f"{w}.src", integer=True, nonneg=True))
-        dst = int(_num(e["dst"], f"{w}.dst", integer=True, nonneg=True))
-        wt = _num(e.get("weight", 1.0), f"{w}.weight", positive=True)
+        e = enode.item.read(e, w)
+        src, dst, wt = e["src"], e["dst"], e["weight"]
         if src not in agents:
             raise _err(f"{w}.src", f"agent {src} is not in the scenario")
         if dst not in seen_ids:
@@ -222,16 +203,19 @@ def parse_scenario(data: Mapping, base_dir: Path | None = None,
         raise _err("graph.edges", "no directed spanning tree rooted at the leader: "
                    f"follower(s) {', '.join(map(str, unreached))} unreachable from agent 0")
 
+    # -- parameters ----------------------------------------------------------
+    dz = S.DESIGN.read(d["design"], "design")
+    if dz["algorithm"] == 2 and dz["chi"] is None:
+        raise _err("design.chi", "required with algorithm = 2")
+    design = DesignParams(**dz)
+    observer = ObserverParams(**S.OBSERVER.read(d["observer"], "observer"))
+    runtime = _runtime(d["runtime"])
+
     # -- links ---------------------------------------------------------------
-    val.array(d["links"], "links", what="an array of tables ([[links]])", error=ScenarioError)
-    rt_table = d.get("runtime", {})
-    horizon = (rt_table.get("duration", 400.0) if isinstance(rt_table, Mapping) else 400.0)
-    horizon = float(_num(horizon, "runtime.duration", positive=True))
+    _list(top.fields["links"], d["links"], "links", "an array of tables ([[links]])")
     try:
-        semantics = val.choice(d.get("semantics", "network"), "semantics", SEMANTICS,
-                               error=ScenarioError)
         links = parse_links(d["links"], base_dir=base_dir, seed=seed, where="links",
-                            horizon=horizon, default_semantics=semantics)
+                            horizon=runtime.duration, default_semantics=d["semantics"])
     except ScenarioError:
         raise
     except ConfigError as exc:
@@ -251,58 +235,9 @@ def parse_scenario(data: Mapping, base_dir: Path | None = None,
         if kind == "act" and src not in seen_ids:
             raise _err(f"links[{k}]", f"act link of agent {src}, which is not a follower")
 
-    # -- parameters ----------------------------------------------------------
-    dz = _table(d.get("design", {}), "design",
-                {"algorithm", "tau_bar", "tau_hat", "delta", "varepsilon", "chi", "solver",
-                 "least_squares"})
-    alg = val.choice(dz.get("algorithm", 1), "design.algorithm", (1, 2), error=ScenarioError)
-    chi = dz.get("chi")
-    if chi is not None:
-        chi = float(_num(chi, "design.chi", positive=True))
-    if alg == 2 and chi is None:
-        raise _err("design.chi", "required with algorithm = 2")
-    solver = val.choice(dz.get("solver", "CLARABEL"), "design.solver", SOLVERS,
-                        error=ScenarioError)
-    lsq = val.boolean(dz.get("least_squares", False), "design.least_squares", error=ScenarioError)
-    design = DesignParams(
-        algorithm=int(alg),
-        tau_bar=float(_num(dz.get("tau_bar", 0.9), "design.tau_bar", nonneg=True)),
-        tau_hat=float(_num(dz.get("tau_hat", 0.8), "design.tau_hat", nonneg=True)),
-        delta=float(_num(dz.get("delta", 0.1), "design.delta", positive=True)),
-        varepsilon=float(_num(dz.get("varepsilon", 0.3), "design.varepsilon", positive=True)),
-        chi=chi, solver=solver, least_squares=lsq,
-    )
-    ob = _table(d.get("observer", {}), "observer", {"epsilon"})
-    observer = ObserverParams(float(_num(ob.get("epsilon", 0.3), "observer.epsilon",
-                                         positive=True)))
-    rt = _table(d.get("runtime", {}), "runtime", {"duration", "tick_hz", "publish_hz", "phases",
-                                                  "checkpoint_period", "max_age", "supervision"})
-    duration = float(_num(rt.get("duration", 400.0), "runtime.duration", positive=True))
-    tick_hz = float(_num(rt.get("tick_hz", 200.0), "runtime.tick_hz", positive=True))
-    publish_hz = float(_num(rt.get("publish_hz", 100.0), "runtime.publish_hz", positive=True))
-    if publish_hz > tick_hz:
-        raise _err("runtime.publish_hz", f"must be <= tick_hz ({tick_hz}), got {publish_hz}")
-    ratio = tick_hz / publish_hz
-    if abs(ratio - round(ratio)) > 1e-9:
-        raise _err("runtime.publish_hz", f"tick_hz / publish_hz must be an integer, got {ratio}")
-    phases = val.array(rt.get("phases", [0.0, duration]), "runtime.phases",
-                       what="a list of at least two times", error=ScenarioError)
-    if len(phases) < 2:
-        raise _err("runtime.phases", f"must be a list of at least two times, got {phases!r}")
-    ph = tuple(float(_num(p, f"runtime.phases[{k}]", nonneg=True)) for k, p in enumerate(phases))
-    if any(b <= a for a, b in zip(ph, ph[1:])):
-        raise _err("runtime.phases", f"must be strictly increasing, got {list(ph)}")
-    ckpt = float(_num(rt.get("checkpoint_period", 1.0), "runtime.checkpoint_period",
-                      positive=True))
-    max_age = rt.get("max_age")
-    if max_age is not None:
-        max_age = float(_num(max_age, "runtime.max_age", positive=True))
-    runtime = RuntimeParams(duration, tick_hz, publish_hz, ph, ckpt, max_age,
-                            _supervision(rt.get("supervision", {})))
-
     # -- faults --------------------------------------------------------------
     try:
-        faults = check_faults(parse_faults(d.get("faults", []), base_dir=base_dir),
+        faults = check_faults(parse_faults(d["faults"], base_dir=base_dir),
                               [lk.name for lk in links], agents)
     except ScenarioError:
         raise
@@ -312,27 +247,32 @@ def parse_scenario(data: Mapping, base_dir: Path | None = None,
     return Scenario(name=name, mode=mode, seed=seed, leader=leader,
                     followers=tuple(followers), edges=tuple(edges), links=tuple(links),
                     design=design, observer=observer, runtime=runtime, faults=faults,
-                    source=source)
+                    source=source, document=data)
+
+
+def _runtime(v: Any) -> RuntimeParams:
+    rt = S.RUNTIME.read(v, "runtime")
+    duration, tick_hz, publish_hz = rt["duration"], rt["tick_hz"], rt["publish_hz"]
+    if publish_hz > tick_hz:
+        raise _err("runtime.publish_hz", f"must be <= tick_hz ({tick_hz}), got {publish_hz}")
+    ratio = tick_hz / publish_hz
+    if abs(ratio - round(ratio)) > 1e-9:
+        raise _err("runtime.publish_hz", f"tick_hz / publish_hz must be an integer, got {ratio}")
+    pnode = S.RUNTIME.fields["phases"]
+    phases = _list(pnode, rt["phases"] if rt["phases"] is not None else [0.0, duration],
+                   "runtime.phases", "a list of at least two times")
+    if len(phases) < 2:
+        raise _err("runtime.phases", f"must be a list of at least two times, got {phases!r}")
+    ph = tuple(pnode.item.check(p, f"runtime.phases[{k}]") for k, p in enumerate(phases))
+    if any(b <= a for a, b in zip(ph, ph[1:])):
+        raise _err("runtime.phases", f"must be strictly increasing, got {list(ph)}")
+    return RuntimeParams(duration, tick_hz, publish_hz, ph, rt["checkpoint_period"],
+                         rt["max_age"], _supervision(rt["supervision"]))
 
 
 def _supervision(v: Any) -> Supervision:
-    w = "runtime.supervision"
-    sv = _table(v, w, {"agents", "netem", "router", "monitor", "limit", "backoff",
-                       "backoff_max", "window", "watchdog", "startup_timeout"})
-    base = Supervision()
-    pol = {k: val.choice(sv.get(k, getattr(base, k)), f"{w}.{k}", RESTART_POLICIES,
-                         error=ScenarioError)
-           for k in ("agents", "netem", "router", "monitor")}
-    limit = int(_num(sv.get("limit", base.limit), f"{w}.limit", integer=True, nonneg=True))
-    backoff = float(_num(sv.get("backoff", base.backoff), f"{w}.backoff", positive=True))
-    bmax = float(_num(sv.get("backoff_max", base.backoff_max), f"{w}.backoff_max",
-                      positive=True))
-    if bmax < backoff:
-        raise _err(f"{w}.backoff_max", f"must be >= backoff ({backoff:g}), got {bmax:g}")
-    window = (float(_num(sv["window"], f"{w}.window", positive=True)) if "window" in sv
-              else base.window)
-    watchdog = float(_num(sv.get("watchdog", base.watchdog), f"{w}.watchdog", nonneg=True))
-    startup = float(_num(sv.get("startup_timeout", base.startup_timeout),
-                         f"{w}.startup_timeout", positive=True))
-    return Supervision(**pol, limit=limit, backoff=backoff, backoff_max=bmax, window=window,
-                       watchdog=watchdog, startup_timeout=startup)
+    sv = S.SUPERVISION.read(v, "runtime.supervision")
+    if sv["backoff_max"] < sv["backoff"]:
+        raise _err("runtime.supervision.backoff_max",
+                   f"must be >= backoff ({sv['backoff']:g}), got {sv['backoff_max']:g}")
+    return Supervision(**sv)

@@ -53,12 +53,13 @@ import math
 import pathlib
 from bisect import bisect_right
 from dataclasses import dataclass, field
-from typing import Any, Mapping
+from typing import Any
 
 import numpy as np
 
 from mascore import validators as val
 from mascore.errors import ConfigError
+from scenario import schema as S
 
 __all__ = [
     "Profile",
@@ -75,17 +76,9 @@ __all__ = [
     "NEGATIVE_GRID",
 ]
 
-PROFILE_KINDS = ("constant", "sin", "cos", "sum", "trace")
+PROFILE_KINDS = tuple(S.PROFILE.variants)
 #: Grid step (scenario seconds) on which :func:`first_negative` evaluates a profile.
 NEGATIVE_GRID = 1e-3
-
-
-# --------------------------------------------------------------------------- validation helpers
-
-
-def _number(table: Mapping[str, Any], key: str, where: str, *,
-            default: float | None = val.REQUIRED) -> float:
-    return val.key(table, key, where, val.number, default=default)
 
 
 # --------------------------------------------------------------------------- profiles
@@ -449,15 +442,6 @@ def _read_trace(path: pathlib.Path, where: str) -> tuple[tuple[float, ...], tupl
     return tuple(times), tuple(values)
 
 
-_KEYS = {
-    "constant": ("kind", "value"),
-    "sin": ("kind", "offset", "amp", "omega", "phase"),
-    "cos": ("kind", "offset", "amp", "omega", "phase"),
-    "sum": ("kind", "terms"),
-    "trace": ("kind", "file"),
-}
-
-
 def _clip_key(p: Profile, d: dict) -> dict:
     if p.clip:
         d["clip"] = True
@@ -540,30 +524,25 @@ def parse_profile(table: Any, *, base_dir: pathlib.Path | None = None,
 
 
 def _parse(table: Any, base_dir: pathlib.Path | None, where: str, top: bool) -> Profile:
-    val.table(table, where)
-    kind = val.key(table, "kind", where, val.choice, PROFILE_KINDS)
+    union = S.PROFILE if top else S.PROFILE_TERM
+    kind, keys = union.variant(table, where, ConfigError)
     if not top and "clip" in table:
         raise ConfigError(f"{where}.clip: only allowed on the profile's top table (a sum "
                           "clips its total)")
-    val.table(table, where, _KEYS[kind] + (("clip",) if top else ()))
-    clip = val.key(table, "clip", where, val.boolean, default=False)
+    t = keys.read(table, where, ConfigError)
+    clip = t.get("clip", False)
     if kind == "constant":
-        return Constant(_number(table, "value", where), clip=clip)
+        return Constant(t["value"], clip=clip)
     if kind in ("sin", "cos"):
-        return Sinusoid(
-            offset=_number(table, "offset", where, default=0.0),
-            amp=_number(table, "amp", where),
-            omega=_number(table, "omega", where),
-            phase=_number(table, "phase", where, default=0.0),
-            kind=kind, clip=clip,
-        )
+        return Sinusoid(offset=t["offset"], amp=t["amp"], omega=t["omega"], phase=t["phase"],
+                        kind=kind, clip=clip)
     if kind == "sum":
-        terms = val.key(table, "terms", where, val.array, nonempty=True,
-                        what="a non-empty list of profile tables")
-        return Sum(tuple(_parse(t, base_dir, f"{where}.terms[{i}]", top=False)
-                         for i, t in enumerate(terms)), clip=clip)
+        terms = val.array(t["terms"], f"{where}.terms", nonempty=True,
+                          what="a non-empty list of profile tables")
+        return Sum(tuple(_parse(term, base_dir, f"{where}.terms[{i}]", top=False)
+                         for i, term in enumerate(terms)), clip=clip)
     # trace
-    f = val.key(table, "file", where, val.string)
+    f = t["file"]
     p = pathlib.Path(f)
     if not p.is_absolute():
         p = (base_dir if base_dir is not None else pathlib.Path.cwd()) / p

@@ -14,7 +14,7 @@ import json
 import math
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, Mapping
 
 import numpy as np
 
@@ -175,6 +175,8 @@ class Scenario:
     runtime: RuntimeParams = field(default_factory=RuntimeParams)
     faults: tuple[Any, ...] = ()  # scenario.faults.Fault, checked against links and agents
     source: Path | None = None
+    #: The mapping it was parsed from (what :func:`scenario.replace` derives from).
+    document: Mapping[str, Any] | None = field(default=None, compare=False, repr=False)
 
     # -- lookup ------------------------------------------------------------
     @property

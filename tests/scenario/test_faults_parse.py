@@ -123,8 +123,10 @@ def test_a_hang_is_a_kill_ended_by_the_watchdog():
 
 
 def test_a_new_fault_kind_is_one_class(monkeypatch):
-    """The registry: a kind registered in KINDS is parsed, checked, labelled, tabled and
-    routed (netem's or the supervisor's) with no other change."""
+    """The registry: a kind registered in KINDS, with its keys in the schema, is parsed,
+    checked, labelled, tabled and routed (netem's or the supervisor's) with no other
+    change."""
+    from scenario import schema as S
     from scenario.faults import KINDS, Fault, FaultKind, OutageKind, fault_label, network_faults, \
         process_kills
 
@@ -136,8 +138,6 @@ def test_a_new_fault_kind_is_one_class(monkeypatch):
 
     class Freeze(FaultKind):          # a process fault of a new kind
         name = "freeze"
-        keys = frozenset({"kind", "target", "at"})
-        required = frozenset({"target", "at"})
         applies = "supervisor"
         signal = "STOP"
 
@@ -152,6 +152,9 @@ def test_a_new_fault_kind_is_one_class(monkeypatch):
 
     monkeypatch.setitem(KINDS, "blackout", Blackout())
     monkeypatch.setitem(KINDS, "freeze", Freeze())
+    monkeypatch.setitem(S.FAULT.variants, "blackout", S.FAULT.variants["outage"])
+    monkeypatch.setitem(S.FAULT.variants, "freeze", S.Table(fields={
+        "kind": S.Const(value="freeze"), "target": S.Str(), "at": S.Num(rule="nonneg")}))
     b, z = parse_faults([{"kind": "blackout", "links": ["obs/0/1"], "start": 1, "stop": 2},
                          {"kind": "freeze", "target": "agent1", "at": 3.0}])
     assert fault_label(b) == "blackout of 1 links" and b.to_table()["kind"] == "blackout"
