@@ -32,11 +32,11 @@ import os
 import pathlib
 import sys
 import time
-import tomllib
 
 sys.path.insert(0, str(pathlib.Path(__file__).resolve().parents[1]))
 
-from scenario.links import parse_links  # noqa: E402
+import scenario  # noqa: E402
+from scenario import load_scenario  # noqa: E402
 from netem.scheduler import Scheduler  # noqa: E402
 from netem.stress import StressConfig, run_paired, run_stress, search_ceiling  # noqa: E402
 
@@ -44,8 +44,9 @@ REPO = pathlib.Path(__file__).resolve().parents[1]
 
 
 def bench_scheduler(repeat: int = 3) -> None:
-    data = tomllib.loads((REPO / "deploy/scenarios/paper_a.toml").read_text())
-    links = parse_links(data["links"], base_dir=None, seed=data["seed"])
+    # the paper's links with network semantics: messages released one by one
+    links = scenario.replace(load_scenario(REPO / "deploy/scenarios/paper_a.toml"),
+                             "semantics", "network").links
     names = [l.name for l in links]
     best = best_cpu = float("inf")
     for _ in range(repeat):

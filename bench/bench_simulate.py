@@ -25,7 +25,6 @@ import json  # noqa: E402
 import platform  # noqa: E402
 import sys  # noqa: E402
 import time  # noqa: E402
-import tomllib  # noqa: E402
 from pathlib import Path  # noqa: E402
 
 import numpy as np  # noqa: E402
@@ -37,7 +36,8 @@ from agentd.model import build_agent  # noqa: E402
 from reproduce import AgentLaw, Laws, PRINTED_K, printed_gains  # noqa: E402  (bench/reproduce.py)
 from agentd.simulate import SimConfig, simulate  # noqa: E402
 from design.regulator import solve_regulator  # noqa: E402
-from scenario import load_scenario, parse_scenario  # noqa: E402
+import scenario  # noqa: E402
+from scenario import load_scenario  # noqa: E402
 from mascore.wire import Envelope  # noqa: E402
 
 PAPER_A = ROOT / "deploy" / "scenarios" / "paper_a.toml"
@@ -47,27 +47,24 @@ def scaled_scenario(n_followers: int):
     """The paper's scenario with ``n_followers`` followers: plants 1..4 repeated,
     edges 0 -> 1, k-1 -> k and (every other k) k -> k-1, the paper's delay
     profiles cycled over the links."""
-    d = tomllib.loads(PAPER_A.read_text())
-    base = {f["id"]: f for f in d["followers"]}
-    obs_profiles = [lk["profile"] for lk in d["links"] if lk["kind"] == "obs"]
-    act_profiles = {lk["src"]: lk["profile"] for lk in d["links"] if lk["kind"] == "act"}
+    doc = load_scenario(PAPER_A).document
+    base = {f["id"]: f for f in doc["followers"]}
+    obs_profiles = [lk["profile"] for lk in doc["links"] if lk["kind"] == "obs"]
+    act_profiles = {lk["src"]: lk["profile"] for lk in doc["links"] if lk["kind"] == "act"}
     followers, edges, links, kinds = [], [], [], {}
     for k in range(1, n_followers + 1):
         kind = (k - 1) % 4 + 1
         kinds[k] = kind
-        f = dict(base[kind])
-        f["id"] = k
-        followers.append(f)
+        followers.append({**base[kind], "id": k})
         links.append({"kind": "act", "src": k, "dst": k, "profile": act_profiles[kind]})
     pairs = [(0, 1)] + [(k - 1, k) for k in range(2, n_followers + 1)]
     pairs += [(k, k - 1) for k in range(3, n_followers + 1, 2)]
     for j, (s, t) in enumerate(pairs):
         edges.append({"src": s, "dst": t, "weight": 1.0})
         links.append({"kind": "obs", "src": s, "dst": t, "profile": obs_profiles[j % len(obs_profiles)]})
-    d["name"] = f"scaled-{n_followers}"
-    d["followers"], d["links"] = followers, links
-    d["graph"] = {"edges": edges}
-    scn = parse_scenario(d)
+    scn = scenario.replace(load_scenario(PAPER_A), {
+        "name": f"scaled-{n_followers}", "followers": followers, "links": links,
+        "graph.edges": edges})
     laws = {}
     for f in scn.followers:
         K = PRINTED_K[kinds[f.id]]

@@ -28,14 +28,13 @@ What is generated, from ``deploy/scenarios/paper_a.toml``:
 
 from __future__ import annotations
 
-import json
-import math
 from dataclasses import dataclass
 
 import numpy as np
 
 from design.exceptions import ConfigError
 from mascore import validators as val
+from scenario import toml
 
 __all__ = ["GenerateParams", "PLANT_TYPES", "LEADER", "generate", "random_digraph",
            "scenario_toml", "X0_RANGE"]
@@ -188,36 +187,6 @@ def generate(params: GenerateParams) -> dict:
     }
 
 
-def _value(v) -> str:
-    """A TOML inline value (tables, arrays, strings, numbers)."""
-    if isinstance(v, dict):
-        return "{ " + ", ".join(f"{k} = {_value(x)}" for k, x in v.items()) + " }"
-    if isinstance(v, (list, tuple)):
-        return "[" + ", ".join(_value(x) for x in v) + "]"
-    if isinstance(v, str):
-        return json.dumps(v)  # a JSON string is a TOML basic string
-    if isinstance(v, bool):
-        return "true" if v else "false"
-    if isinstance(v, float):
-        if not math.isfinite(v):
-            raise ValueError(f"not a finite number: {v}")
-        return repr(v)
-    return str(int(v))
-
-
 def scenario_toml(doc: dict, header: str = "") -> str:
     """The document of :func:`generate` as TOML text (``header``: comment lines on top)."""
-    out = [f"# {line}" if line else "#" for line in header.splitlines()]
-    for key in ("format", "version", "name", "mode", "seed", "semantics"):
-        out.append(f"{key} = {_value(doc[key])}")
-    out += ["", "[leader]", *(f"{k} = {_value(v)}" for k, v in doc["leader"].items())]
-    for f in doc["followers"]:
-        out += ["", "[[followers]]", *(f"{k} = {_value(v)}" for k, v in f.items())]
-    out += ["", "[graph]", "edges = ["]
-    out += [f"  {_value(e)}," for e in doc["graph"]["edges"]]
-    out.append("]")
-    for lk in doc["links"]:
-        out += ["", "[[links]]", *(f"{k} = {_value(v)}" for k, v in lk.items())]
-    for section in ("design", "observer", "runtime"):
-        out += ["", f"[{section}]", *(f"{k} = {_value(v)}" for k, v in doc[section].items())]
-    return "\n".join(out) + "\n"
+    return toml.dumps(doc, header)

@@ -14,12 +14,13 @@ way to derive a scenario from another (:func:`replace`, by field path).
 """
 
 from mascore.errors import ScenarioError
+from scenario.derive import replace
 from scenario.parse import (FORMAT, MODES, SOLVERS, VERSION, load_scenario, parse_scenario,
                             spanning_tree_unreached)
 from scenario.records import (RESTART_POLICIES, DesignParams, Disturbance, Edge, Follower,
                               Leader, ObserverParams, RuntimeParams, Scenario, Supervision)
 
-__all__ = ["load_scenario", "parse_scenario", "spanning_tree_unreached", "ScenarioError",
+__all__ = ["load_scenario", "parse_scenario", "replace", "spanning_tree_unreached", "ScenarioError",
            "FORMAT", "VERSION", "MODES", "SOLVERS", "RESTART_POLICIES", "Disturbance", "Leader",
            "Follower", "Edge", "DesignParams", "ObserverParams", "RuntimeParams", "Supervision",
            "Scenario"]

@@ -247,7 +247,7 @@ def parse_scenario(data: Mapping, base_dir: Path | None = None,
     return Scenario(name=name, mode=mode, seed=seed, leader=leader,
                     followers=tuple(followers), edges=tuple(edges), links=tuple(links),
                     design=design, observer=observer, runtime=runtime, faults=faults,
-                    source=source, document=data)
+                    source=source, document=data, base_dir=base_dir)
 
 
 def _runtime(v: Any) -> RuntimeParams:

@@ -175,8 +175,10 @@ class Scenario:
     runtime: RuntimeParams = field(default_factory=RuntimeParams)
     faults: tuple[Any, ...] = ()  # scenario.faults.Fault, checked against links and agents
     source: Path | None = None
-    #: The mapping it was parsed from (what :func:`scenario.replace` derives from).
+    #: The mapping it was parsed from (what :func:`scenario.replace` derives from), and the
+    #: directory its relative trace files were read from.
     document: Mapping[str, Any] | None = field(default=None, compare=False, repr=False)
+    base_dir: Path | None = field(default=None, compare=False, repr=False)
 
     # -- lookup ------------------------------------------------------------
     @property
@@ -245,10 +247,23 @@ class Scenario:
         }
 
     def replace(self, **changes) -> "Scenario":
+        """The record with fields replaced, unchecked (the delay transforms of design).
+
+        The result keeps no document: it no longer says what the file said, so
+        :func:`scenario.replace` refuses to derive from it.  Derive by field path
+        (:func:`scenario.replace`) where the result must be validated.
+        """
+        changes.setdefault("document", None)
         return dataclasses.replace(self, **changes)
 
     def with_design(self, **changes) -> "Scenario":
-        return dataclasses.replace(self, design=dataclasses.replace(self.design, **changes))
+        """The design parameters replaced (command-line overrides), in the document too."""
+        doc = self.document
+        if doc is not None:
+            d = {**doc.get("design", {}), **changes}
+            doc = {**doc, "design": {k: v for k, v in d.items() if v is not None}}
+        return dataclasses.replace(self, design=dataclasses.replace(self.design, **changes),
+                                   document=doc)
 
 
 def _canon(obj):

@@ -2,22 +2,10 @@
 
 from __future__ import annotations
 
-import json
-
+from scenario import toml
 from scenario.profiles import Profile
 
 __all__ = ["scenario_toml"]
-
-
-def _toml_value(v) -> str:
-    """A TOML inline value for the generated scenario (tables, arrays, strings, numbers)."""
-    if isinstance(v, dict):
-        return "{ " + ", ".join(f"{json.dumps(k)} = {_toml_value(x)}" for k, x in v.items()) + " }"
-    if isinstance(v, (list, tuple)):
-        return "[" + ", ".join(_toml_value(x) for x in v) + "]"
-    if isinstance(v, str):
-        return json.dumps(v)  # a JSON string is a TOML basic string
-    return repr(float(v)) if isinstance(v, float) else str(v)
 
 
 def _absolute_traces(profile: Profile) -> dict:
@@ -35,8 +23,8 @@ def scenario_toml(links: int, profile: Profile, rate_per_link: float, duration: 
                    impair: dict | None = None) -> str:
     """The generated scenario: ``links`` links ``obs/k/k+1``, each with ``profile`` and
     the link table keys ``impair`` (``Impairments.to_table()``)."""
-    prof = _toml_value(_absolute_traces(profile))
-    extra = [f"{k} = {_toml_value(v)}" for k, v in (impair or {}).items()]
+    prof = toml.value(_absolute_traces(profile))
+    extra = [f"{k} = {toml.value(v)}" for k, v in (impair or {}).items()]
     hz = max(rate_per_link, 1.0)
     # No agents tick here: the tick rate only has to admit the publication rate
     # (the release grid it sets is for paper links; these are network links).

@@ -11,6 +11,7 @@ import pytest
 from design.exceptions import ScenarioError
 from scenario import load_scenario
 from mascore.errors import ConfigError
+from scenario_cases import BAD_FAULTS
 from scenario.faults import (check_faults, dropped, fault_label, link_cuts, parse_faults,
                              process_kills, profile_changes)
 
@@ -45,21 +46,7 @@ def test_every_kind_parses_and_a_partition_cuts_exactly_its_links():
     assert dropped(burst, 305.0, 311.0, 0.4) and not dropped(burst, 305.0, 311.0, 0.6)
 
 
-@pytest.mark.parametrize("table, message", [
-    ({"kind": "crash", "at": 1.0}, "faults[0].kind"),
-    ({"kind": "kill", "target": "agnet3", "at": 1.0}, "faults[0].target: expected agent<i>"),
-    ({"kind": "kill", "target": "agent9", "at": 1.0}, "faults[0].target: agent 9 is not"),
-    ({"kind": "kill", "target": "netem", "at": -1.0}, "faults[0].at"),
-    ({"kind": "outage", "links": ["obs/9/9"], "start": 1.0, "stop": 2.0}, "faults[0].links[0]"),
-    ({"kind": "outage", "links": ["x"], "start": 1.0, "stop": 2.0}, "faults[0].links[0]"),
-    ({"kind": "outage", "links": ["obs/2/3"], "start": 2.0, "stop": 2.0}, "faults[0].stop"),
-    ({"kind": "outage", "links": ["obs/2/3"], "start": 1.0, "stop": 2.0, "p": 1}, "faults[0].p"),
-    ({"kind": "loss", "links": ["obs/2/3"], "start": 1.0, "stop": 2.0, "p": 2.0}, "faults[0].p"),
-    ({"kind": "partition", "agents": [3], "others": [3], "start": 1.0, "stop": 2.0}, "others"),
-    ({"kind": "partition", "agents": [0, 1, 2, 3, 4], "start": 1.0, "stop": 2.0}, "cuts no link"),
-    ({"kind": "profile", "links": ["obs/0/1"], "at": 1.0, "profile": {"kind": "sin"}},
-     "faults[0].profile"),
-])
+@pytest.mark.parametrize("table, message", BAD_FAULTS)
 def test_bad_faults_are_refused_in_one_line(table, message):
     with pytest.raises(ConfigError, match=message.replace("[", r"\[").replace("]", r"\]")) as e:
         check_faults(parse_faults([table]), LINKS, AGENTS)

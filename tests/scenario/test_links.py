@@ -12,6 +12,7 @@ from scenario.links import (JitterSpec, LinkSpec, LossSpec, derive_seed, parse_l
                             parse_links, update_link)
 
 from scenario.profiles import Sinusoid
+from scenario_cases import BAD_LINKS, BASE, with_
 
 REPO = pathlib.Path(__file__).resolve().parents[2]
 PAPER = REPO / "deploy" / "scenarios" / "paper_a.toml"
@@ -96,42 +97,7 @@ def test_loss_mean_rate():
     assert g.mean_rate == pytest.approx(0.25)
 
 
-BASE = {"kind": "obs", "src": 0, "dst": 1, "profile": {"kind": "constant", "value": 1.0}}
-
-
-def _with(**kw):
-    d = dict(BASE)
-    d.update(kw)
-    return d
-
-
-@pytest.mark.parametrize("tab, msg", [
-    (_with(colour="red"), r"^links\[0\]\.colour: unknown key"),
-    (_with(kind="tel"), r"^links\[0\]\.kind: must be one of obs, act, got 'tel'$"),
-    (_with(src=-1), r"^links\[0\]\.src: must be >= 0, got -1$"),
-    (_with(dst=1.5), r"^links\[0\]\.dst: must be an integer, got 1\.5$"),
-    (_with(src=True), r"^links\[0\]\.src: must be an integer"),
-    (_with(kind="act", src=1, dst=2), r"^links\[0\]\.dst: an act link"),
-    (_with(src=1, dst=1), r"^links\[0\]\.dst: an obs link"),
-    ({"kind": "obs", "src": 0, "dst": 1}, r"^links\[0\]\.profile: required$"),
-    (_with(profile={"kind": "sin", "offset": 6, "amp": 1, "omega": "x"}),
-     r"^links\[0\]\.profile\.omega: must be a finite number, got 'x'$"),
-    (_with(ordering="lifo"), r"^links\[0\]\.ordering: must be one of exact, fifo"),
-    (_with(jitter={"dist": "cauchy", "scale": 1}), r"^links\[0\]\.jitter\.dist: must be one of"),
-    (_with(jitter={"dist": "normal", "scale": -1}), r"^links\[0\]\.jitter\.scale: must be >= 0"),
-    (_with(jitter={"dist": "normal", "scale": 1, "shape": 2}),
-     r"^links\[0\]\.jitter\.shape: unknown key"),
-    (_with(jitter={"dist": "pareto", "scale": 1}), r"^links\[0\]\.jitter\.shape: required"),
-    (_with(loss={"model": "bernoulli", "p": 1.5}),
-     r"^links\[0\]\.loss\.p: must be a probability in \[0, 1\]"),
-    (_with(loss={"model": "gilbert", "p_gb": 0.1}), r"^links\[0\]\.loss\.p_bg: required"),
-    (_with(loss={"model": "bernoulli", "p": 0.1, "p_gb": 0.1}),
-     r"^links\[0\]\.loss\.p_gb: unknown key"),
-    (_with(duplicate=float("inf")), r"^links\[0\]\.duplicate: must be a finite number"),
-    (_with(seed="abc"), r"^links\[0\]\.seed: must be an integer"),
-    (_with(queue_limit=0), r"^links\[0\]\.queue_limit: must be >= 1"),
-    ("obs 0 1", r"^links\[0\]: must be a table"),
-])
+@pytest.mark.parametrize("tab, msg", BAD_LINKS)
 def test_bad_tables_name_the_field(tab, msg):
     with pytest.raises(ConfigError, match=msg) as ei:
         parse_links([tab], base_dir=None, seed=1)
@@ -144,7 +110,7 @@ def test_duplicate_links_refused():
 
 
 def test_index_in_error_and_custom_where():
-    tabs = [BASE, _with(dst=2), _with(dst=3, profile={"kind": "constant"})]
+    tabs = [BASE, with_(dst=2), with_(dst=3, profile={"kind": "constant"})]
     with pytest.raises(ConfigError, match=r"^scn\.links\[2\]\.profile\.value: required$"):
         parse_links(tabs, base_dir=None, seed=1, where="scn.links")
 
@@ -156,7 +122,7 @@ def test_not_a_list():
 
 def test_trace_profile_relative_to_base_dir(tmp_path):
     (tmp_path / "tr.csv").write_text("0,1\n10,2\n")
-    (l,) = parse_links([_with(profile={"kind": "trace", "file": "tr.csv"})],
+    (l,) = parse_links([with_(profile={"kind": "trace", "file": "tr.csv"})],
                        base_dir=tmp_path, seed=3)
     assert l.profile.tau(5.0) == pytest.approx(1.5)
     assert isinstance(l, LinkSpec)

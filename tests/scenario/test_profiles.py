@@ -9,6 +9,7 @@ import pytest
 
 from mascore.errors import ConfigError
 from scenario.profiles import Constant, Sinusoid, Sum, Trace, parse_profile
+from scenario_cases import BAD_PROFILES
 
 
 def test_constant():
@@ -111,20 +112,7 @@ def test_trace_missing_file(tmp_path):
         parse_profile({"kind": "trace", "file": "nope.csv"}, base_dir=tmp_path)
 
 
-@pytest.mark.parametrize("table, msg", [
-    ({"kind": "sin", "offset": 6, "amp": 1, "omega": "x"},
-     r"^p\.omega: must be a finite number, got 'x'$"),
-    ({"kind": "sin", "offset": 6, "amp": 1}, r"^p\.omega: required$"),
-    ({"kind": "sin", "offset": 6, "amp": 1, "omega": float("nan")}, r"^p\.omega: must be a finite"),
-    ({"kind": "sin", "offset": 6, "amp": True, "omega": 1}, r"^p\.amp: must be a finite"),
-    ({"kind": "constant", "value": 1, "extra": 2}, r"^p\.extra: unknown key"),
-    ({"kind": "poly", "c": [1]}, r"^p\.kind: must be one of"),
-    ({"value": 1}, r"^p\.kind: required"),
-    ({"kind": "sum", "terms": []}, r"^p\.terms: must be a non-empty list"),
-    ({"kind": "sum", "terms": [{"kind": "constant", "value": "6"}]},
-     r"^p\.terms\[0\]\.value: must be a finite"),
-    ("6 + sin(t)", r"^p: must be a table"),
-])
+@pytest.mark.parametrize("table, msg", BAD_PROFILES)
 def test_parse_errors_name_the_field(table, msg):
     with pytest.raises(ConfigError, match=msg):
         parse_profile(table, where="p")
