@@ -606,6 +606,51 @@ def _run_launch(a) -> int:
     return main(opts)
 
 
+# --------------------------------------------------------------------------- experiment
+
+
+def _add_experiment(sub) -> None:
+    p = sub.add_parser(
+        "experiment", help="sweep, map or bisect a scenario, simulated or live",
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+        description="Run an experiment description (docs/experiments.md): every point of its "
+                    "axes and every replicate, or a bisection per follower, on the simulate "
+                    "or the live backend; write one table row per run and follower, a JSON "
+                    "record and a figure.",
+        epilog="examples:\n"
+               "  agentd experiment deploy/experiments/paper_a_input_delay.toml\n"
+               "  agentd experiment EXP.toml --backend live --time-scale 10\n"
+               "  agentd experiment EXP.toml --scheduler tcp://host:8786   (a Dask cluster)\n\n"
+               "An interrupted experiment started again runs only what is missing.\n"
+               "exit codes: 0 ok; 2 bad input (one line naming the field); 130 interrupted")
+    p.add_argument("experiment", help="experiment TOML file")
+    p.add_argument("--backend", choices=("simulate", "live"),
+                   help="default: the description's backend")
+    p.add_argument("--out", help="output directory (default: experiments/<name>/<backend>)")
+    p.add_argument("--workers", type=int,
+                   help="simulate: processes in the local pool (default: every core)")
+    p.add_argument("--scheduler", metavar="ADDR",
+                   help="a Dask distributed scheduler, e.g. tcp://host:8786 (needs the "
+                        "cluster extra; live tasks take the worker resource live=1)")
+    p.add_argument("--time-scale", type=float, help="live: override the description's")
+    p.add_argument("--no-figure", action="store_true", help="do not draw the figure")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar on stderr")
+    p.set_defaults(func=_run_experiment)
+
+
+def _run_experiment(a) -> int:
+    from agentd.experiment import main
+
+    try:
+        return main(a.experiment, backend=a.backend, out=a.out, workers=a.workers,
+                    scheduler=a.scheduler, time_scale=a.time_scale, figure=not a.no_figure,
+                    progress=not a.no_progress)
+    except KeyboardInterrupt:
+        print("agentd experiment: interrupted; started again, it runs only what is missing",
+              file=sys.stderr)
+        return 130
+
+
 # --------------------------------------------------------------------------- entry point
 
 
@@ -635,6 +680,7 @@ def build_parser() -> argparse.ArgumentParser:
     _add_certs(sub)
     _add_viewer(sub)
     _add_launch(sub)
+    _add_experiment(sub)
     return parser
 
 

@@ -26,6 +26,7 @@ Schema (``format = "mas-summary"``, ``version = 1``)::
                      "rms_observer", "max_observer"}, ...],
          "final_time", "final_tracking", "final_observer",
          "final_tracking_vector", "final_observer_vector",
+         "tracking_bins": {"width", "start", "rms": [...]},   # RMS per bin of scenario time
          "delays": {"<src>": {"samples", "mean", "max"}}}},
      "faults": [{"index", "label", "kind", "start", "stop", "duration",
                  "tracking": {"pre_level", "peak", "reconverged", "reconverged_at",
@@ -53,7 +54,7 @@ from typing import Mapping
 import numpy as np
 from scipy.linalg import expm
 
-from agentd.faultsummary import ErrorBins, fault_records
+from agentd.faultsummary import BIN, ErrorBins, fault_records
 from mascore.errors import ConfigError
 from mascore.jsonio import to_json
 
@@ -320,6 +321,16 @@ class _Agent:
         with np.errstate(all="ignore"):
             return self._as_dict(fin_tr, fin_obs)
 
+    def _bins(self) -> dict:
+        """The tracking error's RMS per bin of scenario time (settling times, live and
+        simulated alike): ``rms[k]`` covers ``[start + k width, start + (k + 1) width)``."""
+        r = self.bins.rms("tracking")
+        if not r:
+            return {"width": BIN, "start": None, "rms": []}
+        k0, k1 = min(r), max(r)
+        return {"width": BIN, "start": k0 * BIN,
+                "rms": [_num(r[k]) if k in r else None for k in range(k0, k1 + 1)]}
+
     def _as_dict(self, fin_tr, fin_obs) -> dict:
         return {
             "samples": self.samples,
@@ -331,6 +342,7 @@ class _Agent:
             "final_observer": _num(np.linalg.norm(fin_obs)) if fin_obs is not None else None,
             "final_tracking_vector": [_num(v) for v in fin_tr] if fin_tr is not None else None,
             "final_observer_vector": [_num(v) for v in fin_obs] if fin_obs is not None else None,
+            "tracking_bins": self._bins(),
             "delays": {
                 src: {"samples": n, "mean": _num(s / n), "max": _num(m)}
                 for src, (n, s, m) in sorted(self.ages.items(), key=lambda kv: _src_key(kv[0]))
