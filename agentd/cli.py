@@ -51,7 +51,7 @@ def _add_common_net(p) -> None:
     p.add_argument("--mode", choices=("client", "peer"), default="client",
                    help="Zenoh mode (default client of a router)")
     p.add_argument("--listen", action="append", default=[], help="endpoint to listen on (peer mode)")
-    p.add_argument("--duration", type=_positive, help="exit at this scenario time (seconds)")
+    p.add_argument("--duration", type=_positive, help="exit at this scenario time (scenario seconds)")
     p.add_argument("--rerun-url", help="Rerun gRPC url, e.g. rerun+http://127.0.0.1:9876/proxy")
     p.add_argument("--recording-id", help="the run's Rerun recording id (default: the run id)")
     _add_tls(p, "agent<I> for run, monitor for monitor")
@@ -436,7 +436,11 @@ def _add_viewer(sub) -> None:
                                    "everything to --save, send the blueprint, and serve the web "
                                    "viewer (web) or open the desktop viewer (native).")
     p.add_argument("scenario", help="scenario TOML file (the blueprint is laid out from it)")
-    p.add_argument("--mode", choices=("native", "web", "none"), default="none")
+    p.add_argument("--viewer", dest="mode", choices=("native", "web", "none"), default="none",
+                   help="web: serve the web viewer; native: open the desktop viewer; none: "
+                        "record only (default; the option is named as run_cluster.sh's)")
+    p.add_argument("--mode", dest="mode", choices=("native", "web", "none"),
+                   help=argparse.SUPPRESS)     # the former name, kept
     p.add_argument("--recording-id", required=True, help="the run's recording id")
     p.add_argument("--save", required=True, help=".rrd file that records everything")
     p.add_argument("--host", default="127.0.0.1", help="address to bind (default 127.0.0.1)")
@@ -632,7 +636,7 @@ def _add_experiment(sub) -> None:
     p.add_argument("--scheduler", metavar="ADDR",
                    help="a Dask distributed scheduler, e.g. tcp://host:8786 (needs the "
                         "cluster extra; live tasks take the worker resource live=1)")
-    p.add_argument("--time-scale", type=float, help="live: override the description's")
+    p.add_argument("--time-scale", type=float, help="live: scenario seconds per wall second (>= 1; default: the description's)")
     p.add_argument("--no-figure", action="store_true", help="do not draw the figure")
     p.add_argument("--no-progress", action="store_true", help="no progress bar on stderr")
     p.set_defaults(func=_run_experiment)
@@ -681,6 +685,23 @@ def build_parser() -> argparse.ArgumentParser:
     _add_viewer(sub)
     _add_launch(sub)
     _add_experiment(sub)
+    from mascore.version import subcommand_epilogs
+
+    subcommand_epilogs(sub, {
+        "run": "agentd run deploy/scenarios/paper_a.toml --agent 1 --gains gains.json "
+               "--run-id r1 --epoch-file runs/r1/epoch   (agentd launch starts every agent)",
+        "monitor": "agentd monitor deploy/scenarios/paper_a.toml --run-id r1 --epoch-file "
+                   "runs/r1/epoch --summary summary.json",
+        "simulate": "agentd simulate deploy/scenarios/paper_a.toml --no-rrd",
+        "compare": "agentd compare sim/paper-a.summary.json runs/r1/summary.json --rtol 0.05",
+        "router": "agentd router --listen tcp/127.0.0.1:7447",
+        "probe": "agentd probe deploy/scenarios/paper_a.toml --run-id r1 --connect "
+                 "tcp/127.0.0.1:7447",
+        "certs": "agentd certs deploy/scenarios/paper_a.toml --run-id r1 --tls-dir runs/r1/tls",
+        "viewer": "agentd viewer deploy/scenarios/paper_a.toml --viewer web --recording-id r1 "
+                  "--save runs/r1/recording.rrd",
+    }, "exit codes: 0 ok; 1 a gate failed (compare --rtol) or a run failed; 2 bad input; 3 the "
+       "design cannot proceed; 130 interrupted")
     return parser
 
 

@@ -144,7 +144,7 @@ def plot_panels(panels: Sequence[Mapping], path: str | Path, ncols: int = 3,
             head += "\n" + p["note"]
         ax.set_title(head, fontsize=8)
         ax.set_xlabel("t (s)", fontsize=8)
-        ax.tick_params(labelsize=7)
+        ax.tick_params(which="both", labelsize=7)
     return _save(plt, fig, path, title)
 
 
@@ -167,3 +167,66 @@ def plot_xy(series: Sequence[Mapping], path: str | Path, xlabel: str, ylabel: st
     if any(s.get("label") for s in series):
         ax.legend(fontsize=8)
     return _save(plt, fig, path, None)
+
+
+def _bins_series(agent: Mapping) -> tuple[np.ndarray, np.ndarray]:
+    b = agent.get("tracking_bins") or {}
+    rms = b.get("rms") or []
+    if not rms:
+        return np.zeros(0), np.zeros(0)
+    t = float(b["start"]) + float(b["width"]) * (np.arange(len(rms)) + 0.5)
+    v = np.array([np.nan if x is None else float(x) for x in rms])
+    return t, v
+
+
+def plot_run(live: Mapping, predicted: Mapping | None, path: str | Path,
+             title: str = "") -> Path:
+    """A run's figure: per follower, the live tracking error beside its prediction.
+
+    ``live`` and ``predicted`` are mas-summaries (the monitor's and ``agentd simulate``'s);
+    each curve is the RMS of ``||y_i - y_0||`` per 0.5 s bin of scenario time
+    (``tracking_bins``). Every fault of the live summary is shaded over its window and
+    named; the phases are marked.
+    """
+    plt = _plt()
+    ids = sorted(live["agents"], key=int)
+    ncol = 1 if len(ids) <= 4 else 2 if len(ids) <= 16 else 4
+    nrow = math.ceil(len(ids) / ncol)
+    fig, axes = plt.subplots(nrow, ncol, figsize=(7.5 * ncol if ncol < 4 else 18,
+                                                  1.9 * nrow + 1.0),
+                             squeeze=False, sharex=True, constrained_layout=True)
+    faults = live.get("faults") or []
+    for n, i in enumerate(ids):
+        ax = axes[n // ncol][n % ncol]
+        if predicted is not None and i in predicted.get("agents", {}):
+            t, v = _bins_series(predicted["agents"][i])
+            ax.plot(t, v, color="#4e79a7", lw=1.0, label="predicted (agentd simulate)")
+        t, v = _bins_series(live["agents"][i])
+        ax.plot(t, v, color="#e15759", lw=1.0, alpha=0.85, label="live")
+        for f in faults:
+            stop = f.get("stop")
+            stop = f["start"] + 1.0 if stop is None or not math.isfinite(stop) else stop
+            ax.axvspan(f["start"], stop, color="#f28e2b", alpha=0.18, lw=0)
+            if n == 0:
+                ax.text(f["start"], 1.0, f" {f.get('label', f.get('kind', ''))}", fontsize=6,
+                        va="top", rotation=90, transform=ax.get_xaxis_transform())
+        for p in live.get("phases", [])[1:]:
+            ax.axvline(p[0], color="0.6", lw=0.6, ls=":")
+        if np.any(np.isfinite(v) & (v > 0)):
+            ax.set_yscale("log")
+        ax.set_ylabel(f"follower {i}", fontsize=8)
+        ax.tick_params(which="both", labelsize=7)
+        ax.grid(alpha=0.3)
+        if n == 0:
+            ax.legend(fontsize=7, loc="upper right")
+    for n in range(len(ids), nrow * ncol):
+        axes[n // ncol][n % ncol].axis("off")
+    for ax in axes[-1]:
+        ax.set_xlabel("scenario time (s)", fontsize=8)
+    fig.suptitle(title or "tracking error ||y_i - y_0||, RMS per 0.5 s: live and predicted"
+                 + ("; faults shaded" if faults else ""), fontsize=9)
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path

@@ -247,7 +247,7 @@ class ViewerConfig:
     def __post_init__(self) -> None:
         check_status_path(self.status)
         if self.mode not in MODES:
-            raise ConfigError(f"--mode: expected one of {', '.join(MODES)}, got {self.mode!r}")
+            raise ConfigError(f"--viewer: expected one of {', '.join(MODES)}, got {self.mode!r}")
         if self.duration is not None and not self.duration > 0:
             raise ConfigError(f"--duration: must be > 0, got {self.duration}")
         if not self.recording_id:

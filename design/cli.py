@@ -314,7 +314,7 @@ def _parser() -> argparse.ArgumentParser:
     c.add_argument("--least-squares", action="store_true",
                    help="accept least-squares regulator solutions (flag LSQ_APPROX)")
     c.add_argument("--time-scale", type=float, default=1.0, help=_TS_HELP)
-    c.add_argument("--json", action="store_true")
+    c.add_argument("--json", action="store_true", help="print the checks as JSON")
     g = sub.add_parser("gains", help="design the gains and write the gains file")
     g.add_argument("scenario")
     g.add_argument("-o", "--output", required=True, help="gains file to write (JSON)")
@@ -324,7 +324,7 @@ def _parser() -> argparse.ArgumentParser:
                    help="where the LMIs cannot be certified, write the best-effort gain "
                         "flagged UNCERTIFIED instead of failing")
     g.add_argument("--time-scale", type=float, default=1.0, help=_TS_HELP)
-    g.add_argument("--json", action="store_true")
+    g.add_argument("--json", action="store_true", help="also print the gains summary as JSON")
     b = sub.add_parser("bound", help="largest certified tau_bar per plant type")
     b.add_argument("scenario")
     b.add_argument("--search-varepsilon", action="store_true",
@@ -335,10 +335,10 @@ def _parser() -> argparse.ArgumentParser:
     b.add_argument("--varepsilon", type=float, help="override design.varepsilon")
     b.add_argument("--algorithm", type=int, choices=(1, 2), help="override design.algorithm")
     b.add_argument("--chi", type=float, help="override design.chi (algorithm 2)")
-    b.add_argument("--json", action="store_true")
+    b.add_argument("--json", action="store_true", help="print the bounds as JSON")
     m = sub.add_parser("margin", help="exact constant-delay margin of each closed loop")
     m.add_argument("path", help="a gains file (JSON) or a scenario (TOML)")
-    m.add_argument("--json", action="store_true")
+    m.add_argument("--json", action="store_true", help="print the margins as JSON")
     n = sub.add_parser("generate", help="write a scenario: N followers of K paper plant types "
                                         "on a random digraph (design/generate.py)")
     n.add_argument("--followers", type=int, required=True, metavar="N", help="N followers")
@@ -355,7 +355,22 @@ def _parser() -> argparse.ArgumentParser:
                    help="runtime.publish_hz (default 100)")
     n.add_argument("--name", help="the scenario's name (default gen-n<N>-k<K>-s<S>)")
     n.add_argument("-o", "--output", required=True, help="scenario file to write (TOML)")
+    for a in (c, g, b, m):
+        for act in a._actions:
+            if act.dest in ("scenario", "path") and not act.help:
+                act.help = "scenario file (TOML)"
+    from mascore.version import subcommand_epilogs
+
+    subcommand_epilogs(sub, {
+        "check": "design check deploy/scenarios/paper_a.toml --time-scale 20",
+        "gains": "design gains deploy/scenarios/paper_a.toml -o gains.json",
+        "bound": "design bound deploy/scenarios/paper_a.toml --search-varepsilon",
+        "margin": "design margin gains.json",
+        "generate": "design generate --followers 16 --seed 1 -o swarm.toml",
+    }, "exit codes: 0 ok, 2 bad input (scenario, gains file, arguments), 3 an infeasible "
+       "design or a failed assumption")
     return ap
+
 
 
 def main(argv: Sequence[str] | None = None) -> int:

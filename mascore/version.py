@@ -37,3 +37,14 @@ def version_action(prog: str):
             parser.exit(0)
 
     return _Version
+
+
+def subcommand_epilogs(sub, examples: dict[str, str], exits: str) -> None:
+    """Every subcommand of ``sub`` (argparse subparsers) ends its ``--help`` with its
+    example and the tool's exit codes (``tests/test_cli_options.py`` checks it)."""
+    import argparse
+
+    for name, sp in sub.choices.items():
+        sp.formatter_class = argparse.RawDescriptionHelpFormatter
+        if not sp.epilog:
+            sp.epilog = f"example:\n  {examples[name]}\n\n{exits}"

@@ -373,8 +373,8 @@ def _build_parser() -> argparse.ArgumentParser:
     sub = p.add_subparsers(dest="cmd", required=True)
 
     r = sub.add_parser("run", help="run the delay proxy for a scenario")
-    r.add_argument("scenario")
-    r.add_argument("--run-id", required=True)
+    r.add_argument("scenario", help="scenario file (TOML): the links and their delays")
+    r.add_argument("--run-id", required=True, help="the run's id (a key chunk)")
     r.add_argument("--epoch-ns", type=int, default=None,
                    help="wall-clock ns of scenario time 0 (default: now)")
     r.add_argument("--epoch-file", metavar="FILE",
@@ -386,7 +386,8 @@ def _build_parser() -> argparse.ArgumentParser:
     r.add_argument("--access-control", metavar="FILE",
                    help="the router's access-control rules (agentd certs writes them), "
                         "with --listen and --tls-dir")
-    r.add_argument("--time-scale", type=float, default=1.0)
+    r.add_argument("--time-scale", type=float, default=1.0,
+                   help="scenario seconds per wall second (>= 1, default 1)")
     r.add_argument("--connect", action="append", metavar="ENDPOINT",
                    help="Zenoh router endpoint (repeatable; default tcp/127.0.0.1:7447)")
     r.add_argument("--shard", default="0/1", metavar="K/N",
@@ -397,7 +398,8 @@ def _build_parser() -> argparse.ArgumentParser:
     g.add_argument("--rerun-save", metavar="FILE", help="write a Rerun .rrd file")
     r.add_argument("--recording-id", default=None, help="Rerun recording id (shared by the run)")
     r.add_argument("--app-id", default="mas", help="Rerun application id (default mas, as agentd)")
-    r.add_argument("--stats-period", type=float, default=1.0, metavar="S")
+    r.add_argument("--stats-period", type=float, default=1.0, metavar="S",
+                   help="wall seconds between stats publications (default 1)")
     r.add_argument("--rt-priority", type=int, default=0, metavar="P",
                    help="SCHED_FIFO priority P for the proxy's threads (needs CAP_SYS_NICE; "
                         "0 = off, the default)")
@@ -430,7 +432,7 @@ def _build_parser() -> argparse.ArgumentParser:
     a.add_argument("value", nargs="?", metavar="JSON",
                    help='the profile (set_profile) or table keys (set_link), e.g. '
                         '\'{"loss": {"model": "bernoulli", "p": 0.1}}\'')
-    a.add_argument("--run-id", required=True)
+    a.add_argument("--run-id", required=True, help="the run's id")
     a.add_argument("--connect", action="append", metavar="ENDPOINT",
                    help="Zenoh router endpoint (default tcp/127.0.0.1:7447, tls/... with "
                         "--tls-dir)")
@@ -440,10 +442,21 @@ def _build_parser() -> argparse.ArgumentParser:
     a.add_argument("--timeout", type=float, default=5.0, help="seconds to wait for replies")
 
     l = sub.add_parser("links", help="print a scenario's parsed link table as JSON")
-    l.add_argument("scenario")
+    l.add_argument("scenario", help="scenario file (TOML)")
 
     s = sub.add_parser("stress", help="the proxy alone against synthetic traffic")
     _add_stress_arguments(s)
+    from mascore.version import subcommand_epilogs
+
+    subcommand_epilogs(sub, {
+        "run": "netem run deploy/scenarios/paper_a.toml --run-id r1 --epoch-file runs/r1/epoch "
+               "--time-scale 20   (agentd launch starts it)",
+        "admin": "netem admin --run-id r1 --connect tls/127.0.0.1:7447 --tls-dir runs/r1/tls "
+                 "set_link obs/2/4 '{\"loss\": {\"model\": \"bernoulli\", \"p\": 0.1}}'",
+        "links": "netem links deploy/scenarios/paper_a.toml",
+        "stress": "netem stress --links 10 --rate 500 --duration 10 --budget-ratio 1.5",
+    }, "exit codes: 0 ok; 1 a stress budget broken, a runtime failure, or (admin) no reply or "
+       "a refused request; 2 bad input")
     return p
 
 
@@ -477,8 +490,10 @@ def _add_stress_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--shards", type=int, default=1, help="proxy processes (split by receiver)")
     p.add_argument("--warmup", type=float, default=1.0,
                    help="seconds left out of the error percentiles")
-    p.add_argument("--budget-p99-ms", type=float, default=1.0)
-    p.add_argument("--budget-p50-ms", type=float, default=None)
+    p.add_argument("--budget-p99-ms", type=float, default=1.0,
+                   help="exit 1 if the release error's p99 exceeds this, ms (default 1)")
+    p.add_argument("--budget-p50-ms", type=float, default=None,
+                   help="exit 1 if the release error's p50 exceeds this, ms")
     p.add_argument("--direct", action="store_true",
                    help="no proxy: measure plain Zenoh pub/sub latency (the floor alone)")
     p.add_argument("--no-floor", action="store_true",

@@ -14,7 +14,7 @@ import sys
 from pathlib import Path
 
 from mascore.errors import ConfigError
-from mascore.version import version_action
+from mascore.version import subcommand_epilogs, version_action
 
 
 def main(cmd: str, files: list[Path], output: Path | None = None) -> int:
@@ -45,11 +45,12 @@ def main(cmd: str, files: list[Path], output: Path | None = None) -> int:
     return code
 
 
-def cli(argv: list[str] | None = None) -> int:
+def build_parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(
         prog="python -m scenario", description="The scenario format: its JSON Schema, its "
         "field reference, and a check of scenario files.",
-        epilog="example: python -m scenario check deploy/scenarios/paper_a.toml",
+        epilog="example:\n  python -m scenario check deploy/scenarios/paper_a.toml\n\n"
+               "exit codes: 0 ok; 2 a file is refused (one line naming the field)",
         formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--version", action=version_action("scenario"))
     sub = ap.add_subparsers(dest="cmd", required=True)
@@ -58,7 +59,16 @@ def cli(argv: list[str] | None = None) -> int:
     sub.add_parser("reference", help="print the field reference (markdown)")
     c = sub.add_parser("check", help="parse scenario files; exit 2 if one is refused")
     c.add_argument("files", nargs="+", type=Path, metavar="FILE", help="scenario TOML files")
-    a = ap.parse_args(argv)
+    subcommand_epilogs(sub, {
+        "schema": "python -m scenario schema -o scenario/mas-scenario.schema.json",
+        "reference": "python -m scenario reference > reference.md",
+        "check": "python -m scenario check deploy/scenarios/*.toml"},
+        "exit codes: 0 ok; 2 a file is refused (one line naming the field)")
+    return ap
+
+
+def cli(argv: list[str] | None = None) -> int:
+    a = build_parser().parse_args(argv)
     return main(a.cmd, getattr(a, "files", []), getattr(a, "output", None))
 
 

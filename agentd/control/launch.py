@@ -42,7 +42,7 @@ RUN_FILES = ("summary.json", "recording.rrd", "events.jsonl", "pids", "run.env",
 REPLACED = ("summary.json", "summary.json.tmp", "recording.rrd", "events.jsonl", "pids",
             "run.env", "run.md", "comparison.txt", "comparison.json", "faults.json", "epoch",
             "gains.json", "simulation", "stats", "checkpoints", "logs", "tls", "status",
-            "plan.json", "scenario.toml")
+            "plan.json", "scenario.toml", "figures")
 _RUN_ID = re.compile(r"[A-Za-z0-9_-]+")
 
 
@@ -329,7 +329,7 @@ def build_plan(scn, c: _Ctx) -> RunPlan:
                        *st("router")], "router", ready="listening", ready_timeout=20.0,
             restart=policy(sv.router), stop_group=2, serving="listening")
     if "viewer" in want:
-        add("viewer", [b / "agentd", "viewer", o.scenario, "--mode", o.viewer, "--recording-id",
+        add("viewer", [b / "agentd", "viewer", o.scenario, "--viewer", o.viewer, "--recording-id",
                        c.run_id, "--save", rd / "recording.rrd", "--host", viewer_addr,
                        "--grpc-port", o.grpc_port, "--web-port", o.web_port, "--run-info",
                        rd / "run.md", "--duration", dur, *st("viewer")],
@@ -945,6 +945,7 @@ class _Launch:
                                         str(summary)], capture_output=True, text=True)
                     (rd / "comparison.json").write_text(r.stdout)
                     verdict, verdict_rc = self._verdict(plan)
+                    self._figure(summary, Path(a), scn)
                 else:
                     print(_tail(logs / "simulate.log"), file=sys.stderr)
                     note(f"agentd simulate failed (log: {logs}/simulate.log)")
@@ -961,6 +962,21 @@ class _Launch:
             while sup.alive("viewer"):
                 time.sleep(1)
         return status
+
+    def _figure(self, summary: Path, predicted: Path | None, scn) -> None:
+        """``figures/tracking.png``: live against predicted, faults shaded (never fatal)."""
+        from agentd.plots import plot_run
+
+        try:
+            pred = json.loads(predicted.read_text()) if predicted and predicted.is_file() \
+                else None
+            out = plot_run(json.loads(summary.read_text()), pred,
+                           self.run_dir / "figures" / "tracking.png",
+                           title=f"{scn.name}: tracking error ||y_i - y_0||, RMS per 0.5 s, "
+                                 "live and predicted")
+            self.say(f"figure: {out}")
+        except (OSError, ValueError, KeyError) as exc:
+            note(f"the run's figure was not drawn: {exc}")
 
     def _verdict(self, plan) -> tuple[str | None, int]:
         import io

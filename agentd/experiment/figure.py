@@ -130,7 +130,7 @@ def draw(exp, out_dir: Path, gains=None) -> Path:
                     ax.set_xlabel(a0.path, fontsize=7)
                     ax.set_ylabel(a1.path, fontsize=7)
             ax.set_title(f"follower {i}", fontsize=9)
-            ax.tick_params(labelsize=7)
+            ax.tick_params(which="both", labelsize=7)
             ax.grid(alpha=0.3)
         for n in range(len(ids), nrow * ncol):
             axes[n // ncol][n % ncol].axis("off")

@@ -75,6 +75,8 @@ def live_run(doc: dict, base_dir: str | None, gains_path: str, run_dir: str,
                           viewer="none", run_dir=str(rd), overwrite=True, gains=gains_path,
                           compare=True), out=out)
     wall = time.monotonic() - t0
+    if code == 130:          # Ctrl-C reached the launch: the experiment stops too
+        raise KeyboardInterrupt
     summary_path = rd / "summary.json"
     summary = json.loads(summary_path.read_text()) if summary_path.is_file() else None
     host = ((summary or {}).get("verdict") or {}).get("host") or {}
@@ -370,8 +372,6 @@ def run_experiment(exp: Experiment, out_dir: Path, *, backend: str | None = None
 
 
 def _json_default(v):
-    if isinstance(v, float):
-        return repr(v)
     if hasattr(v, "item"):
         return v.item()
     return str(v)

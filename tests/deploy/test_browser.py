@@ -72,7 +72,7 @@ def _reference(tmp_path, exe: str) -> tuple[bytes, object]:
     log = tmp_path / "reference.log"
     with open(log, "w") as fh:
         sink = subprocess.Popen(
-            [str(BIN / "agentd"), "viewer", str(SCENARIO), "--mode", "web", "--recording-id",
+            [str(BIN / "agentd"), "viewer", str(SCENARIO), "--viewer", "web", "--recording-id",
              "reference", "--save", str(rec), "--grpc-port", str(gp), "--web-port", str(wp)],
             stdout=fh, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
             start_new_session=True)

@@ -101,6 +101,12 @@ def test_paper_run_converges_and_matches_simulation(tmp_path):
     assert "recording" in out and str(run_dir) in out
     assert (run_dir / "plan.json").exists() and (run_dir / "status" / "agent1.json").exists()
     assert (run_dir / "scenario.toml").read_text() == SCENARIO.read_text()
+    # the run's picture: live against predicted, per follower (a PNG, named in the output)
+    fig = run_dir / "figures" / "tracking.png"
+    assert fig.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and fig.stat().st_size > 20_000
+    assert f"figure: {fig}" in out
+    bins = load_json(run_dir / "summary.json")["agents"]["1"]["tracking_bins"]
+    assert bins["width"] == 0.5 and len(bins["rms"]) >= 790          # 400 s in 0.5 s bins
     # netem is the router on one host: no router process
     assert not (run_dir / "logs" / "router.log").exists()
     for role in ["viewer", "netem", "monitor", "agent0", *(f"agent{i}" for i in _followers())]:

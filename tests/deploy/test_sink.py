@@ -121,7 +121,7 @@ def test_viewer_config_refuses_bad_input():
     from agentd.viewer import ViewerConfig
     from mascore.errors import ConfigError
 
-    for kw, field in [({"mode": "holo"}, "--mode"), ({"recording_id": ""}, "--recording-id"),
+    for kw, field in [({"mode": "holo"}, "--viewer"), ({"recording_id": ""}, "--recording-id"),
                       ({"grpc_port": 0}, "--grpc-port"), ({"host": "localhost"}, "--host")]:
         args = {"mode": "none", "recording_id": "r", "save": "x.rrd", **kw}
         with pytest.raises(ConfigError, match=field):
@@ -171,7 +171,7 @@ def test_viewer_records_what_other_processes_send(tmp_path):
     status = tmp_path / "viewer.json"
     with open(log, "w") as fh:
         p = subprocess.Popen(
-            [str(BIN / "agentd"), "viewer", str(SCENARIO), "--mode", "none", "--recording-id",
+            [str(BIN / "agentd"), "viewer", str(SCENARIO), "--viewer", "none", "--recording-id",
              "rid-test", "--save", str(rec), "--grpc-port", str(gp), "--web-port", str(wp),
              "--status", str(status)],
             stdout=fh, stderr=subprocess.STDOUT, start_new_session=True)
