@@ -636,10 +636,24 @@ def _add_experiment(sub) -> None:
     p.add_argument("--scheduler", metavar="ADDR",
                    help="a Dask distributed scheduler, e.g. tcp://host:8786 (needs the "
                         "cluster extra; live tasks take the worker resource live=1)")
-    p.add_argument("--time-scale", type=float, help="live: scenario seconds per wall second (>= 1; default: the description's)")
+    p.add_argument("--time-scale", type=float, help="scenario seconds per wall second of both backends (>= 1; default: the "
+                        "description's)")
+    p.add_argument("--points", type=_point_list, metavar="I,J,...",
+                   help="only these points of the grid (their index in runs.csv), e.g. a live "
+                        "spot-check of a simulated map: the figure shows both")
     p.add_argument("--no-figure", action="store_true", help="do not draw the figure")
     p.add_argument("--no-progress", action="store_true", help="no progress bar on stderr")
     p.set_defaults(func=_run_experiment)
+
+
+def _point_list(text: str) -> list[int]:
+    try:
+        out = [int(v) for v in text.split(",")]
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected indices such as 0,7,14, got {text!r}")
+    if any(v < 0 for v in out):
+        raise argparse.ArgumentTypeError(f"indices are >= 0, got {text!r}")
+    return out
 
 
 def _run_experiment(a) -> int:
@@ -648,7 +662,7 @@ def _run_experiment(a) -> int:
     try:
         return main(a.experiment, backend=a.backend, out=a.out, workers=a.workers,
                     scheduler=a.scheduler, time_scale=a.time_scale, figure=not a.no_figure,
-                    progress=not a.no_progress)
+                    progress=not a.no_progress, points=a.points)
     except KeyboardInterrupt:
         print("agentd experiment: interrupted; started again, it runs only what is missing",
               file=sys.stderr)

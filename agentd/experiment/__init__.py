@@ -16,7 +16,8 @@ __all__ = ["main"]
 
 def main(path: str | Path, *, backend: str | None = None, out: str | Path | None = None,
          workers: int | None = None, scheduler: str | None = None,
-         time_scale: float | None = None, figure: bool = True, progress: bool = True) -> int:
+         time_scale: float | None = None, figure: bool = True, progress: bool = True,
+         points: list[int] | None = None) -> int:
     """Run the experiment at ``path``; print where its tables and figure are. Exit code."""
     import dataclasses
 
@@ -43,7 +44,7 @@ def main(path: str | Path, *, backend: str | None = None, out: str | Path | None
         executor = LocalPool(workers)
     with executor:
         res = run_experiment(exp, out_dir, backend=backend, executor=executor,
-                             progress=progress)
+                             progress=progress, points=points)
     print(f"experiment {exp.name} ({backend}): {res.executed} runs executed, {res.reused} "
           f"taken from {out_dir / 'runs.jsonl'}, {res.wall_s:.1f} s wall, "
           f"{executor.workers} worker(s)")

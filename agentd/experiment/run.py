@@ -6,6 +6,8 @@ holds what the convergence rule needs (:func:`agentd.experiment.metrics.judged_p
 
 - ``simulate``: :func:`simulate_run` in an :class:`~agentd.experiment.executor.Executor`
   (a process pool over every core by default, or a Dask cluster); bit-for-bit repeatable.
+  It runs at the experiment's time scale, as the live backend does (a live run at scale
+  ``s`` ticks every ``s / tick_hz`` scenario seconds; its simulation does the same).
 - ``live``: :func:`live_run`, a launch through the launcher's Python API
   (:func:`agentd.control.launch.main`) at the experiment's time scale, one at a time (one
   host has one set of ports and two cores; on a Dask cluster each task asks for the
@@ -32,7 +34,7 @@ import platform
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Callable, Mapping
+from typing import Any, Callable, Mapping, Sequence
 
 from agentd.experiment.executor import Executor, Serial
 from agentd.experiment.metrics import judged_phases, score
@@ -46,13 +48,17 @@ __all__ = ["run_experiment", "simulate_run", "live_run", "ExperimentResult", "ru
 # --------------------------------------------------------------------------- the run functions
 
 
-def simulate_run(doc: dict, base_dir: str | None, gains, duration: float) -> dict:
-    """One simulated run: the scenario document in, its summary out (a picklable task)."""
+def simulate_run(doc: dict, base_dir: str | None, gains, time_scale: float) -> dict:
+    """One simulated run: the scenario document in, its summary out (a picklable task).
+
+    At ``time_scale`` s the agents tick every ``s / tick_hz`` scenario seconds, as a live
+    run at that scale does: the two backends run the same discrete-time system.
+    """
     from agentd.simulate import config_from_scenario, simulate
     from scenario import parse_scenario
 
     scn = parse_scenario(doc, base_dir=Path(base_dir) if base_dir else None)
-    res = simulate(scn, gains, config_from_scenario(scn, duration=duration))
+    res = simulate(scn, gains, config_from_scenario(scn, time_scale=time_scale))
     return {"summary": res.summary, "wall_s": res.wall_s}
 
 
@@ -210,7 +216,8 @@ def _scenario_for(exp: Experiment, r: _Request):
 
 def run_experiment(exp: Experiment, out_dir: Path, *, backend: str | None = None,
                    executor: Executor | None = None, progress: bool = True,
-                   design: Callable | None = None) -> ExperimentResult:
+                   design: Callable | None = None,
+                   points: Sequence[int] | None = None) -> ExperimentResult:
     """Run every point and replicate of ``exp``; write the tables into ``out_dir``.
 
     Parameters
@@ -227,6 +234,9 @@ def run_experiment(exp: Experiment, out_dir: Path, *, backend: str | None = None
         a time whatever is given, except on a cluster (worker resource ``live = 1``).
     design : callable, optional
         ``scenario -> Gains`` (default :func:`design.api.design_scenario`, best effort).
+    points : sequence of int, optional
+        Only these points of the grid (by index, as in the table): a live spot-check of a
+        simulated map, whose figure then shows both.
     """
     backend = backend or exp.backend
     executor = executor or Serial()
@@ -240,7 +250,7 @@ def run_experiment(exp: Experiment, out_dir: Path, *, backend: str | None = None
 
         def design(s):
             return design_scenario(s, best_effort=True, margins=False, warn=lambda m: None,
-                                   time_scale=exp.time_scale if backend == "live" else 1.0)
+                                   time_scale=exp.time_scale)
 
     def gains_for(s):
         if s.hash not in gains_cache:
@@ -257,7 +267,16 @@ def run_experiment(exp: Experiment, out_dir: Path, *, backend: str | None = None
 
     margins: list[dict] = []
     jobs = []
-    for p in exp.points():
+    grid = exp.points()
+    if points is not None:
+        bad = sorted(set(points) - set(range(len(grid))))
+        if bad:
+            from mascore.errors import ConfigError
+
+            raise ConfigError(f"--points: {', '.join(map(str, bad))} not in the grid "
+                              f"(points 0 to {len(grid) - 1})")
+        grid = [p for p in grid if p.index in set(points)]
+    for p in grid:
         for rep in range(exp.replicates):
             jobs.append(_bisect_job(exp, p, rep, margins) if exp.bisect else
                         _grid_job(exp, p, rep))
@@ -297,7 +316,7 @@ def run_experiment(exp: Experiment, out_dir: Path, *, backend: str | None = None
         if backend == "live":
             rd = out_dir / "live" / f"p{r.point.index:04d}-r{r.replicate}-s{r.step:02d}"
             return s, (live_run, (doc, base_dir, str(gpath), str(rd), exp.time_scale))
-        return s, (simulate_run, (doc, base_dir, g, s.runtime.duration))
+        return s, (simulate_run, (doc, base_dir, g, exp.time_scale))
 
     # Each job has at most one run in flight; up to 2 x workers runs at once, and one
     # live run at a time on this host (a cluster: one per worker holding live = 1).
@@ -362,7 +381,7 @@ def run_experiment(exp: Experiment, out_dir: Path, *, backend: str | None = None
         "criterion": {"window": exp.criterion.window, "threshold": exp.criterion.threshold,
                       "floor": exp.criterion.floor,
                       "rule": "finite, late <= threshold, and late <= early or late <= floor"},
-        "time_scale": exp.time_scale if backend == "live" else None,
+        "time_scale": exp.time_scale,
         "executor": type(executor).__name__, "workers": executor.workers,
         "runs_executed": stats["executed"], "runs_reused": stats["reused"],
         "wall_s": wall, "environment": _environment(),

@@ -7,7 +7,8 @@
     name = "loss-vs-amplitude"
     scenario = "../deploy/scenarios/paper_a.toml"   # relative to this file
     replicates = 2                 # replicate k runs with the scenario's seed + k
-    time_scale = 10.0              # the live backend's (simulate: ignored)
+    time_scale = 10.0              # both backends' (default 1): a live run at scale s and
+                                   # its simulation tick every s / tick_hz scenario seconds
 
     unset = ["followers[*].disturbance"]   # removed: the field's default applies
 
@@ -91,7 +92,8 @@ EXPERIMENT = S.Table(name="experiment", fields={
     "scenario": S.Str(doc="the base scenario file, relative to this file"),
     "backend": S.Choice(values=BACKENDS, default="simulate", doc="simulate or live"),
     "replicates": S.Int(minimum=1, default=1, doc="runs per point; seeds scenario seed + k"),
-    "time_scale": S.Num(rule="positive", default=10.0, doc="the live backend's time scale"),
+    "time_scale": S.Num(rule="positive", default=1.0,
+                        doc="scenario seconds per wall second of both backends (>= 1)"),
     "set": S.Table(default={}, doc="fixed changes: field path = value"),
     "unset": S.Array(item=S.Str(), default=(), doc="field paths removed (their default "
                      "applies), e.g. followers[*].disturbance"),
@@ -244,6 +246,8 @@ def parse_experiment(data: Any, base_dir: Path | None = None,
                 raise ConfigError(f"bisect.path: {exc}") from None
     if not axes and bis is None:
         raise ConfigError("axes: an experiment needs at least one axis or a [bisect]")
+    if d["time_scale"] < 1.0:
+        raise ConfigError(f"time_scale: must be >= 1, got {d['time_scale']}")
     c = _CRITERION.read(d["criterion"], "criterion", ConfigError)
     crit = ConvergenceCriterion(window=c["window"], threshold=c["threshold"], floor=c["floor"])
     if crit.window > base.runtime.duration:

@@ -144,6 +144,22 @@ def test_bench_experiment_prints_both_times_and_identical_tables():
     assert line_with(out, "speed-up:").endswith("tables identical: True")
 
 
+@pytest.mark.slow
+def test_run_experiments_runs_the_loss_map_and_writes_the_doc(tmp_path):
+    doc = tmp_path / "experiments.md"
+    doc.write_text("# x\n\n<!-- results: begin -->\nold\n<!-- results: end -->\ntail\n")
+    _ok(run_tool([PY, BENCH / "run_experiments.py", "--only", "paper_a_loss_map", "--out",
+                  tmp_path / "exp", "--doc", doc, "--figures", tmp_path / "fig"], 600))
+    text = doc.read_text()
+    assert "old" not in text and text.endswith("<!-- results: end -->\ntail\n")
+    assert "![Loss against delay amplitude](figures/experiments/paper_a_loss_map.png)" in text
+    assert (tmp_path / "fig" / "paper_a_loss_map.png").stat().st_size > 10_000
+    rows = (tmp_path / "exp" / "paper_a_loss_map" / "simulate" / "runs.csv").read_text()
+    assert rows.count("\n") == 1 + 36 * 4                  # 6 x 6 points, 4 followers
+    assert "| 1 | 0.9 |" in text or "| 1 | not certified |" in text   # margins: not run
+    assert "not run" in text and "no live spot-checks run" in text
+
+
 def test_bench_design_small(tmp_path):
     out = _ok(run_tool([PY, BENCH / "bench_design.py", "--repeat", "1", "--skip-bound",
                         "--followers", "12"], 240, cwd=tmp_path))
