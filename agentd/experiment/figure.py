@@ -8,6 +8,8 @@
   markers converged, open ones did not.
 - Two axes: per follower, a map of the last phase's RMS (log colour); a cross where the run
   did not converge; live points as circles, filled where they converged.
+- An axis over ``design generate``'s parameters (``generate.followers``): one panel, the
+  worst follower's RMS per point, filled where every follower converged.
 """
 
 from __future__ import annotations
@@ -54,7 +56,13 @@ def draw(exp, out_dir: Path, gains=None) -> Path:
     import matplotlib.pyplot as plt
 
     root = out_dir.parent
-    backends = [b for b in ("simulate", "live") if (root / b / "runs.csv").is_file()]
+    src = {b: root / b for b in ("simulate", "live") if (root / b / "runs.csv").is_file()}
+    if out_dir.resolve() not in {d.resolve() for d in src.values()}:
+        rec = out_dir / "experiment.json"
+        mine = json.loads(rec.read_text()).get("backend", "simulate") if rec.is_file() \
+            else "simulate"
+        src[mine] = out_dir
+    backends = list(src)
     ids = list(exp.base.ids)
     ncol = min(4, len(ids))
     nrow = math.ceil(len(ids) / ncol)
@@ -63,7 +71,7 @@ def draw(exp, out_dir: Path, gains=None) -> Path:
         fig, ax = plt.subplots(figsize=(7.5, 4.2))
         width = 0.35
         for k, b in enumerate(backends):
-            rows = [r for r in _read(root / b / "margins.csv") if r["point"] == 0]
+            rows = [r for r in _read(src[b] / "margins.csv") if r["point"] == 0]
             for r in rows:
                 x = ids.index(int(r["follower"])) + (k - 0.5) * width
                 lo, hi = r["lo"], r["hi"]
@@ -88,6 +96,29 @@ def draw(exp, out_dir: Path, gains=None) -> Path:
         ax.set_title(f"{exp.name}: the largest value that still converges")
         ax.legend(fontsize=8, loc="best")
         ax.grid(axis="y", alpha=0.3)
+    elif any(a.path.startswith("generate.") for a in exp.axes):
+        # the followers differ from point to point: one panel, the worst follower per point
+        a0 = next(a for a in exp.axes if a.path.startswith("generate."))
+        last = len(exp.base.runtime.phases) - 2
+        metric = f"rms_{last}"
+        fig, ax = plt.subplots(figsize=(7, 4))
+        for b in backends:
+            by_point: dict = {}
+            for r in _read(src[b] / "runs.csv"):
+                by_point.setdefault((r["point"], r["replicate"]), []).append(r)
+            pts = sorted(by_point.items(), key=lambda kv: kv[1][0][a0.path])
+            xs = [rows[0][a0.path] for _, rows in pts]
+            ys = [max(r[metric] for r in rows) for _, rows in pts]
+            ax.plot(xs, ys, "-", color=_COLOURS[b], lw=1, alpha=0.6, label=b)
+            for x, y, (_, rows) in zip(xs, ys, pts):
+                ok = all(r["converged"] for r in rows)
+                ax.plot(x, y, "o", color=_COLOURS[b], mfc=_COLOURS[b] if ok else "none")
+        ax.set_yscale("log")
+        ax.set_xlabel(a0.path)
+        ax.set_ylabel(f"worst follower's RMS |y_i - y_0|, phase {last}")
+        ax.set_title(f"{exp.name}: filled where every follower converged", fontsize=9)
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=8)
     else:
         last = len(exp.base.runtime.phases) - 2
         metric = f"rms_{last}"
@@ -97,7 +128,7 @@ def draw(exp, out_dir: Path, gains=None) -> Path:
         for n, i in enumerate(ids):
             ax = axes[n // ncol][n % ncol]
             for b in backends:
-                rows = [r for r in _read(root / b / "runs.csv") if int(r["follower"]) == i]
+                rows = [r for r in _read(src[b] / "runs.csv") if int(r["follower"]) == i]
                 if not rows:
                     continue
                 if len(exp.axes) == 1:

@@ -137,7 +137,7 @@ def _grid_job(exp: Experiment, point: Point, rep: int):
 
 def _bisect_job(exp: Experiment, point: Point, rep: int, margins: list):
     b = exp.bisect
-    ids = exp.base.ids
+    ids = exp.base_at(point).ids
     step = 0
 
     def req(values: dict[int, float]):
@@ -354,7 +354,7 @@ def run_experiment(exp: Experiment, out_dir: Path, *, backend: str | None = None
                    "kept_up": out.get("kept_up"), "exit": out.get("exit"),
                    "scores": ({str(i): m for i, m in score(summary, exp.base.runtime.phases,
                                                            exp.criterion).items()}
-                              if summary else {str(i): None for i in exp.base.ids})}
+                              if summary else {str(i): None for i in s.ids})}
             journal.write(json.dumps(rec, default=_json_default) + "\n")
             journal.flush()
             os.fsync(journal.fileno())

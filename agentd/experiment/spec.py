@@ -62,6 +62,8 @@ __all__ = ["Axis", "Bisect", "Experiment", "load_experiment", "parse_experiment"
 
 FORMAT = "mas-experiment"
 BACKENDS = ("simulate", "live")
+#: The prefix of an axis over design generate's parameters.
+GEN = "generate."
 
 _RANGE = S.Table(name="range", fields={
     "start": S.Num(doc="first value"), "stop": S.Num(doc="last value"),
@@ -89,7 +91,10 @@ _BISECT = S.Table(name="[bisect]", default=None, fields={
 EXPERIMENT = S.Table(name="experiment", fields={
     "format": S.Const(value=FORMAT), "version": S.Const(value=1),
     "name": S.Str(forbidden="/*", doc="the experiment's name (output files)"),
-    "scenario": S.Str(doc="the base scenario file, relative to this file"),
+    "scenario": S.Str(default=None, doc="the base scenario file, relative to this file"),
+    "generate": S.Table(default=None, doc="instead of scenario: design generate's parameters "
+                        "(followers, types, seed, degree, duration, tick_hz, publish_hz); "
+                        "axes generate.<parameter> vary them, e.g. generate.followers"),
     "backend": S.Choice(values=BACKENDS, default="simulate", doc="simulate or live"),
     "replicates": S.Int(minimum=1, default=1, doc="runs per point; seeds scenario seed + k"),
     "time_scale": S.Num(rule="positive", default=1.0,
@@ -153,6 +158,19 @@ class Experiment:
     sets: Mapping[str, Any] = field(default_factory=dict)
     source: Path | None = None
     document: Mapping[str, Any] = field(default_factory=dict, repr=False)
+    generate: Mapping[str, Any] | None = None
+    _bases: dict = field(default_factory=dict, repr=False, compare=False)
+
+    def base_at(self, point: Point):
+        """The point's base scenario: :attr:`base`, or the one ``design generate`` makes
+        for the point's ``generate.*`` values (the ``[set]`` changes applied)."""
+        gen = {k[len(GEN):]: v for k, v in point.changes.items() if k.startswith(GEN)}
+        if self.generate is None or not gen:
+            return self.base
+        key = tuple(sorted(gen.items()))
+        if key not in self._bases:
+            self._bases[key] = _generated({**self.generate, **gen}, self.sets)
+        return self._bases[key]
 
     def points(self) -> list[Point]:
         """Every combination of the axes' values (one point without axes)."""
@@ -164,11 +182,15 @@ class Experiment:
     def scenario_at(self, point: Point, replicate: int,
                     extra: Mapping[str, Any] | None = None):
         """The scenario of one point and replicate (its seed: the base's + replicate)."""
-        changes = dict(point.changes)
+        base = self.base_at(point)
+        changes = {k: v for k, v in point.changes.items() if not k.startswith(GEN)}
         changes.update(extra or {})
         if replicate:
-            changes["seed"] = int(self.base.seed) + int(replicate)
-        return scenario.replace(self.base, changes) if changes else self.base
+            changes["seed"] = int(base.seed) + int(replicate)
+        return scenario.replace(base, changes) if changes else base
+
+
+_GEN_KEYS = ("followers", "types", "seed", "degree", "duration", "tick_hz", "publish_hz", "name")
 
 
 def _values(t: Mapping, where: str) -> tuple[Any, ...]:
@@ -183,9 +205,30 @@ def _values(t: Mapping, where: str) -> tuple[Any, ...]:
     return tuple(float(v) for v in np.linspace(r["start"], r["stop"], r["count"]))
 
 
-def _check_path(base, path: str, value: Any, where: str) -> None:
+def _generated(params: Mapping[str, Any], sets: Mapping[str, Any]):
+    """``design generate``'s scenario for ``params``, with the ``[set]`` changes."""
+    from design.generate import GenerateParams, generate
+
     try:
-        scenario.replace(base, path, value)
+        scn = scenario.parse_scenario(generate(GenerateParams(**params)))
+    except TypeError as exc:
+        raise ConfigError(f"generate: {exc}") from None
+    return scenario.replace(scn, dict(sets)) if sets else scn
+
+
+def _check_path(base, path: str, value: Any, where: str, gen: Mapping | None = None,
+                sets: Mapping | None = None) -> None:
+    try:
+        if path.startswith(GEN):
+            if gen is None:
+                raise ConfigError(f"{path}: a generate.* axis needs a [generate] table")
+            key = path[len(GEN):]
+            if key not in _GEN_KEYS:
+                raise ConfigError(f"{path}: not a parameter of design generate (it has: "
+                                  f"{', '.join(_GEN_KEYS)})")
+            _generated({**gen, key: value}, sets or {})
+        else:
+            scenario.replace(base, path, value)
     except ConfigError as exc:
         raise ConfigError(f"{where}: {exc}") from None
 
@@ -205,16 +248,27 @@ def parse_experiment(data: Any, base_dir: Path | None = None,
         raise ConfigError(f"format: must be {FORMAT!r}, got {d['format']!r}")
     if d["version"] != 1:
         raise ConfigError(f"version: unsupported version {d['version']!r} (this reader: 1)")
-    scn_path = Path(d["scenario"])
-    if not scn_path.is_absolute() and base_dir is not None:
-        scn_path = base_dir / scn_path
-    try:
-        base = scenario.load_scenario(scn_path)
-    except ConfigError as exc:
-        raise ConfigError(f"scenario: {exc}") from None
     sets = dict(val.table(d["set"], "set", error=ConfigError))
     for k, path in enumerate(val.array(d["unset"], "unset", error=ConfigError)):
         sets[val.string(path, f"unset[{k}]", error=ConfigError)] = None
+    gen = None
+    if (d["scenario"] is None) == (d["generate"] is None):
+        raise ConfigError("scenario: give either scenario (a file) or [generate]")
+    if d["generate"] is not None:
+        gen = dict(val.table(d["generate"], "generate", _GEN_KEYS, ("followers",),
+                             error=ConfigError))
+        try:
+            base = _generated(gen, {})
+        except ConfigError as exc:
+            raise ConfigError(f"generate: {exc}") from None
+    else:
+        scn_path = Path(d["scenario"])
+        if not scn_path.is_absolute() and base_dir is not None:
+            scn_path = base_dir / scn_path
+        try:
+            base = scenario.load_scenario(scn_path)
+        except ConfigError as exc:
+            raise ConfigError(f"scenario: {exc}") from None
     if sets:
         try:
             base = scenario.replace(base, sets)
@@ -228,7 +282,7 @@ def parse_experiment(data: Any, base_dir: Path | None = None,
         if any(ax.path == b.path for b in axes):
             raise ConfigError(f"{w}.path: {ax.path} is already an axis")
         for v in {0: ax.values[0], -1: ax.values[-1]}.values():
-            _check_path(base, ax.path, v, f"{w}.path")
+            _check_path(base, ax.path, v, f"{w}.path", gen, sets)
         axes.append(ax)
     bis = None
     if d["bisect"] is not None:
@@ -256,4 +310,4 @@ def parse_experiment(data: Any, base_dir: Path | None = None,
     return Experiment(name=d["name"], base=base, backend=d["backend"],
                       replicates=d["replicates"], time_scale=d["time_scale"],
                       axes=tuple(axes), bisect=bis, criterion=crit, sets=sets, source=source,
-                      document=dict(data))
+                      document=dict(data), generate=gen)

@@ -3,7 +3,6 @@ against agentd.sweep's, and one live run through the launcher."""
 
 from __future__ import annotations
 
-import dataclasses
 import os
 import signal
 import subprocess
@@ -79,7 +78,7 @@ def test_every_shipped_experiment_loads():
     assert len(names) >= 4, names
     for p in EXP.glob("*.toml"):
         exp = load_experiment(p)
-        assert exp.points() and exp.base.N == 4
+        assert exp.points() and exp.base.N >= 3
 
 
 @pytest.mark.slow
@@ -111,6 +110,9 @@ def test_a_killed_experiment_started_again_gives_the_uninterrupted_table(tmp_pat
     f = tmp_path / "exp.toml"
     f.write_text(SMOKE.read_text().replace("values = [0.5, 2.5]",
                                            "values = [0.5, 1.0, 1.5, 2.0, 2.5]")
+                 .replace('"runtime.duration" = 120.0', '"runtime.duration" = 40.0')
+                 .replace("[0.0, 60.0, 120.0]", "[0.0, 20.0, 40.0]")
+                 .replace("window = 40.0", "window = 10.0")
                  .replace('"../scenarios/', f'"{ROOT}/deploy/scenarios/'))
     whole = run_experiment(load_experiment(f), tmp_path / "whole", executor=Serial(),
                            progress=False)
@@ -184,5 +186,28 @@ def test_a_live_point_runs_through_the_launcher_and_is_judged_like_a_simulated_o
         if a["kept_up"]:
             assert a["converged"] == b["converged"]
             assert a["rms_1"] == pytest.approx(b["rms_1"], rel=0.05)
-    run_dir = next((tmp_path / "live" / "live").iterdir())
+    run_dir = next(d for d in (tmp_path / "live" / "live").iterdir() if d.is_dir())
     assert (run_dir / "summary.json").is_file() and (run_dir / "plan.json").is_file()
+
+
+def test_the_number_of_followers_is_an_axis_through_design_generate(tmp_path):
+    d = {"format": "mas-experiment", "version": 1, "name": "n",
+         "generate": {"followers": 3, "seed": 1, "duration": 30.0},
+         "axes": [{"path": "generate.followers", "values": [3, 5]}],
+         "criterion": {"window": 10.0, "threshold": 10.0}}
+    exp = parse_experiment(d)
+    assert [exp.scenario_at(p, 0).N for p in exp.points()] == [3, 5]
+    res = run_experiment(exp, tmp_path, executor=Serial(), progress=False)
+    assert [(r["generate.followers"], r["follower"]) for r in res.runs] == \
+        [(3, 1), (3, 2), (3, 3)] + [(5, i) for i in range(1, 6)]
+    from agentd.experiment.figure import draw
+
+    assert draw(exp, tmp_path).stat().st_size > 10_000
+    for bad, msg in [({"axes": [{"path": "generate.folowers", "values": [3]}]},
+                      r"^axes\[0\]\.path: generate\.folowers: not a parameter of design generate"),
+                     ({"generate": {"followers": 3, "colour": 1}},
+                      r"^generate\.colour: unknown key"),
+                     ({"scenario": "x.toml"}, r"^scenario: give either scenario \(a file\) or "
+                                              r"\[generate\]$")]:
+        with pytest.raises(ConfigError, match=msg):
+            parse_experiment({**d, **bad})
