@@ -76,11 +76,10 @@ def draw(exp, out_dir: Path, gains=None) -> Path:
                 x = ids.index(int(r["follower"])) + (k - 0.5) * width
                 lo, hi = r["lo"], r["hi"]
                 if isinstance(lo, float) and math.isfinite(lo):
-                    top = hi if isinstance(hi, float) and math.isfinite(hi) else exp.bisect.hi
-                    ax.bar(x, top - lo, width * 0.9, bottom=lo, color=_COLOURS[b], alpha=0.8,
-                           label=f"{b}: converges below, diverges above"
-                           if r is rows[0] else None)
-                    ax.plot([x - width * 0.45, x + width * 0.45], [lo, lo], color="black", lw=1)
+                    ax.bar(x, lo - exp.bisect.lo, width * 0.9, bottom=exp.bisect.lo,
+                           color=_COLOURS[b], alpha=0.8,
+                           label=f"{b}: converged up to" if r is rows[0] else None)
+                    ax.text(x, lo, f"{lo:.2f}", ha="center", va="bottom", fontsize=7)
         if gains is not None and exp.bisect.path.startswith("links[act/{i}/{i}]") \
                 and exp.bisect.path.endswith(".profile.offset"):
             for n, i in enumerate(ids):

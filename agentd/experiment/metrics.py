@@ -9,7 +9,9 @@ simulation's format), so the experiment judges both from it, with nothing else:
   window before it: the run's phases are extended with ``T - window`` and
   ``T - window / 2`` (:func:`judged_phases`), so the summary holds them;
 - ``converged``: :class:`agentd.sweep.ConvergenceCriterion`'s rule on ``late`` and
-  ``early`` (finite, ``late <= threshold``, and ``late <= early`` or below ``floor``);
+  ``early`` (finite, ``late <= threshold``, and ``late <= early`` or below ``floor``); with
+  ``relative``, the threshold is times the largest error of the first half window
+  (``first``; the phases then also start a boundary at ``window / 2``);
 - ``settling``: the end of the last bin (0.5 s) whose tracking RMS exceeds the threshold;
   NaN when the error is above it at the end.
 """
@@ -24,13 +26,15 @@ from agentd.sweep import ConvergenceCriterion
 __all__ = ["judged_phases", "score", "METRIC_COLUMNS"]
 
 #: The per-follower columns :func:`score` gives (``rms_<k>`` come first, one per phase).
-METRIC_COLUMNS = ("final", "late", "early", "converged", "settling", "finite")
+METRIC_COLUMNS = ("final", "late", "early", "first", "converged", "settling", "finite")
 
 
 def judged_phases(phases: tuple[float, ...], duration: float,
                   crit: ConvergenceCriterion) -> tuple[float, ...]:
     """``phases`` with ``T - window`` and ``T - window / 2`` added (``T``: the duration)."""
     extra = {duration - crit.window, duration - crit.window / 2.0}
+    if crit.relative:
+        extra.add(crit.window / 2.0)
     out = sorted({float(p) for p in phases if p <= duration} | {max(0.0, e) for e in extra}
                  | {0.0, float(duration)})
     return tuple(out)
@@ -71,10 +75,15 @@ def score(summary: Mapping, base_phases: tuple[float, ...],
         fin = ag.get("final_tracking")
         row["final"] = math.nan if fin is None else float(fin)
         row["late"], row["early"] = late, early
+        thr = crit.threshold
+        if crit.relative:
+            first = _phase_max(ag, 0.0, half)
+            row["first"] = first
+            thr = crit.threshold * first
         row["finite"] = finite
-        row["converged"] = bool(finite and late <= crit.threshold
+        row["converged"] = bool(finite and late <= thr
                                 and (late <= early or late <= crit.floor))
-        row["settling"] = _settling(ag.get("tracking_bins"), crit.threshold)
+        row["settling"] = _settling(ag.get("tracking_bins"), thr)
         out[i] = row
     return out
 

@@ -115,10 +115,23 @@ def _absolute_traces(doc: dict, base_dir: str | None) -> dict:
 # --------------------------------------------------------------------------- the jobs
 
 
-def run_key(point: int, replicate: int, changes: Mapping[str, Any]) -> str:
-    """The identity of one run in the journal (its point, replicate and every change)."""
-    return json.dumps([point, replicate, sorted((k, v) for k, v in changes.items())],
+def run_key(point: int, replicate: int, changes: Mapping[str, Any], context: str = "") -> str:
+    """The identity of one run in the journal: its point, replicate and every change, and
+    the ``context`` (:func:`context_of`): a journal of another description is not reused."""
+    return json.dumps([point, replicate, sorted((k, v) for k, v in changes.items()), context],
                       sort_keys=True, default=str)
+
+
+def context_of(exp: Experiment, backend: str) -> str:
+    """A digest of what every run of ``exp`` depends on besides its own changes."""
+    import hashlib
+
+    c = exp.criterion
+    text = json.dumps({"base": exp.base.document, "sets": exp.sets, "backend": backend,
+                       "generate": exp.generate, "time_scale": exp.time_scale,
+                       "criterion": [c.window, c.threshold, c.floor, c.relative]},
+                      sort_keys=True, default=str)
+    return hashlib.sha256(text.encode()).hexdigest()[:16]
 
 
 @dataclass
@@ -131,11 +144,11 @@ class _Request:
     tested: dict[int, float] = field(default_factory=dict)   # bisect: follower -> value
 
 
-def _grid_job(exp: Experiment, point: Point, rep: int):
-    yield _Request(run_key(point.index, rep, {}), point, rep, 0, {})
+def _grid_job(exp: Experiment, point: Point, rep: int, ctx: str):
+    yield _Request(run_key(point.index, rep, {}, ctx), point, rep, 0, {})
 
 
-def _bisect_job(exp: Experiment, point: Point, rep: int, margins: list):
+def _bisect_job(exp: Experiment, point: Point, rep: int, margins: list, ctx: str):
     b = exp.bisect
     ids = exp.base_at(point).ids
     step = 0
@@ -143,7 +156,7 @@ def _bisect_job(exp: Experiment, point: Point, rep: int, margins: list):
     def req(values: dict[int, float]):
         nonlocal step
         ch = b.changes(values)
-        r = _Request(run_key(point.index, rep, ch), point, rep, step, ch, dict(values))
+        r = _Request(run_key(point.index, rep, ch, ctx), point, rep, step, ch, dict(values))
         step += 1
         return r
 
@@ -267,6 +280,7 @@ def run_experiment(exp: Experiment, out_dir: Path, *, backend: str | None = None
 
     margins: list[dict] = []
     jobs = []
+    ctx = context_of(exp, backend)
     grid = exp.points()
     if points is not None:
         bad = sorted(set(points) - set(range(len(grid))))
@@ -278,8 +292,8 @@ def run_experiment(exp: Experiment, out_dir: Path, *, backend: str | None = None
         grid = [p for p in grid if p.index in set(points)]
     for p in grid:
         for rep in range(exp.replicates):
-            jobs.append(_bisect_job(exp, p, rep, margins) if exp.bisect else
-                        _grid_job(exp, p, rep))
+            jobs.append(_bisect_job(exp, p, rep, margins, ctx) if exp.bisect else
+                        _grid_job(exp, p, rep, ctx))
     per_job = (2 + exp.bisect.steps) if exp.bisect else 1
     bar = Progress(f"experiment {exp.name} ({backend})", len(jobs) * per_job,
                    quiet=not progress)

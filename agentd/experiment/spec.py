@@ -81,6 +81,8 @@ _CRITERION = S.Table(name="[criterion]", default={}, fields={
                        doc="largest tracking error at the end of a converged run"),
     "floor": S.Num(rule="positive", default=_CRIT.floor,
                    doc="below it the error counts as zero (the growth test is waived)"),
+    "relative": S.Bool(default=_CRIT.relative,
+                       doc="threshold relative to the largest error of the first half window"),
 })
 _BISECT = S.Table(name="[bisect]", default=None, fields={
     "path": S.Str(doc="a scenario field path with {i} for the follower's id"),
@@ -303,7 +305,8 @@ def parse_experiment(data: Any, base_dir: Path | None = None,
     if d["time_scale"] < 1.0:
         raise ConfigError(f"time_scale: must be >= 1, got {d['time_scale']}")
     c = _CRITERION.read(d["criterion"], "criterion", ConfigError)
-    crit = ConvergenceCriterion(window=c["window"], threshold=c["threshold"], floor=c["floor"])
+    crit = ConvergenceCriterion(window=c["window"], threshold=c["threshold"], floor=c["floor"],
+                                relative=c["relative"])
     if crit.window > base.runtime.duration:
         raise ConfigError(f"criterion.window: {crit.window:g} s is longer than the run "
                           f"({base.runtime.duration:g} s)")

@@ -155,12 +155,12 @@ def test_the_bisection_is_agentd_sweeps_on_the_same_runs(tmp_path):
              unset=["followers[*].disturbance"],
              bisect={"path": "links[act/{i}/{i}].profile.offset", "lo": 0.0, "hi": 4.0,
                      "tol": 0.25},
-             criterion={"window": 40.0, "threshold": 0.1})
+             criterion={"window": 40.0, "threshold": 0.5, "relative": True})
     exp = parse_experiment(d)
     res = run_experiment(exp, tmp_path, executor=Serial(), progress=False)
     base = exp.base
     gains = design_scenario(base, best_effort=True, margins=False, warn=lambda m: None)
-    crit = ConvergenceCriterion(window=40.0, threshold=0.1)
+    crit = ConvergenceCriterion(window=40.0, threshold=0.5, relative=True)
     ref = input_delay_margins(without_disturbances(base), gains, config_from_scenario(base),
                               lo=0.0, hi=4.0, tol=0.25, crit=crit)
     got = {m["follower"]: (m["lo"], m["hi"]) for m in res.margins}

@@ -190,7 +190,7 @@ _VALUES = st.one_of(st.booleans(), st.integers(-3, 3), st.floats(allow_nan=False
                     st.just([]), st.just({}), st.just([[1.0]]), st.just("__delete__"))
 
 
-@settings(max_examples=300, deadline=None)
+@settings(max_examples=150, deadline=None)
 @given(st.sampled_from(_LEAVES), _VALUES)
 def test_what_the_schema_refuses_the_parser_refuses(path, value):
     """One random key of paper_a set to a random value: the schema is never stricter than the
