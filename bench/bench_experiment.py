@@ -1,12 +1,13 @@
 """The simulate backend's speed-up: one experiment on 1 worker, then on every core.
 
-    python bench/bench_experiment.py [--points 8] [--duration 100] [--workers 2]
+    python bench/bench_experiment.py [--points 16] [--duration 100] [--workers 2] [--repeat 2]
 
 The experiment is paper scenario (a) shortened to ``--duration`` scenario seconds, with
 ``--points`` values of the input delay's offset (one simulation each). It runs twice in
 this invocation, on a pool of 1 worker and of ``--workers`` (default: every core), into
-two fresh directories; the bench prints each wall time, their ratio and whether the two
-tables are identical (they must be: the runs are deterministic). The runs' own CPU time
+fresh directories, ``--repeat`` times alternately (1, N, 1, N, ...); the bench prints the
+best wall time of each, their ratio and whether the tables are identical (they must be:
+the runs are deterministic). The runs' own CPU time
 (summed over the workers) is printed too: on a host with steal, the ratio falls below the
 number of cores even with perfect scaling, and the CPU line shows why.
 """
@@ -54,14 +55,20 @@ def timed(exp, workers: int, out: Path) -> tuple[float, float, bytes]:
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--points", type=int, default=8)
+    ap.add_argument("--points", type=int, default=16)
     ap.add_argument("--duration", type=float, default=100.0)
     ap.add_argument("--workers", type=int, default=cores())
+    ap.add_argument("--repeat", type=int, default=2)
     a = ap.parse_args(argv)
     exp = experiment(a.points, a.duration)
+    ones, manys = [], []
     with tempfile.TemporaryDirectory(prefix="bench_experiment_") as tmp:
-        one = timed(exp, 1, Path(tmp) / "one")
-        many = timed(exp, a.workers, Path(tmp) / "many")
+        for k in range(max(1, a.repeat)):
+            ones.append(timed(exp, 1, Path(tmp) / f"one{k}"))
+            manys.append(timed(exp, a.workers, Path(tmp) / f"many{k}"))
+    one, many = min(ones), min(manys)
+    if len({t[2] for t in ones + manys}) != 1:
+        one = (one[0], one[1], b"differ")
     ratio = one[0] / many[0]
     print(f"experiment: {a.points} simulations of {a.duration:g} s (paper (a))")
     print(f"1 worker:  {one[0]:.2f} s wall, {one[1]:.2f} s CPU of the workers")

@@ -25,6 +25,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from agentd.experiment import main as experiment  # noqa: E402
+from agentd.experiment.figure import draw  # noqa: E402
 from agentd.experiment.spec import load_experiment  # noqa: E402
 
 EXP = ROOT / "deploy" / "experiments"
@@ -66,6 +67,13 @@ def run(name: str, out: Path, live: bool) -> None:
     if live:
         experiment(path, backend="live", out=out / name / "live",
                    points=SPOT if name == MAP else None)
+        gains = None
+        if exp.bisect is not None:
+            from design.api import design_scenario
+
+            gains = design_scenario(exp.base, best_effort=True, margins=True,
+                                    warn=lambda m: None)
+        draw(exp, out / name / "simulate", gains)     # again: with the live results beside
     print(f"{name}: done ({exp.time_scale:g} x)", file=sys.stderr)
 
 

@@ -471,6 +471,8 @@ def first_negative(profile: Profile, horizon: float | None,
         negative, and the time and value of the minimum of that first negative
         stretch.
     """
+    if profile.raw_bounds(None if isinstance(profile, Trace) else horizon)[0] >= 0.0:
+        return None         # its lower bound (exact, or an enclosure for a sum) is >= 0
     if isinstance(profile, Trace):
         t = np.asarray(profile.times, dtype=float)
     elif horizon is None:

@@ -75,7 +75,12 @@ class Serial(Executor):
 class LocalPool(Executor):
     """A pool of ``workers`` processes (default: every core)."""
 
-    def __init__(self, workers: int | None = None) -> None:
+    def __init__(self, workers: int | None = None, preload: tuple[str, ...] = (
+            "agentd.simulate", "scenario")) -> None:
+        import importlib
+
+        for m in preload:          # imported once here: forked workers start with them
+            importlib.import_module(m)
         self.workers = max(1, int(workers or cores()))
         self._pool = ProcessPoolExecutor(max_workers=self.workers)
         self._pending: dict = {}

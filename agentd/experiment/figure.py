@@ -124,6 +124,9 @@ def draw(exp, out_dir: Path, gains=None) -> Path:
         fig, axes = plt.subplots(nrow, ncol, figsize=(3.2 * ncol + 1, 2.8 * nrow + 0.6),
                                  squeeze=False, constrained_layout=True)
         a0 = exp.axes[0]
+        logs = [math.log10(r[metric]) for b in backends for r in _read(src[b] / "runs.csv")
+                if isinstance(r.get(metric), float) and r[metric] > 0]
+        lo_c, hi_c = (min(logs), max(logs)) if logs else (-3.0, 1.0)
         for n, i in enumerate(ids):
             ax = axes[n // ncol][n % ncol]
             for b in backends:
@@ -145,18 +148,24 @@ def draw(exp, out_dir: Path, gains=None) -> Path:
                     ax.set_ylabel(f"RMS |y_i - y_0|, phase {last}", fontsize=7)
                 else:
                     a1 = exp.axes[1]
-                    for r in rows:
-                        x, y = r[a0.path], r[a1.path]
-                        if b == "simulate":
-                            v = r[metric]
-                            c = math.log10(v) if isinstance(v, float) and v > 0 else math.nan
-                            ax.scatter([x], [y], c=[c], cmap="viridis", vmin=-3, vmax=1,
-                                       marker="s", s=260, edgecolors="none")
+                    if b == "simulate":
+                        vals = [r[metric] for r in rows]
+                        c = [math.log10(v) if isinstance(v, float) and v > 0 else math.nan
+                             for v in vals]
+                        sc = ax.scatter([r[a0.path] for r in rows], [r[a1.path] for r in rows],
+                                        c=c, cmap="viridis", vmin=lo_c, vmax=hi_c, marker="s",
+                                        s=260, edgecolors="none")
+                        for r in rows:
                             if not r["converged"]:
-                                ax.plot(x, y, "wx", ms=7, mew=1.5)
-                        else:
-                            ax.plot(x, y, "o", ms=9, mec=_COLOURS[b], mew=1.5,
-                                    mfc=_COLOURS[b] if r["converged"] else "none")
+                                ax.plot(r[a0.path], r[a1.path], "wx", ms=7, mew=1.5)
+                        if n % ncol == ncol - 1 or n == len(ids) - 1:
+                            cb = fig.colorbar(sc, ax=ax, fraction=0.08)
+                            cb.set_label(f"log10 RMS, phase {last}", fontsize=7)
+                            cb.ax.tick_params(labelsize=6)
+                    else:
+                        for r in rows:
+                            ax.plot(r[a0.path], r[a1.path], "o", ms=9, mec=_COLOURS[b],
+                                    mew=1.5, mfc=_COLOURS[b] if r["converged"] else "none")
                     ax.set_xlabel(a0.path, fontsize=7)
                     ax.set_ylabel(a1.path, fontsize=7)
             ax.set_title(f"follower {i}", fontsize=9)
@@ -165,8 +174,8 @@ def draw(exp, out_dir: Path, gains=None) -> Path:
         for n in range(len(ids), nrow * ncol):
             axes[n // ncol][n % ncol].axis("off")
         how = ("filled: converged, open: not" if len(exp.axes) == 1 else
-               "colour: log10 RMS (simulated), x: did not converge; circles: live, filled "
-               "where it converged")
+               "squares: simulated, colour log10 RMS of the last phase, x: did not converge; "
+               "circles: live, filled where it converged")
         fig.suptitle(f"{exp.name} ({', '.join(backends)}): {how}", fontsize=9)
     fig.savefig(path, dpi=110)
     plt.close(fig)

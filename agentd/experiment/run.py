@@ -153,24 +153,37 @@ def _bisect_job(exp: Experiment, point: Point, rep: int, margins: list, ctx: str
     ids = exp.base_at(point).ids
     step = 0
 
-    def req(values: dict[int, float]):
+    def req(values: dict[int, float], attempt: int = 0):
         nonlocal step
         ch = b.changes(values)
-        r = _Request(run_key(point.index, rep, ch, ctx), point, rep, step, ch, dict(values))
+        ctx_a = ctx if not attempt else f"{ctx}#{attempt}"
+        r = _Request(run_key(point.index, rep, ch, ctx_a), point, rep, step, ch, dict(values))
         step += 1
         return r
 
-    ok_hi = yield req({i: b.hi for i in ids})
-    ok_lo = yield req({i: b.lo for i in ids})
+    def ask(values: dict[int, float]):
+        """The followers' verdicts at ``values``; a run the host did not keep up with (a
+        live run: verdict None) is run again, at most RETRIES times."""
+        for attempt in range(1 + RETRIES):
+            ok = yield req(values, attempt)
+            if all(ok.get(i) is not None for i in ids):
+                break
+        return ok
+
+    ok_hi = yield from ask({i: b.hi for i in ids})
+    ok_lo = yield from ask({i: b.lo for i in ids})
     lo = {i: b.lo for i in ids}
     hi = {i: b.hi for i in ids}
     active = [i for i in ids if ok_lo.get(i) and ok_hi.get(i) is False]
+    unusable = {i for i in ids if ok_lo.get(i) is None or ok_hi.get(i) is None}
     while active and max(hi[i] - lo[i] for i in active) > b.tol:
         mid = {i: (0.5 * (lo[i] + hi[i]) if i in active else lo[i]) for i in ids}
-        ok = yield req(mid)
+        ok = yield from ask(mid)
         for i in list(active):
             v = ok.get(i)
-            if v is None:          # a live run the host did not keep up with: retried below
+            if v is None:          # the host did not keep up, even when run again
+                unusable.add(i)
+                active.remove(i)
                 continue
             if v:
                 lo[i] = mid[i]
@@ -183,7 +196,11 @@ def _bisect_job(exp: Experiment, point: Point, rep: int, margins: list, ctx: str
             "point": point.index, "replicate": rep, **_axis_cols(exp, point), "follower": i,
             "lo": lo[i] if ok_lo.get(i) else math.nan,
             "hi": math.inf if ok_hi.get(i) else (hi[i] if ok_lo.get(i) else b.lo),
-            "runs": step, "tol": b.tol})
+            "runs": step, "tol": b.tol, "host_kept_up": i not in unusable})
+
+
+#: A bisection's run that the host did not keep up with is run again this many times.
+RETRIES = 2
 
 
 def _axis_cols(exp: Experiment, point: Point) -> dict[str, Any]:
@@ -220,11 +237,11 @@ def _journal(path: Path) -> dict[str, dict]:
 
 
 def _scenario_for(exp: Experiment, r: _Request):
-    s = exp.scenario_at(r.point, r.replicate, r.changes)
-    phases = judged_phases(exp.base.runtime.phases, s.runtime.duration, exp.criterion)
-    import scenario as scn_mod
-
-    return scn_mod.replace(s, "runtime.phases", list(phases))
+    """The run's scenario, with the judged phases: one derivation (one parse)."""
+    changes = {**r.point.changes, **r.changes}
+    duration = changes.get("runtime.duration", exp.base_at(r.point).runtime.duration)
+    phases = judged_phases(exp.base.runtime.phases, float(duration), exp.criterion)
+    return exp.scenario_at(r.point, r.replicate, {**r.changes, "runtime.phases": list(phases)})
 
 
 def run_experiment(exp: Experiment, out_dir: Path, *, backend: str | None = None,

@@ -136,7 +136,7 @@ def test_bench_simulate_quick_json_and_doc(tmp_path):
 @pytest.mark.slow
 def test_bench_experiment_prints_both_times_and_identical_tables():
     out = _ok(run_tool([PY, BENCH / "bench_experiment.py", "--points", "2", "--duration", "20",
-                        "--workers", "2"], 240))
+                        "--workers", "2", "--repeat", "1"], 240))
     r = last_json(out)
     assert r["points"] == 2 and r["workers"] == 2 and r["identical"] is True
     assert finite(r["wall_1"], r["wall_n"], r["cpu_1"], r["cpu_n"], r["speedup"])
