@@ -67,14 +67,20 @@ def run(name: str, out: Path, live: bool) -> None:
     if live:
         experiment(path, backend="live", out=out / name / "live",
                    points=SPOT if name == MAP else None)
-        gains = None
-        if exp.bisect is not None:
-            from design.api import design_scenario
-
-            gains = design_scenario(exp.base, best_effort=True, margins=True,
-                                    warn=lambda m: None)
-        draw(exp, out / name / "simulate", gains)     # again: with the live results beside
     print(f"{name}: done ({exp.time_scale:g} x)", file=sys.stderr)
+
+
+def redraw(name: str, out: Path) -> Path | None:
+    """The experiment's figure from its tables, with every backend's results beside."""
+    exp = load_experiment(EXP / f"{name}.toml")
+    if not (out / name / "simulate" / "runs.csv").is_file():
+        return None
+    gains = None
+    if exp.bisect is not None:
+        from design.api import design_scenario
+
+        gains = design_scenario(exp.base, best_effort=True, margins=True, warn=lambda m: None)
+    return draw(exp, out / name / "simulate", gains)
 
 
 def margins_table(name: str, out: Path) -> list[str]:
@@ -151,16 +157,16 @@ def write_doc(doc: Path, figures: Path, out: Path) -> None:
         body += [f"### {title}", "", f"`deploy/experiments/{name}.toml`; the largest "
                  "`tau_u` that converged, and the smallest that did not:", ""]
         body += margins_table(name, out)
-        fig = out / name / "simulate" / f"{name}.png"
-        if fig.is_file():
+        fig = redraw(name, out)
+        if fig is not None:
             shutil.copyfile(fig, figures / f"{name}.png")
             body += ["", f"![{title}](figures/experiments/{name}.png)"]
         body.append("")
     body += ["### Paper (a), loss against the obs links' delay amplitude", "",
              f"`deploy/experiments/{MAP}.toml`: the map simulated, the live spot-checks on "
              "it (circles):", ""]
-    fig = out / MAP / "simulate" / f"{MAP}.png"
-    if fig.is_file():
+    fig = redraw(MAP, out)
+    if fig is not None:
         shutil.copyfile(fig, figures / f"{MAP}.png")
         body += [f"![Loss against delay amplitude](figures/experiments/{MAP}.png)", ""]
     body += spot_table(out) + [""]

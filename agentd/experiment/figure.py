@@ -92,7 +92,8 @@ def draw(exp, out_dir: Path, gains=None) -> Path:
                             label="certified tau_bar" if n == 0 else None)
         ax.set_xticks(range(len(ids)), [f"follower {i}" for i in ids])
         ax.set_ylabel(exp.bisect.path.replace("{i}", "i") + " (s)")
-        ax.set_title(f"{exp.name}: the largest value that still converges")
+        ax.set_title(f"{exp.name}: the largest value that still converges (time scale "
+                     f"{exp.time_scale:g})", fontsize=10)
         ax.legend(fontsize=8, loc="best")
         ax.grid(axis="y", alpha=0.3)
     elif any(a.path.startswith("generate.") for a in exp.axes):
