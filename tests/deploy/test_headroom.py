@@ -4,7 +4,10 @@ The footprint budget (docs/agentd.md, "Footprint") leaves most of the 2-core
 machine free; this test takes one core away for the whole run with a busy loop
 and checks that the live run still matches its prediction (worst relative RMS
 difference <= 5 %, the script's positive verdict).  It is the README's main
-command (400 s of scenario at time scale 1), so it takes about 7 minutes.
+command at time scale 1, cut to its first 220 s of scenario: the transient, the
+steady state and the disturbance's onset at t = 200, at the full run's rates
+(the whole 400 s runs at higher time scales in test_run_cluster.py), so it
+takes about 4 minutes.
 """
 
 from __future__ import annotations
@@ -19,6 +22,9 @@ import pytest
 from deploy_testlib import kill_leftovers, load_json, ports, start_cluster
 
 pytestmark = [pytest.mark.multiprocess, pytest.mark.slow]
+
+#: Scenario seconds: past the disturbance's start (t = 200), the last phase the run enters.
+DURATION = 220
 
 
 def _cpu_seconds(pid: int) -> float:
@@ -37,7 +43,7 @@ def test_default_run_with_a_core_taken_still_matches(tmp_path):
     log = tmp_path / "run_cluster.out"
     t0 = time.monotonic()
     try:
-        p = start_cluster(["--viewer", "none", "--run-dir", str(run_dir),
+        p = start_cluster(["--duration", str(DURATION), "--viewer", "none", "--run-dir", str(run_dir),
                            "--router-port", str(rp), "--grpc-port", str(gp),
                            "--web-port", str(wp)], log)
         try:
@@ -57,4 +63,5 @@ def test_default_run_with_a_core_taken_still_matches(tmp_path):
     assert last.startswith("live run matches the prediction: "), last
     v = load_json(run_dir / "summary.json")["verdict"]
     assert v["match"] and v["worst_relative"] <= 0.05 and v["host_kept_up"], v
+    assert load_json(run_dir / "summary.json")["duration"] >= DURATION - 5
     print(f"headroom: {last}; spinner {spun:.0f} s of CPU in {wall:.0f} s")
