@@ -137,6 +137,9 @@ def _add_monitor(sub) -> None:
                                     "event is logged to Rerun and kept in the summary")
     p.add_argument("--faults-executed", help="the kill faults as executed (RUN_DIR/faults.json), "
                                              "read when the summary is written")
+    p.add_argument("--rerun-live-url", metavar="URL",
+                   help="the live view's Rerun server: one entity per plot, 10 rows per "
+                        "scenario second, beside the full series at --rerun-url")
     p.set_defaults(func=_run_monitor)
 
 
@@ -145,7 +148,7 @@ def _run_monitor(a) -> int:
 
     cfg = MonitorConfig(
         **_common_net_config(a), summary=a.summary, events=a.events,
-        faults_executed=a.faults_executed)
+        faults_executed=a.faults_executed, rerun_live_url=a.rerun_live_url)
     return main(cfg)
 
 
@@ -446,6 +449,9 @@ def _add_viewer(sub) -> None:
     p.add_argument("--host", default="127.0.0.1", help="address to bind (default 127.0.0.1)")
     p.add_argument("--grpc-port", type=int, default=9876, help="gRPC port (default 9876)")
     p.add_argument("--web-port", type=int, default=9090, help="web viewer port (default 9090)")
+    p.add_argument("--live-port", type=int,
+                   help="serve the live view (agentd monitor --rerun-live-url) on this port and "
+                        "show it in the viewer (default: the viewer shows the full stream)")
     p.add_argument("--run-info", help="markdown file shown in the Run tab")
     p.add_argument("--duration", type=float,
                    help="scenario seconds the plots span (default: the scenario's)")
@@ -467,8 +473,8 @@ def _run_viewer(a) -> int:
 
             raise ConfigError(f"--run-info: {e}") from None
     cfg = ViewerConfig(mode=a.mode, recording_id=a.recording_id, save=Path(a.save), host=a.host,
-                       grpc_port=a.grpc_port, web_port=a.web_port, run_info=info,
-                       duration=a.duration, status=a.status)
+                       grpc_port=a.grpc_port, web_port=a.web_port, live_port=a.live_port,
+                       run_info=info, duration=a.duration, status=a.status)
     return main(a.scenario, cfg)
 
 
@@ -527,6 +533,9 @@ def _add_launch(sub) -> None:
                    help="Rerun gRPC port (default 9876)")
     p.add_argument("--web-port", default="9090", metavar="P",
                    help="Rerun web viewer port (default 9090)")
+    p.add_argument("--live-port", metavar="P",
+                   help="the live view's Rerun server, which the viewer shows (default: a "
+                        "free port; give it on every machine of a split run)")
     p.add_argument("--connect", metavar="EP",
                    help="use this Zenoh router (e.g. tcp/10.0.0.5:7447) instead of starting one")
     p.add_argument("--roles", default="all", metavar="LIST",
@@ -599,7 +608,8 @@ def _run_launch(a) -> int:
             scenario=a.scenario or str(DEFAULT_SCENARIO), time_scale=a.time_scale,
             duration=a.duration, viewer=a.viewer, run_dir=a.run_dir, overwrite=a.overwrite,
             gains=a.gains, listen=a.listen, router_port=a.router_port, grpc_port=a.grpc_port,
-            web_port=a.web_port, connect=a.connect, roles=a.roles, run_id=a.run_id,
+            web_port=a.web_port, live_port=a.live_port, connect=a.connect, roles=a.roles,
+            run_id=a.run_id,
             epoch_ns=a.epoch_ns, rerun_url=a.rerun_url, start_delay=a.start_delay,
             compare=a.compare, tolerance=a.tolerance, keep_viewer=a.keep_viewer,
             netns_plan=a.netns_plan, rt_priority=a.rt_priority, tls_dir=a.tls_dir,

@@ -42,6 +42,7 @@ from __future__ import annotations
 import json
 import logging
 import math
+import re
 import sys
 import threading
 import time
@@ -51,6 +52,7 @@ from pathlib import Path
 import msgpack
 
 from agentd import rrlog
+from agentd.liveview import LiveRows
 from agentd.events import EventLog
 from agentd.recovery import read_executed
 from agentd.faultsummary import fault_windows
@@ -70,7 +72,9 @@ __all__ = ["MonitorConfig", "Monitor", "main"]
 #: resolution; the summary uses every row).
 LOG_HZ = 25.0
 #: Wall seconds between two sends of the batched series to Rerun.
-FLUSH_S = 2.0
+FLUSH_S = 1.0
+#: Wall seconds between two sends of the live view's rows (a few entities: agentd.liveview).
+LIVE_FLUSH_S = 0.5
 
 log = logging.getLogger("agentd.monitor")
 
@@ -97,6 +101,9 @@ class MonitorConfig:
         The status file for the supervisor (:mod:`mascore.status`): phases
         ``config``, ``ready``, ``running``, ``done``, and ``FILE.beat``, advanced
         once per pass of the main loop (None: none).
+    rerun_live_url : str or None
+        The live view's server (:mod:`agentd.liveview`): the few series a live viewer
+        draws, beside the full recording at ``rerun_url`` (None: none).
     """
 
     scenario: str
@@ -111,6 +118,7 @@ class MonitorConfig:
     rerun_url: str | None = None
     rerun_save: str | None = None
     recording_id: str | None = None
+    rerun_live_url: str | None = None
     grace: float = 0.5
     epoch_file: str | None = None
     tls_dir: str | None = None
@@ -136,6 +144,10 @@ class MonitorConfig:
             raise ConfigError(f"--summary: directory {parent} does not exist")
         if self.rerun_url and self.rerun_save:
             raise ConfigError("--rerun-url, --rerun-save: give one of them")
+        if self.rerun_live_url is not None and not re.fullmatch(r"rerun\+https?://.+/proxy",
+                                                                self.rerun_live_url):
+            raise ConfigError("--rerun-live-url: expected rerun+http://HOST:PORT/proxy, got "
+                              f"'{self.rerun_live_url}'")
 
     def security(self) -> "Security | None":
         """The monitor's TLS material (None: insecure); ConfigError for a missing file."""
@@ -177,14 +189,19 @@ class Monitor:
         For the timestamp sanity checks.
     rec : rerun.RecordingStream, optional
         Where errors are logged (none: no logging).
+    live : rerun.RecordingStream, optional
+        The live view's stream (:mod:`agentd.liveview`; none: no live stream).
     """
 
     def __init__(self, scenario, run_id: str, clock: ScenarioClock, rec=None,
-                 log_agents: bool = True, log_hz: float = LOG_HZ) -> None:
+                 log_agents: bool = True, log_hz: float = LOG_HZ, live=None) -> None:
         self.scenario = scenario
         self.run = run_id
         self.clock = clock
         self.rec = rec
+        self.live = live
+        self._live_rows = (LiveRows((0, *scenario.ids), scenario.ids, scenario.leader.C.shape[0])
+                           if live is not None else None)
         self.sb = SummaryBuilder(scenario, source="live")
         self.ids = (0, *scenario.ids)
         self.dims = {("tel", 0): scenario.leader.n}
@@ -218,7 +235,7 @@ class Monitor:
         # every agent's series (agent/<i>/...) are logged here, once, from the telemetry
         self.log_agents = log_agents and rec is not None
         self._log_every = 1.0 / validators.positive(log_hz, "log_hz")
-        self._flushed = time.monotonic()
+        self._flushed = self._live_flushed = time.monotonic()
         self._next_log: dict[int, float] = {}
         self._profiles = {}
         self._paper = set()
@@ -361,6 +378,8 @@ class Monitor:
                     self.silent.setdefault(i, []).append((round(lt, 3), round(t, 3)))
                 self._last_t[i] = t
             aux = env.aux
+            if self._live_rows is not None and "y" in aux:
+                self._live_rows.output(i, t, aux["y"])
             # Rerun gets every agent's series at log_hz per agent (scenario time); the
             # summary below uses every row
             log_row = self.rec is not None and t >= self._next_log.get(i, -math.inf)
@@ -412,6 +431,8 @@ class Monitor:
             if err is not None:
                 tn, on = err.tracking_norm, err.observer_norm
                 self.last_error[i] = (t, tn, on)
+                if self._live_rows is not None:
+                    self._live_rows.errors(i, t, tn, on)
                 if log_row:
                     self._batch.add_vector(f"monitor/tracking_error/{i}", t, err.tracking)
                     self._batch.add(f"monitor/tracking_norm/{i}", t, tn)
@@ -423,9 +444,16 @@ class Monitor:
         """Send the batched series to Rerun: one column per entity path, at most every
         ``FLUSH_S`` wall seconds (each ``send_columns`` costs about a millisecond,
         whatever its length), or now with ``force``."""
+        now = time.monotonic()
+        if self.live is not None and (force or now - self._live_flushed >= LIVE_FLUSH_S):
+            self._live_flushed = now
+            try:
+                for ent, (ts, rows) in self._live_rows.take(force).items():
+                    rerun_api.send_scalars(self.live, ent, ts, rows)
+            except Exception:            # a logging failure never stops the monitor
+                pass
         if self.rec is None or not len(self._batch):
             return
-        now = time.monotonic()
         if not force and now - self._flushed < FLUSH_S:
             return
         self._flushed = now
@@ -439,14 +467,17 @@ class Monitor:
         for ev in events:
             self.events.append(ev)
             t = ev.get("t")
-            if self.rec is None or not isinstance(t, (int, float)):
+            if (self.rec is None and self.live is None) or not isinstance(t, (int, float)):
                 continue
             text = " ".join(f"{k}={v}" for k, v in ev.items() if k not in ("t", "wall_ns"))
             level = "WARN" if ev.get("event") in ("exit", "fault", "give-up") else "INFO"
-            try:
-                rerun_api.log_text(self.rec, float(t), "events/supervisor", text, level)
-            except Exception:        # a logging failure never stops the monitor
-                pass
+            for rec in (self.rec, self.live):
+                if rec is None:
+                    continue
+                try:
+                    rerun_api.log_text(rec, float(t), "events/supervisor", text, level)
+                except Exception:        # a logging failure never stops the monitor
+                    pass
 
     def set_faults(self, faults) -> None:
         """The run's faults with the kills as executed (:func:`agentd.recovery.read_executed`):
@@ -530,12 +561,14 @@ def _main(cfg: MonitorConfig, scn, status, out) -> int:
     with node:
         stop = node.stop
         rec = rrlog.open_recording(cfg.recording_id or cfg.run_id, cfg.rerun_url, cfg.rerun_save)
+        live = (rrlog.open_recording(cfg.recording_id or cfg.run_id, cfg.rerun_live_url)
+                if cfg.rerun_live_url else None)
         with open_bus(cfg.connect, cfg.mode, cfg.listen, security=cfg.security()) as bus:
             epoch = node.epoch(cfg.epoch_ns, cfg.epoch_file)
             if epoch is None:
                 return 0
             clock = ScenarioClock(epoch, cfg.time_scale)
-            mon = Monitor(scn, cfg.run_id, clock, rec)
+            mon = Monitor(scn, cfg.run_id, clock, rec, live=live)
             events = mon.event_log = EventLog(cfg.events) if cfg.events else None
             subs = mon.attach(bus)
             node.say(f"up (scenario {scn.name!r}, run {cfg.run_id}, agents {list(mon.ids)})")
@@ -571,11 +604,12 @@ def _main(cfg: MonitorConfig, scn, status, out) -> int:
                 print(f"monitor: --faults-executed: {exc}; using the scheduled fault times",
                       file=out, flush=True)
             summary = mon.result()
-    if rec is not None:
-        try:
-            rec.flush(timeout_sec=5.0)
-        except Exception:
-            pass
+    for r in (rec, live):
+        if r is not None:
+            try:
+                r.flush(timeout_sec=5.0)
+            except Exception:
+                pass
     Path(cfg.summary).write_text(json.dumps(summary, indent=1, allow_nan=False) + "\n")
     print(_status_line(mon), file=out, flush=True)
     tel = summary["counters"]["telemetry"]["agents"]

@@ -6,14 +6,21 @@ recording id, then streams to a viewer or sink (``--rerun-url``, gRPC) or
 saves a file (``--rerun-save``).  Time is the ``scenario_time`` timeline
 (scenario seconds).  Entity paths (see ``docs/agentd.md``)::
 
-    agent/<i>/output/<k>   agent/<i>/state/<k>   agent/<i>/observer/<k>
-    agent/<i>/input/<k>    agent/<i>/applied_input/<k>
-    agent/<i>/link_age/<src>   agent/<i>/tick_lateness_ms
-    monitor/tracking_error/<i>/<k>   monitor/tracking_norm/<i>   monitor/observer_error/<i>
+    agent/<i>/output/<k>   agent/<i>/state   agent/<i>/observer
+    agent/<i>/input    agent/<i>/applied_input
+    agent/<i>/link_age/<src>   agent/<i>/link_stale   agent/<i>/tick_lateness_ms
+    monitor/tracking_error/<i>   monitor/tracking_norm/<i>   monitor/observer_error/<i>
 
-Samples are batched: :class:`ScalarBatch` collects ``(path, t, value)`` and
-sends one column per entity path (``send_columns``), which costs far less
-per sample than ``log``.  :class:`BackgroundLogger` does that on its own
+A vector (a state, an input, a tracking error) is one entity with one
+instance per component, not an entity per component: the live viewer's cost
+goes with the number of entities it ingests (one chunk per entity and flush)
+far more than with their rows (docs/deploy.md, "The live view").  An output
+keeps an entity per component, ``output/<k>``, because the consensus plots put
+component ``k`` of every agent together.
+
+Samples are batched: :class:`ScalarBatch` collects ``(path, t, value)`` (a
+float, or a tuple for a vector entity) and sends one column per entity path
+(``send_columns``), which costs far less per sample than ``log``.  :class:`BackgroundLogger` does that on its own
 thread so that a control loop only appends to a list.
 
 :func:`write_rrd` writes a finished offline run (:mod:`agentd.simulate`) as
@@ -55,24 +62,35 @@ def vector_entries(prefix: str, values) -> list[tuple[str, float]]:
 
 
 class ScalarBatch:
-    """Scalar samples per entity path, sent as columns by :meth:`flush`."""
+    """Scalar samples per entity path, sent as columns by :meth:`flush`.
+
+    A path's values are floats (one series) or tuples of one length (a vector entity,
+    a series per component); a row whose length differs from the path's first is
+    dropped and counted in :attr:`dropped`.
+    """
 
     def __init__(self) -> None:
-        self._data: dict[str, tuple[list[float], list[float]]] = {}
+        self._data: dict[str, tuple[list[float], list]] = {}
         self.samples = 0
+        self.dropped = 0
 
-    def add(self, path: str, t: float, value: float) -> None:
+    def add(self, path: str, t: float, value) -> None:
         ts, vs = self._data.setdefault(path, ([], []))
+        width = len(value) if isinstance(value, tuple) else None
+        if vs and width != (len(vs[0]) if isinstance(vs[0], tuple) else None):
+            self.dropped += 1
+            return
         ts.append(t)
         vs.append(value)
-        self.samples += 1
+        self.samples += 1 if width is None else width
 
-    def add_entries(self, t: float, entries: Iterable[tuple[str, float]]) -> None:
+    def add_entries(self, t: float, entries: Iterable[tuple[str, object]]) -> None:
         for path, v in entries:
             self.add(path, t, v)
 
-    def add_vector(self, prefix: str, t: float, values) -> None:
-        self.add_entries(t, vector_entries(prefix, values))
+    def add_vector(self, path: str, t: float, values) -> None:
+        """One row of the vector entity ``path``."""
+        self.add(path, t, tuple(float(v) for v in np.ravel(values)))
 
     def __len__(self) -> int:
         return self.samples
@@ -173,24 +191,45 @@ class BackgroundLogger:
 
 
 def agent_entries(i: int, aux: Mapping[str, np.ndarray], lateness_ms: float | None = None
-                  ) -> list[tuple[str, float]]:
-    """Entity-path entries of one agent telemetry sample (``tel`` aux)."""
-    out: list[tuple[str, float]] = []
+                  ) -> list[tuple[str, object]]:
+    """Entity-path entries of one agent telemetry sample (``tel`` aux): the output one
+    entity per component, the other vectors one entity each (tuples), each in-link's
+    age its own entity (the Delays tab plots it beside its link), the stale flags one
+    vector in the order of their sources."""
+    out: list[tuple[str, object]] = []
     base = f"agent/{i}"
-    names = {"y": "output", "x": "state", "xi": "observer", "u": "input",
-             "u_applied": "applied_input"}
-    for key, name in names.items():
+    y = aux.get("y")
+    if y is not None:
+        out.extend(vector_entries(f"{base}/output", y))
+    for key, name in VECTORS:
         v = aux.get(key)
         if v is not None:
-            out.extend(vector_entries(f"{base}/{name}", v))
+            out.append((f"{base}/{name}", tuple(float(x) for x in np.ravel(v))))
+    stale = []
     for key, v in aux.items():
         if key.startswith("age_"):
             out.append((f"{base}/link_age/{key[4:]}", float(np.ravel(v)[0])))
         elif key.startswith("stale_"):
-            out.append((f"{base}/link_stale/{key[6:]}", float(np.ravel(v)[0])))
+            stale.append((key[6:], float(np.ravel(v)[0])))
+    if stale:
+        out.append((f"{base}/link_stale", tuple(v for _, v in sorted(stale, key=_src_order))))
     if lateness_ms is not None:
         out.append((f"{base}/tick_lateness_ms", float(lateness_ms)))
     return out
+
+
+#: ``(telemetry key, entity)`` of the vectors logged as one entity each.
+VECTORS = (("x", "state"), ("xi", "observer"), ("u", "input"), ("u_applied", "applied_input"))
+
+
+def _src_order(item: tuple[str, float]):
+    src = item[0]
+    return (0, int(src), "") if src.isdigit() else (1, 0, src)
+
+
+def stale_sources(srcs: Iterable[str]) -> list[str]:
+    """The order of the instances of ``agent/<i>/link_stale``: numeric sources first."""
+    return [s for s, _ in sorted(((s, 0.0) for s in srcs), key=_src_order)]
 
 
 # --------------------------------------------------------------------------
@@ -210,9 +249,11 @@ def write_rrd(result, path, *, rrd_hz: float | None = 20.0,
               recording_id: str | None = None) -> str:
     """Write ``result`` as a Rerun recording (timeline ``scenario_time``, seconds).
 
-    Entity paths as the live processes log them: ``agent/<i>/{output,state,
-    observer,input}/<k>``, ``agent/<i>/link_age/<src>`` (``act`` for the input
-    link), ``agent/<i>/link_stale/<src>`` (1 while the link's sample is stale), ``monitor/tracking_error/<i>/<k>``, ``monitor/tracking_norm/<i>``,
+    Entity paths as the live processes log them: ``agent/<i>/output/<k>``,
+    ``agent/<i>/{state,observer,input,applied_input}`` (vectors),
+    ``agent/<i>/link_age/<src>`` (``act`` for the input link),
+    ``agent/<i>/link_stale`` (per in-link 1 while its sample is stale),
+    ``monitor/tracking_error/<i>`` (a vector), ``monitor/tracking_norm/<i>``,
     ``monitor/observer_error/<i>`` and, with recorded links,
     ``netem/link/<kind>_<src>_<dst>/{target_delay,achieved_delay}``.
     ``rrd_hz`` thins the series to that many samples per scenario second
@@ -243,24 +284,33 @@ def write_rrd(result, path, *, rrd_hz: float | None = 20.0,
             return
         rerun_api.send_scalars(rec, entity, t[ok], v[ok])
 
-    names = {"y": "output", "x": "state", "xi": "observer", "u_applied": "input"}
+    def send_vector(entity: str, t: np.ndarray, v: np.ndarray) -> None:
+        ok = np.all(np.isfinite(v), axis=1)
+        if np.any(ok):
+            rerun_api.send_scalars(rec, entity, t[ok], v[ok])
+
     for i, tr in result.agents.items():
         sel = _stride(tr.t, rrd_hz)
         t = tr.t[sel]
-        for key, ent in names.items():
+        if "y" in tr.series:
+            arr = tr.series["y"][sel]
+            for k in range(arr.shape[1]):
+                send(f"agent/{i}/output/{k}", t, arr[:, k])
+        for key, ent in VECTORS:
             if key in tr.series:
-                arr = tr.series[key][sel]
-                for k in range(arr.shape[1]):
-                    send(f"agent/{i}/{ent}/{k}", t, arr[:, k])
+                send_vector(f"agent/{i}/{ent}", t, tr.series[key][sel])
+        stale = []
         for key, arr in tr.series.items():
             if key.startswith("age_"):
                 send(f"agent/{i}/link_age/{key[4:]}", t, arr[sel, 0])
             elif key.startswith("stale_"):
-                send(f"agent/{i}/link_stale/{key[6:]}", t, arr[sel, 0])
+                stale.append((key[6:], arr[sel, 0]))
+        if stale:
+            stale.sort(key=lambda kv: _src_order((kv[0], 0.0)))
+            send_vector(f"agent/{i}/link_stale", t, np.stack([v for _, v in stale], axis=1))
         if i in result.tracking:
             e = result.tracking[i][sel]
-            for k in range(e.shape[1]):
-                send(f"monitor/tracking_error/{i}/{k}", t, e[:, k])
+            send_vector(f"monitor/tracking_error/{i}", t, e)
             with np.errstate(all="ignore"):
                 send(f"monitor/tracking_norm/{i}", t, np.linalg.norm(e, axis=1))
                 send(f"monitor/observer_error/{i}", t, np.linalg.norm(result.observer[i][sel], axis=1))

@@ -18,11 +18,14 @@ processes send, so it is not used.
 
 Entity paths (timeline ``scenario_time``, seconds)::
 
-    agent/<i>/output/<k>  agent/<i>/state/<k>  agent/<i>/observer/<k>
-    agent/<i>/input/<k>   agent/<i>/applied_input/<k>   agent/<i>/tick_lateness_ms
+    agent/<i>/output/<k>  agent/<i>/state  agent/<i>/observer   (state, observer,
+    agent/<i>/input   agent/<i>/applied_input                  input: vectors, one
+    agent/<i>/tick_lateness_ms   agent/<i>/missed_deliveries   instance per component)
     agent/<i>/link_age/<src>   (src "act": the follower's own delayed actuation)
-    monitor/tracking_error/<i>/<k>  monitor/tracking_norm/<i>  monitor/observer_error/<i>
-    netem/link/<kind>_<src>_<dst>/target_delay | achieved_delay | <counter>
+    agent/<i>/link_stale       (a vector: one instance per in-link, by source)
+    monitor/tracking_error/<i> (a vector)  monitor/tracking_norm/<i>  monitor/observer_error/<i>
+    netem/link/<kind>_<src>_<dst>/target_delay | achieved_delay | release_error_p99_ms
+    netem/link/<kind>_<src>_<dst>/counters   (a vector: netem.rerunsink.RERUN_COUNTERS)
     run/info                       (this module: a text summary of the run)
 """
 
@@ -80,24 +83,59 @@ def agent_name(i: int) -> str:
     return "leader" if i == 0 else f"follower {i}"
 
 
-def series_styles(scenario: "Scenario") -> list[tuple[str, str, tuple[int, int, int]]]:
-    """``(entity path, legend name, colour)`` of every line series the blueprint plots: the
-    legends name agents, not entity paths, and an agent has one colour everywhere."""
+def shade(rgb: tuple[int, int, int], k: int, n: int) -> tuple[int, int, int]:
+    """Component ``k`` of ``n`` of one agent: its colour, darker then lighter, so the
+    components of one vector stay apart and still read as that agent."""
+    if n <= 1 or k == 0:
+        return rgb
+    f = (-0.45, 0.45, -0.25, 0.25, -0.6, 0.6)[(k - 1) % 6]
+    return tuple(int(round(c + (255 - c) * f if f > 0 else c * (1 + f))) for c in rgb)
+
+
+def _vector(path: str, labels: list[str], rgb: tuple[int, int, int]):
+    return (path, labels, [shade(rgb, k, len(labels)) for k in range(len(labels))])
+
+
+def series_styles(scenario: "Scenario") -> list[tuple[str, object, object]]:
+    """``(entity path, legend name(s), colour(s))`` of every line series the blueprint
+    plots: the legends name agents, not entity paths, and an agent has one colour
+    everywhere (its components shades of it).  A vector entity has a name and a colour
+    per instance."""
+    from netem.rerunsink import RERUN_COUNTERS
+
     ids = agent_ids(scenario)
     q = scenario.leader.C.shape[0]
+    n0 = scenario.leader.A.shape[0]
     out = []
     for i in ids:
-        c, n = agent_color(i), agent_name(i)
-        out += [(f"agent/{i}/output/{k}", n, c) for k in range(q)]
-        out += [(f"agent/{i}/tick_lateness_ms", n, c), (f"agent/{i}/missed_deliveries", n, c)]
-        if i:
-            out += [(f"monitor/tracking_norm/{i}", n, c), (f"monitor/observer_error/{i}", n, c)]
-            out += [(f"monitor/tracking_error/{i}/{k}", f"{n}: y[{k}] - y0[{k}]", c)
-                    for k in range(q)]
+        c, nm = agent_color(i), agent_name(i)
+        out += [(f"agent/{i}/output/{k}", nm, c) for k in range(q)]
+        out += [(f"agent/{i}/tick_lateness_ms", nm, c), (f"agent/{i}/missed_deliveries", nm, c)]
+        if i == 0:
+            out.append(_vector("agent/0/state", [f"x0[{k}]" for k in range(n0)], c))
+            continue
+        f = next(f for f in scenario.followers if f.id == i)
+        n, m = f.A.shape[0], f.B.shape[1]
+        out += [_vector(f"agent/{i}/state", [f"x{i}[{k}]" for k in range(n)], c),
+                _vector(f"agent/{i}/observer", [f"xi{i}[{k}]" for k in range(n0)], c),
+                _vector(f"agent/{i}/input", [f"u{i}[{k}] computed" for k in range(m)], c),
+                _vector(f"agent/{i}/applied_input",
+                        [f"u{i}[{k}] applied (delayed)" for k in range(m)],
+                        shade(c, 1, 2)),
+                (f"monitor/tracking_norm/{i}", nm, c), (f"monitor/observer_error/{i}", nm, c),
+                _vector(f"monitor/tracking_error/{i}",
+                        [f"{nm}: y[{k}] - y0[{k}]" for k in range(q)], c)]
+        srcs = sorted(lk.src for lk in scenario.links if lk.kind == "obs" and lk.dst == i)
+        if srcs:
+            out.append((f"agent/{i}/link_stale", [f"in-link {s}->{i}" for s in srcs],
+                        [agent_color(s) for s in srcs]))
     for lk in scenario.links:
         ent = link_entity(lk.kind, lk.src, lk.dst)
         out += [(f"{ent}/target_delay", "target delay (profile)", LEADER_RGB),
                 (f"{ent}/achieved_delay", "delay netem achieved", agent_color(lk.dst)),
+                (f"{ent}/release_error_p99_ms", "release error p99 (ms)", LEADER_RGB),
+                (f"{ent}/counters", list(RERUN_COUNTERS),
+                 [FOLLOWER_RGB[k % len(FOLLOWER_RGB)] for k in range(len(RERUN_COUNTERS))]),
                 (f"agent/{lk.dst}/link_age/{'act' if lk.kind == 'act' else lk.src}",
                  f"age measured by {agent_name(lk.dst)}", FOLLOWER_RGB[-1])]
     return out
@@ -154,7 +192,7 @@ def blueprint(scenario: "Scenario", duration: float | None = None):
                              name="Consensus")
 
     err_views = [
-        plot(f"agent {i}: tracking error y_i - y_0", f"monitor/tracking_error/{i}/**")
+        plot(f"agent {i}: tracking error y_i - y_0", f"monitor/tracking_error/{i}")
         for i in fids
     ] + [
         plot(f"agent {i}: observer error |xi_i - x_0|", f"monitor/observer_error/{i}")
@@ -172,7 +210,7 @@ def blueprint(scenario: "Scenario", duration: float | None = None):
              f"agent/{lk.dst}/link_age/{'act' if lk.kind == 'act' else lk.src}"]))
         counter_views.append(plot(
             f"{lk.kind} {lk.src}->{lk.dst}: netem counters",
-            [f"+ {ent}/**", f"- {ent}/target_delay", f"- {ent}/achieved_delay"]))
+            [f"{ent}/counters", f"{ent}/release_error_p99_ms"]))
     cols = 4 if len(delay_views) > 6 else 3
     delays = rrb.Grid(*delay_views, grid_columns=cols, name="Delays")
     lateness = plot("tick lateness (ms, wall clock)",
@@ -185,8 +223,8 @@ def blueprint(scenario: "Scenario", duration: float | None = None):
     agent_views = []
     for i in fids:
         agent_views.append(plot(f"agent {i}: input u_i (computed) and applied (delayed)",
-                                [f"agent/{i}/input/**", f"agent/{i}/applied_input/**"]))
-        agent_views.append(plot(f"agent {i}: state x_i", f"agent/{i}/state/**"))
+                                [f"agent/{i}/input", f"agent/{i}/applied_input"]))
+        agent_views.append(plot(f"agent {i}: state x_i", f"agent/{i}/state"))
     agents = rrb.Grid(*agent_views, grid_columns=2, name="Agents")
     run = rrb.TextDocumentView(origin="run/info", name="Run")
     # the supervisor's events (starts, exits, restarts, kills) and netem's fault windows,
@@ -194,11 +232,73 @@ def blueprint(scenario: "Scenario", duration: float | None = None):
     faults = rrb.Vertical(
         rrb.TextLogView(origin="events", name="events: supervisor and netem"),
         plot("stale in-links (1: the held sample is older than max_age)",
-             [f"agent/{i}/link_stale/**" for i in fids]),
+             [f"agent/{i}/link_stale" for i in fids]),
         row_shares=[1, 1], name="Faults")
 
     return rrb.Blueprint(
         rrb.Tabs(consensus, errors, delays, network, agents, faults, run, active_tab=0),
+        rrb.BlueprintPanel(state="collapsed"),
+        rrb.SelectionPanel(state="collapsed"),
+        rerun_api.time_panel(state="collapsed", timeline=TIMELINE, follow=True),
+        auto_views=False,
+    )
+
+
+def live_styles(scenario: "Scenario") -> list[tuple[str, list[str], list]]:
+    """Legend names and colours of the live stream's vector entities: an instance per
+    agent, named and coloured as in the full recording."""
+    from agentd.liveview import live_entities
+
+    ids, fids = agent_ids(scenario), scenario.ids
+    q = scenario.leader.C.shape[0]
+    out = []
+    for ent in live_entities(q):
+        who = ids if ent.startswith("live/output/") else fids
+        out.append((ent, [agent_name(i) for i in who], [agent_color(i) for i in who]))
+    return out
+
+
+#: Scenario seconds the live view's plots show, up to the time cursor.
+LIVE_WINDOW_S = 60.0
+
+
+def live_blueprint(scenario: "Scenario", duration: float | None = None,
+                   window: float = LIVE_WINDOW_S):
+    """The live view's layout: what a viewer that renders in software can follow.
+
+    One tab, *Live*: one plot per output component (every agent), the tracking and
+    the observer error norms (every follower), each one entity of the live stream
+    (:mod:`agentd.liveview`), over the last ``window`` scenario seconds (a strip
+    chart: a frame draws the same number of points at t = 30 and at t = 400, where
+    plots of the whole run so far take longer to draw the longer the run); then
+    the events and the run's parameters.  The full layout (:func:`blueprint`) is the
+    recording's: ``rerun runs/<time>/recording.rrd`` after the run, or a second
+    viewer on the full stream while it lasts.
+    """
+    import rerun.blueprint as rrb
+
+    q = scenario.leader.C.shape[0]
+    T = float(duration if duration is not None else scenario.runtime.duration)
+    w = min(float(window), T)
+    last_w = rrb.VisibleTimeRange(TIMELINE, start=rrb.TimeRangeBoundary.cursor_relative(seconds=-w),
+                                  end=rrb.TimeRangeBoundary.cursor_relative(seconds=0.0))
+    axis = rrb.TimeAxis(view_range=rrb.TimeRange(
+        start=rrb.TimeRangeBoundary.cursor_relative(seconds=-w),
+        end=rrb.TimeRangeBoundary.cursor_relative(seconds=0.0)))
+
+    def plot(name: str, ent: str):
+        return rrb.TimeSeriesView(name=name, origin="/", contents=[ent],
+                                  time_ranges=last_w, axis_x=axis)
+
+    outputs = [plot(f"output y[{k}]: leader and followers", f"live/output/{k}")
+               for k in range(q)]
+    norms = rrb.Horizontal(plot("tracking error |y_i - y_0|", "live/tracking_norm"),
+                           plot("observer error |xi_i - x_0|", "live/observer_error"))
+    live = rrb.Vertical(rrb.Horizontal(*outputs), norms, row_shares=[3, 2], name="Live")
+    events = rrb.TextLogView(origin="events", name="Events")
+    run = rrb.TextDocumentView(origin="run/info", name="Run")
+    return rrb.Blueprint(
+        rrb.Tabs(live, events, run, active_tab=0),
         rrb.BlueprintPanel(state="collapsed"),
         rrb.SelectionPanel(state="collapsed"),
         rerun_api.time_panel(state="collapsed", timeline=TIMELINE, follow=True),
@@ -226,6 +326,9 @@ class ViewerConfig:
         Address every server binds (default loopback only).
     grpc_port, web_port : int
         Ports of the gRPC server (SDKs log into it) and of the web viewer.
+    live_port : int or None
+        Port of the live view's gRPC server (:mod:`agentd.liveview`), which the viewer
+        shows, with :func:`live_blueprint`; None: the viewer shows the full stream.
     run_info : str
         Markdown logged static at ``run/info``.
     status : str or None
@@ -240,6 +343,7 @@ class ViewerConfig:
     host: str = "127.0.0.1"
     grpc_port: int = 9876
     web_port: int = 9090
+    live_port: int | None = None
     run_info: str = ""
     duration: float | None = None
     status: str | None = None
@@ -252,7 +356,12 @@ class ViewerConfig:
             raise ConfigError(f"--duration: must be > 0, got {self.duration}")
         if not self.recording_id:
             raise ConfigError("--recording-id: must not be empty")
-        for name, port in (("--grpc-port", self.grpc_port), ("--web-port", self.web_port)):
+        ports = [("--grpc-port", self.grpc_port), ("--web-port", self.web_port)]
+        if self.live_port is not None:
+            ports.append(("--live-port", self.live_port))
+            if self.live_port in (self.grpc_port, self.web_port):
+                raise ConfigError(f"--live-port: {self.live_port} is the gRPC or the web port")
+        for name, port in ports:
             if not 0 < int(port) < 65536:
                 raise ConfigError(f"{name}: {port} out of range 1..65535")
         try:
@@ -266,9 +375,21 @@ class ViewerConfig:
         return f"rerun+http://{h}:{self.grpc_port}/proxy"
 
     @property
+    def live_url(self) -> str | None:
+        if self.live_port is None:
+            return None
+        h = f"[{self.host}]" if ":" in self.host else self.host
+        return f"rerun+http://{h}:{self.live_port}/proxy"
+
+    @property
+    def shown_url(self) -> str:
+        """What the viewer shows: the live stream where there is one."""
+        return self.live_url or self.grpc_url
+
+    @property
     def web_url(self) -> str:
         h = f"[{self.host}]" if ":" in self.host else self.host
-        return f"http://{h}:{self.web_port}/?url={urllib.parse.quote(self.grpc_url, safe='')}"
+        return f"http://{h}:{self.web_port}/?url={urllib.parse.quote(self.shown_url, safe='')}"
 
 
 def rerun_binary() -> str:
@@ -398,10 +519,13 @@ def _serve(scenario: "Scenario", config: ViewerConfig, stop: threading.Event | N
     env = rerun_env(exe, save.parent / ".rerun-config")
     if port_open(config.host, config.grpc_port):
         raise ConfigError(f"--grpc-port: {config.host}:{config.grpc_port} is already in use")
+    if config.live_port is not None and port_open(config.host, config.live_port):
+        raise ConfigError(f"--live-port: {config.host}:{config.live_port} is already in use")
     if config.mode == "web" and port_open(config.host, config.web_port):
         raise ConfigError(f"--web-port: {config.host}:{config.web_port} is already in use")
 
     procs: list[tuple[str, subprocess.Popen]] = []
+    live_recs: list = []
     rec = None
     code = 0
     try:
@@ -421,16 +545,35 @@ def _serve(scenario: "Scenario", config: ViewerConfig, stop: threading.Event | N
             rerun_api.style_series(rec, path, name, rgb)
         rec.flush()
 
+        if config.live_url is not None:
+            # The live view: its own server (nothing saved: the recording has every series
+            # at full rate), the light blueprint, the same run info and legends.
+            live = _spawn([exe, "--serve-grpc", "--bind", config.host, "--port",
+                           str(config.live_port)], env)
+            procs.append(("rerun live server", live))
+            _wait_port(config.host, config.live_port, live, "rerun live server", 20.0)
+            lbp = live_blueprint(scenario, config.duration)
+            lrec = rerun_api.recording(config.recording_id, url=config.live_url,
+                                       application_id=APPLICATION_ID, default_blueprint=lbp)
+            lrec.send_blueprint(lbp, make_active=True, make_default=True)
+            if config.run_info:
+                rerun_api.log_markdown(lrec, "run/info", config.run_info)
+            for path, name, rgb in live_styles(scenario):
+                rerun_api.style_series(lrec, path, name, rgb)
+            lrec.flush()
+            live_recs.append(lrec)
+            log(f"viewer: live view {config.live_url} (the viewer shows it)", flush=True)
+
         if config.mode == "web":
             web = _spawn(
                 [exe, "--serve-web", "--bind", config.host,
-                 "--web-viewer-port", str(config.web_port), config.grpc_url], env)
+                 "--web-viewer-port", str(config.web_port), config.shown_url], env)
             procs.append(("rerun web viewer", web))
             _wait_port(config.host, config.web_port, web, "rerun web viewer", 20.0)
             log(f"viewer: web viewer at {config.web_url}", flush=True)
         elif config.mode == "native":
             if has_display():
-                native = _spawn([exe, "--bind", config.host, "--connect", config.grpc_url],
+                native = _spawn([exe, "--bind", config.host, "--connect", config.shown_url],
                                 env)
                 procs.append(("rerun native viewer", native))
                 log("viewer: native viewer started", flush=True)
@@ -454,10 +597,12 @@ def _serve(scenario: "Scenario", config: ViewerConfig, stop: threading.Event | N
                     own.set()
                     break
     finally:
-        if rec is not None:
+        for r in (rec, *live_recs):
+            if r is None:
+                continue
             try:
-                rec.flush()
-                rec.disconnect()
+                r.flush()
+                r.disconnect()
             except Exception:  # the server may already be gone
                 pass
         for _, p in reversed(procs):

@@ -47,11 +47,20 @@ def recording(recording_id: str | None, *, url: str | None = None, save: str | N
 
 def send_scalars(rec, path: str, times_s: Sequence[float] | np.ndarray,
                  values: Sequence[float] | np.ndarray) -> None:
-    """One column of scalars at ``times_s`` (scenario seconds) on ``path``."""
+    """One column of scalars at ``times_s`` (scenario seconds) on ``path``.
+
+    ``values`` of shape ``(rows,)``: one series; ``(rows, k)``: ``k`` series on the one
+    entity (instances ``0..k-1``), one row of ``k`` scalars per time.  The viewer's cost
+    goes with the number of entities more than with their length, so a vector is one
+    entity.
+    """
     import rerun as rr
 
+    v = np.asarray(values, dtype=float)
+    cols = (rr.Scalars.columns(scalars=v) if v.ndim == 1 else
+            rr.Scalars.columns(scalars=v.reshape(-1)).partition([v.shape[1]] * v.shape[0]))
     rr.send_columns(path, indexes=[rr.TimeColumn(TIMELINE, duration=np.asarray(times_s))],
-                    columns=rr.Scalars.columns(scalars=np.asarray(values)), recording=rec)
+                    columns=cols, recording=rec)
 
 
 def log_scalars(rec, t_s: float, values: dict[str, float]) -> None:
@@ -71,11 +80,15 @@ def log_text(rec, t_s: float, path: str, text: str, level: str | None = None) ->
     rr.log(path, rr.TextLog(text, level=level), recording=rec)
 
 
-def style_series(rec, path: str, name: str, rgb: Sequence[int]) -> None:
-    """The legend name and colour of the line series at ``path`` (static)."""
+def style_series(rec, path: str, name: str | Sequence[str],
+                 rgb: Sequence[int] | Sequence[Sequence[int]]) -> None:
+    """The legend name and colour of the line series at ``path`` (static): one name and
+    one colour, or one of each per instance of a vector entity."""
     import rerun as rr
 
-    rec.log(path, rr.SeriesLines(colors=[tuple(int(c) for c in rgb)], names=[name]),
+    names = [name] if isinstance(name, str) else list(name)
+    rgbs = [rgb] if np.ndim(rgb) == 1 else list(rgb)
+    rec.log(path, rr.SeriesLines(colors=[tuple(int(c) for c in x) for x in rgbs], names=names),
             static=True)
 
 

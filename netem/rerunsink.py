@@ -1,8 +1,10 @@
 """Rerun logging of the delay proxy: per-link delay samples and counters, batched.
 
 Per link ``netem/link/<kind>_<src>_<dst>/target_delay`` and ``.../achieved_delay``
-(scenario seconds, on timeline ``scenario_time``) and each counter of
-``RERUN_COUNTERS`` under ``netem/link/<kind>_<src>_<dst>/<counter>``; each
+(scenario seconds, on timeline ``scenario_time``), the counters of ``RERUN_COUNTERS`` as
+one vector entity ``netem/link/<kind>_<src>_<dst>/counters`` (an instance per counter,
+in that order: one entity rather than eleven, since the live viewer's cost goes with the
+number of entities) and, once a message was released, ``.../release_error_p99_ms``; each
 fault's begin and end as a text-log event at ``events/faults`` (:data:`FAULT_EVENTS`),
 at the fault's own scenario time.
 """
@@ -74,12 +76,13 @@ class RerunSink:
         values: dict[str, float] = {}
         for link, st in stats.items():
             base = f"netem/link/{entity_name(link)}"
-            for c in RERUN_COUNTERS:
-                values[f"{base}/{c}"] = float(st[c])
+            rerun_api.send_scalars(self.rec, f"{base}/counters", [t_s],
+                                   [[float(st[c]) for c in RERUN_COUNTERS]])
             e = st["error"]
             if e["count"]:
                 values[f"{base}/release_error_p99_ms"] = e["p99_ns"] * 1e-6
-        rerun_api.log_scalars(self.rec, t_s, values)
+        if values:
+            rerun_api.log_scalars(self.rec, t_s, values)
 
     def event(self, t_s: float, text: str, level: str = "WARN") -> None:
         """A fault's begin or end (``text``) at scenario time ``t_s``."""

@@ -69,6 +69,7 @@ class LaunchOptions:
     router_port: int = 7447
     grpc_port: int = 9876
     web_port: int = 9090
+    live_port: int | None = None
     connect: str | None = None
     roles: str = "all"
     run_id: str | None = None
@@ -160,6 +161,7 @@ _NUMERIC = {
     "router_port": (int, lambda v: 1 <= v <= 65535, "a port 1..65535"),
     "grpc_port": (int, lambda v: 1 <= v <= 65535, "a port 1..65535"),
     "web_port": (int, lambda v: 1 <= v <= 65535, "a port 1..65535"),
+    "live_port": (int, lambda v: 1 <= v <= 65535, "a port 1..65535"),
     "epoch_ns": (int, lambda v: 10 ** 15 <= v < 10 ** 20,
                  "wall-clock nanoseconds (date +%s%N)"),
     "restart_limit": (int, lambda v: v >= 0, "a number of restarts >= 0"),
@@ -280,6 +282,13 @@ def build_plan(scn, c: _Ctx) -> RunPlan:
     router_ep = f"{proto}/{_bracket(router_addr)}:{o.router_port}"
     connect_ep = o.connect or router_ep
     rerun_url = o.rerun_url or f"rerun+http://{_bracket(viewer_addr)}:{o.grpc_port}/proxy"
+    # The live view's server (agentd.liveview): where the sink and the monitor run together,
+    # a free port unless --live-port names one; a split run names it on every machine.
+    live_port = o.live_port
+    if live_port is None and "viewer" in want and "monitor" in want:
+        live_port = _free_port_near(viewer_addr)
+    live_url = (f"rerun+http://{_bracket(viewer_addr)}:{live_port}/proxy"
+                if live_port is not None and not o.rerun_url else None)
     rd = c.run_dir
     status = rd / "status"
     sv = scn.runtime.supervision
@@ -331,7 +340,8 @@ def build_plan(scn, c: _Ctx) -> RunPlan:
     if "viewer" in want:
         add("viewer", [b / "agentd", "viewer", o.scenario, "--viewer", o.viewer, "--recording-id",
                        c.run_id, "--save", rd / "recording.rrd", "--host", viewer_addr,
-                       "--grpc-port", o.grpc_port, "--web-port", o.web_port, "--run-info",
+                       "--grpc-port", o.grpc_port, "--web-port", o.web_port,
+                       *(["--live-port", live_port] if live_url else []), "--run-info",
                        rd / "run.md", "--duration", dur, *st("viewer")],
             "sink", ready="ready", ready_timeout=40.0, restart=RestartPolicy("never"),
             serving="ready",
@@ -341,6 +351,7 @@ def build_plan(scn, c: _Ctx) -> RunPlan:
     if "monitor" in want:
         add("monitor", [b / "agentd", "monitor", o.scenario, "--run-id", c.run_id, *epoch_arg,
                         *base, "--summary", rd / "summary.json", "--duration", dur, *rerun,
+                        *(["--rerun-live-url", live_url] if live_url else []),
                         "--events", rd / "events.jsonl", "--faults-executed",
                         rd / "faults.json", *st("monitor")],
             later, ready="ready" if barrier else None, ready_timeout=300.0,
@@ -373,7 +384,8 @@ def build_plan(scn, c: _Ctx) -> RunPlan:
     return RunPlan(
         run_id=c.run_id, scenario=o.scenario, run_dir=str(rd), time_scale=c.time_scale,
         duration=c.duration, processes=tuple(procs), faults=tuple(kills),
-        ports={"router": o.router_port, "grpc": o.grpc_port, "web": o.web_port},
+        ports={"router": o.router_port, "grpc": o.grpc_port, "web": o.web_port,
+               **({"live": live_port} if live_url else {})},
         paths={"connect": connect_ep, "router_endpoint": router_ep, "rerun_url": rerun_url,
                "tls_dir": c.tls_dir, "gains": c.gains, "epoch_file": epoch_file,
                "status": str(status), "router_address": router_addr,
@@ -388,6 +400,15 @@ def _port_in_use(host: str, port: int, timeout: float = 0.5) -> bool:
     from agentd.viewer import port_open
 
     return port_open(host, port, timeout=timeout)
+
+
+def _free_port_near(host: str) -> int:
+    """A free port on ``host`` (on loopback when ``host`` is not an address of this
+    machine, e.g. a namespace's)."""
+    try:
+        return _free_port(host)
+    except OSError:
+        return _free_port("127.0.0.1")
 
 
 def _free_port(host: str) -> int:

@@ -49,18 +49,32 @@ def test_scalar_batch_groups_by_path():
     sb.add("a/y", 0.5, 3.0)
     sb.add_vector("a/x", 1.0, [4.0, 5.0])
     assert len(sb) == 5
-    assert sb._data["a/x/1"] == ([0.5, 1.0], [2.0, 5.0])
+    # a vector is one entity, a tuple per row
+    assert sb._data["a/x"] == ([0.5, 1.0], [(1.0, 2.0), (4.0, 5.0)])
+    assert sb._data["a/y"] == ([0.5], [3.0])
+    # a row of another width, or a scalar on a vector path, is dropped and counted
+    sb.add_vector("a/x", 1.5, [1.0, 2.0, 3.0])
+    sb.add("a/x", 2.0, 1.0)
+    sb.add_vector("a/y", 2.0, [1.0])
+    assert sb.dropped == 3 and len(sb) == 5
 
 
 def test_agent_entries_paths():
     aux = {"x": np.zeros(3), "y": np.zeros(2), "xi": np.zeros(2), "u": np.zeros(1),
            "u_applied": np.zeros(1), "age_0": np.array([6.2]), "age_act": np.array([0.5]),
            "stale_0": np.array([1.0])}
-    paths = [p for p, _ in rrlog.agent_entries(4, aux, 0.12)]
-    assert paths == ["agent/4/output/0", "agent/4/output/1", "agent/4/state/0", "agent/4/state/1",
-                     "agent/4/state/2", "agent/4/observer/0", "agent/4/observer/1",
-                     "agent/4/input/0", "agent/4/applied_input/0", "agent/4/link_age/0",
-                     "agent/4/link_age/act", "agent/4/link_stale/0", "agent/4/tick_lateness_ms"]
+    aux["stale_10"] = np.array([0.0])
+    aux["stale_2"] = np.array([1.0])
+    entries = rrlog.agent_entries(4, aux, 0.12)
+    paths = [p for p, _ in entries]
+    assert paths == ["agent/4/output/0", "agent/4/output/1", "agent/4/state", "agent/4/observer",
+                     "agent/4/input", "agent/4/applied_input", "agent/4/link_age/0",
+                     "agent/4/link_age/act", "agent/4/link_stale", "agent/4/tick_lateness_ms"]
+    v = dict(entries)
+    assert v["agent/4/state"] == (0.0, 0.0, 0.0) and v["agent/4/link_age/0"] == 6.2
+    # the stale flags in the order of their sources, numerically
+    assert v["agent/4/link_stale"] == (1.0, 1.0, 0.0)
+    assert rrlog.stale_sources(["10", "0", "2"]) == ["0", "2", "10"]
 
 
 @pytest.mark.slow
@@ -76,7 +90,8 @@ def test_daemon_and_monitor_write_one_recording(tmp_path):
     rt = AgentRuntime(model, bus, clock, agent_wiring(scn, "r42", dt), logger, sleep=wall.sleep)
     rt.subscribe()
     rec_m = rrlog.open_recording("run-42", save=str(tmp_path / "monitor.rrd"))
-    mon = Monitor(scn, "r42", clock, rec_m)
+    rec_l = rrlog.open_recording("run-42", save=str(tmp_path / "live.rrd"))
+    mon = Monitor(scn, "r42", clock, rec_m, live=rec_l)
     bus.subscribe("mas/r42/tel/*", mon.on_tel)
     # the leader's state and the agent's own command arrive through their links
     lead = build_agent(scn, 0, None, dt)
@@ -98,19 +113,24 @@ def test_daemon_and_monitor_write_one_recording(tmp_path):
     mon.result()                                      # the last rows, flushed to Rerun
     logger.close()
     rec_m.flush()
+    rec_l.flush()
     st = rt.stats()
     assert st["rerun"]["records"] == 20 and st["rerun"]["dropped"] == 0
     assert st["rerun"]["samples"] == 20 * 14    # 10 state/io scalars, 2 ages, 2 stale flags
     ents, ids = _entities(tmp_path / "agent1.rrd")
-    want = {f"/agent/1/{p}" for p in ("output/0", "output/1", "state/0", "state/1", "state/2",
-                                       "observer/0", "observer/1", "input/0",
-                                       "applied_input/0", "link_age/0", "link_age/act",
-                                       "link_stale/0", "link_stale/4", "tick_lateness_ms")}
-    assert want <= ents and ids == {"run-42"}
+    want = {f"/agent/1/{p}" for p in ("output/0", "output/1", "state", "observer", "input",
+                                       "applied_input", "link_age/0", "link_age/act",
+                                       "link_stale", "tick_lateness_ms")}
+    assert want == {e for e in ents if e.startswith("/agent/1/")} and ids == {"run-42"}
     ents, ids = _entities(tmp_path / "monitor.rrd")
-    assert {"/monitor/tracking_error/1/0", "/monitor/tracking_error/1/1",
-            "/monitor/tracking_norm/1", "/monitor/observer_error/1"} <= ents
+    assert {"/monitor/tracking_error/1", "/monitor/tracking_norm/1",
+            "/monitor/observer_error/1"} <= ents
+    assert not any(e.startswith("/monitor/tracking_error/1/") for e in ents)
     assert ids == {"run-42"}
     # the monitor logs every agent's series too, from the telemetry (run_cluster.sh
     # starts the agents without Rerun logging of their own)
-    assert {"/agent/1/output/0", "/agent/1/state/2", "/agent/0/output/1"} <= ents
+    assert {"/agent/1/output/0", "/agent/1/state", "/agent/0/output/1"} <= ents
+    # the live view's stream: one vector entity per plot, nothing else
+    ents, ids = _entities(tmp_path / "live.rrd")
+    assert ents - {"/__properties"} == {"/live/output/0", "/live/output/1", "/live/tracking_norm",
+                    "/live/observer_error"} and ids == {"run-42"}

@@ -79,11 +79,14 @@ def test_blueprint_covers_every_scenario():
         agents = dict(tabs["Agents"])
         assert len(agents) == 2 * len(fids), path
         for i in fids:
-            assert err[f"agent {i}: tracking error y_i - y_0"] == [f"monitor/tracking_error/{i}/**"]
+            assert err[f"agent {i}: tracking error y_i - y_0"] == [f"monitor/tracking_error/{i}"]
             assert err[f"agent {i}: observer error |xi_i - x_0|"] == [f"monitor/observer_error/{i}"]
-            assert agents[f"agent {i}: state x_i"] == [f"agent/{i}/state/**"]
+            assert agents[f"agent {i}: state x_i"] == [f"agent/{i}/state"]
             assert agents[f"agent {i}: input u_i (computed) and applied (delayed)"] == [
-                f"agent/{i}/input/**", f"agent/{i}/applied_input/**"]
+                f"agent/{i}/input", f"agent/{i}/applied_input"]
+            tel = dict(agent_entries(i, {"x": np.zeros(2), "u": np.zeros(1),
+                                         "u_applied": np.zeros(1)}))
+            assert {f"agent/{i}/state", f"agent/{i}/input", f"agent/{i}/applied_input"} <= set(tel)
         # Delays and Network: one view each per link, at netem's entity for the link and
         # at the receiver's measured age of it
         delays = dict(tabs["Delays"])
@@ -99,7 +102,7 @@ def test_blueprint_covers_every_scenario():
             assert delays[f"{here}: target vs measured delay"] == [
                 f"{ent}/target_delay", f"{ent}/achieved_delay", age], (path, here)
             assert counters[f"{here}: netem counters"] == [
-                f"+ {ent}/**", f"- {ent}/target_delay", f"- {ent}/achieved_delay"]
+                f"{ent}/counters", f"{ent}/release_error_p99_ms"]
         network = dict(tabs["Network"])
         assert network["tick lateness (ms, wall clock)"] == [
             f"agent/{i}/tick_lateness_ms" for i in ids]
@@ -107,7 +110,7 @@ def test_blueprint_covers_every_scenario():
             f"agent/{i}/missed_deliveries" for i in fids]
         faults = dict(tabs["Faults"])
         assert faults["stale in-links (1: the held sample is older than max_age)"] == [
-            f"agent/{i}/link_stale/**" for i in fids]
+            f"agent/{i}/link_stale" for i in fids]
         # together: every agent and every link of the scenario, and nothing else
         every = [e for views in tabs.values() for _, c in views for e in c]
         named_agents = {int(e.split("/")[1]) for e in every if e.startswith("agent/")}
@@ -115,6 +118,43 @@ def test_blueprint_covers_every_scenario():
         assert named_agents == set(ids), path
         assert named_links == {entity_name(lk.name) for lk in s.links}, path
     assert link_entity("obs", 2, 4) == "netem/link/obs_2_4"
+
+
+def test_series_styles_name_every_instance_of_every_plotted_entity():
+    """Every line the blueprint plots has a legend name and a colour: a vector entity one
+    of each per instance, as many as the logger writes (the scenario's dimensions,
+    netem's counters); an agent keeps its colour in every panel."""
+    import numpy as np
+
+    from agentd.rrlog import agent_entries
+    from agentd.viewer import agent_color, blueprint, series_styles, shade
+    from netem.rerunsink import RERUN_COUNTERS
+    from scenario import load_scenario
+
+    for path in sorted((REPO / "deploy" / "scenarios").glob("*.toml")):
+        s = load_scenario(path)
+        styles = {p: (n, c) for p, n, c in series_styles(s)}
+        every = {e for views in _tabs(blueprint(s)).values() for _, c in views for e in c}
+        missing = {e for e in every if "*" not in e} - set(styles)
+        assert not missing, (path, missing)
+        for f in s.followers:
+            i, n, m = f.id, f.A.shape[0], f.B.shape[1]
+            aux = {"x": np.zeros(n), "xi": np.zeros(s.leader.A.shape[0]), "u": np.zeros(m),
+                   "u_applied": np.zeros(m), "y": np.zeros(s.leader.C.shape[0]),
+                   **{f"stale_{lk.src}": np.zeros(1) for lk in s.links
+                      if lk.kind == "obs" and lk.dst == i}}
+            for ent, v in agent_entries(i, aux):
+                if isinstance(v, tuple):
+                    names, colors = styles[ent]
+                    assert len(names) == len(colors) == len(v), (path, ent)
+            assert styles[f"agent/{i}/output/0"] == (f"follower {i}", agent_color(i))
+            names, colors = styles[f"agent/{i}/state"]
+            assert colors[0] == agent_color(i) and len(set(colors)) == n, (path, colors)
+        for lk in s.links:
+            names, colors = styles[f"netem/link/{lk.kind}_{lk.src}_{lk.dst}/counters"]
+            assert names == list(RERUN_COUNTERS) and len(colors) == len(names)
+    assert shade((100, 100, 100), 0, 3) == (100, 100, 100)
+    assert shade((100, 100, 100), 1, 3) != shade((100, 100, 100), 2, 3)
 
 
 def test_viewer_config_refuses_bad_input():

@@ -259,8 +259,11 @@ def test_rerun_recording(tmp_path):
     exe = pathlib.Path(sys.executable).with_name("rerun")
     out = subprocess.run([str(exe), "rrd", "print", str(rrd)], capture_output=True, text=True,
                          timeout=60).stdout
-    for path in ("target_delay", "achieved_delay", "in", "out", "reordered", "dropped_overflow"):
+    for path in ("target_delay", "achieved_delay", "counters"):
         assert f"/netem/link/obs_1_3/{path} " in out
+    # the counters are one vector entity, not an entity each
+    for path in ("in", "out", "reordered", "dropped_overflow"):
+        assert f"/netem/link/obs_1_3/{path} " not in out
     assert '"rec-test"' in out
 
 
