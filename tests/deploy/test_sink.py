@@ -245,6 +245,69 @@ def test_viewer_records_what_other_processes_send(tmp_path):
     assert "/agent/3/output/0" in r.stdout, r.stdout[-2000:]
 
 
+def test_viewer_serves_the_live_view_beside_the_recording(tmp_path):
+    """With --live-port the sink runs a second gRPC server, the live view's: the web
+    viewer it serves shows that one, and what reaches it is not recorded (the recording
+    has the full series); both servers stop with the sink."""
+    _, gp, wp = ports(15)
+    lp = wp + 100
+    rec = tmp_path / "recording.rrd"
+    log = tmp_path / "viewer.log"
+    with open(log, "w") as fh:
+        p = subprocess.Popen(
+            [str(BIN / "agentd"), "viewer", str(SCENARIO), "--viewer", "web", "--recording-id",
+             "rid-live", "--save", str(rec), "--grpc-port", str(gp), "--web-port", str(wp),
+             "--live-port", str(lp)],
+            stdout=fh, stderr=subprocess.STDOUT, start_new_session=True)
+    try:
+        wait_for(lambda: p.poll() is not None or grep(log, r"^viewer: ready"), 60, "the sink")
+        assert p.poll() is None, log.read_text()
+        assert grep(log, rf"^viewer: live view rerun\+http://127.0.0.1:{lp}/proxy")
+        m = grep(log, r"^viewer: web viewer at (\S+)")
+        assert m and f"127.0.0.1%3A{lp}%2Fproxy" in m.group(1), m and m.group(1)
+        assert {f"127.0.0.1:{gp}", f"127.0.0.1:{lp}"} <= set(_listening(gp) + _listening(lp))
+        client = (
+            "from mascore import rerun_api\n"
+            f"full = rerun_api.recording('rid-live', url='rerun+http://127.0.0.1:{gp}/proxy')\n"
+            f"live = rerun_api.recording('rid-live', url='rerun+http://127.0.0.1:{lp}/proxy')\n"
+            "rerun_api.send_scalars(full, 'agent/1/output/0', [0.0, 0.1], [1.0, 2.0])\n"
+            "rerun_api.send_scalars(live, 'live/output/0', [0.0, 0.1], [[1.0, 2.0], [3.0, 4.0]])\n"
+            "full.flush(); live.flush()\n"
+        )
+        subprocess.run([str(BIN / "python"), "-c", client], check=True, timeout=60)
+        time.sleep(1.0)
+    finally:
+        assert _stop(p) == 0
+    assert not _listening(lp) and not mentioning(f"--port {lp}"), "the live server outlived the sink"
+    r = subprocess.run([str(BIN / "rerun"), "rrd", "stats", str(rec)], capture_output=True,
+                       text=True, timeout=60)
+    assert "/agent/1/output/0" in r.stdout and "/live/" not in r.stdout, r.stdout[-2000:]
+    # the live port may not be one of the other two
+    bad = subprocess.run([str(BIN / "agentd"), "viewer", str(SCENARIO), "--recording-id", "x",
+                          "--save", str(tmp_path / "x.rrd"), "--grpc-port", str(gp),
+                          "--live-port", str(gp)], capture_output=True, text=True, timeout=60)
+    assert bad.returncode == 2 and bad.stderr.strip().splitlines()[-1].startswith(
+        "agentd: --live-port:"), bad.stderr
+
+
+def test_live_blueprint_plots_the_live_entities_with_a_name_per_agent():
+    from agentd.liveview import live_entities
+    from agentd.viewer import agent_name, live_blueprint, live_styles
+    from scenario import load_scenario
+
+    for path in sorted((REPO / "deploy" / "scenarios").glob("*.toml")):
+        s = load_scenario(path)
+        q = s.leader.C.shape[0]
+        tabs = _tabs(live_blueprint(s))
+        assert list(tabs)[0] == "Live", path
+        plotted = [e for _, c in tabs["Live"] for e in c]
+        assert sorted(plotted) == sorted(live_entities(q)), (path, plotted)
+        styles = {e: (n, c) for e, n, c in live_styles(s)}
+        assert styles["live/output/0"][0] == [agent_name(i) for i in (0, *s.ids)]
+        assert styles["live/tracking_norm"][0] == [agent_name(i) for i in s.ids]
+        assert all(len(n) == len(c) for n, c in styles.values())
+
+
 def test_viewer_port_in_use_is_refused(tmp_path):
     import socket
 
