@@ -287,7 +287,7 @@ def test_viewer_serves_the_live_view_beside_the_recording(tmp_path):
                           "--save", str(tmp_path / "x.rrd"), "--grpc-port", str(gp),
                           "--live-port", str(gp)], capture_output=True, text=True, timeout=60)
     assert bad.returncode == 2 and bad.stderr.strip().splitlines()[-1].startswith(
-        "agentd: --live-port:"), bad.stderr
+        "agentd viewer: --live-port:"), bad.stderr
 
 
 def test_live_blueprint_plots_the_live_entities_with_a_name_per_agent():
