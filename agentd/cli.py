@@ -111,8 +111,17 @@ def _common_net_config(a) -> dict:
                 identity=a.identity, status=a.status)
 
 
+def _node_logging(name: str) -> None:
+    """A node's entry point: Python ``logging`` and ``warnings`` in its log's format."""
+    from mascore.logfmt import configure
+
+    configure(name)
+
+
 def _run_run(a) -> int:
     from agentd.daemon import RunConfig, main
+
+    _node_logging(f"agent {a.agent}")
 
     cfg = RunConfig(
         **_common_net_config(a), agent=a.agent, gains=a.gains, tick_hz=a.tick_hz,
@@ -142,6 +151,8 @@ def _add_monitor(sub) -> None:
 
 def _run_monitor(a) -> int:
     from agentd.monitor import MonitorConfig, main
+
+    _node_logging("monitor")
 
     cfg = MonitorConfig(
         **_common_net_config(a), summary=a.summary, events=a.events,
@@ -333,6 +344,8 @@ def _run_router(a) -> int:
     from agentd.router import main
     from mascore.security import default_connect
 
+    _node_logging("router")
+
     return main(listen=default_connect(a.listen, a.tls_dir is not None), connect=a.connect,
                 tls_dir=a.tls_dir, identity=a.identity, access_control=a.access_control,
                 status=a.status)
@@ -458,6 +471,7 @@ def _run_viewer(a) -> int:
 
     from agentd.viewer import ViewerConfig, main
 
+    _node_logging("viewer")
     info = ""
     if a.run_info:
         try:

@@ -199,13 +199,15 @@ def load_agent(cfg: RunConfig) -> tuple[object, object, Wiring]:
 
 
 def summary_line(s: dict) -> str:
+    """The final counters of :meth:`AgentRuntime.stats` ``s``: the text of the agent's last
+    log line."""
     lat = s["lateness_ms"]
 
     def f(v):
         return "n/a" if v is None else f"{v:.3f}"
 
     rej = ", ".join(f"{r} {n}" for r, n in s["wire"]["rejected"].items() if n) or "none"
-    line = (f"agent {s['agent']}: {s['ticks']} ticks to t={s['scenario_time']:.3f} s, "
+    line = (f"{s['ticks']} ticks to t={s['scenario_time']:.3f} s, "
             f"{s['overruns']} overruns, lateness ms p50 {f(lat['p50'])} p99 {f(lat['p99'])} "
             f"max {f(lat['max'])}; published obs {s['published']['obs']} act "
             f"{s['published']['act']} tel {s['published']['tel']}; accepted "
@@ -225,14 +227,15 @@ def summary_line(s: dict) -> str:
     return line
 
 
-def _checkpoints(cfg: RunConfig, scn, model, wiring: Wiring, epoch: int, now_ns: int):
+def _checkpoints(cfg: RunConfig, scn, model, wiring: Wiring, epoch: int, now_ns: int,
+                 node: Node):
     """The checkpoint writer and the checkpoint to restore (None, None without a directory)."""
     if cfg.checkpoint_dir is None:
         return None, None
     ident = Identity(cfg.run_id, int(epoch), cfg.agent, scn.hash, wiring.grid.dt_ns)
 
-    def warn(line: str) -> None:
-        print(line, file=sys.stderr, flush=True)
+    def warn(line: str) -> None:      # the checkpoint's lines name the agent: the node does
+        node.warn(line.removeprefix(f"{node.name}: "))
 
     found = load_checkpoint(cfg.checkpoint_dir, ident, model.layout, warn=warn, now_ns=now_ns)
     try:
@@ -266,8 +269,8 @@ def _main(cfg: RunConfig, scn, model, wiring: Wiring, status, out) -> int:
         # it (priority inversion).  The Rerun thread lowers itself back (rrlog).
         err = set_realtime(cfg.rt_priority)
         if err:
-            node.say(f"--rt-priority {cfg.rt_priority}: not applied ({err}); running at normal "
-                     "priority", err=True)
+            node.warn(f"--rt-priority {cfg.rt_priority}: not applied ({err}); running at normal "
+                      "priority")
     rec = None
     logger = None
     rt = None
@@ -282,7 +285,8 @@ def _main(cfg: RunConfig, scn, model, wiring: Wiring, status, out) -> int:
                 if epoch is None:
                     return 0
                 clock = ScenarioClock(epoch, cfg.time_scale)
-                writer, restored = _checkpoints(cfg, scn, model, wiring, epoch, clock.now_ns())
+                writer, restored = _checkpoints(cfg, scn, model, wiring, epoch, clock.now_ns(),
+                                                node)
                 rt = AgentRuntime(model, bus, clock, wiring, logger, tel_batch=cfg.tel_batch,
                                   checkpoints=writer,
                                   checkpoint_every=checkpoint_every(scn.runtime.checkpoint_period,
@@ -310,8 +314,8 @@ def _main(cfg: RunConfig, scn, model, wiring: Wiring, status, out) -> int:
                     node.freeze()
                     late = clock.now()
                     if late > 0 and restored is None:
-                        node.say(f"started {late:.3f} s (scenario) after the epoch: the model "
-                                 "is fast-forwarded open loop from t = 0", err=True)
+                        node.warn(f"started {late:.3f} s (scenario) after the epoch: the model "
+                                  "is fast-forwarded open loop from t = 0")
                         node.running(late=float(late))
                     else:
                         node.running()
@@ -324,7 +328,7 @@ def _main(cfg: RunConfig, scn, model, wiring: Wiring, status, out) -> int:
             if logger is not None:
                 logger.close()
     stats = rt.stats()
-    print(summary_line(stats), file=out, flush=True)
+    node.say(summary_line(stats))
     if cfg.stats:
         Path(cfg.stats).write_text(json.dumps(stats, indent=1) + "\n")
     status.phase("done")

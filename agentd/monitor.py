@@ -262,8 +262,8 @@ class Monitor:
             self.handler_errors += 1
             first = self.handler_errors == 1
         if first:
-            log.exception("monitor: handling a message on %s failed (further failures only "
-                          "counted, as handler_errors)", key)
+            log.exception("handling a message on %s failed (further failures only counted, "
+                          "as handler_errors)", key)
 
     def _on_tel(self, key: str, payload: bytes) -> None:
         try:
@@ -504,11 +504,12 @@ def _held(stats: dict) -> int:
 SILENT_S = 0.5
 
 
-def _status_line(mon: Monitor) -> str:
+def _status_text(mon: Monitor) -> str:
+    """``t=12.0 s: 1: |e_y| ... |e_xi| ...; 2: ...``: the errors of every follower now."""
     parts = []
     for i, (t, tn, on) in sorted(mon.last_error.items()):
         parts.append(f"{i}: |e_y| {tn:.3g} |e_xi| {on:.3g}")
-    return f"monitor t={mon.clock.now():.1f} s: " + ("; ".join(parts) or "no follower samples yet")
+    return f"t={mon.clock.now():.1f} s: " + ("; ".join(parts) or "no follower samples yet")
 
 
 def main(cfg: MonitorConfig, out=sys.stdout) -> int:
@@ -552,9 +553,9 @@ def _main(cfg: MonitorConfig, scn, status, out) -> int:
                     mon.on_events(events.poll())        # once a second
                     next_events = time.monotonic() + 1.0
                 if time.monotonic() - last_status > 5.0:
-                    line = _status_line(mon)
-                    print(line, file=out, flush=True)
-                    node.running(progress=line)       # the launcher's progress line
+                    text = _status_text(mon)
+                    node.say(text)
+                    node.running(progress=f"monitor {text}")   # the launcher's progress line
                     last_status = time.monotonic()
                 if cfg.duration is not None and end_wall is None and clock.now() >= cfg.duration:
                     end_wall = time.monotonic() + cfg.grace
@@ -568,8 +569,7 @@ def _main(cfg: MonitorConfig, scn, status, out) -> int:
                 if cfg.faults_executed and Path(cfg.faults_executed).exists():
                     mon.set_faults(read_executed(cfg.faults_executed, scn.faults))
             except ConfigError as exc:   # the summary is still written, with the schedule
-                print(f"monitor: --faults-executed: {exc}; using the scheduled fault times",
-                      file=out, flush=True)
+                node.warn(f"--faults-executed: {exc}; using the scheduled fault times")
             summary = mon.result()
     if rec is not None:
         try:
@@ -577,11 +577,10 @@ def _main(cfg: MonitorConfig, scn, status, out) -> int:
         except Exception:
             pass
     Path(cfg.summary).write_text(json.dumps(summary, indent=1, allow_nan=False) + "\n")
-    print(_status_line(mon), file=out, flush=True)
+    node.say(_status_text(mon))
     tel = summary["counters"]["telemetry"]["agents"]
     acc = sum(v["accepted"] for v in tel.values())
     rej = sum(sum(v["rejected"].values()) for v in tel.values())
-    print(f"monitor: {acc} telemetry samples, {rej} rejected, summary -> {cfg.summary}",
-          file=out, flush=True)
+    node.say(f"{acc} telemetry samples, {rej} rejected, summary -> {cfg.summary}")
     status.phase("done")
     return 0

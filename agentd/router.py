@@ -23,6 +23,7 @@ from typing import Sequence
 
 from mascore.bus import open_router
 from mascore.errors import ConfigError
+from mascore.logfmt import NodeLog
 from mascore.security import ROUTER, read_access_control, security_options
 from mascore.status import NodeStatus, open_status
 from mascore.stop import StopRequest
@@ -104,6 +105,7 @@ def main(
 def _serve(listen, connect, stop, security, acl, access_control, node: NodeStatus) -> int:
     """:func:`main` once its options are read: run the router, ``node`` its status file."""
     node.phase("config")
+    say = NodeLog("router")       # its log lines (mascore.logfmt)
     # Signals set a StopRequest, never an Event (Event.set deadlocks in a handler
     # that interrupts Event.wait: see mascore.stop); ``stop`` is polled beside it.
     own = StopRequest(slice_s=0.1)
@@ -122,15 +124,14 @@ def _serve(listen, connect, stop, security, acl, access_control, node: NodeStatu
             mode = (f"TLS, mutual authentication as {security.identity}, access control "
                     f"{access_control} ({len(acl['rules'])} rules, default deny)")
         node.phase("listening")
-        print(f"router: zid {router.zid} listening on {', '.join(listen)}"
-              + (f", connected to {', '.join(connect)}" if connect else "") + f"; {mode}",
-              flush=True)
+        say(f"zid {router.zid} listening on {', '.join(listen)}"
+            + (f", connected to {', '.join(connect)}" if connect else "") + f"; {mode}")
         beat = node.beat
         while not (own.wait(0.1) or (stop is not None and stop.is_set())):
             beat()
     finally:
         router.close()
-    print("router: stopped", flush=True)
+    say("stopped")
     node.phase("done")
     return 0
 

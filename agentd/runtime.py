@@ -285,8 +285,9 @@ class AgentRuntime:
             self.handler_errors += 1
             first = self.handler_errors == 1
         if first:
-            log.exception("agent %s: handling a message on %s failed (further failures "
-                          "only counted, as handler_errors)", self.id, key)
+            # the line's node name (mascore.logfmt) says which agent
+            log.exception("handling a message on %s failed (further failures only counted, "
+                          "as handler_errors)", key)
 
     def take_inbox(self, t_ns: int | None = None) -> list:
         """Messages that arrived by scenario time ``t_ns`` (all when None).

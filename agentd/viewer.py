@@ -44,6 +44,7 @@ from typing import TYPE_CHECKING
 from mascore import rerun_api
 from mascore.envcheck import warn_if_untested
 from mascore.errors import ConfigError
+from mascore.logfmt import NodeLog
 from mascore.status import NodeStatus, check_status_path, open_status
 from mascore.stop import StopRequest
 
@@ -363,10 +364,11 @@ def main(
     scenario_path: str | Path,
     config: ViewerConfig,
     stop: threading.Event | None = None,
-    log=print,
+    log: NodeLog | None = None,
 ) -> int:
     """Run the sink until SIGINT/SIGTERM (or ``stop``), or until a server dies.
 
+    ``log``: its log lines (default: ``viewer``'s on stdout and stderr, :mod:`mascore.logfmt`).
     Returns 0 after a clean stop, 1 when a server process died under it.
     """
     from scenario import load_scenario
@@ -374,16 +376,16 @@ def main(
     scenario = load_scenario(scenario_path)
     node = open_status(config.status, "viewer")
     try:
-        return _serve(scenario, config, stop, log, node)
+        return _serve(scenario, config, stop, log or NodeLog("viewer"), node)
     finally:
         node.close()
 
 
-def _serve(scenario: "Scenario", config: ViewerConfig, stop: threading.Event | None, log,
-           node: NodeStatus) -> int:
+def _serve(scenario: "Scenario", config: ViewerConfig, stop: threading.Event | None,
+           log: NodeLog, node: NodeStatus) -> int:
     """:func:`main` once the scenario is loaded: ``node`` is the sink's status file."""
     node.phase("config")
-    warn_if_untested({"rerun-sdk"})
+    warn_if_untested({"rerun-sdk"}, warn=log.warn)
     bp = blueprint(scenario, config.duration)
     # Signals set a StopRequest, never an Event (Event.set deadlocks in a handler
     # that interrupts Event.wait: see mascore.stop); ``stop`` is polled beside it.
@@ -410,7 +412,7 @@ def _serve(scenario: "Scenario", config: ViewerConfig, stop: threading.Event | N
              "--save", str(save)], env)
         procs.append(("rerun gRPC server", server))
         _wait_port(config.host, config.grpc_port, server, "rerun gRPC server", 20.0)
-        log(f"viewer: gRPC {config.grpc_url} recording to {save}", flush=True)
+        log(f"gRPC {config.grpc_url} recording to {save}")
 
         rec = rerun_api.recording(config.recording_id, url=config.grpc_url,
                                   application_id=APPLICATION_ID, default_blueprint=bp)
@@ -427,18 +429,18 @@ def _serve(scenario: "Scenario", config: ViewerConfig, stop: threading.Event | N
                  "--web-viewer-port", str(config.web_port), config.grpc_url], env)
             procs.append(("rerun web viewer", web))
             _wait_port(config.host, config.web_port, web, "rerun web viewer", 20.0)
-            log(f"viewer: web viewer at {config.web_url}", flush=True)
+            log(f"web viewer at {config.web_url}")
         elif config.mode == "native":
             if has_display():
                 native = _spawn([exe, "--bind", config.host, "--connect", config.grpc_url],
                                 env)
                 procs.append(("rerun native viewer", native))
-                log("viewer: native viewer started", flush=True)
+                log("native viewer started")
             else:
-                log("viewer: no display (DISPLAY/WAYLAND_DISPLAY unset): recording only; "
-                    f"open it later with `rerun {save}`", flush=True)
+                log("no display (DISPLAY/WAYLAND_DISPLAY unset): recording only; "
+                    f"open it later with `rerun {save}`")
         node.phase("ready")
-        log("viewer: ready", flush=True)
+        log("ready")
 
         beat = node.beat
         while not (own.wait(0.1) or (stop is not None and stop.is_set())):
@@ -447,9 +449,9 @@ def _serve(scenario: "Scenario", config: ViewerConfig, stop: threading.Event | N
                 if p.poll() is not None:
                     if name == "rerun native viewer":  # the user closed the window
                         procs.remove((name, p))
-                        log("viewer: native viewer closed; still recording", flush=True)
+                        log("native viewer closed; still recording")
                         break
-                    log(f"viewer: {name} exited with code {p.returncode}", flush=True)
+                    log.error(f"{name} exited with code {p.returncode}")
                     code = 1
                     own.set()
                     break
@@ -462,7 +464,7 @@ def _serve(scenario: "Scenario", config: ViewerConfig, stop: threading.Event | N
                 pass
         for _, p in reversed(procs):
             _stop(p)
-    log(f"viewer: stopped; recording in {save}", flush=True)
+    log(f"stopped; recording in {save}")
     if code == 0:
         node.phase("done")
     return code

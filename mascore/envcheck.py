@@ -91,17 +91,23 @@ def mismatches(lock: str | Path = DEFAULT_LOCK, only: set[str] | None = None) ->
     return out
 
 
-def warn_if_untested(names: set[str], lock: str | Path = DEFAULT_LOCK, stream=None) -> bool:
+def warn_if_untested(names: set[str], lock: str | Path = DEFAULT_LOCK, stream=None,
+                     warn=None) -> bool:
     """Print one warning line per mismatch of ``names``; ``True`` when there was any.
 
-    Silent (and ``False``) where there is no lock, as in a wheel install.
+    ``warn``: called with each warning's text instead (a node's WARN line,
+    :class:`mascore.logfmt.NodeLog`). Silent (and ``False``) where there is no lock, as in a
+    wheel install.
     """
     if not Path(lock).is_file():
         return False
     found = mismatches(lock, {canonical(n) for n in names})
     for line in found:
-        print(f"warning: untested environment: {line} (deploy/lock.sh, deploy/run_tests.sh)",
-              file=stream or sys.stderr, flush=True)
+        text = f"untested environment: {line} (deploy/lock.sh, deploy/run_tests.sh)"
+        if warn is not None:
+            warn(text)
+        else:
+            print(f"warning: {text}", file=stream or sys.stderr, flush=True)
     return bool(found)
 
 

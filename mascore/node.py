@@ -14,7 +14,8 @@
     node.done()
 
 The phases go to the node's status file (:mod:`mascore.status`), which the
-supervisor reads for readiness and returns; the lines go to the node's log.
+supervisor reads for readiness and returns; the lines go to the node's log, in the
+format of :mod:`mascore.logfmt` (``node.say``, ``node.warn``, ``node.error``).
 """
 
 from __future__ import annotations
@@ -25,6 +26,7 @@ import sys
 from typing import Any
 
 from mascore.clock import wait_for_epoch
+from mascore.logfmt import ERROR, INFO, WARN, NodeLog
 from mascore.status import NodeStatus
 from mascore.stop import StopRequest
 
@@ -41,7 +43,7 @@ class Node:
     status : NodeStatus
         Its status file and heartbeat (a no-op status without a path).
     out : file
-        Its log.
+        Its log (INFO lines; WARN and ERROR lines go to ``sys.stderr``).
     stop_slice : float or None
         :class:`mascore.stop.StopRequest`'s wait slice (None: its default).
     """
@@ -51,6 +53,7 @@ class Node:
         self.name = name
         self.status = status
         self.out = out
+        self.log = NodeLog(name, out)
         self.stop = StopRequest() if stop_slice is None else StopRequest(slice_s=stop_slice)
         self._old: dict = {}
 
@@ -66,9 +69,17 @@ class Node:
             signal.signal(s, h)
         self._old = {}
 
-    def say(self, text: str, *, err: bool = False) -> None:
-        """One line of its log (``err``: on stderr)."""
-        print(f"{self.name}: {text}", file=sys.stderr if err else self.out, flush=True)
+    def say(self, text: str = "", *, level: str = INFO) -> None:
+        """A line of its log (one per line of ``text``) at ``level`` (:mod:`mascore.logfmt`)."""
+        self.log(text, level)
+
+    def warn(self, text: str) -> None:
+        """A WARN line of its log, on stderr."""
+        self.log(text, WARN)
+
+    def error(self, text: str) -> None:
+        """An ERROR line of its log, on stderr."""
+        self.log(text, ERROR)
 
     def epoch(self, epoch_ns: int | None, epoch_file: str | None, *,
               name_file: bool = True) -> int | None:

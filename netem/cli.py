@@ -236,8 +236,7 @@ def _run(cfg: NetemRunConfig, scn, k_n, status, out) -> int:
             try:
                 os.setpriority(os.PRIO_PROCESS, 0, cfg.nice)
             except OSError as exc:
-                print(f"netem: --nice {cfg.nice}: not applied ({exc})", file=sys.stderr,
-                      flush=True)
+                node.warn(f"--nice {cfg.nice}: not applied ({exc})")
         if cfg.rt_priority:
             # After Rerun's threads exist, before Zenoh's: the session's threads and the
             # release thread inherit SCHED_FIFO, so a thread holding the GIL is not
@@ -245,11 +244,11 @@ def _run(cfg: NetemRunConfig, scn, k_n, status, out) -> int:
             try:
                 os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(cfg.rt_priority))
             except (AttributeError, OSError) as exc:
-                print(f"netem: --rt-priority {cfg.rt_priority}: not applied ({exc}); normal "
-                      "priority", file=sys.stderr, flush=True)
-        print(f"netem: scenario {scn.name}, shard {cfg.shard}: {len(mine)} of {len(scn.links)} "
-              f"links ({', '.join(l.name for l in mine) or 'none'}), time scale "
-              f"{cfg.time_scale:g}", file=out, flush=True)
+                node.warn(f"--rt-priority {cfg.rt_priority}: not applied ({exc}); normal "
+                          "priority")
+        node.say(f"scenario {scn.name}, shard {cfg.shard}: {len(mine)} of {len(scn.links)} "
+                 f"links ({', '.join(l.name for l in mine) or 'none'}), time scale "
+                 f"{cfg.time_scale:g}")
         try:
             if cfg.listen:   # netem is the run's router: every client connects to it
                 from mascore.security import read_access_control
@@ -259,13 +258,13 @@ def _run(cfg: NetemRunConfig, scn, k_n, status, out) -> int:
                 bus = open_bus((), mode="router", listen=cfg.listen,
                                security=cfg.security(), access_control=acl)
                 status.phase("listening")
-                print(f"netem: router listening on {', '.join(cfg.listen)}"
-                      + (f", access control {cfg.access_control} ({len(acl['rules'])} rules, "
-                         "default deny)" if acl else ""), file=out, flush=True)
+                node.say(f"router listening on {', '.join(cfg.listen)}"
+                         + (f", access control {cfg.access_control} ({len(acl['rules'])} "
+                            "rules, default deny)" if acl else ""))
             else:
                 bus = open_bus(cfg.connect, security=cfg.security())
-        except ConfigError as exc:  # no router there, or the address is taken
-            print(f"netem: {exc}", file=sys.stderr, flush=True)
+        except ConfigError as exc:  # no router there, or the address is taken: the one-line
+            print(f"netem: {exc}", file=sys.stderr, flush=True)     # refusal of a start-up
             return 1
         epoch_ns = node.epoch(None if cfg.epoch_file else int(cfg.epoch_ns), cfg.epoch_file,
                               name_file=False)
@@ -280,7 +279,7 @@ def _run(cfg: NetemRunConfig, scn, k_n, status, out) -> int:
                 bus.close()
                 raise
         def announce(text: str) -> None:  # a fault's begin or end, in netem's log
-            print(f"netem: {text}", file=out, flush=True)
+            node.say(text)
 
         with bus, DelayProxy(mine, proxy_cfg, clock=clock, bus=bus, all_links=scn.links,
                              rerun=rerun, faults=scn.faults, announce=announce,
@@ -294,7 +293,7 @@ def _run(cfg: NetemRunConfig, scn, k_n, status, out) -> int:
             node.running(back=proxy.serving_ns * 1e-9)
             node.say(f"serving at t={proxy.serving_ns * 1e-9:.3f} (scenario s)")
             stop.wait(cfg.duration)   # the main thread only waits: the release thread beats
-        print(proxy.summary_table(), file=out, flush=True)
+        node.say(proxy.summary_table())
     status.phase("done")
     return 0
 
@@ -539,8 +538,13 @@ def _stress_main(args: argparse.Namespace) -> int:
 def cli(argv: list[str] | None = None) -> int:
     """Entry point of the ``netem`` console script."""
     args = _build_parser().parse_args(argv)
-    logging.basicConfig(level=logging.INFO if args.verbose else logging.WARNING,
-                        format="%(asctime)s %(name)s %(levelname)s %(message)s")
+    level = logging.INFO if args.verbose else logging.WARNING
+    if args.cmd == "run":       # a node of the run: its log's format (mascore.logfmt)
+        from mascore.logfmt import configure
+
+        configure("netem", level)
+    else:
+        logging.basicConfig(level=level, format="%(asctime)s %(name)s %(levelname)s %(message)s")
     try:
         if args.cmd == "run":
             return run_main(NetemRunConfig.from_args(args))

@@ -31,6 +31,7 @@ from agentd.control.plan import ProcessSpec, RestartPolicy, RunPlan, ScheduledFa
 from agentd.control.supervisor import FileStatus, PosixSpawner, RunFailed, Supervisor, \
     SystemClock
 from mascore.errors import ConfigError
+from mascore.logfmt import read_log
 from scenario.faults import kind_of
 
 __all__ = ["LaunchOptions", "options", "build_plan", "main"]
@@ -877,9 +878,9 @@ class _Launch:
             if o.viewer == "web" and st.get("web_url"):
                 say(f"  web viewer     {st['web_url']}")
             elif o.viewer == "web":
-                for line in (rd / "logs" / "viewer.log").read_text(errors="replace").splitlines():
-                    if line.startswith("viewer: web viewer at "):
-                        say("  web viewer     " + line.removeprefix("viewer: web viewer at "))
+                for line in read_log(rd / "logs" / "viewer.log"):
+                    if line.name == "viewer" and line.text.startswith("web viewer at "):
+                        say("  web viewer     " + line.text.removeprefix("web viewer at "))
             elif o.viewer == "native":
                 text = (rd / "logs" / "viewer.log").read_text(errors="replace")
                 say("  viewer         no display found: recording only" if "no display" in text

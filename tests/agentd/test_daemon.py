@@ -22,6 +22,7 @@ from scenario import load_scenario
 from mascore import wire
 from mascore.bus import MemoryBus
 from mascore.clock import ScenarioClock
+from mascore.logfmt import node_lines, parse_line
 
 EPOCH = 5_000_000_000_000
 AGENTD = str(Path(sys.executable).with_name("agentd"))
@@ -330,11 +331,14 @@ def test_leader_process_telemetry_liveliness_and_sigterm(router, tmp_path):
                 proc.kill()
                 proc.wait()
     assert proc.returncode == 0, err
-    assert "agent 0: up" in out and "agent 0:" in out.splitlines()[-1]
+    said = node_lines(out)
+    assert any(ln.startswith("agent 0: up (") for ln in said), out
+    last = parse_line(out.splitlines()[-1])        # the final counters
+    assert last[1:3] == ("INFO", "agent 0") and " ticks to t=" in last.text, out
     s = json.loads(stats.read_text())
     assert s["ticks"] > 50 and s["published"]["tel"] >= 50, s
     assert 0.0 <= s["host_steal_fraction"] <= 1.0, s          # Linux: /proc/stat is there
-    assert f"host steal {100 * s['host_steal_fraction']:.1f} %" in out.splitlines()[-1]
+    assert f"host steal {100 * s['host_steal_fraction']:.1f} %" in last.text
     with lock:
         tel = [e for e in got if e.kind == "tel"]
         obs = [e for e in got if e.kind == "obs"]
@@ -382,7 +386,8 @@ def test_epoch_file_is_a_start_barrier(router, tmp_path):
             proc.kill()
             proc.wait()
     assert proc.returncode == 0, err
-    assert "agent 0: up" in out and "after the epoch" not in err
+    assert any(ln.startswith("agent 0: up (") for ln in node_lines(out)), out
+    assert "after the epoch" not in err
     s = json.loads(stats.read_text())
     assert s["ticks"] == 40 and s["catch_up_ticks"] == 0
     doc = read_status(status)

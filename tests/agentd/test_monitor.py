@@ -22,6 +22,7 @@ from agentd.summary import validate_summary
 from scenario import load_scenario
 from mascore import wire
 from mascore.clock import ScenarioClock
+from mascore.logfmt import parse_line
 
 RUN = "mon"
 EPOCH = 7_000_000_000_000
@@ -195,8 +196,10 @@ def test_monitor_process_writes_summary_on_sigterm(tmp_path):
             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
         try:
             deadline = time.time() + 20
-            line = proc.stdout.readline()
-            assert line.startswith("monitor: up"), line + proc.stderr.read()
+            raw = proc.stdout.readline()
+            line = parse_line(raw)
+            assert line[1:3] == ("INFO", "monitor") and line.text.startswith("up ("), \
+                raw + proc.stderr.read()
             scn = load_scenario(PAPER_A)
             with ZenohBus(connect=(ep,)) as bus:
                 for i in (0, 2):            # routes first: a fresh publisher drops its first puts

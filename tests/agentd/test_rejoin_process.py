@@ -17,6 +17,7 @@ from pathlib import Path
 import pytest
 
 from agentd.checkpoint import decode
+from mascore.logfmt import node_lines, parse_line
 from mascore.status import read_beat, read_status
 from agentd_testlib import PAPER_A, paper_gains_record
 from scenario import load_scenario
@@ -128,7 +129,7 @@ def test_a_killed_follower_restores_its_checkpoint_and_rejoins(router, tmp_path)
             "--duration", "120", "--status", str(status)]
     ck = ckdir / "agent3.ckpt"
     epoch, t_kill, out1 = _run_then_kill(args, tmp_path, epoch_file, ck, 10.0)
-    assert not any(REJOIN.match(line) for line in out1.splitlines())
+    assert not any(REJOIN.match(line) for line in node_lines(out1))
     t_file = decode(ck.read_bytes()).t
     assert 10.0 <= t_file <= t_kill + 0.1       # (a tick may start between the two)
     time.sleep(0.3)                             # 6 s scenario away (plus the restart)
@@ -142,7 +143,7 @@ def test_a_killed_follower_restores_its_checkpoint_and_rejoins(router, tmp_path)
         _stop(second)
     ref.join(10)
     assert second.returncode == 0, err
-    lines = [m for m in map(REJOIN.match, out.splitlines()) if m]
+    lines = [m for m in map(REJOIN.match, node_lines(out)) if m]
     assert len(lines) == 1, out
     t_ck, t_back = float(lines[0][1]), float(lines[0][2])
     assert t_ck == pytest.approx(t_file, abs=1e-3) and t_back > t_kill + 6.0, (t_ck, t_back)
@@ -201,6 +202,7 @@ def test_a_spoilt_checkpoint_leaves_the_restarted_agent_on_the_previous_one(rout
     assert second.returncode == 0, err
     refused = [ln for ln in (out + err).splitlines() if "refused" in ln]
     assert len(refused) == 1 and str(ck) in refused[0], out + err
-    lines = [m for m in map(REJOIN.match, out.splitlines()) if m]
+    assert parse_line(refused[0])[1:3] == ("WARN", "agent 3"), refused
+    lines = [m for m in map(REJOIN.match, node_lines(out)) if m]
     assert len(lines) == 1, out
     assert float(lines[0][1]) == pytest.approx(t_prev, abs=1e-3)

@@ -13,6 +13,7 @@ from pathlib import Path
 
 import pytest
 
+from mascore.logfmt import node_lines
 from mascore.status import read_beat, read_status
 
 AGENTD = str(Path(sys.executable).with_name("agentd"))
@@ -78,6 +79,8 @@ def test_router_phase_and_heartbeat_stop_under_sigstop(tmp_path):
             proc.kill()
             proc.communicate()
     assert proc.returncode == 0, err
-    # the log lines the other tools read are unchanged
-    assert "router: zid " in out and f"listening on {ep}" in out and "router: stopped" in out
+    # the log lines the other tools read (mascore.logfmt's format)
+    said = node_lines(out)
+    assert any(ln.startswith("router: zid ") and f"listening on {ep}" in ln for ln in said), out
+    assert said[-1] == "router: stopped", out
     assert read_status(status)["phase"] == "done"

@@ -11,6 +11,8 @@ import sys
 import time
 from pathlib import Path
 
+from mascore.logfmt import node_lines
+
 REPO = Path(__file__).resolve().parents[2]
 RUN_CLUSTER = REPO / "deploy" / "run_cluster.sh"
 SCENARIO = REPO / "deploy" / "scenarios" / "paper_a.toml"
@@ -90,6 +92,17 @@ def grep(path: Path, pattern: str) -> re.Match | None:
         return re.search(pattern, path.read_text(), re.M)
     except OSError:
         return None
+
+
+def grep_log(path: Path, pattern: str) -> re.Match | None:
+    """``pattern`` searched in what a process's log says, ``name: text`` per line
+    (:func:`mascore.logfmt.node_lines`): only lines in the log format count, with their
+    times and levels taken off (``^viewer: stopped``)."""
+    try:
+        text = path.read_text(errors="replace")
+    except OSError:
+        return None
+    return re.search(pattern, "\n".join(node_lines(text)), re.M)
 
 
 def _terminal_signals() -> None:

@@ -28,7 +28,7 @@ from chromium import (
 )
 from test_run_cluster import _followers
 from deploy_testlib import (
-    BIN, REPO, SCENARIO, grep, kill_leftovers, pgid_members, ports, read_pids, start_cluster,
+    BIN, REPO, SCENARIO, grep, grep_log, kill_leftovers, pgid_members, ports, read_pids, start_cluster,
     wait_for,
 )
 
@@ -77,7 +77,7 @@ def _reference(tmp_path, exe: str) -> tuple[bytes, object]:
             stdout=fh, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
             start_new_session=True)
     try:
-        m = wait_for(lambda: grep(log, r"^viewer: web viewer at (\S+)"), 40, "the reference sink")
+        m = wait_for(lambda: grep_log(log, r"^viewer: web viewer at (\S+)"), 40, "the reference sink")
         with Chromium(exe, W, H, log=tmp_path / "chromium-reference.log") as b:
             b.open(m.group(1))
             # the viewer has loaded when the page is no longer blank
@@ -117,7 +117,7 @@ def test_web_viewer_shows_the_live_run(tmp_path):
         # The browser (WebAssembly compile, software rendering) opens once the
         # agents are up, so as not to slow their start on a small host.
         logs = [run_dir / "logs" / f"agent{i}.log" for i in (0, *_followers())]
-        wait_for(lambda: p.poll() is not None or all(grep(f, r": up \(") for f in logs), 180,
+        wait_for(lambda: p.poll() is not None or all(grep_log(f, r"^agent \d+: up \(") for f in logs), 180,
                  "the agents to start")
         assert p.poll() is None, log.read_text()[-3000:]
         with Chromium(exe, W, H, log=tmp_path / "chromium-live.log") as b:

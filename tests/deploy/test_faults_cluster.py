@@ -15,8 +15,8 @@ from pathlib import Path
 
 import pytest
 
-from deploy_testlib import (SCENARIO, grep, kill_leftovers, load_json, mentioning, pgid_members,
-                            ports, read_pids, run_judged, start_cluster)
+from deploy_testlib import (SCENARIO, grep_log, kill_leftovers, load_json, mentioning,
+                            pgid_members, ports, read_pids, run_judged, start_cluster)
 
 pytestmark = [pytest.mark.multiprocess, pytest.mark.slow]
 
@@ -120,8 +120,9 @@ at = {t_netem}
         exits = [e for e in ev if e["role"] == role and e["event"] == "exit"]
         assert exits[0]["how"] == "signal KILL", exits
     for role in ("agent3", "agent0"):
-        assert grep(run_dir / "logs" / f"{role}.log",
-                    r"restored checkpoint t=[0-9.]+ \(scenario s\), rejoined at t=[0-9.]+"), role
+        assert grep_log(run_dir / "logs" / f"{role}.log",
+                        r"^agent \d+: restored checkpoint t=[0-9.]+ \(scenario s\), rejoined at "
+                        r"t=[0-9.]+"), role
     executed = load_json(run_dir / "faults.json")
     assert [e["target"] for e in executed] == ["agent3", "agent0", "netem"]
     assert executed[2]["hosts"] == ["netem", "router"], executed

@@ -16,7 +16,7 @@ import time
 import pytest
 
 from deploy_testlib import (
-    BIN, REPO, RUN_CLUSTER, SCENARIO, check_against_simulation, grep, kill_leftovers, load_json, mentioning, pgid_members,
+    BIN, REPO, RUN_CLUSTER, SCENARIO, check_against_simulation, grep, grep_log, kill_leftovers, load_json, mentioning, pgid_members,
     ports, read_pids, run_judged, start_cluster, wait_for,
 )
 
@@ -115,8 +115,8 @@ def test_paper_run_converges_and_matches_simulation(tmp_path):
 
     # secure by default: the run's certificates, private, and the router's access control
     assert "security       TLS with mutual authentication, router access control" in out
-    assert grep(run_dir / "logs" / "netem.log",
-                r"router listening on tls/127\.0\.0\.1:.*access control")
+    assert grep_log(run_dir / "logs" / "netem.log",
+                    r"^netem: router listening on tls/127\.0\.0\.1:.*access control")
     tls = run_dir / "tls"
     assert (tls / "ca.crt").exists() and (tls / "agent1.key").exists()
     assert all(f.stat().st_mode & 0o077 == 0 for f in tls.iterdir()), sorted(tls.iterdir())
@@ -203,7 +203,7 @@ def test_ctrl_c_stops_the_whole_run(tmp_path):
     assert rc == 130, log.read_text()[-3000:]
     _assert_all_gone(run_dir)
     # the recording was closed properly: the sink stopped after the others
-    assert grep(run_dir / "logs" / "viewer.log", r"^viewer: stopped")
+    assert grep_log(run_dir / "logs" / "viewer.log", r"^viewer: stopped")
 
 
 def test_a_killed_script_leaves_nothing(tmp_path):

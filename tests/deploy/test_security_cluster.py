@@ -29,7 +29,7 @@ from pathlib import Path
 
 import pytest
 
-from deploy_testlib import BIN, REPO, SCENARIO, grep, kill_leftovers, load_json, ports, read_pids, \
+from deploy_testlib import BIN, REPO, SCENARIO, grep, grep_log, kill_leftovers, load_json, ports, read_pids, \
     start_cluster, wait_for
 
 pytestmark = [pytest.mark.multiprocess, pytest.mark.slow]
@@ -117,7 +117,8 @@ def test_secure_run_refuses_strangers_spoofers_and_agents_admin(tmp_path):
     p, run_dir, log, env, rp = _start(tmp_path, 15, ["--tls-dir", str(tls)])
     try:
         assert env["connect"] == f"tls/127.0.0.1:{rp}" and env["tls_dir"] == str(tls)
-        assert grep(run_dir / "logs" / "netem.log", r"router listening on tls/.*access control")
+        assert grep_log(run_dir / "logs" / "netem.log",
+                        r"^netem: router listening on tls/.*access control")
         # 1. no certificate: no session, whether over TLS or plain TCP (exit 2, one line)
         for ep in (env["connect"], f"tcp/127.0.0.1:{rp}"):
             r = _admin({**env, "connect": ep}, None, None, "get")

@@ -9,7 +9,7 @@ import time
 
 import pytest
 
-from deploy_testlib import BIN, REPO, SCENARIO, grep, mentioning, ports, wait_for
+from deploy_testlib import BIN, REPO, SCENARIO, grep_log, mentioning, ports, wait_for
 
 pytestmark = [pytest.mark.multiprocess]
 
@@ -135,7 +135,7 @@ def test_router_relays_and_listens_on_loopback_only(tmp_path):
         p = subprocess.Popen([str(BIN / "agentd"), "router", "--listen", f"tcp/127.0.0.1:{rp}"],
                              stdout=fh, stderr=subprocess.STDOUT, start_new_session=True)
     try:
-        wait_for(lambda: grep(log, r"^router: .*listening"), 30, "the router")
+        wait_for(lambda: grep_log(log, r"^router: .*listening"), 30, "the router")
         assert _listening(rp) == [f"127.0.0.1:{rp}"]
         from mascore.bus import ZenohBus
 
@@ -149,7 +149,7 @@ def test_router_relays_and_listens_on_loopback_only(tmp_path):
         assert got == [("mas/t/raw/obs/1", b"x")]
     finally:
         assert _stop(p) == 0
-    assert grep(log, r"^router: stopped")
+    assert grep_log(log, r"^router: stopped")
 
 
 def test_router_bad_endpoint_is_one_line_exit_2():
@@ -176,7 +176,7 @@ def test_viewer_records_what_other_processes_send(tmp_path):
              "--status", str(status)],
             stdout=fh, stderr=subprocess.STDOUT, start_new_session=True)
     try:
-        wait_for(lambda: p.poll() is not None or grep(log, r"^viewer: ready"), 60, "the sink")
+        wait_for(lambda: p.poll() is not None or grep_log(log, r"^viewer: ready"), 60, "the sink")
         assert p.poll() is None, log.read_text()
         doc = read_status(status)                 # written before the line is printed
         assert doc["phase"] == "ready" and doc["pid"] == p.pid and doc["role"] == "viewer"
@@ -196,7 +196,7 @@ def test_viewer_records_what_other_processes_send(tmp_path):
         time.sleep(1.0)
     finally:
         assert _stop(p) == 0
-    assert grep(log, r"^viewer: stopped")
+    assert grep_log(log, r"^viewer: stopped")
     assert read_status(status)["phase"] == "done"
     assert not mentioning(str(rec)), "a rerun server outlived the sink"
     r = subprocess.run([str(BIN / "rerun"), "rrd", "stats", str(rec)], capture_output=True,

@@ -11,6 +11,7 @@ import time
 import pytest
 
 from mascore import wire
+from mascore.logfmt import node_lines
 from scenario.faults import check_faults, dropped, link_cuts, parse_faults
 from test_zenoh_integration import SCENARIO, ask, net, wait_stats  # noqa: F401 (the fixture)
 
@@ -88,8 +89,8 @@ def test_outage_in_scenario_time_drops_exactly_its_messages(net):
     assert links["obs/1/3"]["fault_dropped"] == 0
     rc, out, err = net.stop_netem(p)
     assert rc == 0, err
-    begins = [l for l in out.splitlines() if "fault 0 begins" in l]
-    ends = [l for l in out.splitlines() if "fault 0 ends" in l]
+    begins = [l for l in node_lines(out) if "fault 0 begins" in l]
+    ends = [l for l in node_lines(out) if "fault 0 ends" in l]
     assert begins == ["netem: fault 0 begins: outage obs/1/2 [6, 6.5) (t = 6 s)"]
     assert ends == ["netem: fault 0 ends: outage obs/1/2 [6, 6.5) (t = 6.5 s)"]
     assert "fault_dropped" in out                     # the exit summary's fault line
@@ -127,4 +128,5 @@ def test_admin_fault_over_the_queryable(net):
     assert p.poll() is None
     rc, out, err = net.stop_netem(p)
     assert rc == 0, err
-    assert f"netem: fault 0 begins: outage obs/1/2 [{a:g}, {a + 0.3:g})" in out
+    assert any(ln.startswith(f"netem: fault 0 begins: outage obs/1/2 [{a:g}, {a + 0.3:g})")
+               for ln in node_lines(out)), out
