@@ -853,7 +853,8 @@ class _Launch:
         t = max(0.0, (time.time_ns() - epoch_ns) * 1e-9 * plan.time_scale)
         left = max(0.0, (plan.duration - t) / plan.time_scale)
         restarts = sum(p.restarts for p in sup.procs.values())
-        mon = (sup.phase("monitor") or {}).get("progress", "")
+        # a machine that starts no monitor (--roles) has no monitor's errors to show
+        mon = (sup.phase("monitor") or {}).get("progress", "") if "monitor" in sup.procs else ""
         mon = mon.split(": ", 1)[1] if ": " in mon else mon
         line = (f"  t = {t:5.0f} s of {plan.duration:g} ({100 * t / plan.duration:3.0f} %), "
                 f"{left:.0f} s left" + (f", {restarts} restarts" if restarts else "")
