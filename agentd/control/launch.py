@@ -31,6 +31,7 @@ from agentd.control.plan import ProcessSpec, RestartPolicy, RunPlan, ScheduledFa
 from agentd.control.supervisor import FileStatus, PosixSpawner, RunFailed, Supervisor, \
     SystemClock
 from mascore.errors import ConfigError
+from mascore.logfmt import read_log
 from scenario.faults import kind_of
 
 __all__ = ["LaunchOptions", "options", "build_plan", "main"]
@@ -873,7 +874,8 @@ class _Launch:
         t = max(0.0, (time.time_ns() - epoch_ns) * 1e-9 * plan.time_scale)
         left = max(0.0, (plan.duration - t) / plan.time_scale)
         restarts = sum(p.restarts for p in sup.procs.values())
-        mon = (sup.phase("monitor") or {}).get("progress", "")
+        # a machine that starts no monitor (--roles) has no monitor's errors to show
+        mon = (sup.phase("monitor") or {}).get("progress", "") if "monitor" in sup.procs else ""
         mon = mon.split(": ", 1)[1] if ": " in mon else mon
         line = (f"  t = {t:5.0f} s of {plan.duration:g} ({100 * t / plan.duration:3.0f} %), "
                 f"{left:.0f} s left" + (f", {restarts} restarts" if restarts else "")
@@ -898,9 +900,9 @@ class _Launch:
             if o.viewer == "web" and st.get("web_url"):
                 say(f"  web viewer     {st['web_url']}")
             elif o.viewer == "web":
-                for line in (rd / "logs" / "viewer.log").read_text(errors="replace").splitlines():
-                    if line.startswith("viewer: web viewer at "):
-                        say("  web viewer     " + line.removeprefix("viewer: web viewer at "))
+                for line in read_log(rd / "logs" / "viewer.log"):
+                    if line.name == "viewer" and line.text.startswith("web viewer at "):
+                        say("  web viewer     " + line.text.removeprefix("web viewer at "))
             elif o.viewer == "native":
                 text = (rd / "logs" / "viewer.log").read_text(errors="replace")
                 say("  viewer         no display found: recording only" if "no display" in text
