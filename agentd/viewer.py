@@ -564,7 +564,7 @@ def _serve(scenario: "Scenario", config: ViewerConfig, stop: threading.Event | N
                 rerun_api.style_series(lrec, path, name, rgb)
             lrec.flush()
             live_recs.append(lrec)
-            log(f"viewer: live view {config.live_url} (the viewer shows it)", flush=True)
+            log(f"live view {config.live_url} (the viewer shows it)")
 
         if config.mode == "web":
             web = _spawn(

@@ -260,10 +260,10 @@ def test_viewer_serves_the_live_view_beside_the_recording(tmp_path):
              "--live-port", str(lp)],
             stdout=fh, stderr=subprocess.STDOUT, start_new_session=True)
     try:
-        wait_for(lambda: p.poll() is not None or grep(log, r"^viewer: ready"), 60, "the sink")
+        wait_for(lambda: p.poll() is not None or grep_log(log, r"^viewer: ready"), 60, "the sink")
         assert p.poll() is None, log.read_text()
-        assert grep(log, rf"^viewer: live view rerun\+http://127.0.0.1:{lp}/proxy")
-        m = grep(log, r"^viewer: web viewer at (\S+)")
+        assert grep_log(log, rf"^viewer: live view rerun\+http://127.0.0.1:{lp}/proxy")
+        m = grep_log(log, r"^viewer: web viewer at (\S+)")
         assert m and f"127.0.0.1%3A{lp}%2Fproxy" in m.group(1), m and m.group(1)
         assert {f"127.0.0.1:{gp}", f"127.0.0.1:{lp}"} <= set(_listening(gp) + _listening(lp))
         client = (
