@@ -1,16 +1,17 @@
 """The Rerun web viewer in a real browser (headless Chromium) on a live run.
 
-First a reference: the web viewer of a sink with nothing connected (the
+First a reference: the web viewer of a sink with nothing connected (the live
 blueprint and the Run tab only).  Then ``run_cluster.sh --viewer web`` on the
-paper's scenario: the browser opens the printed URL as soon as the run starts
-and the test waits until the plot area shows drawn series (saturated colours;
-the viewer's chrome is grey or white), streamed from the live processes
-through the sink's gRPC server.  It fails when the screenshot is no different
-from the reference.  (A software-rendered WebAssembly viewer on a loaded host
-can lag the stream by tens of seconds; the test says whether the data showed
-during the run or after it.)  The last screenshot, at the end of the run,
-is written to ``viewer.png`` in the test's directory and, with
-``MAS_UPDATE_FIGURES=1``, to docs/figures/viewer.png (the README's picture).
+paper's scenario at time scale 1: the browser opens the printed URL as soon as
+it is printed and stays open for the whole run.  Every 2 s the test reads the
+viewer's time cursor from the page (viewer_lag.py) and computes the lag: the
+run's scenario time minus the newest scenario time the viewer draws.  It fails
+when no data shows during the run, when the plots stay as empty as the
+reference, or when, once the viewer has loaded and caught up, the lag's median
+exceeds 2 s or its maximum 5 s (docs/deploy.md, "The live view").  The
+screenshot at the end of the run is written to ``viewer.png`` in the test's
+directory and, with ``MAS_UPDATE_FIGURES=1``, to docs/figures/viewer.png (the
+README's picture).  The whole 400 s run is bench/bench_viewer.py's.
 """
 
 from __future__ import annotations
@@ -26,7 +27,6 @@ import pytest
 from chromium import (
     Chromium, changed_fraction, colored_fraction, decode_png, find_chromium, new_colored_fraction,
 )
-from test_run_cluster import _followers
 from deploy_testlib import (
     BIN, REPO, SCENARIO, grep, grep_log, kill_leftovers, pgid_members, ports, read_pids, start_cluster,
     wait_for,
@@ -68,12 +68,14 @@ def _screens_until(browser: Chromium, pred, timeout: float, step: float = 2.0):
 
 def _reference(tmp_path, exe: str) -> tuple[bytes, object]:
     _, gp, wp = ports(8)
+    lp = ports(10)[2]
     rec = tmp_path / "reference" / "recording.rrd"
     log = tmp_path / "reference.log"
     with open(log, "w") as fh:
         sink = subprocess.Popen(
             [str(BIN / "agentd"), "viewer", str(SCENARIO), "--viewer", "web", "--recording-id",
-             "reference", "--save", str(rec), "--grpc-port", str(gp), "--web-port", str(wp)],
+             "reference", "--save", str(rec), "--grpc-port", str(gp), "--web-port", str(wp),
+             "--live-port", str(lp)],
             stdout=fh, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
             start_new_session=True)
     try:
@@ -95,7 +97,18 @@ def _reference(tmp_path, exe: str) -> tuple[bytes, object]:
             sink.wait()
 
 
-def test_web_viewer_shows_the_live_run(tmp_path):
+#: Scenario seconds of the live run: twice the live view's window (agentd.viewer
+#: LIVE_WINDOW_S), so that the frames draw a full window for half the run.
+DURATION = 120
+#: The live view's budget once it has caught up (scenario seconds at time scale 1).
+LAG_P50, LAG_MAX = 2.0, 5.0
+
+
+def test_web_viewer_follows_the_live_run(tmp_path):
+    import json
+
+    from viewer_lag import as_rows, sample, summarize
+
     exe = _chromium()
     ref_png, ref = _reference(tmp_path, exe)
     (tmp_path / "reference.png").write_bytes(ref_png)
@@ -104,51 +117,29 @@ def test_web_viewer_shows_the_live_run(tmp_path):
     run_dir = tmp_path / "run"
     rp, gp, wp = ports(9)
     log = tmp_path / "run_cluster.out"
-    p = start_cluster(["--time-scale", "10", "--duration", "200", "--viewer", "web",
-                       "--keep-viewer", "--no-compare", "--run-dir", str(run_dir),
-                       "--router-port", str(rp), "--grpc-port", str(gp), "--web-port", str(wp)],
-                      log)
+    p = start_cluster(["--duration", str(DURATION), "--viewer", "web", "--keep-viewer",
+                       "--no-compare", "--run-dir", str(run_dir), "--router-port", str(rp),
+                       "--grpc-port", str(gp), "--web-port", str(wp)], log)
+    samples = []
     try:
         m = wait_for(lambda: p.poll() is not None or grep(log, r"^\s*web viewer\s+(http\S+)"),
                      120, "the web viewer's URL")
         assert p.poll() is None, log.read_text()[-3000:]
         url = m.group(1)
         assert url.startswith(f"http://127.0.0.1:{wp}/"), url
-        # The browser (WebAssembly compile, software rendering) opens once the
-        # agents are up, so as not to slow their start on a small host.
-        logs = [run_dir / "logs" / f"agent{i}.log" for i in (0, *_followers())]
-        wait_for(lambda: p.poll() is not None or all(grep_log(f, r"^agent \d+: up \(") for f in logs), 180,
-                 "the agents to start")
-        assert p.poll() is None, log.read_text()[-3000:]
         with Chromium(exe, W, H, log=tmp_path / "chromium-live.log") as b:
             b.open(url)
-            png, img, ok = _screens_until(
-                b, lambda im: new_colored_fraction(im, ref, PLOTS) > MIN_COLORED, 180)
-            (tmp_path / "live.png").write_bytes(png)
-            during = not grep(log, r"^run \S+ finished")
-            assert ok, (f"no live data in the web viewer: {new_colored_fraction(img, ref, PLOTS):.4f}"
-                        f" of the plot area newly coloured (reference {ref_colored:.4f} coloured);"
-                        f" see {tmp_path}")
-            assert changed_fraction(img, ref, PLOTS) > 0.01
-            print(f"live data in the web viewer {'during' if during else 'after'} the run: "
-                  f"{new_colored_fraction(img, ref, PLOTS):.4f} of the plot area (reference "
-                  f"{ref_colored:.4f})")
-            # the whole run, for the README
-            wait_for(lambda: p.poll() is not None or grep(log, r"^run \S+ finished"), 120,
-                     "the end of the run")
+            epoch_f = run_dir / "epoch"
+            epoch = int(wait_for(lambda: p.poll() is not None or (
+                epoch_f.exists() and epoch_f.read_text().strip()), 240, "the epoch"))
             assert p.poll() is None, log.read_text()[-3000:]
-            # the viewer has caught up when two screenshots 3 s apart agree (a
-            # software-rendered viewer ingests slowly: for the README's figure,
-            # MAS_UPDATE_FIGURES=1, it is given up to 10 minutes)
-            prev = None
-            for _ in range(200 if os.environ.get("MAS_UPDATE_FIGURES") == "1" else 20):
-                time.sleep(3.0)
-                final = b.screenshot()
-                im = decode_png(final)
-                if prev is not None and changed_fraction(im, prev, PLOTS) < 0.002:
-                    break
-                prev = im
+            while not grep(log, r"^run \S+ finished") and p.poll() is None:
+                t_next = time.monotonic() + 2.0
+                samples.append(sample(b, epoch, 1.0))
+                time.sleep(max(0.0, t_next - time.monotonic()))
+            final = b.screenshot()
         (tmp_path / "viewer.png").write_bytes(final)
+        (tmp_path / "lag.json").write_text(json.dumps(as_rows(samples), indent=1))
         if os.environ.get("MAS_UPDATE_FIGURES") == "1":
             (REPO / "docs" / "figures").mkdir(parents=True, exist_ok=True)
             shutil.copyfile(tmp_path / "viewer.png", REPO / "docs" / "figures" / "viewer.png")
@@ -160,3 +151,27 @@ def test_web_viewer_shows_the_live_run(tmp_path):
         kill_leftovers(run_dir, p)
     assert rc == 0, log.read_text()[-3000:]
     assert not pgid_members(set(read_pids(run_dir).values()))
+
+    # data showed during the run, and drawn: the plots are no longer the reference's
+    shown = [s for s in samples if s.cursor is not None]
+    assert shown, f"no data in the web viewer during the run; see {tmp_path}"
+    img = decode_png(final)
+    assert new_colored_fraction(img, ref, PLOTS) > MIN_COLORED, (
+        f"the plots look empty: {new_colored_fraction(img, ref, PLOTS):.4f} of the plot area "
+        f"newly coloured (reference {ref_colored:.4f}); see {tmp_path}")
+    assert changed_fraction(img, ref, PLOTS) > 0.01
+    # the lag once the viewer has loaded (WebAssembly compile) and drawn what the run
+    # had sent by then: from the first sample within the budget's maximum
+    caught = next((k for k, s in enumerate(shown) if s.lag <= LAG_MAX), None)
+    assert caught is not None, (f"the viewer never caught up: lags "
+                                f"{[round(s.lag, 1) for s in shown]}; see {tmp_path}")
+    first, at = shown[0].now, shown[caught].now
+    steady = shown[caught:]
+    summ = summarize(steady)
+    assert at < DURATION / 2, f"the viewer caught up only at t = {at:.0f} s; see {tmp_path}"
+    assert len(steady) >= 10, (len(steady), at)
+    print(f"live view: data from t = {first:.1f} s, caught up at t = {at:.1f} s; then lag "
+          f"p50 {summ['lag_p50']:.2f} s, p90 {summ['lag_p90']:.2f} s, max "
+          f"{summ['lag_max']:.2f} s over {len(steady)} samples; {summ.get('fps', 0):.1f} "
+          f"frames/s, longest frame {summ.get('frame_gap_max_ms', 0):.0f} ms")
+    assert summ["lag_p50"] <= LAG_P50 and summ["lag_max"] <= LAG_MAX, (summ, str(tmp_path))

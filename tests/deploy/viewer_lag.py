@@ -1,13 +1,14 @@
 """The live view's lag, read from the Rerun web viewer in headless Chromium.
 
-At a sample the run is at scenario time ``now = (wall - epoch) * time_scale``;
-the viewer follows the newest data, so its time cursor on ``scenario_time`` is
-the newest scenario time it has ingested and draws (:mod:`viewer_state`).  The
-lag is ``now - cursor`` in scenario seconds, plus the time since the page last
-finished a frame: what is on the screen was drawn at the end of that frame.  A
-``requestAnimationFrame`` counter on the page gives the frames and the longest
-gap between two (the main thread is one thread: a frame of the viewer that
-takes 2 s blocks the counter for 2 s).
+The viewer follows the newest data, so its time cursor on ``scenario_time`` is the
+newest scenario time it has ingested, and the frame on the screen draws up to it
+(a frame ingests, then draws).  One script on the page reads the cursor
+(:mod:`viewer_state`) and the page's clock (``Date.now()``) at the same instant,
+between two frames; the run is then at scenario time ``now = (wall - epoch) *
+time_scale``, and the lag is ``now - cursor``.  (The reply itself may wait seconds
+for a busy main thread; the instant of the reading does not.)  A
+``requestAnimationFrame`` counter on the page gives the frames and the longest gap
+between two (a frame of the viewer that takes 2 s blocks the counter for 2 s).
 """
 
 from __future__ import annotations
@@ -21,8 +22,9 @@ from viewer_state import STATE_JS, recordings
 TIMELINE = "scenario_time"
 
 #: Installed once on the page: a frame counter and the longest gap between frames since
-#: the last sample (the sample resets it).
-FRAMES_JS = """(() => {
+#: the last sample (the sample resets it).  Returns the counters, the page's wall clock
+#: (ms since the Unix epoch) and the viewer's state, read at one instant.
+SAMPLE_JS = """(() => {
   if (window._masFrames === undefined) {
     window._masFrames = 0; window._masLast = performance.now(); window._masGap = 0;
     const tick = (t) => {
@@ -31,10 +33,11 @@ FRAMES_JS = """(() => {
     };
     requestAnimationFrame(tick);
   }
-  const out = [window._masFrames, window._masGap, performance.now() - window._masLast];
+  const out = [window._masFrames, window._masGap, performance.now() - window._masLast,
+               Date.now(), %s];
   window._masGap = 0;
   return out;
-})()"""
+})()""" % STATE_JS
 
 
 def evaluate(browser, expr: str):
@@ -45,28 +48,29 @@ def evaluate(browser, expr: str):
 
 @dataclass(frozen=True)
 class Sample:
-    wall: float          # time.time() after the page answered
+    wall: float          # the page's clock at the reading (s since the Unix epoch)
     now: float           # the run's scenario time then
     cursor: float | None  # the viewer's time cursor (scenario s), None before data
     ingested: float | None  # end of the viewer's scenario_time range
     frames: int          # frames drawn so far
     gap_ms: float        # longest gap between frames since the previous sample
-    since_ms: float      # since the last frame
+    since_ms: float      # since the last frame, at the reading
     query_ms: float      # how long the page took to answer (the main thread was busy)
 
     @property
     def lag(self) -> float | None:
         if self.cursor is None:
             return None
-        return self.now - self.cursor + self.since_ms / 1e3
+        return self.now - self.cursor
 
 
 def sample(browser, epoch_ns: int, scale: float) -> Sample:
     t0 = time.monotonic()
-    frames = evaluate(browser, FRAMES_JS)
-    raw = evaluate(browser, STATE_JS)
+    out = evaluate(browser, SAMPLE_JS)
     query_ms = (time.monotonic() - t0) * 1e3
-    wall_ns = time.time_ns()
+    if not isinstance(out, list) or len(out) != 5:
+        raise RuntimeError(f"the page answered {out!r}")
+    frames, gap, since, wall_ms, raw = out
     cursor = ingested = None
     if isinstance(raw, list):
         for rec in recordings(bytes(raw)):
@@ -79,9 +83,9 @@ def sample(browser, epoch_ns: int, scale: float) -> Sample:
                 cursor = tl.cursor_ns / 1e9
             if tl.end_ns is not None:
                 ingested = tl.end_ns / 1e9
-    f, gap, since = frames if isinstance(frames, list) else (0, 0.0, 0.0)
-    return Sample(wall_ns / 1e9, (wall_ns - epoch_ns) / 1e9 * scale, cursor, ingested,
-                  int(f), float(gap), float(since), query_ms)
+    wall = float(wall_ms) / 1e3
+    return Sample(wall, (wall - epoch_ns / 1e9) * scale, cursor, ingested, int(frames),
+                  float(gap), float(since), query_ms)
 
 
 def quantile(xs: list[float], q: float) -> float:
