@@ -70,9 +70,11 @@ __all__ = ["MonitorConfig", "Monitor", "main"]
 
 #: Rows per scenario second and agent that the monitor logs to Rerun (the plots'
 #: resolution; the summary uses every row).
-LOG_HZ = 25.0
-#: Wall seconds between two sends of the batched series to Rerun.
-FLUSH_S = 1.0
+LOG_HZ = 10.0
+#: Wall seconds between two sends of the batched series to the recording: each send
+#: is one chunk per entity on disk, whose schema costs more than a second of its rows
+#: (the live view has its own stream, agentd.liveview, sent every LIVE_FLUSH_S).
+FLUSH_S = 5.0
 #: Wall seconds between two sends of the live view's rows (a few entities: agentd.liveview).
 LIVE_FLUSH_S = 0.5
 

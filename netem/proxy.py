@@ -570,7 +570,7 @@ class DelayProxy:
         self.bus.publish(wire.stats_key(self.run_id, self.shard[0]),
                          msgpack.packb(snap, use_bin_type=True))
         if self.rerun is not None:
-            self.rerun.flush(snap["t"], snap["links"])
+            self.rerun.flush(snap["t"], snap["links"], force=final)
         return snap
 
     def _stats_loop(self) -> None:

@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import pathlib
 import threading
+import time
 
 from mascore import rerun_api
 
@@ -21,6 +22,8 @@ __all__ = ["RerunSink", "RERUN_COUNTERS", "FAULT_EVENTS", "entity_name"]
 #: Counters logged to Rerun, by stats key.
 RERUN_COUNTERS = ("in", "out", "dropped_loss", "dropped_overflow", "malformed", "duplicated",
                   "reordered", "held", "fault_dropped", "burst_lost", "late_in")
+#: Wall seconds between two sends to the recording.
+FLUSH_S = 5.0
 #: The entity of the faults' begin and end events.
 FAULT_EVENTS = "events/faults"
 
@@ -46,7 +49,7 @@ class RerunSink:
     """
 
     def __init__(self, app_id: str, recording_id: str | None, *, url: str | None = None,
-                 save: str | pathlib.Path | None = None, max_rate_hz: float = 25.0) -> None:
+                 save: str | pathlib.Path | None = None, max_rate_hz: float = 10.0) -> None:
         self.rec = rerun_api.recording(recording_id, url=url,
                                        save=None if save is None else str(save),
                                        application_id=app_id)
@@ -54,6 +57,7 @@ class RerunSink:
         self._last: dict[str, int] = {}
         self._buf: dict[str, tuple[list[float], list[float], list[float]]] = {}
         self._lock = threading.Lock()
+        self._flushed = time.monotonic()
 
     def sample(self, link: str, t_ns: int, target_s: float, achieved_s: float) -> None:
         last = self._last.get(link)
@@ -66,7 +70,14 @@ class RerunSink:
             b[1].append(target_s)
             b[2].append(achieved_s)
 
-    def flush(self, t_s: float, stats: dict[str, dict]) -> None:
+    def flush(self, t_s: float, stats: dict[str, dict], force: bool = False) -> None:
+        """Send the buffered delay samples and the counters at ``t_s``: at most every
+        ``FLUSH_S`` wall seconds (each send is one chunk per entity on disk, whose schema
+        costs more than its rows), or now with ``force``."""
+        now = time.monotonic()
+        if not force and now - self._flushed < FLUSH_S:
+            return
+        self._flushed = now
         with self._lock:
             buf, self._buf = self._buf, {}
         for link, (ts, tg, ac) in buf.items():
