@@ -113,20 +113,23 @@ def measure(scale: float, duration: float, every: float, run_dir: Path, log: Pat
         with Chromium(exe, width, height, log=run_dir.parent / "chromium.log") as b:
             b.open(u)
             quarters = [duration * k / 4 for k in (1, 2, 3, 4)]
-            cpu0 = (_cpu_s(_tree(b.proc.pid)), _cpu_s([p for s in sink for p in _tree(s)]),
-                    time.monotonic())
+
+            def cpu():
+                return (_cpu_s(_tree(b.proc.pid)), _cpu_s([p for s in sink for p in _tree(s)]),
+                        time.monotonic())
+            cpu0 = cpu1 = cpu()
             while proc.poll() is None:
                 t_next = time.monotonic() + every
                 s = sample(b, epoch_ns, scale)
                 samples.append(s)
+                if s.now <= duration:       # the sink's processes still run
+                    cpu1 = cpu()
                 if screens is not None and quarters and s.now >= quarters[0] - every * scale:
                     screens.mkdir(parents=True, exist_ok=True)
                     (screens / f"t{quarters.pop(0):05.0f}.png").write_bytes(b.screenshot())
                 if s.now > duration + 5 * scale:
                     break
                 time.sleep(max(0.0, t_next - time.monotonic()))
-            cpu1 = (_cpu_s(_tree(b.proc.pid)), _cpu_s([p for s in sink for p in _tree(s)]),
-                    time.monotonic())
         proc.wait(timeout=300)
     finally:
         if proc.poll() is None:

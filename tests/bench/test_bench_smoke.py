@@ -390,3 +390,21 @@ def test_bench_launch_prints_its_table():
     assert len(rows) == 1, out
     e_med, e_max, b_med, b_max = numbers(rows[0])
     assert 0 < e_med <= e_max < 120 and 0 < b_med <= b_max < 120
+
+
+@pytest.mark.multiprocess
+@pytest.mark.slow
+@pytest.mark.browser
+def test_bench_viewer_prints_the_lag_table(tmp_path):
+    """A 40 s run at time scale 4 with the web viewer open: the table's rows and the JSON."""
+    out = _ok(run_tool([PY, BENCH / "bench_viewer.py", "--time-scale", "4", "--duration", "40",
+                        "--json", tmp_path / "lag.json", "--", "--insecure"], 400))
+    rows = [ln for ln in out.splitlines() if ln.startswith("| ")]
+    assert rows[0].startswith("| part of the run") and rows[-1].startswith("| whole run |"), out
+    res = json.loads((tmp_path / "lag.json").read_text())
+    assert res["rc"] == 0 and res["samples"], res.get("rc")
+    assert res["recording_bytes"] > 0 and res["browser_cpu"] > 0
+    w = res["whole"]
+    if w["with_data"]:
+        assert w["lag_p50"] <= w["lag_p90"] <= w["lag_max"]
+
