@@ -230,3 +230,72 @@ def plot_run(live: Mapping, predicted: Mapping | None, path: str | Path,
     fig.savefig(path, dpi=110)
     plt.close(fig)
     return path
+
+
+def _delay_series(d: Mapping) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    b = d.get("bins") or {}
+    if not b.get("mean") or b.get("start") is None:
+        return np.zeros(0), np.zeros(0), np.zeros(0)
+    w = float(b["width"])
+    t = float(b["start"]) + w * (np.arange(len(b["mean"])) + 0.5)
+    f = [np.nan if v is None else float(v) for v in b["mean"]]
+    m = [np.nan if v is None else float(v) for v in b["max"]]
+    return t, np.asarray(f), np.asarray(m)
+
+
+def plot_delays(live: Mapping, scenario, path: str | Path, title: str = "") -> Path:
+    """A run's delays: per in-link of every follower, the age the receiver measured (mean and
+    max per 0.5 s bin of scenario time, the summary's ``delays.<src>.bins``) against the
+    delay the link's profile prescribes, ``tau(t)``; faults shaded and named.
+
+    The measured age is the age of the freshest sample held, so it runs from ``tau`` up
+    to ``tau`` plus a publication interval between two arrivals.
+    """
+    plt = _plt()
+    profiles = {(lk.kind, lk.src, lk.dst): lk.profile for lk in scenario.links}
+    panels = []
+    for i in sorted(live["agents"], key=int):
+        for src in live["agents"][i].get("delays", {}):
+            key = ("act", int(i), int(i)) if src == "act" else ("obs", int(src), int(i))
+            panels.append((i, src, key))
+    ncol = 1 if len(panels) <= 6 else 2 if len(panels) <= 24 else 4
+    nrow = max(1, math.ceil(len(panels) / ncol))
+    fig, axes = plt.subplots(nrow, ncol, figsize=(7.5 * ncol if ncol < 4 else 18,
+                                                  1.6 * nrow + 1.0),
+                             squeeze=False, sharex=True, constrained_layout=True)
+    faults = live.get("faults") or []
+    for n, (i, src, key) in enumerate(panels):
+        ax = axes[n // ncol][n % ncol]
+        t, mean, mx = _delay_series(live["agents"][i]["delays"][src])
+        prof = profiles.get(key)
+        if prof is not None and t.size:
+            tt = np.linspace(0.0, float(np.nanmax(t)) + 0.25, 800)
+            ax.plot(tt, [prof.tau(x) for x in tt], color="0.25", lw=1.0,
+                    label="profile tau(t)")
+        ax.plot(t, mean, color="#e15759", lw=0.9, label="measured age, mean per 0.5 s")
+        ax.fill_between(t, mean, mx, color="#e15759", alpha=0.2, lw=0, label="... up to its max")
+        for f in faults:
+            stop = f.get("stop")
+            stop = f["start"] + 1.0 if stop is None or not math.isfinite(stop) else stop
+            ax.axvspan(f["start"], stop, color="#f28e2b", alpha=0.18, lw=0)
+            if n == 0:
+                ax.text(f["start"], 1.0, f" {f.get('label', f.get('kind', ''))}", fontsize=6,
+                        va="top", rotation=90, transform=ax.get_xaxis_transform())
+        name = "input (act)" if src == "act" else f"obs {src}->{i}"
+        ax.set_ylabel(f"{name}\n(s)", fontsize=7)
+        ax.tick_params(which="both", labelsize=7)
+        ax.grid(alpha=0.3)
+        if n == 0:
+            ax.legend(fontsize=6, loc="upper right", ncol=3)
+    for n in range(len(panels), nrow * ncol):
+        axes[n // ncol][n % ncol].axis("off")
+    for ax in axes[-1]:
+        ax.set_xlabel("scenario time (s)", fontsize=8)
+    fig.suptitle(title or "delay per in-link: measured by the receiver and as the profile says"
+                 + ("; faults shaded" if faults else ""), fontsize=9)
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+

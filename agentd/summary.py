@@ -27,7 +27,8 @@ Schema (``format = "mas-summary"``, ``version = 1``)::
          "final_time", "final_tracking", "final_observer",
          "final_tracking_vector", "final_observer_vector",
          "tracking_bins": {"width", "start", "rms": [...]},   # RMS per bin of scenario time
-         "delays": {"<src>": {"samples", "mean", "max"}}}},
+         "delays": {"<src>": {"samples", "mean", "max",     # measured age per in-link
+                              "bins": {"width", "start", "mean": [...], "max": [...]}}}}},
      "faults": [{"index", "label", "kind", "start", "stop", "duration",
                  "tracking": {"pre_level", "peak", "reconverged", "reconverged_at",
                               "reconvergence_time"},
@@ -235,6 +236,7 @@ class _Agent:
         self.final_tr: np.ndarray | None = None
         self.final_obs: np.ndarray | None = None
         self.ages: dict[str, list[float]] = {}  # src -> [n, sum, max]
+        self.age_bins: dict[str, dict[int, list[float]]] = {}  # src -> bin -> [n, sum, max]
         self.bins = ErrorBins()                  # for the faults' re-convergence
         self._bounds_list = [float(v) for v in phases]
 
@@ -293,8 +295,8 @@ class _Agent:
             self.final_tr = np.array(tr, dtype=float)
             self.final_obs = np.array(ob, dtype=float)
 
-    def add_age(self, src: str, age: float) -> None:
-        """One age (the monitor's path), in scalar arithmetic."""
+    def add_age(self, src: str, age: float, t: float | None = None) -> None:
+        """One age (the monitor's path), in scalar arithmetic; binned when ``t`` is given."""
         if not math.isfinite(age):
             return
         acc = self.ages.get(src)
@@ -304,16 +306,57 @@ class _Agent:
         acc[1] += age
         if age > acc[2]:
             acc[2] = age
+        if t is not None and math.isfinite(t):
+            bins = self.age_bins.get(src)
+            if bins is None:
+                bins = self.age_bins[src] = {}
+            k = math.floor(t / BIN)
+            b = bins.get(k)
+            if b is None:
+                bins[k] = [1, age, age]
+            else:
+                b[0] += 1
+                b[1] += age
+                if age > b[2]:
+                    b[2] = age
 
-    def add_ages(self, src: str, ages: np.ndarray) -> None:
+    def add_ages(self, src: str, ages: np.ndarray, t: np.ndarray | None = None) -> None:
         ages = np.asarray(ages, dtype=float).ravel()
-        ages = ages[np.isfinite(ages)]
+        ok = np.isfinite(ages)
+        if t is not None:
+            t = np.asarray(t, dtype=float).ravel()
+            ok &= np.isfinite(t)
+            t = t[ok]
+        ages = ages[ok]
         if ages.size == 0:
             return
         acc = self.ages.setdefault(src, [0, 0.0, -math.inf])
         acc[0] += int(ages.size)
         acc[1] += float(np.sum(ages))
         acc[2] = max(acc[2], float(np.max(ages)))
+        if t is not None:
+            bins = self.age_bins.setdefault(src, {})
+            ks = np.floor(t / BIN).astype(np.int64)
+            for k in np.unique(ks).tolist():
+                sel = ages[ks == k]
+                b = bins.get(k)
+                if b is None:
+                    bins[k] = [int(sel.size), float(np.sum(sel)), float(np.max(sel))]
+                else:
+                    b[0] += int(sel.size)
+                    b[1] += float(np.sum(sel))
+                    b[2] = max(b[2], float(np.max(sel)))
+
+    def _age_bins(self, src: str) -> dict:
+        """The measured age's mean and max per bin of scenario time (a run's delay figure)."""
+        bins = self.age_bins.get(src)
+        if not bins:
+            return {"width": BIN, "start": None, "mean": [], "max": []}
+        k0, k1 = min(bins), max(bins)
+        get = [bins.get(k) for k in range(k0, k1 + 1)]
+        return {"width": BIN, "start": k0 * BIN,
+                "mean": [_num(b[1] / b[0]) if b else None for b in get],
+                "max": [_num(b[2]) if b else None for b in get]}
 
     def as_dict(self) -> dict:
         fin_tr = self.final_tr
@@ -344,7 +387,8 @@ class _Agent:
             "final_observer_vector": [_num(v) for v in fin_obs] if fin_obs is not None else None,
             "tracking_bins": self._bins(),
             "delays": {
-                src: {"samples": n, "mean": _num(s / n), "max": _num(m)}
+                src: {"samples": n, "mean": _num(s / n), "max": _num(m),
+                      "bins": self._age_bins(src)}
                 for src, (n, s, m) in sorted(self.ages.items(), key=lambda kv: _src_key(kv[0]))
             },
         }
@@ -444,7 +488,7 @@ class SummaryBuilder:
         self._t_max = max(self._t_max, t)
         if ages:
             for src, a in ages.items():
-                ag.add_age(str(src), float(a))
+                ag.add_age(str(src), float(a), t)
         if self._leader_latest is None:
             ag.unreferenced += 1
             return None
@@ -476,7 +520,7 @@ class SummaryBuilder:
         if t.size:
             self._t_max = max(self._t_max, float(np.max(t)))
         for src, a in (ages or {}).items():
-            ag.add_ages(str(src), a)
+            ag.add_ages(str(src), a, t)
         self._series.append((int(i), t, y, xi))
 
     def set_faults(self, windows) -> None:

@@ -108,14 +108,17 @@ def measure(scale: float, duration: float, every: float, run_dir: Path, log: Pat
         epoch_f = run_dir / "epoch"
         epoch_ns = _wait(lambda: epoch_f.exists() and epoch_f.read_text().strip()
                          and int(epoch_f.read_text().strip()), 240, "the epoch", proc, log)
-        sink = [int(line.split()[1]) for line in (run_dir / "pids").read_text().splitlines()
-                if line.split()[0] == "viewer"] if (run_dir / "pids").exists() else []
+
+        def sink() -> list[int]:
+            f = run_dir / "pids"
+            return [int(ln.split()[1]) for ln in f.read_text().splitlines()
+                    if ln.split()[:1] == ["viewer"]] if f.exists() else []
         with Chromium(exe, width, height, log=run_dir.parent / "chromium.log") as b:
             b.open(u)
             quarters = [duration * k / 4 for k in (1, 2, 3, 4)]
 
             def cpu():
-                return (_cpu_s(_tree(b.proc.pid)), _cpu_s([p for s in sink for p in _tree(s)]),
+                return (_cpu_s(_tree(b.proc.pid)), _cpu_s([p for s in sink() for p in _tree(s)]),
                         time.monotonic())
             cpu0 = cpu1 = cpu()
             while proc.poll() is None:

@@ -987,8 +987,10 @@ class _Launch:
         return status
 
     def _figure(self, summary: Path, predicted: Path | None, scn) -> None:
-        """``figures/tracking.png``: live against predicted, faults shaded (never fatal)."""
-        from agentd.plots import plot_run
+        """``figures/tracking.png``: live against predicted, faults shaded; and
+        ``figures/delays.png``: per in-link the measured age against the profile (never
+        fatal)."""
+        from agentd.plots import plot_delays, plot_run
 
         try:
             pred = json.loads(predicted.read_text()) if predicted and predicted.is_file() \
@@ -997,6 +999,11 @@ class _Launch:
                            self.run_dir / "figures" / "tracking.png",
                            title=f"{scn.name}: tracking error ||y_i - y_0||, RMS per 0.5 s, "
                                  "live and predicted")
+            self.say(f"figure: {out}")
+            out = plot_delays(json.loads(summary.read_text()), scn,
+                              self.run_dir / "figures" / "delays.png",
+                              title=f"{scn.name}: delay per in-link, measured by the receiver "
+                                    "and as the profile says")
             self.say(f"figure: {out}")
         except (OSError, ValueError, KeyError) as exc:
             note(f"the run's figure was not drawn: {exc}")

@@ -130,7 +130,14 @@ def test_series_equal_online(scn):
     assert a["phases"][0]["samples"] == t_follow.size
     assert a["delays"].keys() == b["delays"].keys()
     for src in a["delays"]:
-        assert a["delays"][src] == pytest.approx(b["delays"][src])
+        da, db = dict(a["delays"][src]), dict(b["delays"][src])
+        ba, bb = da.pop("bins"), db.pop("bins")
+        assert da == pytest.approx(db)
+        # the measured age per 0.5 s bin: the same online and from the series
+        assert ba["width"] == bb["width"] == 0.5 and ba["start"] == bb["start"]
+        assert len(ba["mean"]) == len(bb["mean"]) > 10
+        assert ba["mean"] == pytest.approx(bb["mean"]) and ba["max"] == pytest.approx(bb["max"])
+        assert all(lo <= hi for lo, hi in zip(ba["mean"], ba["max"]))
 
 
 def test_tracking_errors_function(scn):

@@ -107,6 +107,15 @@ def test_paper_run_converges_and_matches_simulation(tmp_path):
     assert f"figure: {fig}" in out
     bins = load_json(run_dir / "summary.json")["agents"]["1"]["tracking_bins"]
     assert bins["width"] == 0.5 and len(bins["rms"]) >= 790          # 400 s in 0.5 s bins
+    # and the delays: per in-link the measured age against the profile
+    fig = run_dir / "figures" / "delays.png"
+    assert fig.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and fig.stat().st_size > 20_000
+    assert f"figure: {fig}" in out
+    delays = load_json(run_dir / "summary.json")["agents"]["1"]["delays"]
+    assert set(delays) == {"0", "4", "act"}, delays.keys()       # paper_a: obs 0->1, 4->1
+    for d in delays.values():
+        b = d["bins"]
+        assert b["width"] == 0.5 and len(b["mean"]) >= 790 and d["max"] >= d["mean"] > 0
     # netem is the router on one host: no router process
     assert not (run_dir / "logs" / "router.log").exists()
     for role in ["viewer", "netem", "monitor", "agent0", *(f"agent{i}" for i in _followers())]:
