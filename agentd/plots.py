@@ -281,7 +281,7 @@ def plot_delays(live: Mapping, scenario, path: str | Path, title: str = "") -> P
             if n == 0:
                 ax.text(f["start"], 1.0, f" {f.get('label', f.get('kind', ''))}", fontsize=6,
                         va="top", rotation=90, transform=ax.get_xaxis_transform())
-        name = "input (act)" if src == "act" else f"obs {src}->{i}"
+        name = f"act {i}->{i}" if src == "act" else f"obs {src}->{i}"
         ax.set_ylabel(f"{name}\n(s)", fontsize=7)
         ax.tick_params(which="both", labelsize=7)
         ax.grid(alpha=0.3)
