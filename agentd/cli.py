@@ -147,7 +147,7 @@ def _add_monitor(sub) -> None:
     p.add_argument("--faults-executed", help="the kill faults as executed (RUN_DIR/faults.json), "
                                              "read when the summary is written")
     p.add_argument("--rerun-live-url", metavar="URL",
-                   help="the live view's Rerun server: one entity per plot, 10 rows per "
+                   help="the live view's Rerun server: one entity per plot, 5 rows per "
                         "scenario second, beside the full series at --rerun-url")
     p.set_defaults(func=_run_monitor)
 
