@@ -203,13 +203,7 @@ def plot_run(live: Mapping, predicted: Mapping | None, path: str | Path,
             ax.plot(t, v, color="#4e79a7", lw=1.0, label="predicted (agentd simulate)")
         t, v = _bins_series(live["agents"][i])
         ax.plot(t, v, color="#e15759", lw=1.0, alpha=0.85, label="live")
-        for f in faults:
-            stop = f.get("stop")
-            stop = f["start"] + 1.0 if stop is None or not math.isfinite(stop) else stop
-            ax.axvspan(f["start"], stop, color="#f28e2b", alpha=0.18, lw=0)
-            if n == 0:
-                ax.text(f["start"], 1.0, f" {f.get('label', f.get('kind', ''))}", fontsize=6,
-                        va="top", rotation=90, transform=ax.get_xaxis_transform())
+        _shade_faults(ax, faults, named=n == 0)
         for p in live.get("phases", [])[1:]:
             ax.axvline(p[0], color="0.6", lw=0.6, ls=":")
         if np.any(np.isfinite(v) & (v > 0)):
@@ -219,12 +213,30 @@ def plot_run(live: Mapping, predicted: Mapping | None, path: str | Path,
         ax.grid(alpha=0.3)
         if n == 0:
             ax.legend(fontsize=7, loc="upper right")
-    for n in range(len(ids), nrow * ncol):
+    return _finish(plt, fig, axes, len(ids), path,
+                   title or "tracking error ||y_i - y_0||, RMS per 0.5 s: live and predicted"
+                   + ("; faults shaded" if faults else ""))
+
+
+def _shade_faults(ax, faults, named: bool) -> None:
+    """Each fault's window shaded (a fault without a stop over 1 s), named when ``named``."""
+    for f in faults:
+        stop = f.get("stop")
+        stop = f["start"] + 1.0 if stop is None or not math.isfinite(stop) else stop
+        ax.axvspan(f["start"], stop, color="#f28e2b", alpha=0.18, lw=0)
+        if named:
+            ax.text(f["start"], 1.0, f" {f.get('label', f.get('kind', ''))}", fontsize=6,
+                    va="top", rotation=90, transform=ax.get_xaxis_transform())
+
+
+def _finish(plt, fig, axes, used: int, path: str | Path, title: str) -> Path:
+    """The unused panels off, the time axis labelled, the title; saved to ``path``."""
+    ncol = len(axes[0])
+    for n in range(used, len(axes) * ncol):
         axes[n // ncol][n % ncol].axis("off")
     for ax in axes[-1]:
         ax.set_xlabel("scenario time (s)", fontsize=8)
-    fig.suptitle(title or "tracking error ||y_i - y_0||, RMS per 0.5 s: live and predicted"
-                 + ("; faults shaded" if faults else ""), fontsize=9)
+    fig.suptitle(title, fontsize=9)
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(path, dpi=110)
@@ -274,28 +286,14 @@ def plot_delays(live: Mapping, scenario, path: str | Path, title: str = "") -> P
                     label="profile tau(t)")
         ax.plot(t, mean, color="#e15759", lw=0.9, label="measured age, mean per 0.5 s")
         ax.fill_between(t, mean, mx, color="#e15759", alpha=0.2, lw=0, label="... up to its max")
-        for f in faults:
-            stop = f.get("stop")
-            stop = f["start"] + 1.0 if stop is None or not math.isfinite(stop) else stop
-            ax.axvspan(f["start"], stop, color="#f28e2b", alpha=0.18, lw=0)
-            if n == 0:
-                ax.text(f["start"], 1.0, f" {f.get('label', f.get('kind', ''))}", fontsize=6,
-                        va="top", rotation=90, transform=ax.get_xaxis_transform())
+        _shade_faults(ax, faults, named=n == 0)
         name = f"act {i}->{i}" if src == "act" else f"obs {src}->{i}"
         ax.set_ylabel(f"{name}\n(s)", fontsize=7)
         ax.tick_params(which="both", labelsize=7)
         ax.grid(alpha=0.3)
         if n == 0:
             ax.legend(fontsize=6, loc="upper right", ncol=3)
-    for n in range(len(panels), nrow * ncol):
-        axes[n // ncol][n % ncol].axis("off")
-    for ax in axes[-1]:
-        ax.set_xlabel("scenario time (s)", fontsize=8)
-    fig.suptitle(title or "delay per in-link: measured by the receiver and as the profile says"
-                 + ("; faults shaded" if faults else ""), fontsize=9)
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return path
+    return _finish(plt, fig, axes, len(panels), path,
+                   title or "delay per in-link: measured by the receiver and as the profile says"
+                   + ("; faults shaded" if faults else ""))
 
