@@ -93,6 +93,11 @@ class SimConfig:
         Time the model's ``step`` calls and the scheduler separately
         (``stats["simulation"]["model_s"]``, ``["scheduler_s"]``; costs about
         0.3 us per call).
+    lockstep : bool
+        Step the followers that share a state layout together
+        (:mod:`agentd.lockstep`, the default); False steps them one by one with
+        :meth:`agentd.model.Follower.step`.  Both give the same results, bit for
+        bit; a scenario with agent kills always runs one by one.
     """
 
     duration: float = 400.0
@@ -103,6 +108,7 @@ class SimConfig:
     record_links: bool = False
     run_id: str = "sim"
     measure: bool = False
+    lockstep: bool = True
 
     def __post_init__(self) -> None:
         validators.positive(self.duration, "duration")
@@ -273,6 +279,13 @@ def simulate(scenario, gains, config: SimConfig | None = None, *,
     offer = sched.offer
     due = sched.due
 
+    if outages is None and cfg.lockstep and len(agents) > 1:
+        traces, wall, timing = _run_lockstep(
+            cfg, grid, agents, states, sched, dst_of, out_links, decoders, rejects, blind,
+            link_rec, progress)
+        return _finish(scenario, cfg, traces, sched, rejects, link_rec, states, agents, wall,
+                       timing)
+
     measure = cfg.measure
     clock = time.perf_counter
     model_s = [0.0] * len(ids)
@@ -361,6 +374,200 @@ def simulate(scenario, gains, config: SimConfig | None = None, *,
     traces = {i: _trace(i, tel_t[pos[i]], tel_rows[pos[i]]) for i in ids}
     return _finish(scenario, cfg, traces, sched, rejects, link_rec, states, agents, wall, timing,
                    outages.records if outages is not None else None)
+
+
+def _run_lockstep(cfg, grid, agents, states, sched, dst_of, out_links, decoders, rejects, blind,
+                  link_rec, progress):
+    """The loop of :func:`simulate` with the followers stepped by layout groups
+    (:class:`agentd.lockstep.Lockstep`): the same deliveries, merges, publications
+    and advances, in the same order per link, so the same results bit for bit."""
+    from agentd.lockstep import Lockstep, group_by_layout
+
+    dt_ns, every = grid.dt_ns, grid.publish_every
+    n_ticks = grid.ticks(cfg.duration)
+    rows = (n_ticks + every - 1) // every
+    leader, followers = agents[0], agents[1:]
+    fstates = states[1:]
+    groups = []
+    where = [None] * len(agents)            # agent index -> (group, row in the group)
+    for idx in group_by_layout(followers):
+        grp = Lockstep([followers[j] for j in idx], [fstates[j] for j in idx], dt_ns, n_ticks,
+                       rows)
+        for b, j in enumerate(idx):
+            where[j + 1] = (grp, b)
+        groups.append(grp)
+    pos = {a.id: j for j, a in enumerate(agents)}
+    wire = cfg.transport == "wire"
+    rec = cfg.record_links
+    run = cfg.run_id
+    offer, due = sched.offer, sched.due
+    inbox: list[list] = [[] for _ in agents]
+    pending: list[int] = []
+    seq_of = {}
+    for a in agents:
+        for kind in ("obs", "act", "tel"):
+            seq_of[(kind, a.id)] = 0
+    lead_t: list[float] = []
+    lead_rows: list[Mapping] = []
+    tel_t: list[float] = []
+    keep: list[bool] = []
+    # per follower, what it publishes: (agent id, obs links, act links, group, row in group)
+    pubs = []
+    for j, a in enumerate(agents):
+        if j:
+            grp, b = where[j]
+            pubs.append((a.id, out_links.get(("obs", a.id)), out_links.get(("act", a.id)), grp, b))
+    lead_obs = out_links.get(("obs", 0))
+    measure = cfg.measure
+    clock = time.perf_counter
+    model_s = [0.0] * len(agents)
+    sched_s = 0.0
+    report = max(1, n_ticks // 100) if progress is not None else 0
+    xi_at = {id(grp): grp.lay.xi_at for grp in groups}
+    W_at = {id(grp): grp.lay.W_at for grp in groups}
+    n_obs = n_act = 0
+    t0 = time.perf_counter()
+    for k in range(n_ticks):
+        if report and k % report == 0:
+            progress(k, n_ticks)
+        t_ns = k * dt_ns
+        t = t_ns * 1e-9
+        if measure:
+            c0 = clock()
+            rels = due(t_ns)
+            sched_s += clock() - c0
+        else:
+            rels = due(t_ns)
+        if rels:
+            for rel in rels:
+                d = dst_of[rel.link]
+                msg = rel.payload
+                if wire:
+                    try:
+                        msg = decoders[d](msg, now_ns=t_ns)
+                    except WireError as err:
+                        rejects[d].reject(err)
+                        continue
+                    rejects[d].accepted += 1
+                j = pos[d]
+                box = inbox[j]
+                if not box:
+                    pending.append(j)
+                box.append(msg)
+                if rec:
+                    ts = msg.t_ns
+                    link_rec[rel.link].append((t_ns, rel.release_ns - ts, t_ns - ts))
+        # the leader steps first, as in the agent-by-agent loop
+        if measure:
+            c0 = clock()
+        lbox = inbox[0]
+        states[0], lout = leader.step(t, states[0], lbox)
+        if lbox:
+            inbox[0] = []
+        if measure:
+            model_s[0] += clock() - c0
+        # the followers' merges
+        if pending:
+            for j in pending:
+                if measure:
+                    c0 = clock()
+                grp, b = where[j]
+                agents[j]._merge(t, states[j], inbox[j])
+                grp.merged(b, k)
+                inbox[j] = []
+                if measure:
+                    model_s[j] += clock() - c0
+            pending.clear()
+        publish = k % every == 0
+        if publish:
+            if measure:
+                c0 = clock()
+            rowof = {id(grp): grp.publish(k) for grp in groups}
+            if measure:
+                dtg = clock() - c0
+                for j in range(1, len(agents)):
+                    model_s[j] += dtg / (len(agents) - 1)
+            if blind and any(a <= t < b for a, b in blind):
+                keep.append(False)
+            else:
+                keep.append(True)
+                tel_t.append(t)
+            # offers: leader, then followers in id order (their order in the agent loop)
+            if measure:
+                c0 = clock()
+            for ob in lout:
+                if ob.kind == "tel":
+                    if keep[-1]:
+                        lead_t.append(t)
+                        lead_rows.append(ob.aux)
+                    continue
+                key = (ob.kind, 0)
+                sq = seq_of[key]
+                seq_of[key] = sq + 1
+                if lead_obs:
+                    msg = pack(run, "obs", 0, sq, t_ns, ob.x) if wire else \
+                        Envelope(run, "obs", 0, sq, t_ns, ob.x)
+                    for name in lead_obs:
+                        offer(name, msg, t_ns, t_ns)
+            for src, obs_names, act_names, grp, b in pubs:
+                gid = id(grp)
+                row = rowof[gid]
+                xi = grp.XH[row, b, xi_at[gid]:W_at[gid]]
+                u = grp.UH[row, b]
+                if obs_names:
+                    if wire:
+                        msg = pack(run, "obs", src, n_obs_seq(seq_of, "obs", src), t_ns, xi)
+                    else:
+                        msg = Envelope(run, "obs", src, n_obs_seq(seq_of, "obs", src), t_ns, xi)
+                    for name in obs_names:
+                        offer(name, msg, t_ns, t_ns)
+                else:
+                    n_obs_seq(seq_of, "obs", src)
+                if act_names:
+                    if wire:
+                        msg = pack(run, "act", src, n_obs_seq(seq_of, "act", src), t_ns, u)
+                    else:
+                        msg = Envelope(run, "act", src, n_obs_seq(seq_of, "act", src), t_ns, u)
+                    for name in act_names:
+                        offer(name, msg, t_ns, t_ns)
+                else:
+                    n_obs_seq(seq_of, "act", src)
+            if measure:
+                sched_s += clock() - c0
+        if measure:
+            c0 = clock()
+        if k == n_ticks - 1:
+            for grp in groups:
+                grp.keep_last()
+        for grp in groups:
+            grp.advance(k, t)
+        if measure:
+            dtg = clock() - c0
+            for j in range(1, len(agents)):
+                model_s[j] += dtg / (len(agents) - 1)
+    wall = time.perf_counter() - t0
+    for grp in groups:
+        grp.finish(n_ticks, 0.0 if n_ticks else None)
+    if progress is not None:
+        progress(n_ticks, n_ticks)
+    ids = [a.id for a in agents]
+    timing = {"model_s": sum(model_s), "model_s_per_agent": {str(i): m for i, m in zip(ids, model_s)},
+              "scheduler_s": sched_s} if measure else {}
+    traces = {0: _trace(0, lead_t, lead_rows)}
+    t_arr = np.asarray(tel_t, dtype=float)
+    keep_arr = np.asarray(keep, dtype=bool)
+    for grp in groups:
+        for a, ser in zip(grp.agents, grp.traces(t_arr, keep_arr)):
+            traces[a.id] = AgentTrace(a.id, t_arr.copy() if ser else np.asarray([], float), ser)
+    return {i: traces[i] for i in ids}, wall, timing
+
+
+def n_obs_seq(seq_of: dict, kind: str, src: int) -> int:
+    """The next sequence number of ``(kind, src)`` (counted as the agent loop counts)."""
+    key = (kind, src)
+    s = seq_of[key]
+    seq_of[key] = s + 1
+    return s
 
 
 def _trace(i: int, ts: list[float], rows: list[Mapping]) -> AgentTrace:
