@@ -511,6 +511,7 @@ class Scheduler:
     def _grid(self, g: int, out: list) -> None:
         """The releases of every paper link at grid instant ``g``."""
         t = g * 1e-9
+        append = out.append
         for st in self._paper:
             ts = st.hist_t
             if not ts:
@@ -520,19 +521,20 @@ class Scheduler:
             k = bisect_right(ts, target) - 1
             if k >= 0:
                 sent = ts[k]
-                if sent != st.last_sent:
+                last = st.last_sent
+                if sent != last:
+                    st.last_sent = sent
                     if st.faulty and inside(st.cuts, g):
                         st.fault_dropped += 1      # due inside a cut: it never leaves
-                        st.last_sent = sent
                     else:
-                        if sent < st.last_sent:
+                        if sent < last:
                             st.backwards += 1
-                        st.last_sent = sent
                         st.n_out += 1
-                        out.append(_tnew(Release, (g, st.name, st.hist_p[k])))
-            # drop what no later grid instant can select (keep the one before the cut)
-            cut = bisect_right(ts, g - st.keep_ns) - 1
-            if cut > 0:
+                        append(_tnew(Release, (g, st.name, st.hist_p[k])))
+            # drop what no later grid instant can select (keep the one before the cut):
+            # bisect_right(ts, g - keep) - 1 > 0 exactly when ts[1] <= g - keep
+            if len(ts) > 1 and ts[1] <= g - st.keep_ns:
+                cut = bisect_right(ts, g - st.keep_ns) - 1
                 del ts[:cut], st.hist_p[:cut]
                 st.held = len(ts)
 
