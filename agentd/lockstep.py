@@ -196,29 +196,34 @@ class Lockstep:
     # -- staleness --------------------------------------------------------
 
     def _first_stale(self, b: int, r: int, k0: int) -> int:
-        """First tick ``k >= k0`` at which link ``r``'s held sample is older than its max_age."""
+        """First tick ``k >= k0`` at which link ``r``'s held sample is older than its max_age.
+
+        The step's test, ``(t - ts * 1e-9 if ts >= 0 else t) > max_age`` with ``t = k
+        dt_ns 1e-9``, is monotone in ``k``: from an estimate, walk to its first tick."""
         a = self._max_age[b][r]
-        if math.isinf(a):
+        if a == math.inf:
             return NEVER
         ts = self._ts[b][r]
         dt_ns = self.dt_ns
+        c = ts * 1e-9 if ts >= 0 else 0.0
+        k = int((a + c) / self.dt)
+        if k < k0:
+            k = k0
         if ts >= 0:
-            c = ts * 1e-9
-
-            def pred(k):
-                return k * dt_ns * 1e-9 - c > a
-        else:
-            c = 0.0
-
-            def pred(k):
-                return k * dt_ns * 1e-9 > a
-        k = max(k0, int((a + c) / self.dt))
-        if pred(k):
-            while k > k0 and pred(k - 1):
+            if k * dt_ns * 1e-9 - c > a:
+                while k > k0 and (k - 1) * dt_ns * 1e-9 - c > a:
+                    k -= 1
+                return k
+            k += 1
+            while not k * dt_ns * 1e-9 - c > a:
+                k += 1
+            return k
+        if k * dt_ns * 1e-9 > a:
+            while k > k0 and (k - 1) * dt_ns * 1e-9 > a:
                 k -= 1
             return k
         k += 1
-        while not pred(k):
+        while not k * dt_ns * 1e-9 > a:
             k += 1
         return k
 

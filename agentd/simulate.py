@@ -403,10 +403,7 @@ def _run_lockstep(cfg, grid, agents, states, sched, dst_of, out_links, decoders,
     offer, due = sched.offer, sched.due
     inbox: list[list] = [[] for _ in agents]
     pending: list[int] = []
-    seq_of = {}
-    for a in agents:
-        for kind in ("obs", "act", "tel"):
-            seq_of[(kind, a.id)] = 0
+    lead_seq = 0
     lead_t: list[float] = []
     lead_rows: list[Mapping] = []
     tel_t: list[float] = []
@@ -418,6 +415,8 @@ def _run_lockstep(cfg, grid, agents, states, sched, dst_of, out_links, decoders,
             grp, b = where[j]
             pubs.append((a.id, out_links.get(("obs", a.id)), out_links.get(("act", a.id)), grp, b))
     lead_obs = out_links.get(("obs", 0))
+    seq_obs = [0] * len(pubs)
+    seq_act = [0] * len(pubs)
     measure = cfg.measure
     clock = time.perf_counter
     model_s = [0.0] * len(agents)
@@ -425,7 +424,6 @@ def _run_lockstep(cfg, grid, agents, states, sched, dst_of, out_links, decoders,
     report = max(1, n_ticks // 100) if progress is not None else 0
     xi_at = {id(grp): grp.lay.xi_at for grp in groups}
     W_at = {id(grp): grp.lay.W_at for grp in groups}
-    n_obs = n_act = 0
     t0 = time.perf_counter()
     for k in range(n_ticks):
         if report and k % report == 0:
@@ -501,37 +499,32 @@ def _run_lockstep(cfg, grid, agents, states, sched, dst_of, out_links, decoders,
                         lead_t.append(t)
                         lead_rows.append(ob.aux)
                     continue
-                key = (ob.kind, 0)
-                sq = seq_of[key]
-                seq_of[key] = sq + 1
+                sq = lead_seq                    # the leader publishes obs only
+                lead_seq += 1
                 if lead_obs:
-                    msg = pack(run, "obs", 0, sq, t_ns, ob.x) if wire else \
-                        Envelope(run, "obs", 0, sq, t_ns, ob.x)
+                    msg = pack(run, ob.kind, 0, sq, t_ns, ob.x) if wire else \
+                        Envelope(run, ob.kind, 0, sq, t_ns, ob.x)
                     for name in lead_obs:
                         offer(name, msg, t_ns, t_ns)
-            for src, obs_names, act_names, grp, b in pubs:
+            for f, (src, obs_names, act_names, grp, b) in enumerate(pubs):
                 gid = id(grp)
                 row = rowof[gid]
-                xi = grp.XH[row, b, xi_at[gid]:W_at[gid]]
-                u = grp.UH[row, b]
+                sq = seq_obs[f]
+                seq_obs[f] = sq + 1
                 if obs_names:
-                    if wire:
-                        msg = pack(run, "obs", src, n_obs_seq(seq_of, "obs", src), t_ns, xi)
-                    else:
-                        msg = Envelope(run, "obs", src, n_obs_seq(seq_of, "obs", src), t_ns, xi)
+                    xi = grp.XH[row, b, xi_at[gid]:W_at[gid]]
+                    msg = pack(run, "obs", src, sq, t_ns, xi) if wire else \
+                        Envelope(run, "obs", src, sq, t_ns, xi)
                     for name in obs_names:
                         offer(name, msg, t_ns, t_ns)
-                else:
-                    n_obs_seq(seq_of, "obs", src)
+                sq = seq_act[f]
+                seq_act[f] = sq + 1
                 if act_names:
-                    if wire:
-                        msg = pack(run, "act", src, n_obs_seq(seq_of, "act", src), t_ns, u)
-                    else:
-                        msg = Envelope(run, "act", src, n_obs_seq(seq_of, "act", src), t_ns, u)
+                    u = grp.UH[row, b]
+                    msg = pack(run, "act", src, sq, t_ns, u) if wire else \
+                        Envelope(run, "act", src, sq, t_ns, u)
                     for name in act_names:
                         offer(name, msg, t_ns, t_ns)
-                else:
-                    n_obs_seq(seq_of, "act", src)
             if measure:
                 sched_s += clock() - c0
         if measure:
@@ -560,14 +553,6 @@ def _run_lockstep(cfg, grid, agents, states, sched, dst_of, out_links, decoders,
         for a, ser in zip(grp.agents, grp.traces(t_arr, keep_arr)):
             traces[a.id] = AgentTrace(a.id, t_arr.copy() if ser else np.asarray([], float), ser)
     return {i: traces[i] for i in ids}, wall, timing
-
-
-def n_obs_seq(seq_of: dict, kind: str, src: int) -> int:
-    """The next sequence number of ``(kind, src)`` (counted as the agent loop counts)."""
-    key = (kind, src)
-    s = seq_of[key]
-    seq_of[key] = s + 1
-    return s
 
 
 def _trace(i: int, ts: list[float], rows: list[Mapping]) -> AgentTrace:
