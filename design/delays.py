@@ -44,6 +44,7 @@ Pure: profiles and numbers in, frozen records out.
 
 from __future__ import annotations
 
+import functools
 import math
 from collections.abc import Mapping
 from dataclasses import dataclass
@@ -107,19 +108,31 @@ def profile_extremes(profile, horizon: float, step: float = GRID) -> ProfileExtr
         The slope is the forward difference on the grid, reported at the middle
         of its interval.
     """
-    n = max(1, int(math.ceil(horizon / step)))
-    t = np.minimum(np.arange(n + 1, dtype=float) * step, horizon)
     rows = getattr(profile, "times", None)
     if rows:
+        t = _grid(horizon, step)[0]
         r = np.asarray(rows, float)
         t = np.union1d(t, r[(r > 0.0) & (r < horizon)])
+        dt = np.diff(t)
+    else:
+        t, dt = _grid(horizon, step)
     v = profile.tau_array(t)
-    dt = np.diff(t)
     rate = np.diff(v) / dt
     k_hi, k_lo, k_r = _first(v, np.max), _first(-v, np.max), _first(rate, np.max)
     return ProfileExtremes(max_tau=float(v[k_hi]), t_max_tau=float(t[k_hi]),
                            min_tau=float(v[k_lo]), t_min_tau=float(t[k_lo]),
                            max_rate=float(rate[k_r]), t_max_rate=float(t[k_r] + dt[k_r] / 2))
+
+
+@functools.lru_cache(maxsize=8)
+def _grid(horizon: float, step: float) -> tuple[np.ndarray, np.ndarray]:
+    """The evaluation grid over ``[0, horizon]`` and its steps (shared by the links; read-only)."""
+    n = max(1, int(math.ceil(horizon / step)))
+    t = np.minimum(np.arange(n + 1, dtype=float) * step, horizon)
+    dt = np.diff(t)
+    t.flags.writeable = False
+    dt.flags.writeable = False
+    return t, dt
 
 
 def _first(x: np.ndarray, top) -> int:
@@ -131,8 +144,9 @@ def _first(x: np.ndarray, top) -> int:
     m = top(x)
     near = x >= m - 1e-6 * max(1.0, abs(float(m)))
     k0 = int(np.argmax(near))
-    out = np.nonzero(~near[k0:])[0]
-    k1 = k0 + int(out[0]) if out.size else len(x)
+    away = ~near[k0:]
+    j = int(np.argmax(away))                # the first index that is not near (0 if none)
+    k1 = k0 + j if away[j] else len(x)
     return k0 + int(np.argmax(x[k0:k1]))
 
 
