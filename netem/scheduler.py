@@ -414,6 +414,15 @@ class Scheduler:
             return []
         imp = st.imp
         if st.paper:
+            ts = st.hist_t
+            # the usual sample: newer than every one held, room for it, not late, grid running
+            if (ts and send_t_ns > ts[-1] and len(ts) < st.limit and not imp.active
+                    and not st.last_sent < send_t_ns <= st.last_target
+                    and self._grid_next is not None):
+                ts.append(send_t_ns)
+                st.hist_p.append(payload)
+                st.held = len(ts)
+                return []
             return self._offer_paper(st, payload, send_t_ns, now_ns)
         if not imp.active:  # fast path: no loss, jitter or duplication
             if st.held >= st.limit:
@@ -533,9 +542,13 @@ class Scheduler:
                         append(_tnew(Release, (g, st.name, st.hist_p[k])))
             # drop what no later grid instant can select (keep the one before the cut):
             # bisect_right(ts, g - keep) - 1 > 0 exactly when ts[1] <= g - keep
-            if len(ts) > 1 and ts[1] <= g - st.keep_ns:
-                cut = bisect_right(ts, g - st.keep_ns) - 1
-                del ts[:cut], st.hist_p[:cut]
+            old = g - st.keep_ns
+            if len(ts) > 1 and ts[1] <= old:
+                if len(ts) > 2 and ts[2] <= old:
+                    cut = bisect_right(ts, old) - 1
+                    del ts[:cut], st.hist_p[:cut]
+                else:                              # the usual case: one sample is too old
+                    del ts[0], st.hist_p[0]
                 st.held = len(ts)
 
     def due(self, now_ns: int) -> list[Release]:
