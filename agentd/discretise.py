@@ -146,6 +146,9 @@ class Prediction:
         m = round(age / dt)
         r = age - m * dt
         if abs(r) <= 2e-9 + 1e-12 * abs(age):
+            pos = self._pos
+            if 0 <= m < len(pos):
+                return pos[m]
             return self.power(m)
         self.off_grid += 1
         if self._small:

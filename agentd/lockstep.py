@@ -156,7 +156,8 @@ class Lockstep:
         self._kst = [[self._first_stale(b, r, 0) for r in range(L)] for b in range(g)]
         self.TS = np.array(self._ts, dtype=np.int64).reshape(g, L)
         self.KST = np.array(self._kst, dtype=np.int64).reshape(g, L)
-        self.UTS = np.array([st.u_t_ns for st in self.states], dtype=np.int64)
+        self._uts = [st.u_t_ns for st in self.states]
+        self.UTS = np.array(self._uts, dtype=np.int64)
         # publish-tick history
         self.XH = np.empty((rows, g, lay.W_at))
         self.UH = np.empty((rows, g, lay.p))
@@ -237,14 +238,20 @@ class Lockstep:
         if old != new:
             seg0, kst, cnt = self._seg0[b], self._kst[b], st.stale_ticks
             for r in range(self.L):
-                if old[r] != new[r]:
-                    cnt[r] += max(0, k - max(kst[r], seg0[r]))
-                    old[r] = new[r]
+                v = new[r]
+                if old[r] != v:
+                    c0 = kst[r]
+                    if c0 < k:                   # the ticks the old sample was stale
+                        cnt[r] += k - (c0 if c0 > seg0[r] else seg0[r])
+                    old[r] = v
                     seg0[r] = k
-                    kst[r] = self._first_stale(b, r, k)
-                    self.TS[b, r] = new[r]
-                    self.KST[b, r] = kst[r]
-        self.UTS[b] = st.u_t_ns
+                    kst[r] = c = self._first_stale(b, r, k)
+                    self.TS[b, r] = v
+                    self.KST[b, r] = c
+        u_ns = st.u_t_ns
+        if u_ns != self._uts[b]:
+            self._uts[b] = u_ns
+            self.UTS[b] = u_ns
 
     # -- the tick -----------------------------------------------------------
 

@@ -379,6 +379,8 @@ class Follower:
         s = state.s
         n0 = self.n0
         lay = self.layout
+        held_ns = state.sample_t_ns
+        predict = self._predict
         for m in inbox:
             kind, src, t_ns = m.kind, m.src, m.t_ns
             if kind == "obs":
@@ -386,19 +388,19 @@ class Follower:
                 if r is None:
                     state.unexpected += 1
                     continue
-                held = state.sample_t_ns[r]
+                held = held_ns[r]
                 if t_ns == held or (t_ns < held and src not in self._latest_obs):
                     state.stale[self._stale_keys[src]] += 1
                     continue
                 if len(m.x) != n0:
                     state.unexpected += 1
                     continue
-                if state.sample_t_ns[r] < 0:
+                if held < 0:
                     state.aw[r] = self.weights[r]
                     state.mask |= 1 << r
-                state.sample_t_ns[r] = t_ns
+                held_ns[r] = t_ns
                 b = lay.W_at + r * n0
-                s[b:b + n0] = self._predict(t - t_ns * 1e-9).dot(m.x)
+                s[b:b + n0] = predict(t - t_ns * 1e-9).dot(m.x)
             elif kind == "act" and src == self.id:
                 if t_ns == state.u_t_ns or (t_ns < state.u_t_ns and not self._latest_act):
                     state.stale["act"] += 1

@@ -397,6 +397,7 @@ def _run_lockstep(cfg, grid, agents, states, sched, dst_of, out_links, decoders,
             where[j + 1] = (grp, b)
         groups.append(grp)
     pos = {a.id: j for j, a in enumerate(agents)}
+    slot = {name: pos[d] for name, d in dst_of.items()}     # link -> receiver's index
     wire = cfg.transport == "wire"
     rec = cfg.record_links
     run = cfg.run_id
@@ -438,16 +439,16 @@ def _run_lockstep(cfg, grid, agents, states, sched, dst_of, out_links, decoders,
             rels = due(t_ns)
         if rels:
             for rel in rels:
-                d = dst_of[rel.link]
                 msg = rel.payload
                 if wire:
+                    d = dst_of[rel.link]
                     try:
                         msg = decoders[d](msg, now_ns=t_ns)
                     except WireError as err:
                         rejects[d].reject(err)
                         continue
                     rejects[d].accepted += 1
-                j = pos[d]
+                j = slot[rel.link]
                 box = inbox[j]
                 if not box:
                     pending.append(j)
