@@ -12,7 +12,9 @@ the agent-by-agent driver.
 
 What a tick does, against :meth:`Follower.step`:
 
-* the merge of the inbox is the agent's own ``_merge`` (the state's ``s`` is
+* each arrived message is merged as it is delivered, by ``_merge``'s rule
+  (:meth:`Lockstep.merge`: the freshest or latest delivered sample per link,
+  predicted to ``t`` with the agent's own ``e^{A0 age}``; the state's ``s`` is
   its row of ``S``);
 * the command ``u = [K1 K2] [x; xi]`` is computed on publish ticks only, for
   the whole group (it is published there; between them nobody reads it, and
@@ -228,30 +230,62 @@ class Lockstep:
             k += 1
         return k
 
-    def merged(self, b: int, k: int) -> None:
-        """After agent ``b``'s merge at tick ``k``: its mask, samples and command time."""
+    def merge(self, b: int, t: float, k: int, m) -> None:
+        """One arrived message of agent ``b`` at tick ``k`` (time ``t``): ``Follower._merge``'s
+        rule for it, then the staleness bookkeeping of the link it changed.
+
+        The messages of a tick are merged in their order of arrival, as ``_merge`` does
+        with the inbox."""
+        a = self.agents[b]
         st = self.states[b]
-        if st.mask != self._mask[b]:
-            self._mask[b] = st.mask
-            self._set_M(b)
-        old, new = self._ts[b], st.sample_t_ns
-        if old != new:
-            seg0, kst, cnt = self._seg0[b], self._kst[b], st.stale_ticks
-            for r in range(self.L):
-                v = new[r]
-                if old[r] != v:
-                    c0 = kst[r]
-                    if c0 < k:                   # the ticks the old sample was stale
-                        cnt[r] += k - (c0 if c0 > seg0[r] else seg0[r])
-                    old[r] = v
-                    seg0[r] = k
-                    kst[r] = c = self._first_stale(b, r, k)
-                    self.TS[b, r] = v
-                    self.KST[b, r] = c
-        u_ns = st.u_t_ns
-        if u_ns != self._uts[b]:
-            self._uts[b] = u_ns
-            self.UTS[b] = u_ns
+        kind, src, t_ns = m.kind, m.src, m.t_ns
+        if kind == "obs":
+            r = a._link_index.get(src)
+            if r is None:
+                st.unexpected += 1
+                return
+            held_ns = st.sample_t_ns
+            held = held_ns[r]
+            if t_ns == held or (t_ns < held and src not in a._latest_obs):
+                st.stale[a._stale_keys[src]] += 1
+                return
+            n0 = a.n0
+            if len(m.x) != n0:
+                st.unexpected += 1
+                return
+            if held < 0:
+                st.aw[r] = a.weights[r]
+                st.mask |= 1 << r
+                self._mask[b] = st.mask
+                self._set_M(b)
+            held_ns[r] = t_ns
+            i = self.lay.W_at + r * n0
+            st.s[i:i + n0] = a._predict(t - t_ns * 1e-9).dot(m.x)
+            # the link's new sample: settle the old one's stale ticks, find the new one's
+            seg0, kst = self._seg0[b], self._kst[b]
+            c0 = kst[r]
+            if c0 < k:
+                st.stale_ticks[r] += k - (c0 if c0 > seg0[r] else seg0[r])
+            self._ts[b][r] = t_ns
+            seg0[r] = k
+            kst[r] = c = self._first_stale(b, r, k)
+            self.TS[b, r] = t_ns
+            self.KST[b, r] = c
+        elif kind == "act" and src == a.id:
+            u_ns = st.u_t_ns
+            if t_ns == u_ns or (t_ns < u_ns and not a._latest_act):
+                st.stale["act"] += 1
+                return
+            lay = self.lay
+            if len(m.x) != lay.p:
+                st.unexpected += 1
+                return
+            st.u_t_ns = t_ns
+            st.s[lay.u_at:lay.z_at] = m.x
+            self._uts[b] = t_ns
+            self.UTS[b] = t_ns
+        else:
+            st.unexpected += 1
 
     # -- the tick -----------------------------------------------------------
 

@@ -403,7 +403,6 @@ def _run_lockstep(cfg, grid, agents, states, sched, dst_of, out_links, decoders,
     run = cfg.run_id
     offer, due = sched.offer, sched.due
     inbox: list[list] = [[] for _ in agents]
-    pending: list[int] = []
     lead_seq = 0
     lead_t: list[float] = []
     lead_rows: list[Mapping] = []
@@ -449,10 +448,15 @@ def _run_lockstep(cfg, grid, agents, states, sched, dst_of, out_links, decoders,
                         continue
                     rejects[d].accepted += 1
                 j = slot[rel.link]
-                box = inbox[j]
-                if not box:
-                    pending.append(j)
-                box.append(msg)
+                if j:
+                    if measure:
+                        c0 = clock()
+                    grp, b = where[j]
+                    grp.merge(b, t, k, msg)
+                    if measure:
+                        model_s[j] += clock() - c0
+                else:
+                    inbox[0].append(msg)
                 if rec:
                     ts = msg.t_ns
                     link_rec[rel.link].append((t_ns, rel.release_ns - ts, t_ns - ts))
@@ -465,18 +469,6 @@ def _run_lockstep(cfg, grid, agents, states, sched, dst_of, out_links, decoders,
             inbox[0] = []
         if measure:
             model_s[0] += clock() - c0
-        # the followers' merges
-        if pending:
-            for j in pending:
-                if measure:
-                    c0 = clock()
-                grp, b = where[j]
-                agents[j]._merge(t, states[j], inbox[j])
-                grp.merged(b, k)
-                inbox[j] = []
-                if measure:
-                    model_s[j] += clock() - c0
-            pending.clear()
         publish = k % every == 0
         if publish:
             if measure:
