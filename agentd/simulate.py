@@ -422,8 +422,6 @@ def _run_lockstep(cfg, grid, agents, states, sched, dst_of, out_links, decoders,
     model_s = [0.0] * len(agents)
     sched_s = 0.0
     report = max(1, n_ticks // 100) if progress is not None else 0
-    xi_at = {id(grp): grp.lay.xi_at for grp in groups}
-    W_at = {id(grp): grp.lay.W_at for grp in groups}
     t0 = time.perf_counter()
     for k in range(n_ticks):
         if report and k % report == 0:
@@ -473,7 +471,11 @@ def _run_lockstep(cfg, grid, agents, states, sched, dst_of, out_links, decoders,
         if publish:
             if measure:
                 c0 = clock()
-            rowof = {id(grp): grp.publish(k) for grp in groups}
+            vecs = {}                                # group -> (xi rows, u rows) of this tick
+            for grp in groups:
+                row = grp.publish(k)
+                vecs[id(grp)] = (list(grp.XH[row, :, grp.lay.xi_at:grp.lay.W_at]),
+                                 list(grp.UH[row]))
             if measure:
                 dtg = clock() - c0
                 for j in range(1, len(agents)):
@@ -500,12 +502,11 @@ def _run_lockstep(cfg, grid, agents, states, sched, dst_of, out_links, decoders,
                     for name in lead_obs:
                         offer(name, msg, t_ns, t_ns)
             for f, (src, obs_names, act_names, grp, b) in enumerate(pubs):
-                gid = id(grp)
-                row = rowof[gid]
+                xis, us = vecs[id(grp)]
                 sq = seq_obs[f]
                 seq_obs[f] = sq + 1
                 if obs_names:
-                    xi = grp.XH[row, b, xi_at[gid]:W_at[gid]]
+                    xi = xis[b]
                     msg = pack(run, "obs", src, sq, t_ns, xi) if wire else \
                         Envelope(run, "obs", src, sq, t_ns, xi)
                     for name in obs_names:
@@ -513,7 +514,7 @@ def _run_lockstep(cfg, grid, agents, states, sched, dst_of, out_links, decoders,
                 sq = seq_act[f]
                 seq_act[f] = sq + 1
                 if act_names:
-                    u = grp.UH[row, b]
+                    u = us[b]
                     msg = pack(run, "act", src, sq, t_ns, u) if wire else \
                         Envelope(run, "act", src, sq, t_ns, u)
                     for name in act_names:
