@@ -4,10 +4,14 @@ Prints
 1. the paper's 400 s run at the daemon's default rates (200 Hz ticks, 100 Hz
    messages, time scale 1): wall seconds (target: <= 10 s), and the same run
    with the model's ``step`` and netem's scheduler timed separately;
-2. the model's hot path: microseconds per ``step`` call of each agent, on
-   publish and non-publish ticks, in steady state (prediction cache warm);
+2. the model's hot path as the daemon runs it: microseconds per ``step`` call
+   of each agent, on publish and non-publish ticks, in steady state (prediction
+   cache warm);
 3. how the cost grows with the number of followers (the paper's four plants
-   repeated on a chain-with-back-edges graph, 40 s at the default rates).
+   repeated on a chain-with-back-edges graph, 40 s at the default rates, 4, 16,
+   32 and 64 followers): per size the CPU per agent and tick, and the slope of
+   the cost against the number of agents (log-log: 1 is linear) and per added
+   follower.
 
 The gains are the paper's printed ones (cost does not depend on their values,
 and no LMI is solved).  Figures depend on the machine's load: this one has 2
@@ -22,6 +26,7 @@ os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 
 import argparse  # noqa: E402
 import json  # noqa: E402
+import math  # noqa: E402
 import platform  # noqa: E402
 import sys  # noqa: E402
 import time  # noqa: E402
@@ -136,7 +141,7 @@ def main(argv=None) -> int:
     rm = simulate(scn, gains, SimConfig(duration=duration, measure=True))
     sim = rm.stats["simulation"]
     rest = sim["wall_s"] - sim["model_s"] - sim["scheduler_s"]
-    print(f"  breakdown (timed run, {sim['wall_s']:.2f} s): model step {sim['model_s']:.2f} s "
+    print(f"  breakdown (timed run, {sim['wall_s']:.2f} s): model (merges and batched tick) {sim['model_s']:.2f} s "
           f"({100 * sim['model_s'] / sim['wall_s']:.0f} %), netem scheduler {sim['scheduler_s']:.2f} s "
           f"({100 * sim['scheduler_s'] / sim['wall_s']:.0f} %), driver and timing {rest:.2f} s")
     print("  model per agent (s): " + ", ".join(f"{k}: {v:.2f}" for k, v in sim["model_s_per_agent"].items()))
@@ -150,7 +155,7 @@ def main(argv=None) -> int:
         print(f"  agent {k} ({v['in_links']} in-links): {v['publish_tick_us']:.1f} / {v['quiet_tick_us']:.1f}")
     res_all["hot_path_us"] = hp
 
-    sizes = (4, 8, 16) if a.quick else (4, 8, 16, 32)
+    sizes = (4, 8, 16) if a.quick else (4, 16, 32, 64)
     print("scaling (40 s at the default rates):")
     scaling = []
     for n in sizes:
@@ -164,13 +169,28 @@ def main(argv=None) -> int:
                 best = (rr, cpu)
         rr, cpu = best
         per = rr.wall_s / 40.0
-        scaling.append({"followers": n, "links": len(s.links), "wall_s": rr.wall_s, "cpu_s": cpu,
-                        "wall_per_scenario_s": per, "projected_400s": per * 400.0,
-                        "cpu_us_per_agent_tick": 1e6 * cpu / (rr.stats["simulation"]["ticks"] * (n + 1))})
+        row = {"followers": n, "links": len(s.links), "wall_s": rr.wall_s, "cpu_s": cpu,
+               "wall_per_scenario_s": per, "projected_400s": per * 400.0,
+               "cpu_us_per_agent_tick": 1e6 * cpu / (rr.stats["simulation"]["ticks"] * (n + 1)),
+               "load_avg_1m": os.getloadavg()[0]}
+        if scaling:                       # against the previous size
+            p = scaling[-1]
+            row["slope"] = (math.log(cpu / p["cpu_s"]) / math.log((n + 1) / (p["followers"] + 1)))
+            row["ms_per_follower"] = 1e3 * (cpu - p["cpu_s"]) / 40.0 / (n - p["followers"])
+        scaling.append(row)
         print(f"  {n:3d} followers, {len(s.links):3d} links: {rr.wall_s:6.2f} s wall, {cpu:6.2f} s CPU "
               f"({per * 1e3:.1f} ms wall per scenario second; 400 s would take {per * 400:.0f} s; "
-              f"{scaling[-1]['cpu_us_per_agent_tick']:.1f} us CPU per agent tick)")
+              f"{row['cpu_us_per_agent_tick']:.1f} us CPU per agent tick"
+              + (f"; slope {row['slope']:.2f}, {row['ms_per_follower']:.2f} ms CPU per scenario "
+                 f"second per added follower" if "slope" in row else "")
+              + f"; load {row['load_avg_1m']:.1f})")
     res_all["scaling"] = scaling
+    if len(scaling) > 1:
+        a0, a1 = scaling[0], scaling[-1]
+        res_all["scaling_slope"] = (math.log(a1["cpu_s"] / a0["cpu_s"])
+                                    / math.log((a1["followers"] + 1) / (a0["followers"] + 1)))
+        print(f"  slope of the CPU cost against the agents, {a0['followers']} to "
+              f"{a1['followers']} followers (log-log, 1 = linear): {res_all['scaling_slope']:.2f}")
     res_all["machine"]["load_avg_1m_end"] = os.getloadavg()[0]
     print(f"load average (1 min) at start / end: {res_all['machine']['load_avg_1m']:.2f} / "
           f"{res_all['machine']['load_avg_1m_end']:.2f} on {os.cpu_count()} cpus")
@@ -203,28 +223,40 @@ def write_doc(path: Path, r: dict, quick: bool) -> None:
         f"messages, time scale 1): **{p['loop_s']:.1f} s** wall for the loop, {p['total_s']:.1f} s with "
         f"the summary ({p['cpu_s']:.1f} s CPU; {p['agent_steps_per_s']:.0f} agent steps per second; "
         "target 10 s).",
-        f"- Where the time goes (a second run with the parts timed): the model's `step` "
+        f"- Where the time goes (a second run with the parts timed): the model (the merges "
+        f"of the arrived messages and the followers' batched tick) "
         f"{b['model_s']:.1f} s ({100 * b['model_s'] / b['wall_s']:.0f} %), netem's scheduler "
         f"{b['scheduler_s']:.1f} s ({100 * b['scheduler_s'] / b['wall_s']:.0f} %), the driver "
         f"{b['driver_s']:.1f} s.",
-        "- The model's hot path, median microseconds per `step` (publish tick / quiet tick): "
+        "- The daemon's hot path, median microseconds per `step` call of one agent (publish "
+        "tick / quiet tick): "
         + "; ".join(f"agent {k} ({v['in_links']} in-links) {v['publish_tick_us']:.1f} / "
                     f"{v['quiet_tick_us']:.1f}" for k, v in r["hot_path_us"].items()) + ".",
         "",
         "| followers | links | wall for 40 s (s) | CPU for 40 s (s) | wall ms per scenario second "
-        "| 400 s would take (s) | CPU us per agent tick |",
-        "|---|---|---|---|---|---|---|",
+        "| 400 s would take (s) | CPU us per agent tick | slope (log-log) | CPU ms per scenario s "
+        "per added follower | load average |",
+        "|---|---|---|---|---|---|---|---|---|---|",
     ]
     for s in sc:
+        slope = f"{s['slope']:.2f}" if "slope" in s else "-"
+        per_f = f"{s['ms_per_follower']:.2f}" if "ms_per_follower" in s else "-"
         lines.append(f"| {s['followers']} | {s['links']} | {s['wall_s']:.2f} | {s['cpu_s']:.2f} | "
                      f"{s['wall_per_scenario_s'] * 1e3:.1f} | {s['projected_400s']:.0f} | "
-                     f"{s['cpu_us_per_agent_tick']:.1f} |")
-    lines += ["", "In principle the cost is linear in the number of agents and links (each agent "
-              "steps once per tick, each message costs one heap push and pop); the last column "
-              "(CPU per agent and tick) shows how far the measurement departs from that on this "
-              "shared machine. The 40 s runs include the start-up, when every new message age "
-              "costs a matrix exponential in the model's prediction cache, so their per-second "
-              "cost is higher than the 400 s run's.", "", "![scaling](figures/bench_scaling.png)"]
+                     f"{s['cpu_us_per_agent_tick']:.1f} | {slope} | {per_f} | "
+                     f"{s.get('load_avg_1m', float('nan')):.1f} |")
+    slope = r.get("scaling_slope")
+    lines += ["", (f"Slope of the CPU cost against the number of agents from {sc[0]['followers']} to "
+                   f"{sc[-1]['followers']} followers (log-log, 1 = linear): **{slope:.2f}**. "
+                   if slope is not None else "")
+              + "The followers of one state layout step together (`agentd.lockstep`: one batched "
+              "product per group and tick, bit for bit the agents' own `step`), so the cost per "
+              "agent and tick is flat; what is left grows with the messages: each costs netem's "
+              "scheduler (a paper link's grid release, a network link's heap push and pop) and the "
+              "receiver's merge with its prediction `e^{A0 age}`, one Python call each. The 40 s "
+              "runs include the start-up, when every new message age costs a product in the "
+              "model's prediction table, so their per-second cost is a little higher than a 400 s "
+              "run's.", "", "![scaling](figures/bench_scaling.png)"]
     update_doc(path, {"bench": "\n".join(lines)})
 
 
