@@ -19,6 +19,13 @@ is therefore seen at the first tick at or after its release time, and never at
 the tick it was sent (a zero-delay message is seen one tick later, as by a
 daemon that reads its inbox before it computes).
 
+Lockstep: the followers that share a state layout are stepped together
+(:mod:`agentd.lockstep`: their states are the rows of one matrix and each
+tick's products one batched ``matmul`` per group, the same BLAS call per agent
+as :meth:`agentd.model.Follower.step`'s), so a run gives the same bits as
+stepping them one by one (``SimConfig(lockstep=False)``, which scenarios with
+agent kills always use); ``tests/agentd/test_lockstep.py`` compares the two.
+
 Kills: every ``kill`` fault of an ``agent<i>`` (:mod:`agentd.recovery`, the
 live agent's rule): the agent runs the ticks before the kill, reverts to its
 last checkpoint (every ``runtime.checkpoint_period``), is away until the
