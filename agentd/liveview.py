@@ -12,11 +12,12 @@ per plot, each a vector with one instance per agent:
     live/tracking_norm     |y_i - y_0| per follower
     live/observer_error    |xi_i - x_0| per follower
 
-on a grid of ``hz`` rows per scenario second (5: a frame's cost is drawing, which goes
-with the points in the window; an agent's first sample in each grid
-interval; NaN, a gap in its line, where it sent none).  It goes to its own server,
-which the live viewer reads; the recording (``recording.rrd``) keeps every series at
-full rate.  :class:`LiveRows` is the pure part: samples in, rows out.
+on a grid of ``hz`` rows per scenario second: an agent's first sample in each grid
+interval, NaN (a gap in its line) where it sent none.  The default is 5 rows per
+second, because what a frame spends is drawing, which goes with the points in the
+plots' window.  The stream goes to its own server, which the live viewer reads; the
+recording (``recording.rrd``) keeps every series at full rate.  :class:`LiveRows` is
+the pure part: samples in, rows out.
 """
 
 from __future__ import annotations
