@@ -4,7 +4,7 @@ The Rerun viewer ingests at most about 10 ms of messages per frame (``re_viewer`
 ``receive_messages``), and each message is one chunk of one entity.  A viewer that
 renders in software (a VM, a remote desktop, a CI screenshot, headless Chromium)
 draws a frame of the run's plots in about a second, so it ingests a few chunks per
-second: the full recording's hundred entities flushed every second put it minutes
+second: the full recording's 426 entities flushed every second put it minutes
 behind (docs/deploy.md, "The live view").  The live stream therefore has one entity
 per plot, each a vector with one instance per agent:
 
