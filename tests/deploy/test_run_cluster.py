@@ -115,7 +115,9 @@ def test_paper_run_converges_and_matches_simulation(tmp_path):
     assert set(delays) == {"0", "4", "act"}, delays.keys()       # paper_a: obs 0->1, 4->1
     for d in delays.values():
         b = d["bins"]
-        assert b["width"] == 0.5 and len(b["mean"]) >= 790 and d["max"] >= d["mean"] > 0
+        # from the first delivery (after the link's first delay, up to 11 s here) to 400 s
+        assert b["width"] == 0.5 and 0 <= b["start"] <= 12, b["start"]
+        assert len(b["mean"]) >= (400 - b["start"]) / 0.5 - 2 and d["max"] >= d["mean"] > 0
     # netem is the router on one host: no router process
     assert not (run_dir / "logs" / "router.log").exists()
     for role in ["viewer", "netem", "monitor", "agent0", *(f"agent{i}" for i in _followers())]:
