@@ -317,6 +317,11 @@ def _main(cfg: RunConfig, scn, model, wiring: Wiring, status, out) -> int:
                         node.warn(f"started {late:.3f} s (scenario) after the epoch: the model "
                                   "is fast-forwarded open loop from t = 0")
                         node.running(late=float(late))
+                    elif restored is not None:
+                        # not "running" until the restored model has caught up: on_rejoin
+                        # writes it with the rejoin and the checkpoint's times, so that the
+                        # supervisor never takes the start of the catch-up for the return
+                        node.status.phase("restoring")
                     else:
                         node.running()
                     rt.run_loop(cfg.duration)
