@@ -502,6 +502,20 @@ def main(
         node.close()
 
 
+def _open_stream(config: ViewerConfig, url: str, bp, styles):
+    """The sink's stream to the server at ``url``: the blueprint (active and default), the
+    run's info and the legends' names and colours, flushed."""
+    rec = rerun_api.recording(config.recording_id, url=url, application_id=APPLICATION_ID,
+                              default_blueprint=bp)
+    rec.send_blueprint(bp, make_active=True, make_default=True)
+    if config.run_info:
+        rerun_api.log_markdown(rec, "run/info", config.run_info)
+    for path, name, rgb in styles:
+        rerun_api.style_series(rec, path, name, rgb)
+    rec.flush()
+    return rec
+
+
 def _serve(scenario: "Scenario", config: ViewerConfig, stop: threading.Event | None,
            log: NodeLog, node: NodeStatus) -> int:
     """:func:`main` once the scenario is loaded: ``node`` is the sink's status file."""
@@ -538,14 +552,7 @@ def _serve(scenario: "Scenario", config: ViewerConfig, stop: threading.Event | N
         _wait_port(config.host, config.grpc_port, server, "rerun gRPC server", 20.0)
         log(f"gRPC {config.grpc_url} recording to {save}")
 
-        rec = rerun_api.recording(config.recording_id, url=config.grpc_url,
-                                  application_id=APPLICATION_ID, default_blueprint=bp)
-        rec.send_blueprint(bp, make_active=True, make_default=True)
-        if config.run_info:
-            rerun_api.log_markdown(rec, "run/info", config.run_info)
-        for path, name, rgb in series_styles(scenario):
-            rerun_api.style_series(rec, path, name, rgb)
-        rec.flush()
+        rec = _open_stream(config, config.grpc_url, bp, series_styles(scenario))
 
         if config.live_url is not None:
             # The live view: its own server (nothing saved: the recording has every series
@@ -554,16 +561,9 @@ def _serve(scenario: "Scenario", config: ViewerConfig, stop: threading.Event | N
                            str(config.live_port)], env)
             procs.append(("rerun live server", live))
             _wait_port(config.host, config.live_port, live, "rerun live server", 20.0)
-            lbp = live_blueprint(scenario, config.duration)
-            lrec = rerun_api.recording(config.recording_id, url=config.live_url,
-                                       application_id=APPLICATION_ID, default_blueprint=lbp)
-            lrec.send_blueprint(lbp, make_active=True, make_default=True)
-            if config.run_info:
-                rerun_api.log_markdown(lrec, "run/info", config.run_info)
-            for path, name, rgb in live_styles(scenario):
-                rerun_api.style_series(lrec, path, name, rgb)
-            lrec.flush()
-            live_recs.append(lrec)
+            live_recs.append(_open_stream(config, config.live_url,
+                                          live_blueprint(scenario, config.duration),
+                                          live_styles(scenario)))
             log(f"live view {config.live_url} (the viewer shows it)")
 
         if config.mode == "web":

@@ -405,6 +405,10 @@ def test_bench_viewer_prints_the_lag_table(tmp_path):
     assert res["rc"] == 0 and res["samples"], res.get("rc")
     assert res["recording_bytes"] > 0 and res["browser_cpu"] > 0
     w = res["whole"]
-    if w["with_data"]:
-        assert w["lag_p50"] <= w["lag_p90"] <= w["lag_max"]
+    run = [r for r in res["samples"] if r["now"] >= 0]     # from the epoch on
+    assert w["samples"] == len(run) > 0
+    lags = [r["lag"] for r in run if r["lag"] is not None]
+    assert w["with_data"] == len(lags)
+    if lags:                  # the viewer may still be loading when a 10 s run ends
+        assert w["lag_p50"] <= w["lag_p90"] <= w["lag_max"] == max(lags)
 
