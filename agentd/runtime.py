@@ -10,8 +10,9 @@ until the loop has caught up, so the model never skips time.
 At each tick the loop takes the messages received since the previous tick
 (handed over from the transport's threads through a lock-protected list),
 steps the model (:mod:`agentd.model`) and publishes its outbox on the keys of
-the wiring: ``raw/obs/<i>`` and ``raw/act/<i>`` (netem delays them per link)
-and ``tel/<i>`` (undelayed telemetry for the monitor).  It receives netem's
+the wiring: obs and act in one period bundle on ``raw/out/<i>`` (netem takes it
+apart and delays each item per link) and ``tel/<i>`` (undelayed telemetry for the
+monitor).  It receives netem's
 bundle ``link/in/<i>`` (every sample released to it at one instant, in one
 message) and, for a proxy that does not bundle, each in-link's own key.  Send time is the
 tick's nominal scenario time ``t_k`` (the vectors are the state at ``t_k``).
@@ -315,29 +316,41 @@ class AgentRuntime:
         return k * self.dt_ns
 
     def publish(self, t_ns: int, outbox) -> None:
+        """One publication tick: obs and act in one period bundle on ``raw/out/<i>``
+        (:func:`mascore.wire.out_key`; netem takes its items apart), then telemetry."""
         run, i = self.run, self.id
+        period = []
+        tel = None
         for ob in outbox:
             kind = ob.kind
-            key = self.wiring.out_key(kind, i)
             # lists of Python floats: wire.pack converts element by element, which is
             # several times slower on numpy arrays
             aux = {k: v.tolist() for k, v in ob.aux.items()} if ob.aux else None
             payload = wire.pack(run, kind, i, self.seq[kind], t_ns, ob.x.tolist(), aux)
             self.seq[kind] += 1
-            if kind == "tel" and self.tel_batch > 1:
+            if kind != "tel":
+                period.append((kind, i, payload))
+            elif self.tel_batch > 1:
                 self._tel_rows.append(("tel", i, payload))
-                if len(self._tel_rows) < self.tel_batch:
-                    continue
-                payload = wire.pack_bundle(self._tel_rows)
-                self._tel_rows = []
-            put = self._pub.get(key)
-            try:
-                if put is None:
-                    self.bus.publish(key, payload)
-                else:
-                    put(payload)
-            except Exception:   # the session is closing (counted, the loop goes on)
-                self.publish_errors += 1
+                if len(self._tel_rows) >= self.tel_batch:
+                    tel = wire.pack_bundle(self._tel_rows)
+                    self._tel_rows = []
+            else:
+                tel = payload
+        if period:
+            self._put(wire.out_key(run, i), wire.pack_bundle(period))
+        if tel is not None:
+            self._put(self.wiring.out_key("tel", i), tel)
+
+    def _put(self, key: str, payload: bytes) -> None:
+        put = self._pub.get(key)
+        try:
+            if put is None:
+                self.bus.publish(key, payload)
+            else:
+                put(payload)
+        except Exception:   # the session is closing (counted, the loop goes on)
+            self.publish_errors += 1
 
     def fast_forward(self) -> None:
         """Bring the model to the current tick: a late start from t = 0 (open loop),

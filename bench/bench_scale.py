@@ -102,13 +102,14 @@ def host_busy_ticks() -> int:
 
 
 def netem_input(stats: list[dict]) -> tuple[float, float]:
-    """Messages per wall second the agents sent netem (obs and act) and the monitor (tel
-    rows, ``--tel-batch`` 10 to a message), from their stats files (whole run)."""
+    """Messages per wall second the agents sent netem (a period bundle, obs and act, per
+    publication tick: one per obs) and the monitor (tel rows, ``--tel-batch`` 10 to a
+    message), from their stats files (whole run)."""
     raw = tel = 0.0
     for st in stats:
         w = max(1e-9, st["wall_seconds"])
         pub = st.get("published", {})
-        raw += (pub.get("obs", 0) + pub.get("act", 0)) / w
+        raw += pub.get("obs", 0) / w
         tel += pub.get("tel", 0) / 10.0 / w
     return raw, tel
 

@@ -2,7 +2,9 @@
 
 Key layout (``<run>`` is the run id, agents are integers, 0 is the leader)::
 
-    mas/<run>/raw/<kind>/<src>          what agent <src> publishes (kind obs|act)
+    mas/<run>/raw/<kind>/<src>          a message of agent <src> for netem (kind obs|act)
+    mas/<run>/raw/out/<src>             agent <src>'s period bundle: its obs and act of
+                                        one publication tick, in one message
     mas/<run>/link/<kind>/<src>/<dst>   netem's delayed copy for receiver <dst>
     mas/<run>/link/in/<dst>             netem's bundle for <dst>: every sample released
                                         to it at one instant, in one message
@@ -82,6 +84,17 @@ def raw_key(run: str, kind: str, src: int) -> str:
     return f"mas/{run}/raw/{kind}/{src}"
 
 
+#: The raw "kind" of an agent's period bundle (:func:`out_key`).
+OUT = "out"
+
+
+def out_key(run: str, src: int) -> str:
+    """Agent ``src``'s period bundle for netem: ``[[kind, src, payload], ...]`` of one
+    publication tick (:func:`pack_bundle`, no release instant), one message where
+    there would be one per kind; netem takes each item as if on ``raw_key(kind, src)``."""
+    return f"mas/{run}/raw/{OUT}/{src}"
+
+
 def link_key(run: str, kind: str, src: int, dst: int) -> str:
     return f"mas/{run}/link/{kind}/{src}/{dst}"
 
@@ -111,7 +124,7 @@ def alive_key(run: str, agent: int) -> str:
 
 
 def raw_expr(run: str, kind: str = "*") -> str:
-    """Every sender's raw messages of ``kind`` (``*``: obs and act)."""
+    """Every sender's raw messages of ``kind`` (``*``: obs, act and the period bundles)."""
     return f"mas/{run}/raw/{kind}/*"
 
 

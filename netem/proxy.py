@@ -1,7 +1,8 @@
 """The Zenoh delay proxy: raw messages in, delayed copies out, one per link.
 
 For every link ``kind/src/dst`` it serves, the proxy subscribes to
-``mas/<run>/raw/<kind>/*`` (a shard of several: to ``mas/<run>/raw/<kind>/<src>``
+``mas/<run>/raw/<kind>/*`` and the agents' period bundles ``mas/<run>/raw/out/*`` (one
+message per sender and publication tick, its obs and act; a shard of several: the keys
 of its own links' senders only), validates each payload with :mod:`mascore.wire`
 (shape, run id, kind, sender = the key's sender, timestamp sanity, size), and
 republishes the *unchanged bytes* on ``mas/<run>/link/<kind>/<src>/<dst>`` at
@@ -116,6 +117,10 @@ def _set_timer_slack(ns: int) -> None:
         libc.prctl(29, ctypes.c_ulong(ns), 0, 0, 0)  # 29 = PR_SET_TIMERSLACK
     except (OSError, AttributeError):
         pass
+
+
+#: The kinds netem delays (the items a period bundle may carry).
+_DELAYED = frozenset({"obs", "act"})
 
 
 @dataclass(frozen=True)
@@ -286,6 +291,10 @@ class DelayProxy:
         # (kind, src) -> [(link name, out key, dst)]
         self._routes: dict[tuple[str, int], list[tuple[str, str, int]]] = {
             ks: [(r.link, r.link_key, r.dst) for r in rs] for ks, rs in self.wiring.fanout.items()}
+        # src -> every route of that sender (where a bad period bundle is counted)
+        self._sender_routes: dict[int, list[tuple[str, str, int]]] = {}
+        for (_, src), rs in self._routes.items():
+            self._sender_routes.setdefault(src, []).extend(rs)
         self._lock = threading.Lock()
         self._wake = threading.Event()
         self._stop = threading.Event()
@@ -406,7 +415,11 @@ class DelayProxy:
                               "counted, as handler_errors)", key)
 
     def handle_raw(self, key: str, payload: bytes) -> None:
-        """Validate and schedule one raw message (the subscriber callback)."""
+        """Validate and schedule one raw message (the subscriber callback): a single
+        message on ``raw/<kind>/<src>``, or a sender's period bundle on ``raw/out/<src>``
+        (:func:`mascore.wire.out_key`), each of whose items is taken as if it had come
+        on its own kind's key.  A bundle that is not one is counted once, on every link
+        of its sender; a bad item is counted on its own and the others go on."""
         parts = key.rsplit("/", 2)
         kind = parts[-2] if len(parts) == 3 else ""
         try:
@@ -414,31 +427,64 @@ class DelayProxy:
         except ValueError:
             self.bad_keys += 1
             return
-        routes = self._routes.get((kind, src))
-        if routes is None:
-            return  # a sender with no link on this shard
         now = self.clock.now_ns()
-        try:
-            cfg = self.config
-            env = wire.decode(payload, run=self.run_id, kinds=(kind,), senders={src: 1},
-                              now_ns=now, max_future_ns=cfg.max_future_ns,
-                              max_age_ns=cfg.max_age_ns, max_bytes=cfg.max_bytes)
-        except WireError as err:
-            with self._lock:
-                self.rejects.reject(err)
-                for name, _, _ in routes:
-                    self.sched.count_malformed(name, err.reason)
-            return
+        if kind == wire.OUT:
+            routes = self._sender_routes.get(src)
+            if routes is None:
+                return  # a sender with no link on this shard
+            try:
+                items = wire.unpack_bundle(payload, max_bytes=self.config.max_bytes)
+            except WireError as err:
+                self._reject(err, routes)
+                return
+            accepted = []
+            for k, s, p in items:
+                if s != src or k not in _DELAYED:
+                    self._reject(WireError("bad_sender" if s != src else "bad_kind",
+                                           f"{k}/{s} in the bundle of {src}"), routes)
+                    continue
+                r = self._routes.get((k, src))
+                if r is not None:       # else: that kind has no link on this shard
+                    env = self._decode(k, src, p, now, r)
+                    if env is not None:
+                        accepted.append((k, p, env, r))
+        else:
+            routes = self._routes.get((kind, src))
+            if routes is None:
+                return  # a sender with no link on this shard
+            env = self._decode(kind, src, payload, now, routes)
+            if env is None:
+                return
+            accepted = [(kind, payload, env, routes)]
         wake = False
         with self._lock:
-            self.rejects.accepted += 1
-            for name, out_key, dst in routes:
-                item = (payload, out_key, env.seq, env.t_ns, kind, src, dst)
-                for r in self.sched.offer(name, item, env.t_ns, now):
-                    if r.release_ns == self.sched.next_release_ns():
-                        wake = True
+            sched = self.sched
+            for kind, p, env, routes in accepted:
+                self.rejects.accepted += 1
+                for name, out_key, dst in routes:
+                    item = (p, out_key, env.seq, env.t_ns, kind, src, dst)
+                    for r in sched.offer(name, item, env.t_ns, now):
+                        if r.release_ns == sched.next_release_ns():
+                            wake = True
         if wake:
             self._wake.set()
+
+    def _decode(self, kind: str, src: int, payload: bytes, now: int, routes):
+        """The envelope of one message of ``kind`` from ``src``, or None (counted)."""
+        cfg = self.config
+        try:
+            return wire.decode(payload, run=self.run_id, kinds=(kind,), senders={src: 1},
+                               now_ns=now, max_future_ns=cfg.max_future_ns,
+                               max_age_ns=cfg.max_age_ns, max_bytes=cfg.max_bytes)
+        except WireError as err:
+            self._reject(err, routes)
+            return None
+
+    def _reject(self, err: WireError, routes) -> None:
+        with self._lock:
+            self.rejects.reject(err)
+            for name, _, _ in routes:
+                self.sched.count_malformed(name, err.reason)
 
     # ------------------------------------------------------------------ release
 

@@ -165,26 +165,30 @@ class Wiring:
         return tuple(r for r in self.routes if r.dst == agent)
 
     def out_keys(self, agent: int) -> tuple[str, ...]:
-        """What ``agent`` publishes: ``raw/obs``, ``raw/act`` (followers) and ``tel``."""
-        kinds = ("obs",) if agent == 0 else ("obs", "act")
-        run = self.run_id
-        return (*(wire.raw_key(run, k, agent) for k in kinds), wire.tel_key(run, agent))
+        """What ``agent`` publishes: its period bundle ``raw/out`` (obs, and a follower's
+        act, of one tick in one message) and ``tel``."""
+        return (wire.out_key(self.run_id, agent), wire.tel_key(self.run_id, agent))
 
     def out_key(self, kind: str, agent: int) -> str:
-        """The key ``agent`` publishes ``kind`` (obs, act or tel) on."""
+        """The key ``agent`` publishes ``kind`` (obs, act or tel) on: obs and act travel
+        in its period bundle."""
         return wire.tel_key(self.run_id, agent) if kind == "tel" else \
-            wire.raw_key(self.run_id, kind, agent)
+            wire.out_key(self.run_id, agent)
 
     def senders(self, agent: int) -> dict[int, int]:
         """The senders ``agent`` accepts messages from (a :func:`mascore.wire.decode` ``senders``)."""
         return {r.src: 1 for r in self.in_links(agent)}
 
     def raw_subscriptions(self, every_sender: bool) -> tuple[str, ...]:
-        """The proxy's subscriptions: ``raw/<kind>/*`` per kind (``every_sender``, so
-        that malformed keys are counted), else the raw key of each routed sender."""
+        """The proxy's subscriptions: ``raw/<kind>/*`` per kind and the period bundles'
+        ``raw/out/*`` (``every_sender``, so that malformed keys are counted), else the
+        raw keys and the bundle key of each routed sender."""
+        run = self.run_id
         if every_sender:
-            return tuple(wire.raw_expr(self.run_id, k) for k in sorted({r.kind for r in self.routes}))
-        return tuple(wire.raw_key(self.run_id, k, s) for k, s in sorted(self.fanout))
+            kinds = sorted({r.kind for r in self.routes} | {wire.OUT})
+            return tuple(wire.raw_expr(run, k) for k in kinds)
+        singles = tuple(wire.raw_key(run, k, s) for k, s in sorted(self.fanout))
+        return singles + tuple(wire.out_key(run, s) for s in sorted({s for _, s in self.fanout}))
 
 
 def build_wiring(run_id: str, links: Iterable, grid: TimeGrid | None = None) -> Wiring:

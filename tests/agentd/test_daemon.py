@@ -108,13 +108,26 @@ def test_publishes_on_the_wire_keys(scn):
     wall = FakeWall(EPOCH)
     bus = MemoryBus()
     got: list[tuple[str, wire.Envelope]] = []
-    bus.subscribe("mas/pk/**", lambda k, p: got.append((k, wire.decode(p))))
+    messages: list[str] = []
+
+    def on(k: str, p: bytes) -> None:        # a period bundle's items, each as its own
+        messages.append(k)
+        if k.split("/")[-2] == wire.OUT:
+            got.extend((f"{k}:{kind}", wire.decode(q, senders={2: 1}))
+                       for kind, src, q in wire.unpack_bundle(p) if src == 2)
+        else:
+            got.append((k, wire.decode(p)))
+
+    bus.subscribe("mas/pk/**", on)
     model = build_agent(scn, 2, paper_gains_a(), dt)
     rt = AgentRuntime(model, bus, ScenarioClock(EPOCH, 1.0, wall), agent_wiring(scn, "pk", dt),
                       sleep=wall.sleep, tel_batch=1)
     rt.run_loop(duration=0.04)                                # ticks 0..3, publish on 0 and 2
+    # one message per publication tick for netem (obs and act), one of telemetry
+    assert messages == ["mas/pk/raw/out/2", "mas/pk/tel/2"] * 2
     keys = [k for k, _ in got]
-    assert keys == ["mas/pk/raw/obs/2", "mas/pk/raw/act/2", "mas/pk/tel/2"] * 2
+    assert keys == ["mas/pk/raw/out/2:obs", "mas/pk/raw/out/2:act", "mas/pk/tel/2"] * 2
+    assert [e.kind for _, e in got] == ["obs", "act", "tel"] * 2
     e = got[3][1]
     assert e.kind == "obs" and e.src == 2 and e.seq == 1 and e.t_ns == 20_000_000
     tel = got[5][1]
@@ -300,8 +313,9 @@ def test_leader_process_telemetry_liveliness_and_sigterm(router, tmp_path):
     lock = threading.Lock()
     with ZenohBus(connect=(router,)) as bus:
         def on(k, p):
-            rows = ([row for _, _, row in wire.unpack_bundle(p)] if k.split("/")[2] == "tel"
-                    else [p])               # telemetry travels in batches of rows
+            # telemetry travels in batches of rows, obs in the period bundle
+            bundled = k.split("/")[2] == "tel" or k == wire.out_key(run, 0)
+            rows = [row for _, _, row in wire.unpack_bundle(p)] if bundled else [p]
             with lock:
                 got.extend(wire.decode(r, run=run) for r in rows)
 

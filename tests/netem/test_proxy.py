@@ -64,6 +64,48 @@ class PlainSleeper(threading.Thread):
         return sorted(self.late)[len(self.late) // 2]
 
 
+def test_period_bundles_are_taken_apart_and_bad_items_counted_alone():
+    """An agent's period bundle (``raw/out/<src>``): each item goes out as if it had come
+    on its own key, bytes unchanged; a bundle that is not one is counted once on every
+    link of its sender, an item of another sender or kind on its own, and the good
+    items of the same bundle still go out."""
+    bus = MemoryBus()
+    clock = ScenarioClock(epoch_ns=time.time_ns(), scale=1.0)
+    rx = Receiver(bus, clock)
+    with DelayProxy(mk_links(), ProxyConfig(RUN), clock=clock, bus=bus) as proxy:
+        sent = []
+        for k in range(10):
+            t = clock.now_ns()
+            obs1 = wire.pack(RUN, "obs", 1, k, t, [1.0, 2.0])
+            act2 = wire.pack(RUN, "act", 2, k, t, [0.5])
+            bus.publish(wire.out_key(RUN, 1), wire.pack_bundle([("obs", 1, obs1)]))
+            # agent 2's bundle carries its act, a forged obs of agent 1 and a tel row
+            bus.publish(wire.out_key(RUN, 2), wire.pack_bundle(
+                [("act", 2, act2), ("obs", 1, obs1), ("tel", 2, act2)]))
+            bus.publish(wire.out_key(RUN, 1), b"\xc1not a bundle")
+            # an item whose envelope is bad (another run): counted, as on its own key
+            bus.publish(wire.out_key(RUN, 1), wire.pack_bundle(
+                [("obs", 1, wire.pack("other", "obs", 1, k, t, [1.0]))]))
+            bus.publish(wire.out_key(RUN, 9), wire.pack_bundle([("obs", 9, obs1)]))  # no link
+            sent.append((obs1, act2))
+            time.sleep(0.005)
+        time.sleep(0.3)
+        st = proxy.snapshot()
+    got: dict[str, list[bytes]] = {}
+    for key, _, p in rx.got:
+        got.setdefault(key, []).append(p)
+    assert got[wire.link_key(RUN, "obs", 1, 2)] == [o for o, _ in sent]
+    assert got[wire.link_key(RUN, "obs", 1, 3)] == [o for o, _ in sent]
+    assert got[wire.link_key(RUN, "act", 2, 2)] == [a for _, a in sent]
+    rej = st["rejected"]
+    assert rej["bad_sender"] == 10 and rej["bad_kind"] == 10
+    assert rej["bad_bundle"] == 10 and rej["wrong_run"] == 10
+    links = st["links"]
+    assert links["obs/1/2"]["malformed_by_reason"] == {"bad_bundle": 10, "wrong_run": 10}
+    assert links["act/2/2"]["malformed_by_reason"] == {"bad_sender": 10, "bad_kind": 10}
+    assert links["obs/1/2"]["out"] == 10 and links["act/2/2"]["out"] == 10
+
+
 def test_delays_fanout_and_malformed_input():
     """Checked by breaking the release loop to sleep 8 ms before each release: it fails
     (the median lateness against the plain sleeper's)."""

@@ -58,13 +58,18 @@ def test_routes_keys_and_fanout():
     assert [x.link_key for x in w.in_links(2)] == ["mas/r/link/obs/0/2", "mas/r/link/obs/1/2",
                                                   "mas/r/link/act/2/2"]
     assert w.in_links(0) == () and w.senders(2) == {0: 1, 1: 1, 2: 1}
-    assert w.out_keys(0) == ("mas/r/raw/obs/0", "mas/r/tel/0")
-    assert w.out_keys(2) == ("mas/r/raw/obs/2", "mas/r/raw/act/2", "mas/r/tel/2")
-    assert w.out_key("tel", 2) == "mas/r/tel/2" and w.out_key("act", 2) == "mas/r/raw/act/2"
-    # the proxy's subscriptions: every sender (counting bad keys) or its shard's senders
-    assert w.raw_subscriptions(every_sender=True) == ("mas/r/raw/act/*", "mas/r/raw/obs/*")
+    # one period bundle (obs and act) and telemetry per agent
+    assert w.out_keys(0) == ("mas/r/raw/out/0", "mas/r/tel/0")
+    assert w.out_keys(2) == ("mas/r/raw/out/2", "mas/r/tel/2")
+    assert w.out_key("tel", 2) == "mas/r/tel/2" and w.out_key("act", 2) == "mas/r/raw/out/2"
+    assert w.out_key("obs", 2) == "mas/r/raw/out/2"
+    # the proxy's subscriptions: every sender (counting bad keys) or its shard's senders,
+    # single messages and period bundles
+    assert w.raw_subscriptions(every_sender=True) == (
+        "mas/r/raw/act/*", "mas/r/raw/obs/*", "mas/r/raw/out/*")
     assert w.raw_subscriptions(every_sender=False) == (
-        "mas/r/raw/act/1", "mas/r/raw/act/2", "mas/r/raw/obs/0", "mas/r/raw/obs/1")
+        "mas/r/raw/act/1", "mas/r/raw/act/2", "mas/r/raw/obs/0", "mas/r/raw/obs/1",
+        "mas/r/raw/out/0", "mas/r/raw/out/1", "mas/r/raw/out/2")
     with pytest.raises(KeyError):
         w.route("obs/2/1")
 
