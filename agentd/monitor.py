@@ -48,6 +48,7 @@ import threading
 import time
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Callable
 
 import msgpack
 
@@ -160,6 +161,10 @@ class MonitorConfig:
         return self
 
 
+def _no_beat() -> None:
+    """The heartbeat of a monitor whose process keeps none."""
+
+
 class _Excess:
     __slots__ = ("n", "total", "lo", "hi")
 
@@ -213,6 +218,9 @@ class Monitor:
         self._n0 = scenario.leader.n
         self._q0 = scenario.leader.C.shape[0]
         self._lock = threading.Lock()
+        #: the process' heartbeat (set by ``agentd monitor``), also called within long
+        #: batches and Rerun flushes
+        self.beat: Callable[[], None] = _no_beat
         self._pending: list[wire.Envelope] = []
         self.tel = {i: wire.RejectCounter() for i in self.ids}
         self.other = wire.RejectCounter()          # payloads on tel keys of unknown agents
@@ -366,7 +374,10 @@ class Monitor:
             batch, self._pending = self._pending, []
         # leader samples first, so that followers of the same batch are referenced
         batch.sort(key=lambda e: (e.src != 0, e.t_ns))
-        for env in batch:
+        beat = self.beat
+        for n, env in enumerate(batch):
+            if n & 255 == 255:   # a long batch (a large run, a busy host) is progress
+                beat()
             i = env.src
             last = self._last_seq.get(i)
             if last is not None and env.seq > last + 1:
@@ -460,7 +471,7 @@ class Monitor:
             return
         self._flushed = now
         try:
-            self._batch.flush(self.rec)
+            self._batch.flush(self.rec, self.beat)
         except Exception:            # a logging failure never stops the monitor
             self._batch = rrlog.ScalarBatch()
 
@@ -579,7 +590,7 @@ def _main(cfg: MonitorConfig, scn, status, out) -> int:
             last_status = time.monotonic()
             next_events = 0.0
             node.running()
-            beat = status.beat
+            beat = mon.beat = status.beat
             while not stop.is_set():
                 beat()
                 stop.wait(0.1)

@@ -95,13 +95,16 @@ class ScalarBatch:
     def __len__(self) -> int:
         return self.samples
 
-    def flush(self, rec) -> int:
-        """Send everything collected to ``rec`` (a RecordingStream); returns the count."""
+    def flush(self, rec, progress=None) -> int:
+        """Send everything collected to ``rec`` (a RecordingStream); returns the count.
+        ``progress()`` is called after each entity (the caller's heartbeat)."""
         if not self._data:
             return 0
         n = self.samples
         for path, (ts, vs) in self._data.items():
             rerun_api.send_scalars(rec, path, ts, vs)
+            if progress is not None:
+                progress()
         self._data = {}
         self.samples = 0
         return n

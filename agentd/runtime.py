@@ -106,12 +106,17 @@ class AgentRuntime:
         Where the state goes on the ticks ``k % checkpoint_every == 0``.
     checkpoint_every : int
         Ticks between checkpoints (:func:`agentd.recovery.checkpoint_every`).
+    wake_every : int, optional
+        Ticks per wake-up of the loop (:meth:`run_loop`); default the model's
+        ``publish_every``, so that the loop wakes when it publishes; 1 wakes on
+        every tick.
     """
 
     def __init__(self, model, bus: Bus, clock: ScenarioClock, wiring: Wiring,
                  logger: rrlog.BackgroundLogger | None = None,
                  sleep: Callable[[float], None] = time.sleep, tel_batch: int = TEL_BATCH,
-                 checkpoints=None, checkpoint_every: int = 1) -> None:
+                 checkpoints=None, checkpoint_every: int = 1,
+                 wake_every: int | None = None) -> None:
         if wiring.grid is None:
             raise ConfigError("wiring: the agent runtime needs a time grid (build_wiring(grid=...))")
         self.model = model
@@ -126,6 +131,11 @@ class AgentRuntime:
         if isinstance(tel_batch, bool) or not isinstance(tel_batch, int) or tel_batch < 1:
             raise ConfigError(f"tel_batch: must be an integer >= 1, got {tel_batch!r}")
         self.tel_batch = tel_batch
+        every = model.publish_every if wake_every is None else wake_every
+        if isinstance(every, bool) or not isinstance(every, int) or every < 1:
+            raise ConfigError(f"wake_every: must be an integer >= 1, got {wake_every!r}")
+        self.wake_every = every
+        self.wakes = 0
         self._tel_rows: list[tuple[str, int, bytes]] = []
         self.id = model.id
         self.state = model.initial_state()
@@ -290,12 +300,13 @@ class AgentRuntime:
             log.exception("handling a message on %s failed (further failures only counted, "
                           "as handler_errors)", key)
 
-    def take_inbox(self, t_ns: int | None = None) -> list:
+    def take_inbox(self, t_ns: int | None = None, count: bool = True) -> list:
         """Messages that arrived by scenario time ``t_ns`` (all when None).
 
         A late tick (nominal time ``t_k``, running after it) must not see what
         arrived after ``t_k``: that would use samples before netem's release
-        time; they wait for the tick they arrived in.
+        time; they wait for the tick they arrived in (``held_back`` counts them
+        when ``count``).
         """
         with self._lock:
             box = self._inbox
@@ -306,7 +317,7 @@ class AgentRuntime:
                 later = [m for m in box if m[0] > t_ns]
                 box = [m for m in box if m[0] <= t_ns]
                 self._inbox = later
-        if later is not None:
+        if later is not None and count:
             self.held_back += len(later)
         return [env for _, env in box]
 
@@ -427,14 +438,15 @@ class AgentRuntime:
             "ctr_lateness_ms": np.array([0.0 if lateness_ns is None else lateness_ns / 1e6]),
         }
 
-    def tick(self, k: int, lateness_ns: int | None = None) -> None:
+    def tick(self, k: int, lateness_ns: int | None = None, deferred: bool = False) -> None:
         """Checkpoint (every ``checkpoint_every`` ticks), step the model at tick ``k``
-        with the inbox, publish, log."""
+        with the inbox, publish, log.  ``deferred``: a tick run at a later wake
+        (:meth:`run_loop`), whose later arrivals are held by design, not counted."""
         t_ns = self.t_ns(k)
         t = t_ns * 1e-9              # as the simulation: the grid is integer ns
         if self.checkpoints is not None and k % self.checkpoint_every == 0:
             self.checkpoints.submit(self.state, self.runtime_counters())
-        inbox = self.take_inbox(t_ns)
+        inbox = self.take_inbox(t_ns, count=not deferred)
         self.state, out = self.model.step(t, self.state, inbox)
         if out:
             self._publications += 1
@@ -453,22 +465,37 @@ class AgentRuntime:
                 self.log_submits += 1
 
     def run_loop(self, duration: float | None = None, max_ticks: int | None = None) -> None:
-        """Run ticks on absolute wall-clock deadlines until stopped or ``duration``."""
+        """Run ticks on absolute wall-clock deadlines until stopped or ``duration``.
+
+        The loop wakes once per ``wake_every`` ticks, at the deadline of a wake tick
+        (``k % wake_every == 0``: the publication ticks at the default), and first runs
+        the ticks since the last wake, each with what had arrived by its own nominal
+        time, then the wake tick.  What those ticks compute is what they computed on
+        deadlines of their own (their inbox is cut at the same instants); they publish
+        nothing, so nothing outside the process can tell.  Lateness is the wake
+        tick's; an overrun is a wake whose work ends after the next tick's deadline.
+        """
         clock = self.clock
         wall = clock.wall_ns
         self.started_wall_ns = wall()
         self.cpu0 = os.times()
         self.fast_forward()
         beat = self.beat
+        every = self.wake_every
+        end_k = None if duration is None else -(-(int(round(duration * 1e9)) - 1) // self.dt_ns)
         ticks = 0
         while not self.stop_requested.is_set():
             k = self.k
-            t_ns = self.t_ns(k)
-            if duration is not None and t_ns >= duration * 1e9 - 1:
+            if end_k is not None and k >= end_k:
                 break
             if max_ticks is not None and ticks >= max_ticks:
                 break
-            deadline = clock.wall_of(t_ns)
+            K = -(-k // every) * every              # the wake tick: the next at or after k
+            if end_k is not None:
+                K = min(K, end_k - 1)
+            if max_ticks is not None:
+                K = min(K, k + max_ticks - ticks - 1)
+            deadline = clock.wall_of(self.t_ns(K))
             now = wall()
             if now < deadline:
                 self.sleep((deadline - now) * 1e-9)
@@ -481,11 +508,15 @@ class AgentRuntime:
                 self.steal0 = host_steal()
             late = now - deadline
             self.lateness_ns.append(late)
+            self.wakes += 1
+            for j in range(k, K):       # the ticks since the last wake, on their own times
+                beat()
+                self.tick(j, None, deferred=True)
             beat()
-            self.tick(k, late)
-            self.k = k + 1
-            ticks += 1
-            if wall() > clock.wall_of(self.t_ns(k + 1)):
+            self.tick(K, late)
+            self.k = K + 1
+            ticks += K + 1 - k
+            if wall() > clock.wall_of(self.t_ns(K + 1)):
                 self.overruns += 1
 
     def flush_telemetry(self) -> None:

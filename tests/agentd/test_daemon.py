@@ -22,6 +22,7 @@ from scenario import load_scenario
 from mascore import wire
 from mascore.bus import MemoryBus
 from mascore.clock import ScenarioClock
+from mascore.errors import ConfigError
 from mascore.logfmt import node_lines, parse_line
 
 EPOCH = 5_000_000_000_000
@@ -61,7 +62,7 @@ def test_absolute_deadlines_overruns_and_catch_up(scn):
                                                                  12: period_ns // 3})
     rt = AgentRuntime(model, MemoryBus(), ScenarioClock(EPOCH, scale, wall),
                       agent_wiring(scn, "dl", dt, scale),
-                      sleep=wall.sleep)
+                      sleep=wall.sleep, wake_every=1)
     beats: list[int] = []                      # the wall clock at each heartbeat
     rt.beat = lambda: beats.append(wall.ns)
     rt.run_loop(duration=20 * dt)
@@ -78,6 +79,66 @@ def test_absolute_deadlines_overruns_and_catch_up(scn):
     # no drift: a tick that costs a third of a period does not shift the next deadline
     assert late[13] == 0
     assert list(rt.lateness_ns) == list(late)
+
+
+def _runtime_with_arrivals(scn, wake_every: int):
+    """Follower 2 of paper (a) on a fake wall clock, with obs samples of follower 1 and
+    commands already in its inbox at given arrival instants (scenario ns): some in the
+    interval of an odd tick, some in an even one's, one exactly at a tick's time."""
+    dt = 0.005
+    wall = FakeWall(EPOCH)
+    model = CostlyModel(build_agent(scn, 2, paper_gains_a(), dt), wall, {})
+    rt = AgentRuntime(model, MemoryBus(), ScenarioClock(EPOCH, 1.0, wall),
+                      agent_wiring(scn, "wk", dt), sleep=wall.sleep, wake_every=wake_every)
+    tick = 5_000_000
+    arrivals = [3 * tick - 1, 3 * tick + 1, 4 * tick, 6 * tick + 7, 9 * tick - 2, 12 * tick + 3]
+    for q, a in enumerate(arrivals):
+        obs = wire.decode(wire.pack("wk", "obs", 1, q, max(0, a - 2 * tick), [0.1 * q] * 4))
+        act = wire.decode(wire.pack("wk", "act", 2, q, max(0, a - tick), [0.01 * q]))
+        rt._inbox += [(a, obs), (a, act)]
+    return rt, model, wall
+
+
+def test_the_loop_wakes_when_it_publishes_and_computes_what_ticking_every_tick_does(scn):
+    """Default: one wake-up per publication (every second tick at 200/100 Hz).  The
+    ticks in between run at the next wake, each with what had arrived by its own time:
+    the states are bit for bit those of a loop that wakes on every tick."""
+    ref, ref_model, _ = _runtime_with_arrivals(scn, 1)
+    ref.run_loop(duration=0.1)
+    rt, model, wall = _runtime_with_arrivals(scn, None)
+    assert rt.wake_every == 2 == model.publish_every
+    seen: list = []
+    step = model.m.step
+
+    def spy(t, state, inbox):
+        seen.append((round(t * 1e9), sorted(e.seq for e in inbox)))
+        return step(t, state, inbox)
+
+    model.m.step = spy
+    rt.run_loop(duration=0.1)
+    # ticks 0, 2, ..., 18 wake; so does the run's last tick, 19, at its own time
+    assert rt.k == ref.k == 20 and rt.wakes == 11 and ref.wakes == 20
+    assert np.array_equal(rt.state.s, ref.state.s)           # bit for bit
+    assert rt.state.sample_t_ns == ref.state.sample_t_ns
+    starts = np.array(model.starts) - EPOCH
+    # tick 2m - 1 runs at tick 2m's deadline, just before it
+    assert list(starts) == [0] + [((k + 1) // 2) * 2 * 5_000_000 for k in range(1, 19)] + [
+        95_000_000]
+    # each tick took what had arrived by its own nominal time (t_3 = 15 ms takes the
+    # message at 15 ms - 1 ns; the one at 15 ms + 1 ns waits for tick 4)
+    got = {t: s for t, s in seen if s}
+    assert got == {15_000_000: [0, 0], 20_000_000: [1, 1, 2, 2], 35_000_000: [3, 3],
+                   45_000_000: [4, 4], 65_000_000: [5, 5]}
+    # lateness is the wake tick's: one figure per wake, and held_back counts what a wake
+    # tick left for later (here: what the test put in the inbox ahead of time), not
+    # what a tick run at a later wake holds by design
+    assert len(rt.lateness_ns) == 11 and set(rt.lateness_ns) == {0} and rt.overruns == 0
+    arrivals = [a for a, _ in _runtime_with_arrivals(scn, 1)[0]._inbox]
+    wake_ticks = [*range(0, 20, 2), 19]
+    assert rt.held_back == sum(a > k * 5_000_000 for k in wake_ticks for a in arrivals)
+    with pytest.raises(ConfigError, match="wake_every"):
+        AgentRuntime(model, MemoryBus(), ScenarioClock(EPOCH, 1.0, wall),
+                     agent_wiring(scn, "wk", 0.005), wake_every=0)
 
 
 def test_late_start_fast_forwards_open_loop(scn, tmp_path):
