@@ -50,8 +50,8 @@ ROOT = pathlib.Path(__file__).resolve().parents[1]
 sys.path[:0] = [str(ROOT), str(ROOT / "bench")]
 
 import bench_footprint as fp  # noqa: E402
-from benchlib_scale import (BUDGETS, budget_misses, plot, saturation, table,  # noqa: E402
-                            verdict_lines)
+from benchlib_scale import (BUDGETS, budget_misses, plot, run_log_reasons,  # noqa: E402
+                            saturation, table, verdict_lines)
 
 BIN = pathlib.Path(sys.executable).parent
 
@@ -170,8 +170,12 @@ def run_size(n: int, args, work: pathlib.Path) -> dict:
             proc.wait(timeout=60)
         if sub is not None:
             sub.close()
-    if rc not in (0, 3):   # 3: the run does not match the prediction (still measured)
-        raise RuntimeError(f"run_cluster.sh exited with {rc} (log {logf.name})")
+    logf.close()
+    why = run_log_reasons(pathlib.Path(logf.name).read_text(errors="replace"))
+    # 3: the run does not match the prediction; 4: the host did not keep up (both measured)
+    if rc not in (0, 3, 4):
+        raise RuntimeError(f"run_cluster.sh exited with {rc} (log {logf.name})"
+                           + "".join(f"; {w}" for w in why))
     stats = [json.loads(f.read_text()) for f in sorted((run_dir / "stats").glob("agent*.json"))]
     if len(stats) != n + 1:
         raise RuntimeError(f"{len(stats)} agent stats files of {n + 1} (log {logf.name})")
@@ -192,7 +196,7 @@ def run_size(n: int, args, work: pathlib.Path) -> dict:
         overruns=sum(st["overruns"] for st in stats), ticks=ticks,
         release=delays,
         live_vs_sim=vd.get("worst_relative"), live_vs_sim_where=vd.get("where"),
-        match=vd.get("match"), run_rc=rc)
+        match=vd.get("match"), run_rc=rc, kept_up=rc != 4, run_notes=why)
     out["overrun_pct"] = 100.0 * out["overruns"] / max(1, ticks)
     if args.keep:
         out["run_dir"] = str(run_dir)

@@ -25,6 +25,10 @@ def budget_misses(r: dict) -> list[str]:
 
 def _latency_misses(r: dict) -> list[str]:
     out = []
+    if r.get("kept_up") is False:       # run_cluster.sh's exit 4: deliveries missed ticks
+        notes = [n for n in r.get("run_notes", ()) if not n.startswith("the host did not")]
+        out.append("the host did not keep up (run_cluster.sh exit 4)"
+                   + (f": {'; '.join(notes)}" if notes else ""))
     if not r["lateness_p99_ms"] <= BUDGETS["lateness_p99_ms"]:
         out.append(f"tick lateness p99 {r['lateness_p99_ms']:.2f} ms > "
                    f"{BUDGETS['lateness_p99_ms']:g} ms")
@@ -40,6 +44,23 @@ def saturation(r: dict, cores: int) -> list[str]:
     if r["total"] >= SATURATION * 100.0 * cores:
         out.append(f"total CPU {r['total']:.1f} % >= {100 * SATURATION:g} % of {cores} cores")
     return out + _latency_misses(r)
+
+
+def run_log_reasons(text: str, most: int = 3) -> list[str]:
+    """Why a run went wrong, from run_cluster.sh's output: its supervisor's lines about a
+    process declared hung or killed (the first ``most``, with how many more) and its
+    verdict that the host did not keep up (the sentence, cut at 240 characters)."""
+    events, late = [], None
+    for line in text.splitlines():
+        line = line.strip()
+        if line.startswith("run_cluster.sh: ") and (" is hung " in line or " exited with " in line):
+            events.append(line[len("run_cluster.sh: "):])
+        elif line.startswith("the host did not keep up"):
+            late = line if len(line) <= 240 else line[:239] + "…"
+    out = events[:most]
+    if len(events) > most:
+        out.append(f"{len(events) - most} more such lines")
+    return out + ([late] if late else [])
 
 
 def _f(v, fmt: str) -> str:

@@ -6,10 +6,11 @@ The same processes as ``deploy/run_cluster.sh`` starts (the forwarder in netem's
 the run's router as netem is, the leader and every follower, the monitor), each a plain
 :class:`mascore.bus.ZenohBus` session that does only what the transport needs:
 
-- every agent runs a 200 Hz loop on absolute deadlines and, on each publish tick,
-  publishes the messages the runtime publishes (keys and payload sizes from
-  :func:`netem.wiring.build_wiring` and the agent's real dimensions), and receives its
-  in-links (counted, not decoded);
+- every agent wakes on the deadline of each publish tick, as the runtime's loop does,
+  and publishes what the runtime publishes: one period bundle of its obs and act (keys
+  and payload sizes from :func:`netem.wiring.build_wiring` and the agent's real
+  dimensions) and a telemetry message every ``TEL_BATCH`` publications, of as many rows;
+  it receives its in-links (counted, not decoded);
 - the forwarder receives every raw message and, at every instant of the release grid
   (the publication period, wall clock, timed as netem's release thread times it: a
   sleep, then a short spin), sends each receiver one bundle of the latest sample of
@@ -64,14 +65,16 @@ def _forwarder(scenario: str, run: str, ep: str, ready, stop, counts) -> None:
         lock = threading.Lock()
         dsts = sorted({r.dst for r in w.routes})
         pubs = {d: bus.declare_publisher(wire.in_key(run, d), block=True) for d in dsts}
-        ins = {d: [(r.kind, r.src, wire.raw_key(run, r.kind, r.src)) for r in w.in_links(d)]
-               for d in dsts}
+        ins = {d: [(r.kind, r.src, (r.kind, r.src)) for r in w.in_links(d)] for d in dsts}
         n = [0]
 
         def on(key: str, payload: bytes) -> None:
+            # a period bundle is taken apart, as netem does (no validation of the items)
             n[0] += 1
+            items = wire.unpack_bundle(payload)
             with lock:
-                latest[key] = payload
+                for kind, src, item in items:
+                    latest[(kind, src)] = item
 
         bus.subscribe(wire.raw_expr(run), on)
         ready.set()
@@ -152,25 +155,30 @@ def _agent(scenario: str, run: str, ep: str, i: int, ready, go, stop, counts) ->
         tel.update({f"{key}_{lk.src}": np.zeros(1) for lk in scn.links
                     if lk.dst == i and lk.kind == "obs" for key in ("age", "stale")})
         tel["age_act"] = np.zeros(1)
+    from agentd.runtime import TEL_BATCH
+
     with ZenohBus((ep,)) as bus:
-        keys = {k: bus.declare_publisher(wire.raw_key(run, k, i)) for k in out}
+        pub = bus.declare_publisher(wire.out_key(run, i))
         tel_pub = bus.declare_publisher(wire.tel_key(run, i))
         got = [0]
         bus.subscribe(wire.in_key(run, i), lambda key, payload: got.__setitem__(0, got[0] + 1))
         ready.set()
         go.wait()
-        dt = grid.dt_ns * 1e-9
+        period = grid.dt_ns * grid.publish_every
         nxt = time.monotonic()
         k = seq = 0
+        rows = []
         while not stop.is_set():
-            if k % grid.publish_every == 0:
-                t_ns = k * grid.dt_ns
-                for kind, pub in keys.items():
-                    pub.put(wire.pack(run, kind, i, seq, t_ns, out[kind]))
-                tel_pub.put(wire.pack(run, "tel", i, seq, t_ns, out["obs"], tel))
-                seq += 1
+            t_ns = k * period
+            pub.put(wire.pack_bundle([(kind, i, wire.pack(run, kind, i, seq, t_ns, v))
+                                      for kind, v in out.items()]))
+            rows.append(("tel", i, wire.pack(run, "tel", i, seq, t_ns, out["obs"], tel)))
+            if len(rows) == TEL_BATCH:
+                tel_pub.put(wire.pack_bundle(rows))
+                rows = []
+            seq += 1
             k += 1
-            nxt += dt
+            nxt += period * 1e-9
             time.sleep(max(0.0, nxt - time.monotonic()))
         counts[f"agent{i}"] = got[0]
 

@@ -74,3 +74,25 @@ def test_bad_options_exit_2_before_running(argv, capsys):
     assert bench_scale.main(argv) == 2
     err = capsys.readouterr().err
     assert len(err.strip().splitlines()) == 1 and err.startswith("bench_scale: "), err
+
+
+def test_a_run_that_did_not_keep_up_is_a_miss_and_says_why():
+    log = "\n".join([
+        "  t =    4 s of 60 (  7 %), 56 s left; 1: |e_y| 0.8",
+        "run_cluster.sh: netem (pid 29870) is hung (no heartbeat for 1.06 s): kill -9",
+        "run_cluster.sh: netem exited with signal KILL; restart 1 of 5 in 0.5 s (policy on-failure)",
+        "run_cluster.sh: netem (pid 30364) is hung (no heartbeat for 1.04 s): kill -9",
+        "run_cluster.sh: netem exited with signal KILL; restart 2 of 5 in 1.0 s (policy on-failure)",
+        "the host did not keep up at time scale 1: 99.7 % of deliveries missed their tick " + "x" * 300,
+    ])
+    why = bs.run_log_reasons(log)
+    assert why[0] == "netem (pid 29870) is hung (no heartbeat for 1.06 s): kill -9"
+    assert why[3] == "1 more such lines"
+    assert why[-1].startswith("the host did not keep up at time scale 1: 99.7 %")
+    assert len(why[-1]) == 240
+    assert bs.run_log_reasons("t = 4 s\nrun r1 finished: /tmp/x\n") == []
+    r = _row(kept_up=False, run_notes=why)
+    (m,) = bs.budget_misses(r)
+    assert m.startswith("the host did not keep up (run_cluster.sh exit 4): netem (pid 29870)")
+    assert bs.saturation(r, 2) == [m]
+    assert bs.budget_misses(_row(kept_up=True, run_notes=[])) == []
