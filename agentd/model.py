@@ -33,7 +33,8 @@ Time semantics of one tick ``step(t, state, inbox)``:
    sample yet are left out of the observer: their ``a_ij`` is dropped from
    the sum and from the ``-xi`` term.
 3. The command ``u(t) = K1 x(t) + K2 xi(t)`` is computed; on publish ticks
-   (``k % publish_every == 0``) the outbox holds ``obs`` (xi; the leader: its
+   (``k % publish_every == publish_phase``: 0, or the agent's id modulo
+   ``publish_every`` when ``runtime.publication = "staggered"``) the outbox holds ``obs`` (xi; the leader: its
    state), ``act`` (u) and ``tel`` (telemetry, see :meth:`Follower.step`).
 4. The state is advanced *exactly* over ``[t, t + dt]``: the plant with the
    held input and the sinusoidal disturbance as an exosystem inside one matrix
@@ -74,7 +75,7 @@ from mascore.errors import ConfigError
 
 __all__ = [
     "Outbound", "AgentState", "StateLayout", "Leader", "Follower", "build_agent",
-    "plant_maps", "observer_maps", "default_publish_every",
+    "plant_maps", "observer_maps", "default_publish_every", "publish_phase",
 ]
 
 
@@ -132,12 +133,14 @@ class Leader:
         Empty.
     publish_every : int
         Ticks between publications.
+    publish_phase : int
+        It publishes on the ticks ``k % publish_every == publish_phase``.
     """
 
     kind = "leader"
 
     def __init__(self, A0: np.ndarray, C0: np.ndarray, x0: np.ndarray, dt: float,
-                 publish_every: int = 1) -> None:
+                 publish_every: int = 1, publish_phase: int = 0) -> None:
         self.id = 0
         self.dt = _check_dt(dt)
         self.A0 = np.asarray(A0, float)
@@ -146,6 +149,7 @@ class Leader:
         self.n = self.A0.shape[0]
         self.q = self.C0.shape[0]
         self.publish_every = _check_every(publish_every)
+        self.publish_phase = _check_phase(publish_phase, self.publish_every)
         self.in_links: tuple[int, ...] = ()
         self.dims: dict[tuple[str, int], int] = {}
         self.layout = StateLayout(n=self.n)
@@ -167,7 +171,7 @@ class Leader:
         for _ in inbox:
             state.unexpected += 1
         out: list[Outbound] = []
-        if state.k % self.publish_every == 0:
+        if state.k % self.publish_every == self.publish_phase:
             x = state.s.copy()
             out.append(Outbound("obs", x))
             out.append(Outbound("tel", x, {"x": x, "y": self.C0.dot(x)}))
@@ -190,6 +194,21 @@ def _check_every(every) -> int:
     if isinstance(every, bool) or not isinstance(every, (int, np.integer)) or every < 1:
         raise ConfigError(f"publish_every: must be a positive integer, got {every!r}")
     return int(every)
+
+
+def _check_phase(phase, every: int) -> int:
+    if (isinstance(phase, bool) or not isinstance(phase, (int, np.integer))
+            or not 0 <= phase < every):
+        raise ConfigError(f"publish_phase: must be an integer in [0, {every}), got {phase!r}")
+    return int(phase)
+
+
+def publish_phase(scenario, agent_id: int, every: int) -> int:
+    """The tick phase agent ``agent_id`` publishes on: 0 for every agent when
+    ``runtime.publication`` is ``aligned``, ``agent_id % every`` when ``staggered``."""
+    if getattr(scenario.runtime, "publication", "aligned") == "staggered":
+        return int(agent_id) % every
+    return 0
 
 
 class Follower:
@@ -216,6 +235,8 @@ class Follower:
         of the messages it accepts (for :func:`mascore.wire.decode`).
     publish_every : int
         Ticks between publications of obs, act and tel.
+    publish_phase : int
+        It publishes on the ticks ``k % publish_every == publish_phase``.
     latest_delivered : frozenset
         In-link sources (``"act"`` for the own actuation link) with the paper's
         delay semantics: the sample held is the latest *delivered*, also when it
@@ -236,7 +257,7 @@ class Follower:
                  in_links: Sequence[tuple[int, float]], epsilon: float, dt: float,
                  disturbance=None, publish_every: int = 1,
                  latest_delivered: Iterable[str | int] = (),
-                 max_age: Sequence[float] | None = None) -> None:
+                 max_age: Sequence[float] | None = None, publish_phase: int = 0) -> None:
         self.id = int(agent_id)
         self.dt = dt = _check_dt(dt)
         self.A = np.asarray(A, float)
@@ -254,6 +275,7 @@ class Follower:
         if not (math.isfinite(self.eps) and self.eps >= 0):
             raise ConfigError(f"observer.epsilon: must be >= 0, got {epsilon!r}")
         self.publish_every = _check_every(publish_every)
+        self.publish_phase = _check_phase(publish_phase, self.publish_every)
         self.in_links = tuple(int(s) for s, _ in in_links)
         self.weights = np.array([float(w) for _, w in in_links])
         self._link_index = {s: r for r, s in enumerate(self.in_links)}
@@ -463,7 +485,7 @@ class Follower:
                 stale |= 1 << r
             r += 1
         out: list[Outbound] = []
-        if state.k % self.publish_every == 0:
+        if state.k % self.publish_every == self.publish_phase:
             x_c = s[:self.n].copy()
             xi_c = s[lay.xi_at:lay.W_at].copy()
             out.append(Outbound("obs", xi_c))
@@ -546,7 +568,7 @@ def build_agent(scenario, agent_id: int, gains: _GainsLike | None, dt: float,
     agent_id = int(agent_id)
     L = scenario.leader
     if agent_id == 0:
-        return Leader(L.A, L.C, L.x0, dt, every)
+        return Leader(L.A, L.C, L.x0, dt, every, publish_phase(scenario, 0, every))
     if agent_id not in scenario.ids:
         ids = ", ".join(str(i) for i in (0, *scenario.ids))
         raise ConfigError(
@@ -561,4 +583,5 @@ def build_agent(scenario, agent_id: int, gains: _GainsLike | None, dt: float,
         agent_id, f.A, f.B, f.C, f.x0, L.A, g.K1, g.K2, scenario.in_neighbors(agent_id),
         scenario.observer.epsilon, dt, f.disturbance, every, latest_delivered=paper,
         max_age=max_ages(scenario, agent_id),
+        publish_phase=publish_phase(scenario, agent_id, every),
     )

@@ -109,7 +109,8 @@ class AgentRuntime:
     wake_every : int, optional
         Ticks per wake-up of the loop (:meth:`run_loop`); default the model's
         ``publish_every``, so that the loop wakes when it publishes; 1 wakes on
-        every tick.
+        every tick.  The wake ticks are ``k % wake_every == publish_phase %
+        wake_every`` (the model's phase: 0 unless publications are staggered).
     """
 
     def __init__(self, model, bus: Bus, clock: ScenarioClock, wiring: Wiring,
@@ -135,6 +136,7 @@ class AgentRuntime:
         if isinstance(every, bool) or not isinstance(every, int) or every < 1:
             raise ConfigError(f"wake_every: must be an integer >= 1, got {wake_every!r}")
         self.wake_every = every
+        self.wake_phase = getattr(model, "publish_phase", 0) % every
         self.wakes = 0
         self._tel_rows: list[tuple[str, int, bytes]] = []
         self.id = model.id
@@ -379,7 +381,8 @@ class AgentRuntime:
                 self._inbox = keep
         if self.restored_from is not None and self.rejoined_at is None:
             pe = self.model.publish_every   # sequence numbers go on as if it had published
-            skipped = -(-k_now // pe) - -(-k0 // pe)
+            ph = getattr(self.model, "publish_phase", 0)
+            skipped = -(-(k_now - ph) // pe) - -(-(k0 - ph) // pe)
             for kind in ("obs", "act", "tel") if self.id else ("obs", "tel"):
                 self.seq[kind] += skipped
                 self.seq_skipped[kind] = self.seq_skipped.get(kind, 0) + skipped
@@ -468,7 +471,7 @@ class AgentRuntime:
         """Run ticks on absolute wall-clock deadlines until stopped or ``duration``.
 
         The loop wakes once per ``wake_every`` ticks, at the deadline of a wake tick
-        (``k % wake_every == 0``: the publication ticks at the default), and first runs
+        (``k % wake_every == wake_phase``: the publication ticks at the default), and first runs
         the ticks since the last wake, each with what had arrived by its own nominal
         time, then the wake tick.  What those ticks compute is what they computed on
         deadlines of their own (their inbox is cut at the same instants); they publish
@@ -481,7 +484,7 @@ class AgentRuntime:
         self.cpu0 = os.times()
         self.fast_forward()
         beat = self.beat
-        every = self.wake_every
+        every, phase = self.wake_every, self.wake_phase
         end_k = None if duration is None else -(-(int(round(duration * 1e9)) - 1) // self.dt_ns)
         ticks = 0
         while not self.stop_requested.is_set():
@@ -490,7 +493,7 @@ class AgentRuntime:
                 break
             if max_ticks is not None and ticks >= max_ticks:
                 break
-            K = -(-k // every) * every              # the wake tick: the next at or after k
+            K = k + (phase - k) % every             # the wake tick: the next at or after k
             if end_k is not None:
                 K = min(K, end_k - 1)
             if max_ticks is not None:

@@ -11,7 +11,9 @@ Timing (as the daemon sees it)
 ------------------------------
 Tick ``k`` is at scenario time ``t_k = k dt``, ``dt = time_scale / tick_hz``
 (integer nanoseconds, ``dt_ns = round(dt * 1e9)``); agents publish every
-``publish_every = round(tick_hz / publish_hz)`` ticks.  At each tick, first
+``publish_every = round(tick_hz / publish_hz)`` ticks (on the ticks ``k %
+publish_every == 0``, or agent ``i`` on ``k % publish_every == i % publish_every``
+with ``runtime.publication = "staggered"``).  At each tick, first
 every message whose release time is ``<= t_k`` is delivered to its receiver's
 inbox, then every agent steps (leader first, then the followers in id order)
 and its outbox is offered to the scheduler with send time ``t_k``.  A message
@@ -392,17 +394,21 @@ def _run_lockstep(cfg, grid, agents, states, sched, dst_of, out_links, decoders,
 
     dt_ns, every = grid.dt_ns, grid.publish_every
     n_ticks = grid.ticks(cfg.duration)
-    rows = (n_ticks + every - 1) // every
     leader, followers = agents[0], agents[1:]
     fstates = states[1:]
     groups = []
     where = [None] * len(agents)            # agent index -> (group, row in the group)
-    for idx in group_by_layout(followers):
-        grp = Lockstep([followers[j] for j in idx], [fstates[j] for j in idx], dt_ns, n_ticks,
-                       rows)
-        for b, j in enumerate(idx):
-            where[j + 1] = (grp, b)
-        groups.append(grp)
+    for idx in group_by_layout(followers):  # a group: one layout and one publication phase
+        for ph in sorted({followers[j].publish_phase for j in idx}):
+            sub = [j for j in idx if followers[j].publish_phase == ph]
+            rows = max(0, (n_ticks - ph + every - 1) // every)
+            grp = Lockstep([followers[j] for j in sub], [fstates[j] for j in sub], dt_ns,
+                           n_ticks, rows)
+            grp.phase = ph
+            for b, j in enumerate(sub):
+                where[j + 1] = (grp, b)
+            groups.append(grp)
+    by_phase = [[g for g in groups if g.phase == ph] for ph in range(every)]
     pos = {a.id: j for j, a in enumerate(agents)}
     slot = {name: pos[d] for name, d in dst_of.items()}     # link -> receiver's index
     wire = cfg.transport == "wire"
@@ -413,17 +419,19 @@ def _run_lockstep(cfg, grid, agents, states, sched, dst_of, out_links, decoders,
     lead_seq = 0
     lead_t: list[float] = []
     lead_rows: list[Mapping] = []
-    tel_t: list[float] = []
-    keep: list[bool] = []
-    # per follower, what it publishes: (agent id, obs links, act links, group, row in group)
-    pubs = []
+    tel_t: list[list[float]] = [[] for _ in range(every)]    # per publication phase
+    keep: list[list[bool]] = [[] for _ in range(every)]
+    # per phase, per follower publishing on it (in id order):
+    # (its index, agent id, obs links, act links, group, row in group)
+    pubs: list[list[tuple]] = [[] for _ in range(every)]
     for j, a in enumerate(agents):
         if j:
             grp, b = where[j]
-            pubs.append((a.id, out_links.get(("obs", a.id)), out_links.get(("act", a.id)), grp, b))
+            pubs[a.publish_phase].append(
+                (j - 1, a.id, out_links.get(("obs", a.id)), out_links.get(("act", a.id)), grp, b))
     lead_obs = out_links.get(("obs", 0))
-    seq_obs = [0] * len(pubs)
-    seq_act = [0] * len(pubs)
+    seq_obs = [0] * (len(agents) - 1)
+    seq_act = [0] * (len(agents) - 1)
     measure = cfg.measure
     clock = time.perf_counter
     model_s = [0.0] * len(agents)
@@ -474,12 +482,12 @@ def _run_lockstep(cfg, grid, agents, states, sched, dst_of, out_links, decoders,
             inbox[0] = []
         if measure:
             model_s[0] += clock() - c0
-        publish = k % every == 0
-        if publish:
+        ph = k % every
+        if lout or pubs[ph]:
             if measure:
                 c0 = clock()
             vecs = {}                                # group -> (xi rows, u rows) of this tick
-            for grp in groups:
+            for grp in by_phase[ph]:
                 row = grp.publish(k)
                 vecs[id(grp)] = (list(grp.XH[row, :, grp.lay.xi_at:grp.lay.W_at]),
                                  list(grp.UH[row]))
@@ -487,17 +495,17 @@ def _run_lockstep(cfg, grid, agents, states, sched, dst_of, out_links, decoders,
                 dtg = clock() - c0
                 for j in range(1, len(agents)):
                     model_s[j] += dtg / (len(agents) - 1)
-            if blind and any(a <= t < b for a, b in blind):
-                keep.append(False)
-            else:
-                keep.append(True)
-                tel_t.append(t)
+            kept = not (blind and any(a <= t < b for a, b in blind))
+            if pubs[ph]:
+                keep[ph].append(kept)
+                if kept:
+                    tel_t[ph].append(t)
             # offers: leader, then followers in id order (their order in the agent loop)
             if measure:
                 c0 = clock()
             for ob in lout:
                 if ob.kind == "tel":
-                    if keep[-1]:
+                    if kept:
                         lead_t.append(t)
                         lead_rows.append(ob.aux)
                     continue
@@ -508,7 +516,7 @@ def _run_lockstep(cfg, grid, agents, states, sched, dst_of, out_links, decoders,
                         Envelope(run, ob.kind, 0, sq, t_ns, ob.x)
                     for name in lead_obs:
                         offer(name, msg, t_ns, t_ns)
-            for f, (src, obs_names, act_names, grp, b) in enumerate(pubs):
+            for f, src, obs_names, act_names, grp, b in pubs[ph]:
                 xis, us = vecs[id(grp)]
                 sq = seq_obs[f]
                 seq_obs[f] = sq + 1
@@ -548,9 +556,9 @@ def _run_lockstep(cfg, grid, agents, states, sched, dst_of, out_links, decoders,
     timing = {"model_s": sum(model_s), "model_s_per_agent": {str(i): m for i, m in zip(ids, model_s)},
               "scheduler_s": sched_s} if measure else {}
     traces = {0: _trace(0, lead_t, lead_rows)}
-    t_arr = np.asarray(tel_t, dtype=float)
-    keep_arr = np.asarray(keep, dtype=bool)
     for grp in groups:
+        t_arr = np.asarray(tel_t[grp.phase], dtype=float)
+        keep_arr = np.asarray(keep[grp.phase], dtype=bool)
         for a, ser in zip(grp.agents, grp.traces(t_arr, keep_arr)):
             traces[a.id] = AgentTrace(a.id, t_arr.copy() if ser else np.asarray([], float), ser)
     return {i: traces[i] for i in ids}, wall, timing

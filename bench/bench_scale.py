@@ -2,6 +2,7 @@
 
     .venv/bin/python bench/bench_scale.py [--sizes 4,8,16,32,64] [--seconds 40] [--warmup 12]
         [--duration 60] [--types 3] [--seed 1] [--degree 1.5] [--cores C]
+        [--publication aligned|staggered] [--floor-seconds 15]
         [--plot docs/figures/scale.png | --no-plot] [--all] [--json] [--keep]
         [-- RUN_CLUSTER_ARGS...]
 
@@ -11,14 +12,17 @@ For each N in ``--sizes``, in order:
    types on a random digraph of mean in-degree ``--degree``, the paper's delays, a
    ``--duration`` of 60 scenario seconds (the paper's 400 s would make every size a
    seven-minute run); the gains once (``design gains``, timed).
-2. The live run, ``deploy/run_cluster.sh`` in its default layout (secure mode, netem as
+2. Its floor: ``bench/floor_cluster.py`` on the same scenario for ``--floor-seconds``
+   (the same processes and message pattern over Zenoh, with no work): CPU, the agents'
+   wake lateness and the delivery error of a release exactly on time.
+3. The live run, ``deploy/run_cluster.sh`` in its default layout (secure mode, netem as
    the Zenoh router, agents without Rerun, the monitor logging to the Rerun sink, viewer
    none, time scale 1, free ports), with its offline simulation and comparison at the
    end.  After ``--warmup`` s it samples for ``--seconds`` every process's CPU
    (``/proc``, as bench/bench_footprint.py), the hypervisor's steal and the load
    average, and an independent subscriber (bench/benchlib_footprint.py) records the
    release error of every delivered sample and counts netem's messages.
-3. From the run: every agent's tick lateness, overruns and peak RSS (its stats file),
+4. From the run: every agent's tick lateness, overruns and peak RSS (its stats file),
    its publications (netem's input), and the worst relative difference of the RMS
    errors between the live run and the simulation over the phases
    (``summary.json``'s verdict, from ``agentd compare``).
@@ -27,8 +31,9 @@ It stops after the first N at which the host saturates: total CPU at 90 % of the
 or more, tick lateness p99 above 2 ms or overruns above 0.1 % of ticks (the run failing
 counts too; ``--all`` runs the remaining sizes anyway, a failed run still ends it).  It
 reports the largest N that meets every budget (total <= 80 % of one core, lateness p99
-<= 2 ms, overruns <= 0.1 %, release error p99 <= 2 ms) and what the next N missed,
-prints a table, writes the plot, and with ``--json`` prints one JSON document (the table
+<= 2 ms, overruns <= 0.1 %, release error p99 <= 1.5x its floor, or 2 ms without a
+floor run) and what the next N missed, the CPU per added follower (the least-squares
+slope of the total over the sizes that kept up), prints a table, writes the plot, and with ``--json`` prints one JSON document (the table
 goes to stderr).  Exit 0; 2 for bad options.
 """
 
@@ -80,7 +85,8 @@ def prepare(n: int, args, work: pathlib.Path) -> tuple[pathlib.Path, pathlib.Pat
     from design.generate import GenerateParams, generate, scenario_toml
 
     prm = GenerateParams(followers=n, types=min(args.types, n), seed=args.seed,
-                         degree=min(args.degree, float(n)), duration=args.duration)
+                         degree=min(args.degree, float(n)), duration=args.duration,
+                         publication=args.publication)
     doc = generate(prm)
     scen = work / f"gen{n}.toml"
     scen.write_text(scenario_toml(doc, f"bench/bench_scale.py, N = {n}"))
@@ -114,12 +120,28 @@ def netem_input(stats: list[dict]) -> tuple[float, float]:
     return raw, tel
 
 
+def run_floor(scen: pathlib.Path, args) -> dict | None:
+    """The floor of size ``n`` (bench/floor_cluster.py on the same scenario: the same
+    processes and message pattern, no work): CPU, wake lateness and delivery error."""
+    if args.floor_seconds <= 0:
+        return None
+    r = subprocess.run([sys.executable, str(ROOT / "bench" / "floor_cluster.py"), str(scen),
+                        "--seconds", f"{args.floor_seconds:g}", "--warmup", "3"],
+                       capture_output=True, text=True, timeout=900)
+    if r.returncode != 0:
+        raise RuntimeError(f"floor_cluster.py failed: {r.stderr.strip()[-400:]}")
+    d = json.loads(r.stdout.strip().splitlines()[-1])
+    return {"total": d["total"], "lateness_p99_ms": d["lateness_floor"].get("p99_ms"),
+            "release_p99_ms": d["delivery_floor"].get("p99_ms"), "steal": d.get("steal")}
+
+
 def run_size(n: int, args, work: pathlib.Path) -> dict:
     from benchlib_footprint import DelaySubscriber
 
     from mascore.security import load_identity
 
     scen, gains, info = prepare(n, args, work)
+    floor = run_floor(scen, args)
     run_dir = work / f"run{n}"
     run_dir.mkdir()
     extra = list(args.extra)
@@ -136,7 +158,7 @@ def run_size(n: int, args, work: pathlib.Path) -> dict:
     logf = open(work / f"run{n}.log", "w")
     proc = subprocess.Popen(cmd, stdout=logf, stderr=subprocess.STDOUT, start_new_session=True)
     sub = None
-    out = dict(info, N=n, secure=secure, load_before=load_before)
+    out = dict(info, N=n, secure=secure, load_before=load_before, floor=floor)
     try:
         wait_for(lambda: "epoch_ns" in fp.read_env(run_dir) or proc.poll() is not None,
                  900, "the cluster")
@@ -214,6 +236,10 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--duration", type=float, default=60.0, help="scenario s of each run")
     ap.add_argument("--types", type=int, default=3, help="plant types (1..3)")
     ap.add_argument("--seed", type=int, default=1)
+    ap.add_argument("--floor-seconds", type=float, default=15.0,
+                    help="window of each size's floor run (bench/floor_cluster.py; 0: none)")
+    ap.add_argument("--publication", choices=("aligned", "staggered"), default="aligned",
+                    help="the scenarios' runtime.publication")
     ap.add_argument("--degree", type=float, default=1.5, help="mean in-degree")
     ap.add_argument("--cores", type=int, default=len(os.sched_getaffinity(0)),
                     help="the host's cores (saturation at 90 %% of them)")
@@ -269,7 +295,8 @@ def main(argv: list[str] | None = None) -> int:
     after = next((r for r in rows if best is None or r["N"] > best), None)
     conditions = {"sizes": sizes, "seconds": args.seconds, "warmup": args.warmup,
                   "duration": args.duration, "types": args.types, "seed": args.seed,
-                  "degree": args.degree, "cores": args.cores, "extra": args.extra}
+                  "degree": args.degree, "cores": args.cores, "extra": args.extra,
+                  "publication": args.publication, "floor_seconds": args.floor_seconds}
     text = "\n".join([table(rows), *verdict_lines(rows, best, after, stop, args.cores)])
     print(text, file=sys.stderr if args.json else sys.stdout)
     if rows and not args.no_plot:

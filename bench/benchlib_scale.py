@@ -6,7 +6,7 @@ import math
 
 #: The budgets of docs/agentd.md ("Footprint"): what one size must meet.
 BUDGETS = {"total_cpu_pct": 80.0, "lateness_p99_ms": 2.0, "overrun_pct": 0.1,
-           "release_p99_ms": 2.0}
+           "release_p99_ms": 2.0, "release_vs_floor": 1.5}
 #: The host saturates at this fraction of its cores (total CPU).
 SATURATION = 0.9
 
@@ -18,9 +18,27 @@ def budget_misses(r: dict) -> list[str]:
         out.append(f"total CPU {r['total']:.1f} % > {BUDGETS['total_cpu_pct']:g} % of one core")
     out += _latency_misses(r)
     p99 = r["release"]["p99_ms"]
-    if not p99 <= BUDGETS["release_p99_ms"]:
+    fl = (r.get("floor") or {}).get("release_p99_ms")
+    if fl is not None:
+        lim = BUDGETS["release_vs_floor"] * fl
+        if not p99 <= lim:
+            out.append(f"release error p99 {p99:.2f} ms > {BUDGETS['release_vs_floor']:g}x "
+                       f"its floor {fl:.2f} ms")
+    elif not p99 <= BUDGETS["release_p99_ms"]:
         out.append(f"release error p99 {p99:.2f} ms > {BUDGETS['release_p99_ms']:g} ms")
     return out
+
+
+def slope_per_follower(rows: list[dict]) -> float | None:
+    """CPU (% of one core) per added follower: the least-squares slope of the total
+    against N over the sizes that kept up (None with fewer than two)."""
+    pts = [(r["N"], r["total"]) for r in rows if r.get("kept_up") is not False]
+    if len(pts) < 2:
+        return None
+    mx = sum(n for n, _ in pts) / len(pts)
+    my = sum(c for _, c in pts) / len(pts)
+    sxx = sum((n - mx) ** 2 for n, _ in pts)
+    return sum((n - mx) * (c - my) for n, c in pts) / sxx if sxx else None
 
 
 def _latency_misses(r: dict) -> list[str]:
@@ -67,19 +85,22 @@ def _f(v, fmt: str) -> str:
     return "-" if v is None or (isinstance(v, float) and math.isnan(v)) else format(v, fmt)
 
 
-COLUMNS = ("N", "edges", "total %", "agent % mean/max", "netem %", "monitor %",
-           "RSS MB mean/max", "msg/s", "lateness p99 ms", "overruns %", "release p99 ms",
-           "live-sim worst %", "steal %", "probe %", "others %", "load")
+COLUMNS = ("N", "edges", "total %", "floor %", "agent % mean/max", "netem %", "monitor %",
+           "RSS MB mean/max", "msg/s", "lateness p99 ms", "floor ms", "overruns %",
+           "release p99 ms", "floor ms", "live-sim worst %", "steal %", "probe %", "others %",
+           "load")
 
 
 def row_cells(r: dict) -> list[str]:
     sim = r.get("live_vs_sim")
-    return [str(r["N"]), str(r["edges"]), f"{r['total']:.1f}",
+    fl = r.get("floor") or {}
+    return [str(r["N"]), str(r["edges"]), f"{r['total']:.1f}", _f(fl.get("total"), ".1f"),
             f"{r['agent_cpu_mean']:.1f} / {r['agent_cpu_max']:.1f}",
             _f(r["cpu"].get("netem"), ".1f"), _f(r["cpu"].get("monitor"), ".1f"),
             f"{r['rss_mean']:.0f} / {r['rss_max']:.0f}", f"{r['msgs']['total']:.0f}",
-            f"{r['lateness_p99_ms']:.2f}", f"{r['overrun_pct']:.3f}",
-            _f(r["release"]["p99_ms"], ".2f"), _f(None if sim is None else 100 * sim, ".2f"),
+            f"{r['lateness_p99_ms']:.2f}", _f(fl.get("lateness_p99_ms"), ".2f"),
+            f"{r['overrun_pct']:.3f}", _f(r["release"]["p99_ms"], ".2f"),
+            _f(fl.get("release_p99_ms"), ".2f"), _f(None if sim is None else 100 * sim, ".2f"),
             f"{r['steal']:.1f}", f"{r['bench_self']:.1f}", f"{r['others']:.1f}",
             f"{r['load_before']:.2f} / {r['load_window']:.2f}"]
 
@@ -99,7 +120,9 @@ def verdict_lines(rows: list[dict], best: int | None, after: dict | None, stop: 
                   cores: int) -> list[str]:
     """The conclusion: the largest size within the budgets, what the next missed, where
     and why the bench stopped."""
-    out = ["(probe: this bench's own CPU, its independent subscriber; others: CPU of the "
+    out = ["(floor: bench/floor_cluster.py on the same scenario, the same processes and "
+           "messages with no work: its CPU, wake lateness p99 and delivery error p99; "
+           "probe: this bench's own CPU, its independent subscriber; others: CPU of the "
            "host outside the run and this bench in the window, % of one core; load: "
            "1-minute load average before the run / at the end of the window; "
            "msg/s: through netem, in + out + telemetry routed)"]
@@ -114,6 +137,10 @@ def verdict_lines(rows: list[dict], best: int | None, after: dict | None, stop: 
         out.append(f"stopped at N = {stop['N']}: {'; '.join(stop['reasons'])}")
     elif rows:
         out.append(f"not saturated up to N = {rows[-1]['N']} ({cores} cores): add larger --sizes")
+    k = slope_per_follower(rows)
+    if k is not None:
+        out.append(f"CPU per added follower: {k:.2f} % of one core (least-squares slope of "
+                   "the total over the sizes that kept up)")
     return out
 
 

@@ -6,7 +6,9 @@ The same processes as ``deploy/run_cluster.sh`` starts (the forwarder in netem's
 the run's router as netem is, the leader and every follower, the monitor), each a plain
 :class:`mascore.bus.ZenohBus` session that does only what the transport needs:
 
-- every agent wakes on the deadline of each publish tick, as the runtime's loop does,
+- every agent wakes on the deadline of each publish tick (on its own phase when the
+  scenario's publications are staggered), as the runtime's loop does, records how late
+  it woke (the **floor of tick lateness**: what the host adds to a loop with no work),
   and publishes what the runtime publishes: one period bundle of its obs and act (keys
   and payload sizes from :func:`netem.wiring.build_wiring` and the agent's real
   dimensions) and a telemetry message every ``TEL_BATCH`` publications, of as many rows;
@@ -23,7 +25,8 @@ the run's router as netem is, the leader and every follower, the monitor), each 
   judges netem's.
 
 It prints one JSON line: CPU % of one core per role (whole process tree, from
-``/proc``), the total, steal, the message counts and the probe's percentiles.
+``/proc``), the total, steal, the message counts, the probe's percentiles
+(``delivery_floor``) and those of every agent's wake lateness (``lateness_floor``).
 """
 
 from __future__ import annotations
@@ -130,7 +133,8 @@ def _probe(scenario: str, run: str, ep: str, ready, stop, out) -> None:
                         if a.size else {"count": 0})
 
 
-def _agent(scenario: str, run: str, ep: str, i: int, ready, go, stop, counts) -> None:
+def _agent(scenario: str, run: str, ep: str, i: int, ready, go, stop, counts,
+           warmup: float) -> None:
     import numpy as np
 
     from scenario import load_scenario
@@ -155,6 +159,7 @@ def _agent(scenario: str, run: str, ep: str, i: int, ready, go, stop, counts) ->
         tel.update({f"{key}_{lk.src}": np.zeros(1) for lk in scn.links
                     if lk.dst == i and lk.kind == "obs" for key in ("age", "stale")})
         tel["age_act"] = np.zeros(1)
+    from agentd.model import publish_phase
     from agentd.runtime import TEL_BATCH
 
     with ZenohBus((ep,)) as bus:
@@ -165,11 +170,19 @@ def _agent(scenario: str, run: str, ep: str, i: int, ready, go, stop, counts) ->
         ready.set()
         go.wait()
         period = grid.dt_ns * grid.publish_every
-        nxt = time.monotonic()
+        phase = publish_phase(scn, i, grid.publish_every)    # staggered: ticks i mod every
+        t_go = time.monotonic()
+        nxt = t_go + phase * grid.dt_ns * 1e-9
+        measure_from = t_go + warmup
+        late: list[float] = []
         k = seq = 0
         rows = []
         while not stop.is_set():
-            t_ns = k * period
+            time.sleep(max(0.0, nxt - time.monotonic()))
+            now = time.monotonic()
+            if now >= measure_from:
+                late.append(now - nxt)
+            t_ns = k * period + phase * grid.dt_ns
             pub.put(wire.pack_bundle([(kind, i, wire.pack(run, kind, i, seq, t_ns, v))
                                       for kind, v in out.items()]))
             rows.append(("tel", i, wire.pack(run, "tel", i, seq, t_ns, out["obs"], tel)))
@@ -179,8 +192,8 @@ def _agent(scenario: str, run: str, ep: str, i: int, ready, go, stop, counts) ->
             seq += 1
             k += 1
             nxt += period * 1e-9
-            time.sleep(max(0.0, nxt - time.monotonic()))
         counts[f"agent{i}"] = got[0]
+        counts[f"lateness{i}"] = late
 
 
 def _monitor(run: str, ep: str, ready, stop, counts) -> None:
@@ -196,6 +209,8 @@ def _monitor(run: str, ep: str, ready, stop, counts) -> None:
 
 
 def main(argv: list[str] | None = None) -> int:
+    import numpy as np
+
     from bench_footprint import CpuSampler
     from scenario import load_scenario
 
@@ -228,7 +243,8 @@ def main(argv: list[str] | None = None) -> int:
         ev = ctx.Event()
         readies.append(ev)
         procs[f"agent{i}"] = ctx.Process(target=_agent,
-                                         args=(args.scenario, run, ep, i, ev, go, stop, counts),
+                                         args=(args.scenario, run, ep, i, ev, go, stop, counts,
+                                               args.warmup),
                                          daemon=True)
     procs["netem"].start()
     if not readies[0].wait(120):
@@ -255,6 +271,11 @@ def main(argv: list[str] | None = None) -> int:
     got = dict(counts)
     out["delivery_floor"] = got.pop("probe", {"count": 0})
     got.pop("measure", None)
+    late = [v for i in (0, *scn.ids) for v in got.pop(f"lateness{i}", [])]
+    out["lateness_floor"] = ({"count": len(late),
+                              "p50_ms": float(np.percentile(late, 50)) * 1e3,
+                              "p99_ms": float(np.percentile(late, 99)) * 1e3,
+                              "max_ms": float(max(late)) * 1e3} if late else {"count": 0})
     out["received"] = got
     print(json.dumps(out))
     return 0

@@ -91,6 +91,8 @@ class GenerateParams:
         ``[runtime]``: scenario seconds, loop and message rates (Hz).
     name : str or None
         The scenario's name (default ``gen-n<N>-k<K>-s<seed>``).
+    publication : str
+        ``runtime.publication``: ``aligned`` (default) or ``staggered``.
     """
 
     followers: int
@@ -101,6 +103,7 @@ class GenerateParams:
     tick_hz: float = 200.0
     publish_hz: float = 100.0
     name: str | None = None
+    publication: str = "aligned"
 
     def check(self) -> "GenerateParams":
         """Raise :class:`ConfigError` naming the option (``--followers`` ...) if invalid."""
@@ -120,6 +123,9 @@ class GenerateParams:
                               f"got {tick:g} / {pub:g}")
         if self.name is not None:
             val.string(self.name, "--name", forbidden="/*\"\\\n")
+        if self.publication not in ("aligned", "staggered"):
+            raise ConfigError(f"--publication: must be aligned or staggered, "
+                              f"got {self.publication!r}")
         return self
 
 
@@ -183,7 +189,8 @@ def generate(params: GenerateParams) -> dict:
         "design": dict(_DESIGN), "observer": dict(_OBSERVER),
         "runtime": {"duration": dur, "tick_hz": float(p.tick_hz),
                     "publish_hz": float(p.publish_hz),
-                    "phases": [0.0, dur / 4, dur / 2, dur]},
+                    "phases": [0.0, dur / 4, dur / 2, dur],
+                    **({"publication": p.publication} if p.publication != "aligned" else {})},
     }
 
 

@@ -267,7 +267,7 @@ def _runtime(v: Any) -> RuntimeParams:
     if any(b <= a for a, b in zip(ph, ph[1:])):
         raise _err("runtime.phases", f"must be strictly increasing, got {list(ph)}")
     return RuntimeParams(duration, tick_hz, publish_hz, ph, rt["checkpoint_period"],
-                         rt["max_age"], _supervision(rt["supervision"]))
+                         rt["max_age"], _supervision(rt["supervision"]), rt["publication"])
 
 
 def _supervision(v: Any) -> Supervision:

@@ -150,6 +150,9 @@ class RuntimeParams:
     ``checkpoint_period``: scenario seconds between an agent's checkpoints;
     ``max_age``: scenario seconds past which a held in-link sample is flagged
     ``stale`` (None: per link, its largest delay over the run plus one second).
+    ``publication``: ``aligned`` (every agent publishes on the ticks
+    ``k % publish_every == 0``) or ``staggered`` (agent ``i`` on the ticks
+    ``k % publish_every == i % publish_every``).
     """
 
     duration: float = 400.0
@@ -159,6 +162,7 @@ class RuntimeParams:
     checkpoint_period: float = 1.0
     max_age: float | None = None
     supervision: Supervision = field(default_factory=Supervision)
+    publication: str = "aligned"
 
 
 @dataclass(frozen=True)

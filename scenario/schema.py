@@ -530,6 +530,10 @@ RUNTIME = Table(name="[runtime]", default={}, fields={
                    doc=f"{_TIME} after which a held sample is stale (absent: per link, its "
                        "largest delay plus 1 s)"),
     "supervision": SUPERVISION,
+    "publication": Choice(values=("aligned", "staggered"), default="aligned",
+                          doc="aligned: every agent publishes on the ticks k % publish_every == 0; "
+                              "staggered: agent i on the ticks k % publish_every == i % "
+                              "publish_every (the agents' work spread over the period)"),
 })
 
 _COMMON = {

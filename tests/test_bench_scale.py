@@ -63,7 +63,30 @@ def test_table_has_a_row_per_size_and_markdown():
     t = bs.table(rows).splitlines()
     assert len(t) == 4 and "live-sim worst %" in t[0]
     md = bs.table(rows, markdown=True).splitlines()
-    assert md[1].count("---|") == len(bs.COLUMNS) and md[2].startswith("| 4 | 6 | 40.0 |")
+    assert md[1].count("---|") == len(bs.COLUMNS) and md[2].startswith("| 4 | 6 | 40.0 | - |")
+    fl = _row(4, floor={"total": 20.5, "lateness_p99_ms": 0.31, "release_p99_ms": 0.42})
+    cells = bs.row_cells(fl)
+    assert cells[3] == "20.5" and "0.31" in cells and "0.42" in cells
+
+
+def test_the_release_budget_is_against_the_floor_when_there_is_one():
+    floor = {"total": 20.0, "lateness_p99_ms": 0.3, "release_p99_ms": 1.0}
+    assert bs.budget_misses(_row(release=1.5, floor=floor)) == []
+    (m,) = bs.budget_misses(_row(release=1.51, floor=floor))
+    assert m == "release error p99 1.51 ms > 1.5x its floor 1.00 ms"
+    # a tight floor: 1.5x of it is the budget, even under the 2 ms fallback
+    (m,) = bs.budget_misses(_row(release=1.0, floor=dict(floor, release_p99_ms=0.5)))
+    assert "1.5x its floor 0.50 ms" in m
+    assert bs.budget_misses(_row(release=1.9, floor=None)) == []
+
+
+def test_the_slope_per_follower_is_over_the_sizes_that_kept_up():
+    rows = [_row(4, total=30.0), _row(8, total=50.0), _row(16, total=90.0),
+            _row(32, total=190.0, kept_up=False)]
+    assert bs.slope_per_follower(rows) == pytest.approx(5.0)
+    assert bs.slope_per_follower(rows[:1]) is None
+    lines = bs.verdict_lines(rows[:3], 8, rows[2], None, 2)
+    assert any(x.startswith("CPU per added follower: 5.00 %") for x in lines)
 
 
 @pytest.mark.parametrize("argv", [["--sizes", "8,4"], ["--sizes", "4,x"], ["--sizes", "0"],

@@ -37,6 +37,7 @@ class CostlyModel:
         self.m, self.wall, self.cost = model, wall, cost
         self.id, self.in_links, self.dims = model.id, model.in_links, model.dims
         self.publish_every = model.publish_every
+        self.publish_phase = model.publish_phase
         self.starts: list[int] = []
 
     def initial_state(self):
@@ -81,20 +82,21 @@ def test_absolute_deadlines_overruns_and_catch_up(scn):
     assert list(rt.lateness_ns) == list(late)
 
 
-def _runtime_with_arrivals(scn, wake_every: int):
-    """Follower 2 of paper (a) on a fake wall clock, with obs samples of follower 1 and
-    commands already in its inbox at given arrival instants (scenario ns): some in the
-    interval of an odd tick, some in an even one's, one exactly at a tick's time."""
+def _runtime_with_arrivals(scn, wake_every: int, agent: int = 2, src: int = 1, p: int = 1):
+    """Follower ``agent`` (2) of paper (a) on a fake wall clock, with obs samples of
+    follower ``src`` (1) and commands already in its inbox at given arrival instants
+    (scenario ns): some in the interval of an odd tick, some in an even one's, one
+    exactly at a tick's time."""
     dt = 0.005
     wall = FakeWall(EPOCH)
-    model = CostlyModel(build_agent(scn, 2, paper_gains_a(), dt), wall, {})
+    model = CostlyModel(build_agent(scn, agent, paper_gains_a(), dt), wall, {})
     rt = AgentRuntime(model, MemoryBus(), ScenarioClock(EPOCH, 1.0, wall),
                       agent_wiring(scn, "wk", dt), sleep=wall.sleep, wake_every=wake_every)
     tick = 5_000_000
     arrivals = [3 * tick - 1, 3 * tick + 1, 4 * tick, 6 * tick + 7, 9 * tick - 2, 12 * tick + 3]
     for q, a in enumerate(arrivals):
-        obs = wire.decode(wire.pack("wk", "obs", 1, q, max(0, a - 2 * tick), [0.1 * q] * 4))
-        act = wire.decode(wire.pack("wk", "act", 2, q, max(0, a - tick), [0.01 * q]))
+        obs = wire.decode(wire.pack("wk", "obs", src, q, max(0, a - 2 * tick), [0.1 * q] * 4))
+        act = wire.decode(wire.pack("wk", "act", agent, q, max(0, a - tick), [0.01 * q] * p))
         rt._inbox += [(a, obs), (a, act)]
     return rt, model, wall
 
@@ -139,6 +141,31 @@ def test_the_loop_wakes_when_it_publishes_and_computes_what_ticking_every_tick_d
     with pytest.raises(ConfigError, match="wake_every"):
         AgentRuntime(model, MemoryBus(), ScenarioClock(EPOCH, 1.0, wall),
                      agent_wiring(scn, "wk", 0.005), wake_every=0)
+
+
+def test_staggered_publication_wakes_on_the_agents_own_phase(scn):
+    """``runtime.publication = "staggered"``: follower 3 publishes (and its loop wakes)
+    on the odd ticks; its states are still bit for bit those of a loop waking every tick."""
+    import dataclasses
+
+    stg = scn.replace(runtime=dataclasses.replace(scn.runtime, publication="staggered"))
+    ref, _, _ = _runtime_with_arrivals(stg, 1, agent=3, src=2, p=2)
+    ref.run_loop(duration=0.1)
+    rt, model, _ = _runtime_with_arrivals(stg, None, agent=3, src=2, p=2)
+    assert model.publish_phase == 1 == rt.wake_phase and rt.wake_every == 2
+    bus = rt.bus
+    got: list = []
+    bus.subscribe(rt.wiring.out_keys(3)[0], lambda key, payload: got.append(payload))
+    rt.run_loop(duration=0.1)
+    assert rt.k == ref.k == 20 and np.array_equal(rt.state.s, ref.state.s)
+    assert rt.state.sample_t_ns == ref.state.sample_t_ns
+    # wakes at ticks 1, 3, ..., 19 (the last tick is a wake tick itself), after tick 0's
+    # wake-up at the start: the first wake runs ticks 0 and 1
+    starts = np.array(model.starts) - EPOCH
+    assert list(starts[:2]) == [5_000_000, 5_000_000] and rt.wakes == 10
+    ticks = sorted(wire.decode(item).t_ns // 5_000_000 for b in got
+                   for kind, _, item in wire.unpack_bundle(b) if kind == "obs")
+    assert ticks == list(range(1, 20, 2))
 
 
 def test_late_start_fast_forwards_open_loop(scn, tmp_path):

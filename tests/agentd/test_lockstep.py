@@ -107,9 +107,10 @@ def test_lockstep_with_network_faults_and_stale_links(scn_a):
     scn = scn.replace(faults=fs)
     # a short max_age: samples go stale during the outage and the cuts
     scn = scn.replace(runtime=dataclasses.replace(scn.runtime, max_age=0.2))
-    fast, slow = both(scn, paper_gains_a(), SimConfig(duration=5.0, tick_hz=100.0,
-                                                      publish_hz=50.0, record_links=True))
-    assert_identical(fast, slow)
+    for scn in (scn, _staggered(scn)):
+        fast, slow = both(scn, paper_gains_a(), SimConfig(duration=5.0, tick_hz=100.0,
+                                                          publish_hz=50.0, record_links=True))
+        assert_identical(fast, slow)
     assert any(n for m in slow.stats["model"].values() for n in m["stale_ticks"].values())
 
 
@@ -130,3 +131,29 @@ def test_mode_segments_are_the_steps_branches():
     segs = mode_segments(a, 5_000_000, 1000)
     assert [m for _, m in segs] == [0, 2, 1, 0]          # off, split, on, off
     assert [k for k, _ in segs] == [0, 200, 201, 700]
+
+
+def _staggered(scn):
+    return scn.replace(runtime=dataclasses.replace(scn.runtime, publication="staggered"))
+
+
+@pytest.mark.parametrize("rates", [(200.0, 100.0), (300.0, 100.0)])
+def test_staggered_publication_is_the_agent_by_agent_run(scn_a, rates):
+    tick_hz, publish_hz = rates
+    every = round(tick_hz / publish_hz)
+    for scn, gains in ((_staggered(scn_a), paper_gains_a()),
+                       (_staggered(CASES["impaired"](scn_a)), paper_gains_a()),
+                       (_staggered(load_scenario(HOMOGENEOUS)), homogeneous_gains())):
+        cfg = SimConfig(duration=6.0, tick_hz=tick_hz, publish_hz=publish_hz, record_links=True)
+        fast, slow = both(scn, gains, cfg)
+        assert_identical(fast, slow)
+        dt = 1.0 / tick_hz
+        for i, tr in fast.agents.items():     # agent i publishes on the ticks k = i mod every
+            k = np.rint(tr.t / dt).astype(int)
+            assert len(k) and set(k % every) == {i % every}, i
+    # one layout, several phases: the homogeneous followers are split into phase groups
+    aligned = simulate(load_scenario(HOMOGENEOUS), homogeneous_gains(), SimConfig(duration=6.0))
+    staggered = simulate(_staggered(load_scenario(HOMOGENEOUS)), homogeneous_gains(),
+                         SimConfig(duration=6.0))
+    assert set(aligned.agents) == set(staggered.agents)
+    assert any(not same_bits(aligned.agents[i].t, staggered.agents[i].t) for i in aligned.agents)

@@ -257,6 +257,9 @@ def test_floor_cluster_prints_its_json():
     fl = res["delivery_floor"]
     assert fl["count"] > 0 and finite(fl["p50_ms"], fl["p99_ms"], fl["max_ms"])
     assert 0 <= fl["p50_ms"] <= fl["p99_ms"] <= fl["max_ms"]
+    late = res["lateness_floor"]
+    assert late["count"] > 0 and finite(late["p50_ms"], late["p99_ms"], late["max_ms"])
+    assert 0 <= late["p50_ms"] <= late["p99_ms"] <= late["max_ms"]
     got = res["received"]
     assert got["forwarder"] > 0 and got["monitor"] > 0
     assert all(got[f"agent{i}"] > 0 for i in AGENTS[1:])   # the followers' bundles
@@ -353,7 +356,8 @@ def test_bench_scale_one_small_size(tmp_path):
 
     png = tmp_path / "scale.png"
     r = run_tool([PY, BENCH / "bench_scale.py", "--sizes", "2", "--seconds", "1.5", "--warmup",
-                  "1", "--duration", "6", "--plot", png, "--json"], 300)
+                  "1", "--duration", "6", "--plot", png, "--json", "--floor-seconds", "1",
+                  "--publication", "staggered"], 300)
     out = _ok(r)
     res = json.loads(out.strip().splitlines()[-1])
     assert res["conditions"]["sizes"] == [2] and res["budgets"] == benchlib_scale.BUDGETS
@@ -365,6 +369,9 @@ def test_bench_scale_one_small_size(tmp_path):
     assert finite(row["total"], row["lateness_p99_ms"], row["overrun_pct"], row["live_vs_sim"],
                   row["msgs"]["total"], row["release"]["p99_ms"], row["rss_max"])
     assert row["total"] > 0 and row["ticks"] > 0 and row["release"]["count"] > 0
+    fl = row["floor"]
+    assert finite(fl["total"], fl["lateness_p99_ms"], fl["release_p99_ms"]) and fl["total"] > 0
+    assert res["conditions"]["publication"] == "staggered"
     assert {"agent0", "agent1", "agent2", "netem", "monitor"} <= set(row["cpu"])
     table = r.stderr
     assert all(col in table for col in benchlib_scale.COLUMNS), table
