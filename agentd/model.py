@@ -34,8 +34,9 @@ Time semantics of one tick ``step(t, state, inbox)``:
    the sum and from the ``-xi`` term.
 3. The command ``u(t) = K1 x(t) + K2 xi(t)`` is computed; on publish ticks
    (``k % publish_every == publish_phase``: 0, or the agent's id modulo
-   ``publish_every`` when ``runtime.publication = "staggered"``) the outbox holds ``obs`` (xi; the leader: its
-   state), ``act`` (u) and ``tel`` (telemetry, see :meth:`Follower.step`).
+   ``publish_every`` when ``runtime.publication = "staggered"``) the outbox
+   holds ``obs`` (xi; the leader: its state), ``act`` (u) and ``tel``
+   (telemetry, see :meth:`Follower.step`).
 4. The state is advanced *exactly* over ``[t, t + dt]``: the plant with the
    held input and the sinusoidal disturbance as an exosystem inside one matrix
    exponential (a tick containing the disturbance's switch-on or switch-off

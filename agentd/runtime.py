@@ -75,6 +75,8 @@ COUNTER_EVERY = 100
 #: tick), but they travel ``TEL_BATCH`` to a message, as a bundle of envelopes
 #: (:func:`mascore.wire.pack_bundle`), a tenth of the messages at the default.
 TEL_BATCH = 10
+#: The stats keep the ticks of this many overruns (``overrun_ticks``), the first ones.
+OVERRUN_LOG = 2000
 
 
 def _no_beat() -> None:
@@ -148,6 +150,7 @@ class AgentRuntime:
         self.seq = {"obs": 0, "act": 0, "tel": 0}
         self.lateness_ns = array("q")
         self.overruns = 0
+        self.overrun_ticks: list[int] = []      # the wake ticks that overran (the first OVERRUN_LOG)
         self.catch_up_ticks = 0
         self.log_submit_ns = 0
         self.log_submits = 0
@@ -521,6 +524,8 @@ class AgentRuntime:
             ticks += K + 1 - k
             if wall() > clock.wall_of(self.t_ns(K + 1)):
                 self.overruns += 1
+                if len(self.overrun_ticks) < OVERRUN_LOG:
+                    self.overrun_ticks.append(K)
 
     def flush_telemetry(self) -> None:
         """Publish the telemetry rows still waiting for a full batch."""

@@ -55,6 +55,7 @@ def runtime_stats(rt) -> dict:
         "restores": rt.restores,
         "lost_before_rejoin": rt.lost_before_rejoin,
         "overruns": rt.overruns,
+        "overrun_ticks": list(rt.overrun_ticks),    # the first OVERRUN_LOG, in order
         "wakes": rt.wakes,
         "lateness_ms": percentiles_ms(rt.lateness_ns),
         # sequence numbers used; a restored agent's go on as if it had published

@@ -30,9 +30,9 @@ For each N in ``--sizes``, in order:
 It stops after the first N at which the host saturates: total CPU at 90 % of the cores
 or more, tick lateness p99 above 2 ms or overruns above 0.1 % of ticks (the run failing
 counts too; ``--all`` runs the remaining sizes anyway, a failed run still ends it).  It
-reports the largest N that meets every budget (total <= 80 % of one core, lateness p99
-<= 2 ms, overruns <= 0.1 %, release error p99 <= 1.5x its floor, or 2 ms without a
-floor run) and what the next N missed, the CPU per added follower (the least-squares
+reports the largest N that meets every budget (lateness p99 <= 2 ms, overruns in the
+window <= 0.1 %, release error p99 <= 1.5x its floor, or 2 ms without a floor run; the
+CPU is bounded by the cores, not budgeted) and what the next N missed, the CPU per added follower (the least-squares
 slope of the total over the sizes that kept up), prints a table, writes the plot, and with ``--json`` prints one JSON document (the table
 goes to stderr).  Exit 0; 2 for bad options.
 """
@@ -219,7 +219,20 @@ def run_size(n: int, args, work: pathlib.Path) -> dict:
         release=delays,
         live_vs_sim=vd.get("worst_relative"), live_vs_sim_where=vd.get("where"),
         match=vd.get("match"), run_rc=rc, kept_up=rc != 4, run_notes=why)
-    out["overrun_pct"] = 100.0 * out["overruns"] / max(1, ticks)
+    out["overrun_pct_run"] = 100.0 * out["overruns"] / max(1, ticks)
+    # the budget's figure: the overruns in the window (the ticks whose scenario time is in
+    # it, time scale 1), from the ticks the agents logged (all of them unless capped)
+    from scenario import load_scenario
+
+    dt = float(env["time_scale"]) / load_scenario(scen).runtime.tick_hz
+    logged = all(len(st.get("overrun_ticks", ())) == st["overruns"] for st in stats)
+    if logged:
+        k0, k1 = args.warmup / dt, (args.warmup + args.seconds) / dt
+        inside = sum(k0 <= k < k1 for st in stats for k in st["overrun_ticks"])
+        out["overruns_window"] = inside
+        out["overrun_pct"] = 100.0 * inside / max(1.0, (k1 - k0) * len(stats))
+    else:
+        out["overrun_pct"] = out["overrun_pct_run"]
     if args.keep:
         out["run_dir"] = str(run_dir)
     else:

@@ -4,19 +4,19 @@ from __future__ import annotations
 
 import math
 
-#: The budgets of docs/agentd.md ("Footprint"): what one size must meet.
-BUDGETS = {"total_cpu_pct": 80.0, "lateness_p99_ms": 2.0, "overrun_pct": 0.1,
-           "release_p99_ms": 2.0, "release_vs_floor": 1.5}
+#: What one size must meet: the latency budgets of docs/agentd.md ("Footprint"), the
+#: release error against its floor measured in the same invocation (2 ms without one).
+#: The CPU is what grows with N: the host's cores bound it (:data:`SATURATION`), not a
+#: budget (the 80 % of one core of "Footprint" is the default four-follower run's).
+BUDGETS = {"lateness_p99_ms": 2.0, "overrun_pct": 0.1, "release_p99_ms": 2.0,
+           "release_vs_floor": 1.5}
 #: The host saturates at this fraction of its cores (total CPU).
 SATURATION = 0.9
 
 
 def budget_misses(r: dict) -> list[str]:
     """The budgets size ``r`` misses, one phrase each (empty: it meets them all)."""
-    out = []
-    if not r["total"] <= BUDGETS["total_cpu_pct"]:
-        out.append(f"total CPU {r['total']:.1f} % > {BUDGETS['total_cpu_pct']:g} % of one core")
-    out += _latency_misses(r)
+    out = _latency_misses(r)
     p99 = r["release"]["p99_ms"]
     fl = (r.get("floor") or {}).get("release_p99_ms")
     if fl is not None:
@@ -86,7 +86,7 @@ def _f(v, fmt: str) -> str:
 
 
 COLUMNS = ("N", "edges", "total %", "floor %", "agent % mean/max", "netem %", "monitor %",
-           "RSS MB mean/max", "msg/s", "lateness p99 ms", "floor ms", "overruns %",
+           "RSS MB mean/max", "msg/s", "lateness p99 ms", "floor ms", "overruns % window/run",
            "release p99 ms", "floor ms", "live-sim worst %", "steal %", "probe %", "others %",
            "load")
 
@@ -99,7 +99,7 @@ def row_cells(r: dict) -> list[str]:
             _f(r["cpu"].get("netem"), ".1f"), _f(r["cpu"].get("monitor"), ".1f"),
             f"{r['rss_mean']:.0f} / {r['rss_max']:.0f}", f"{r['msgs']['total']:.0f}",
             f"{r['lateness_p99_ms']:.2f}", _f(fl.get("lateness_p99_ms"), ".2f"),
-            f"{r['overrun_pct']:.3f}", _f(r["release"]["p99_ms"], ".2f"),
+            f"{r['overrun_pct']:.3f} / {r.get('overrun_pct_run', r['overrun_pct']):.3f}", _f(r["release"]["p99_ms"], ".2f"),
             _f(fl.get("release_p99_ms"), ".2f"), _f(None if sim is None else 100 * sim, ".2f"),
             f"{r['steal']:.1f}", f"{r['bench_self']:.1f}", f"{r['others']:.1f}",
             f"{r['load_before']:.2f} / {r['load_window']:.2f}"]
@@ -159,8 +159,6 @@ def plot(rows: list[dict], path: str, cores: int, conditions: dict) -> None:
     a.plot(n, [r["cpu"].get("monitor", float("nan")) for r in rows], "^-", label="monitor")
     a.plot(n, [sum(v for k, v in r["cpu"].items() if k.startswith("agent")) for r in rows],
            "d-", label="all agents")
-    a.axhline(BUDGETS["total_cpu_pct"], color="tab:red", ls="--", lw=1,
-              label=f"budget {BUDGETS['total_cpu_pct']:g} %")
     a.axhline(100.0 * cores, color="k", ls=":", lw=1, label=f"{cores} cores")
     a.set(xlabel="followers N", ylabel="CPU, % of one core", xscale="log", title="CPU")
     b.plot(n, [r["lateness_p99_ms"] for r in rows], "o-", label="tick lateness p99 (worst agent)")

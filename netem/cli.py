@@ -506,7 +506,7 @@ def _add_stress_arguments(p: argparse.ArgumentParser) -> None:
                    help="exit 1 when the proxy's p99 is above R times the floor's "
                         "(default: not judged)")
     p.add_argument("--ceiling", action="store_true",
-                   help="ramp the rate with one shard (doubling from --ceiling-from, then "
+                   help="ramp the rate with --shards proxies (doubling from --ceiling-from, then "
                         "bisecting) and report the highest rate sustained and why it stopped")
     p.add_argument("--ceiling-from", type=float, default=1000.0, metavar="HZ",
                    help="the ceiling search's first rate (default 1000)")

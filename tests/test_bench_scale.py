@@ -26,9 +26,7 @@ def _row(n=4, total=40.0, late=1.0, overruns=0.05, release=1.0, **kw):
 
 def test_budgets_each_one_named():
     assert bs.budget_misses(_row()) == []
-    assert bs.budget_misses(_row(total=80.0)) == []
-    (m,) = bs.budget_misses(_row(total=80.1))
-    assert m.startswith("total CPU 80.1 %")
+    assert bs.budget_misses(_row(total=150.0)) == []        # CPU saturates, it is no budget
     (m,) = bs.budget_misses(_row(late=2.01))
     assert m.startswith("tick lateness p99 2.01 ms")
     (m,) = bs.budget_misses(_row(overruns=0.11))
@@ -47,11 +45,12 @@ def test_saturation_is_cores_lateness_or_overruns_not_the_one_core_budget():
 
 
 def test_verdict_names_the_largest_size_and_what_the_next_missed():
-    rows = [_row(4), _row(8, total=70.0), _row(16, total=120.0), _row(32, total=185.0)]
+    rows = [_row(4), _row(8, total=70.0), _row(16, total=120.0, late=2.5),
+            _row(32, total=185.0)]
     lines = bs.verdict_lines(rows, 8, rows[2], {"N": 32, "reasons": bs.saturation(rows[3], 2)},
                              2)
-    assert lines[1] == ("largest N within every budget: 8; at N = 16: total CPU 120.0 % > "
-                        "80 % of one core")
+    assert lines[1] == ("largest N within every budget: 8; at N = 16: tick lateness p99 "
+                        "2.50 ms > 2 ms")
     assert lines[2].startswith("stopped at N = 32: total CPU 185.0 %")
     lines = bs.verdict_lines(rows[:1], None, rows[0] | {"release": {"p99_ms": 3.0}}, None, 2)
     assert "none (N = 4: release error p99 3.00 ms" in lines[1]

@@ -1,9 +1,10 @@
-"""``netem stress --ceiling``: the highest rate one proxy process sustains.
+"""``netem stress --ceiling``: the highest rate one proxy process (or ``--shards N``) sustains.
 
 The rate doubles from ``--ceiling-from`` (default 1,000 msg/s) until a run is
 not sustained, then bisects between the highest sustained rate and the
 lowest failed one until they are within 10 % (rates rounded to 100 msg/s).
-Every step is a whole ``netem stress`` run with one shard, with its floor
+Every step is a whole ``netem stress`` run with the configuration's shards (one:
+the proxy is the router; N: N proxy processes behind a router), with its floor
 (the bare transport at the same rate, interleaved: :mod:`netem.stress.paired`)
 unless ``--no-floor``.  A rate is sustained when (:func:`failures`):
 
@@ -11,7 +12,7 @@ unless ``--no-floor``.  A rate is sustained when (:func:`failures`):
 * the receiver's throughput is at least 97 % of the rate (no growing backlog);
 * the release error's p99 is at most ``--ceiling-p99-ms`` (default 20 ms: a
   backlog, not the host's jitter);
-* the proxy's CPU while traffic ran is below 95 % of one core;
+* the busiest proxy's CPU while traffic ran is below 95 % of one core;
 * with ``--budget-ratio``: the proxy's p99 is within that many times the floor's.
 
 When the floor itself fails at a rate (it loses messages or falls behind) the
@@ -98,14 +99,16 @@ class Ceiling:
     steps: tuple[Step, ...]
     sustained: float
     reason: str
+    shards: int = 1
 
     def report(self) -> str:
-        head = (f"ceiling, one proxy process: {self.sustained:g} msg/s sustained"
-                if self.sustained else "ceiling, one proxy process: no rate sustained")
+        who = "one proxy process" if self.shards == 1 else f"{self.shards} proxy shards"
+        head = (f"ceiling, {who}: {self.sustained:g} msg/s sustained"
+                if self.sustained else f"ceiling, {who}: no rate sustained")
         return head + f"; stopped: {self.reason}"
 
     def to_json(self) -> dict:
-        return {"sustained": self.sustained, "reason": self.reason,
+        return {"sustained": self.sustained, "reason": self.reason, "shards": self.shards,
                 "steps": [{"rate": s.rate, "failed": list(s.failed),
                            "proxy": result_json(s.proxy),
                            "floor": result_json(s.floor) if s.floor is not None else None}
@@ -180,12 +183,12 @@ def search_ceiling(config: StressConfig, criteria: Criteria = Criteria(), *,
                    start: float = 1000.0, with_floor: bool = True, max_runs: int = 10,
                    measure: Measure | None = None,
                    on_step: Callable[[Step], None] | None = None) -> Ceiling:
-    """Ramp ``config``'s rate with one shard (see the module docstring).
+    """Ramp ``config``'s rate with its shards (see the module docstring).
 
     Parameters
     ----------
     config : StressConfig
-        Links, payload, profile, duration, impairments; its rate and shards are replaced.
+        Links, payload, profile, duration, impairments, shards; its rate is replaced.
     criteria : Criteria
     start : float
         The first rate (msg/s).
@@ -208,7 +211,7 @@ def search_ceiling(config: StressConfig, criteria: Criteria = Criteria(), *,
     lo, hi, bad = 0.0, None, None
     rate = next_rate(start, lo, hi)
     while rate is not None and len(steps) < max_runs:
-        cfg = dataclasses.replace(config, rate=float(rate), shards=1)
+        cfg = dataclasses.replace(config, rate=float(rate))
         proxy, floor = measure(cfg)
         step = Step(rate=float(rate), proxy=proxy, floor=floor,
                     failed=failures(proxy, floor, criteria))
@@ -229,4 +232,4 @@ def search_ceiling(config: StressConfig, criteria: Criteria = Criteria(), *,
                   f"not the proxy's ({'; '.join(bad.failed)})")
     else:
         reason = f"at {bad.rate:g} msg/s: " + "; ".join(bad.failed)
-    return Ceiling(steps=tuple(steps), sustained=lo, reason=reason)
+    return Ceiling(steps=tuple(steps), sustained=lo, reason=reason, shards=config.shards)

@@ -45,8 +45,6 @@ def _shard_totals(res: StressResult) -> list[str]:
 def _ceiling_main(args: argparse.Namespace, cfg: StressConfig, floor: bool) -> int:
     if cfg.direct:
         raise ConfigError("--ceiling: ramps the proxy's rate; not with --direct")
-    if cfg.shards != 1:
-        raise ConfigError(f"--ceiling: one proxy process; not with --shards {cfg.shards}")
     crit = Criteria(p99_ms=args.ceiling_p99_ms, budget_ratio=args.budget_ratio)
     found = search_ceiling(cfg, crit, start=args.ceiling_from, with_floor=floor,
                            on_step=lambda s: print(s.line(), flush=True))

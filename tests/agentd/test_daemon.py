@@ -77,6 +77,7 @@ def test_absolute_deadlines_overruns_and_catch_up(scn):
     assert np.all(late[[0, 1, 2, 3, 4, 5, 9, 10, 11, 12, 13, 19]] == 0)
     assert np.all(starts[6:9] == int(8.5 * period_ns))
     assert rt.overruns == 3                    # ticks 5, 6, 7 ended after the next deadline
+    assert rt.overrun_ticks == [5, 6, 7] and rt.stats()["overrun_ticks"] == [5, 6, 7]
     # no drift: a tick that costs a third of a period does not shift the next deadline
     assert late[13] == 0
     assert list(rt.lateness_ns) == list(late)

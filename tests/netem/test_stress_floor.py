@@ -126,7 +126,10 @@ def test_next_rate_doubles_then_bisects():
 
 
 def test_search_stops_at_the_first_rate_the_proxy_cannot_keep_up_with():
+    shards = []
+
     def fake(cfg):   # the proxy keeps up to 6,500 msg/s; the floor always does
+        shards.append(cfg.shards)
         return (result(rate=cfg.rate, p99=1.2 if cfg.rate <= 6500 else 80.0,
                        cpu=min(1.0, cfg.rate / 7000)),
                 result(rate=cfg.rate, p99=1.0, direct=True))
@@ -136,9 +139,10 @@ def test_search_stops_at_the_first_rate_the_proxy_cannot_keep_up_with():
     assert [s.rate for s in c.steps] == [1000, 2000, 4000, 8000, 6000, 7000, 6500]
     assert c.sustained == 6500
     assert c.reason.startswith("at 7000 msg/s: p99 80.000 ms above 20 ms; proxy CPU 100 %")
-    assert all(s.proxy.shards == 1 for s in c.steps) and len(lines) == 7
+    assert shards == [2] * 7 and len(lines) == 7          # every run with the shards asked
     assert "NOT sustained" in c.steps[3].line() and c.steps[0].line().endswith("sustained")
-    assert c.report().startswith("ceiling, one proxy process: 6500 msg/s sustained")
+    assert c.report().startswith("ceiling, 2 proxy shards: 6500 msg/s sustained")
+    assert c.to_json()["shards"] == 2
 
     def host(cfg):   # the bare transport itself cannot carry 4,000 msg/s
         return (result(rate=cfg.rate, throughput=min(cfg.rate, 3000.0)),
@@ -146,6 +150,7 @@ def test_search_stops_at_the_first_rate_the_proxy_cannot_keep_up_with():
 
     c = search_ceiling(StressConfig(), measure=host)
     assert [s.rate for s in c.steps] == [1000, 2000, 4000] and c.sustained == 2000
+    assert c.report().startswith("ceiling, one proxy process: 2000 msg/s sustained")
     assert "the bare transport itself failed: the host's limit" in c.reason
     with pytest.raises(ConfigError, match=r"^--ceiling-from: must be a rate > 0, got 0$"):
         search_ceiling(StressConfig(), start=0, measure=host)
