@@ -97,13 +97,18 @@ class CpuSampler:
 
     def stop(self) -> dict:
         b, s1, dt = self._snap(), steal_counters(), time.monotonic() - self.t0
-        out = {}
-        for r in self.roles:
+        out, gone = {}, []
+        for r, p in self.roles.items():
+            if b[r].get(p, 0) < self.a[r].get(p, 0) or not os.path.exists(f"/proc/{p}"):
+                gone.append(r)          # the process ended (a restart): its share is unknown
+                out[r] = float("nan")
+                continue
             ticks = sum(b[r].get(q, 0) - self.a[r].get(q, 0) for q in b[r] if q in self.a[r])
             ticks += sum(v for q, v in b[r].items() if q not in self.a[r])
             out[r] = 100.0 * ticks / HZ / dt
         steal = 100.0 * (s1[0] - self.s0[0]) / max(1, s1[1] - self.s0[1])
-        return {"cpu": out, "total": sum(out.values()), "steal": steal, "window_s": dt}
+        total = sum(v for v in out.values() if v == v)
+        return {"cpu": out, "total": total, "steal": steal, "window_s": dt, "gone": gone}
 
 
 def read_pids(run_dir: pathlib.Path) -> dict[str, int]:

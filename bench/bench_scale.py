@@ -2,7 +2,8 @@
 
     .venv/bin/python bench/bench_scale.py [--sizes 4,8,16,32,64] [--seconds 40] [--warmup 12]
         [--duration 60] [--types 3] [--seed 1] [--degree 1.5] [--cores C]
-        [--publication aligned|staggered] [--floor-seconds 15]
+        [--publication aligned|staggered] [--floor-seconds 15] [--tick-hz 200]
+        [--publish-hz 100]
         [--plot docs/figures/scale.png | --no-plot] [--all] [--json] [--keep]
         [-- RUN_CLUSTER_ARGS...]
 
@@ -86,6 +87,7 @@ def prepare(n: int, args, work: pathlib.Path) -> tuple[pathlib.Path, pathlib.Pat
 
     prm = GenerateParams(followers=n, types=min(args.types, n), seed=args.seed,
                          degree=min(args.degree, float(n)), duration=args.duration,
+                         tick_hz=args.tick_hz, publish_hz=args.publish_hz,
                          publication=args.publication)
     doc = generate(prm)
     scen = work / f"gen{n}.toml"
@@ -201,7 +203,10 @@ def run_size(n: int, args, work: pathlib.Path) -> dict:
     stats = [json.loads(f.read_text()) for f in sorted((run_dir / "stats").glob("agent*.json"))]
     if len(stats) != n + 1:
         raise RuntimeError(f"{len(stats)} agent stats files of {n + 1} (log {logf.name})")
-    agent_cpu = [v for r, v in cpu["cpu"].items() if r.startswith("agent")]
+    agent_cpu = [v for r, v in cpu["cpu"].items() if r.startswith("agent") and v == v] or [
+        float("nan")]
+    if cpu.get("gone"):     # restarted in the window: the total leaves their share out
+        why = [*why, f"restarted in the window (CPU not counted): {', '.join(cpu['gone'])}"]
     rss = [st["max_rss_mb"] for st in stats]
     raw_in, tel = netem_input(stats)
     sent = delays["messages"] / cpu["window_s"]
@@ -253,6 +258,9 @@ def main(argv: list[str] | None = None) -> int:
                     help="window of each size's floor run (bench/floor_cluster.py; 0: none)")
     ap.add_argument("--publication", choices=("aligned", "staggered"), default="aligned",
                     help="the scenarios' runtime.publication")
+    ap.add_argument("--tick-hz", type=float, default=200.0, help="the scenarios' tick rate")
+    ap.add_argument("--publish-hz", type=float, default=100.0,
+                    help="the scenarios' message rate (divides --tick-hz)")
     ap.add_argument("--degree", type=float, default=1.5, help="mean in-degree")
     ap.add_argument("--cores", type=int, default=len(os.sched_getaffinity(0)),
                     help="the host's cores (saturation at 90 %% of them)")
@@ -309,7 +317,8 @@ def main(argv: list[str] | None = None) -> int:
     conditions = {"sizes": sizes, "seconds": args.seconds, "warmup": args.warmup,
                   "duration": args.duration, "types": args.types, "seed": args.seed,
                   "degree": args.degree, "cores": args.cores, "extra": args.extra,
-                  "publication": args.publication, "floor_seconds": args.floor_seconds}
+                  "publication": args.publication, "floor_seconds": args.floor_seconds,
+                  "tick_hz": args.tick_hz, "publish_hz": args.publish_hz}
     text = "\n".join([table(rows), *verdict_lines(rows, best, after, stop, args.cores)])
     print(text, file=sys.stderr if args.json else sys.stdout)
     if rows and not args.no_plot:

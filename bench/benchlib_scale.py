@@ -159,10 +159,19 @@ def plot(rows: list[dict], path: str, cores: int, conditions: dict) -> None:
     a.plot(n, [r["cpu"].get("monitor", float("nan")) for r in rows], "^-", label="monitor")
     a.plot(n, [sum(v for k, v in r["cpu"].items() if k.startswith("agent")) for r in rows],
            "d-", label="all agents")
+    fl = [r.get("floor") or {} for r in rows]
+    if any(fl):
+        a.plot(n, [f.get("total", float("nan")) for f in fl], "o--", color="tab:blue",
+               alpha=0.5, label="total, floor run")
     a.axhline(100.0 * cores, color="k", ls=":", lw=1, label=f"{cores} cores")
     a.set(xlabel="followers N", ylabel="CPU, % of one core", xscale="log", title="CPU")
     b.plot(n, [r["lateness_p99_ms"] for r in rows], "o-", label="tick lateness p99 (worst agent)")
     b.plot(n, [r["release"]["p99_ms"] for r in rows], "s-", label="release error p99")
+    if any(fl):
+        b.plot(n, [f.get("lateness_p99_ms", float("nan")) for f in fl], "o--",
+               color="tab:blue", alpha=0.5, label="lateness p99, floor run")
+        b.plot(n, [f.get("release_p99_ms", float("nan")) for f in fl], "s--",
+               color="tab:orange", alpha=0.5, label="delivery error p99, floor run")
     b.axhline(BUDGETS["lateness_p99_ms"], color="tab:red", ls="--", lw=1, label="budget 2 ms")
     b2 = b.twinx()
     b2.plot(n, [r["overrun_pct"] for r in rows], "x:", color="tab:gray", label="overruns %")
@@ -170,8 +179,8 @@ def plot(rows: list[dict], path: str, cores: int, conditions: dict) -> None:
                label=f"overrun budget {BUDGETS['overrun_pct']:g} %")
     b2.set_ylabel("overruns, % of ticks")
     b2.set_ylim(bottom=0)
-    b.set(xlabel="followers N", ylabel="ms", xscale="log", title="latency")
-    b.set_ylim(bottom=0)
+    b.set(xlabel="followers N", ylabel="ms (log)", xscale="log", yscale="log",
+          title="latency")
     for ax in (a, b):
         ax.set_xticks(n, [str(x) for x in n])
         ax.xaxis.set_minor_locator(matplotlib.ticker.NullLocator())
@@ -183,8 +192,11 @@ def plot(rows: list[dict], path: str, cores: int, conditions: dict) -> None:
     b.legend(h1 + h2, l1 + l2, **below)
     steal = max(r["steal"] for r in rows)
     others = max(r["others"] for r in rows)
+    extra = " ".join(conditions.get("extra") or ())
     fig.suptitle(f"bench/bench_scale.py --sizes {','.join(map(str, conditions['sizes']))} "
-                 f"--seconds {conditions['seconds']:g}: {conditions['types']} plant types, "
+                 f"--seconds {conditions['seconds']:g} --publication "
+                 f"{conditions.get('publication', 'aligned')}" + (f" -- {extra}" if extra else "")
+                 + f"\n{conditions['types']} plant types, "
                  f"degree {conditions['degree']:g}, {conditions['duration']:g} s runs; "
                  f"steal up to {steal:.1f} %, other work up to {others:.0f} % of a core",
                  fontsize=9)
