@@ -89,6 +89,7 @@ def test_types_cycle(tmp_path):
     (["--followers", "4", "--tick-hz", "200", "--publish-hz", "70"], "--publish-hz"),
     (["--followers", "4", "--name", "a/b"], "--name"),
     (["--followers", "four"], "--followers"),
+    (["--followers", "4", "--publication", "sideways"], "--publication"),
     (["--types", "2"], "--followers"),
 ])
 def test_bad_options_one_line_exit_2(tmp_path, capsys, args, field):
@@ -116,6 +117,23 @@ def test_cli_writes_a_file_that_passes_check(tmp_path, capsys):
     assert main(["check", str(out)]) == 0
     so = capsys.readouterr().out
     assert "all checks pass" in so and "WARN" not in so, so
+
+
+def test_publication_is_written_only_when_staggered(tmp_path, capsys):
+    out = tmp_path / "s.toml"
+    assert main(["generate", "--followers", "4", "--seed", "2", "--publication", "staggered",
+                 "-o", str(out)]) == 0
+    text = out.read_text()
+    assert "--publication staggered" in text.splitlines()[0]
+    assert load_scenario(out).runtime.publication == "staggered"
+    aligned = scenario_toml(generate(GenerateParams(followers=4, seed=2)))
+    assert "publication" not in aligned
+    assert load_scenario(_write(tmp_path, GenerateParams(followers=4, seed=2))
+                         ).runtime.publication == "aligned"
+    from mascore.errors import ConfigError
+
+    with pytest.raises(ConfigError, match="--publication: must be aligned or staggered"):
+        GenerateParams(followers=4, publication="x").check()
 
 
 @pytest.mark.slow
