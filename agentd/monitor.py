@@ -21,10 +21,11 @@ delayed command).  On a ``network`` link the sample was sent at ``t - age``, so 
 says it was due ``tau(t - age)`` after sending; ``excess = age - tau(t - age)``
 is the time the sample has been held since its release (>= 0 up to the release
 error; a link whose delay grows faster than time holds samples longer).  On a
-``paper`` link the sample was delivered at the last grid instant ``g <= t`` as
-the latest sent at or before ``g - tau(g)``, so ``excess = age - tau(g) - (t -
-g)`` is how much older it is than ``g - tau(g)``: in ``[0, P)`` for samples sent
-every ``P``, up to the release error.  The
+``paper`` link the sample was delivered at the last grid instant ``g <= t`` (netem's
+release grid, half a tick after the publication ticks ``k P``) as the latest sent at
+or before ``g - tau(g)``, so ``excess = age - tau(g) - (t - g)`` is how much older it
+is than ``g - tau(g)``: in ``[0, P)`` for samples sent every ``P``, up to the release
+error, whatever the follower's publication phase.  The
 summary's counters carry min / mean / max excess per link.
 
 At ``--duration`` (scenario time, plus a short wall-clock grace for the last
@@ -255,7 +256,8 @@ class Monitor:
                 self._paper.add((ln.kind, ln.src, ln.dst))
         rt = scenario.runtime
         g = time_grid(rt.tick_hz, rt.publish_hz, clock.scale)
-        self._grid_s = g.publish_every * g.dt_ns * 1e-9      # netem's release grid
+        self._grid_s = g.release_ns * 1e-9                   # netem's release grid
+        self._grid_off_s = g.release_offset_ns * 1e-9        # and where it sits
         self.samples = 0
         self._batch = rrlog.ScalarBatch()
         self.last_error: dict[int, tuple[float, float, float]] = {}
@@ -431,7 +433,8 @@ class Monitor:
                     if ex is None:
                         ex = self.excess[name] = _Excess()
                     if (kind, s, i) in self._paper:   # due from the last grid instant
-                        g = math.floor(t / self._grid_s + 1e-9) * self._grid_s
+                        P, off = self._grid_s, self._grid_off_s
+                        g = math.floor((t - off) / P + 1e-9) * P + off
                         ex.add(age - prof.tau(g) - (t - g))
                     else:
                         ex.add(age - prof.tau(t - age))

@@ -90,9 +90,11 @@ def test_delay_excess_against_the_profile(semantics):
     if semantics == "network":        # excess = age - tau(t - age)
         want = [7.0 - prof.tau(t - 7.0) for t in (10.0, 10.5, 11.0)]
         wa = [0.6 - act.tau(t - 0.6) for t in (10.0, 10.5, 11.0)]
-    else:                             # the telemetry times are grid instants: age - tau(t)
-        want = [7.0 - prof.tau(t) for t in (10.0, 10.5, 11.0)]
-        wa = [0.6 - act.tau(t) for t in (10.0, 10.5, 11.0)]
+    else:   # the last release instant: g = t - P + dt/2 (P = 10 ms, the grid half a tick
+        #     after the publication ticks), excess = age - tau(g) - (t - g)
+        g = [t - 0.0075 for t in (10.0, 10.5, 11.0)]
+        want = [7.0 - prof.tau(x) - 0.0075 for x in g]
+        wa = [0.6 - act.tau(x) - 0.0075 for x in g]
     assert ex["obs/2/4"]["samples"] == 3
     assert ex["obs/2/4"]["min"] == pytest.approx(min(want))
     assert ex["obs/2/4"]["max"] == pytest.approx(max(want))
@@ -269,3 +271,26 @@ def msgpack_map(d):
     import msgpack
 
     return msgpack.packb(d, use_bin_type=True)
+
+
+def test_delay_excess_of_a_staggered_follower_is_against_its_last_release():
+    """A follower publishing on the odd ticks (t = k P + dt): the last release instant
+    before its sample is k P + dt/2, a quarter of a period later than for an even one."""
+    from design.transforms import with_semantics
+
+    scn = with_semantics(load_scenario(PAPER_A), "paper")
+    wall = FakeWall(EPOCH)
+    mon = Monitor(scn, RUN, ScenarioClock(EPOCH, 1.0, wall))
+    wall.ns = EPOCH + 20_000_000_000
+    x0 = scn.leader.x0
+    mon.on_tel(wire.tel_key(RUN, 0), _tel(0, 0, 0.0, x0, {"x": x0, "y": x0}))
+    prof = scn.link("obs", 2, 4).profile
+    ts = (10.005, 10.505, 11.005)
+    for k, t in enumerate(ts):
+        aux = {"x": [0, 0, 0], "y": [0, 0], "xi": [0, 0], "age_2": [7.0]}
+        mon.on_tel(wire.tel_key(RUN, 4), _tel(4, k, t, [0, 0, 0], aux))
+    mon.process()
+    ex = mon.counters()["delay_excess"]["obs/2/4"]
+    want = [7.0 - prof.tau(t - 0.0025) - 0.0025 for t in ts]
+    assert ex["samples"] == 3
+    assert ex["min"] == pytest.approx(min(want)) and ex["max"] == pytest.approx(max(want))
