@@ -69,8 +69,9 @@ def test_errors_use_the_exactly_propagated_leader(setup):
     assert a1["samples"] == 1 and a1["final_tracking"] == pytest.approx(tn)
 
 
-@pytest.mark.parametrize("semantics", ["network", "paper"])
-def test_delay_excess_against_the_profile(semantics):
+def _excess_monitor(semantics: str):
+    """Paper (a) with every link of ``semantics``, a monitor at 20 s that has seen the
+    leader's first sample."""
     from design.transforms import with_semantics
 
     scn = with_semantics(load_scenario(PAPER_A), semantics)
@@ -79,6 +80,12 @@ def test_delay_excess_against_the_profile(semantics):
     wall.ns = EPOCH + 20_000_000_000
     x0 = scn.leader.x0
     mon.on_tel(wire.tel_key(RUN, 0), _tel(0, 0, 0.0, x0, {"x": x0, "y": x0}))
+    return scn, mon
+
+
+@pytest.mark.parametrize("semantics", ["network", "paper"])
+def test_delay_excess_against_the_profile(semantics):
+    scn, mon = _excess_monitor(semantics)
     prof = scn.link("obs", 2, 4).profile
     act = scn.link("act", 4, 4).profile
     for k, t in enumerate((10.0, 10.5, 11.0)):
@@ -276,14 +283,7 @@ def msgpack_map(d):
 def test_delay_excess_of_a_staggered_follower_is_against_its_last_release():
     """A follower publishing on the odd ticks (t = k P + dt): the last release instant
     before its sample is k P + dt/2, a quarter of a period later than for an even one."""
-    from design.transforms import with_semantics
-
-    scn = with_semantics(load_scenario(PAPER_A), "paper")
-    wall = FakeWall(EPOCH)
-    mon = Monitor(scn, RUN, ScenarioClock(EPOCH, 1.0, wall))
-    wall.ns = EPOCH + 20_000_000_000
-    x0 = scn.leader.x0
-    mon.on_tel(wire.tel_key(RUN, 0), _tel(0, 0, 0.0, x0, {"x": x0, "y": x0}))
+    scn, mon = _excess_monitor("paper")
     prof = scn.link("obs", 2, 4).profile
     ts = (10.005, 10.505, 11.005)
     for k, t in enumerate(ts):
