@@ -136,7 +136,7 @@ def parse_scenario(data: Mapping, base_dir: Path | None = None,
     d = top.read(data, "")
     if d["format"] != FORMAT:
         raise _err("format", f"must be {FORMAT!r}, got {d['format']!r}")
-    if d["version"] != VERSION:
+    if isinstance(d["version"], bool) or d["version"] != VERSION:   # true == 1 in Python
         raise _err("version", f"unsupported version {d['version']!r} (this reader: {VERSION})")
     name, seed = d["name"], d["seed"]
 
