@@ -603,7 +603,7 @@ def _serve(scenario: "Scenario", config: ViewerConfig, stop: threading.Event | N
             if r is None:
                 continue
             try:
-                r.flush()
+                r.flush(timeout_sec=5.0)     # bounded: the servers may be gone
                 r.disconnect()
             except Exception:  # the server may already be gone
                 pass

@@ -102,9 +102,10 @@ class RerunSink:
         except Exception:  # the viewer may have gone away; the netem log has it too
             pass
 
-    def close(self) -> None:
+    def close(self, timeout: float = 3.0) -> None:
+        """Flush for at most ``timeout`` s (a viewer that is gone must not hold the exit)."""
         try:
-            self.rec.flush()
+            self.rec.flush(timeout_sec=timeout)
         except Exception:  # the viewer may have gone away
             pass
         try:

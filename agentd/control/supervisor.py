@@ -21,6 +21,7 @@ prediction replays (docs/faults.md).
 
 from __future__ import annotations
 
+import functools
 import math
 import os
 import signal
@@ -103,14 +104,17 @@ class FileStatus:
         return read_beat(self.path(role))
 
 
-def _child_setup() -> None:  # pragma: no cover - runs in the child
-    # SIGTERM when the launcher dies without stopping its children (PR_SET_PDEATHSIG)
+def _child_setup(parent: int) -> None:  # pragma: no cover - runs in the child
+    # SIGTERM when the launcher dies without stopping its children (PR_SET_PDEATHSIG);
+    # a launcher that died between the fork and the prctl sent none: do not start then
     try:
         import ctypes
 
         ctypes.CDLL(None, use_errno=True).prctl(1, signal.SIGTERM, 0, 0, 0)
     except (OSError, AttributeError):
-        pass
+        return
+    if os.getppid() != parent:
+        os._exit(1)
 
 
 class _Popen:
@@ -140,7 +144,7 @@ class PosixSpawner:
         with open(log, "ab") as f:
             proc = subprocess.Popen(argv, stdout=f, stderr=subprocess.STDOUT,
                                     stdin=subprocess.DEVNULL, start_new_session=True,
-                                    preexec_fn=_child_setup)
+                                    preexec_fn=functools.partial(_child_setup, os.getpid()))
         return _Popen(proc)
 
 

@@ -15,6 +15,7 @@ import time
 
 import pytest
 
+from mascore.stop import ORPHAN_GRACE_S
 from deploy_testlib import (
     BIN, REPO, RUN_CLUSTER, SCENARIO, check_against_simulation, grep, grep_log, kill_leftovers, load_json, mentioning, pgid_members,
     ports, read_pids, run_judged, start_cluster, wait_for,
@@ -224,8 +225,13 @@ def test_a_killed_script_leaves_nothing(tmp_path):
         os.kill(p.pid, signal.SIGKILL)
         p.wait(timeout=10)
         pids = set(read_pids(run_dir).values())
-        wait_for(lambda: not pgid_members(pids) and not mentioning(str(run_dir)), 20,
-                 "the run's processes to go")
+        try:
+            # each has the stop's orphan grace before the kernel ends it (mascore.stop)
+            wait_for(lambda: not pgid_members(pids) and not mentioning(str(run_dir)),
+                     2 * ORPHAN_GRACE_S, "the run's processes to go")
+        except AssertionError as exc:
+            raise AssertionError(f"{exc}: left {pgid_members(pids)} "
+                                 f"{mentioning(str(run_dir))}") from None
     finally:
         kill_leftovers(run_dir, p)
 

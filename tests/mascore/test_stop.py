@@ -95,3 +95,78 @@ def test_set_from_a_signal_handler_while_the_main_thread_waits_never_deadlocks()
     assert r.returncode == 0, r.stderr[-2000:]
     assert r.stdout.startswith("done"), r.stdout + r.stderr[-2000:]
     assert int(r.stdout.split()[1]) > 1000           # the handler really ran, often
+
+
+def test_orphan_grace_must_be_positive_or_none():
+    with pytest.raises(ValueError, match="orphan_grace_s: must be > 0 or None"):
+        StopRequest(orphan_grace_s=0)
+    assert StopRequest(orphan_grace_s=None).orphan_grace_s is None
+
+
+# A parent that forks a child with a parent-death signal (SIGTERM).  The child takes the
+# stop and then never acts on it, like a shutdown stuck in a flush; it reports its pid
+# once its handler is in place.  "orphan": the test kills the parent outright;
+# "alive": the parent sends the SIGTERM itself and stays.
+STUCK = r"""
+import ctypes, os, signal, sys, time
+from mascore.stop import StopRequest
+r, w = os.pipe()
+pid = os.fork()
+if pid == 0:
+    os.close(r)
+    ctypes.CDLL(None, use_errno=True).prctl(1, signal.SIGTERM, 0, 0, 0)
+    stop = StopRequest(orphan_grace_s=1.0)
+    signal.signal(signal.SIGTERM, stop.handler)
+    os.write(w, b"%d\n" % os.getpid())
+    while True:
+        time.sleep(0.05)          # the stop is set and ignored
+os.close(w)
+child = int(os.read(r, 64))
+print(child, flush=True)
+if sys.argv[1] == "alive":
+    os.kill(child, signal.SIGTERM)
+time.sleep(600)
+"""
+
+
+def _live(pid: int) -> bool:
+    try:
+        with open(f"/proc/{pid}/stat") as f:
+            stat = f.read()
+    except OSError:
+        return False
+    return stat.rsplit(")", 1)[1].split()[0] != "Z"
+
+
+@pytest.mark.multiprocess
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="prctl(PR_SET_PDEATHSIG)")
+@pytest.mark.parametrize("case", ["orphan", "alive"])
+def test_a_stop_that_reaches_an_orphan_ends_it_after_the_grace(case):
+    """The launcher killed outright: its children's stop has nobody to escalate it, so the
+    kernel ends them orphan_grace_s after; with the parent alive a stop is left to it."""
+    import os
+    import signal
+
+    p = subprocess.Popen([sys.executable, "-c", STUCK, case], stdout=subprocess.PIPE, text=True)
+    child = int(p.stdout.readline())
+    try:
+        if case == "orphan":
+            p.kill()
+            p.wait(10)
+        t0, limit = time.monotonic(), 30 if case == "orphan" else 3   # 3: three graces
+        while _live(child) and time.monotonic() - t0 < limit:
+            time.sleep(0.05)
+        gone = time.monotonic() - t0
+        if case == "orphan":
+            assert not _live(child), "the orphan outlived its grace by 29 s"
+            assert gone >= 0.5, gone              # the grace, not the SIGTERM, ended it
+        else:
+            assert _live(child), f"a child with its parent alive ended {gone:.1f} s after the stop"
+    finally:
+        for pid in (child, p.pid):
+            try:
+                os.kill(pid, signal.SIGKILL)
+            except ProcessLookupError:
+                pass
+        p.wait(10)
+        p.stdout.close()
