@@ -237,11 +237,43 @@ def _netns(path: str, roles: list[str]) -> tuple[dict, dict]:
         parts = line.split()
         if not parts or parts[0].startswith("#"):
             continue
+        if len(parts) != 3:
+            raise ConfigError(f"--netns-plan: {path}: expected 'role namespace address', got "
+                              f"{line.strip()[:80]!r}")
         ns[parts[0]], addr[parts[0]] = parts[1], parts[2]
     for r in roles:
         if r not in ns:
             raise ConfigError(f"--netns-plan: no line for '{r}' in {path}")
     return ns, addr
+
+
+def host_role(kind: str, k: int) -> str:
+    """The role of host ``k``'s router or netem shard in a routed layout: ``router``,
+    ``router1``, ... (host 0 keeps the plain names)."""
+    return kind if k == 0 else f"{kind}{k}"
+
+
+def _hosts(ns: dict, addr: dict, ids: tuple[int, ...], path: str) -> int:
+    """The number of hosts H of a namespace plan: one router per host (``router``,
+    ``router1``, ...); with H > 1 host k also runs netem shard k/H, which serves the links
+    into agents ``i % H == k``, so those agents must be in host k's namespace."""
+    h = 1
+    while host_role("router", h) in ns:
+        h += 1
+    if h == 1:
+        return 1
+    for k in range(h):
+        net = host_role("netem", k)
+        if ns.get(net) != ns[host_role("router", k)]:
+            raise ConfigError(f"--netns-plan: {path}: host {k} needs netem shard '{net}' "
+                              f"in its router's namespace {ns[host_role('router', k)]}")
+    for i in (0, *ids):
+        want = ns[host_role("router", i % h)]
+        if ns[f"agent{i}"] != want:
+            raise ConfigError(f"--netns-plan: {path}: agent{i} is in {ns[f'agent{i}']}, but "
+                              f"netem shard {i % h}/{h} serves its links in {want} (agent i "
+                              f"on host i % {h})")
+    return h
 
 
 @dataclass(frozen=True)
@@ -273,15 +305,26 @@ def build_plan(scn, c: _Ctx) -> RunPlan:
     if not want:
         raise ConfigError("--roles: nothing to start")
     ns, addr = ({}, {})
+    n_hosts = 1
     if o.netns_plan:
         ns, addr = _netns(o.netns_plan, ["router", "viewer", "netem", "monitor", "agent0",
                                          *(f"agent{i}" for i in ids)])
+        n_hosts = _hosts(ns, addr, ids, o.netns_plan)
     router_addr = addr.get("router", o.listen)
     viewer_addr = addr.get("viewer", o.listen)
     secure = not o.insecure
     proto = "tls" if secure else "tcp"
     router_ep = f"{proto}/{_bracket(router_addr)}:{o.router_port}"
     connect_ep = o.connect or router_ep
+    # a routed layout (docs/deploy.md): host k's router at its own address, meshed with the
+    # routers before it; every process connects to the router of its own namespace
+    host_eps = [f"{proto}/{_bracket(addr[host_role('router', k)])}:{o.router_port}"
+                for k in range(n_hosts)] if n_hosts > 1 else [router_ep]
+    host_of_ns = {ns[host_role("router", k)]: k for k in range(n_hosts)} if n_hosts > 1 else {}
+
+    def connect_of(role: str) -> str:
+        k = host_of_ns.get(ns.get(role))
+        return connect_ep if k is None else host_eps[k]
     rerun_url = o.rerun_url or f"rerun+http://{_bracket(viewer_addr)}:{o.grpc_port}/proxy"
     # The live view's server (agentd.liveview): where the sink and the monitor run together,
     # a free port unless --live-port names one; a split run names it on every machine.
@@ -305,7 +348,9 @@ def build_plan(scn, c: _Ctx) -> RunPlan:
                   if secure else [])
     scale = f"{c.time_scale:g}"
     dur = f"{c.duration:g}"
-    base = ["--time-scale", scale, "--connect", connect_ep, *tls]
+
+    def base(role: str) -> list[str]:
+        return ["--time-scale", scale, "--connect", connect_of(role), *tls]
     rerun = ["--rerun-url", rerun_url, "--recording-id", c.run_id]
     netem_router = ("router" in want and "netem" in want and not o.netns_plan
                     and os.environ.get("MAS_SEPARATE_ROUTER", "0") != "1")
@@ -335,9 +380,12 @@ def build_plan(scn, c: _Ctx) -> RunPlan:
             "router", ready="listening", ready_timeout=60.0, restart=policy(sv.netem),
             hosts=("netem", "router"))
     elif "router" in want:
-        add("router", [b / "agentd", "router", "--listen", router_ep, *router_tls,
-                       *st("router")], "router", ready="listening", ready_timeout=20.0,
-            restart=policy(sv.router), stop_group=2, serving="listening")
+        for k in range(n_hosts):
+            r = host_role("router", k)
+            mesh = [a for ep in host_eps[:k] for a in ("--connect", ep)]
+            add(r, [b / "agentd", "router", "--listen", host_eps[k], *mesh, *router_tls,
+                    *st(r)], "router", ready="listening", ready_timeout=20.0,
+                restart=policy(sv.router), stop_group=2, serving="listening")
     if "viewer" in want:
         add("viewer", [b / "agentd", "viewer", o.scenario, "--viewer", o.viewer, "--recording-id",
                        c.run_id, "--save", rd / "recording.rrd", "--host", viewer_addr,
@@ -349,30 +397,38 @@ def build_plan(scn, c: _Ctx) -> RunPlan:
             stop_group=1, stop_ladder=(("TERM", 10.0), ("KILL", 2.0)))
     sink_dep = ("viewer",) if "viewer" in want else ()
     router_dep = (("netem",) if netem_router else ("router",) if "router" in want else ())
+
+    def router_of(role: str) -> tuple[str, ...]:
+        k = host_of_ns.get(ns.get(role))
+        return router_dep if k is None or "router" not in want else (host_role("router", k),)
     if "monitor" in want:
         add("monitor", [b / "agentd", "monitor", o.scenario, "--run-id", c.run_id, *epoch_arg,
-                        *base, "--summary", rd / "summary.json", "--duration", dur, *rerun,
+                        *base("monitor"), "--summary", rd / "summary.json", "--duration", dur, *rerun,
                         *(["--rerun-live-url", live_url] if live_url else []),
                         "--events", rd / "events.jsonl", "--faults-executed",
                         rd / "faults.json", *st("monitor")],
             later, ready="ready" if barrier else None, ready_timeout=300.0,
-            restart=policy(sv.monitor), exit_ok="any", depends_on=router_dep + sink_dep)
+            restart=policy(sv.monitor), exit_ok="any",
+            depends_on=router_of("monitor") + sink_dep)
     for i in (0, *ids):
         role = f"agent{i}"
         if role not in want:
             continue
         add(role, [b / "agentd", "run", o.scenario, "--agent", i,
                    *([] if i == 0 else ["--gains", c.gains]), "--run-id", c.run_id,
-                   *epoch_arg, *base, "--duration", dur, "--stats",
+                   *epoch_arg, *base(role), "--duration", dur, "--stats",
                    rd / "stats" / f"{role}.json", "--checkpoint-dir", rd / "checkpoints", *rt,
                    *st(role)],
             later, ready="ready" if barrier else None, ready_timeout=300.0,
-            restart=policy(sv.agents), exit_ok="end", depends_on=router_dep)
+            restart=policy(sv.agents), exit_ok="end", depends_on=router_of(role))
     if "netem" in want and not netem_router:
-        add("netem", [b / "netem", "run", o.scenario, "--run-id", c.run_id, "--epoch-ns",
-                      "{epoch_ns}", *base, *rerun, "--app-id", "mas", *rt, *st("netem")],
-            "epoch" if barrier else "together", ready="config" if barrier else None,
-            ready_timeout=60.0, restart=policy(sv.netem), depends_on=router_dep)
+        for k in range(n_hosts):
+            r = host_role("netem", k)
+            shard = ["--shard", f"{k}/{n_hosts}"] if n_hosts > 1 else []
+            add(r, [b / "netem", "run", o.scenario, "--run-id", c.run_id, "--epoch-ns",
+                    "{epoch_ns}", *shard, *base(r), *rerun, "--app-id", "mas", *rt, *st(r)],
+                "epoch" if barrier else "together", ready="config" if barrier else None,
+                ready_timeout=60.0, restart=policy(sv.netem), depends_on=router_of(r))
     kills = []
     for f in scn.faults:
         kind = kind_of(f)
@@ -390,6 +446,9 @@ def build_plan(scn, c: _Ctx) -> RunPlan:
         paths={"connect": connect_ep, "router_endpoint": router_ep, "rerun_url": rerun_url,
                "tls_dir": c.tls_dir, "gains": c.gains, "epoch_file": epoch_file,
                "status": str(status), "router_address": router_addr,
+               "router_addresses": " ".join(addr[host_role("router", k)]
+                                            for k in range(n_hosts)) if n_hosts > 1
+               else router_addr,
                "viewer_address": viewer_addr},
         epoch="barrier" if barrier else "given" if o.epoch_ns is not None else "delay")
 
@@ -567,7 +626,7 @@ class _Launch:
         if not o.insecure:
             if o.tls_dir is None:
                 hosts = []
-                for h in (pp["router_address"], "127.0.0.1", "::1", "localhost"):
+                for h in (*pp["router_addresses"].split(), "127.0.0.1", "::1", "localhost"):
                     if h not in hosts:
                         hosts.append(h)
                 cmd = [str(bin_dir / "agentd"), "certs", o.scenario, "--run-id", run_id,
@@ -925,7 +984,7 @@ class _Launch:
         _write_atomic(rd / "faults.json", json.dumps(sup.faults_record()) + "\n")
         has_viewer = "viewer" in plan.roles
         keep = o.keep_viewer or (has_viewer and o.viewer != "none" and sys.stdin.isatty())
-        sup.stop([r for r in plan.roles if r not in ("viewer", "router")])
+        sup.stop([r for r in plan.roles if r != "viewer" and not re.fullmatch(r"router[0-9]*", r)])
         late = []
         for r in plan.roles:
             st = sup.status.status(r) or {}

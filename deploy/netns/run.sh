@@ -7,7 +7,11 @@
 # TLS with mutual authentication across the bridge, the router's access control;
 # --insecure for plain TCP.
 #
-#   sudo deploy/netns/run.sh [SCENARIO] [run_cluster.sh options]
+#   sudo deploy/netns/run.sh [SCENARIO] [--hosts H] [run_cluster.sh options]
+#
+# --hosts H: the routed layout instead, H namespace hosts each with its own
+# router (the routers meshed), netem shard and agents (agent i on host i % H); see
+# deploy/netns/up.sh and docs/deploy.md.
 #
 # e.g. sudo deploy/netns/run.sh --time-scale 20 --viewer none --run-dir /tmp/nsrun
 # The namespaces are removed on exit, on Ctrl-C and on failure.
@@ -18,6 +22,8 @@ here="$(cd "$(dirname "${BASH_SOURCE[0]}")" && pwd)"
 
 scenario="$MAS_ROOT/deploy/scenarios/paper_a.toml"
 if [ $# -gt 0 ] && [[ "$1" != -* ]]; then scenario="$1"; shift; fi
+hosts=
+if [ $# -gt 1 ] && [ "$1" = --hosts ]; then hosts="$2"; shift 2; fi
 prefix="${MAS_NETNS_PREFIX:-mas$(($$ % 100000))}"
 plan="$(mktemp "${TMPDIR:-/tmp}/mas-netns-plan.XXXXXX")"
 cleanup() {
@@ -26,6 +32,6 @@ cleanup() {
 }
 trap cleanup EXIT
 trap 'exit 130' INT TERM HUP
-"$here/up.sh" "$prefix" "$scenario" "$plan"
+"$here/up.sh" "$prefix" "$scenario" "$plan" ${hosts:+"$hosts"}
 # run_cluster.sh stops its processes itself; its exit code is ours.
 "$MAS_ROOT/deploy/run_cluster.sh" "$scenario" --netns-plan "$plan" "$@"

@@ -30,11 +30,13 @@ def _namespaces() -> set[str]:
     return {ln.split()[0] for ln in r.stdout.splitlines() if ln.strip()}
 
 
-def _run_in_namespaces(tmp_path, scale: float, run_dir, log, prefix: str):
+def _run_in_namespaces(tmp_path, scale: float, run_dir, log, prefix: str,
+                       hosts: int | None = None):
     own_ns = os.readlink("/proc/self/ns/net")
     with open(log, "w") as fh:
         p = subprocess.Popen(
-            [str(REPO / "deploy" / "netns" / "run.sh"), "--time-scale", f"{scale:g}",
+            [str(REPO / "deploy" / "netns" / "run.sh"),
+             *(["--hosts", str(hosts)] if hosts else []), "--time-scale", f"{scale:g}",
              "--duration", "400", "--viewer", "none", "--run-dir", str(run_dir)],
             cwd=REPO, stdout=fh, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
             start_new_session=True, env={**os.environ, "MAS_NETNS_PREFIX": prefix})
@@ -45,13 +47,17 @@ def _run_in_namespaces(tmp_path, scale: float, run_dir, log, prefix: str):
         pids = read_pids(run_dir)
         roles = ["router", "viewer", "netem", "monitor", "agent0",
                  *(f"agent{i}" for i in _followers())]
+        if hosts:
+            roles += [f"{kind}{k}" for k in range(1, hosts) for kind in ("router", "netem")]
         assert set(roles) <= set(pids), pids
-        # every process in its own namespace, none in ours
         seen = {}
         for role in roles:
             seen[role] = os.readlink(f"/proc/{pids[role]}/ns/net")
         assert own_ns not in seen.values(), seen
-        assert len(set(seen.values())) == len(roles), seen
+        if hosts:
+            _check_hosts(run_dir, hosts, seen)
+        else:       # every process in its own namespace, none in ours
+            assert len(set(seen.values())) == len(roles), seen
         # everyone talks to the router at its namespace address, over TLS (secure mode:
         # the router's certificate names 10.77.0.1, which every client verifies)
         cmdlines = (run_dir / "pids").read_text()
@@ -91,6 +97,68 @@ def test_paper_run_across_namespaces(tmp_path):
     assert out.strip().splitlines()[-1].startswith("live run matches the prediction: ")
 
     live = load_json(run_dir / "summary.json")
+    sim = load_json(run_dir / "simulation" / "paper-a.summary.json")
+    bad = check_against_simulation(live, sim)
+    assert not bad, "\n".join(bad)
+
+
+def _check_hosts(run_dir, hosts: int, seen: dict) -> None:
+    """The routed layout: host k is one namespace with router k (meshed with the routers
+    before it), netem shard k/H and agents i % H == k, each connected to its own router."""
+    argv = {ln.split()[0]: ln.split()[2:] for ln in (run_dir / "pids").read_text().splitlines()}
+
+    def role(kind, k):
+        return kind if k == 0 else f"{kind}{k}"
+
+    def opts(r, name):
+        a = argv[r]
+        return [a[j + 1] for j in range(len(a) - 1) if a[j] == name]
+
+    eps = [opts(role("router", k), "--listen")[0] for k in range(hosts)]
+    assert len(set(eps)) == hosts and all(e.startswith("tls/10.77.0.") for e in eps), eps
+    assert len({seen[role("router", k)] for k in range(hosts)}) == hosts, seen
+    for k in range(hosts):
+        assert opts(role("router", k), "--connect") == eps[:k], argv[role("router", k)]
+        assert "--access-control" in argv[role("router", k)]
+        assert seen[role("netem", k)] == seen[role("router", k)], seen
+        assert opts(role("netem", k), "--shard") == [f"{k}/{hosts}"]
+        assert opts(role("netem", k), "--connect") == [eps[k]]
+    for i in (0, *map(int, _followers())):
+        k = i % hosts
+        assert seen[f"agent{i}"] == seen[role("router", k)], (i, seen)
+        assert opts(f"agent{i}", "--connect") == [eps[k]], argv[f"agent{i}"]
+        assert opts(f"agent{i}", "--tls-dir"), argv[f"agent{i}"]
+
+
+def test_paper_run_across_routed_hosts(tmp_path):
+    """The routed layout (deploy/netns/run.sh --hosts 4, docs/deploy.md): four namespace
+    hosts, each with its own router, the routers meshed over TLS with access control, a
+    netem shard per host for the links into its own agents; the run must match its
+    simulation, and every shard must have served the links into its own host's agents
+    (the messages between hosts went through the routers' mesh)."""
+    if os.geteuid() != 0:
+        pytest.fail("network namespaces need root (CI runs as root)")
+    hosts = 4
+    prefix = f"mh{os.getpid() % 100000}"
+    run_dir, log, scale = tmp_path / "run", tmp_path / "hosts.out", 20.0
+    rc, out = _run_in_namespaces(tmp_path, scale, run_dir, log, prefix, hosts)
+    for _ in range(2):                  # as deploy_testlib.run_judged: up to 3 runs in all
+        hold = hold_scale_of(out) if rc == EXIT_HOST else None
+        if hold is None or hold >= scale:
+            break
+        scale = hold
+        run_dir, log = tmp_path / f"run-s{hold:g}", tmp_path / f"hosts-s{hold:g}.out"
+        rc, out = _run_in_namespaces(tmp_path, hold, run_dir, log, prefix, hosts)
+    assert rc == 0, out[-4000:]
+    assert out.strip().splitlines()[-1].startswith("live run matches the prediction: ")
+    live = load_json(run_dir / "summary.json")
+    shards = live["counters"]["netem"]["shards"]
+    assert sorted(shards) == [str(k) for k in range(hosts)], sorted(shards)
+    for k, st in shards.items():
+        assert st["links"], k
+        for name, c in st["links"].items():
+            assert int(name.rsplit("/", 1)[1]) % hosts == int(k), (k, name)
+            assert c["out"] > 0, (k, name, c)
     sim = load_json(run_dir / "simulation" / "paper-a.summary.json")
     bad = check_against_simulation(live, sim)
     assert not bad, "\n".join(bad)

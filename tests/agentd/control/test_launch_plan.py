@@ -125,3 +125,54 @@ def test_plan_flag_prints_json_and_starts_nothing(tmp_path):
     plan = json.loads(r.stdout)
     assert [p["role"] for p in plan["processes"]][:2] == ["netem", "viewer"]
     assert not rd.exists()
+
+
+def _hosts_plan(path: Path, hosts: int, move: dict | None = None) -> Path:
+    """A namespace plan of the routed layout as deploy/netns/up.sh PREFIX SCN PLAN H writes it."""
+    lines = []
+    for k in range(hosts):
+        ns, addr = f"p-h{k}", f"10.77.0.{k + 1}"
+        roles = [f"router{k}" if k else "router", f"netem{k}" if k else "netem"]
+        if k == 0:
+            roles += ["viewer", "monitor"]
+        roles += [f"agent{i}" for i in range(5) if i % hosts == k]
+        lines += [f"{r} {ns} {addr}" for r in roles]
+    text = "\n".join(lines) + "\n"
+    for a, b in (move or {}).items():
+        text = text.replace(a, b)
+    path.write_text(text)
+    return path
+
+
+def test_the_routed_hosts_plan(scn, tmp_path):
+    """One router per host meshed with the routers before it, netem shard k/H on host k,
+    every process connected to its own host's router; the certificate names every router."""
+    plan = plan_of(scn, tmp_path, netns_plan=str(_hosts_plan(tmp_path / "p", 3)))
+    eps = ["tls/10.77.0.1:7447", "tls/10.77.0.2:7447", "tls/10.77.0.3:7447"]
+
+    def opt(role, name):
+        a = plan.process(role).argv
+        return [a[j + 1] for j in range(len(a) - 1) if a[j] == name]
+
+    for k, r in enumerate(("router", "router1", "router2")):
+        p = plan.process(r)
+        assert p.stage == "router" and p.netns == f"p-h{k}" and p.stop_group == 2
+        assert opt(r, "--listen") == [eps[k]] and opt(r, "--connect") == eps[:k]
+    for k, r in enumerate(("netem", "netem1", "netem2")):
+        assert opt(r, "--shard") == [f"{k}/3"] and opt(r, "--connect") == [eps[k]]
+        assert plan.process(r).depends_on == (("router", "router1", "router2")[k],)
+    for i in range(5):
+        assert opt(f"agent{i}", "--connect") == [eps[i % 3]]
+        assert plan.process(f"agent{i}").netns == f"p-h{i % 3}"
+    assert opt("monitor", "--connect") == [eps[0]]
+    assert plan.paths["router_addresses"].split() == ["10.77.0.1", "10.77.0.2", "10.77.0.3"]
+
+
+@pytest.mark.parametrize("move, message", [
+    ({"agent4 p-h1": "agent4 p-h0"}, "agent4 is in p-h0, but netem shard 1/3 serves its links"),
+    ({"netem2 p-h2": "netem2 p-h1"}, "host 2 needs netem shard 'netem2' in its router's"),
+    ({"agent2 p-h2 10.77.0.3": "agent2 p-h2"}, "expected 'role namespace address'"),
+])
+def test_a_routed_plan_that_does_not_fit_its_shards_is_refused(scn, tmp_path, move, message):
+    with pytest.raises(ConfigError, match=message):
+        plan_of(scn, tmp_path, netns_plan=str(_hosts_plan(tmp_path / "p", 3, move)))
