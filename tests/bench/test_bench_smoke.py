@@ -11,6 +11,7 @@ or Zenoh sessions; ``slow`` ones take more than a few seconds.
 from __future__ import annotations
 
 import json
+import re
 import sys
 
 import pytest
@@ -379,6 +380,38 @@ def test_bench_scale_one_small_size(tmp_path):
     assert "largest N within every budget:" in table
     assert (res["largest_within_budgets"] == 2) == (res["next_misses"] == [])
     assert png.read_bytes()[:4] == b"\x89PNG"
+
+
+@pytest.mark.netns
+@pytest.mark.multiprocess
+@pytest.mark.slow
+def test_bench_hosts_one_and_two_hosts(tmp_path):
+    """bench_hosts on 1 and 2 namespace hosts (root, as CI): the per-host CPU sums to the
+    total, the two-host run has a router and a netem shard per host, nothing is left."""
+    import os
+    import subprocess as sp
+
+    if os.geteuid() != 0:
+        pytest.fail("network namespaces need root (CI runs as root)")
+    r = run_tool([PY, BENCH / "bench_hosts.py", "--followers", "3", "--hosts", "1,2",
+                  "--seconds", "1.5", "--warmup", "1", "--duration", "6", "--floor-seconds",
+                  "1", "--json"], 600)
+    out = _ok(r)
+    res = json.loads(out.strip().splitlines()[-1])
+    assert res["failed"] is None and res["conditions"]["hosts"] == [1, 2]
+    one, two = res["rows"]
+    for row, h in ((one, 1), (two, 2)):
+        assert row["hosts"] == h and row["shards"] == h and len(row["per_host"]) == h
+        assert row["run_rc"] in (0, 3, 4) and (row["run_rc"] == 0) == bool(row["match"]), row
+        assert finite(row["total"], row["lateness_p99_ms"], row["release_p99_ms"],
+                      row["live_vs_sim"]) and row["total"] > 0
+        assert abs(sum(row["per_host"]) - row["total"]) < 1e-6 * max(1.0, row["total"])
+        assert all(v > 0 for v in row["per_host"]), row["per_host"]
+        assert {"router", "netem", "agent", "monitor"} <= set(row["by_kind"]), row["by_kind"]
+    assert finite(res["floor"]["total"]) and res["floor"]["total"] > 0
+    assert "per host %" in r.stderr and "floor (bench/floor_cluster.py" in r.stderr
+    left = sp.run(["ip", "netns", "list"], capture_output=True, text=True).stdout
+    assert not re.search(r"^bh[0-9]+x[0-9]+-", left, re.M), left
 
 
 def test_every_shipped_bench_has_a_smoke_run():
