@@ -552,6 +552,12 @@ def _add_launch(sub) -> None:
                         "free port; give it on every machine of a split run)")
     p.add_argument("--connect", metavar="EP",
                    help="use this Zenoh router (e.g. tcp/10.0.0.5:7447) instead of starting one")
+    p.add_argument("--mesh", action="append", default=[], metavar="EP",
+                   help="the router this machine starts also connects to this router of "
+                        "another machine (one router per machine, docs/deploy.md); repeatable")
+    p.add_argument("--netem-shard", metavar="K/N",
+                   help="this machine's netem serves shard K of N: the links into agents "
+                        "i %% N == K (one shard per machine, beside its router)")
     p.add_argument("--roles", default="all", metavar="LIST",
                    help="start only these processes (several machines, docs/deploy.md): "
                         "comma-separated from router, viewer, netem, monitor, agents, or agent "
@@ -628,7 +634,7 @@ def _run_launch(a) -> int:
             compare=a.compare, tolerance=a.tolerance, keep_viewer=a.keep_viewer,
             netns_plan=a.netns_plan, rt_priority=a.rt_priority, tls_dir=a.tls_dir,
             insecure=a.insecure, restart=a.restart, restart_limit=a.restart_limit,
-            watchdog=a.watchdog, plan=a.plan)
+            watchdog=a.watchdog, plan=a.plan, mesh=tuple(a.mesh), netem_shard=a.netem_shard)
     except MasError as exc:
         _one_line_error(a.parser, str(exc))
     return main(opts)

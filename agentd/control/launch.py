@@ -88,6 +88,8 @@ class LaunchOptions:
     restart_limit: int | None = None
     watchdog: float | None = None
     plan: bool = False
+    mesh: tuple[str, ...] = ()
+    netem_shard: str | None = None
 
     def check(self) -> "LaunchOptions":
         """The options, checked and made absolute; ConfigError (one line) otherwise."""
@@ -143,6 +145,23 @@ class LaunchOptions:
                 raise ConfigError(f"--gains: {gains}: no such file (compute it with: design "
                                   f"gains SCENARIO -o {gains})")
             gains = str(Path(gains).resolve())
+        from agentd.router import parse_endpoint
+        from netem.config import parse_shard
+
+        for ep in self.mesh:
+            try:
+                parse_endpoint(ep)
+            except ConfigError as exc:
+                raise ConfigError(f"--mesh: {exc}") from None
+        if self.netem_shard is not None:
+            try:
+                parse_shard(self.netem_shard)
+            except ConfigError as exc:
+                raise ConfigError(f"--netem-shard: {str(exc).removeprefix('--shard: ')}") from None
+        if (self.mesh or self.netem_shard) and self.netns_plan is not None:
+            raise ConfigError(f"--{'mesh' if self.mesh else 'netem-shard'}: not with "
+                              "--netns-plan (a routed namespace plan has them: "
+                              "deploy/netns/up.sh ... HOSTS)")
         if self.restart not in (None, "never", "on-failure", "always"):
             raise ConfigError(f"--restart: expected never, on-failure or always, got "
                               f"'{self.restart}'")
@@ -304,6 +323,10 @@ def build_plan(scn, c: _Ctx) -> RunPlan:
         want = [r for r in want if r != "viewer"]
     if not want:
         raise ConfigError("--roles: nothing to start")
+    if o.mesh and "router" not in want:
+        raise ConfigError("--mesh: this machine starts no router (--roles or --connect)")
+    if o.netem_shard and "netem" not in want:
+        raise ConfigError("--netem-shard: this machine starts no netem (--roles)")
     ns, addr = ({}, {})
     n_hosts = 1
     if o.netns_plan:
@@ -353,6 +376,7 @@ def build_plan(scn, c: _Ctx) -> RunPlan:
         return ["--time-scale", scale, "--connect", connect_of(role), *tls]
     rerun = ["--rerun-url", rerun_url, "--recording-id", c.run_id]
     netem_router = ("router" in want and "netem" in want and not o.netns_plan
+                    and not o.netem_shard and not o.mesh
                     and os.environ.get("MAS_SEPARATE_ROUTER", "0") != "1")
     barrier_roles = [r for r in ["monitor", "agent0", *(f"agent{i}" for i in ids)] if r in want]
     barrier = o.start_delay is None and o.epoch_ns is None and bool(barrier_roles)
@@ -382,7 +406,7 @@ def build_plan(scn, c: _Ctx) -> RunPlan:
     elif "router" in want:
         for k in range(n_hosts):
             r = host_role("router", k)
-            mesh = [a for ep in host_eps[:k] for a in ("--connect", ep)]
+            mesh = [a for ep in (*host_eps[:k], *o.mesh) for a in ("--connect", ep)]
             add(r, [b / "agentd", "router", "--listen", host_eps[k], *mesh, *router_tls,
                     *st(r)], "router", ready="listening", ready_timeout=20.0,
                 restart=policy(sv.router), stop_group=2, serving="listening")
@@ -424,7 +448,8 @@ def build_plan(scn, c: _Ctx) -> RunPlan:
     if "netem" in want and not netem_router:
         for k in range(n_hosts):
             r = host_role("netem", k)
-            shard = ["--shard", f"{k}/{n_hosts}"] if n_hosts > 1 else []
+            shard = (["--shard", f"{k}/{n_hosts}"] if n_hosts > 1 else
+                     ["--shard", o.netem_shard] if o.netem_shard else [])
             add(r, [b / "netem", "run", o.scenario, "--run-id", c.run_id, "--epoch-ns",
                     "{epoch_ns}", *shard, *base(r), *rerun, "--app-id", "mas", *rt, *st(r)],
                 "epoch" if barrier else "together", ready="config" if barrier else None,

@@ -162,3 +162,68 @@ def test_paper_run_across_routed_hosts(tmp_path):
     sim = load_json(run_dir / "simulation" / "paper-a.summary.json")
     bad = check_against_simulation(live, sim)
     assert not bad, "\n".join(bad)
+
+
+def test_one_launcher_per_machine_with_meshed_routers(tmp_path):
+    """The routed layout as on real machines (docs/deploy.md "Several machines"): two
+    namespace hosts, each running its own run_cluster.sh inside it with its share of the
+    roles, its own router (the second meshed to the first with --mesh), its netem shard
+    (--netem-shard K/2) and agents i % 2 == K, one set of certificates made beforehand
+    naming both routers, one run id and epoch.  The first machine's verdict must be a
+    match; the second must end cleanly; nothing is left."""
+    import time
+
+    from deploy_testlib import BIN, SCENARIO
+
+    if os.geteuid() != 0:
+        pytest.fail("network namespaces need root (CI runs as root)")
+    prefix = f"mm{os.getpid() % 100000}"
+    up = subprocess.run([str(REPO / "deploy" / "netns" / "up.sh"), prefix, str(SCENARIO),
+                         str(tmp_path / "plan"), "2"], capture_output=True, text=True)
+    assert up.returncode == 0, up.stderr
+    run = f"mm{os.getpid()}"
+    tls, gains = tmp_path / "tls", tmp_path / "gains.json"
+    procs, dirs = [], [tmp_path / "a", tmp_path / "b"]
+    try:
+        subprocess.run([str(BIN / "agentd"), "certs", str(SCENARIO), "--run-id", run,
+                        "--tls-dir", str(tls), "--router-host", "10.77.0.1", "--router-host",
+                        "10.77.0.2"], check=True, capture_output=True, timeout=120)
+        subprocess.run([str(BIN / "design"), "gains", str(SCENARIO), "-o", str(gains)],
+                       check=True, capture_output=True, timeout=300)
+        epoch = time.time_ns() + 30_000_000_000
+        common = ["--tls-dir", str(tls), "--run-id", run, "--epoch-ns", str(epoch),
+                  "--time-scale", "20", "--duration", "400", "--gains", str(gains)]
+        machines = [
+            ["--roles", "router,viewer,netem,monitor,0,2,4", "--listen", "10.77.0.1",
+             "--netem-shard", "0/2", "--viewer", "none"],
+            ["--roles", "router,netem,1,3", "--listen", "10.77.0.2", "--netem-shard", "1/2",
+             "--mesh", "tls/10.77.0.1:7447", "--rerun-url", "rerun+http://10.77.0.1:9876/proxy"],
+        ]
+        for k, (d, own) in enumerate(zip(dirs, machines)):
+            with open(tmp_path / f"m{k}.out", "w") as fh:
+                procs.append(subprocess.Popen(
+                    ["ip", "netns", "exec", f"{prefix}-h{k}", str(REPO / "deploy" / "run_cluster.sh"),
+                     str(SCENARIO), *common, *own, "--run-dir", str(d)], cwd=REPO, stdout=fh,
+                    stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL, start_new_session=True))
+            if k == 0:      # the second machine's router meshes to the first one's
+                wait_for(lambda: procs[0].poll() is not None or grep(
+                    d / "logs" / "router.log", r"listening on tls/10\.77\.0\.1"), 120,
+                    "the first machine's router")
+        rcs = [p.wait(timeout=300 + 2.5 * 400 / 20) for p in procs]
+    finally:
+        for d, p in zip(dirs, procs):
+            kill_leftovers(d, p)
+        subprocess.run([str(REPO / "deploy" / "netns" / "down.sh"), prefix], timeout=120)
+    outs = [(tmp_path / f"m{k}.out").read_text() for k in range(2)]
+    assert rcs == [0, 0], "\n".join(o[-3000:] for o in outs)
+    assert outs[0].strip().splitlines()[-1].startswith("live run matches the prediction: ")
+    b_router = (dirs[1] / "logs" / "router.log").read_text()
+    assert "connected to tls/10.77.0.1:7447" in b_router, b_router[-2000:]
+    shards = load_json(dirs[0] / "summary.json")["counters"]["netem"]["shards"]
+    assert sorted(shards) == ["0", "1"], sorted(shards)
+    for k, st in shards.items():
+        assert st["links"] and all(int(n.rsplit("/", 1)[1]) % 2 == int(k) and c["out"] > 0
+                                   for n, c in st["links"].items()), (k, st["links"])
+    assert not {n for n in _namespaces() if n.startswith(prefix + "-")}, "namespaces left behind"
+    for d in dirs:
+        assert not pgid_members(set(read_pids(d).values()))

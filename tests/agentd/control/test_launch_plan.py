@@ -176,3 +176,36 @@ def test_the_routed_hosts_plan(scn, tmp_path):
 def test_a_routed_plan_that_does_not_fit_its_shards_is_refused(scn, tmp_path, move, message):
     with pytest.raises(ConfigError, match=message):
         plan_of(scn, tmp_path, netns_plan=str(_hosts_plan(tmp_path / "p", 3, move)))
+
+
+def test_one_machine_of_a_routed_layout(scn, tmp_path):
+    """--mesh and --netem-shard: this machine's router joins the others', and its netem
+    serves one shard beside it (netem is then not the router)."""
+    plan = plan_of(scn, tmp_path, roles="router,netem,1,3", listen="10.0.0.3",
+                   mesh=("tls/10.0.0.1:7447", "tls/10.0.0.2:7447"), netem_shard="1/2")
+    r = plan.process("router").argv
+    assert [r[j + 1] for j in range(len(r) - 1) if r[j] == "--connect"] == [
+        "tls/10.0.0.1:7447", "tls/10.0.0.2:7447"]
+    assert r[r.index("--listen") + 1] == "tls/10.0.0.3:7447"
+    n = plan.process("netem")
+    assert n.stage != "router" and n.argv[n.argv.index("--shard") + 1] == "1/2"
+    assert n.argv[n.argv.index("--connect") + 1] == "tls/10.0.0.3:7447"
+    assert plan.process("agent3").argv[plan.process("agent3").argv.index("--connect") + 1] == \
+        "tls/10.0.0.3:7447"
+
+
+@pytest.mark.parametrize("kw, message", [
+    ({"mesh": ("tcp/x",)}, "--mesh: endpoint 'tcp/x': missing host:port"),
+    ({"netem_shard": "2/2"}, "--netem-shard: need 0 <= K < N, got '2/2'"),
+    ({"netem_shard": "half"}, "--netem-shard: expected K/N"),
+])
+def test_bad_mesh_and_shard_options_are_refused_in_one_line(kw, message):
+    with pytest.raises(ConfigError, match=message):
+        LaunchOptions(**kw).check()
+
+
+def test_mesh_and_shard_need_their_processes(scn, tmp_path):
+    with pytest.raises(ConfigError, match="--mesh: this machine starts no router"):
+        plan_of(scn, tmp_path, roles="1,2", mesh=("tls/10.0.0.1:7447",))
+    with pytest.raises(ConfigError, match="--netem-shard: this machine starts no netem"):
+        plan_of(scn, tmp_path, roles="router,1", netem_shard="0/2")
