@@ -272,7 +272,7 @@ def host_role(kind: str, k: int) -> str:
     return kind if k == 0 else f"{kind}{k}"
 
 
-def _hosts(ns: dict, addr: dict, ids: tuple[int, ...], path: str) -> int:
+def _hosts(ns: dict, ids: tuple[int, ...], path: str) -> int:
     """The number of hosts H of a namespace plan: one router per host (``router``,
     ``router1``, ...); with H > 1 host k also runs netem shard k/H, which serves the links
     into agents ``i % H == k``, so those agents must be in host k's namespace."""
@@ -332,7 +332,7 @@ def build_plan(scn, c: _Ctx) -> RunPlan:
     if o.netns_plan:
         ns, addr = _netns(o.netns_plan, ["router", "viewer", "netem", "monitor", "agent0",
                                          *(f"agent{i}" for i in ids)])
-        n_hosts = _hosts(ns, addr, ids, o.netns_plan)
+        n_hosts = _hosts(ns, ids, o.netns_plan)
     router_addr = addr.get("router", o.listen)
     viewer_addr = addr.get("viewer", o.listen)
     secure = not o.insecure
