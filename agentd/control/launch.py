@@ -460,6 +460,12 @@ def build_plan(scn, c: _Ctx) -> RunPlan:
         if kind.applies != "supervisor":
             continue
         role = f.target
+        if (n_hosts > 1 or o.mesh or o.netem_shard) and f.target in ("router", "netem"):
+            # one router and one netem shard per host: a kill takes down one host's share,
+            # which the prediction (one router, one netem) does not model
+            raise ConfigError(f"faults[{f.index}]: a kill of {f.target} in a routed layout "
+                              "(one per host) is not predicted by the simulation; kill an "
+                              "agent, or run the single-router layout")
         if netem_router and f.target in ("router", "netem"):
             role = "netem"
         kills.append(ScheduledFault(f.index, kind.name, f.target, float(f.start), role))

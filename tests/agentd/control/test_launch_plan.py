@@ -209,3 +209,18 @@ def test_mesh_and_shard_need_their_processes(scn, tmp_path):
         plan_of(scn, tmp_path, roles="1,2", mesh=("tls/10.0.0.1:7447",))
     with pytest.raises(ConfigError, match="--netem-shard: this machine starts no netem"):
         plan_of(scn, tmp_path, roles="router,1", netem_shard="0/2")
+
+
+@pytest.mark.parametrize("target", ["router", "netem"])
+def test_a_kill_of_a_hosts_router_or_netem_is_refused_in_a_routed_layout(tmp_path, target):
+    """One router and one netem shard per host: the prediction models neither's outage."""
+    f = tmp_path / "faulty.toml"
+    f.write_text(PAPER_A.read_text().replace("#:schema ../../", "#:schema ../")
+                 + f'\n[[faults]]\nkind = "kill"\ntarget = "{target}"\nat = 50.0\n')
+    faulty = load_scenario(f)
+    with pytest.raises(ConfigError, match=rf"faults\[0\]: a kill of {target} in a routed layout"):
+        plan_of(faulty, tmp_path, netns_plan=str(_hosts_plan(tmp_path / "p", 2)))
+    with pytest.raises(ConfigError, match="in a routed layout"):
+        plan_of(faulty, tmp_path, roles="router,netem,1,3", netem_shard="1/2",
+                mesh=("tls/10.0.0.1:7447",))
+    assert plan_of(faulty, tmp_path).faults            # the single-router layout runs it
