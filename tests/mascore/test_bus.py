@@ -45,6 +45,7 @@ class Pair:
     def __init__(self, kind: str) -> None:
         self.kind = kind
         self.router = None
+        self._barriers = 0
         if kind == "memory":
             self.a = self.b = MemoryBus()
         else:
@@ -53,9 +54,25 @@ class Pair:
             self.a, self.b = ZenohBus((ep,)), ZenohBus((ep,))
 
     def settle(self) -> None:
-        """Let declarations propagate (Zenoh: through the router; memory: at once)."""
-        if self.kind == "zenoh":
-            time.sleep(0.4)
+        """Let declarations propagate (Zenoh: through the router; memory: at once).
+
+        Zenoh: a barrier each way rather than a fixed sleep (0.4 s was not enough on a
+        loaded host): one side subscribes to a fresh key and the other publishes to it
+        until a sample arrives.  A session's declarations reach the router in order, so
+        once the barrier's subscription is known there, the ones before it are too."""
+        if self.kind != "zenoh":
+            return
+        for src, dst in ((self.a, self.b), (self.b, self.a)):
+            self._barriers += 1
+            key = f"mas/t/settle/{self._barriers}"
+            got = threading.Event()
+            sub = dst.subscribe(key, lambda *_: got.set())
+            end = time.monotonic() + 30
+            while not got.is_set():
+                assert time.monotonic() < end, "declarations did not propagate within 30 s"
+                src.publish(key, b"")
+                got.wait(0.02)
+            sub.close()
 
     def close(self) -> None:
         self.a.close()
@@ -99,7 +116,10 @@ def test_publish_subscribe_and_close(pair):
     inbox, other = Inbox(), Inbox()
     sub = pair.b.subscribe("mas/t/raw/**", inbox)
     pair.b.subscribe("mas/t/other/**", other)
-    pubs = [pair.a.declare_publisher(f"mas/t/raw/obs/{i}") for i in range(3)]
+    # block: a default publisher drops when Zenoh's queue is full (CongestionControl.DROP),
+    # and 50 puts in a row on a loaded host filled it (25 of 50 arrived); blocking ones
+    # deliver all, in order, which is what this checks
+    pubs = [pair.a.declare_publisher(f"mas/t/raw/obs/{i}", block=True) for i in range(3)]
     pair.settle()
     for i in range(50):
         pubs[i % 3].put(b"m%d" % i)
