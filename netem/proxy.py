@@ -79,6 +79,7 @@ from netem.faultplan import Announcements, to_ns
 from scenario.faults import Fault, network_faults
 from scenario.links import LinkSpec
 from netem.rerunsink import RERUN_COUNTERS, RerunSink, entity_name  # noqa: F401 (re-exported)
+from netem.errorstats import ErrorStats
 from netem.scheduler import FAULT_COUNTERS, Scheduler, finish_stats
 from netem.wiring import build_wiring
 
@@ -284,6 +285,13 @@ class DelayProxy:
         self.rerun = rerun
         self.spin_ns = config.spin_ns
         self.spin_now_ns = config.spin_ns if config.spin_ns is not None else MAX_SPIN_NS
+        # the release error's stages, per release instant: the release thread's wake
+        # (when it had the GIL again, after its sleep and spin) against the instant; from
+        # that wake to the end of the instant's last put; the bookkeeping after the puts
+        # (the per-link error, Rerun's samples, the trace)
+        self.stage_wake = ErrorStats()
+        self.stage_puts = ErrorStats()
+        self.stage_after = ErrorStats()
         self.rejects = wire.RejectCounter()
         self.bad_keys = 0
         self.handler_errors = 0
@@ -524,7 +532,7 @@ class DelayProxy:
                     spin = min(MAX_SPIN_NS, max(MIN_SPIN_NS, sorted(late)[51]))
                     self.spin_now_ns = spin
                 continue  # re-read: an earlier message may have arrived
-            while wall() < target_wall:
+            while (woke := wall()) < target_wall:
                 # Spin holding the GIL: the window (<= 50 us) is shorter than the switch
                 # interval, and a sleep(0) per turn cost a system call and a GIL hand-off
                 # each (a quarter of a core in the kernel at 5,000 releases/s).
@@ -532,11 +540,19 @@ class DelayProxy:
             with self._lock:
                 due = sched.due(max(clock.now_ns(), nxt))
             try:
-                self._publish(due)
+                sent = self._publish(due)
             except Exception:  # keep releasing whatever one batch did
                 log.exception("release of %d messages failed", len(due))
+                sent = None
+            if due and sent is not None:
+                done = wall()
+                with self._lock:
+                    self.stage_wake.add(woke - target_wall)
+                    self.stage_puts.add(sent - woke)
+                    self.stage_after.add(done - sent)
 
-    def _publish(self, due) -> None:
+    def _publish(self, due) -> int:
+        """Put every release of ``due``; return the wall ns when the last put was done."""
         clock = self.clock
         put = self._put
         rerun = self.rerun
@@ -554,6 +570,7 @@ class DelayProxy:
                     put_in[dst](wire.pack_bundle(items, rel))
                 except Exception as exc:  # session closing; count as released, log once
                     log.warning("publish on %s failed: %s", wire.in_key(self.run_id, dst), exc)
+            sent = clock.wall_ns()
         for rel, name, (payload, out_key, seq, send_ns, _, _, _) in due:
             if not self.config.bundle:
                 try:
@@ -580,15 +597,19 @@ class DelayProxy:
         with self._lock:
             for name, tw, aw in notes:
                 self.sched.note_release(name, tw, aw)
+        return sent if self.config.bundle else (notes[-1][2] if notes else clock.wall_ns())
 
     # ------------------------------------------------------------------ stats
 
     def snapshot(self) -> dict:
         with self._lock:  # copies only: the percentiles' sorting happens outside the lock
             raw = self.sched.stats_snapshot()
+            stage = {"wake": self.stage_wake.copy(), "puts": self.stage_puts.copy(),
+                     "after": self.stage_after.copy()}
             rejected = {k: v for k, v in self.rejects.rejected.items() if v}
             accepted = self.rejects.accepted
         links = finish_stats(raw)
+        stages = {k: v.as_dict() for k, v in stage.items()}
         return {
             "shard": self.shard_name,
             "instance": self.instance,
@@ -600,6 +621,7 @@ class DelayProxy:
             "bad_keys": self.bad_keys,
             "handler_errors": self.handler_errors,
             "spin_us": self.spin_now_ns / 1000.0,
+            "release_stages": stages,
             "links": links,
         }
 
