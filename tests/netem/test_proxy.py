@@ -172,6 +172,15 @@ def test_delays_fanout_and_malformed_input():
     assert stats[-1]["final"] is True and not any(d["final"] for d in stats[:-1])
     assert len(stats) >= 2
     assert "obs/1/2" in summary and "rejected:" in summary
+    # the release error by stage: one entry per release instant (bundles: one or more
+    # releases each), each stage non-negative, and their sum bounded by the links' error
+    stages = stats[-1]["release_stages"]
+    assert set(stages) == {"wake", "puts", "after"}
+    n = stages["wake"]["count"]
+    assert 0 < n <= 61 and all(stages[k]["count"] == n for k in stages), stages
+    assert all(stages[k]["min_ns"] >= 0 for k in stages), stages
+    assert stages["wake"]["p50_ns"] + stages["puts"]["p50_ns"] <= \
+        max(l["error"]["max_ns"] for l in stats[-1]["links"].values() if l["error"]["count"])
 
 
 def test_admin_get_and_set_profile():
