@@ -77,24 +77,31 @@ def _run_in_namespaces(tmp_path, scale: float, run_dir, log, prefix: str,
     return rc, out
 
 
+def _judged_in_namespaces(tmp_path, prefix: str, name: str, hosts: int | None = None):
+    """The run at time scale 20; a host that does not keep up (exit 4) gets another run at
+    the scale the verdict names (as deploy_testlib.run_judged: up to 3 in all), which must
+    then match (never a pass for exit 3).  Returns the matching run's directory."""
+    run_dir, log, scale = tmp_path / "run", tmp_path / f"{name}.out", 20.0
+    rc, out = _run_in_namespaces(tmp_path, scale, run_dir, log, prefix, hosts)
+    for _ in range(2):
+        hold = hold_scale_of(out) if rc == EXIT_HOST else None
+        if hold is None or hold >= scale:
+            break
+        scale = hold
+        run_dir, log = tmp_path / f"run-s{hold:g}", tmp_path / f"{name}-s{hold:g}.out"
+        rc, out = _run_in_namespaces(tmp_path, hold, run_dir, log, prefix, hosts)
+    assert rc == 0, out[-4000:]
+    assert out.strip().splitlines()[-1].startswith("live run matches the prediction: ")
+    return run_dir
+
+
 def test_paper_run_across_namespaces(tmp_path):
     """At time scale 20; a host that does not keep up (exit 4) gets another run at the
     scale the verdict names (up to 3 in all), which must then match (never a pass for
     exit 3)."""
     if os.geteuid() != 0:
         pytest.fail("network namespaces need root (CI runs as root)")
-    prefix = f"mt{os.getpid() % 100000}"
-    run_dir, log, scale = tmp_path / "run", tmp_path / "netns.out", 20.0
-    rc, out = _run_in_namespaces(tmp_path, scale, run_dir, log, prefix)
-    for _ in range(2):                  # as deploy_testlib.run_judged: up to 3 runs in all
-        hold = hold_scale_of(out) if rc == EXIT_HOST else None
-        if hold is None or hold >= scale:
-            break
-        scale = hold
-        run_dir, log = tmp_path / f"run-s{hold:g}", tmp_path / f"netns-s{hold:g}.out"
-        rc, out = _run_in_namespaces(tmp_path, hold, run_dir, log, prefix)
-    assert rc == 0, out[-4000:]
-    assert out.strip().splitlines()[-1].startswith("live run matches the prediction: ")
+    run_dir = _judged_in_namespaces(tmp_path, f"mt{os.getpid() % 100000}", "netns")
 
     live = load_json(run_dir / "summary.json")
     sim = load_json(run_dir / "simulation" / "paper-a.summary.json")
@@ -139,18 +146,7 @@ def test_paper_run_across_routed_hosts(tmp_path):
     if os.geteuid() != 0:
         pytest.fail("network namespaces need root (CI runs as root)")
     hosts = 4
-    prefix = f"mh{os.getpid() % 100000}"
-    run_dir, log, scale = tmp_path / "run", tmp_path / "hosts.out", 20.0
-    rc, out = _run_in_namespaces(tmp_path, scale, run_dir, log, prefix, hosts)
-    for _ in range(2):                  # as deploy_testlib.run_judged: up to 3 runs in all
-        hold = hold_scale_of(out) if rc == EXIT_HOST else None
-        if hold is None or hold >= scale:
-            break
-        scale = hold
-        run_dir, log = tmp_path / f"run-s{hold:g}", tmp_path / f"hosts-s{hold:g}.out"
-        rc, out = _run_in_namespaces(tmp_path, hold, run_dir, log, prefix, hosts)
-    assert rc == 0, out[-4000:]
-    assert out.strip().splitlines()[-1].startswith("live run matches the prediction: ")
+    run_dir = _judged_in_namespaces(tmp_path, f"mh{os.getpid() % 100000}", "hosts", hosts)
     live = load_json(run_dir / "summary.json")
     shards = live["counters"]["netem"]["shards"]
     assert sorted(shards) == [str(k) for k in range(hosts)], sorted(shards)
