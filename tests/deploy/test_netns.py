@@ -223,3 +223,21 @@ def test_one_launcher_per_machine_with_meshed_routers(tmp_path):
     assert not {n for n in _namespaces() if n.startswith(prefix + "-")}, "namespaces left behind"
     for d in dirs:
         assert not pgid_members(set(read_pids(d).values()))
+
+
+@pytest.mark.parametrize("hosts, message", [
+    ("x", "HOSTS: a number of hosts 1-99 (got 'x')"),
+    ("0", "HOSTS: a number of hosts 1-99 (got '0')"),
+    ("100", "HOSTS: a number of hosts 1-99 (got '100')"),
+])
+def test_up_refuses_a_bad_number_of_hosts_and_creates_nothing(tmp_path, hosts, message):
+    from deploy_testlib import SCENARIO
+
+    prefix = f"mb{os.getpid() % 100000}"
+    plan = tmp_path / "plan"
+    r = subprocess.run([str(REPO / "deploy" / "netns" / "up.sh"), prefix, str(SCENARIO),
+                        str(plan), hosts], capture_output=True, text=True, timeout=120)
+    lines = [ln for ln in r.stderr.splitlines() if ln.strip()]
+    assert r.returncode != 0 and lines and message in lines[-1], r.stderr
+    assert not plan.exists()
+    assert not {n for n in _namespaces() if n.startswith(prefix + "-")}
