@@ -146,7 +146,8 @@ def table(rows: list[dict], floor: dict | None) -> str:
     if floor:
         lines.append(f"floor (bench/floor_cluster.py, loopback, no work): CPU "
                      f"{floor['total']:.1f} %, lateness p99 {floor['lateness_p99_ms']:.2f} ms, "
-                     f"release p99 {floor['release_p99_ms']:.2f} ms")
+                     f"delivery error p99 at its subscriber {floor['release_p99_ms']:.2f} ms "
+                     "(the release column is netem's own)")
     return "\n".join(lines)
 
 

@@ -540,19 +540,13 @@ class DelayProxy:
             with self._lock:
                 due = sched.due(max(clock.now_ns(), nxt))
             try:
-                sent = self._publish(due)
+                self._publish(due, woke - target_wall, woke)
             except Exception:  # keep releasing whatever one batch did
                 log.exception("release of %d messages failed", len(due))
-                sent = None
-            if due and sent is not None:
-                done = wall()
-                with self._lock:
-                    self.stage_wake.add(woke - target_wall)
-                    self.stage_puts.add(sent - woke)
-                    self.stage_after.add(done - sent)
 
-    def _publish(self, due) -> int:
-        """Put every release of ``due``; return the wall ns when the last put was done."""
+    def _publish(self, due, wake_ns: int | None = None, woke: int = 0) -> None:
+        """Put every release of ``due``; with ``wake_ns`` (the release thread's wake against
+        the instant, at wall ``woke``), the instant's stages go to ``release_stages``."""
         clock = self.clock
         put = self._put
         rerun = self.rerun
@@ -570,7 +564,7 @@ class DelayProxy:
                     put_in[dst](wire.pack_bundle(items, rel))
                 except Exception as exc:  # session closing; count as released, log once
                     log.warning("publish on %s failed: %s", wire.in_key(self.run_id, dst), exc)
-            sent = clock.wall_ns()
+        sent = clock.wall_ns()            # the last put (bundles), or before the first
         for rel, name, (payload, out_key, seq, send_ns, _, _, _) in due:
             if not self.config.bundle:
                 try:
@@ -594,10 +588,16 @@ class DelayProxy:
                     trace.write(f"{name},{seq},{send_ns * 1e-9:.9f},{rel * 1e-9:.9f},"
                                 f"{actual_t * 1e-9:.9f},"
                                 f"{(actual_wall - target_wall) * 1e-6:.4f}\n")
+        if not self.config.bundle and notes:
+            sent = notes[-1][2]             # singles: put one by one in the loop above
+        done = clock.wall_ns()
         with self._lock:
             for name, tw, aw in notes:
                 self.sched.note_release(name, tw, aw)
-        return sent if self.config.bundle else (notes[-1][2] if notes else clock.wall_ns())
+            if wake_ns is not None and due:
+                self.stage_wake.add(wake_ns)
+                self.stage_puts.add(sent - woke)
+                self.stage_after.add(done - sent)
 
     # ------------------------------------------------------------------ stats
 

@@ -1015,7 +1015,8 @@ class _Launch:
         _write_atomic(rd / "faults.json", json.dumps(sup.faults_record()) + "\n")
         has_viewer = "viewer" in plan.roles
         keep = o.keep_viewer or (has_viewer and o.viewer != "none" and sys.stdin.isatty())
-        sup.stop([r for r in plan.roles if r != "viewer" and not re.fullmatch(r"router[0-9]*", r)])
+        # the run's work first (stop group 0): the sink and the routers stay for the viewer
+        sup.stop([p.role for p in plan.processes if p.stop_group == 0])
         late = []
         for r in plan.roles:
             st = sup.status.status(r) or {}
